@@ -1,0 +1,153 @@
+"""The ``mkdata`` command line (typer + rich).
+
+Every command reports bad input as one line, ``mkdata: error: FILE: reason``, and exits with
+status 2; nothing already written is removed or left half-written.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+
+from mkdata import __version__
+from mkdata.errors import MkdataError
+
+app = typer.Typer(
+    name="mkdata",
+    help="UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG 2023).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+layout_app = typer.Typer(help="Inspect and export the UV layout.", no_args_is_help=True)
+app.add_typer(layout_app, name="layout")
+
+console = Console(stderr=True)
+out = Console()
+
+
+def fail(error: MkdataError) -> None:
+    console.print(f"[bold red]mkdata: error:[/] {error}", highlight=False, soft_wrap=True)
+    raise typer.Exit(2)
+
+
+def resolve_device(device: str) -> str:
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise MkdataError(f"--device {device}: CUDA is not available on this machine")
+    if device != "cpu" and not device.startswith("cuda"):
+        raise MkdataError(f"--device must be cpu, cuda, cuda:N or auto, got {device!r}")
+    return device
+
+
+@app.command()
+def version() -> None:
+    """Print the mkdata version."""
+    out.print(__version__)
+
+
+@app.command()
+def unwrap(
+    image: Path = typer.Argument(..., help="portrait image file"),
+    output: Path = typer.Option(..., "-o", "--output", help="output folder"),
+    mask: Optional[Path] = typer.Option(None, "--mask", help="segmentation label map of the image"),
+    labels: str = typer.Option("celebamask19", "--labels", help="label order of --mask (celebamask19, mt14, or a TOML file)"),
+    uv_size: Optional[int] = typer.Option(None, "--uv-size", help="texture size (128, 256, 512, 1024)"),
+    uv_layout: Optional[str] = typer.Option(None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology"),
+    pipeline: str = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
+    max_pixels: int = typer.Option(50_000_000, "--max-pixels", help="refuse larger images"),
+    device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto"),
+) -> None:
+    """Detect the face and unwrap the portrait into UV space: uv.exr, uv.png, sheet.png, geometry.json."""
+    try:
+        from mkdata.config import load_pipeline
+        from mkdata.steps.unwrap import unwrap_portrait, write_unwrap
+        from mkdata.uv.layout import load_layout
+
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline).with_overrides(uv_size=uv_size)
+        layout = load_layout(uv_layout)
+        start = time.perf_counter()
+        with console.status(f"unwrapping {image.name}"):
+            result = unwrap_portrait(
+                image, config=config, layout=layout, mask_path=mask, labels=labels,
+                max_pixels=max_pixels, device=dev,
+            )
+            paths = write_unwrap(result, output)
+        seconds = time.perf_counter() - start
+    except MkdataError as error:
+        fail(error)
+        return
+    vis = result.texture.visibility
+    covered = result.raster.covered
+    observed = float((vis[covered] > 0).float().mean())
+    out.print(
+        f"[green]{image}[/]: face {result.geometry.face_width:.0f} px, {result.geometry.faces_found} found, "
+        f"yaw {result.geometry.pose.yaw_pitch_roll[0]:+.1f} deg; {observed:.0%} of the UV face observed "
+        f"({config.uv_size}x{config.uv_size}, {seconds:.2f} s)"
+    )
+    for name, path in paths.items():
+        out.print(f"  {name:14s} {path}")
+
+
+@layout_app.command("info")
+def layout_info(uv_layout: Optional[str] = typer.Argument(None, help="layout name or OBJ")) -> None:
+    """Print the layout's metadata and per-region texel counts at 512."""
+    try:
+        from mkdata.uv.layout import load_layout, rasterize_layout
+
+        layout = load_layout(uv_layout)
+    except MkdataError as error:
+        fail(error)
+        return
+    raster = rasterize_layout(layout, 512)
+    info = {
+        "name": layout.name,
+        "vertices": layout.n_vertices,
+        "triangles": int(len(layout.triangles)),
+        "meta": dict(layout.meta),
+        "texels_at_512": {k: int(v.sum()) for k, v in raster.masks.items()},
+    }
+    out.print_json(json.dumps(info))
+
+
+@layout_app.command("export")
+def layout_export(
+    output: Path = typer.Argument(..., help="OBJ file to write (regions.png and a .mtl beside it)"),
+    uv_layout: Optional[str] = typer.Option(None, "--uv-layout"),
+    size: int = typer.Option(1024, "--size", help="size of the region-map PNG"),
+) -> None:
+    """Write the canonical face with its UVs as OBJ, textured with a colour map of the regions."""
+    try:
+        from mkdata.uv.export import export_layout
+
+        from mkdata.uv.layout import load_layout
+
+        paths = export_layout(load_layout(uv_layout), output, size=size)
+    except MkdataError as error:
+        fail(error)
+        return
+    for path in paths:
+        out.print(f"  {path}")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app()
+    except KeyboardInterrupt:
+        console.print("[red]interrupted[/]")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

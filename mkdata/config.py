@@ -1,0 +1,141 @@
+"""Pipeline presets (``pipelines/*.toml``): loading, validation and the config hash.
+
+A preset is looked up by name (``preview``, ``eg2023``) or given as a TOML file; a file may set
+``base = "preview"`` and override only some keys. The *resolved* config (every key with its value)
+is hashed so that datasets can tell whether a sample was built with the same settings.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+from mkdata.errors import ConfigError
+from mkdata.masks import MeshMaskSettings
+from mkdata.render.unwrap import UnwrapSettings
+from mkdata.resources import read_toml, resource_dir
+from mkdata.uv.layout import SUPPORTED_UV_SIZES
+
+
+@dataclass(frozen=True)
+class DetectSettings:
+    """Face detection settings (``[detect]``)."""
+
+    min_face_px: int = 64
+    max_faces: int = 5
+    border_tolerance: float = 0.04
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """A resolved pipeline preset.
+
+    Attributes:
+        name: preset name.
+        uv_size: texture size N of every UV map.
+        subdivision: Loop subdivision levels of the mesh (smoother normals).
+        detect, unwrap, mask: per-step settings.
+        source: where it was loaded from.
+    """
+
+    name: str
+    uv_size: int
+    subdivision: int
+    detect: DetectSettings
+    unwrap: UnwrapSettings
+    mask: MeshMaskSettings
+    source: str = ""
+
+    def resolved(self) -> dict:
+        """Every setting as plain data (without ``source``)."""
+        data = asdict(self)
+        data.pop("source")
+        return data
+
+    @property
+    def config_hash(self) -> str:
+        """sha256 of the canonical JSON of :meth:`resolved`, first 16 hex digits."""
+        text = json.dumps(self.resolved(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def with_overrides(self, *, uv_size: int | None = None) -> PipelineConfig:
+        if uv_size is None:
+            return self
+        _check_uv_size(uv_size, self.source)
+        return PipelineConfig(**{**{f.name: getattr(self, f.name) for f in fields(self)}, "uv_size": uv_size})
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in resource_dir("pipelines").glob("*.toml"))
+
+
+def _check_uv_size(size: int, source: str) -> None:
+    if size not in SUPPORTED_UV_SIZES:
+        raise ConfigError(f"uv_size must be one of {SUPPORTED_UV_SIZES}, got {size}", source or None)
+
+
+def _section(cls, table: dict, name: str, source: str, rename: dict | None = None):
+    rename = rename or {}
+    known = {f.name for f in fields(cls)}
+    values = {}
+    for key, value in table.items():
+        key = rename.get(key, key)
+        if key not in known:
+            raise ConfigError(f"unknown key {key!r} in [{name}] (known: {sorted(known)})", source)
+        values[key] = value
+    try:
+        return cls(**values)
+    except TypeError as exc:
+        raise ConfigError(f"[{name}]: {exc}", source) from exc
+
+
+def _raw(name_or_path: str | Path, depth: int = 0) -> tuple[dict, str]:
+    if depth > 4:
+        raise ConfigError("preset 'base' chain is too deep", name_or_path)
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = resource_dir("pipelines") / f"{name_or_path}.toml"
+        if not path.is_file():
+            raise ConfigError(f"unknown pipeline preset {str(name_or_path)!r}; known: {', '.join(preset_names())}")
+    elif not path.is_file():
+        raise ConfigError("no such pipeline file", path)
+    data = read_toml(path)
+    base = data.pop("base", None)
+    if base is None:
+        return data, str(path)
+    merged, _ = _raw(base, depth + 1)
+    for key, value in data.items():
+        if isinstance(value, dict):
+            merged[key] = {**merged.get(key, {}), **value}
+        else:
+            merged[key] = value
+    return merged, str(path)
+
+
+def load_pipeline(name_or_path: str | Path = "preview") -> PipelineConfig:
+    """Load and validate a pipeline preset by name or TOML path."""
+    data, source = _raw(name_or_path)
+    allowed = {"name", "description", "detect", "unwrap", "mask"}
+    extra = set(data) - allowed
+    if extra:
+        raise ConfigError(f"unknown top-level keys {sorted(extra)}", source)
+    unwrap_table = dict(data.get("unwrap", {}))
+    uv_size = int(unwrap_table.pop("uv_size", 256))
+    subdivision = int(unwrap_table.pop("subdivision", 0))
+    _check_uv_size(uv_size, source)
+    if not 0 <= subdivision <= 3:
+        raise ConfigError(f"subdivision must be 0-3, got {subdivision}", source)
+    return PipelineConfig(
+        name=str(data.get("name", Path(source).stem)),
+        uv_size=uv_size,
+        subdivision=subdivision,
+        detect=_section(DetectSettings, data.get("detect", {}), "detect", source),
+        unwrap=_section(UnwrapSettings, unwrap_table, "unwrap", source),
+        mask=_section(
+            MeshMaskSettings, data.get("mask", {}), "mask", source,
+            rename={"outlier_threshold": "threshold"},
+        ),
+        source=source,
+    )

@@ -1,0 +1,222 @@
+"""MediaPipe FaceMesh geometry backend (static images, refined landmarks).
+
+MediaPipe returns 478 landmarks (468 mesh vertices + 10 iris points) with x, y normalised by the
+image width and height and z by the width, negative towards the camera. They are converted to the
+image frame of :mod:`mkdata.geometry.face` (pixels, z away from the camera).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+
+import numpy as np
+import torch
+
+from mkdata.errors import FaceCutError, FaceNotFoundError, FaceTooSmallError
+from mkdata.geometry.face import FaceGeometry, HeadPose
+from mkdata.geometry.mesh import vertex_normals
+from mkdata.geometry.pose import similarity_transform
+
+N_MESH_VERTICES = 468
+N_LANDMARKS = 478
+
+
+def mediapipe_edges() -> set[tuple[int, int]]:
+    """The FaceMesh tessellation as undirected edges (the wheel stores no triangle list)."""
+    from mediapipe.python.solutions import face_mesh_connections as conn
+
+    return {tuple(sorted(e)) for e in conn.FACEMESH_TESSELATION}
+
+
+def mediapipe_contours() -> dict[str, set[tuple[int, int]]]:
+    """Named landmark contours that the wheel carries (lips, eyes, brows, face oval, nose, irises)."""
+    from mediapipe.python.solutions import face_mesh_connections as conn
+
+    names = ("LIPS", "LEFT_EYE", "RIGHT_EYE", "LEFT_EYEBROW", "RIGHT_EYEBROW", "FACE_OVAL", "NOSE",
+             "LEFT_IRIS", "RIGHT_IRIS")
+    return {name.lower(): {tuple(e) for e in getattr(conn, f"FACEMESH_{name}")} for name in names}
+
+
+@contextlib.contextmanager
+def _native_stderr_silenced():
+    """Send the C++ log lines MediaPipe/TFLite print on file descriptor 2 to /dev/null."""
+    try:
+        fd = sys.stderr.fileno()
+    except (AttributeError, ValueError, OSError):  # no real stderr (captured): nothing to do
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(fd)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
+
+
+class _Graphs:
+    """The two MediaPipe graphs, created once per detector (not shareable across processes)."""
+
+    def __init__(self, max_faces: int, min_confidence: float) -> None:
+        from mediapipe.python.solutions import face_detection, face_mesh
+
+        self.mesh = face_mesh.FaceMesh(
+            static_image_mode=True,
+            refine_landmarks=True,
+            max_num_faces=max_faces,
+            min_detection_confidence=min_confidence,
+        )
+        self.detection = face_detection.FaceDetection(model_selection=1, min_detection_confidence=0.2)
+
+    def close(self) -> None:
+        self.mesh.close()
+        self.detection.close()
+
+
+def _landmarks_px(result, height: int, width: int) -> list[np.ndarray]:
+    faces = []
+    for face in result.multi_face_landmarks or []:
+        lm = np.array([[p.x, p.y, p.z] for p in face.landmark], dtype=np.float64)
+        faces.append(np.stack([lm[:, 0] * width, lm[:, 1] * height, lm[:, 2] * width], axis=1))
+    return faces
+
+
+def _box(points: np.ndarray) -> tuple[float, float, float, float]:
+    return (float(points[:, 0].min()), float(points[:, 1].min()),
+            float(points[:, 0].max()), float(points[:, 1].max()))
+
+
+def _iou(a: tuple, b: tuple) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+class MediaPipeFaceMesh:
+    """Detector backed by MediaPipe FaceMesh.
+
+    Args:
+        canonical_vertices: (468, 3) canonical face of the UV layout, for the head pose; the
+            default layout's when None.
+        triangles: (F, 3) mesh triangles for the normals; the default layout's when None.
+        min_face_px: faces narrower than this (mesh extent, pixels) are refused.
+        max_faces: how many faces MediaPipe looks for; the largest is kept.
+        border_tolerance: how far (fraction of the face width) the face outline may leave the
+            image before the face counts as cut by the border.
+        min_confidence: MediaPipe's detection threshold.
+    """
+
+    name = "mediapipe"
+    topology = "mp468"
+
+    def __init__(
+        self,
+        *,
+        canonical_vertices: np.ndarray | None = None,
+        triangles: np.ndarray | None = None,
+        min_face_px: int = 64,
+        max_faces: int = 5,
+        border_tolerance: float = 0.04,
+        min_confidence: float = 0.5,
+    ) -> None:
+        if canonical_vertices is None or triangles is None:
+            from mkdata.uv.layout import load_layout
+
+            layout = load_layout()
+            canonical_vertices = layout.vertices if canonical_vertices is None else canonical_vertices
+            triangles = layout.triangles if triangles is None else triangles
+        self.canonical_vertices = np.asarray(canonical_vertices, dtype=np.float64)
+        self.triangles = np.asarray(triangles, dtype=np.int64)
+        self.min_face_px = min_face_px
+        self.max_faces = max_faces
+        self.border_tolerance = border_tolerance
+        self.min_confidence = min_confidence
+        self._graphs: _Graphs | None = None
+        self._oval = sorted({v for e in mediapipe_contours()["face_oval"] for v in e})
+
+    def __enter__(self) -> MediaPipeFaceMesh:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._graphs is not None:
+            self._graphs.close()
+            self._graphs = None
+
+    def landmarks(self, srgb8: np.ndarray) -> list[np.ndarray]:
+        """All faces' (478, 3) landmarks in the image frame, unsorted."""
+        image = np.ascontiguousarray(srgb8, dtype=np.uint8)
+        with _native_stderr_silenced():
+            if self._graphs is None:
+                self._graphs = _Graphs(self.max_faces, self.min_confidence)
+            result = self._graphs.mesh.process(image)
+        return _landmarks_px(result, image.shape[0], image.shape[1])
+
+    def _score(self, srgb8: np.ndarray, box: tuple) -> float:
+        assert self._graphs is not None
+        h, w = srgb8.shape[:2]
+        with _native_stderr_silenced():
+            result = self._graphs.detection.process(np.ascontiguousarray(srgb8))
+        best, score = 0.0, float("nan")
+        for det in result.detections or []:
+            r = det.location_data.relative_bounding_box
+            cand = (r.xmin * w, r.ymin * h, (r.xmin + r.width) * w, (r.ymin + r.height) * h)
+            iou = _iou(box, cand)
+            if iou > best:
+                best, score = iou, float(det.score[0])
+        return score if best > 0.2 else float("nan")
+
+    def detect(self, srgb8: np.ndarray, *, source: str = "<image>") -> FaceGeometry:
+        """Detect the largest face. See :class:`~mkdata.geometry.face.GeometryBackend`."""
+        if srgb8.ndim != 3 or srgb8.shape[2] != 3 or srgb8.dtype != np.uint8:
+            raise ValueError(f"expected an (H, W, 3) uint8 image, got {srgb8.shape} {srgb8.dtype}")
+        h, w = srgb8.shape[:2]
+        if min(h, w) < self.min_face_px:
+            raise FaceTooSmallError(
+                f"image is {w}x{h} pixels, too small to hold a face of {self.min_face_px} px", source
+            )
+        faces = self.landmarks(srgb8)
+        if not faces:
+            raise FaceNotFoundError("no face detected", source)
+        boxes = [_box(f[:N_MESH_VERTICES]) for f in faces]
+        areas = [(b[2] - b[0]) * (b[3] - b[1]) for b in boxes]
+        k = int(np.argmax(areas))
+        points, box = faces[k], boxes[k]
+        width = box[2] - box[0]
+        if width < self.min_face_px:
+            raise FaceTooSmallError(
+                f"face is {width:.0f} px wide, below the minimum of {self.min_face_px} px", source
+            )
+        oval = points[self._oval]
+        margin = self.border_tolerance * width
+        outside = (oval[:, 0] < -margin) | (oval[:, 0] > w + margin) | (oval[:, 1] < -margin) | (oval[:, 1] > h + margin)
+        if outside.any():
+            raise FaceCutError(
+                f"face is cut by the image border ({int(outside.sum())} of {len(oval)} outline "
+                "points outside the image)",
+                source,
+            )
+        mesh = points[:N_MESH_VERTICES]
+        rotation, translation, scale = similarity_transform(self.canonical_vertices, mesh)
+        normals = vertex_normals(torch.from_numpy(mesh), torch.from_numpy(self.triangles)).numpy()
+        return FaceGeometry(
+            vertices=mesh.astype(np.float32),
+            normals=normals.astype(np.float32),
+            topology=self.topology,
+            pose=HeadPose(rotation=rotation, translation=translation, scale=scale),
+            score=self._score(srgb8, box),
+            box=box,
+            faces_found=len(faces),
+            image_size=(h, w),
+            iris=points[N_MESH_VERTICES:].astype(np.float32) if len(points) > N_MESH_VERTICES else None,
+            backend=self.name,
+        )

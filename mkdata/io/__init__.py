@@ -1,0 +1,1 @@
+"""Reading portraits and label maps; writing EXR layers and PNG previews."""

@@ -1,0 +1,247 @@
+"""Portrait and label-map loading, and sRGB PNG previews.
+
+Portraits are decoded to linear RGB float32 in [0, 1] (sRGB transfer removed), with the EXIF
+orientation applied, grayscale expanded to RGB, an alpha channel kept as a validity mask, and
+16-bit PNG/TIFF read at full precision. Every failure raises a typed :class:`~mkdata.errors.MkdataError`
+naming the file.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from mkdata.color import linear_to_srgb, srgb_to_linear
+from mkdata.errors import ImageReadError, ImageTooLargeError, LabelMapError
+
+#: Default refusal limit in pixels (width x height), checked from the header before decoding.
+#: 50 megapixels decode to about 0.6 GB of float32 RGB, which every supported machine holds.
+DEFAULT_MAX_PIXELS = 50_000_000
+
+_SIXTEEN_BIT_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I")
+
+
+@dataclass(frozen=True)
+class LoadedImage:
+    """A decoded portrait.
+
+    Attributes:
+        path: the file it came from.
+        linear: (H, W, 3) float32 linear RGB in [0, 1], upright (EXIF orientation applied).
+        srgb8: (H, W, 3) uint8 sRGB, the same pixels, for detectors trained on display images.
+        alpha: (H, W) float32 in [0, 1] when the file had transparency, else None.
+        bit_depth: bits per channel of the source (8 or 16).
+        source_mode: the Pillow mode of the file ("RGB", "L", "RGBA", "I;16", ...).
+        exif_orientation: the EXIF orientation tag that was applied (1 = none).
+    """
+
+    path: str
+    linear: np.ndarray
+    srgb8: np.ndarray
+    alpha: np.ndarray | None
+    bit_depth: int
+    source_mode: str
+    exif_orientation: int
+
+    @property
+    def height(self) -> int:
+        return int(self.linear.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.linear.shape[1])
+
+
+def apply_orientation(array: np.ndarray, orientation: int) -> np.ndarray:
+    """Rotate/flip an (H, W, ...) array so that an EXIF ``orientation`` (1-8) becomes upright."""
+    if orientation in (0, 1):
+        return array
+    ops = {
+        2: lambda a: a[:, ::-1],
+        3: lambda a: a[::-1, ::-1],
+        4: lambda a: a[::-1],
+        5: lambda a: np.swapaxes(a, 0, 1),
+        6: lambda a: np.rot90(a, -1),
+        7: lambda a: np.swapaxes(a[::-1, ::-1], 0, 1),
+        8: lambda a: np.rot90(a, 1),
+    }
+    if orientation not in ops:
+        return array
+    return np.ascontiguousarray(ops[orientation](array))
+
+
+def _open(path: Path, max_pixels: int) -> Image.Image:
+    if not path.is_file():
+        raise ImageReadError("no such file", path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            image = Image.open(path)
+    except Image.DecompressionBombError as exc:
+        raise ImageTooLargeError(f"refused: {exc}".split(" could be")[0], path) from exc
+    except UnidentifiedImageError as exc:
+        raise ImageReadError("not an image file (format not recognised)", path) from exc
+    except OSError as exc:
+        raise ImageReadError(f"cannot read: {exc}", path) from exc
+    width, height = image.size
+    if width * height > max_pixels:
+        image.close()
+        raise ImageTooLargeError(
+            f"image is {width}x{height} = {width * height} pixels, above the limit of "
+            f"{max_pixels} pixels (raise it with --max-pixels)",
+            path,
+        )
+    if width < 1 or height < 1:
+        raise ImageReadError(f"image has no pixels ({width}x{height})", path)
+    return image
+
+
+def _decode_pixels(image: Image.Image, path: Path) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """Return (H, W, 3) float sRGB-encoded values in [0, 1], optional alpha, bit depth."""
+    mode = image.mode
+    if mode in _SIXTEEN_BIT_MODES or _is_16bit_png(path, image):
+        return _decode_16bit(path, mode)
+    if mode == "P":
+        image = image.convert("RGBA" if "transparency" in image.info else "RGB")
+    elif mode in ("1", "L", "CMYK", "YCbCr", "LAB", "HSV"):
+        image = image.convert("RGB")
+    elif mode in ("LA", "PA"):
+        image = image.convert("RGBA")
+    elif mode == "F":
+        values = np.asarray(image, dtype=np.float32)
+        return np.repeat(np.clip(values, 0, 1)[..., None], 3, axis=2), None, 32
+    elif mode not in ("RGB", "RGBA"):
+        raise ImageReadError(f"unsupported pixel mode {mode!r}", path)
+    pixels = np.asarray(image, dtype=np.float32) / 255.0
+    alpha = pixels[..., 3].copy() if pixels.shape[-1] == 4 else None
+    return pixels[..., :3], alpha, 8
+
+
+def _is_16bit_png(path: Path, image: Image.Image) -> bool:
+    if image.format != "PNG":
+        return False
+    with open(path, "rb") as handle:
+        header = handle.read(26)
+    return len(header) >= 25 and header[24] == 16
+
+
+def _decode_16bit(path: Path, mode: str) -> tuple[np.ndarray, np.ndarray | None, int]:
+    import OpenImageIO as oiio
+
+    source = oiio.ImageInput.open(str(path))
+    if source is None:
+        raise ImageReadError(f"cannot decode 16-bit image: {oiio.geterror()}", path)
+    try:
+        spec = source.spec()
+        pixels = source.read_image(0, 0, 0, spec.nchannels, "float")
+    finally:
+        source.close()
+    if pixels is None:
+        raise ImageReadError(f"cannot decode 16-bit image: {oiio.geterror()}", path)
+    pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    channels = spec.nchannels
+    alpha = None
+    if channels in (2, 4):
+        alpha = pixels[..., -1].copy()
+        pixels = pixels[..., :-1]
+    if pixels.shape[-1] == 1:
+        pixels = np.repeat(pixels, 3, axis=2)
+    return pixels[..., :3], alpha, 16
+
+
+def load_image(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> LoadedImage:
+    """Read a portrait as linear RGB.
+
+    Args:
+        path: any image Pillow reads (JPEG, PNG 8/16-bit, TIFF, WebP, BMP, ...).
+        max_pixels: refuse images with more pixels than this, before decoding.
+
+    Raises:
+        ImageReadError: missing file, not an image, truncated or corrupt data.
+        ImageTooLargeError: above ``max_pixels``.
+    """
+    path = Path(path)
+    image = _open(path, max_pixels)
+    try:
+        orientation = int(image.getexif().get(0x0112, 1) or 1)
+    except Exception:  # a broken EXIF block must not make a readable image unreadable
+        orientation = 1
+    mode = image.mode
+    try:
+        image.load()
+        encoded, alpha, bit_depth = _decode_pixels(image, path)
+    except ImageReadError:
+        raise
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise ImageReadError(f"truncated or corrupt image data ({exc})", path) from exc
+    finally:
+        image.close()
+    encoded = apply_orientation(np.clip(encoded, 0.0, 1.0), orientation)
+    if alpha is not None:
+        alpha = apply_orientation(alpha, orientation)
+    srgb8 = np.round(encoded * 255.0).astype(np.uint8)
+    return LoadedImage(
+        path=str(path),
+        linear=srgb_to_linear(encoded),
+        srgb8=np.ascontiguousarray(srgb8),
+        alpha=alpha,
+        bit_depth=bit_depth,
+        source_mode=mode,
+        exif_orientation=orientation,
+    )
+
+
+def load_label_map(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """Read a segmentation label map as an (H, W) uint8 array of class indices.
+
+    A map stored as RGB must have equal channels (a grey-level index image); colour-coded maps
+    are refused because their palette is not an index.
+    """
+    path = Path(path)
+    image = _open(path, max_pixels)
+    try:
+        image.load()
+        if image.mode == "P":
+            values = np.asarray(image)  # palette indices are the labels
+        elif image.mode in ("L", "I", "I;16", "1"):
+            values = np.asarray(image)
+        elif image.mode in ("RGB", "RGBA"):
+            rgb = np.asarray(image)[..., :3]
+            if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2])):
+                raise LabelMapError(
+                    "label map is colour-coded RGB; expected one class index per pixel", path
+                )
+            values = rgb[..., 0]
+        else:
+            raise LabelMapError(f"unsupported label-map mode {image.mode!r}", path)
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise ImageReadError(f"truncated or corrupt label map ({exc})", path) from exc
+    finally:
+        image.close()
+    values = np.asarray(values)
+    if values.max(initial=0) > 255:
+        raise LabelMapError(f"label index {int(values.max())} is out of range 0-255", path)
+    return values.astype(np.uint8)
+
+
+def save_png_srgb(path: str | Path, linear: np.ndarray, alpha: np.ndarray | None = None) -> None:
+    """Write a linear (H, W, 3) or (H, W) float image as an 8-bit sRGB PNG (alpha optional)."""
+    rgb = linear_to_srgb(np.asarray(linear, dtype=np.float32))
+    if rgb.ndim == 2:
+        rgb = np.repeat(rgb[..., None], 3, axis=2)
+    channels = [rgb]
+    if alpha is not None:
+        channels.append(np.clip(np.asarray(alpha, dtype=np.float32), 0, 1)[..., None])
+    data = np.round(np.concatenate(channels, axis=2) * 255.0).astype(np.uint8)
+    Image.fromarray(data).save(path)
+
+
+def save_png_data(path: str | Path, values: np.ndarray) -> None:
+    """Write a data map (masks, visibility, normals mapped to [0,1]) without sRGB encoding."""
+    data = np.round(np.clip(np.asarray(values, dtype=np.float32), 0, 1) * 255.0).astype(np.uint8)
+    Image.fromarray(data).save(path)
+

@@ -1,0 +1,82 @@
+"""Contact sheets: labelled panels of images and texture maps, written as sRGB PNG."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from mkdata.color import linear_to_srgb
+
+
+@dataclass(frozen=True)
+class Panel:
+    """One tile: (H, W, 3) linear RGB (or (H, W) grey) and a caption; ``data`` skips sRGB encoding."""
+
+    image: np.ndarray
+    title: str
+    data: bool = False
+
+
+def _to_rgb8(panel: Panel, height: int) -> Image.Image:
+    a = np.asarray(panel.image, dtype=np.float32)
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, axis=2)
+    a = np.clip(a[..., :3], 0, 1) if panel.data else linear_to_srgb(a[..., :3])
+    img = Image.fromarray(np.round(a * 255).astype(np.uint8))
+    width = max(1, round(img.width * height / img.height))
+    return img.resize((width, height), Image.Resampling.LANCZOS)
+
+
+def checker(size: int, squares: int = 16) -> np.ndarray:
+    """(size, size, 3) light/dark grey checkerboard in linear RGB, the backdrop of textures."""
+    idx = (np.arange(size) * squares // size)
+    board = ((idx[:, None] + idx[None, :]) % 2).astype(np.float32)
+    return np.repeat((0.18 + 0.12 * board)[..., None], 3, axis=2)
+
+
+def over_checker(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """Composite a linear texture over a checkerboard with ``alpha`` (H, W) in [0, 1]."""
+    back = checker(rgb.shape[0])
+    a = np.clip(alpha, 0, 1)[..., None]
+    return rgb * a + back * (1 - a)
+
+
+def save_sheet(path: str | Path, panels: list[Panel], *, height: int = 256, columns: int | None = None) -> Path:
+    """Write panels side by side (``columns`` per row), each captioned, as one PNG."""
+    tiles = [_to_rgb8(p, height) for p in panels]
+    columns = columns or len(tiles)
+    rows = [tiles[i : i + columns] for i in range(0, len(tiles), columns)]
+    caption = 18
+    width = max(sum(t.width for t in row) + 4 * (len(row) + 1) for row in rows)
+    sheet = Image.new("RGB", (width, len(rows) * (height + caption + 4) + 4), (24, 24, 24))
+    draw = ImageDraw.Draw(sheet)
+    y = 4
+    k = 0
+    for row in rows:
+        x = 4
+        for tile in row:
+            sheet.paste(tile, (x, y + caption))
+            draw.text((x + 2, y + 3), panels[k].title, fill=(230, 230, 230))
+            x += tile.width + 4
+            k += 1
+        y += height + caption + 4
+    path = Path(path)
+    sheet.save(path)
+    return path
+
+
+def draw_wireframe(image: np.ndarray, points: np.ndarray, triangles: np.ndarray, colour=(0.0, 1.0, 0.4)) -> np.ndarray:
+    """Draw triangle edges (pixel coordinates) over a linear (H, W, 3) image; returns a copy."""
+    srgb = Image.fromarray(np.round(linear_to_srgb(image) * 255).astype(np.uint8))
+    draw = ImageDraw.Draw(srgb)
+    rgb = tuple(int(c * 255) for c in colour)
+    edges = {tuple(sorted((int(t[i]), int(t[(i + 1) % 3])))) for t in triangles for i in range(3)}
+    for a, b in edges:
+        draw.line([tuple(points[a][:2]), tuple(points[b][:2])], fill=rgb, width=1)
+    out = np.asarray(srgb, dtype=np.float32) / 255.0
+    from mkdata.color import srgb_to_linear
+
+    return srgb_to_linear(out)

@@ -1,0 +1,1 @@
+"""Rasterization, image -> UV unwrapping and UV -> image render-back."""

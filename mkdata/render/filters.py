@@ -1,0 +1,63 @@
+"""Small image filters as pure tensor functions."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def gaussian_kernel1d(sigma: float, radius: int | None = None, *, device=None, dtype=torch.float32) -> torch.Tensor:
+    """Normalised 1D Gaussian of standard deviation ``sigma`` (pixels), length 2 * radius + 1."""
+    if sigma <= 0:
+        raise ValueError(f"sigma must be positive, got {sigma}")
+    radius = int(max(1, round(3 * sigma))) if radius is None else radius
+    x = torch.arange(-radius, radius + 1, device=device, dtype=dtype)
+    k = torch.exp(-0.5 * (x / sigma) ** 2)
+    return k / k.sum()
+
+
+def gaussian_blur2d(image: torch.Tensor, sigma: float, kernel_size: int | None = None) -> torch.Tensor:
+    """Separable Gaussian blur with reflect padding.
+
+    Args:
+        image: (B, C, H, W) tensor.
+        sigma: standard deviation in pixels.
+        kernel_size: odd size; 2 * round(3 sigma) + 1 when None.
+
+    Returns:
+        (B, C, H, W) blurred tensor, same dtype and device.
+    """
+    if image.ndim != 4:
+        raise ValueError(f"expected (B, C, H, W), got {tuple(image.shape)}")
+    radius = None if kernel_size is None else kernel_size // 2
+    k = gaussian_kernel1d(sigma, radius, device=image.device, dtype=image.dtype)
+    r = len(k) // 2
+    c = image.shape[1]
+    mode = "reflect" if min(image.shape[-2:]) > r else "replicate"
+    x = F.pad(image, (r, r, 0, 0), mode=mode)
+    x = F.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
+    x = F.pad(x, (0, 0, r, r), mode=mode)
+    return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+
+
+def erode(mask: torch.Tensor, radius: int) -> torch.Tensor:
+    """Binary erosion of an (H, W) bool mask with a (2r+1)^2 square."""
+    if radius <= 0:
+        return mask
+    m = (~mask).float()[None, None]
+    grown = F.max_pool2d(m, 2 * radius + 1, stride=1, padding=radius)
+    return grown[0, 0] < 0.5
+
+
+def dilate(mask: torch.Tensor, radius: int) -> torch.Tensor:
+    """Binary dilation of an (H, W) bool mask with a (2r+1)^2 square."""
+    if radius <= 0:
+        return mask
+    grown = F.max_pool2d(mask.float()[None, None], 2 * radius + 1, stride=1, padding=radius)
+    return grown[0, 0] > 0.5
+
+
+def smoothstep(edge0: float, edge1: float, x: torch.Tensor) -> torch.Tensor:
+    """Hermite step: 0 below ``edge0``, 1 above ``edge1``."""
+    t = ((x - edge0) / (edge1 - edge0)).clamp(0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)

@@ -1,0 +1,96 @@
+"""UV -> image render-back: textures drawn onto the detected face and composited over the photo."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from mkdata.render.filters import gaussian_blur2d
+from mkdata.render.mesh_view import FaceView
+from mkdata.render.unwrap import sample_image
+
+
+@dataclass(frozen=True)
+class Rendered:
+    """Result of :func:`render_back`.
+
+    Attributes:
+        image: (C, H, W) the composite over the background (the photo).
+        render: (C, H, W) the texture drawn on the face, 0 off the face.
+        alpha: (H, W) soft coverage used for compositing, in [0, 1].
+    """
+
+    image: torch.Tensor
+    render: torch.Tensor
+    alpha: torch.Tensor
+
+
+def texture_at_pixels(texture: torch.Tensor, view: FaceView, mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
+    """Look up a (C, N, N) texture at every covered pixel of the face window.
+
+    Returns the (C, h, w) window of values and its (h, w) coverage mask.
+    """
+    frags = view.fragments
+    uv = torch.as_tensor(view.layout.uv, device=texture.device, dtype=torch.float64)
+    tris = torch.as_tensor(view.layout.triangles, device=texture.device)
+    pix_uv = frags.interpolate(uv, tris)  # (h, w, 2)
+    n = texture.shape[-1]
+    texel = torch.stack([pix_uv[..., 0] * n, (1 - pix_uv[..., 1]) * n], -1)
+    return sample_image(texture, texel, mode=mode) * frags.covered, frags.covered
+
+
+def bleed(values: torch.Tensor, cover: torch.Tensor, radius: int = 2) -> torch.Tensor:
+    """Extend (C, h, w) ``values`` valid where ``cover`` (h, w) is 1 outwards by ``radius`` pixels.
+
+    Uncovered pixels near the coverage take the normalised average of the covered pixels around
+    them (repeated 3x3 box steps), so bilinear lookups at the silhouette see face colours.
+    """
+    out, weight = values * cover, cover.clone()
+    kernel = torch.ones(1, 1, 3, 3, dtype=values.dtype, device=values.device)
+    for _ in range(radius):
+        acc = torch.nn.functional.conv2d(out[:, None], kernel, padding=1)[:, 0]
+        wsum = torch.nn.functional.conv2d(weight[None, None], kernel, padding=1)[0, 0]
+        fill = (weight == 0) & (wsum > 0)
+        out = torch.where(fill, acc / wsum.clamp(min=1e-12), out)
+        weight = torch.where(fill, torch.ones_like(weight), weight)
+    return out
+
+
+def render_back(
+    texture: torch.Tensor,
+    view: FaceView,
+    background: torch.Tensor | None = None,
+    *,
+    texture_mask: torch.Tensor | None = None,
+    feather: float = 0.01,
+) -> Rendered:
+    """Render a UV texture onto the face and composite it over ``background`` with a soft edge.
+
+    Args:
+        texture: (C, N, N) texture in the UV space of ``view.layout`` (linear values).
+        view: the face in the image.
+        background: (C, H, W) photo to composite over; zeros when None.
+        texture_mask: optional (N, N) texel validity; pixels whose texel is invalid keep the
+            background.
+        feather: width of the soft edge as a fraction of the face width.
+
+    Returns:
+        :class:`Rendered` at the image's full resolution.
+    """
+    values, covered = texture_at_pixels(texture, view)
+    cover = covered.to(texture.dtype)
+    if texture_mask is not None:
+        valid, _ = texture_at_pixels(texture_mask[None].to(texture.dtype), view, mode="nearest")
+        cover = cover * (valid[0] > 0.5)
+    sigma = max(0.5, feather * view.face_width)
+    soft = gaussian_blur2d(cover[None, None], sigma)[0, 0]
+    # the soft edge straddles the mesh boundary: alpha is 0.5 on it and reaches 1 about
+    # 0.7 sigma inside; colours are bled outwards so the outer half has face colour to show
+    alpha_window = ((soft - 0.25) / 0.5).clamp(0, 1)
+    render = view.full_size(bleed(values * cover, cover, radius=max(2, int(2 * sigma + 1))))
+    alpha = view.full_size(alpha_window)
+    if background is None:
+        background = torch.zeros_like(render)
+    image = alpha * render + (1 - alpha) * background
+    return Rendered(image=image, render=render, alpha=alpha)

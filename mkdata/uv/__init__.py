@@ -1,0 +1,1 @@
+"""The shared UV texture space: layouts, their rasterization, and semantic region masks."""
