@@ -25,7 +25,7 @@ class DetectSettings:
 
     min_face_px: int = 64
     max_faces: int = 5
-    border_tolerance: float = 0.04
+    max_outside: float = 0.15
 
 
 @dataclass(frozen=True)

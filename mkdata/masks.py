@@ -164,7 +164,8 @@ def mask_from_mesh(
     if values.shape[1] >= 50:
         med = values.median(dim=1).values
         mad = (values - med[:, None]).abs().median(dim=1).values * 1.4826 + 0.02
-        z = ((feats - med[:, None, None]).abs() / mad[:, None, None]).amax(0)
+        # chromaticity only: luminance varies with shading, which is not occlusion
+        z = ((feats[:2] - med[:2, None, None]).abs() / mad[:2, None, None]).amax(0)
         dark = lum < settings.dark_ratio * torch.exp(med[2])
         outlier = skin & ((z > settings.threshold) | dark)
         radius = int(round(settings.min_blob_px * view.face_width / 256.0))

@@ -116,6 +116,7 @@ class FaceGeometry:
             "normals": np.round(np.asarray(self.normals, dtype=np.float64), 5).tolist(),
             "iris": None if self.iris is None else np.round(self.iris, 4).tolist(),
             "frame": "image pixels: x right, y down, z away from the camera",
+            "outside_fraction": float(self.extra.get("outside_fraction", 0.0)),
         }
 
     @classmethod

@@ -108,8 +108,9 @@ class MediaPipeFaceMesh:
         triangles: (F, 3) mesh triangles for the normals; the default layout's when None.
         min_face_px: faces narrower than this (mesh extent, pixels) are refused.
         max_faces: how many faces MediaPipe looks for; the largest is kept.
-        border_tolerance: how far (fraction of the face width) the face outline may leave the
-            image before the face counts as cut by the border.
+        max_outside: the face counts as cut by the image border when more than this fraction of
+            its mesh vertices lies outside the image, or when any eye or lip landmark does
+            (texels that project outside the image just get visibility 0).
         min_confidence: MediaPipe's detection threshold.
     """
 
@@ -123,7 +124,7 @@ class MediaPipeFaceMesh:
         triangles: np.ndarray | None = None,
         min_face_px: int = 64,
         max_faces: int = 5,
-        border_tolerance: float = 0.04,
+        max_outside: float = 0.15,
         min_confidence: float = 0.5,
     ) -> None:
         if canonical_vertices is None or triangles is None:
@@ -136,10 +137,11 @@ class MediaPipeFaceMesh:
         self.triangles = np.asarray(triangles, dtype=np.int64)
         self.min_face_px = min_face_px
         self.max_faces = max_faces
-        self.border_tolerance = border_tolerance
+        self.max_outside = max_outside
         self.min_confidence = min_confidence
         self._graphs: _Graphs | None = None
-        self._oval = sorted({v for e in mediapipe_contours()["face_oval"] for v in e})
+        contours = mediapipe_contours()
+        self._core = sorted({v for k in ("lips", "left_eye", "right_eye") for e in contours[k] for v in e})
 
     def __enter__(self) -> MediaPipeFaceMesh:
         return self
@@ -196,13 +198,13 @@ class MediaPipeFaceMesh:
             raise FaceTooSmallError(
                 f"face is {width:.0f} px wide, below the minimum of {self.min_face_px} px", source
             )
-        oval = points[self._oval]
-        margin = self.border_tolerance * width
-        outside = (oval[:, 0] < -margin) | (oval[:, 0] > w + margin) | (oval[:, 1] < -margin) | (oval[:, 1] > h + margin)
-        if outside.any():
+        mesh = points[:N_MESH_VERTICES]
+        outside = (mesh[:, 0] < 0) | (mesh[:, 0] > w) | (mesh[:, 1] < 0) | (mesh[:, 1] > h)
+        fraction = float(outside.mean())
+        if fraction > self.max_outside or outside[self._core].any():
             raise FaceCutError(
-                f"face is cut by the image border ({int(outside.sum())} of {len(oval)} outline "
-                "points outside the image)",
+                f"face is cut by the image border ({fraction:.0%} of the mesh outside the image"
+                + (", eyes or lips among it)" if outside[self._core].any() else ")"),
                 source,
             )
         mesh = points[:N_MESH_VERTICES]
@@ -219,4 +221,5 @@ class MediaPipeFaceMesh:
             image_size=(h, w),
             iris=points[N_MESH_VERTICES:].astype(np.float32) if len(points) > N_MESH_VERTICES else None,
             backend=self.name,
+            extra={"outside_fraction": fraction},
         )

@@ -8,6 +8,7 @@ naming the file.
 
 from __future__ import annotations
 
+import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,7 +83,13 @@ def _open(path: Path, max_pixels: int) -> Image.Image:
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
             image = Image.open(path)
     except Image.DecompressionBombError as exc:
-        raise ImageTooLargeError(f"refused: {exc}".split(" could be")[0], path) from exc
+        # Pillow refuses before we can read the size; its message carries the pixel count
+        found = re.search(r"\((\d+) pixels\)", str(exc))
+        count = found.group(1) if found else "too many"
+        raise ImageTooLargeError(
+            f"image has {count} pixels, above the limit of {max_pixels} pixels (raise it with --max-pixels)",
+            path,
+        ) from exc
     except UnidentifiedImageError as exc:
         raise ImageReadError("not an image file (format not recognised)", path) from exc
     except OSError as exc:

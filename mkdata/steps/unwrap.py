@@ -117,7 +117,7 @@ def unwrap_portrait(
             triangles=layout.triangles,
             min_face_px=config.detect.min_face_px,
             max_faces=config.detect.max_faces,
-            border_tolerance=config.detect.border_tolerance,
+            max_outside=config.detect.max_outside,
         )
     try:
         image = load_image(path, max_pixels=max_pixels)

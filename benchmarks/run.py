@@ -1,0 +1,77 @@
+"""mkdata benchmarks: JSON out, medians of several runs, the machine described.
+
+Usage: python benchmarks/run.py [--out DIR] [--repeats N] [--device cpu|cuda] [--only NAME]
+Writes DIR/<name>.json per benchmark and prints a summary table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def machine(device: str) -> dict:
+    info = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "device": device,
+    }
+    if device.startswith("cuda") and torch.cuda.is_available():
+        info["gpu"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def timed(fn, repeats: int, warmup: int = 1, sync=None) -> dict:
+    for _ in range(warmup):
+        fn()
+    seconds = []
+    for _ in range(repeats):
+        if sync:
+            sync()
+        start = time.perf_counter()
+        fn()
+        if sync:
+            sync()
+        seconds.append(time.perf_counter() - start)
+    return {"median_s": statistics.median(seconds), "min_s": min(seconds), "max_s": max(seconds), "runs": len(seconds)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("bench-results"))
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--only", default=None)
+    args = parser.parse_args()
+    import bench_unwrap
+    import bench_masks
+
+    benches = {"unwrap": bench_unwrap.run, "mask_quality": bench_masks.run}
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, fn in benches.items():
+        if args.only and name != args.only:
+            continue
+        result = {"benchmark": name, "command": " ".join(sys.argv), "machine": machine(args.device)}
+        result.update(fn(repeats=args.repeats, device=args.device, timed=timed))
+        path = args.out / f"{name}.json"
+        path.write_text(json.dumps(result, indent=1))
+        print(json.dumps({k: v for k, v in result.items() if k not in ("machine", "per_image")}, indent=1))
+        print(f"-> {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

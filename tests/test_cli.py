@@ -1,0 +1,79 @@
+"""End-to-end CLI runs, with outputs validated against schemas/."""
+
+from __future__ import annotations
+
+import json
+
+import jsonschema
+import numpy as np
+import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
+from mkdata.cli import app
+from mkdata.io.exr import read_exr, validate_exr
+from mkdata.resources import load_schema
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize("pipeline,size", [("preview", 256), ("eg2023", 512)])
+def test_unwrap_writes_what_the_schemas_say(portraits, tmp_path, pipeline, size):
+    result = runner.invoke(app, ["unwrap", str(portraits["grace_hopper"]), "-o", str(tmp_path), "--pipeline", pipeline])
+    assert result.exit_code == 0, result.output
+    assert validate_exr(tmp_path / "uv.exr") == []
+    exr = read_exr(tmp_path / "uv.exr")
+    assert exr.layer("observed").shape == (size, size, 3)
+    assert exr.attributes["mkdata:uv_layout"] == "mp468-v1"
+    vis = exr.layer("visibility")[..., 0]
+    assert 0.3 < float((vis > 0.5).mean()) < 0.8
+    record = json.loads((tmp_path / "geometry.json").read_text())
+    jsonschema.validate(record, load_schema("geometry-v1.schema.json"))
+    assert record["faces_found"] == 1 and record["image_size"] == [600, 512]
+    assert abs(record["pose"]["yaw_deg"]) < 15
+    preview = Image.open(tmp_path / "uv.png")
+    assert preview.size == (size, size) and preview.mode == "RGBA"
+    assert Image.open(tmp_path / "sheet.png").width > 3 * 256
+
+
+def test_unwrap_with_label_map_and_uv_size(shared_data, tmp_path):
+    image = shared_data / "mt-sample" / "images" / "makeup" / "XMY-014.png"
+    seg = shared_data / "mt-sample" / "segs" / "makeup" / "XMY-014.png"
+    result = runner.invoke(app, ["unwrap", str(image), "-o", str(tmp_path), "--mask", str(seg),
+                                 "--labels", "celebamask19", "--uv-size", "1024", "--pipeline", "preview"])
+    assert result.exit_code == 0, result.output
+    assert read_exr(tmp_path / "uv.exr").layer("observed").shape == (1024, 1024, 3)
+    record = json.loads((tmp_path / "geometry.json").read_text())
+    assert record["mask"] == {"kind": "labels", "path": str(seg), "labels": "celebamask19"}
+
+
+def test_unwrap_with_an_obj_layout(portraits, shared_data, tmp_path):
+    obj = shared_data / "mediapipe" / "canonical_face_model.obj"
+    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path),
+                                 "--uv-layout", str(obj), "--pipeline", "preview"])
+    assert result.exit_code == 0, result.output
+    exr = read_exr(tmp_path / "uv.exr")
+    assert exr.attributes["mkdata:uv_layout"] == "obj:canonical_face_model.obj"
+    assert float((exr.layer("visibility") > 0.5).mean()) > 0.1
+
+
+def test_layout_export_round_trips_as_obj(tmp_path):
+    import trimesh
+
+    result = runner.invoke(app, ["layout", "export", str(tmp_path / "face.obj"), "--size", "256"])
+    assert result.exit_code == 0, result.output
+    mesh = trimesh.load(tmp_path / "face.obj", process=False)
+    assert len(mesh.faces) == 852
+    again = runner.invoke(app, ["unwrap", "x.jpg", "-o", str(tmp_path / "o"), "--uv-layout", str(tmp_path / "face.obj")])
+    assert again.exit_code == 2 and "no such file" in again.output  # the layout loaded; the image is missing
+    from mkdata.uv.layout import load_layout
+
+    exported = load_layout(tmp_path / "face.obj")
+    np.testing.assert_allclose(exported.uv, load_layout().uv, atol=1e-6)
+
+
+def test_unknown_options_fail_cleanly(portraits, tmp_path):
+    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path), "--pipeline", "nope"])
+    assert result.exit_code == 2 and "unknown pipeline preset" in result.output
+    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path), "--device", "tpu"])
+    assert result.exit_code == 2 and "--device" in result.output

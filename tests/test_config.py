@@ -1,0 +1,40 @@
+"""Pipeline presets: lookup, validation, overrides and the config hash."""
+
+from __future__ import annotations
+
+import pytest
+
+from mkdata.config import load_pipeline, preset_names
+from mkdata.errors import ConfigError
+
+
+def test_presets_ship():
+    assert {"preview", "eg2023"} <= set(preset_names())
+    assert load_pipeline("preview").uv_size == 256
+    assert load_pipeline("eg2023").uv_size == 512
+
+
+def test_hash_is_stable_and_tracks_settings(tmp_path):
+    a, b = load_pipeline("preview"), load_pipeline("preview")
+    assert a.config_hash == b.config_hash
+    assert a.config_hash != load_pipeline("eg2023").config_hash
+    custom = tmp_path / "custom.toml"
+    custom.write_text('base = "preview"\nname = "custom"\n[unwrap]\ncos_min = 0.2\n')
+    c = load_pipeline(custom)
+    assert c.unwrap.cos_min == 0.2 and c.uv_size == 256 and c.config_hash != a.config_hash
+    assert a.with_overrides(uv_size=512).config_hash != a.config_hash
+
+
+def test_bad_presets(tmp_path):
+    with pytest.raises(ConfigError, match="unknown pipeline preset"):
+        load_pipeline("fastest")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[unwrap]\ncos_mni = 0.2\n')
+    with pytest.raises(ConfigError, match="unknown key 'cos_mni'"):
+        load_pipeline(bad)
+    bad.write_text('[unwrap]\nuv_size = 300\n')
+    with pytest.raises(ConfigError, match="uv_size must be one of"):
+        load_pipeline(bad)
+    bad.write_text('[unwrap\n')
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_pipeline(bad)
