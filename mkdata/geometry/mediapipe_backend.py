@@ -42,12 +42,11 @@ def mediapipe_contours() -> dict[str, set[tuple[int, int]]]:
 @contextlib.contextmanager
 def _native_stderr_silenced():
     """Send the C++ log lines MediaPipe/TFLite print on file descriptor 2 to /dev/null."""
+    fd = 2  # the native libraries write to the process's file descriptor 2, whatever sys.stderr is
     try:
-        fd = sys.stderr.fileno()
-    except (AttributeError, ValueError, OSError):  # no real stderr (captured): nothing to do
-        yield
-        return
-    sys.stderr.flush()
+        sys.stderr.flush()
+    except (AttributeError, ValueError, OSError):
+        pass
     saved = os.dup(fd)
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
