@@ -147,8 +147,33 @@ def _local_frames(vertices: np.ndarray, tris: np.ndarray) -> np.ndarray:
     )  # columns are e1, e2
 
 
-def symmetric_dirichlet_uv(vertices: np.ndarray, tris: np.ndarray, steps: int = 4000) -> np.ndarray:
-    """Flip-free minimiser of sum_t A_t (|J|^2 + |J^-1|^2), starting from a cylindrical map."""
+def inner_lip_pairs(vertices: np.ndarray, contours: dict) -> list[tuple[int, int]]:
+    """(upper, lower) vertex pairs facing each other across the mouth opening."""
+    lips = loops_from_contour(contours["lips"])
+    lips.sort(key=lambda c: np.ptp(vertices[c, 0]))
+    inner = lips[0]
+    pts = vertices[inner]
+    left, right = int(np.argmin(pts[:, 0])), int(np.argmax(pts[:, 0]))
+    order = np.roll(np.array(inner), -left)
+    r = int(np.where(order == inner[right])[0][0])
+    arc_a, arc_b = list(order[1:r]), list(order[r + 1 :])
+    upper, lower = (arc_a, arc_b) if vertices[arc_a, 1].mean() > vertices[arc_b, 1].mean() else (arc_b, arc_a)
+    pairs = []
+    for u in upper:
+        low = min(lower, key=lambda w: abs(vertices[w, 0] - vertices[u, 0]))
+        pairs.append((int(u), int(low)))
+    return pairs
+
+
+def symmetric_dirichlet_uv(
+    vertices: np.ndarray, tris: np.ndarray, steps: int = 4000, separations: list | None = None, margin: float = 0.25
+) -> np.ndarray:
+    """Flip-free minimiser of sum_t A_t (|J|^2 + |J^-1|^2), starting from a cylindrical map.
+
+    ``separations`` are (upper, lower) vertex pairs across the mouth: an isometric unrolling of the
+    inward-curling lips would make the two lips overlap in UV, so a hinge penalty keeps each upper
+    vertex at least ``margin`` (cm) above its lower partner.
+    """
     radius = 1.1 * (vertices[:, 0].max() - vertices[:, 0].min()) / 2
     centre_z = vertices[:, 2].max() - radius
     theta = np.arctan2(vertices[:, 0], vertices[:, 2] - centre_z)
@@ -157,6 +182,7 @@ def symmetric_dirichlet_uv(vertices: np.ndarray, tris: np.ndarray, steps: int = 
     rest_inv = torch.linalg.inv(rest)
     area = 0.5 * torch.abs(torch.det(rest))
     t = torch.from_numpy(tris)
+    pairs = None if not separations else torch.tensor(separations, dtype=torch.int64)
 
     def signed_area(uv: torch.Tensor) -> torch.Tensor:
         p = uv[t]
@@ -169,7 +195,11 @@ def symmetric_dirichlet_uv(vertices: np.ndarray, tris: np.ndarray, steps: int = 
         jac = d @ rest_inv
         det = torch.det(jac)
         fro = (jac**2).sum((1, 2))
-        return (area * (fro + fro / det**2)).sum() / area.sum()
+        value = (area * (fro + fro / det**2)).sum() / area.sum()
+        if pairs is not None:
+            gap = uv[pairs[:, 0], 1] - uv[pairs[:, 1], 1]
+            value = value + 100.0 * torch.relu(margin - gap).pow(2).sum()
+        return value
 
     uv = torch.tensor(init, dtype=torch.float64, requires_grad=True)
     if (signed_area(uv) <= 0).any():
@@ -257,7 +287,8 @@ def label_triangles(uv: np.ndarray, tris: np.ndarray, perm: np.ndarray, contours
         left, right = int(np.argmin(pts[:, 0])), int(np.argmax(pts[:, 0]))
         order = np.roll(np.array(loop), -left)
         r = int(np.where(order == loop[right])[0][0])
-        arc_a, arc_b = order[: r + 1], np.append(order[r:], order[0])
+        # both arcs run from the left corner to the right one
+        arc_a, arc_b = order[: r + 1], np.append(order[r:], order[0])[::-1]
         return (arc_a, arc_b) if uv[arc_a, 1].mean() > uv[arc_b, 1].mean() else (arc_b, arc_a)
 
     outer_up, outer_low = split(outer)
@@ -379,7 +410,7 @@ def main() -> None:
     tris = orient_outwards(tris, vertices)
     flips = asymmetric_diagonals(perm, edges, tris)
     loops = boundary_loops(tris)
-    uv = symmetric_dirichlet_uv(vertices, tris, steps=args.steps)
+    uv = symmetric_dirichlet_uv(vertices, tris, steps=args.steps, separations=inner_lip_pairs(vertices, contours))
     uv, anisotropy = fit_unit_square(symmetrise(uv, perm))
     labels = label_triangles(uv, tris, perm, contours)
 

@@ -1,0 +1,133 @@
+"""Losses of the refinement and extraction steps, as pure tensor functions.
+
+- :func:`masked_l1`, :func:`total_variation`: the L1 and TV terms.
+- :func:`structural_loss`: the weight-free perceptual substitute (multi-scale SSIM + gradients).
+- :class:`VGGPerceptual`: the paper's VGG perceptual loss, from a torchvision-format VGG16/VGG19
+  state dict the user supplies (nothing is downloaded; torchvision is not needed).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from mkdata.errors import ConfigError
+from mkdata.metrics import ssim_map
+
+
+def masked_l1(a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """sum(w |a - b|) / (C sum(w)) for (B, C, H, W) tensors and a (B, 1, H, W) or (H, W) weight."""
+    w = weight if weight.ndim == 4 else weight[None, None]
+    return ((a - b).abs() * w).sum() / (w.sum() * a.shape[1]).clamp(min=1e-8)
+
+
+def total_variation(x: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Anisotropic L1 total variation of (B, C, H, W) maps, averaged (optionally masked)."""
+    dx = (x[..., :, 1:] - x[..., :, :-1]).abs()
+    dy = (x[..., 1:, :] - x[..., :-1, :]).abs()
+    if weight is None:
+        return dx.mean() + dy.mean()
+    w = weight if weight.ndim == 4 else weight[None, None]
+    wx = w[..., :, 1:] * w[..., :, :-1]
+    wy = w[..., 1:, :] * w[..., :-1, :]
+    c = x.shape[1]
+    return (dx * wx).sum() / (wx.sum() * c).clamp(min=1e-8) + (dy * wy).sum() / (wy.sum() * c).clamp(min=1e-8)
+
+
+def _gradients(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    return x[..., :, 1:] - x[..., :, :-1], x[..., 1:, :] - x[..., :-1, :]
+
+
+def structural_loss(a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor, scales: int = 2) -> torch.Tensor:
+    """Weight-free perceptual loss: (1 - SSIM) + L1 of image gradients, at ``scales`` octaves.
+
+    Args:
+        a, b: (B, C, H, W) images (the reconstruction and the target).
+        weight: (B, 1, H, W) or (H, W) mask of the pixels that count.
+    """
+    w = weight if weight.ndim == 4 else weight[None, None]
+    total = a.new_zeros(())
+    for level in range(scales):
+        if level:
+            a, b = F.avg_pool2d(a, 2), F.avg_pool2d(b, 2)
+            w = F.avg_pool2d(w, 2)
+        s = ssim_map(a, b)[:, None]
+        total = total + ((1 - s) * w).sum() / w.sum().clamp(min=1e-8)
+        (ax, ay), (bx, by) = _gradients(a), _gradients(b)
+        wx, wy = w[..., :, 1:] * w[..., :, :-1], w[..., 1:, :] * w[..., :-1, :]
+        total = total + ((ax - bx).abs() * wx).sum() / wx.sum().clamp(min=1e-8) + ((ay - by).abs() * wy).sum() / wy.sum().clamp(min=1e-8)
+    return total / scales
+
+
+_VGG_CONFIGS = {
+    "vgg16": [64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512, "M"],
+    "vgg19": [64, 64, "M", 128, 128, "M", 256, 256, 256, 256, "M", 512, 512, 512, 512, "M", 512, 512, 512, 512, "M"],
+}
+#: Layers (indices in ``features``) whose activations are compared: relu1_2, relu2_2, relu3_3/4, relu4_3/4.
+_VGG_TAPS = {"vgg16": (3, 8, 15, 22), "vgg19": (3, 8, 17, 26)}
+
+
+def _vgg_features(config: list) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    channels = 3
+    for item in config:
+        if item == "M":
+            layers.append(nn.MaxPool2d(2, 2))
+        else:
+            layers += [nn.Conv2d(channels, int(item), 3, padding=1), nn.ReLU(inplace=False)]
+            channels = int(item)
+    return nn.Sequential(*layers)
+
+
+class VGGPerceptual(nn.Module):
+    """VGG perceptual loss (Johnson et al. 2016) from a torchvision VGG16/VGG19 state dict.
+
+    Inputs are linear RGB in [0, 1]; they are sRGB-encoded and ImageNet-normalised first, as the
+    networks were trained on display images.
+    """
+
+    def __init__(self, state_dict: dict, arch: str) -> None:
+        super().__init__()
+        self.arch = arch
+        self.features = _vgg_features(_VGG_CONFIGS[arch])[: _VGG_TAPS[arch][-1] + 1]
+        own = {k[len("features."):]: v for k, v in state_dict.items() if k.startswith("features.")}
+        wanted = self.features.state_dict()
+        missing = [k for k in wanted if k not in own]
+        if missing:
+            raise ConfigError(f"VGG weights lack {missing[:3]}... (not a torchvision {arch} state dict?)")
+        self.features.load_state_dict({k: own[k] for k in wanted})
+        self.features.requires_grad_(False).eval()
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1))
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> VGGPerceptual:
+        path = Path(path)
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's input error
+            raise ConfigError(f"cannot load VGG weights ({exc})", path) from exc
+        if "state_dict" in state:
+            state = state["state_dict"]
+        n_convs = sum(1 for k in state if k.startswith("features.") and k.endswith(".weight"))
+        arch = {13: "vgg16", 16: "vgg19"}.get(n_convs)
+        if arch is None:
+            raise ConfigError(f"expected a torchvision VGG16 or VGG19 state dict, found {n_convs} conv layers", path)
+        return cls(state, arch)
+
+    def forward(self, a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        from mkdata.color import linear_to_srgb
+
+        w = weight if weight.ndim == 4 else weight[None, None]
+        x = (linear_to_srgb(a * w) - self.mean) / self.std
+        y = (linear_to_srgb(b * w) - self.mean) / self.std
+        total = a.new_zeros(())
+        taps = set(_VGG_TAPS[self.arch])
+        for index, layer in enumerate(self.features):
+            x, y = layer(x), layer(y)
+            if index in taps:
+                total = total + F.l1_loss(x, y)
+        return total / len(taps)

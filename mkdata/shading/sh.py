@@ -1,0 +1,89 @@
+"""Second-order spherical-harmonics Lambertian shading with 27 coefficients (9 per colour channel).
+
+The basis is the real SH basis up to l = 2 with the Lambertian attenuation factors
+(a0, a1, a2) = (pi, 2 pi / 3, pi / 4) folded in (Ramamoorthi and Hanrahan 2001), so that diffuse
+shading is simply ``D^S(n) = sum_k L_k Y_k(n)``. The order of the 9 functions is
+
+    Y0 = a0 c0,  Y1..3 = a1 c1 (x, y, z),
+    Y4 = a2 c2 x y,  Y5 = a2 c2 y z,  Y6 = a2 c2 / (2 sqrt 3) (3 z^2 - 1),
+    Y7 = a2 c2 x z,  Y8 = a2 c2 / 2 (x^2 - y^2)
+
+with c0 = 1 / sqrt(4 pi), c1 = sqrt(3 / (4 pi)), c2 = sqrt(15 / (4 pi)), and (x, y, z) the unit normal
+in the image frame. Coefficients are stored as (B, 3, 9): channel-major, R G B.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+_A0, _A1, _A2 = math.pi, 2 * math.pi / 3, math.pi / 4
+_C0 = 1 / math.sqrt(4 * math.pi)
+_C1 = math.sqrt(3 / (4 * math.pi))
+_C2 = math.sqrt(15 / (4 * math.pi))
+#: Value of the constant basis function; L0 = 1 / DC gives unit shading everywhere.
+DC = _A0 * _C0
+
+
+def sh_basis(normals: torch.Tensor) -> torch.Tensor:
+    """Evaluate the 9 Lambertian SH functions.
+
+    Args:
+        normals: (..., 3) unit normals (image frame).
+
+    Returns:
+        (..., 9) basis values.
+    """
+    x, y, z = normals.unbind(-1)
+    one = torch.ones_like(x)
+    return torch.stack(
+        [
+            DC * one,
+            _A1 * _C1 * x,
+            _A1 * _C1 * y,
+            _A1 * _C1 * z,
+            _A2 * _C2 * x * y,
+            _A2 * _C2 * y * z,
+            _A2 * _C2 / (2 * math.sqrt(3)) * (3 * z * z - 1),
+            _A2 * _C2 * x * z,
+            _A2 * _C2 / 2 * (x * x - y * y),
+        ],
+        dim=-1,
+    )
+
+
+def sh_shading(normals: torch.Tensor, coefficients: torch.Tensor) -> torch.Tensor:
+    """Diffuse shading D^S of normal maps under SH lighting.
+
+    Args:
+        normals: (B, 3, H, W) unit normal maps (image frame).
+        coefficients: (B, 3, 9) SH lighting L^sh (27 values per image), linear RGB.
+
+    Returns:
+        (B, 3, H, W) diffuse shading, linear RGB (may be negative for implausible lights).
+    """
+    if normals.ndim != 4 or normals.shape[1] != 3:
+        raise ValueError(f"normals must be (B, 3, H, W), got {tuple(normals.shape)}")
+    if coefficients.shape[-2:] != (3, 9):
+        raise ValueError(f"coefficients must be (B, 3, 9), got {tuple(coefficients.shape)}")
+    basis = sh_basis(normals.permute(0, 2, 3, 1))  # (B, H, W, 9)
+    return torch.einsum("bhwk,bck->bchw", basis, coefficients)
+
+
+def sh_uniform(batch: int = 1, level: float = 1.0, *, device=None, dtype=torch.float32) -> torch.Tensor:
+    """(B, 3, 9) coefficients of a uniform white environment giving shading ``level``."""
+    c = torch.zeros(batch, 3, 9, device=device, dtype=dtype)
+    c[..., 0] = level / DC
+    return c
+
+
+def dominant_direction(coefficients: torch.Tensor) -> torch.Tensor:
+    """Unit direction (image frame) of the strongest shading of the first SH band.
+
+    The luminance-weighted l = 1 coefficients are proportional to the direction of a dominant
+    distant light. Input (B, 3, 9), output (B, 3).
+    """
+    weights = torch.tensor([0.2126, 0.7152, 0.0722], device=coefficients.device, dtype=coefficients.dtype)
+    first = torch.einsum("c,bck->bk", weights, coefficients[..., 1:4])
+    return torch.nn.functional.normalize(first, dim=-1)
