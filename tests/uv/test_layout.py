@@ -127,3 +127,26 @@ def test_committed_layout_is_what_the_generator_writes(tmp_path):
     assert np.array_equal(fresh.mirror, committed.mirror)
     assert np.array_equal(fresh.triangle_region, committed.triangle_region)
     np.testing.assert_allclose(fresh.uv, committed.uv, atol=1e-5)
+
+
+def texel_cover_count(layout, size: int) -> np.ndarray:
+    """How many triangles contain each texel centre (computed per triangle, no z-buffer)."""
+    pts = layout.texel_positions(size)
+    count = np.zeros((size, size), dtype=np.int32)
+    for a, b, c in layout.triangles:
+        tri = pts[[a, b, c]]
+        x0, y0 = np.floor(tri.min(0)).astype(int)
+        x1, y1 = np.ceil(tri.max(0)).astype(int)
+        ys, xs = np.mgrid[max(y0, 0) : min(y1, size), max(x0, 0) : min(x1, size)]
+        p = np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5], 1)
+        m = np.array([tri[1] - tri[0], tri[2] - tri[0]]).T
+        w = np.linalg.solve(m, (p - tri[0]).T).T
+        inside = (w[:, 0] >= 1e-9) & (w[:, 1] >= 1e-9) & (w.sum(1) <= 1 - 1e-9)
+        np.add.at(count, (ys.ravel()[inside], xs.ravel()[inside]), 1)
+    return count
+
+
+def test_no_two_triangles_overlap_in_uv(layout):
+    """Flip-free is not enough: a fold (the lips once were) overlaps without flipping."""
+    count = texel_cover_count(layout, 512)
+    assert count.max() == 1, f"{int((count > 1).sum())} texels lie in several triangles"
