@@ -56,10 +56,11 @@ def main() -> int:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--only", default=None)
     args = parser.parse_args()
-    import bench_unwrap
+    import bench_decompose
     import bench_masks
+    import bench_unwrap
 
-    benches = {"unwrap": bench_unwrap.run, "mask_quality": bench_masks.run}
+    benches = {"unwrap": bench_unwrap.run, "mask_quality": bench_masks.run, "decompose": bench_decompose.run}
     args.out.mkdir(parents=True, exist_ok=True)
     for name, fn in benches.items():
         if args.only and name != args.only:

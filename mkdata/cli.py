@@ -99,6 +99,65 @@ def unwrap(
         out.print(f"  {name:14s} {path}")
 
 
+@app.command()
+def decompose(
+    image: Path = typer.Argument(..., help="portrait image file"),
+    output: Path = typer.Option(..., "-o", "--output", help="output folder"),
+    pipeline: str = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
+    mask: Optional[Path] = typer.Option(None, "--mask", help="segmentation label map of the image"),
+    labels: str = typer.Option("celebamask19", "--labels", help="label order of --mask"),
+    uv_size: Optional[int] = typer.Option(None, "--uv-size", help="texture size (128, 256, 512, 1024)"),
+    uv_layout: Optional[str] = typer.Option(None, "--uv-layout", help="mp468-v1 (default) or an OBJ"),
+    albedo_prior: Optional[Path] = typer.Option(None, "--albedo-prior", help="albedo PCA model (.npz); built-in regional prior when absent"),
+    vgg_weights: Optional[Path] = typer.Option(None, "--vgg-weights", help="torchvision VGG16/VGG19 state dict for the perceptual loss"),
+    max_pixels: int = typer.Option(50_000_000, "--max-pixels"),
+    device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto"),
+) -> None:
+    """Decompose a portrait (paper Sec. 3.1-3.2): materials.exr, lighting.json, metrics.json, previews."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    try:
+        from mkdata.config import load_pipeline
+        from mkdata.losses import VGGPerceptual
+        from mkdata.priors import load_albedo_prior
+        from mkdata.steps.decompose import decompose as run_decompose
+        from mkdata.steps.decompose import write_decomposition
+        from mkdata.steps.unwrap import unwrap_portrait
+        from mkdata.uv.layout import load_layout
+
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline).with_overrides(uv_size=uv_size)
+        layout = load_layout(uv_layout)
+        perceptual = VGGPerceptual.from_file(vgg_weights).to(dev) if vgg_weights else None
+        start = time.perf_counter()
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TimeElapsedColumn(), console=console, transient=True) as bar:
+            task = bar.add_task(f"unwrap {image.name}", total=1)
+            unwrapped = unwrap_portrait(image, config=config, layout=layout, mask_path=mask, labels=labels,
+                                        max_pixels=max_pixels, device=dev)
+            prior = load_albedo_prior(albedo_prior, unwrapped.raster) if albedo_prior else None
+            bar.update(task, completed=1)
+
+            def progress(stage: str, done: int, total: int) -> None:
+                bar.update(task, description=f"{stage} {image.name}", completed=done, total=total)
+
+            result = run_decompose(unwrapped, config, prior=prior, perceptual=perceptual, progress=progress)
+        paths = write_decomposition(result, output, config=config)
+        seconds = time.perf_counter() - start
+    except MkdataError as error:
+        fail(error)
+        return
+    table = result.metrics()["image_table1_srgb"]
+    out.print(
+        f"[green]{image}[/]: {config.name} {config.uv_size}x{config.uv_size}, {seconds:.1f} s "
+        f"(coarse {result.seconds['coarse']:.1f}, refine {result.seconds['refine']:.1f}); "
+        f"image RMSE/SSIM coarse {table['coarse']['rmse']:.3f}/{table['coarse']['ssim']:.3f}, "
+        f"refined {table['refined']['rmse']:.3f}/{table['refined']['ssim']:.3f}; perceptual: {result.refined.perceptual}"
+    )
+    for name, path in paths.items():
+        out.print(f"  {name:14s} {path}")
+
+
 @layout_app.command("info")
 def layout_info(uv_layout: Optional[str] = typer.Argument(None, help="layout name or OBJ")) -> None:
     """Print the layout's metadata and per-region texel counts at 512."""

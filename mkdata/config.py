@@ -15,6 +15,8 @@ from pathlib import Path
 from mkdata.errors import ConfigError
 from mkdata.masks import MeshMaskSettings
 from mkdata.render.unwrap import UnwrapSettings
+from mkdata.steps.coarse import CoarseSettings
+from mkdata.steps.refine import RefineSettings
 from mkdata.resources import read_toml, resource_dir
 from mkdata.uv.layout import SUPPORTED_UV_SIZES
 
@@ -46,6 +48,9 @@ class PipelineConfig:
     detect: DetectSettings
     unwrap: UnwrapSettings
     mask: MeshMaskSettings
+    coarse: CoarseSettings = CoarseSettings()
+    refine: RefineSettings = RefineSettings()
+    completer: str = "mirror"
     source: str = ""
 
     def resolved(self) -> dict:
@@ -61,10 +66,15 @@ class PipelineConfig:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def with_overrides(self, *, uv_size: int | None = None) -> PipelineConfig:
-        if uv_size is None:
+        if uv_size is None or uv_size == self.uv_size:
             return self
         _check_uv_size(uv_size, self.source)
-        return PipelineConfig(**{**{f.name: getattr(self, f.name) for f in fields(self)}, "uv_size": uv_size})
+        # the refinement schedule follows the texture size: its last stage is the output size
+        stages = tuple((min(size, uv_size), its) for size, its in self.refine.stages[:-1])
+        stages += ((uv_size, self.refine.stages[-1][1]),)
+        refine = RefineSettings(**{**{f.name: getattr(self.refine, f.name) for f in fields(self.refine)}, "stages": stages})
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return PipelineConfig(**{**values, "uv_size": uv_size, "refine": refine})
 
 
 def preset_names() -> list[str]:
@@ -117,7 +127,7 @@ def _raw(name_or_path: str | Path, depth: int = 0) -> tuple[dict, str]:
 def load_pipeline(name_or_path: str | Path = "preview") -> PipelineConfig:
     """Load and validate a pipeline preset by name or TOML path."""
     data, source = _raw(name_or_path)
-    allowed = {"name", "description", "detect", "unwrap", "mask"}
+    allowed = {"name", "description", "detect", "unwrap", "mask", "coarse", "completion", "refine"}
     extra = set(data) - allowed
     if extra:
         raise ConfigError(f"unknown top-level keys {sorted(extra)}", source)
@@ -137,5 +147,27 @@ def load_pipeline(name_or_path: str | Path = "preview") -> PipelineConfig:
             MeshMaskSettings, data.get("mask", {}), "mask", source,
             rename={"outlier_threshold": "threshold"},
         ),
+        coarse=_section(CoarseSettings, data.get("coarse", {}), "coarse", source),
+        refine=_refine(data.get("refine", {}), uv_size, source),
+        completer=str(data.get("completion", {}).get("method", "mirror")),
         source=source,
     )
+
+
+def _refine(table: dict, uv_size: int, source: str) -> RefineSettings:
+    table = dict(table)
+    stages = table.pop("stages", [[uv_size, 500]])
+    try:
+        stages = tuple((int(size), int(its)) for size, its in stages)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"[refine] stages must be [[size, iterations], ...] ({exc})", source) from exc
+    if not stages or stages[-1][0] != uv_size:
+        raise ConfigError(f"[refine] the last stage must be at uv_size {uv_size}, got {stages}", source)
+    if any(size > uv_size or its < 0 for size, its in stages):
+        raise ConfigError(f"[refine] stages must not exceed uv_size and need iterations >= 0: {stages}", source)
+    stage_lr = tuple(float(x) for x in table.pop("stage_lr", ()))
+    if stage_lr and len(stage_lr) != len(stages):
+        raise ConfigError(f"[refine] stage_lr needs one value per stage ({len(stages)}), got {len(stage_lr)}", source)
+    settings = _section(RefineSettings, table, "refine", source)
+    values = {f.name: getattr(settings, f.name) for f in fields(settings)}
+    return RefineSettings(**{**values, "stages": stages, "stage_lr": stage_lr})

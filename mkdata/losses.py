@@ -24,42 +24,49 @@ def masked_l1(a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor) -> torch.T
     return ((a - b).abs() * w).sum() / (w.sum() * a.shape[1]).clamp(min=1e-8)
 
 
-def total_variation(x: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
-    """Anisotropic L1 total variation of (B, C, H, W) maps, averaged (optionally masked)."""
+def total_variation(x: torch.Tensor, weight: torch.Tensor | None = None, *, per_channel: bool = False) -> torch.Tensor:
+    """Anisotropic L1 total variation of (B, C, H, W) maps, averaged (optionally masked).
+
+    With ``per_channel`` the result is (C,), the TV of each channel; else their mean.
+    """
     dx = (x[..., :, 1:] - x[..., :, :-1]).abs()
     dy = (x[..., 1:, :] - x[..., :-1, :]).abs()
     if weight is None:
-        return dx.mean() + dy.mean()
-    w = weight if weight.ndim == 4 else weight[None, None]
-    wx = w[..., :, 1:] * w[..., :, :-1]
-    wy = w[..., 1:, :] * w[..., :-1, :]
-    c = x.shape[1]
-    return (dx * wx).sum() / (wx.sum() * c).clamp(min=1e-8) + (dy * wy).sum() / (wy.sum() * c).clamp(min=1e-8)
+        tv = dx.mean((0, 2, 3)) + dy.mean((0, 2, 3))
+    else:
+        w = weight if weight.ndim == 4 else weight[None, None]
+        wx = w[..., :, 1:] * w[..., :, :-1]
+        wy = w[..., 1:, :] * w[..., :-1, :]
+        tv = (dx * wx).sum((0, 2, 3)) / wx.sum().clamp(min=1e-8) + (dy * wy).sum((0, 2, 3)) / wy.sum().clamp(min=1e-8)
+    return tv if per_channel else tv.mean()
 
 
 def _gradients(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return x[..., :, 1:] - x[..., :, :-1], x[..., 1:, :] - x[..., :-1, :]
 
 
-def structural_loss(a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor, scales: int = 2) -> torch.Tensor:
-    """Weight-free perceptual loss: (1 - SSIM) + L1 of image gradients, at ``scales`` octaves.
+def structural_loss(
+    a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor, ssim_scales: tuple[int, ...] = (2, 4)
+) -> torch.Tensor:
+    """Weight-free perceptual loss: L1 of image gradients at full resolution plus (1 - SSIM) at
+    the downsampling factors ``ssim_scales`` (multi-scale structure at a quarter of the cost of
+    full-resolution SSIM).
 
     Args:
         a, b: (B, C, H, W) images (the reconstruction and the target).
         weight: (B, 1, H, W) or (H, W) mask of the pixels that count.
     """
     w = weight if weight.ndim == 4 else weight[None, None]
-    total = a.new_zeros(())
-    for level in range(scales):
-        if level:
-            a, b = F.avg_pool2d(a, 2), F.avg_pool2d(b, 2)
-            w = F.avg_pool2d(w, 2)
-        s = ssim_map(a, b)[:, None]
-        total = total + ((1 - s) * w).sum() / w.sum().clamp(min=1e-8)
-        (ax, ay), (bx, by) = _gradients(a), _gradients(b)
-        wx, wy = w[..., :, 1:] * w[..., :, :-1], w[..., 1:, :] * w[..., :-1, :]
-        total = total + ((ax - bx).abs() * wx).sum() / wx.sum().clamp(min=1e-8) + ((ay - by).abs() * wy).sum() / wy.sum().clamp(min=1e-8)
-    return total / scales
+    (ax, ay), (bx, by) = _gradients(a), _gradients(b)
+    wx, wy = w[..., :, 1:] * w[..., :, :-1], w[..., 1:, :] * w[..., :-1, :]
+    total = ((ax - bx).abs() * wx).sum() / wx.sum().clamp(min=1e-8) + ((ay - by).abs() * wy).sum() / wy.sum().clamp(min=1e-8)
+    for factor in ssim_scales:
+        if min(a.shape[-2:]) // factor < 8:
+            continue
+        sa, sb, sw = F.avg_pool2d(a, factor), F.avg_pool2d(b, factor), F.avg_pool2d(w, factor)
+        s = ssim_map(sa, sb)[:, None]
+        total = total + ((1 - s) * sw).sum() / sw.sum().clamp(min=1e-8) / len(ssim_scales)
+    return total
 
 
 _VGG_CONFIGS = {

@@ -48,11 +48,12 @@ def ssim_map(a: torch.Tensor, b: torch.Tensor, *, sigma: float = 1.5, data_range
         (B, H, W) SSIM map.
     """
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
-    blur = lambda x: gaussian_blur2d(x, sigma, kernel_size=11)  # noqa: E731
-    mu_a, mu_b = blur(a), blur(b)
-    var_a = blur(a * a) - mu_a**2
-    var_b = blur(b * b) - mu_b**2
-    cov = blur(a * b) - mu_a * mu_b
+    c = a.shape[1]
+    stats = gaussian_blur2d(torch.cat([a, b, a * a, b * b, a * b], 1), sigma, kernel_size=11)  # one call
+    mu_a, mu_b, e_aa, e_bb, e_ab = stats.split(c, dim=1)
+    var_a = e_aa - mu_a**2
+    var_b = e_bb - mu_b**2
+    cov = e_ab - mu_a * mu_b
     s = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / ((mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2))
     return s.mean(1)
 

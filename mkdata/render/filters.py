@@ -2,18 +2,28 @@
 
 from __future__ import annotations
 
+import functools
+
 import torch
 import torch.nn.functional as F
 
 
+@functools.lru_cache(maxsize=64)
+def _kernel_cached(sigma: float, radius: int, device: str, dtype: torch.dtype) -> torch.Tensor:
+    x = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    k = torch.exp(-0.5 * (x / sigma) ** 2)
+    return (k / k.sum()).to(device=device, dtype=dtype)
+
+
 def gaussian_kernel1d(sigma: float, radius: int | None = None, *, device=None, dtype=torch.float32) -> torch.Tensor:
-    """Normalised 1D Gaussian of standard deviation ``sigma`` (pixels), length 2 * radius + 1."""
+    """Normalised 1D Gaussian of standard deviation ``sigma`` (pixels), length 2 * radius + 1.
+
+    Kernels are cached (they are immutable: never modify the returned tensor in place).
+    """
     if sigma <= 0:
         raise ValueError(f"sigma must be positive, got {sigma}")
     radius = int(max(1, round(3 * sigma))) if radius is None else radius
-    x = torch.arange(-radius, radius + 1, device=device, dtype=dtype)
-    k = torch.exp(-0.5 * (x / sigma) ** 2)
-    return k / k.sum()
+    return _kernel_cached(float(sigma), int(radius), str(torch.device(device or "cpu")), dtype)
 
 
 def gaussian_blur2d(image: torch.Tensor, sigma: float, kernel_size: int | None = None) -> torch.Tensor:

@@ -87,3 +87,56 @@ def dominant_direction(coefficients: torch.Tensor) -> torch.Tensor:
     weights = torch.tensor([0.2126, 0.7152, 0.0722], device=coefficients.device, dtype=coefficients.dtype)
     first = torch.einsum("c,bck->bk", weights, coefficients[..., 1:4])
     return torch.nn.functional.normalize(first, dim=-1)
+
+
+def fibonacci_sphere(n: int, *, device=None, dtype=torch.float32) -> torch.Tensor:
+    """(n, 3) nearly uniform unit directions (golden-angle spiral)."""
+    i = torch.arange(n, device=device, dtype=torch.float64) + 0.5
+    z = 1 - 2 * i / n
+    r = torch.sqrt((1 - z * z).clamp(min=0))
+    phi = math.pi * (1 + math.sqrt(5)) * i
+    return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1).to(dtype)
+
+
+def fit_directional_light(
+    coefficients: torch.Tensor, normals: torch.Tensor, *, candidates: int = 4000, weights: torch.Tensor | None = None
+) -> tuple[torch.Tensor, float, float]:
+    """The distant light (plus ambient) that best explains SH shading on a set of normals.
+
+    Over a face, the constant, z and 3z^2 - 1 functions are nearly collinear (most normals face the
+    camera), so the l = 1 band alone (:func:`dominant_direction`) is not identified; the shading on
+    the normals that were actually seen is. This fits luminance(E(n)) ~ a + I max(0, n . d) by least
+    squares over ``candidates`` directions d, then refines d around the best one.
+
+    Args:
+        coefficients: (3, 9) SH lighting.
+        normals: (M, 3) unit normals (image frame) where the shading was observed.
+        weights: optional (M,) weights.
+
+    Returns:
+        (d, I, a): unit direction towards the light, intensity and ambient.
+    """
+    weights_rgb = torch.tensor([0.2126, 0.7152, 0.0722], dtype=torch.float64, device=coefficients.device)
+    n = normals.to(torch.float64)
+    target = sh_basis(n) @ (weights_rgb @ coefficients.to(torch.float64))  # (M,)
+    w = torch.ones(len(n), dtype=torch.float64, device=n.device) if weights is None else weights.to(torch.float64)
+
+    def solve(dirs: torch.Tensor):
+        lobe = (n @ dirs.T).clamp(min=0)  # (M, D)
+        s_w, s_l, s_ll = w.sum(), (w[:, None] * lobe).sum(0), (w[:, None] * lobe * lobe).sum(0)
+        s_t, s_lt = (w * target).sum(), (w[:, None] * lobe * target[:, None]).sum(0)
+        det = (s_w * s_ll - s_l * s_l).clamp(min=1e-12)
+        intensity = (s_w * s_lt - s_l * s_t) / det
+        ambient = (s_t - intensity * s_l) / s_w
+        resid = (w[:, None] * (target[:, None] - ambient - intensity * lobe) ** 2).sum(0)
+        resid = torch.where(intensity > 0, resid, torch.full_like(resid, float("inf")))
+        k = int(torch.argmin(resid))
+        return dirs[k], float(intensity[k]), float(ambient[k])
+
+    best, intensity, ambient = solve(fibonacci_sphere(candidates, device=n.device, dtype=torch.float64))
+    step = 2.0 / math.sqrt(candidates)
+    for _ in range(4):
+        local = torch.nn.functional.normalize(best + step * fibonacci_sphere(200, device=n.device, dtype=torch.float64), dim=-1)
+        best, intensity, ambient = solve(torch.cat([best[None], local]))
+        step /= 3
+    return best.to(coefficients.dtype), intensity, ambient

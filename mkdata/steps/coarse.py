@@ -46,6 +46,7 @@ class CoarseSettings:
     w_delta: float = 1.0
     w_light: float = 1.0
     shininess_init: float = 200.0
+    min_shininess: float = 32.0
     max_direction_offset: float = 0.2
 
 
@@ -118,7 +119,7 @@ class _CoarseModel(torch.nn.Module):
     def light_stage(self) -> LightStage:
         offset = self.settings.max_direction_offset * torch.tanh(self.offset)
         directions = F.normalize(self.base + offset, dim=-1)
-        return LightStage(directions, F.softplus(self.intensity_raw), self.log_shininess.exp().clamp(5, 2000), self.base)
+        return LightStage(directions, F.softplus(self.intensity_raw), self.log_shininess.exp().clamp(self.settings.min_shininess, 2000), self.base)
 
     def materials(self, prior: AlbedoPrior) -> tuple[torch.Tensor, torch.Tensor]:
         albedo = prior.mean + torch.einsum("k,kchw->chw", self.gamma, prior.basis)
@@ -192,7 +193,7 @@ def fit_coarse(
         loss = settings.w_photo * photo + settings.w_skin * skin + settings.w_reg * model.regulariser()
         loss.backward()
         optimiser.step()
-        history.append(float(loss))
+        history.append(float(loss.detach()))
         if progress is not None:
             progress(step, history[-1])
 

@@ -125,6 +125,22 @@ def unwrap_portrait(
     finally:
         if own_detector:
             detector.close()  # type: ignore[union-attr]
+    return unwrap_loaded(image, geometry, config=config, layout=layout, raster=raster,
+                         mask_path=mask_path, labels=labels, device=device)
+
+
+def unwrap_loaded(
+    image: LoadedImage,
+    geometry: FaceGeometry,
+    *,
+    config: PipelineConfig,
+    layout: UVLayout,
+    raster: UVRaster | None = None,
+    mask_path: str | Path | None = None,
+    labels: str = "celebamask19",
+    device: str | torch.device = "cpu",
+) -> UnwrapResult:
+    """Unwrap a decoded image whose face geometry is known (detected, or given by a scene)."""
     view = face_view(geometry, layout, subdivision=config.subdivision, device=device)
     if raster is None or raster.size != config.uv_size or raster.layout.n_vertices != view.layout.n_vertices:
         raster = rasterize_layout(view.layout, config.uv_size, device=device)
@@ -134,6 +150,19 @@ def unwrap_portrait(
     return UnwrapResult(
         image=image, geometry=geometry, view=view, raster=raster, mask=mask, mask_source=source, texture=texture
     )
+
+
+def loaded_from_linear(linear: torch.Tensor | np.ndarray, name: str = "<synthetic>") -> LoadedImage:
+    """Wrap an in-memory (3, H, W) or (H, W, 3) linear image as a :class:`LoadedImage`."""
+    from mkdata.color import linear_to_srgb
+
+    a = linear.detach().cpu().numpy() if isinstance(linear, torch.Tensor) else np.asarray(linear)
+    if a.shape[0] == 3 and a.ndim == 3 and a.shape[-1] != 3:
+        a = np.transpose(a, (1, 2, 0))
+    a = np.clip(a.astype(np.float32), 0, 1)
+    srgb8 = np.round(linear_to_srgb(a) * 255).astype(np.uint8)
+    return LoadedImage(path=name, linear=np.ascontiguousarray(a), srgb8=srgb8, alpha=None,
+                       bit_depth=32, source_mode="linear", exif_orientation=1)
 
 
 def to_hwc(t: torch.Tensor) -> np.ndarray:

@@ -1,0 +1,69 @@
+"""The paper's Table 1 protocol on ../shared/data/mt-sample: RMSE and SSIM (sRGB, [0, 1]) between
+each portrait and its rendered reconstruction over the image's skin region, for the coarse step
+without and with the specular light stage, and for the refined result.
+
+Usage: python benchmarks/eval_table1.py --pipeline preview [--limit N] [--out FILE.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from mkdata.config import load_pipeline
+from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
+from mkdata.steps.decompose import decompose, table1_metrics
+from mkdata.steps.unwrap import unwrap_portrait
+from mkdata.uv.layout import load_layout
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pipeline", default="preview")
+    parser.add_argument("--limit", type=int, default=0)
+    parser.add_argument("--folder", default="mt-sample")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    root = SHARED / args.folder
+    if not root.is_dir():
+        print(f"{root} not found", file=sys.stderr)
+        return 1
+    config, layout, detector = load_pipeline(args.pipeline), load_layout(), MediaPipeFaceMesh()
+    images = sorted(p for p in (root / "images").rglob("*") if p.is_file())
+    if args.limit:
+        images = images[:: max(1, len(images) // args.limit)][: args.limit]
+    rows = []
+    for path in images:
+        seg = (root / "segs" / path.relative_to(root / "images")).with_suffix(".png")
+        start = time.perf_counter()
+        unwrapped = unwrap_portrait(path, config=config, detector=detector, layout=layout, mask_path=seg if seg.exists() else None)
+        result = decompose(unwrapped, config)
+        rows.append({"image": str(path.relative_to(root)), "mask": "labels" if seg.exists() else "mesh",
+                     "seconds": time.perf_counter() - start, **table1_metrics(result)})
+        print(json.dumps({k: rows[-1][k] for k in ("image", "refined")}), flush=True)
+    summary = {}
+    for row_name in ("coarse_no_specular", "coarse", "refined"):
+        summary[row_name] = {m: statistics.median(r[row_name][m] for r in rows) for m in ("rmse", "ssim")}
+    out = {
+        "protocol": "sRGB [0,1], image skin region (label map where present, else mesh mask), medians over images",
+        "data": f"../shared/data/{args.folder}", "pipeline": config.name, "n_images": len(rows),
+        "command": " ".join(sys.argv), "median": summary,
+        "median_seconds_per_image": statistics.median(r["seconds"] for r in rows),
+        "paper_table1": {"rmse": [0.053, 0.063], "ssim": [0.951, 0.968]}, "per_image": rows,
+    }
+    text = json.dumps(out, indent=1)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+    print(json.dumps({k: v for k, v in out.items() if k != "per_image"}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,240 @@
+"""Steps 1-2 for one portrait: coarse materials, UV completion, refinement, and their outputs.
+
+``decompose(unwrapped, config)`` runs the paper's Sec. 3.1-3.2 on a step-0 result and returns a
+:class:`Decomposition`; ``write_decomposition`` writes ``materials.exr``, ``lighting.json``,
+``metrics.json``, a PNG preview of every layer and ``sheet.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mkdata.color import LINEAR_COLORSPACE, linear_to_srgb
+from mkdata.config import PipelineConfig
+from mkdata.io.exr import write_exr
+from mkdata.io.images import save_png_data, save_png_srgb
+from mkdata.io.sheets import Panel, over_checker, save_sheet
+from mkdata.losses import VGGPerceptual
+from mkdata.metrics import rmse, ssim
+from mkdata.priors import AlbedoPrior, builtin_prior
+from mkdata.render.render_back import render_back
+from mkdata.shading.sh import dominant_direction, fit_directional_light
+from mkdata.steps.coarse import CoarseMaterials, fit_coarse
+from mkdata.steps.completion import Completer, Completion, load_completer
+from mkdata.steps.refine import RefinedMaterials, refine
+from mkdata.steps.unwrap import UnwrapResult, to_hwc
+
+
+@dataclass(frozen=True, eq=False)
+class Decomposition:
+    """Everything steps 0-2 produce for one portrait."""
+
+    unwrapped: UnwrapResult
+    coarse: CoarseMaterials
+    completion: Completion
+    refined: RefinedMaterials
+    seconds: dict = field(default_factory=dict)
+
+    def metrics(self) -> dict:
+        return decomposition_metrics(self)
+
+
+def decompose(
+    unwrapped: UnwrapResult,
+    config: PipelineConfig,
+    *,
+    prior: AlbedoPrior | None = None,
+    completer: Completer | None = None,
+    perceptual: VGGPerceptual | None = None,
+    progress=None,
+) -> Decomposition:
+    """Run coarse fitting, completion and refinement on an unwrapped portrait.
+
+    Args:
+        unwrapped: step 0's result.
+        config: the preset (its ``coarse`` and ``refine`` settings).
+        prior: albedo prior; the built-in regional prior when None.
+        completer: UV completer; the preset's (``mirror``) when None.
+        perceptual: VGG perceptual loss; the weight-free structural loss when None.
+        progress: optional callable(stage, done, total).
+    """
+    raster = unwrapped.raster
+    prior = prior or builtin_prior(raster)
+    completer = completer or load_completer(config.completer)
+    seconds = {}
+    start = time.perf_counter()
+    coarse = fit_coarse(
+        unwrapped.texture, raster, prior.resized(raster.size).to(raster.device), config.coarse,
+        progress=None if progress is None else (lambda i, loss: progress("coarse", i + 1, config.coarse.iterations)),
+    )
+    seconds["coarse"] = time.perf_counter() - start
+    start = time.perf_counter()
+    completion = completer.complete(unwrapped.texture.observed, unwrapped.texture.visibility, raster, coarse)
+    seconds["completion"] = time.perf_counter() - start
+    start = time.perf_counter()
+    refined = refine(
+        completion.texture, raster.covered, coarse, config.refine, perceptual=perceptual,
+        progress=None if progress is None else (lambda done, total, loss: progress("refine", done, total)),
+    )
+    seconds["refine"] = time.perf_counter() - start
+    return Decomposition(unwrapped, coarse, completion, refined, seconds)
+
+
+def _srgb(x: torch.Tensor) -> torch.Tensor:
+    return linear_to_srgb(x.clamp(0, 1))
+
+
+def table1_metrics(result: Decomposition) -> dict:
+    """The paper's Table 1 protocol: RMSE and SSIM between the portrait and its rendered
+    reconstruction over the skin region of the image, on sRGB values in [0, 1].
+
+    Rows: coarse without specular (R_c^d), coarse with specular (R_c), refined (R_f).
+    The region: pixels of the image mask (face surface) fully inside the rendered face.
+    """
+    u = result.unwrapped
+    photo = u.image_tensor()
+    renders = {
+        "coarse_no_specular": result.coarse.diffuse,
+        "coarse": result.coarse.reconstruction,
+        "refined": result.refined.reconstruction,
+    }
+    out = {}
+    for name, texture in renders.items():
+        rendered = render_back(texture, u.view, photo)
+        region = (rendered.alpha >= 1.0) & (u.mask > 0.5)
+        a, b = _srgb(rendered.image), _srgb(photo)
+        out[name] = {"rmse": rmse(a, b, region), "ssim": ssim(a, b, region), "pixels": int(region.sum())}
+    return out
+
+
+def decomposition_metrics(result: Decomposition) -> dict:
+    u, r, c = result.unwrapped, result.refined, result.coarse
+    observed = (u.texture.visibility > 0.5) & u.raster.covered
+    skin = observed & u.raster.masks["skin_only"]
+    return {
+        "uv": {
+            "refined_vs_completed_rmse_face": rmse(r.reconstruction, result.completion.texture, u.raster.covered),
+            "refined_vs_observed_rmse": rmse(r.reconstruction, u.texture.observed, observed),
+            "refined_vs_observed_rmse_skin": rmse(r.reconstruction, u.texture.observed, skin),
+            "coarse_vs_observed_rmse": rmse(c.reconstruction, u.texture.observed, observed),
+            "observed_fraction": float(observed.float().sum() / u.raster.covered.float().sum()),
+            "filled_fraction": float(result.completion.filled.float().sum() / u.raster.covered.float().sum()),
+        },
+        "image_table1_srgb": table1_metrics(result),
+        "losses": {"coarse": c.loss, "refine": r.loss, "refine_terms": r.terms},
+        "perceptual_loss": r.perceptual,
+        "completer": result.completion.method,
+        "seconds": result.seconds,
+    }
+
+
+def observed_normals(result: Decomposition, limit: int = 4096) -> torch.Tensor:
+    """(M, 3) normals of the well-observed face texels (visibility > 0.5), at most ``limit``
+    (a regular stride, so the result is deterministic)."""
+    u = result.unwrapped
+    sel = (u.texture.visibility > 0.5) & u.raster.covered
+    normals = u.texture.normal.permute(1, 2, 0)[sel]
+    stride = max(1, len(normals) // limit)
+    return normals[::stride]
+
+
+def lighting_record(result: Decomposition) -> dict:
+    c, r = result.coarse, result.refined
+    normals = observed_normals(result)
+    return {
+        "schema": "lighting-v1",
+        "frame": "image: x right, y down, z away from the camera",
+        "sh_basis": "mkdata.shading.sh (Lambertian-convolved real SH, l <= 2, order 1, x, y, z, xy, yz, 3z^2-1, xz, x^2-y^2)",
+        "sh_coarse": c.sh.tolist(),
+        "sh_refined": r.sh.tolist(),
+        # the distant light that best explains the shading on the observed normals (the l = 1
+        # band alone is not identified on a face: see mkdata.shading.sh.fit_directional_light)
+        "light_direction_coarse": fit_directional_light(c.sh, normals)[0].tolist(),
+        "light_direction_refined": fit_directional_light(r.sh, normals)[0].tolist(),
+        "sh_band1_direction_refined": dominant_direction(r.sh[None])[0].tolist(),
+        "light_stage": c.light_stage.to_dict(),
+        "skin_gain": c.skin_gain.tolist(),
+        "skin_bias": c.skin_bias.tolist(),
+        "colorspace": LINEAR_COLORSPACE,
+    }
+
+
+def material_layers(result: Decomposition) -> dict[str, np.ndarray]:
+    u, c, comp, r = result.unwrapped, result.coarse, result.completion, result.refined
+    return {
+        "observed": to_hwc(u.texture.observed),
+        "visibility": to_hwc(u.texture.visibility),
+        "completed": to_hwc(comp.texture),
+        "filled": to_hwc(comp.filled.float()),
+        "albedo_coarse": to_hwc(c.albedo),
+        "albedo": to_hwc(r.albedo),
+        "normal": to_hwc(r.normal),
+        "diffuse_shading": to_hwc(r.diffuse_shading),
+        "specular": to_hwc(r.specular[0]),
+        "reconstruction": to_hwc(r.reconstruction),
+        "specular_coarse": to_hwc(c.specular),
+        "diffuse_shading_coarse": to_hwc(c.diffuse_shading),
+    }
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_decomposition(result: Decomposition, outdir: str | Path, *, config: PipelineConfig) -> dict[str, Path]:
+    """Write materials.exr, lighting.json, metrics.json, previews/ and sheet.png."""
+    outdir = Path(outdir)
+    (outdir / "previews").mkdir(parents=True, exist_ok=True)
+    layers = material_layers(result)
+    paths = {"materials.exr": write_exr(
+        outdir / "materials.exr", layers, kind="materials",
+        attributes={"mkdata:uv_layout": result.unwrapped.layout.name, "mkdata:source": result.unwrapped.image.path,
+                    "mkdata:pipeline": config.name, "mkdata:config_hash": config.config_hash},
+    )}
+    for name, values in layers.items():
+        path = outdir / "previews" / f"{name}.png"
+        if name == "normal":
+            save_png_data(path, values * 0.5 + 0.5)
+        elif name in ("visibility", "filled"):
+            save_png_data(path, values[..., 0])
+        else:
+            save_png_srgb(path, values[..., 0] if values.shape[-1] == 1 else values)
+    metrics = {"pipeline": config.name, "config_hash": config.config_hash, **decomposition_metrics(result)}
+    for name, record in (("lighting.json", lighting_record(result)), ("metrics.json", _json_safe(metrics))):
+        tmp = outdir / f".{name}.tmp"
+        tmp.write_text(json.dumps(record, indent=1))
+        tmp.replace(outdir / name)
+        paths[name] = outdir / name
+    paths["sheet.png"] = save_sheet(outdir / "sheet.png", decomposition_panels(result), columns=5)
+    paths["previews/"] = outdir / "previews"
+    return paths
+
+
+def decomposition_panels(result: Decomposition) -> list[Panel]:
+    u, c, comp, r = result.unwrapped, result.coarse, result.completion, result.refined
+    photo = u.image_tensor()
+    face = to_hwc(u.raster.covered.float())
+    render = render_back(r.reconstruction, u.view, photo).image
+    return [
+        Panel(u.image.linear, "input"),
+        Panel(over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0), "T_u observed"),
+        Panel(over_checker(to_hwc(comp.texture), face), "T_f completed"),
+        Panel(to_hwc(comp.filled.float()), "filled", data=True),
+        Panel(over_checker(to_hwc(c.albedo), face), "D_c coarse albedo"),
+        Panel(over_checker(to_hwc(r.albedo), face), "D_f albedo"),
+        Panel(to_hwc(r.normal) * 0.5 + 0.5, "N_f normal", data=True),
+        Panel(over_checker(to_hwc(r.diffuse_shading) * 0.5, face), "D^S shading (x0.5)"),
+        Panel(over_checker(np.repeat(to_hwc(r.specular), 3, axis=2) * 4, face), "R_f^s specular (x4)"),
+        Panel(to_hwc(render), "R_f over the photo"),
+    ]

@@ -1,0 +1,266 @@
+"""Step 2b, material refinement (paper Sec. 3.2, Eq. 8-9).
+
+Optimise the refined albedo D_f, normal N_f (renormalised after every step), one-channel specular
+reconstruction R_f^s and SH lighting L_f^sh so that
+
+    R_f = D_f (.) D^S(N_f, L_f^sh) + R_f^s
+
+matches the completed texture T_f, with
+
+    40 L1(R_f, T_f) + 5 L_perceptual(R_f, T_f) + 10 TV(D_f, N_f, R_f^s)
+    + 1.0 [4 L1(K*D_f, D_c) + 1 L1(K*N_f, N_c) + 1 L1(K*R_f^s, R_c^s) + 1 |L_f^sh - L_c^sh|^2]
+
+where K is a Gaussian blur of kernel size 11 applied to the refined maps (not to the coarse ones).
+The normal prior compares with the coarse *normal* (the authors' public code compares it with the
+coarse albedo, a bug). Everything is masked to the face texels.
+
+The paper's schedule is Adam, learning rate 1e-2 decaying by 0.1 over 500 iterations at 512x512.
+The schedule here may run coarse to fine (``stages``): the same loss at lower resolutions first,
+the maps carried up by bilinear interpolation, the learning-rate decay spread over all stages.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+
+from mkdata.losses import VGGPerceptual, masked_l1, structural_loss, total_variation
+from mkdata.render.filters import gaussian_blur2d
+from mkdata.shading.sh import sh_shading
+from mkdata.steps.coarse import CoarseMaterials
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """Settings of the refinement (``[refine]`` of a preset); weights are the paper's.
+
+    Attributes:
+        stages: ((size, iterations), ...) run in order; the last size is the output size.
+        lr, lr_decay: Adam learning rate, multiplied by ``lr_decay`` over each stage
+            (``decay_per_stage``) or over the whole schedule.
+        stage_lr: optional starting learning rate of each stage (with ``decay_per_stage``); a
+            later stage starts near the optimum and a full-size first Adam step would perturb it.
+        reinit_albedo: at a stage change, take the albedo's high band from (T_f - R^s) / D^S
+            instead of carrying it up (measured worse; kept for experiments).
+        init: "shading" (D_f starts at (T_f - R_c^s) / D_c^S, which reproduces T_f) or "coarse"
+            (D_f starts at D_c, as the paper's Fig. 3 describes).
+        blur_kernel, blur_sigma: the prior's Gaussian K at the output size (scaled at lower stages).
+    """
+
+    stages: tuple = ((512, 500),)
+    lr: float = 1e-2
+    lr_decay: float = 0.1
+    w_recons: float = 40.0
+    w_perceptual: float = 5.0
+    w_tv: float = 10.0
+    w_prior: float = 1.0
+    w_albedo: float = 4.0
+    w_normal: float = 1.0
+    w_specular: float = 1.0
+    w_sh: float = 1.0
+    blur_kernel: int = 11
+    blur_sigma: float = 2.0
+    init: str = "shading"
+    decay_per_stage: bool = True
+    reinit_albedo: bool = False
+    stage_lr: tuple = ()
+    scale_tv: bool = False
+
+    @property
+    def iterations(self) -> int:
+        return int(sum(it for _, it in self.stages))
+
+    @property
+    def size(self) -> int:
+        return int(self.stages[-1][0])
+
+
+@dataclass(frozen=True)
+class RefinedMaterials:
+    """What step 2b returns (maps (C, N, N), linear).
+
+    Attributes:
+        albedo: D_f.
+        normal: N_f (unit, image frame).
+        specular: R_f^s, one channel.
+        sh: (3, 9) L_f^sh.
+        diffuse_shading: D^S(N_f, L_f^sh).
+        reconstruction: R_f.
+        loss: final total loss at the output size; terms: its parts.
+        perceptual: which perceptual loss ran ("structural" or "vgg16"/"vgg19").
+        seconds: wall time of the optimisation.
+    """
+
+    albedo: torch.Tensor
+    normal: torch.Tensor
+    specular: torch.Tensor
+    sh: torch.Tensor
+    diffuse_shading: torch.Tensor
+    reconstruction: torch.Tensor
+    loss: float
+    terms: dict
+    perceptual: str
+    seconds: float
+    history: list = field(default_factory=list)
+
+
+def _resize(x: torch.Tensor, size: int) -> torch.Tensor:
+    if x.shape[-1] == size:
+        return x
+    mode = "area" if x.shape[-1] > size else "bilinear"
+    kwargs = {} if mode == "area" else {"align_corners": False}
+    return F.interpolate(x[None], size=(size, size), mode=mode, **kwargs)[0]
+
+
+@dataclass
+class _Targets:
+    target: torch.Tensor
+    weight: torch.Tensor
+    albedo: torch.Tensor
+    normal: torch.Tensor
+    specular: torch.Tensor
+    sh: torch.Tensor
+
+
+def _targets(target, face, coarse: CoarseMaterials, size: int) -> _Targets:
+    w = _resize(face.float()[None], size)
+    w = (w > 0.5).float()
+    return _Targets(
+        target=_resize(target, size)[None],
+        weight=w[None],
+        albedo=_resize(coarse.albedo, size)[None],
+        normal=F.normalize(_resize(coarse.normal, size), dim=0, eps=1e-6)[None],
+        specular=_resize(coarse.specular.mean(0, keepdim=True), size)[None],
+        sh=coarse.sh[None],
+    )
+
+
+def refine_loss(
+    albedo, normal, specular, sh, t: _Targets, settings: RefineSettings, sigma: float, perceptual=None
+) -> tuple[torch.Tensor, dict]:
+    """The refinement objective for (1, C, n, n) maps at one resolution; returns (total, terms)."""
+    shading = sh_shading(normal, sh)
+    recon = albedo * shading + specular
+    w = t.weight
+    recons = masked_l1(recon, t.target, w)
+    perc = perceptual(recon, t.target, w) if perceptual is not None else structural_loss(recon, t.target, w)
+    # TV of D_f, N_f and R_f^s (each averaged over its channels), in one pass
+    maps = torch.cat([albedo, normal, specular], 1)
+    tv_channels = total_variation(maps, w, per_channel=True)
+    tv = tv_channels[:3].mean() + tv_channels[3:6].mean() + tv_channels[6]
+    k = settings.blur_kernel if sigma >= settings.blur_sigma else max(3, 2 * round(3 * sigma) + 1)
+    blurred = gaussian_blur2d(torch.cat([albedo, normal, specular], 1), sigma, kernel_size=k)  # one call
+    b_albedo, b_normal, b_specular = blurred.split([3, 3, 1], dim=1)
+    prior = (
+        settings.w_albedo * masked_l1(b_albedo, t.albedo, w)
+        + settings.w_normal * masked_l1(b_normal, t.normal, w)
+        + settings.w_specular * masked_l1(b_specular, t.specular, w)
+        + settings.w_sh * (sh - t.sh).pow(2).mean()
+    )
+    # TV is a mean of neighbour differences: on a smooth map it grows as 1 / texel size, so at a
+    # coarser stage it is scaled by size / output size to keep the objective the same
+    tv_scale = sigma / settings.blur_sigma if settings.scale_tv else 1.0
+    total = settings.w_recons * recons + settings.w_perceptual * perc + settings.w_tv * tv_scale * tv + settings.w_prior * prior
+    terms = {"recons": recons, "perceptual": perc, "tv": tv, "prior": prior}
+    return total, terms
+
+
+def refine(
+    target: torch.Tensor,
+    face: torch.Tensor,
+    coarse: CoarseMaterials,
+    settings: RefineSettings = RefineSettings(),
+    *,
+    perceptual: VGGPerceptual | None = None,
+    progress=None,
+) -> RefinedMaterials:
+    """Refine the coarse materials against the completed texture.
+
+    Args:
+        target: (3, N, N) T_f.
+        face: (N, N) bool face texels.
+        coarse: step 1 materials at size N.
+        settings: schedule and weights.
+        perceptual: a VGG perceptual loss; the weight-free structural loss when None.
+        progress: optional callable(done, total, loss).
+    """
+    start = time.perf_counter()
+    total_its = settings.iterations
+    full = settings.size
+    gamma = settings.lr_decay ** (1.0 / max(total_its, 1))
+    params = None
+    previous = 0
+    history: list[float] = []
+    done = 0
+    for stage, (size, its) in enumerate(settings.stages):
+        t = _targets(target, face, coarse, size)
+        sigma = settings.blur_sigma * size / full
+        if params is None:
+            if settings.init == "shading":
+                shading = sh_shading(t.normal, t.sh).clamp(min=0.05)
+                albedo0 = ((t.target - t.specular) / shading).clamp(0, 1)
+                albedo0 = torch.where(t.weight > 0, albedo0, t.albedo)
+            elif settings.init == "coarse":
+                albedo0 = t.albedo
+            else:
+                raise ValueError(f"init must be 'shading' or 'coarse', got {settings.init!r}")
+            params = [albedo0.clone(), t.normal.clone(), t.specular.clone(), t.sh.clone()]
+        else:
+            # carry the low-frequency solution up; the albedo is re-derived from T_f with the
+            # carried shading (upsampling it would blur away the detail the finer level must fit)
+            params = [_resize(p[0], size)[None] for p in params[:3]] + [params[3]]
+            params[1] = F.normalize(params[1], dim=1, eps=1e-6)
+            if settings.init == "shading" and settings.reinit_albedo:
+                # detail transfer: the low band of the carried albedo plus the high band of the
+                # albedo that reproduces T_f under the carried shading
+                shading = sh_shading(params[1], params[3]).clamp(min=0.05)
+                fresh = ((t.target - params[2]) / shading).clamp(0, 1)
+                fresh = torch.where(t.weight > 0, fresh, params[0])
+                low = _resize(_resize(fresh[0], previous)[None][0], size)[None]
+                params[0] = (params[0] + fresh - low).clamp(0, 1)
+        params = [p.detach().requires_grad_(True) for p in params]
+        if settings.decay_per_stage:
+            gamma = settings.lr_decay ** (1.0 / max(its, 1))
+            start_lr = settings.stage_lr[stage] if settings.stage_lr else settings.lr
+            optimiser = torch.optim.Adam(params, lr=start_lr)
+        else:
+            optimiser = torch.optim.Adam(params, lr=settings.lr * gamma**done)
+        for _ in range(its):
+            optimiser.zero_grad(set_to_none=True)
+            loss, _ = refine_loss(*params, t, settings, sigma, perceptual)
+            loss.backward()
+            optimiser.step()
+            with torch.no_grad():
+                params[1].copy_(F.normalize(params[1], dim=1, eps=1e-6))
+                params[2].clamp_(min=0)
+                for group in optimiser.param_groups:
+                    group["lr"] *= gamma
+            done += 1
+            history.append(float(loss.detach()))
+            if progress is not None:
+                progress(done, total_its, history[-1])
+        previous = size
+    assert params is not None
+    t = _targets(target, face, coarse, full)
+    with torch.no_grad():
+        albedo, normal, specular, sh = params
+        loss, terms = refine_loss(albedo, normal, specular, sh, t, settings, settings.blur_sigma, perceptual)
+        shading = sh_shading(normal, sh)
+        recon = albedo * shading + specular
+        cover = t.weight[0]
+        return RefinedMaterials(
+            albedo=(albedo[0].clamp(0, 1)) * cover,
+            normal=normal[0] * cover,
+            specular=specular[0] * cover,
+            sh=sh[0].detach().clone(),
+            diffuse_shading=shading[0] * cover,
+            reconstruction=recon[0] * cover,
+            loss=float(loss),
+            terms={k: float(v) for k, v in terms.items()},
+            perceptual=perceptual.arch if perceptual is not None else "structural",
+            seconds=time.perf_counter() - start,
+            history=history,
+        )

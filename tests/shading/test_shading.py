@@ -1,0 +1,91 @@
+"""SH shading and the virtual light stage: known answers, gradients, invariants."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from mkdata.shading import blinn_phong, dominant_direction, icosahedron_directions, sh_basis, sh_shading, sh_uniform
+from mkdata.shading.sh import fibonacci_sphere, fit_directional_light
+from mkdata.synthetic import directional_sh
+
+
+def normal_map(n: int = 8, seed: int = 0, dtype=torch.float32) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.nn.functional.normalize(torch.randn(1, 3, n, n, generator=g, dtype=dtype), dim=1)
+
+
+def test_uniform_light_gives_constant_shading(device):
+    n = normal_map().to(device)
+    shading = sh_shading(n, sh_uniform(level=0.7, device=device))
+    assert torch.allclose(shading, torch.full_like(shading, 0.7), atol=1e-6)
+
+
+def test_directional_light_approximates_clamped_cosine():
+    d = torch.nn.functional.normalize(torch.tensor([0.3, -0.2, -1.0]), dim=0)
+    coeffs = directional_sh(d, 1.0, 0.0, torch.ones(3))
+    normals = fibonacci_sphere(2000)
+    shading = (sh_basis(normals) @ coeffs[0])
+    exact = (normals @ d).clamp(min=0)
+    # order-2 SH reproduces Lambertian irradiance to within a few per cent of its peak
+    assert float((shading - exact).abs().max()) < 0.1
+    # at the peak the order-2 truncation overshoots by about 6 % (Ramamoorthi and Hanrahan 2001
+    # give a worst case of about 9 % for the clamped cosine)
+    assert float(shading[torch.argmax(normals @ d)]) == pytest.approx(1.0, abs=0.08)
+
+
+def test_shading_is_linear_in_the_coefficients():
+    n = normal_map()
+    a, b = torch.randn(1, 3, 9), torch.randn(1, 3, 9)
+    assert torch.allclose(sh_shading(n, a + 2 * b), sh_shading(n, a) + 2 * sh_shading(n, b), atol=1e-5)
+
+
+def test_gradients_float64():
+    n = normal_map(4, dtype=torch.float64).requires_grad_(True)
+    c = torch.randn(1, 3, 9, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(sh_shading, (n, c))
+    d = torch.nn.functional.normalize(torch.randn(1, 3, 3, dtype=torch.float64), dim=-1).requires_grad_(True)
+    i = torch.rand(1, 3, dtype=torch.float64, requires_grad=True)
+    rho = torch.full((1, 3), 20.0, dtype=torch.float64, requires_grad=True)
+    front = torch.nn.functional.normalize(torch.tensor([[[0.1, 0.1, -1.0], [0.3, 0.0, -1.0], [0.0, 0.2, -1.0]]], dtype=torch.float64), dim=-1)
+    assert torch.autograd.gradcheck(lambda d_, i_, r_: blinn_phong(n, d_, i_, r_), (front.requires_grad_(True), i, rho))
+
+
+def test_icosahedron_directions():
+    d = icosahedron_directions()
+    assert d.shape == (20, 3)
+    assert torch.allclose(d.norm(dim=1), torch.ones(20), atol=1e-6)
+    cos = d @ d.T - 2 * torch.eye(20)
+    nearest = cos.max(1).values
+    assert torch.allclose(nearest, nearest[0].expand(20), atol=1e-5)  # every face centre alike
+    assert torch.allclose(d.sum(0), torch.zeros(3), atol=1e-5)  # antipodal pairs
+
+
+def test_blinn_phong_peak_and_back_lights():
+    light = torch.tensor([[[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]])  # in front of the face, behind it
+    n = torch.tensor([0.0, 0.0, -1.0]).view(1, 3, 1, 1)  # facing the camera: h = n for the front light
+    s = blinn_phong(n, light, torch.tensor([[0.4, 5.0]]), torch.tensor([[200.0, 200.0]]))
+    assert float(s) == pytest.approx(0.4, abs=1e-5)
+    away = torch.nn.functional.normalize(torch.tensor([1.0, 0.0, -0.2]), dim=0).view(1, 3, 1, 1)
+    assert float(blinn_phong(away, light[:, :1], torch.tensor([[1.0]]), torch.tensor([[200.0]]))) < 1e-6
+
+
+def test_light_direction_fit_recovers_the_light():
+    normals = fibonacci_sphere(3000)
+    normals = normals[normals[:, 2] < -0.2]  # the normals a camera sees on a face
+    for direction in ([0.4, 0.2, -0.9], [-0.6, 0.3, -0.7], [0.0, -0.5, -0.85]):
+        d = torch.nn.functional.normalize(torch.tensor(direction), dim=0)
+        coeffs = directional_sh(d, 0.8, 0.4, torch.ones(3))
+        fitted, intensity, ambient = fit_directional_light(coeffs, normals)
+        angle = math.degrees(math.acos(float((fitted * d).sum().clamp(-1, 1))))
+        assert angle < 3.0 and intensity > 0
+        assert float((dominant_direction(coeffs[None])[0] * d).sum()) > 0.99  # exact SH: band 1 is fine too
+
+
+def test_bad_shapes():
+    with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
+        sh_shading(torch.zeros(3, 4, 4), sh_uniform())
+    with pytest.raises(ValueError, match=r"\(B, 3, 9\)"):
+        sh_shading(normal_map(), torch.zeros(1, 27))

@@ -1,0 +1,54 @@
+"""UV completion: the smooth fill and the shading-normalised mirror."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from mkdata.steps.completion import MirrorCompleter, load_completer, push_pull_fill
+from mkdata.uv.layout import rasterize_layout
+
+
+def test_fill_is_exact_for_a_linear_ramp():
+    n = 64
+    ramp = torch.linspace(0, 1, n).expand(n, n)[None].clone()
+    known = torch.ones(n, n, dtype=torch.bool)
+    known[20:40, 10:50] = False
+    filled = push_pull_fill(ramp * known, known, torch.ones(n, n, dtype=torch.bool), relax=800)
+    assert float((filled - ramp).abs().max()) < 0.02
+    assert torch.equal(filled[:, known], ramp[:, known])
+
+
+def test_mirror_recovers_a_hidden_half_under_shading(layout):
+    from tests.render.test_unwrap import smooth_texture
+
+    raster = rasterize_layout(layout, 128)
+    half = smooth_texture(128, seed=3)
+    albedo = 0.5 * (half + half.flip(-1)) * raster.covered  # a mirror-symmetric albedo
+    shading = (0.4 + 0.6 * torch.linspace(0, 1, 128)).expand(3, 128, 128) * raster.covered  # lit from the right
+    observed = albedo * shading
+    visibility = raster.covered.float()
+    visibility[:, :50] = 0.0  # the left part was not seen
+
+    class Coarse:  # the completer needs only the coarse shading and specular
+        diffuse_shading = shading
+        specular = torch.zeros_like(shading)
+
+    out = MirrorCompleter().complete(observed * (visibility > 0), visibility, raster, Coarse())
+    hidden = raster.covered & (visibility == 0)
+    error = (out.texture - observed)[:, hidden].abs().mean()
+    assert float(error) < 0.01, float(error)
+    assert bool(out.filled[hidden].all()) and not bool(out.filled[visibility > 0.5].any())
+    assert bool(out.mirrored[hidden & (raster.mirror_texel >= 0)].float().mean() > 0.9)
+
+
+def test_unknown_completer():
+    import pytest
+
+    from mkdata.errors import ConfigError
+
+    assert load_completer("mirror").name == "mirror"
+    with pytest.raises(ConfigError, match="unknown completer"):
+        load_completer("dsd-gan.pt")
+    assert dataclasses.is_dataclass(MirrorCompleter())

@@ -1,0 +1,84 @@
+"""Metrics and losses: known answers and invariants."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from mkdata.errors import ConfigError
+from mkdata.losses import VGGPerceptual, masked_l1, structural_loss, total_variation
+from mkdata.metrics import psnr, rmse, ssim
+
+
+def test_rmse_psnr_known_answers():
+    a = torch.zeros(3, 4, 4)
+    b = torch.full((3, 4, 4), 0.1)
+    assert rmse(a, b) == pytest.approx(0.1)
+    assert psnr(a, b) == pytest.approx(20.0)
+    mask = torch.zeros(4, 4, dtype=torch.bool)
+    mask[0, 0] = True
+    b[:, 0, 0] = 0.5
+    assert rmse(a, b, mask) == pytest.approx(0.5)
+    assert math.isinf(psnr(a, a))
+
+
+def test_ssim_identity_and_noise():
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(3, 64, 64, generator=g)
+    assert ssim(x, x) == pytest.approx(1.0, abs=1e-5)
+    noisy = (x + 0.2 * torch.randn(3, 64, 64, generator=g)).clamp(0, 1)
+    assert ssim(x, noisy) < 0.9
+    assert ssim(x, noisy) < ssim(x, (x + 0.05 * torch.randn(3, 64, 64, generator=g)).clamp(0, 1))
+
+
+def test_tv_and_l1_known_answers():
+    x = torch.zeros(1, 2, 8, 8)
+    assert float(total_variation(x)) == 0.0
+    x[..., :, 4:] = 1.0  # one vertical edge: 1/7 of the horizontal differences are 1
+    assert float(total_variation(x)) == pytest.approx(1 / 7)
+    per = total_variation(x, torch.ones(8, 8), per_channel=True)
+    assert per.shape == (2,) and torch.allclose(per, torch.full((2,), 1 / 7))
+    w = torch.zeros(1, 1, 8, 8)
+    w[..., :2, :] = 1
+    assert float(masked_l1(torch.ones(1, 3, 8, 8), torch.zeros(1, 3, 8, 8), w)) == pytest.approx(1.0)
+
+
+def test_structural_loss_is_zero_only_for_equal_images():
+    g = torch.Generator().manual_seed(1)
+    x = torch.rand(1, 3, 64, 64, generator=g)
+    w = torch.ones(1, 1, 64, 64)
+    assert float(structural_loss(x, x, w)) == pytest.approx(0.0, abs=1e-5)
+    assert float(structural_loss(x, torch.rand(1, 3, 64, 64, generator=g), w)) > 0.1
+
+
+def _fake_vgg16_state() -> dict:
+    from mkdata.losses import _VGG_CONFIGS, _vgg_features
+
+    torch.manual_seed(0)
+    features = _vgg_features(_VGG_CONFIGS["vgg16"])
+    state = {f"features.{k}": v for k, v in features.state_dict().items()}
+    state["classifier.0.weight"] = torch.zeros(2, 2)  # torchvision files carry the classifier too
+    return state
+
+
+def test_vgg_perceptual_loads_a_torchvision_state_dict(tmp_path):
+    path = tmp_path / "vgg16.pth"
+    torch.save(_fake_vgg16_state(), path)
+    loss = VGGPerceptual.from_file(path)
+    assert loss.arch == "vgg16"
+    x = torch.rand(1, 3, 32, 32)
+    w = torch.ones(1, 1, 32, 32)
+    assert float(loss(x, x, w)) == 0.0
+    assert float(loss(x, torch.rand(1, 3, 32, 32), w)) > 0
+
+
+def test_vgg_perceptual_refuses_other_files(tmp_path):
+    bad = tmp_path / "bad.pth"
+    torch.save({"features.0.weight": torch.zeros(1)}, bad)
+    with pytest.raises(ConfigError, match="VGG16 or VGG19"):
+        VGGPerceptual.from_file(bad)
+    (tmp_path / "junk.pth").write_text("nope")
+    with pytest.raises(ConfigError, match="cannot load"):
+        VGGPerceptual.from_file(tmp_path / "junk.pth")
