@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= demo-output
 
-.PHONY: demo test bench layout clean-venv
+.PHONY: demo test bench eval layout clean-venv
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,6 +21,12 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --out bench-results
+
+# Quality figures of the README (synthetic ground truth; Table 1 protocol on ../shared/data)
+eval: $(STAMP)
+	$(BIN)/python benchmarks/eval_synthetic.py --pipeline preview --out bench-results/eval_synthetic_preview.json
+	$(BIN)/python benchmarks/eval_table1.py --pipeline preview --out bench-results/table1_preview.json
+	$(BIN)/python benchmarks/eval_table1.py --pipeline eg2023 --limit 12 --out bench-results/table1_eg2023.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).
 layout: $(STAMP)

@@ -34,8 +34,8 @@ def images() -> list[tuple[Path, Path | None]]:
 def run(*, repeats: int, device: str, timed, plain: bool = True) -> dict:
     layout, detector = load_layout(), MediaPipeFaceMesh()
     result: dict = {"images": [str(p) for p, _ in images()], "presets": {}}
-    for name in ("preview", "eg2023"):
-        config = load_pipeline(name)
+    for name, size in (("preview", 256), ("preview", 512), ("eg2023", 256), ("eg2023", 512)):
+        config = load_pipeline(name).with_overrides(uv_size=size)
         per_step: dict[str, list[float]] = {"unwrap": [], "coarse": [], "completion": [], "refine": []}
         for path, seg in images():
             start = time.perf_counter()
@@ -44,7 +44,7 @@ def run(*, repeats: int, device: str, timed, plain: bool = True) -> dict:
             d = decompose(unwrapped, config)
             for key in ("coarse", "completion", "refine"):
                 per_step[key].append(d.seconds[key])
-        result["presets"][name] = {
+        result["presets"][f"{name}@{size}"] = {
             "uv_size": config.uv_size,
             "refine_stages": config.refine.stages,
             "median_s": {k: statistics.median(v) for k, v in per_step.items()},

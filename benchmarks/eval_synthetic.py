@@ -25,7 +25,7 @@ from mkdata.config import load_pipeline
 from mkdata.demo import demo_portraits
 from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
 from mkdata.io.images import load_image
-from mkdata.metrics import rmse
+from mkdata.metrics import rmse, rmse_after_gain
 from mkdata.shading.sh import fit_directional_light
 from mkdata.steps.decompose import decompose
 from mkdata.steps.unwrap import loaded_from_linear, unwrap_loaded
@@ -35,9 +35,6 @@ from mkdata.uv.layout import load_layout
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
-def gained_rmse(estimate, truth, mask):
-    gain = (estimate * truth)[:, mask].sum(1) / (estimate * estimate)[:, mask].sum(1).clamp(min=1e-8)
-    return rmse(estimate * gain[:, None, None], truth, mask)
 
 
 def main() -> int:
@@ -70,8 +67,8 @@ def main() -> int:
             skin = seen & unwrapped.raster.masks["skin_only"]
             rows.append({
                 "geometry": path.name, "seed": 100 + seed,
-                "albedo_rmse_gained": gained_rmse(result.refined.albedo, scene.truth.albedo, seen),
-                "albedo_coarse_rmse_gained": gained_rmse(result.coarse.albedo, scene.truth.albedo, seen),
+                "albedo_rmse_gained": rmse_after_gain(result.refined.albedo, scene.truth.albedo, seen),
+                "albedo_coarse_rmse_gained": rmse_after_gain(result.coarse.albedo, scene.truth.albedo, seen),
                 "light_angle_deg": angle,
                 "rerender_vs_completed_rmse_skin": rmse(result.refined.reconstruction, result.completion.texture, skin),
                 "rerender_vs_truth_rmse_skin": rmse(result.refined.reconstruction, scene.truth.texture, skin),
@@ -82,7 +79,7 @@ def main() -> int:
         common = masks[0]
         for m in masks[1:]:
             common = common & m
-        mutual = [gained_rmse(albedos[i], albedos[j], common) for i in range(len(albedos)) for j in range(i + 1, len(albedos))]
+        mutual = [rmse_after_gain(albedos[i], albedos[j], common) for i in range(len(albedos)) for j in range(i + 1, len(albedos))]
         relight.append({"geometry": path.name, "mutual_albedo_rmse": mutual})
     keys = [k for k in rows[0] if k not in ("geometry", "seed")]
     out = {

@@ -138,3 +138,69 @@ class VGGPerceptual(nn.Module):
             if index in taps:
                 total = total + F.l1_loss(x, y)
         return total / len(taps)
+
+
+#: LPIPS taps of VGG16 (relu1_2, relu2_2, relu3_3, relu4_3, relu5_3) and their channel counts.
+_LPIPS_TAPS = (3, 8, 15, 22, 29)
+_LPIPS_CHANNELS = (64, 128, 256, 512, 512)
+
+
+class LPIPS(nn.Module):
+    """LPIPS distance (Zhang et al. 2018), VGG16 variant, from user-supplied weights.
+
+    Needs two files nobody can download here: a torchvision VGG16 state dict and the LPIPS linear
+    layers (``lin0.model.1.weight`` ... ``lin4.model.1.weight``, shapes (1, C, 1, 1), as in the
+    authors' ``vgg.pth``). Inputs are linear RGB in [0, 1]; they are sRGB-encoded and scaled to
+    [-1, 1] as LPIPS expects.
+    """
+
+    def __init__(self, vgg_state: dict, lin_state: dict) -> None:
+        super().__init__()
+        self.features = _vgg_features(_VGG_CONFIGS["vgg16"])[: _LPIPS_TAPS[-1] + 1]
+        own = {k[len("features."):]: v for k, v in vgg_state.items() if k.startswith("features.")}
+        try:
+            self.features.load_state_dict({k: own[k] for k in self.features.state_dict()})
+        except KeyError as exc:
+            raise ConfigError(f"VGG16 weights lack {exc}") from exc
+        lins = []
+        for i, c in enumerate(_LPIPS_CHANNELS):
+            key = next((k for k in (f"lin{i}.model.1.weight", f"lin{i}.weight") if k in lin_state), None)
+            if key is None or tuple(lin_state[key].shape) != (1, c, 1, 1):
+                raise ConfigError(f"LPIPS weights lack lin{i} of shape (1, {c}, 1, 1)")
+            lins.append(lin_state[key].clamp(min=0))
+        self.register_buffer("lin", torch.cat([w.flatten() for w in lins]))
+        self.register_buffer("shift", torch.tensor([-0.030, -0.088, -0.188]).view(1, 3, 1, 1))
+        self.register_buffer("scale", torch.tensor([0.458, 0.448, 0.450]).view(1, 3, 1, 1))
+        self.requires_grad_(False).eval()
+
+    @classmethod
+    def from_files(cls, vgg_path: str | Path, lin_path: str | Path) -> LPIPS:
+        load = lambda p: torch.load(p, map_location="cpu", weights_only=True)  # noqa: E731
+        try:
+            return cls(load(vgg_path), load(lin_path))
+        except ConfigError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise ConfigError(f"cannot load LPIPS weights ({exc})", lin_path) from exc
+
+    def forward(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) linear RGB -> (B,) distances."""
+        from mkdata.color import linear_to_srgb
+
+        x = (linear_to_srgb(a) * 2 - 1 - self.shift) / self.scale
+        y = (linear_to_srgb(b) * 2 - 1 - self.shift) / self.scale
+        total = a.new_zeros(a.shape[0])
+        offset, tap = 0, 0
+        for index, layer in enumerate(self.features):
+            x, y = layer(x), layer(y)
+            if index == _LPIPS_TAPS[tap]:
+                c = _LPIPS_CHANNELS[tap]
+                nx = x / (x.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
+                ny = y / (y.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
+                w = self.lin[offset : offset + c].view(1, c, 1, 1)
+                total = total + ((nx - ny).pow(2) * w).sum(1).mean((1, 2))
+                offset += c
+                tap += 1
+                if tap == len(_LPIPS_TAPS):
+                    break
+        return total

@@ -64,3 +64,11 @@ def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> 
     s = ssim_map(a, b)
     m = _mask(mask, a)
     return float(s[m].mean()) if bool(m.any()) else float("nan")
+
+
+def rmse_after_gain(estimate: torch.Tensor, truth: torch.Tensor, mask: torch.Tensor) -> float:
+    """RMSE of (C, H, W) ``estimate`` after one least-squares gain per channel (the albedo /
+    light-colour ambiguity of intrinsic decomposition), over (H, W) ``mask``."""
+    m = mask.bool()
+    gain = (estimate * truth)[:, m].sum(1) / (estimate * estimate)[:, m].sum(1).clamp(min=1e-12)
+    return rmse(estimate * gain[:, None, None], truth, m)

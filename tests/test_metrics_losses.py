@@ -82,3 +82,32 @@ def test_vgg_perceptual_refuses_other_files(tmp_path):
     (tmp_path / "junk.pth").write_text("nope")
     with pytest.raises(ConfigError, match="cannot load"):
         VGGPerceptual.from_file(tmp_path / "junk.pth")
+
+
+def test_lpips_from_weight_files(tmp_path):
+    from mkdata.losses import LPIPS
+
+    torch.save(_fake_vgg16_state(), tmp_path / "vgg16.pth")
+    torch.manual_seed(0)
+    lins = {f"lin{i}.model.1.weight": torch.rand(1, c, 1, 1) for i, c in enumerate((64, 128, 256, 512, 512))}
+    torch.save(lins, tmp_path / "lpips_vgg.pth")
+    metric = LPIPS.from_files(tmp_path / "vgg16.pth", tmp_path / "lpips_vgg.pth")
+    x = torch.rand(2, 3, 64, 64)
+    assert torch.allclose(metric(x, x), torch.zeros(2), atol=1e-6)
+    near, far = metric(x, (x + 0.02).clamp(0, 1)), metric(x, torch.rand(2, 3, 64, 64))
+    assert bool((far > near).all())
+    del lins["lin3.model.1.weight"]
+    torch.save(lins, tmp_path / "broken.pth")
+    with pytest.raises(ConfigError, match="lin3"):
+        LPIPS.from_files(tmp_path / "vgg16.pth", tmp_path / "broken.pth")
+
+
+def test_rmse_after_gain_removes_a_per_channel_scale():
+    from mkdata.metrics import rmse_after_gain
+
+    g = torch.Generator().manual_seed(2)
+    truth = torch.rand(3, 16, 16, generator=g)
+    mask = torch.ones(16, 16, dtype=torch.bool)
+    scaled = truth * torch.tensor([2.0, 0.5, 1.5])[:, None, None]
+    assert rmse_after_gain(scaled, truth, mask) == pytest.approx(0.0, abs=1e-6)
+    assert rmse_after_gain(scaled + 0.1 * torch.rand(3, 16, 16, generator=g), truth, mask) > 0.01

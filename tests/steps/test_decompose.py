@@ -8,17 +8,13 @@ import pytest
 import torch
 
 from mkdata.config import load_pipeline
-from mkdata.metrics import rmse
+from mkdata.metrics import rmse, rmse_after_gain
 from mkdata.shading.sh import fit_directional_light
 from mkdata.steps.decompose import decompose
 from mkdata.steps.unwrap import loaded_from_linear, unwrap_loaded
 from mkdata.synthetic import make_scene
 
 
-def gained_rmse(estimate, truth, mask):
-    """RMSE after one least-squares gain per colour channel (the albedo/light-colour ambiguity)."""
-    gain = (estimate * truth)[:, mask].sum(1) / (estimate * estimate)[:, mask].sum(1).clamp(min=1e-8)
-    return rmse(estimate * gain[:, None, None], truth, mask)
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +33,7 @@ def scenes(hopper, layout):
 def test_refined_albedo_matches_the_truth(scenes):
     for scene, unwrapped, result in scenes:
         seen = (unwrapped.texture.visibility > 0.5) & unwrapped.raster.covered
-        assert gained_rmse(result.refined.albedo, scene.truth.albedo, seen) <= 0.03
+        assert rmse_after_gain(result.refined.albedo, scene.truth.albedo, seen) <= 0.03
 
 
 def test_light_direction_within_ten_degrees(scenes):
@@ -69,5 +65,39 @@ def test_same_face_under_three_lightings(hopper, layout):
         albedos.append(decompose(unwrapped, config).refined.albedo)
         masks.append((unwrapped.texture.visibility > 0.5) & unwrapped.raster.covered)
     common = masks[0] & masks[1] & masks[2]
-    mutual = [gained_rmse(albedos[i], albedos[j], common) for i in range(3) for j in range(i + 1, 3)]
+    mutual = [rmse_after_gain(albedos[i], albedos[j], common) for i in range(3) for j in range(i + 1, 3)]
     assert max(mutual) <= 0.03, mutual
+
+
+def test_a_pca_albedo_prior_file_plugs_in(hopper, layout, tmp_path):
+    """A prior file (mean + components) drives the coarse step; its mean shows up in D_c."""
+    import json
+
+    import numpy as np
+
+    from mkdata.priors import builtin_prior, load_albedo_prior
+    from mkdata.steps.coarse import CoarseSettings, fit_coarse
+    from mkdata.uv.layout import rasterize_layout
+
+    raster = rasterize_layout(layout, 128)
+    mean = builtin_prior(raster).mean.numpy()
+    mean[0] *= 1.3  # a redder mean than the built-in one
+    components = np.zeros((2, 3, 128, 128), np.float32)
+    components[0, 1] = raster.covered.numpy() * 0.01
+    np.savez(tmp_path / "albedo.npz", mean=mean, components=components, explained_variance=np.array([1.0, 0.5], np.float32),
+             meta=np.array(json.dumps({"uv_layout": "mp468-v1", "kind": "albedo"})))
+    prior = load_albedo_prior(tmp_path / "albedo.npz", raster)
+    assert prior.basis.shape == (2, 3, 128, 128) and prior.name == "albedo.npz"
+    image, geometry = hopper
+    from mkdata.config import load_pipeline
+    from mkdata.steps.unwrap import unwrap_loaded
+
+    unwrapped = unwrap_loaded(image, geometry, config=load_pipeline("preview").with_overrides(uv_size=128), layout=layout)
+    coarse = fit_coarse(unwrapped.texture, unwrapped.raster, prior, CoarseSettings(iterations=30, fit_size=64))
+    assert coarse.albedo_coefficients.shape == (2,)
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, mean=mean[:2], components=components, explained_variance=np.ones(2, np.float32))
+    from mkdata.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="shapes"):
+        load_albedo_prior(bad, raster)
