@@ -3,4 +3,9 @@
 Convention everywhere: the refined albedo is D = A (.) B + (1 - A) (.) M, with B the bare skin, M
 the makeup colour and A the alpha matte (A = 1 where there is no makeup); the visible makeup layer
 is (1 - A) (.) M (EXR layers ``bare``, ``makeup``, ``alpha``, ``makeup_blend``).
+
+Status: the generator (:mod:`mkdata.makeup.synthetic`) is complete; the prior-based extractor
+(:mod:`mkdata.makeup.prior_extractor`) is a first version not yet wired to the CLI (its measured
+false-makeup rate on bare albedos is above the 0.02 target); the learned extractor E is not
+written yet.
 """

@@ -48,3 +48,17 @@ def test_spec_from_toml(tmp_path):
     path.write_text('[lipstick]\nshine = 1\n')
     with pytest.raises(ConfigError, match="unknown keys"):
         spec_from_toml(path)
+
+
+def test_prior_extractor_is_exact_and_finds_lipstick(raster):
+    from mkdata.makeup.prior_extractor import PriorExtractor
+
+    bare = skin_albedo(raster, np.random.default_rng(7))
+    made = apply_makeup(bare, MakeupSpec(lipstick=Lipstick(colour=(0.75, 0.05, 0.15), opacity=0.9)), raster)
+    out = PriorExtractor().extract(made.albedo, raster)
+    face = raster.covered
+    recon = out.alpha * out.bare + (1 - out.alpha) * out.makeup
+    assert torch.allclose(recon[:, face], made.albedo[:, face], atol=1e-5)
+    lips, forehead = raster.masks["lips"], raster.masks["forehead"]
+    assert float((1 - out.alpha[0])[lips].mean()) > 0.5
+    assert float((1 - out.alpha[0])[forehead].mean()) < 0.02
