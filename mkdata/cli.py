@@ -158,6 +158,55 @@ def decompose(
         out.print(f"  {name:14s} {path}")
 
 
+@app.command()
+def extract(
+    outdir: Path = typer.Argument(..., help="a mkdata decompose output folder"),
+    extractor: str = typer.Option("prior", "--extractor", help="'prior' (no checkpoint)"),
+    uv_layout: Optional[str] = typer.Option(None, "--uv-layout", help="the OBJ layout, when the folder used one"),
+) -> None:
+    """Extract bare skin, makeup and alpha from the refined albedo (adds layers to materials.exr)."""
+    try:
+        from mkdata.steps.extract import extract_materials
+
+        made, paths = extract_materials(outdir, extractor=extractor, uv_layout=uv_layout)
+    except MkdataError as error:
+        fail(error)
+        return
+    coverage = float((1 - made.alpha).mean())
+    out.print(f"[green]{outdir}[/]: makeup layers added ({extractor}); mean coverage 1 - A = {coverage:.3f}")
+    for name, path in paths.items():
+        out.print(f"  {name:24s} {path}")
+
+
+@app.command()
+def run(
+    image: Path = typer.Argument(..., help="portrait image file"),
+    output: Path = typer.Option(..., "-o", "--output", help="output folder"),
+    pipeline: str = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
+    mask: Optional[Path] = typer.Option(None, "--mask", help="segmentation label map of the image"),
+    labels: str = typer.Option("celebamask19", "--labels", help="label order of --mask"),
+    extractor: str = typer.Option("prior", "--extractor", help="'prior' (no checkpoint)"),
+    device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto"),
+) -> None:
+    """Unwrap, decompose and extract makeup from one portrait; writes teaser.png with every layer."""
+    try:
+        from mkdata.config import load_pipeline
+        from mkdata.pipeline import run_portrait, write_run
+
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline)
+        start = time.perf_counter()
+        with console.status(f"running {image.name} ({config.name})"):
+            result = run_portrait(image, config=config, extractor=extractor, mask_path=mask, labels=labels, device=dev)
+            paths = write_run(result, output, config=config, extractor=extractor)
+    except MkdataError as error:
+        fail(error)
+        return
+    out.print(f"[green]{image}[/]: {config.name}, {time.perf_counter() - start:.1f} s")
+    for name, path in paths.items():
+        out.print(f"  {name:14s} {path}")
+
+
 @layout_app.command("info")
 def layout_info(uv_layout: Optional[str] = typer.Argument(None, help="layout name or OBJ")) -> None:
     """Print the layout's metadata and per-region texel counts at 512."""

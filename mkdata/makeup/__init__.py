@@ -5,7 +5,7 @@ the makeup colour and A the alpha matte (A = 1 where there is no makeup); the vi
 is (1 - A) (.) M (EXR layers ``bare``, ``makeup``, ``alpha``, ``makeup_blend``).
 
 Status: the generator (:mod:`mkdata.makeup.synthetic`) is complete; the prior-based extractor
-(:mod:`mkdata.makeup.prior_extractor`) is a first version not yet wired to the CLI (its measured
-false-makeup rate on bare albedos is above the 0.02 target); the learned extractor E is not
-written yet.
+(:mod:`mkdata.makeup.prior_extractor`, behind ``mkdata extract`` and ``mkdata run``) is a first
+version whose measured false-makeup rate on bare albedos is above the 0.02 target; the learned
+extractor E is not written yet.
 """

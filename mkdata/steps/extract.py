@@ -1,0 +1,76 @@
+"""Step 3, makeup extraction (paper Sec. 3.3): refined albedo D_f -> bare skin B, makeup M, alpha A.
+
+``extract_materials(outdir)`` reads a ``mkdata decompose`` folder, runs an extractor on its
+``albedo`` layer and rewrites ``materials.exr`` with the layers ``bare``, ``makeup``, ``alpha`` and
+``makeup_blend`` added (atomically: the previous file stays whole until the new one replaces it).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mkdata.errors import ConfigError, SchemaError
+from mkdata.io.exr import read_exr, write_exr
+from mkdata.io.images import save_png_data, save_png_srgb
+from mkdata.makeup.prior_extractor import PriorExtractor
+from mkdata.makeup.synthetic import MadeUp
+from mkdata.uv.layout import UVRaster, load_layout, rasterize_layout
+
+
+def load_extractor(spec: str = "prior"):
+    """``prior`` (the default, no checkpoint). Learned extractors are not in this release."""
+    if spec == "prior":
+        return PriorExtractor()
+    raise ConfigError(
+        f"extractor {spec!r}: this release has the 'prior' extractor only; the learned extractor E "
+        "(paper Sec. 3.3) and its training are not implemented yet"
+    )
+
+
+def made_up_layers(made: MadeUp) -> dict[str, np.ndarray]:
+    hwc = lambda t: t.detach().cpu().permute(1, 2, 0).numpy()  # noqa: E731
+    return {
+        "bare": hwc(made.bare),
+        "makeup": hwc(made.makeup),
+        "alpha": hwc(made.alpha),
+        "makeup_blend": hwc(made.makeup_blend),
+    }
+
+
+def extract_albedo(albedo: torch.Tensor, raster: UVRaster, extractor=None) -> MadeUp:
+    """Run an extractor on a (3, N, N) albedo in the UV space of ``raster``."""
+    return (extractor or load_extractor()).extract(albedo, raster)
+
+
+def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout: str | None = None) -> tuple[MadeUp, dict]:
+    """Add the makeup layers to ``outdir/materials.exr``; returns the result and the written paths."""
+    outdir = Path(outdir)
+    path = outdir / "materials.exr"
+    if not path.is_file():
+        raise SchemaError("no materials.exr here (run mkdata decompose first)", outdir)
+    exr = read_exr(path)
+    if "albedo" not in exr.layers:
+        raise SchemaError("materials.exr has no 'albedo' layer", path)
+    layout_name = exr.attributes.get("mkdata:uv_layout", "mp468-v1")
+    if uv_layout is None and str(layout_name).startswith("obj:"):
+        raise ConfigError(f"materials.exr is in layout {layout_name!r}: pass --uv-layout FILE.obj", path)
+    layout = load_layout(uv_layout or layout_name)
+    albedo = torch.from_numpy(exr.layer("albedo")).permute(2, 0, 1).contiguous()
+    raster = rasterize_layout(layout, albedo.shape[-1])
+    made = extract_albedo(albedo, raster, load_extractor(extractor))
+    layers = {**exr.layers, **made_up_layers(made)}
+    keep = {k: v for k, v in exr.attributes.items() if k.startswith("mkdata:") and k not in ("mkdata:schema", "mkdata:file", "mkdata:version", "mkdata:colorspace")}
+    keep["mkdata:extractor"] = extractor
+    paths = {"materials.exr": write_exr(path, layers, kind="materials", attributes=keep)}
+    (outdir / "previews").mkdir(exist_ok=True)
+    for name, values in made_up_layers(made).items():
+        preview = outdir / "previews" / f"{name}.png"
+        if name == "alpha":
+            save_png_data(preview, values[..., 0])
+        else:
+            save_png_srgb(preview, values)
+        paths[f"previews/{name}.png"] = preview
+    return made, paths
