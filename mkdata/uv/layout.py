@@ -8,6 +8,8 @@ semantic region per triangle and the vertex loops bounding the eye and mouth hol
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -83,7 +85,7 @@ class UVLayout:
 
 def _load_npz(path: Path | None = None) -> UVLayout:
     source = path or resources.files("mkdata.uv") / "data" / f"{DEFAULT_LAYOUT}.npz"
-    with resources.as_file(source) if path is None else _nullcontext(path) as file:
+    with resources.as_file(source) if path is None else contextlib.nullcontext(path) as file:
         data = np.load(file)
         meta = json.loads(str(data["meta"]))
         holes = {k[len("hole_"):]: data[k].astype(np.int64) for k in data.files if k.startswith("hole_")}
@@ -97,17 +99,6 @@ def _load_npz(path: Path | None = None) -> UVLayout:
             holes=MappingProxyType(holes),
             meta=MappingProxyType(meta),
         )
-
-
-class _nullcontext:
-    def __init__(self, value):
-        self.value = value
-
-    def __enter__(self):
-        return self.value
-
-    def __exit__(self, *exc):
-        return False
 
 
 def load_layout(name_or_path: str | Path | None = None) -> UVLayout:
@@ -126,23 +117,10 @@ def load_layout(name_or_path: str | Path | None = None) -> UVLayout:
     raise LayoutError(f"unknown UV layout (expected {DEFAULT_LAYOUT!r} or an .obj file)", name_or_path)
 
 
+@functools.cache
 def _builtin() -> UVLayout:
-    return _BUILTIN.get()
-
-
-class _Once:
-    """Lazily loaded, immutable built-in layout (loaded once per process)."""
-
-    def __init__(self) -> None:
-        self._value: UVLayout | None = None
-
-    def get(self) -> UVLayout:
-        if self._value is None:
-            self._value = _load_npz()
-        return self._value
-
-
-_BUILTIN = _Once()
+    """The built-in layout, loaded once per process (it is immutable)."""
+    return _load_npz()
 
 
 def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
