@@ -28,6 +28,17 @@ app = typer.Typer(
 layout_app = typer.Typer(help="Inspect and export the UV layout.", no_args_is_help=True)
 app.add_typer(layout_app, name="layout")
 
+# Options shared by the per-image commands (typer allows one Option object in several commands).
+OUTPUT = typer.Option(..., "-o", "--output", help="output folder")
+MASK = typer.Option(None, "--mask", help="segmentation label map of the image")
+LABELS = typer.Option("celebamask19", "--labels", help="label order of --mask (celebamask19, mt14, or a TOML file)")
+UV_SIZE = typer.Option(None, "--uv-size", help="texture size (128, 256, 512, 1024)")
+UV_LAYOUT = typer.Option(None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology")
+PIPELINE = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file")
+MAX_PIXELS = typer.Option(50_000_000, "--max-pixels", help="refuse larger images")
+DEVICE = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto")
+IMAGE = typer.Argument(..., help="portrait image file")
+
 console = Console(stderr=True)
 out = Console()
 
@@ -57,15 +68,15 @@ def version() -> None:
 
 @app.command()
 def unwrap(
-    image: Path = typer.Argument(..., help="portrait image file"),
-    output: Path = typer.Option(..., "-o", "--output", help="output folder"),
-    mask: Optional[Path] = typer.Option(None, "--mask", help="segmentation label map of the image"),
-    labels: str = typer.Option("celebamask19", "--labels", help="label order of --mask (celebamask19, mt14, or a TOML file)"),
-    uv_size: Optional[int] = typer.Option(None, "--uv-size", help="texture size (128, 256, 512, 1024)"),
-    uv_layout: Optional[str] = typer.Option(None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology"),
-    pipeline: str = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
-    max_pixels: int = typer.Option(50_000_000, "--max-pixels", help="refuse larger images"),
-    device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto"),
+    image: Path = IMAGE,
+    output: Path = OUTPUT,
+    mask: Optional[Path] = MASK,
+    labels: str = LABELS,
+    uv_size: Optional[int] = UV_SIZE,
+    uv_layout: Optional[str] = UV_LAYOUT,
+    pipeline: str = PIPELINE,
+    max_pixels: int = MAX_PIXELS,
+    device: str = DEVICE,
 ) -> None:
     """Detect the face and unwrap the portrait into UV space: uv.exr, uv.png, sheet.png, geometry.json."""
     try:
@@ -101,17 +112,17 @@ def unwrap(
 
 @app.command()
 def decompose(
-    image: Path = typer.Argument(..., help="portrait image file"),
-    output: Path = typer.Option(..., "-o", "--output", help="output folder"),
-    pipeline: str = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
-    mask: Optional[Path] = typer.Option(None, "--mask", help="segmentation label map of the image"),
-    labels: str = typer.Option("celebamask19", "--labels", help="label order of --mask"),
-    uv_size: Optional[int] = typer.Option(None, "--uv-size", help="texture size (128, 256, 512, 1024)"),
-    uv_layout: Optional[str] = typer.Option(None, "--uv-layout", help="mp468-v1 (default) or an OBJ"),
+    image: Path = IMAGE,
+    output: Path = OUTPUT,
+    pipeline: str = PIPELINE,
+    mask: Optional[Path] = MASK,
+    labels: str = LABELS,
+    uv_size: Optional[int] = UV_SIZE,
+    uv_layout: Optional[str] = UV_LAYOUT,
     albedo_prior: Optional[Path] = typer.Option(None, "--albedo-prior", help="albedo PCA model (.npz); built-in regional prior when absent"),
     vgg_weights: Optional[Path] = typer.Option(None, "--vgg-weights", help="torchvision VGG16/VGG19 state dict for the perceptual loss"),
-    max_pixels: int = typer.Option(50_000_000, "--max-pixels"),
-    device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto"),
+    max_pixels: int = MAX_PIXELS,
+    device: str = DEVICE,
 ) -> None:
     """Decompose a portrait (paper Sec. 3.1-3.2): materials.exr, lighting.json, metrics.json, previews."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -180,13 +191,13 @@ def extract(
 
 @app.command()
 def run(
-    image: Path = typer.Argument(..., help="portrait image file"),
-    output: Path = typer.Option(..., "-o", "--output", help="output folder"),
-    pipeline: str = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
-    mask: Optional[Path] = typer.Option(None, "--mask", help="segmentation label map of the image"),
-    labels: str = typer.Option("celebamask19", "--labels", help="label order of --mask"),
+    image: Path = IMAGE,
+    output: Path = OUTPUT,
+    pipeline: str = PIPELINE,
+    mask: Optional[Path] = MASK,
+    labels: str = LABELS,
     extractor: str = typer.Option("prior", "--extractor", help="'prior' (no checkpoint)"),
-    device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto"),
+    device: str = DEVICE,
 ) -> None:
     """Unwrap, decompose and extract makeup from one portrait; writes teaser.png with every layer."""
     try:
