@@ -27,6 +27,7 @@ eval: $(STAMP)
 	$(BIN)/python benchmarks/eval_synthetic.py --pipeline preview --out bench-results/eval_synthetic_preview.json
 	$(BIN)/python benchmarks/eval_table1.py --pipeline preview --out bench-results/table1_preview.json
 	$(BIN)/python benchmarks/eval_table1.py --pipeline eg2023 --limit 12 --out bench-results/table1_eg2023.json
+	$(BIN)/python benchmarks/eval_false_makeup.py --out bench-results/false_makeup_prior.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).
 layout: $(STAMP)

@@ -6,6 +6,5 @@ is (1 - A) (.) M (EXR layers ``bare``, ``makeup``, ``alpha``, ``makeup_blend``).
 
 Status: the generator (:mod:`mkdata.makeup.synthetic`) is complete; the prior-based extractor
 (:mod:`mkdata.makeup.prior_extractor`, behind ``mkdata extract`` and ``mkdata run``) is a first
-version whose measured false-makeup rate on bare albedos is above the 0.02 target; the learned
-extractor E is not written yet.
+version (see the README for its measured errors); the learned extractor E is not written yet.
 """

@@ -48,14 +48,15 @@ class PriorExtractorSettings:
     Attributes:
         skin_sigma: width of the skin-tone field, fraction of the texture size.
         noise_low, noise_high: residuals below ``noise_low`` robust sigmas are no makeup, above
-            ``noise_high`` certainly makeup.
+            ``noise_high`` certainly makeup (8 and 16: measured on the shared non-makeup faces,
+            lower thresholds report false makeup on bare skin; benchmarks/eval_false_makeup.py).
         peak_coverage: assumed coverage 1 - A of the densest texels of a region.
         alpha_blur: smoothing of the alpha matte, fraction of the texture size.
     """
 
     skin_sigma: float = 1 / 14
-    noise_low: float = 3.0
-    noise_high: float = 6.0
+    noise_low: float = 8.0
+    noise_high: float = 16.0
     peak_coverage: float = 0.85
     alpha_blur: float = 1 / 256
     iterations: int = 4
