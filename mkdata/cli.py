@@ -27,6 +27,8 @@ app = typer.Typer(
 )
 layout_app = typer.Typer(help="Inspect and export the UV layout.", no_args_is_help=True)
 app.add_typer(layout_app, name="layout")
+train_app = typer.Typer(help="Train the learned parts.", no_args_is_help=True)
+app.add_typer(train_app, name="train")
 
 # Options shared by the per-image commands (typer allows one Option object in several commands).
 OUTPUT = typer.Option(..., "-o", "--output", help="output folder")
@@ -216,6 +218,51 @@ def run(
     out.print(f"[green]{image}[/]: {config.name}, {time.perf_counter() - start:.1f} s")
     for name, path in paths.items():
         out.print(f"  {name:14s} {path}")
+
+
+@train_app.command("extractor")
+def train_extractor_command(
+    sources: list[Path] = typer.Argument(None, help="mkdata decompose outputs (folders with materials.exr; 'makeup' / 'non-makeup' in the path labels them)"),
+    output: Path = typer.Option(..., "-o", "--output", help="checkpoint file"),
+    epochs: int = typer.Option(1, "--epochs", help="passes over the makeup albedos (100 steps per epoch without data)"),
+    steps: Optional[int] = typer.Option(None, "--steps", help="total steps (overrides --epochs)"),
+    synthetic_ratio: float = typer.Option(0.5, "--synthetic-ratio", help="share of steps on synthetic makeup with ground truth"),
+    uv_size: int = typer.Option(128, "--uv-size"),
+    batch_size: int = typer.Option(2, "--batch-size"),
+    seed: int = typer.Option(0, "--seed"),
+    checkpoint_every: int = typer.Option(50, "--checkpoint-every"),
+    resume: bool = typer.Option(True, "--resume/--no-resume", help="continue from the checkpoint when it exists"),
+    device: str = DEVICE,
+) -> None:
+    """Train the makeup extractor E (paper Sec. 3.3) on albedos and synthetic makeup."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    try:
+        from mkdata.makeup.training import TrainSettings, load_albedo_folders, train_extractor
+        from mkdata.uv.layout import load_layout, rasterize_layout
+
+        dev = resolve_device(device)
+        if not 0.0 <= synthetic_ratio <= 1.0:
+            raise MkdataError(f"--synthetic-ratio must be in [0, 1], got {synthetic_ratio}")
+        raster = rasterize_layout(load_layout(), uv_size, device="cpu")
+        data = load_albedo_folders(list(sources or []), raster)
+        per_epoch = max(1, -(-len(data.makeup) // batch_size)) if data.makeup else 100
+        total = steps if steps is not None else epochs * per_epoch
+        settings = TrainSettings(uv_size=uv_size, steps=total, batch_size=batch_size, synthetic_ratio=synthetic_ratio,
+                                 seed=seed, checkpoint_every=checkpoint_every)
+        console.print(f"{len(data.makeup)} makeup and {len(data.bare)} bare albedos; {total} steps at {uv_size}x{uv_size}")
+        with Progress(TextColumn("train E"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[loss]}"),
+                      TimeElapsedColumn(), console=console) as bar:
+            task = bar.add_task("train", total=total, loss="")
+
+            def progress(step: int, total_steps: int, losses: dict) -> None:
+                bar.update(task, completed=step, loss=f"G {losses['generator']:.3f} D {losses['discriminators']:.3f}")
+
+            last = train_extractor(data, raster, settings, output, device=dev, resume=resume, progress=progress)
+    except MkdataError as error:
+        fail(error)
+        return
+    out.print(f"[green]{output}[/]: step {last.get('step', 0)}, losses {last}")
 
 
 @layout_app.command("info")

@@ -37,7 +37,7 @@ def test_learned_extractor_not_available(portraits, tmp_path):
     out = tmp_path / "d"
     assert runner.invoke(app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]).exit_code == 0
     result = runner.invoke(app, ["extract", str(out), "--extractor", "model.ckpt"])
-    assert result.exit_code == 2 and "not implemented yet" in result.output
+    assert result.exit_code == 2 and "no such extractor checkpoint" in result.output
     assert "bare" not in read_exr(out / "materials.exr").layers  # nothing was changed
 
 

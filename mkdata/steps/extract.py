@@ -20,14 +20,16 @@ from mkdata.makeup.synthetic import MadeUp
 from mkdata.uv.layout import UVRaster, load_layout, rasterize_layout
 
 
-def load_extractor(spec: str = "prior"):
-    """``prior`` (the default, no checkpoint). Learned extractors are not in this release."""
+def load_extractor(spec: str = "prior", device: str = "cpu"):
+    """``prior`` (the default, no checkpoint) or the path of a checkpoint of ``mkdata train extractor``."""
     if spec == "prior":
         return PriorExtractor()
-    raise ConfigError(
-        f"extractor {spec!r}: this release has the 'prior' extractor only; the learned extractor E "
-        "(paper Sec. 3.3) and its training are not implemented yet"
-    )
+    path = Path(spec)
+    if not path.is_file():
+        raise ConfigError("no such extractor checkpoint (give 'prior' or a file from mkdata train extractor)", path)
+    from mkdata.makeup.training import LearnedExtractor
+
+    return LearnedExtractor(path, device=device)
 
 
 def made_up_layers(made: MadeUp) -> dict[str, np.ndarray]:

@@ -1,0 +1,270 @@
+"""Training of the learned extractor E (paper Sec. 3.3) and its use as an extractor.
+
+Losses (paper weights): cycle L1 20, perceptual 2, adversarial 5 (LSGAN, two PatchGAN
+discriminators: one tells made-up albedos, one bare skin), TV 8 on the extracted bare skin and
+makeup, and BeautyGAN's histogram-matching makeup loss 1 over the brow, eye and lip regions
+(D_n^m against D_m, D_m^b against D_n). Added, as issue C asks: a supervised term on synthetic
+pairs (the generator of :mod:`mkdata.makeup.synthetic` gives the truth) and an identity term (a
+bare albedo must come out with A = 1).
+
+The transfer of the paper: D_n^m = A (.) D_n + (1 - A) (.) D_m^m puts the extracted makeup on a
+bare face.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mkdata.errors import ConfigError
+from mkdata.losses import structural_loss, total_variation
+from mkdata.makeup.networks import ExtractorNet, PatchDiscriminator
+from mkdata.makeup.synthetic import MadeUp, MakeupSpec, apply_makeup, sample_spec
+from mkdata.synthetic import skin_albedo
+from mkdata.uv.layout import UVRaster
+
+CHECKPOINT_FORMAT = "mkdata-extractor-v1"
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Settings of :func:`train_extractor` (stored in every checkpoint)."""
+
+    uv_size: int = 128
+    steps: int = 200
+    batch_size: int = 2
+    lr: float = 1e-4
+    synthetic_ratio: float = 0.5
+    seed: int = 0
+    checkpoint_every: int = 50
+    width: int = 32
+    blocks: int = 4
+    w_cycle: float = 20.0
+    w_perceptual: float = 2.0
+    w_adversarial: float = 5.0
+    w_tv: float = 8.0
+    w_makeup: float = 1.0
+    w_supervised: float = 20.0
+    w_identity: float = 10.0
+
+
+@dataclass
+class AlbedoSet:
+    """Training albedos (3, N, N): ``makeup`` ones and ``bare`` (non-makeup) ones."""
+
+    makeup: list
+    bare: list
+
+
+def histogram_loss(output: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """BeautyGAN's makeup loss for one region: L1 between ``output`` and its histogram-matched
+    version (each channel's values replaced by the reference's values of the same rank).
+
+    output, reference: (B, 3, N, N); mask: (N, N) bool region.
+    """
+    x = output[:, :, mask]  # (B, 3, K)
+    y = reference[:, :, mask].detach()
+    y_sorted = torch.sort(y, dim=-1).values
+    rank = torch.argsort(torch.argsort(x, dim=-1), dim=-1)
+    target = torch.gather(y_sorted, -1, rank)
+    return (x - target).abs().mean()
+
+
+def lsgan(scores: torch.Tensor, real: bool) -> torch.Tensor:
+    return (scores - (1.0 if real else 0.0)).pow(2).mean()
+
+
+def _checkpoint_state(settings, generator, disc_m, disc_b, opt_g, opt_d, step, layout_name, rng) -> dict:
+    return {
+        "format": CHECKPOINT_FORMAT, "settings": asdict(settings), "uv_layout": layout_name, "step": step,
+        "generator": generator.state_dict(), "disc_makeup": disc_m.state_dict(), "disc_bare": disc_b.state_dict(),
+        "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
+        "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
+    }
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Atomic save: a half-written checkpoint never replaces a good one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _batch(items: list, rng: np.random.Generator, size: int, make) -> torch.Tensor:
+    if items:
+        return torch.stack([items[int(i)] for i in rng.integers(0, len(items), size)])
+    return torch.stack([make() for _ in range(size)])
+
+
+def train_extractor(
+    data: AlbedoSet,
+    raster: UVRaster,
+    settings: TrainSettings,
+    checkpoint: str | Path,
+    *,
+    device: str = "cpu",
+    resume: bool = True,
+    progress=None,
+) -> dict:
+    """Train E; saves ``checkpoint`` every ``checkpoint_every`` steps and at the end.
+
+    With ``resume`` and an existing checkpoint, training continues from its step with its RNG
+    states (the settings must match). Returns the last losses.
+    """
+    checkpoint = Path(checkpoint)
+    torch.manual_seed(settings.seed)
+    rng = np.random.default_rng(settings.seed)
+    generator = ExtractorNet(settings.width, settings.blocks).to(device)
+    disc_m, disc_b = PatchDiscriminator().to(device), PatchDiscriminator().to(device)
+    opt_g = torch.optim.Adam(generator.parameters(), lr=settings.lr, betas=(0.5, 0.999))
+    opt_d = torch.optim.Adam(list(disc_m.parameters()) + list(disc_b.parameters()), lr=settings.lr, betas=(0.5, 0.999))
+    step = 0
+    if resume and checkpoint.is_file():
+        state = torch.load(checkpoint, map_location=device, weights_only=False)
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise ConfigError("not an mkdata extractor checkpoint", checkpoint)
+        saved = {k: v for k, v in state["settings"].items() if k != "steps"}
+        if saved != {k: v for k, v in asdict(settings).items() if k != "steps"}:
+            raise ConfigError("checkpoint was trained with other settings; use a new -o or --no-resume", checkpoint)
+        generator.load_state_dict(state["generator"])
+        disc_m.load_state_dict(state["disc_makeup"])
+        disc_b.load_state_dict(state["disc_bare"])
+        opt_g.load_state_dict(state["opt_g"])
+        opt_d.load_state_dict(state["opt_d"])
+        torch.set_rng_state(state["torch_rng"])
+        rng.bit_generator.state = state["numpy_rng"]
+        step = int(state["step"])
+    face = raster.covered.to(device)
+    weight = face.float()[None, None]
+    regions = [raster.masks[r].to(device) for r in ("brows", "eye_surrounds", "lips")]
+    n = settings.batch_size
+
+    def procedural() -> torch.Tensor:
+        return skin_albedo(raster, rng).to(device)
+
+    last: dict = {}
+    while step < settings.steps:
+        bare_n = _batch(data.bare, rng, n, procedural).to(device)
+        synthetic = rng.random() < settings.synthetic_ratio or not data.makeup
+        if synthetic:
+            bases = _batch(data.bare, rng, n, procedural).to(device)
+            made = [apply_makeup(b, sample_spec(rng), raster) for b in bases]
+            d_m = torch.stack([m.albedo for m in made])
+        else:
+            d_m = _batch(data.makeup, rng, n, procedural).to(device)
+        b_m, m_m, a_m = generator(d_m)
+        b_n, m_n, a_n = generator(bare_n)
+        rec_m = a_m * b_m + (1 - a_m) * m_m
+        rec_n = a_n * b_n + (1 - a_n) * m_n
+        transfer = a_m * bare_n + (1 - a_m) * m_m
+        w = weight.expand(n, 1, -1, -1)
+        cycle = ((rec_m - d_m).abs() * w).mean() + ((rec_n - bare_n).abs() * w).mean()
+        perceptual = structural_loss(rec_m, d_m, w) + structural_loss(rec_n, bare_n, w)
+        adversarial = lsgan(disc_m(transfer * w), True) + lsgan(disc_b(b_m * w), True)
+        tv = total_variation(b_m, w) + total_variation(m_m * (1 - a_m), w)
+        makeup = sum(histogram_loss(transfer, d_m, r) + histogram_loss(b_m, bare_n, r) for r in regions)
+        identity = ((1 - a_n) * w).mean()
+        supervised = torch.zeros((), device=device)
+        if synthetic:
+            truth_b = torch.stack([m.bare for m in made])
+            truth_a = torch.stack([m.alpha for m in made])
+            truth_blend = torch.stack([m.makeup_blend for m in made])
+            supervised = (((b_m - truth_b).abs() + ((1 - a_m) * m_m - truth_blend).abs()) * w).mean() + ((a_m - truth_a).abs() * w).mean()
+        s = settings
+        loss_g = (s.w_cycle * cycle + s.w_perceptual * perceptual + s.w_adversarial * adversarial + s.w_tv * tv
+                  + s.w_makeup * makeup + s.w_supervised * supervised + s.w_identity * identity)
+        opt_g.zero_grad(set_to_none=True)
+        loss_g.backward()
+        opt_g.step()
+        loss_d = (lsgan(disc_m(d_m * w), True) + lsgan(disc_m(transfer.detach() * w), False)
+                  + lsgan(disc_b(bare_n * w), True) + lsgan(disc_b(b_m.detach() * w), False))
+        opt_d.zero_grad(set_to_none=True)
+        loss_d.backward()
+        opt_d.step()
+        step += 1
+        last = {"step": step, "generator": float(loss_g.detach()), "discriminators": float(loss_d.detach()),
+                "cycle": float(cycle.detach()), "supervised": float(supervised.detach()), "identity": float(identity.detach())}
+        if progress is not None:
+            progress(step, settings.steps, last)
+        if step % settings.checkpoint_every == 0 or step == settings.steps:
+            save_checkpoint(checkpoint, _checkpoint_state(settings, generator, disc_m, disc_b, opt_g, opt_d, step, raster.layout.name, rng))
+    return last
+
+
+class LearnedExtractor:
+    """A trained E loaded from a checkpoint; ``extract(albedo, raster)`` -> :class:`MadeUp`."""
+
+    def __init__(self, path: str | Path, device: str = "cpu") -> None:
+        path = Path(path)
+        try:
+            state = torch.load(path, map_location=device, weights_only=False)
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is an input error
+            raise ConfigError(f"cannot load extractor checkpoint ({exc})", path) from exc
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise ConfigError("not an mkdata extractor checkpoint", path)
+        self.settings = TrainSettings(**state["settings"])
+        self.uv_layout = state["uv_layout"]
+        self.name = str(path)
+        self.net = ExtractorNet(self.settings.width, self.settings.blocks).to(device)
+        self.net.load_state_dict(state["generator"])
+        self.net.eval()
+        self.device = device
+
+    @torch.no_grad()
+    def extract(self, albedo: torch.Tensor, raster: UVRaster) -> MadeUp:
+        if raster.layout.name != self.uv_layout:
+            raise ConfigError(f"extractor was trained in UV layout {self.uv_layout!r}, the albedo is in {raster.layout.name!r}")
+        size = albedo.shape[-1]
+        x = albedo[None].to(self.device)
+        if size != self.settings.uv_size:
+            x = F.interpolate(x, size=(self.settings.uv_size,) * 2, mode="area")
+        bare, makeup, alpha = self.net(x.clamp(0, 1))
+        if size != self.settings.uv_size:
+            up = lambda t: F.interpolate(t, size=(size, size), mode="bilinear", align_corners=False)  # noqa: E731
+            bare, makeup, alpha = up(bare), up(makeup), up(alpha)
+        face = raster.covered.to(self.device).float()
+        alpha = (alpha[0] * face + (1 - face)).clamp(0, 1)
+        makeup = makeup[0] * face
+        # keep the blend exact: B absorbs the reconstruction residual where A is large enough
+        exact = (albedo.to(self.device) - (1 - alpha) * makeup) / alpha.clamp(min=0.05)
+        trust = ((alpha - 0.35) / 0.4).clamp(0, 1)
+        bare = (trust * exact + (1 - trust) * bare[0]).clamp(0, 1) * face
+        makeup = torch.where(alpha < 1, ((albedo.to(self.device) - alpha * bare) / (1 - alpha).clamp(min=1e-6)).clamp(0, 1), torch.zeros_like(makeup))
+        return MadeUp(albedo=albedo, bare=bare.cpu(), makeup=makeup.cpu(), alpha=alpha.cpu(), spec=MakeupSpec(), layers={})
+
+
+def load_albedo_folders(paths: list[str | Path], raster: UVRaster) -> AlbedoSet:
+    """Albedos of ``mkdata decompose`` outputs (every ``materials.exr`` below ``paths``).
+
+    A path containing a ``non-makeup`` folder counts as bare skin, one containing ``makeup`` as
+    made up; other files are skipped.
+    """
+    from mkdata.io.exr import read_exr
+
+    makeup, bare = [], []
+    for root in paths:
+        root = Path(root)
+        files = [root] if root.suffix == ".exr" else sorted(root.rglob("materials.exr"))
+        for file in files:
+            parts = {p.lower() for p in file.parts}
+            albedo = torch.from_numpy(read_exr(file).layer("albedo")).permute(2, 0, 1).contiguous()
+            if albedo.shape[-1] != raster.size:
+                albedo = F.interpolate(albedo[None], size=(raster.size,) * 2, mode="area")[0]
+            if "non-makeup" in parts or "nonmakeup" in parts:
+                bare.append(albedo)
+            elif "makeup" in parts:
+                makeup.append(albedo)
+    return AlbedoSet(makeup=makeup, bare=bare)
