@@ -8,11 +8,10 @@ from pathlib import Path
 import torch
 
 from mkdata.config import PipelineConfig
-from mkdata.io.exr import write_exr
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.makeup.synthetic import MadeUp
 from mkdata.render.render_back import render_back
-from mkdata.steps.decompose import Decomposition, decompose, material_layers, write_decomposition
+from mkdata.steps.decompose import Decomposition, decompose, write_decomposition
 from mkdata.steps.extract import extract_albedo, load_extractor, made_up_layers
 from mkdata.steps.unwrap import to_hwc, unwrap_portrait
 
@@ -64,13 +63,7 @@ def teaser_panels(result: PortraitResult) -> list[Panel]:
 def write_run(result: PortraitResult, outdir: str | Path, *, config: PipelineConfig, extractor: str = "prior") -> dict[str, Path]:
     """Everything ``mkdata decompose`` writes, the makeup layers in materials.exr, and teaser.png."""
     outdir = Path(outdir)
-    paths = write_decomposition(result.decomposition, outdir, config=config)
-    layers = {**material_layers(result.decomposition), **made_up_layers(result.made_up)}
-    u = result.decomposition.unwrapped
-    paths["materials.exr"] = write_exr(
-        outdir / "materials.exr", layers, kind="materials",
-        attributes={"mkdata:uv_layout": u.layout.name, "mkdata:source": u.image.path, "mkdata:pipeline": config.name,
-                    "mkdata:config_hash": config.config_hash, "mkdata:extractor": extractor},
-    )
+    paths = write_decomposition(result.decomposition, outdir, config=config,
+                                extra_layers=made_up_layers(result.made_up), attributes={"mkdata:extractor": extractor})
     paths["teaser.png"] = save_sheet(outdir / "teaser.png", teaser_panels(result), columns=6)
     return paths

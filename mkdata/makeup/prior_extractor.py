@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
+from mkdata.makeup.blend import exact_blend
 from mkdata.makeup.synthetic import MadeUp, MakeupSpec
 from mkdata.render.filters import gaussian_blur2d, smoothstep
 from mkdata.uv.layout import UVRaster
@@ -142,14 +143,5 @@ class PriorExtractor:
             makeup[:, masks[region]] = colour[:, None]
         coverage = gaussian_blur2d(coverage[None, None], max(s.alpha_blur * raster.size, 0.5))[0, 0] * face
         alpha = (1 - coverage).clamp(0, 1)[None]
-        # exact blend: where the makeup is thin, B absorbs what A and M do not explain (the skin
-        # texture); where it is dense, dividing by a small A would amplify noise, so B follows
-        # the smooth prior there and M takes up the rest
-        solved = (albedo - (1 - alpha) * makeup) / alpha.clamp(min=0.05)
-        trust = smoothstep(0.35, 0.75, alpha)
-        bare = (trust * solved + (1 - trust) * prior).clamp(0, 1) * face
-        # where B had to be clamped, M takes up the rest so that the blend still holds exactly
-        covered = (1 - alpha).clamp(min=1e-6)
-        makeup = torch.where(alpha < 1, ((albedo - alpha * bare) / covered).clamp(0, 1), torch.zeros_like(makeup))
-        bare = torch.where(alpha > 1e-3, (albedo - (1 - alpha) * makeup) / alpha.clamp(min=1e-3), bare) * face
+        bare, makeup = exact_blend(albedo, alpha, makeup, prior, face)
         return MadeUp(albedo=albedo, bare=bare, makeup=makeup, alpha=alpha, spec=MakeupSpec(), layers={})

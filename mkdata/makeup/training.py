@@ -25,6 +25,7 @@ import torch.nn.functional as F
 
 from mkdata.errors import ConfigError
 from mkdata.losses import structural_loss, total_variation
+from mkdata.makeup.blend import exact_blend
 from mkdata.makeup.networks import ExtractorNet, PatchDiscriminator
 from mkdata.makeup.synthetic import MadeUp, MakeupSpec, apply_makeup, sample_spec
 from mkdata.synthetic import skin_albedo
@@ -238,11 +239,8 @@ class LearnedExtractor:
         face = raster.covered.to(self.device).float()
         alpha = (alpha[0] * face + (1 - face)).clamp(0, 1)
         makeup = makeup[0] * face
-        # keep the blend exact: B absorbs the reconstruction residual where A is large enough
-        exact = (albedo.to(self.device) - (1 - alpha) * makeup) / alpha.clamp(min=0.05)
-        trust = ((alpha - 0.35) / 0.4).clamp(0, 1)
-        bare = (trust * exact + (1 - trust) * bare[0]).clamp(0, 1) * face
-        makeup = torch.where(alpha < 1, ((albedo.to(self.device) - alpha * bare) / (1 - alpha).clamp(min=1e-6)).clamp(0, 1), torch.zeros_like(makeup))
+        albedo_d = albedo.to(self.device)
+        bare, makeup = exact_blend(albedo_d, alpha, makeup, bare[0], face)
         return MadeUp(albedo=albedo, bare=bare.cpu(), makeup=makeup.cpu(), alpha=alpha.cpu(), spec=MakeupSpec(), layers={})
 
 

@@ -192,24 +192,41 @@ def _json_safe(value):
     return value
 
 
-def write_decomposition(result: Decomposition, outdir: str | Path, *, config: PipelineConfig) -> dict[str, Path]:
-    """Write materials.exr, lighting.json, metrics.json, previews/ and sheet.png."""
-    outdir = Path(outdir)
-    (outdir / "previews").mkdir(parents=True, exist_ok=True)
-    layers = material_layers(result)
-    paths = {"materials.exr": write_exr(
-        outdir / "materials.exr", layers, kind="materials",
-        attributes={"mkdata:uv_layout": result.unwrapped.layout.name, "mkdata:source": result.unwrapped.image.path,
-                    "mkdata:pipeline": config.name, "mkdata:config_hash": config.config_hash},
-    )}
+def write_previews(folder: str | Path, layers: dict[str, np.ndarray]) -> dict[str, Path]:
+    """One PNG per layer in ``folder``: sRGB for colours, raw data for normals, masks and alpha."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {}
     for name, values in layers.items():
-        path = outdir / "previews" / f"{name}.png"
+        path = folder / f"{name}.png"
         if name == "normal":
             save_png_data(path, values * 0.5 + 0.5)
-        elif name in ("visibility", "filled"):
+        elif name in ("visibility", "filled", "alpha"):
             save_png_data(path, values[..., 0])
         else:
             save_png_srgb(path, values[..., 0] if values.shape[-1] == 1 else values)
+        paths[f"previews/{name}.png"] = path
+    return paths
+
+
+def write_decomposition(
+    result: Decomposition,
+    outdir: str | Path,
+    *,
+    config: PipelineConfig,
+    extra_layers: dict[str, np.ndarray] | None = None,
+    attributes: dict | None = None,
+) -> dict[str, Path]:
+    """Write materials.exr (with ``extra_layers``, e.g. the makeup ones), lighting.json,
+    metrics.json, previews/ and sheet.png."""
+    outdir = Path(outdir)
+    layers = {**material_layers(result), **(extra_layers or {})}
+    paths = {"materials.exr": write_exr(
+        outdir / "materials.exr", layers, kind="materials",
+        attributes={"mkdata:uv_layout": result.unwrapped.layout.name, "mkdata:source": result.unwrapped.image.path,
+                    "mkdata:pipeline": config.name, "mkdata:config_hash": config.config_hash, **(attributes or {})},
+    )}
+    write_previews(outdir / "previews", layers)
     metrics = {"pipeline": config.name, "config_hash": config.config_hash, **decomposition_metrics(result)}
     for name, record in (("lighting.json", lighting_record(result)), ("metrics.json", _json_safe(metrics))):
         tmp = outdir / f".{name}.tmp"

@@ -14,8 +14,8 @@ import torch
 
 from mkdata.errors import ConfigError, SchemaError
 from mkdata.io.exr import read_exr, write_exr
-from mkdata.io.images import save_png_data, save_png_srgb
 from mkdata.makeup.prior_extractor import PriorExtractor
+from mkdata.steps.decompose import write_previews
 from mkdata.makeup.synthetic import MadeUp
 from mkdata.uv.layout import UVRaster, load_layout, rasterize_layout
 
@@ -67,12 +67,5 @@ def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout
     keep = {k: v for k, v in exr.attributes.items() if k.startswith("mkdata:") and k not in ("mkdata:schema", "mkdata:file", "mkdata:version", "mkdata:colorspace")}
     keep["mkdata:extractor"] = extractor
     paths = {"materials.exr": write_exr(path, layers, kind="materials", attributes=keep)}
-    (outdir / "previews").mkdir(exist_ok=True)
-    for name, values in made_up_layers(made).items():
-        preview = outdir / "previews" / f"{name}.png"
-        if name == "alpha":
-            save_png_data(preview, values[..., 0])
-        else:
-            save_png_srgb(preview, values)
-        paths[f"previews/{name}.png"] = preview
+    paths.update(write_previews(outdir / "previews", made_up_layers(made)))
     return made, paths
