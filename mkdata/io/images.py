@@ -23,6 +23,9 @@ from mkdata.errors import ImageReadError, ImageTooLargeError, LabelMapError
 #: 50 megapixels decode to about 0.6 GB of float32 RGB, which every supported machine holds.
 DEFAULT_MAX_PIXELS = 50_000_000
 
+#: File extensions read as portraits when scanning a folder.
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
+
 _SIXTEEN_BIT_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I")
 
 

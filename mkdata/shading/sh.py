@@ -99,7 +99,7 @@ def fibonacci_sphere(n: int, *, device=None, dtype=torch.float32) -> torch.Tenso
 
 
 def fit_directional_light(
-    coefficients: torch.Tensor, normals: torch.Tensor, *, candidates: int = 4000, weights: torch.Tensor | None = None
+    coefficients: torch.Tensor, normals: torch.Tensor, *, candidates: int = 600, weights: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, float, float]:
     """The distant light (plus ambient) that best explains SH shading on a set of normals.
 
@@ -135,7 +135,7 @@ def fit_directional_light(
 
     best, intensity, ambient = solve(fibonacci_sphere(candidates, device=n.device, dtype=torch.float64))
     step = 2.0 / math.sqrt(candidates)
-    for _ in range(4):
+    for _ in range(5):
         local = torch.nn.functional.normalize(best + step * fibonacci_sphere(200, device=n.device, dtype=torch.float64), dim=-1)
         best, intensity, ambient = solve(torch.cat([best[None], local]))
         step /= 3

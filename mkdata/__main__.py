@@ -1,0 +1,5 @@
+"""python -m mkdata"""
+
+from mkdata.cli import main
+
+main()

@@ -1,0 +1,649 @@
+"""``mkdata build``: every sample of a source through the pipeline (unwrap, decompose, extract),
+into one dataset folder with a Parquet catalog.
+
+Crash safety comes from the order of writes, each of them atomic:
+
+1. a worker writes a sample's EXR and thumbnails into a hidden staging folder and renames it to
+   ``samples/<id>/<version>/`` (a new name each build, so nothing already referenced changes);
+2. then it writes the journal row ``rows/<id>.json`` (atomic replace);
+3. the driver commits catalog snapshots from the journal (``mkdata.dataset.catalog``) and only
+   then deletes sample versions that no row refers to.
+
+A kill at any point leaves staging leftovers (removed by the next run under the lock) and, at
+worst, built samples not yet in the catalog (the next run commits them without rebuilding).
+A second build on the same dataset is refused by an ``flock`` on ``DATASET/.lock``, which the
+kernel releases when its holder dies.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import fcntl
+import hashlib
+import json
+import os
+import platform
+import shutil
+import socket
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mkdata import __version__
+from mkdata.color import LINEAR_COLORSPACE
+from mkdata.dataset.catalog import CATALOG_SCHEMA_FILE, commit_catalog, write_json_atomic
+from mkdata.dataset.ingest import Ingest, scan_source
+from mkdata.errors import ConfigError, MkdataError
+
+DATASET_SCHEMA = "mkdata-dataset-v1"
+THUMBNAILS = ("input", "uv", "albedo", "bare", "makeup_blend", "alpha", "shading", "specular", "render")
+THUMB_SIZE = 128
+
+
+class DatasetLockedError(MkdataError):
+    """Another build holds the dataset."""
+
+
+class DatasetMismatchError(MkdataError):
+    """The dataset was built from another source or in another UV space."""
+
+
+# ----------------------------------------------------------------------------------- provenance
+
+def git_commit() -> str | None:
+    """The commit of the mkdata checkout this runs from (``+dirty`` with local changes), or None."""
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():
+        return None
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)
+        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def dependency_versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("torch", "numpy", "mediapipe", "OpenImageIO", "pandas", "pyarrow", "scikit-learn"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def extractor_identity(spec: str) -> str:
+    if spec == "prior":
+        return "prior"
+    path = Path(spec)
+    if not path.is_file():
+        raise ConfigError("no such extractor checkpoint", path)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    return f"{path.name}:{digest}"
+
+
+def build_hash(config, extractor_id: str, uv_layout: str) -> str:
+    """What a sample's outputs depend on besides its input: the resolved config, the extractor,
+    the UV layout and the versions of the file schemas."""
+    payload = json.dumps({"config": config.resolved(), "extractor": extractor_id, "uv_layout": uv_layout,
+                          "exr": "exr-v1", "catalog": CATALOG_SCHEMA_FILE}, sort_keys=True, default=str)
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------------ one sample (worker)
+
+_CACHE: dict = {}
+
+
+def _worker_state(pipeline: str, extractor: str, device: str, uv_layout: str):
+    key = (pipeline, extractor, device, uv_layout)
+    if key not in _CACHE:
+        from mkdata.config import load_pipeline
+        from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
+        from mkdata.steps.extract import load_extractor
+        from mkdata.uv.layout import load_layout
+
+        for old in _CACHE.values():
+            old["detector"].close()
+        _CACHE.clear()
+        config = load_pipeline(pipeline)
+        layout = load_layout(uv_layout)
+        detector = MediaPipeFaceMesh(canonical_vertices=layout.vertices, triangles=layout.triangles,
+                                     min_face_px=config.detect.min_face_px, max_faces=config.detect.max_faces,
+                                     max_outside=config.detect.max_outside)
+        _CACHE[key] = {"config": config, "layout": layout, "detector": detector,
+                       "extractor": load_extractor(extractor, device=device), "raster": None}
+    return _CACHE[key]
+
+
+def _thumb(array: np.ndarray, size: int = THUMB_SIZE) -> np.ndarray:
+    from PIL import Image
+
+    a = np.asarray(array, dtype=np.float32)
+    h, w = a.shape[:2]
+    scale = size / max(h, w)
+    if scale >= 1:
+        return a
+    out = []
+    for c in range(a.shape[2]):
+        img = Image.fromarray(a[..., c], mode="F").resize((max(1, round(w * scale)), max(1, round(h * scale))), Image.Resampling.BOX)
+        out.append(np.asarray(img))
+    return np.stack(out, axis=2)
+
+
+def write_thumbnails(folder: Path, result) -> list[str]:
+    """The sRGB PNG thumbnails of one sample (see :data:`THUMBNAILS`)."""
+    from mkdata.io.images import save_png_data, save_png_srgb
+    from mkdata.io.sheets import over_checker
+    from mkdata.render.render_back import render_back
+    from mkdata.steps.unwrap import to_hwc
+
+    d, m = result.decomposition, result.made_up
+    u, r = d.unwrapped, d.refined
+    face = to_hwc(u.raster.covered.float())
+    final = (m.albedo * r.diffuse_shading + r.specular).clamp(0, 1)
+    render = render_back(final, u.view, u.image_tensor()).image
+    maps = {
+        "input": u.image.linear,
+        "uv": over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0),
+        "albedo": over_checker(to_hwc(r.albedo), face),
+        "bare": over_checker(to_hwc(m.bare), face),
+        "makeup_blend": over_checker(to_hwc(m.makeup_blend), face),
+        "shading": over_checker(to_hwc(r.diffuse_shading) * 0.5, face),
+        "specular": over_checker(np.repeat(to_hwc(r.specular), 3, axis=2) * 4, face),
+        "render": to_hwc(render),
+    }
+    folder.mkdir(parents=True, exist_ok=True)
+    names = []
+    for name in THUMBNAILS:
+        path = folder / f"{name}.png"
+        if name == "alpha":
+            save_png_data(path, _thumb(to_hwc(m.alpha))[..., 0])
+        else:
+            save_png_srgb(path, np.clip(_thumb(maps[name]), 0, 1))
+        names.append(name)
+    return names
+
+
+def _set_parent_death_signal() -> None:
+    """Linux: die with the driver (so no orphan writes into a dataset after a kill -9)."""
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def worker_init(threads: int = 1) -> None:
+    """Initializer of a build worker process: one torch thread, die with the driver."""
+    import torch
+
+    _set_parent_death_signal()
+    torch.set_num_threads(max(1, threads))
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat()
+
+
+def build_sample(task: dict) -> dict:
+    """Build one sample (runs in a worker): write its files and journal row; return the row.
+
+    Never raises for a bad sample: failures become rows with ``status = 'failed'``.
+    """
+    from mkdata.io.exr import write_exr
+    from mkdata.steps.decompose import decompose, decomposition_metrics, lighting_record, material_layers
+    from mkdata.steps.extract import extract_albedo, made_up_layers
+    from mkdata.steps.unwrap import unwrap_portrait
+    from mkdata.pipeline import PortraitResult
+
+    import torch
+
+    start = time.perf_counter()
+    sample = task["sample"]
+    dataset = Path(task["dataset"])
+    row = sample_row_base(sample, task)
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    sample_dir = dataset / "samples" / sample["id"]
+    version = f"{task['build_hash'][:10]}-{time.time_ns():x}"
+    staging = sample_dir / f".tmp-{version}"
+    parent = task.get("parent_pid")
+    try:
+        state = _worker_state(task["pipeline"], task["extractor"], task["device"], task["uv_layout"])
+        config = state["config"]
+        t0 = time.perf_counter()
+        mask = Path(task["source"]) / sample["mask_path"] if sample["mask_path"] else None
+        unwrapped = unwrap_portrait(Path(task["source"]) / sample["source_path"], config=config,
+                                    detector=state["detector"], layout=state["layout"], raster=state["raster"],
+                                    mask_path=mask, labels=sample["mask_labels"] or "celebamask19",
+                                    device=task["device"])
+        state["raster"] = unwrapped.raster
+        row["seconds_unwrap"] = time.perf_counter() - t0
+        decomposition = decompose(unwrapped, config)
+        for stage in ("coarse", "completion", "refine"):
+            row[f"seconds_{stage}"] = float(decomposition.seconds.get(stage, 0.0))
+        t0 = time.perf_counter()
+        made = extract_albedo(decomposition.refined.albedo, unwrapped.raster, state["extractor"])
+        row["seconds_extract"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        layers = {**material_layers(decomposition), **made_up_layers(made)}
+        staging.mkdir(parents=True, exist_ok=True)
+        write_exr(staging / "materials.exr", layers, kind="materials", attributes={
+            "mkdata:uv_layout": unwrapped.layout.name, "mkdata:source": sample["source_path"],
+            "mkdata:pipeline": config.name, "mkdata:config_hash": config.config_hash,
+            "mkdata:extractor": task["extractor_id"], "mkdata:sample_id": sample["id"],
+            "mkdata:build_hash": task["build_hash"]})
+        thumbs = write_thumbnails(staging / "thumbs", PortraitResult(decomposition, made))
+        lighting = lighting_record(decomposition)
+        with open(staging / "lighting.json", "w") as handle:
+            json.dump(lighting, handle, indent=1)
+        metrics = decomposition_metrics(decomposition)
+        row["seconds_write"] = time.perf_counter() - t0
+        if parent is not None and task.get("executor") == "local" and os.getpid() != parent and os.getppid() != parent:
+            raise SystemExit("driver is gone")
+        os.replace(staging, sample_dir / version)
+        rel = Path("samples") / sample["id"] / version
+
+        raster = unwrapped.raster
+        skin = raster.masks["skin"]
+        observed = (unwrapped.texture.visibility > 0.5) & raster.covered
+        one_minus_a = (1 - made.alpha[0])[skin]
+        table1 = metrics["image_table1_srgb"]
+        geometry = unwrapped.geometry
+        pose = geometry.pose.to_dict()
+        row.update({
+            "status": "ok", "error": None,
+            "image_width": unwrapped.image.width, "image_height": unwrapped.image.height,
+            "image_bit_depth": unwrapped.image.bit_depth,
+            "face_box": [float(v) for v in geometry.box],
+            "detection_score": None if np.isnan(geometry.score) else float(geometry.score),
+            "faces_found": int(geometry.faces_found),
+            "pose_yaw_deg": float(pose["yaw_deg"]), "pose_pitch_deg": float(pose["pitch_deg"]),
+            "pose_roll_deg": float(pose["roll_deg"]),
+            "observed_fraction": metrics["uv"]["observed_fraction"],
+            "observed_skin_fraction": float((observed & skin).float().sum() / skin.float().sum()),
+            "sh": [float(v) for v in np.asarray(lighting["sh_refined"]).reshape(-1)],
+            "light_direction": [float(v) for v in lighting["light_direction_refined"]],
+            "recon_rmse": table1["refined"]["rmse"], "recon_ssim": table1["refined"]["ssim"],
+            "coarse_rmse": table1["coarse"]["rmse"],
+            "uv_rmse_skin": metrics["uv"]["refined_vs_observed_rmse_skin"],
+            "makeup_coverage": float((one_minus_a > 0.1).float().mean()),
+            "mean_alpha": float(1 - one_minus_a.mean()), "mean_makeup": float(one_minus_a.mean()),
+            "uv_layout": unwrapped.layout.name, "uv_size": int(raster.size),
+            "exr_path": (rel / "materials.exr").as_posix(),
+            "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
+        })
+    except MkdataError as error:
+        row.update(status="failed", error=error.reason if error.path else str(error))
+    except (SystemExit, KeyboardInterrupt):
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    except Exception as error:  # noqa: BLE001 - one bad sample must not stop a build
+        row.update(status="failed", error=f"internal error: {type(error).__name__}: {error}")
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+        if torch.cuda.is_available() and str(task["device"]).startswith("cuda"):
+            torch.cuda.empty_cache()
+    row["seconds_total"] = time.perf_counter() - start
+    row["built_at"] = _now()
+    write_json_atomic(dataset / "rows" / f"{sample['id']}.json", row)
+    return row
+
+
+def sample_row_base(sample: dict, task: dict) -> dict:
+    """The columns of a row that come from the ingest and the build settings."""
+    return {
+        "id": sample["id"], "source_path": sample["source_path"],
+        "duplicate_paths": list(sample["duplicate_paths"]), "label": sample["label"], "split": sample["split"],
+        "status": "skipped", "error": None, "mask_path": sample["mask_path"], "mask_labels": sample["mask_labels"],
+        "file_bytes": int(sample["file_bytes"]), "input_sha256": sample["input_sha256"],
+        "uv_layout": task["uv_layout"], "uv_size": int(task["uv_size"]), "colorspace": LINEAR_COLORSPACE,
+        "pipeline": task["pipeline_name"], "config_hash": task["config_hash"], "build_hash": task["build_hash"],
+        "extractor": task["extractor_id"], "mkdata_version": __version__, "git_commit": task["git_commit"],
+        "dependencies": json.dumps(task["dependencies"], sort_keys=True), "device": str(task["device"]),
+        "worker": "",
+    }
+
+
+# ------------------------------------------------------------------------------------- executors
+
+def run_local(tasks: list[dict], workers: int) -> Iterator[dict]:
+    """Rows of ``tasks`` built in ``workers`` processes (0: in this process), as they finish."""
+    if workers <= 0:
+        for task in tasks:
+            yield build_sample(task)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                             initializer=worker_init, initargs=(1,)) as pool:
+        pending = {pool.submit(build_sample, task) for task in tasks}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    yield future.result()
+        except BaseException:
+            for future in pending:
+                future.cancel()
+            raise
+
+
+def _ray_build_sample(task: dict) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    return build_sample(task)
+
+
+def run_ray(tasks: list[dict], workers: int, address: str | None, gpus_per_task: float = 0.0) -> Iterator[dict]:
+    """Rows of ``tasks`` built as Ray core tasks (a local Ray instance when ``address`` is None)."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise ConfigError("--executor ray needs the 'ray' package (pip install 'mkdata[ray]')") from exc
+    started = False
+    if not ray.is_initialized():
+        options = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+        if address:
+            ray.init(address=address, **options)
+        else:
+            ray.init(num_cpus=max(1, workers), object_store_memory=256 * 1024 * 1024, **options)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, num_gpus=gpus_per_task, max_retries=1)(_ray_build_sample)
+        pending = [remote.remote(task) for task in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ---------------------------------------------------------------------------------------- driver
+
+@dataclass
+class BuildSummary:
+    dataset: str
+    total: int = 0
+    built: int = 0
+    reused: int = 0
+    ok: int = 0
+    failed: int = 0
+    skipped: int = 0
+    seconds: float = 0.0
+    problems: dict = field(default_factory=dict)
+    failures: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class DatasetLock:
+    """An exclusive, non-blocking ``flock`` on ``DATASET/.lock``."""
+
+    def __init__(self, dataset: Path) -> None:
+        self.path = dataset / ".lock"
+        self.handle = None
+
+    def __enter__(self) -> "DatasetLock":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(self.path, "a+")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "unknown"
+            handle.close()
+            raise DatasetLockedError(f"another mkdata build is running on this dataset ({holder}); wait for it or stop it",
+                                     self.path.parent) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()} on {socket.gethostname()} since {_now()}\n")
+        handle.flush()
+        self.handle = handle
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.handle is not None:
+            self.handle.truncate(0)
+            fcntl.flock(self.handle, fcntl.LOCK_UN)
+            self.handle.close()
+
+
+def read_journal(dataset: Path) -> dict[str, dict]:
+    """Rows of ``rows/*.json`` whose files are whole (ok rows with a missing EXR are dropped)."""
+    rows = {}
+    folder = dataset / "rows"
+    if not folder.is_dir():
+        return rows
+    for path in sorted(folder.glob("*.json")):
+        try:
+            row = json.loads(path.read_text())
+        except (OSError, ValueError):
+            path.unlink(missing_ok=True)
+            continue
+        if row.get("status") == "ok" and not (dataset / str(row.get("exr_path"))).is_file():
+            path.unlink(missing_ok=True)
+            continue
+        rows[row["id"]] = row
+    return rows
+
+
+def _clean_leftovers(dataset: Path) -> None:
+    """Remove what a killed build left half-written (only called under the lock)."""
+    for staging in (dataset / "samples").glob("*/.tmp-*"):
+        shutil.rmtree(staging, ignore_errors=True)
+    for tmp in list((dataset / "rows").glob(".*.tmp-*")) + list(dataset.glob(".*.tmp-*")):
+        tmp.unlink(missing_ok=True)
+    for link in dataset.glob(".catalog-link-*"):
+        link.unlink(missing_ok=True)
+
+
+def _collect_garbage(dataset: Path, rows: dict[str, dict]) -> None:
+    """Delete sample versions that no committed row refers to."""
+    keep = {str(Path(r["exr_path"]).parent) for r in rows.values() if r.get("exr_path")}
+    samples = dataset / "samples"
+    if not samples.is_dir():
+        return
+    for sample_dir in samples.iterdir():
+        for version in sample_dir.iterdir():
+            if not version.name.startswith(".") and str(version.relative_to(dataset)) not in keep:
+                shutil.rmtree(version, ignore_errors=True)
+        if not any(sample_dir.iterdir()):
+            sample_dir.rmdir()
+
+
+def _read_manifest(dataset: Path) -> dict | None:
+    path = dataset / "dataset.json"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except ValueError as exc:
+        raise DatasetMismatchError(f"dataset.json is not valid JSON ({exc})", path) from exc
+
+
+def build_dataset(
+    source: str | Path,
+    dataset: str | Path,
+    *,
+    layout: str = "auto",
+    pipeline: str = "preview",
+    extractor: str = "prior",
+    workers: int | None = None,
+    executor: str = "local",
+    ray_address: str | None = None,
+    gpus_per_task: float = 0.0,
+    limit: int | None = None,
+    device: str = "cpu",
+    force: bool = False,
+    retry_failed: bool = False,
+    uv_layout: str = "mp468-v1",
+    commit_every_s: float = 10.0,
+    on_ingest: Callable[[Ingest, int], None] | None = None,
+    on_row: Callable[[dict], None] | None = None,
+) -> BuildSummary:
+    """Build (or complete, or update) the dataset ``dataset`` from the images under ``source``.
+
+    Rerunning skips samples whose input hash and build hash are unchanged (``force`` rebuilds
+    all; ``retry_failed`` rebuilds failed ones). See the module docstring for the crash safety.
+
+    Raises:
+        DatasetLockedError: another build runs on ``dataset``.
+        DatasetMismatchError: ``dataset`` was built from another source or in another UV space.
+        ConfigError: a bad source, recipe, preset or executor.
+    """
+    from mkdata.config import load_pipeline
+
+    if executor not in ("local", "ray"):
+        raise ConfigError(f"--executor must be local or ray, got {executor!r}")
+    started = time.perf_counter()
+    source = Path(source)
+    dataset = Path(dataset)
+    workers = os.cpu_count() or 1 if workers is None else workers
+    config = load_pipeline(pipeline)
+    extractor_id = extractor_identity(extractor)
+    digest = build_hash(config, extractor_id, uv_layout)
+    if dataset.exists() and not dataset.is_dir():
+        raise ConfigError("dataset path exists and is not a folder", dataset)
+    if dataset.is_dir() and any(dataset.iterdir()) and not (dataset / "dataset.json").exists() and not (dataset / ".lock").exists():
+        raise DatasetMismatchError("folder is not empty and is not an mkdata dataset: refusing to write into it", dataset)
+
+    with DatasetLock(dataset):
+        manifest = _read_manifest(dataset)
+        if manifest is not None:
+            if manifest.get("source") and Path(manifest["source"]).resolve() != source.resolve():
+                raise DatasetMismatchError(f"dataset was built from {manifest['source']}, not {source}: use another -o", dataset)
+            if manifest.get("uv_layout") and manifest["uv_layout"] != uv_layout:
+                raise DatasetMismatchError(f"dataset is in UV space {manifest['uv_layout']}, this build is in {uv_layout}: mixing UV spaces is refused", dataset)
+        ingest = scan_source(source, layout)
+        _clean_leftovers(dataset)
+        (dataset / "rows").mkdir(exist_ok=True)
+        (dataset / "samples").mkdir(exist_ok=True)
+        journal = read_journal(dataset)
+
+        common = {
+            "dataset": str(dataset.resolve()), "source": str(source.resolve()), "pipeline": pipeline,
+            "pipeline_name": config.name, "config_hash": config.config_hash, "build_hash": digest,
+            "extractor": extractor, "extractor_id": extractor_id, "device": device, "uv_layout": uv_layout,
+            "uv_size": config.uv_size, "git_commit": git_commit(), "dependencies": dependency_versions(),
+            "parent_pid": os.getpid(), "executor": executor,
+        }
+        todo, reuse = [], {}
+        for sample in ingest.samples:
+            old = journal.get(sample.id)
+            fresh = (old is not None and old.get("input_sha256") == sample.input_sha256
+                     and old.get("build_hash") == digest and old.get("status") in ("ok", "failed")
+                     and not (old.get("status") == "failed" and retry_failed))
+            if fresh and not force:
+                reuse[sample.id] = old
+            else:
+                todo.append(sample)
+        if limit is not None:
+            todo = todo[: max(0, limit)]
+        tasks = [{**common, "sample": asdict(sample)} for sample in todo]
+        if on_ingest is not None:
+            on_ingest(ingest, len(tasks))
+
+        # rows of an older config stay in the catalog (with their provenance) until rebuilt
+        rows = {s.id: journal[s.id] for s in ingest.samples
+                if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256}
+        summary = BuildSummary(dataset=str(dataset), total=len(ingest.samples), reused=len(reuse))
+
+        def commit() -> None:
+            committed = _catalog_rows(ingest, rows, common)
+            commit_catalog(dataset, committed)
+            _write_manifest(dataset, ingest, config, common, committed, summary, started)
+
+        commit()
+        last = time.monotonic()
+        try:
+            results = run_ray(tasks, workers, ray_address, gpus_per_task) if executor == "ray" else run_local(tasks, workers)
+            for row in results:
+                rows[row["id"]] = row
+                summary.built += 1
+                if on_row is not None:
+                    on_row(row)
+                if time.monotonic() - last > commit_every_s:
+                    commit()
+                    last = time.monotonic()
+        finally:
+            # also on Ctrl-C: what was built is committed
+            journal = read_journal(dataset)
+            rows.update({k: v for k, v in journal.items() if k in {s.id for s in todo}})
+            committed = _catalog_rows(ingest, rows, common)
+            summary.ok = sum(r["status"] == "ok" for r in committed)
+            summary.failed = sum(r["status"] == "failed" for r in committed)
+            summary.skipped = sum(r["status"] == "skipped" for r in committed)
+            summary.failures = [{"id": r["id"], "source_path": r["source_path"], "error": r["error"]}
+                                for r in committed if r["status"] == "failed"]
+            summary.problems = ingest.counts()["problems"]
+            summary.seconds = time.perf_counter() - started
+            commit()
+            _collect_garbage(dataset, {r["id"]: r for r in committed})
+    return summary
+
+
+def _catalog_rows(ingest: Ingest, rows: dict[str, dict], common: dict) -> list[dict]:
+    """One row per ingested sample: its built row with the ingest's current metadata, or a
+    ``skipped`` row when it is not built yet."""
+    out = []
+    for sample in ingest.samples:
+        meta = sample_row_base(asdict(sample), common)
+        row = rows.get(sample.id)
+        if row is None:
+            meta["error"] = "not built yet (--limit, or the build was interrupted)"
+            out.append(meta)
+            continue
+        row = dict(row)
+        for key in ("source_path", "duplicate_paths", "label", "split", "mask_path", "mask_labels"):
+            row[key] = meta[key]
+        out.append(row)
+    return out
+
+
+def _write_manifest(dataset: Path, ingest: Ingest, config, common: dict, rows: list[dict], summary: BuildSummary, started: float) -> None:
+    old = _read_manifest(dataset) or {}
+    status = {s: sum(r["status"] == s for r in rows) for s in ("ok", "failed", "skipped")}
+    manifest = {
+        "schema": DATASET_SCHEMA,
+        "catalog_schema": CATALOG_SCHEMA_FILE,
+        "exr_schema": "exr-v1",
+        "created": old.get("created", _now()),
+        "updated": _now(),
+        "source": common["source"],
+        "recipe": ingest.recipe.to_dict(),
+        "pipeline": config.name,
+        "pipeline_source": config.source,
+        "config": config.resolved(),
+        "config_hash": common["config_hash"],
+        "build_hash": common["build_hash"],
+        "extractor": common["extractor_id"],
+        "uv_layout": common["uv_layout"],
+        "uv_size": common["uv_size"],
+        "colorspace": LINEAR_COLORSPACE,
+        "mkdata_version": __version__,
+        "git_commit": common["git_commit"],
+        "counts": {**ingest.counts(), "status": status},
+        "problems": [p.to_dict() for p in ingest.problems],
+        "last_build": {"executor": common["executor"], "device": common["device"], "built": summary.built,
+                       "reused": summary.reused, "seconds": time.perf_counter() - started},
+    }
+    write_json_atomic(dataset / "dataset.json", manifest)

@@ -1,0 +1,125 @@
+"""mkdata build: the catalog contract, failures as rows, reruns, locks, refusals."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pandas as pd
+import pytest
+
+from mkdata.dataset import build_dataset, read_catalog
+from mkdata.dataset.build import DatasetLock, DatasetLockedError, DatasetMismatchError, THUMBNAILS
+from mkdata.dataset.catalog import arrow_schema, catalog_schema_spec, load_textures, validate_table
+from mkdata.io.exr import read_exr, validate_exr
+
+from .conftest import TINY
+
+
+def test_catalog_is_plain_parquet_with_the_schema(built):
+    _, dataset, summary = built
+    assert (summary.ok, summary.failed, summary.skipped) == (4, 1, 0)
+    frame = pd.read_parquet(dataset / "catalog")  # no mkdata needed to read it
+    assert len(frame) == 5
+    assert set(frame["label"].astype(str)) == {"makeup", "non-makeup"}
+    import pyarrow.dataset as pads
+
+    table = pads.dataset(dataset / "catalog", partitioning="hive").to_table()
+    validate_table(table)
+    spec_columns = [c["name"] for c in catalog_schema_spec()["columns"]]
+    assert set(spec_columns) <= set(frame.columns)
+    assert arrow_schema().metadata[b"mkdata:schema"] == b"catalog-v1"
+    partitions = {p.relative_to(dataset / "catalog").parts[:2] for p in (dataset / "catalog").rglob("*.parquet")}
+    assert ("label=makeup", "split=test") in partitions and ("label=non-makeup", "split=all") in partitions
+
+
+def test_ok_rows_have_whole_files_and_provenance(built):
+    src, dataset, _ = built
+    frame = read_catalog(dataset, "status == 'ok'")
+    assert len(frame) == 4
+    for _, row in frame.iterrows():
+        exr = dataset / row["exr_path"]
+        assert validate_exr(exr) == []
+        assert read_exr(exr).attributes["mkdata:file"] == "materials"
+        layers = read_exr(exr).layers
+        assert {"albedo", "bare", "makeup", "alpha", "makeup_blend", "normal", "diffuse_shading"} <= set(layers)
+        assert [p.split("/")[-1] for p in row["thumbnails"]] == [f"{n}.png" for n in THUMBNAILS]
+        assert all((dataset / p).is_file() for p in row["thumbnails"])
+        assert len(row["input_sha256"]) == 64 and row["id"] == row["input_sha256"][:16]
+        assert row["uv_size"] == 128 and row["uv_layout"] == "mp468-v1" and row["colorspace"] == "lin_srgb"
+        assert json.loads(row["dependencies"])["torch"].startswith("2.")
+        assert len(row["sh"]) == 27 and len(row["face_box"]) == 4
+        assert 0 < row["recon_rmse"] < 0.1 and 0.5 < row["recon_ssim"] <= 1
+        assert 0 <= row["mean_makeup"] <= 1 and abs(row["mean_alpha"] + row["mean_makeup"] - 1) < 1e-6
+        assert 0.2 < row["observed_skin_fraction"] <= 1
+        assert row["seconds_total"] >= row["seconds_refine"] > 0
+        assert isinstance(row["built_at"], pd.Timestamp)
+    hopper = frame[frame["source_path"].str.endswith("copy_of_hopper.png")].iloc[0]
+    assert list(hopper["duplicate_paths"]) == ["images/non-makeup/grace_hopper.png"]
+    textures = load_textures(dataset, hopper, ["albedo", "alpha"])
+    assert textures["albedo"].shape == (128, 128, 3) and textures["alpha"].shape == (128, 128, 1)
+
+
+def test_failures_are_rows_with_the_reason(built):
+    _, dataset, _ = built
+    failed = read_catalog(dataset, "status == 'failed'")
+    assert list(failed["source_path"]) == ["images/makeup/broken.png"]
+    assert "corrupt" in failed["error"].iloc[0] or "cannot" in failed["error"].iloc[0]
+    assert failed["exr_path"].isna().all()
+    manifest = json.loads((dataset / "dataset.json").read_text())
+    assert manifest["counts"]["status"] == {"ok": 4, "failed": 1, "skipped": 0}
+    assert {p["kind"] for p in manifest["problems"]} >= {"duplicate", "symlink_outside", "mask_without_image"}
+    assert manifest["recipe"]["name"] == "mt" and manifest["uv_layout"] == "mp468-v1"
+
+
+def test_rerun_does_no_work_and_force_rebuilds(built):
+    src, dataset, _ = built
+    before = read_catalog(dataset)
+    start = time.perf_counter()
+    summary = build_dataset(src, dataset, pipeline=TINY, workers=2)
+    assert summary.built == 0 and summary.reused == 5
+    assert time.perf_counter() - start < 10
+    after = read_catalog(dataset)
+    pd.testing.assert_frame_equal(before, after)
+
+
+def test_limit_leaves_skipped_rows_and_the_next_run_completes(tmp_path, portraits):
+    from .conftest import make_source
+
+    src = make_source(tmp_path / "src", portraits, extras=False)
+    dataset = tmp_path / "ds"
+    first = build_dataset(src, dataset, pipeline=TINY, workers=0, limit=1)
+    assert (first.ok, first.skipped) == (1, 3)
+    assert set(read_catalog(dataset)["status"]) == {"ok", "skipped"}
+    second = build_dataset(src, dataset, pipeline=TINY, workers=0)
+    assert (second.built, second.reused, second.ok) == (3, 1, 4)
+    # a changed config rebuilds; the superseded sample versions are removed
+    changed = tmp_path / "changed.toml"
+    changed.write_text(f'base = "{TINY}"\nname = "tiny2"\n[coarse]\niterations = 20\n')
+    third = build_dataset(src, dataset, pipeline=str(changed), workers=0, limit=1)
+    assert third.built == 1
+    frame = read_catalog(dataset)
+    assert sorted(frame["pipeline"]) == ["tiny", "tiny", "tiny", "tiny2"]
+    versions = list((dataset / "samples").glob("*/*"))
+    assert len(versions) == 4 and all((dataset / p).is_file() for p in frame["exr_path"])
+
+
+def test_second_build_is_refused_while_one_runs(built):
+    src, dataset, _ = built
+    with DatasetLock(dataset):
+        with pytest.raises(DatasetLockedError, match="another mkdata build is running"):
+            build_dataset(src, dataset, pipeline=TINY, workers=0)
+
+
+def test_other_source_or_uv_space_or_foreign_folder_is_refused(built, tmp_path, portraits):
+    src, dataset, _ = built
+    with pytest.raises(DatasetMismatchError, match="built from"):
+        build_dataset(tmp_path, dataset, pipeline=TINY)
+    with pytest.raises(DatasetMismatchError, match="mixing UV spaces"):
+        build_dataset(src, dataset, pipeline=TINY, uv_layout="flame-2020")
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "precious.txt").write_text("keep me")
+    with pytest.raises(DatasetMismatchError, match="not an mkdata dataset"):
+        build_dataset(src, foreign, pipeline=TINY)
+    assert (foreign / "precious.txt").read_text() == "keep me"

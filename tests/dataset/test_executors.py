@@ -1,0 +1,43 @@
+"""The Ray executor gives the catalog of a local build."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mkdata.dataset import build_dataset, read_catalog
+
+from .conftest import TINY, make_source
+
+COMPARED = ["recon_rmse", "recon_ssim", "coarse_rmse", "mean_makeup", "observed_fraction", "detection_score"]
+
+
+def _compare(a, b):
+    assert list(a["id"]) == list(b["id"])
+    assert list(a["status"]) == list(b["status"])
+    for column in COMPARED:
+        np.testing.assert_allclose(a[column].to_numpy(float), b[column].to_numpy(float), atol=1e-5, err_msg=column)
+    ok = (a["status"] == "ok").to_numpy()
+    np.testing.assert_allclose(np.stack(a["sh"][ok]), np.stack(b["sh"][ok]), atol=1e-5)
+
+
+@pytest.mark.slow
+def test_ray_and_local_builds_agree(tmp_path, portraits):
+    pytest.importorskip("ray")
+    src = make_source(tmp_path / "src", portraits, extras=False)
+    local = build_dataset(src, tmp_path / "local", pipeline=TINY, workers=2, limit=3)
+    ray = build_dataset(src, tmp_path / "ray", pipeline=TINY, workers=2, executor="ray", limit=3)
+    assert (local.ok, ray.ok) == (3, 3)
+    a, b = read_catalog(tmp_path / "local"), read_catalog(tmp_path / "ray")
+    _compare(a, b)
+
+
+@pytest.mark.realdata
+@pytest.mark.slow
+def test_real_samples_with_both_executors(tmp_path, shared_data):
+    pytest.importorskip("ray")
+    src = shared_data / "ladn-sample"
+    local = build_dataset(src, tmp_path / "local", pipeline=TINY, workers=2, limit=2)
+    ray = build_dataset(src, tmp_path / "ray", pipeline=TINY, workers=2, executor="ray", limit=2)
+    assert local.ok == ray.ok == 2
+    _compare(read_catalog(tmp_path / "local"), read_catalog(tmp_path / "ray"))

@@ -1,0 +1,92 @@
+"""Ingest: recipes, layout detection, sample ids, labels, splits and the problems of a source."""
+
+from __future__ import annotations
+
+import pytest
+
+from mkdata.dataset.ingest import scan_source
+from mkdata.dataset.recipes import detect_layout, load_recipe, recipe_names
+from mkdata.errors import ConfigError
+
+
+def test_every_shipped_recipe_loads():
+    assert {"mt", "ladn", "celebamask-hq", "folder"} <= set(recipe_names())
+    for name in recipe_names():
+        assert load_recipe(name).name == name
+
+
+def test_scan_reports_every_problem_and_builds_duplicates_once(source):
+    ingest = scan_source(source)
+    assert ingest.recipe.name == "mt"
+    paths = {s.source_path: s for s in ingest.samples}
+    # 2 originals + 2 flips + the broken file; the copy is a duplicate, the symlink is refused
+    assert set(paths) == {"images/non-makeup/astronaut.png", "images/non-makeup/copy_of_hopper.png",
+                          "images/makeup/astronaut_flip.png", "images/makeup/grace_hopper_flip.png",
+                          "images/makeup/broken.png"}
+    kinds = {p.kind for p in ingest.problems}
+    assert {"duplicate", "mask_without_image", "symlink_outside", "image_without_mask"} <= kinds
+    hopper = [s for s in ingest.samples if "hopper" in s.source_path and s.label == "non-makeup"]
+    assert len(hopper) == 1 and len(hopper[0].duplicate_paths) == 1
+    assert {hopper[0].source_path, *hopper[0].duplicate_paths} == {"images/non-makeup/copy_of_hopper.png",
+                                                                   "images/non-makeup/grace_hopper.png"}
+    assert not any("link_out" in s.source_path for s in ingest.samples)
+    assert paths["images/makeup/astronaut_flip.png"].split == "test"
+    assert paths["images/non-makeup/astronaut.png"].split == "all"
+    assert paths["images/makeup/astronaut_flip.png"].label == "makeup"
+    assert paths["images/non-makeup/astronaut.png"].label == "non-makeup"
+    assert len(ingest.samples) == 5
+
+
+def test_ids_are_content_hashes_stable_under_renames(source, tmp_path):
+    before = {s.source_path.split("/")[-1]: s.id for s in scan_source(source).samples}
+    (source / "images" / "makeup" / "astronaut_flip.png").rename(source / "images" / "makeup" / "renamed.png")
+    after = {s.source_path.split("/")[-1]: s.id for s in scan_source(source).samples}
+    assert after["renamed.png"] == before["astronaut_flip.png"]
+    assert len(set(before.values())) == len(before)
+
+
+def test_detect_layout_tells_mt_ladn_and_folder_apart(source, tmp_path, portraits):
+    assert detect_layout(source).name == "mt"
+    ladn = tmp_path / "ladn"
+    for label in ("makeup", "non-makeup"):
+        (ladn / "images" / label).mkdir(parents=True)
+        (ladn / "images" / label / "a.jpg").write_bytes(portraits["grace_hopper"].read_bytes())
+    assert detect_layout(ladn).name == "ladn"
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    assert detect_layout(plain).name == "folder"
+
+
+def test_a_user_recipe_and_a_labels_csv(tmp_path, portraits):
+    root = tmp_path / "custom"
+    (root / "pics" / "a").mkdir(parents=True)
+    (root / "pics" / "a" / "one.jpg").write_bytes(portraits["grace_hopper"].read_bytes())
+    (root / "pics" / "two.png").write_bytes(portraits["astronaut"].read_bytes())
+    (root / "labels.csv").write_text("path,label,split\npics/two.png,makeup,test\n")
+    recipe = tmp_path / "mine.toml"
+    recipe.write_text('name = "mine"\nimages = "pics"\nlabels_csv = "labels.csv"\n[classes]\na = "non-makeup"\n')
+    ingest = scan_source(root, recipe)
+    got = {s.source_path: (s.label, s.split) for s in ingest.samples}
+    assert got == {"pics/a/one.jpg": ("non-makeup", "all"), "pics/two.png": ("makeup", "test")}
+
+
+def test_bad_recipes_and_sources_are_refused(tmp_path):
+    with pytest.raises(ConfigError, match="unknown layout"):
+        load_recipe("nope")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[classes]\nx = "glitter"\n')
+    with pytest.raises(ConfigError, match="unknown labels"):
+        load_recipe(bad)
+    with pytest.raises(ConfigError, match="not a folder"):
+        scan_source(tmp_path / "missing")
+
+
+def test_shared_samples_masks_and_label_orders(shared_data):
+    mt = scan_source(shared_data / "mt-sample")
+    assert mt.recipe.name == "mt" and len(mt.samples) == 84
+    assert {s.mask_labels for s in mt.samples if s.mask_path} == {"celebamask19"}
+    assert sum(s.label == "makeup" for s in mt.samples) == 53
+    assert sum(p.kind == "mask_without_image" for p in mt.problems) == 30
+    ladn = scan_source(shared_data / "ladn-sample")
+    assert ladn.recipe.name == "ladn" and len(ladn.samples) == 42
+    assert all(s.mask_path for s in ladn.samples)

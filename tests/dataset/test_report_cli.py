@@ -1,0 +1,76 @@
+"""mkdata build / catalog / report from the command line, and the report in a real browser."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
+from mkdata.cli import app
+
+from .conftest import TINY, make_source
+
+runner = CliRunner()
+
+
+def flat(result) -> str:
+    """The output with rich's line wrapping undone."""
+    return " ".join(result.output.split())
+
+
+def test_cli_build_catalog_and_errors(tmp_path, portraits):
+    src = make_source(tmp_path / "src", portraits, extras=False)
+    dataset = tmp_path / "ds"
+    result = runner.invoke(app, ["build", str(src), "-o", str(dataset), "--pipeline", TINY, "--workers", "0", "--limit", "1"])
+    assert result.exit_code == 0, result.output
+    assert "1 ok, 0 failed, 3 skipped" in flat(result)
+    result = runner.invoke(app, ["catalog", str(dataset), "--where", "status == 'ok'", "--format", "json",
+                                 "--columns", "id,status,recon_rmse"])
+    assert result.exit_code == 0
+    rows = json.loads(result.output)
+    assert len(rows) == 1 and rows[0]["status"] == "ok" and rows[0]["recon_rmse"] > 0
+    result = runner.invoke(app, ["catalog", str(dataset), "--format", "csv", "--columns", "id,label"])
+    assert result.output.splitlines()[0] == "id,label" and len(result.output.splitlines()) == 5
+    result = runner.invoke(app, ["catalog", str(dataset), "--columns", "nope"])
+    assert result.exit_code == 2 and "unknown columns" in flat(result)
+    result = runner.invoke(app, ["catalog", str(tmp_path)])
+    assert result.exit_code == 2 and "no catalog here" in flat(result)
+    result = runner.invoke(app, ["build", str(tmp_path / "nothing"), "-o", str(tmp_path / "x")])
+    assert result.exit_code == 2 and "source is not a folder" in flat(result)
+    # --strict: exit 1 when a sample failed
+    (src / "images" / "makeup" / "broken.png").write_bytes(b"garbage")
+    result = runner.invoke(app, ["build", str(src), "-o", str(dataset), "--pipeline", TINY, "--workers", "0", "--limit", "1", "--strict"])
+    assert result.exit_code == 1 and "broken.png" in flat(result)
+
+
+def _chromium() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def test_report_page_and_a_browser_screenshot(built, tmp_path):
+    _, dataset, _ = built
+    page = tmp_path / "report.html"
+    result = runner.invoke(app, ["report", str(dataset), "-o", str(page), "--sort", "-recon_rmse"])
+    assert result.exit_code == 0, result.output
+    text = page.read_text()
+    assert text.count("data:image/png;base64,") == 4 * 9
+    assert "broken.png" in text and "symlink_outside" in text and "<svg" in text
+    browser = _chromium()
+    if browser is None:
+        pytest.skip("Chromium not installed (apt-get install chromium): the page itself was checked")
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,2400", f"--screenshot={shot}",
+                    page.as_uri()], capture_output=True, timeout=120, check=True)
+    pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int32)
+    # the page background is near-white; the thumbnails are faces over dark backdrops
+    dark = (pixels.sum(axis=2) < 200).mean()
+    colours = len(np.unique(pixels[::4, ::4].reshape(-1, 3) // 8, axis=0))
+    assert dark > 0.02, "no thumbnails rendered"
+    assert colours > 500, "the screenshot has too few colours to show photos"
