@@ -27,6 +27,7 @@ import shutil
 import socket
 import subprocess
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -624,6 +625,7 @@ def _write_manifest(dataset: Path, ingest: Ingest, config, common: dict, rows: l
     status = {s: sum(r["status"] == s for r in rows) for s in ("ok", "failed", "skipped")}
     manifest = {
         "schema": DATASET_SCHEMA,
+        "id": old.get("id", uuid.uuid4().hex),
         "catalog_schema": CATALOG_SCHEMA_FILE,
         "exr_schema": "exr-v1",
         "created": old.get("created", _now()),

@@ -9,11 +9,13 @@ D = A (.) B + (1 - A) (.) M:
    ratio. When a bare-skin subspace is given (PCA of non-makeup albedos), B_p is the robust
    projection of D onto it instead.
 2. **Where makeup is**: the residual D - B_p against the natural variation of bare skin
-   (robust scale over the bare regions) and a region prior (lips, eye surrounds, cheeks, brows
-   likely; forehead, nose, chin unlikely).
+   (robust scale over the bare regions, in colour and in chromaticity alone); on the lips against
+   the natural spread of lip colours and around the eyes against the natural chromaticity of eye
+   sockets (both measured on real non-makeup faces); times a region prior (lips, eye surrounds,
+   cheeks, brows likely; forehead, nose, chin unlikely).
 3. **Makeup colour** M: one colour per region, from the strongest residuals assuming the densest
-   texels of a region have coverage ``peak_coverage`` (the alpha / colour ambiguity of a single
-   image: only (1 - A)(M - B) is observed).
+   texels of a region have the typical opacity of the product worn there (the alpha / colour
+   ambiguity of a single image: only (1 - A)(M - B) is observed).
 4. **Alpha**: the projection of the residual on M - B_p, smoothed, zero where the evidence is
    below the noise; then B = (D - (1 - A) M) / A so that the blend holds exactly and B keeps the
    skin texture of D.
@@ -21,6 +23,7 @@ D = A (.) B + (1 - A) (.) M:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -30,12 +33,28 @@ from mkdata.makeup.synthetic import MadeUp, MakeupSpec
 from mkdata.render.filters import gaussian_blur2d, smoothstep
 from mkdata.uv.layout import UVRaster
 
-#: Natural lip colour over the surrounding skin tone (linear RGB), from the built-in prior.
-LIP_RATIO = (0.86, 0.58, 0.70)
+#: Natural lip colour over the surrounding skin tone: mean and spread of log(lips / skin) per
+#: channel (linear RGB), measured on the 66 non-makeup faces of the shared data (MT and LADN
+#: samples, refined albedos of the preview preset); LIP_RATIO = exp(LIP_LOG_MEAN).
+LIP_LOG_MEAN = (-0.184, -0.732, -0.517)
+LIP_LOG_SD = (0.067, 0.199, 0.163)
+LIP_RATIO = tuple(round(math.exp(v), 3) for v in LIP_LOG_MEAN)
+#: Natural chromaticity of the eye surrounds against the skin field: mean and per-texel spread of
+#: the log-ratio with its luminance removed (same faces). Eye sockets are darker than the skin by a
+#: widely varying amount (shadow left in the albedo, dark circles), so only the colour counts there.
+EYE_CHROMA_MEAN = (0.056, -0.036, -0.017)
+EYE_CHROMA_SD = (0.117, 0.047, 0.104)
 #: Prior probability of makeup per region.
 REGION_PRIOR = {
     "lips": 1.0, "eye_surrounds": 1.0, "cheeks": 0.8, "brows": 0.5,
     "forehead": 0.25, "nose": 0.25, "chin": 0.25, "other_skin": 0.25,
+}
+#: Typical opacity of the product worn on each colour region (the middle of the documented
+#: opacity ranges of mkdata.makeup.synthetic.SAMPLING): lipstick on the lips, eyeshadow around the
+#: eyes, blush on the cheeks, brow tint, a light foundation elsewhere.
+REGION_COVERAGE = {
+    "lips": 0.675, "left_eye_surround": 0.55, "right_eye_surround": 0.55, "left_cheek": 0.30, "right_cheek": 0.30,
+    "brows": 0.40, "forehead": 0.15, "nose": 0.15, "chin": 0.15, "other_skin": 0.15,
 }
 #: Regions that get one makeup colour each.
 COLOUR_REGIONS = ("lips", "left_eye_surround", "right_eye_surround", "left_cheek", "right_cheek",
@@ -51,14 +70,28 @@ class PriorExtractorSettings:
         noise_low, noise_high: residuals below ``noise_low`` robust sigmas are no makeup, above
             ``noise_high`` certainly makeup (8 and 16: measured on the shared non-makeup faces,
             lower thresholds report false makeup on bare skin; benchmarks/eval_false_makeup.py).
-        peak_coverage: assumed coverage 1 - A of the densest texels of a region.
+        chroma_low, chroma_high: the same for the chromaticity of the residual (luminance removed).
+        lip_low, lip_high: lips, in standard deviations of natural lip colour (:data:`LIP_LOG_MEAN`).
+        eye_low, eye_high: eye surrounds, in standard deviations of their natural chromaticity.
+        peak_coverage: assumed coverage 1 - A of the densest texels of a region when
+            ``product_coverage`` is off.
+        product_coverage: take the densest coverage of each region from the typical opacity of
+            the product worn there (:data:`REGION_COVERAGE`), raised where the colour would leave
+            [0, 1].
         alpha_blur: smoothing of the alpha matte, fraction of the texture size.
     """
 
     skin_sigma: float = 1 / 14
     noise_low: float = 8.0
     noise_high: float = 16.0
+    chroma_low: float = 5.0
+    chroma_high: float = 10.0
+    lip_low: float = 3.0
+    lip_high: float = 5.0
+    eye_low: float = 3.0
+    eye_high: float = 5.0
     peak_coverage: float = 0.85
+    product_coverage: bool = True
     alpha_blur: float = 1 / 256
     iterations: int = 4
 
@@ -114,6 +147,51 @@ class PriorExtractor:
         coeff = torch.linalg.solve(gram, (basis * w) @ target)
         return (self.bare_mean.flatten() + coeff @ basis).view_as(albedo)
 
+    def evidence(self, albedo: torch.Tensor, prior: torch.Tensor, noise: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-texel makeup evidence in [0, 1] and the residual strength (robust sigmas).
+
+        Two cues: the residual D - B_p against the bare-skin noise (luminance and colour alike),
+        and its chromaticity alone (log-ratio with the luminance removed), whose bare-skin noise is
+        much lower: shading left in the albedo and dark circles change luminance, while lipstick,
+        eyeshadow and blush change the colour.
+        """
+        s = self.settings
+        masks = raster.masks
+        resid = albedo - prior
+        strength = (resid.abs() / noise[:, None, None]).amax(0)
+        log_ratio = torch.log(albedo.clamp(min=0) + 0.02) - torch.log(prior.clamp(min=0) + 0.02)
+        chroma = (log_ratio - log_ratio.mean(0, keepdim=True)).norm(dim=0)
+        chroma_noise = chroma[masks["skin_only"]].median().clamp(min=1e-3) * 1.4826
+        chroma_strength = chroma / chroma_noise
+        region_prior = torch.zeros_like(strength)
+        for region, p in REGION_PRIOR.items():
+            region_prior[masks[region]] = p
+        cue = torch.maximum(smoothstep(s.noise_low, s.noise_high, strength),
+                            smoothstep(s.chroma_low, s.chroma_high, chroma_strength))
+        # lips: against the natural spread of lip colours, not the skin's
+        lips = masks["lips"]
+        mean = torch.tensor(LIP_LOG_MEAN, device=albedo.device)[:, None]
+        sd = torch.tensor(LIP_LOG_SD, device=albedo.device)[:, None]
+        smooth = gaussian_blur2d(albedo[None], max(raster.size / 256, 0.5))[0]
+        lip_log = torch.log(smooth[:, lips].clamp(min=1e-3)) - torch.log((prior[:, lips] / torch.exp(mean)).clamp(min=1e-3))
+        lip_z = ((lip_log - mean) / sd).abs().amax(0)
+        cue[lips] = smoothstep(s.lip_low, s.lip_high, lip_z)
+        # eye surrounds: against the natural colour of eye sockets
+        eyes = masks["eye_surrounds"]
+        eye_log = torch.log(smooth[:, eyes].clamp(min=1e-3)) - torch.log(prior[:, eyes].clamp(min=1e-3))
+        eye_chroma = eye_log - eye_log.mean(0, keepdim=True)
+        eye_z = ((eye_chroma - torch.tensor(EYE_CHROMA_MEAN, device=albedo.device)[:, None])
+                 / torch.tensor(EYE_CHROMA_SD, device=albedo.device)[:, None]).abs().amax(0)
+        eye_lum = (eye_log.mean(0) - math.log(0.7)).abs() / 0.6
+        cue[eyes] = torch.maximum(smoothstep(s.eye_low, s.eye_high, eye_z), smoothstep(s.eye_low, s.eye_high, eye_lum))
+        strength = strength.clone()
+        strength[lips] = lip_z * s.noise_low / s.lip_low
+        strength[eyes] = torch.maximum(eye_z, eye_lum) * s.noise_low / s.eye_low
+        chroma_strength = chroma_strength.clone()
+        chroma_strength[lips] = 0
+        chroma_strength[eyes] = 0
+        return cue * region_prior, torch.maximum(strength, chroma_strength * s.noise_low / s.chroma_low)
+
     def extract(self, albedo: torch.Tensor, raster: UVRaster) -> MadeUp:
         """Decompose a refined albedo (3, N, N) into bare skin, makeup colour and alpha."""
         s = self.settings
@@ -121,11 +199,7 @@ class PriorExtractor:
         face = raster.covered
         prior, noise = self.bare_prior(albedo, raster)
         resid = (albedo - prior) * face
-        strength = (resid.abs() / noise[:, None, None]).amax(0)
-        region_prior = torch.zeros_like(strength)
-        for region, p in REGION_PRIOR.items():
-            region_prior[masks[region]] = p
-        evidence = smoothstep(s.noise_low, s.noise_high, strength) * region_prior
+        evidence, strength = self.evidence(albedo, prior, noise, raster)
         makeup = torch.zeros_like(albedo)
         coverage = torch.zeros_like(strength)
         for region in COLOUR_REGIONS:
@@ -134,7 +208,16 @@ class PriorExtractor:
                 continue
             peak = strength[sel].quantile(0.9)
             dense = sel & (strength >= peak)
-            colour = (prior[:, dense] + resid[:, dense] / s.peak_coverage).mean(1).clamp(0, 1)
+            r = resid[:, dense].mean(1)
+            b = prior[:, dense].mean(1)
+            if s.product_coverage:
+                # the opacity of the densest texels: the product's typical opacity, at least what
+                # keeps the makeup colour B + r / a inside [0, 1]
+                gamut = torch.where(r < 0, -r / b.clamp(min=1e-3), r / (1 - b).clamp(min=1e-3)).max()
+                cover = torch.clamp(torch.maximum(torch.tensor(REGION_COVERAGE[region]), gamut), 0.05, 1.0)
+            else:
+                cover = torch.tensor(s.peak_coverage)
+            colour = (prior[:, dense] + resid[:, dense] / cover).mean(1).clamp(0, 1)
             direction = colour[:, None] - prior[:, masks[region]]
             along = (resid[:, masks[region]] * direction).sum(0) / (direction * direction).sum(0).clamp(min=1e-6)
             region_cov = torch.zeros_like(strength)

@@ -228,7 +228,11 @@ def write_decomposition(
     )}
     write_previews(outdir / "previews", layers)
     metrics = {"pipeline": config.name, "config_hash": config.config_hash, **decomposition_metrics(result)}
-    for name, record in (("lighting.json", lighting_record(result)), ("metrics.json", _json_safe(metrics))):
+    from mkdata.steps.unwrap import geometry_record
+
+    geometry = {**geometry_record(result.unwrapped), "subdivision": config.subdivision}
+    for name, record in (("lighting.json", lighting_record(result)), ("metrics.json", _json_safe(metrics)),
+                         ("geometry.json", geometry)):
         tmp = outdir / f".{name}.tmp"
         tmp.write_text(json.dumps(record, indent=1))
         tmp.replace(outdir / name)

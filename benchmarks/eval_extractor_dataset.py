@@ -1,0 +1,103 @@
+"""Makeup extractors on the albedos of built datasets (no pipeline work: reads the EXRs).
+
+- false makeup: the extractor on every non-makeup sample's refined albedo; mean (1 - A) over the
+  UV skin (target <= 0.02 on every face);
+- synthetic looks over real bare bases: each non-makeup albedo wears a random look
+  (mkdata.makeup.synthetic.sample_spec, seed 1000 + i); makeup-blend RMSE, alpha MAE and bare RMSE
+  over the skin against the generator's exact layers (targets 0.03 / 0.05 / 0.03);
+- recall on real makeup samples: mean (1 - A) over lips, eye surrounds and cheeks.
+
+Usage: python benchmarks/eval_extractor_dataset.py DATASET [DATASET ...] [--extractor prior|CKPT] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("datasets", nargs="+", type=Path)
+    parser.add_argument("--extractor", default="prior")
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--limit", type=int, default=None)
+    args = parser.parse_args(argv)
+    result = evaluate(args.datasets, args.extractor, args.limit)
+    text = json.dumps(result, indent=1)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+    print(json.dumps(result["summary"], indent=1))
+    return 0
+
+
+def evaluate(datasets, extractor_spec="prior", limit=None) -> dict:
+    from mkdata.dataset.catalog import load_textures, read_catalog
+    from mkdata.makeup.synthetic import apply_makeup, sample_spec
+    from mkdata.metrics import rmse
+    from mkdata.steps.extract import load_extractor
+    from mkdata.uv.layout import load_layout, rasterize_layout
+
+    extractor = load_extractor(extractor_spec)
+    rasters = {}
+    bare_rows, makeup_rows = [], []
+    for dataset in datasets:
+        frame = read_catalog(dataset, "status == 'ok'")
+        for _, row in frame.iterrows():
+            (bare_rows if row["label"] == "non-makeup" else makeup_rows).append((dataset, row))
+    if limit:
+        bare_rows, makeup_rows = bare_rows[:limit], makeup_rows[:limit]
+    per_face, synthetic, recall = [], [], []
+    for i, (dataset, row) in enumerate(bare_rows):
+        size = int(row["uv_size"])
+        raster = rasters.setdefault(size, rasterize_layout(load_layout(row["uv_layout"]), size))
+        skin = raster.masks["skin"]
+        albedo = torch.from_numpy(load_textures(dataset, row, ["albedo"])["albedo"].transpose(2, 0, 1).copy())
+        out = extractor.extract(albedo, raster)
+        per_face.append({"id": row["id"], "source": row["source_path"], "false_makeup": float((1 - out.alpha[0])[skin].mean())})
+        made = apply_makeup(albedo, sample_spec(np.random.default_rng(1000 + i)), raster)
+        got = extractor.extract(made.albedo, raster)
+        synthetic.append({
+            "id": row["id"], "foundation": made.spec.foundation is not None,
+            "blend_rmse": rmse(got.makeup_blend, made.makeup_blend, skin),
+            "alpha_mae": float((got.alpha - made.alpha)[0][skin].abs().mean()),
+            "bare_rmse": rmse(got.bare, made.bare, skin),
+            "true_mean_makeup": float((1 - made.alpha[0])[skin].mean()),
+            "found_mean_makeup": float((1 - got.alpha[0])[skin].mean()),
+        })
+    for dataset, row in makeup_rows:
+        size = int(row["uv_size"])
+        raster = rasters.setdefault(size, rasterize_layout(load_layout(row["uv_layout"]), size))
+        albedo = torch.from_numpy(load_textures(dataset, row, ["albedo"])["albedo"].transpose(2, 0, 1).copy())
+        out = extractor.extract(albedo, raster)
+        masks = raster.masks
+        recall.append({"id": row["id"], "source": row["source_path"],
+                       **{f"{r}_makeup": float((1 - out.alpha[0])[masks[r]].mean()) for r in ("lips", "eye_surrounds", "cheeks")}})
+
+    def med(rows, key):
+        return statistics.median(r[key] for r in rows) if rows else None
+
+    false = [r["false_makeup"] for r in per_face]
+    summary = {
+        "extractor": extractor_spec, "non_makeup_faces": len(per_face), "makeup_faces": len(recall),
+        "false_makeup_median": statistics.median(false) if false else None, "false_makeup_max": max(false) if false else None,
+        "false_makeup_over_0.02": sum(f > 0.02 for f in false),
+        "synthetic_blend_rmse_median": med(synthetic, "blend_rmse"), "synthetic_alpha_mae_median": med(synthetic, "alpha_mae"),
+        "synthetic_bare_rmse_median": med(synthetic, "bare_rmse"),
+        "synthetic_blend_rmse_p90": float(np.percentile([r["blend_rmse"] for r in synthetic], 90)) if synthetic else None,
+        "real_makeup_lips_median": med(recall, "lips_makeup"), "real_makeup_eyes_median": med(recall, "eye_surrounds_makeup"),
+        "real_makeup_cheeks_median": med(recall, "cheeks_makeup"),
+    }
+    return {"command": " ".join([Path(sys.executable).name, *sys.argv]), "summary": summary,
+            "false_makeup": per_face, "synthetic": synthetic, "real_makeup": recall}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

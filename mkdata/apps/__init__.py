@@ -1,0 +1,2 @@
+"""Applications on decomposed portraits: makeup transfer, editing (interpolation, removal,
+relighting) and textured-mesh export."""

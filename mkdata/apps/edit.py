@@ -1,0 +1,107 @@
+"""Makeup editing with the illumination kept (paper Sec. 6.2): interpolation and removal
+A_sigma = clamp(A + sigma, 0, 1), scaling of the makeup opacity, blending between two makeups,
+and relighting by replacing the SH lighting of the diffuse shading."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mkdata.apps.portrait import DecomposedPortrait
+from mkdata.errors import ConfigError
+from mkdata.shading.sh import sh_shading
+
+
+def light_presets() -> dict[str, torch.Tensor]:
+    """Named SH lightings: a key light from one side plus ambient, white."""
+    from mkdata.synthetic import directional_sh
+
+    white = torch.ones(3)
+
+    def light(x, y, z, intensity=0.8, ambient=0.35):
+        d = torch.tensor([x, y, z], dtype=torch.float32)
+        return directional_sh(d / d.norm(), intensity, ambient, white)
+
+    return {
+        "front": light(0.0, 0.0, -1.0),
+        "left": light(-0.8, -0.1, -0.6),
+        "right": light(0.8, -0.1, -0.6),
+        "top": light(0.0, -0.85, -0.5),
+        "ambient": light(0.0, 0.0, -1.0, intensity=0.0, ambient=0.95),
+    }
+
+
+def load_lighting(spec: str) -> torch.Tensor:
+    """(3, 9) SH from a preset name or a JSON file (a lighting.json's ``sh_refined``, or a bare
+    3x9 list)."""
+    presets = light_presets()
+    if spec in presets:
+        return presets[spec]
+    path = Path(spec)
+    if not path.is_file():
+        raise ConfigError(f"no lighting {spec!r}: use a preset ({', '.join(presets)}) or a JSON file")
+    try:
+        data = json.loads(path.read_text())
+        values = data.get("sh_refined", data.get("sh")) if isinstance(data, dict) else data
+        sh = torch.tensor(values, dtype=torch.float32).reshape(3, 9)
+    except (ValueError, TypeError, RuntimeError) as exc:
+        raise ConfigError(f"not an SH lighting (3 x 9 values) ({exc})", path) from exc
+    return sh
+
+
+@dataclass(frozen=True, eq=False)
+class EditResult:
+    albedo: torch.Tensor
+    alpha: torch.Tensor
+    makeup: torch.Tensor
+    diffuse_shading: torch.Tensor
+    texture: torch.Tensor
+    image: np.ndarray
+
+
+def edit_makeup(portrait: DecomposedPortrait, *, sigma: float = 0.0, scale: float = 1.0,
+                lerp: DecomposedPortrait | None = None, t: float = 0.5, relight: torch.Tensor | None = None) -> EditResult:
+    """Edit a decomposed portrait; every other layer (bare skin, normals, specular) is kept.
+
+    Args:
+        sigma: A_sigma = clamp(A + sigma, 0, 1): 1 removes the makeup, negative values strengthen it.
+        scale: makeup opacity scale, 1 - A' = scale (1 - A).
+        lerp: another portrait whose makeup to blend towards, by ``t`` in [0, 1] (premultiplied).
+        relight: (3, 9) SH lighting that replaces the portrait's in the diffuse shading.
+    """
+    bare, makeup, alpha = portrait.layer("bare"), portrait.layer("makeup"), portrait.layer("alpha")
+    if lerp is not None:
+        if not 0.0 <= t <= 1.0:
+            raise ConfigError(f"--t must be in [0, 1], got {t}")
+        other_m, other_a = lerp.layer("makeup"), lerp.layer("alpha")
+        if other_a.shape != alpha.shape:
+            raise ConfigError("the two portraits have different texture sizes")
+        cover = (1 - t) * (1 - alpha) + t * (1 - other_a)
+        premult = (1 - t) * (1 - alpha) * makeup + t * (1 - other_a) * other_m
+        makeup = torch.where(cover > 1e-4, premult / cover.clamp(min=1e-4), makeup)
+        alpha = 1 - cover
+    if scale < 0:
+        raise ConfigError(f"--scale must be >= 0, got {scale}")
+    alpha = (1 - (1 - alpha) * scale).clamp(0, 1)
+    alpha = (alpha + sigma).clamp(0, 1)
+    albedo = alpha * bare + (1 - alpha) * makeup
+    shading = portrait.layer("diffuse_shading")
+    if relight is not None:
+        shading = sh_shading(portrait.layer("normal")[None], relight[None])[0].clamp(min=0) * portrait.raster.covered.float()
+    texture = albedo * shading + portrait.layer("specular")
+    return EditResult(albedo, alpha, makeup, shading, texture, portrait.render(texture))
+
+
+def removal_sequence(portrait: DecomposedPortrait, steps: int = 5) -> list[tuple[float, np.ndarray]]:
+    """The portrait at sigma = 0, 1/(steps-1), ..., 1 (the paper's removal figure)."""
+    out = []
+    for i in range(steps):
+        sigma = i / max(1, steps - 1)
+        out.append((sigma, edit_makeup(portrait, sigma=sigma).image))
+    return out
+
+

@@ -1,0 +1,100 @@
+"""A decomposed portrait loaded back from the folder of ``mkdata run`` / ``decompose`` + ``extract``:
+its UV layers, its photo and face geometry, so that edited textures render over the photo."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mkdata.errors import ConfigError, SchemaError
+from mkdata.geometry.face import FaceGeometry
+from mkdata.io.exr import read_exr
+from mkdata.io.images import LoadedImage, load_image
+from mkdata.render.mesh_view import FaceView, face_view
+from mkdata.render.render_back import render_back
+from mkdata.uv.layout import UVRaster, load_layout, rasterize_layout
+
+MAKEUP_LAYERS = ("bare", "makeup", "alpha", "makeup_blend")
+
+
+@dataclass(frozen=True, eq=False)
+class DecomposedPortrait:
+    """Attributes:
+        folder: where it was read from.
+        layers: name -> (C, N, N) float32 tensor (every layer of materials.exr).
+        attributes: the EXR header's mkdata attributes.
+        image: the portrait.
+        geometry: its face.
+        view: the face mesh in the image.
+        raster: the UV layout at the texture size.
+        lighting: lighting.json.
+    """
+
+    folder: Path
+    layers: dict
+    attributes: dict
+    image: LoadedImage
+    geometry: FaceGeometry
+    view: FaceView
+    raster: UVRaster
+    lighting: dict
+
+    def layer(self, name: str) -> torch.Tensor:
+        if name not in self.layers:
+            raise SchemaError(f"materials.exr has no {name!r} layer (run mkdata run, or mkdata extract)", self.folder / "materials.exr")
+        return self.layers[name]
+
+    def photo(self) -> torch.Tensor:
+        return torch.from_numpy(self.image.linear).permute(2, 0, 1).contiguous()
+
+    def render(self, texture: torch.Tensor) -> np.ndarray:
+        """(H, W, 3) linear photo with ``texture`` rendered over the face."""
+        out = render_back(texture.clamp(0, 1), self.view, self.photo()).image
+        return out.permute(1, 2, 0).numpy()
+
+
+def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> DecomposedPortrait:
+    """Read a folder written by ``mkdata run`` (or ``decompose`` then ``extract``)."""
+    folder = Path(folder)
+    exr_path = folder / "materials.exr"
+    if not exr_path.is_file():
+        raise SchemaError("no materials.exr here (give an image or a folder of mkdata run)", folder)
+    exr = read_exr(exr_path)
+    if require_makeup:
+        missing = [n for n in MAKEUP_LAYERS if n not in exr.layers]
+        if missing:
+            raise SchemaError(f"materials.exr lacks the makeup layers {missing}: run mkdata extract on it", exr_path)
+    geometry_path = folder / "geometry.json"
+    if not geometry_path.is_file():
+        raise SchemaError("no geometry.json here (written by mkdata run / decompose)", folder)
+    record = json.loads(geometry_path.read_text())
+    image_path = Path(record.get("image") or exr.attributes.get("mkdata:source", ""))
+    if not image_path.is_file():
+        raise ConfigError(f"the portrait {image_path} of this folder is gone", folder)
+    image = load_image(image_path)
+    geometry = FaceGeometry.from_dict(record)
+    layout = load_layout(exr.attributes.get("mkdata:uv_layout", "mp468-v1"))
+    layers = {k: torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1))) for k, v in exr.layers.items()}
+    size = next(iter(layers.values())).shape[-1]
+    view = face_view(geometry, layout, subdivision=int(record.get("subdivision", 0)))
+    raster = rasterize_layout(view.layout, size)
+    lighting_path = folder / "lighting.json"
+    lighting = json.loads(lighting_path.read_text()) if lighting_path.is_file() else {}
+    return DecomposedPortrait(folder, layers, dict(exr.attributes), image, geometry, view, raster, lighting)
+
+
+def ensure_decomposed(path: str | Path, workdir: Path, *, pipeline: str = "preview", extractor: str = "prior") -> DecomposedPortrait:
+    """``path`` is a folder of mkdata run, or an image that is run into ``workdir`` first."""
+    path = Path(path)
+    if path.is_dir():
+        return load_portrait(path)
+    from mkdata.config import load_pipeline
+    from mkdata.pipeline import run_portrait, write_run
+
+    config = load_pipeline(pipeline)
+    write_run(run_portrait(path, config=config, extractor=extractor), workdir, config=config, extractor=extractor)
+    return load_portrait(workdir)
