@@ -1,0 +1,129 @@
+"""Transfer, editing and export on decomposed public-domain portraits (tiny pipeline)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from mkdata.apps.edit import edit_makeup, load_lighting
+from mkdata.apps.portrait import load_portrait
+from mkdata.apps.transfer import region_weight, transfer_makeup
+from mkdata.cli import app
+from mkdata.errors import ConfigError, SchemaError
+
+TINY = str(Path(__file__).resolve().parents[1] / "data" / "tiny-pipeline.toml")
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, portraits):
+    """mkdata run folders of both portraits; the astronaut wears a synthetic look first."""
+    from mkdata.config import load_pipeline
+    from mkdata.demo import LOOKS, wear_look
+    from mkdata.io.images import save_png_srgb
+    from mkdata.pipeline import run_portrait, write_run
+
+    root = tmp_path_factory.mktemp("runs")
+    config = load_pipeline(TINY)
+    made_up = root / "astronaut_look.png"
+    image, _ = wear_look(portraits["astronaut"], LOOKS["astronaut"][1], config)
+    save_png_srgb(made_up, image)
+    folders = {}
+    for name, path in (("hopper", portraits["grace_hopper"]), ("astronaut", made_up)):
+        folders[name] = root / name
+        write_run(run_portrait(path, config=config), folders[name], config=config)
+    return folders
+
+
+def test_transfer_keeps_the_source_illumination(runs):
+    source, reference = load_portrait(runs["hopper"]), load_portrait(runs["astronaut"])
+    result = transfer_makeup(source, reference)
+    bare = source.layer("bare")
+    expected = (result.alpha * bare + (1 - result.alpha) * reference.layer("makeup")) * source.raster.covered
+    torch.testing.assert_close(result.albedo, expected)
+    torch.testing.assert_close(result.texture, result.albedo * source.layer("diffuse_shading") + source.layer("specular"))
+    assert torch.equal(result.alpha, reference.layer("alpha"))
+    assert result.image.shape == source.image.linear.shape
+    # only the lips: no makeup far from them
+    lips = transfer_makeup(source, reference, regions=["lips"])
+    far = region_weight(source.raster, ["lips"])[0] < 1e-3
+    assert torch.all(lips.alpha[0][far] == 1)
+    with pytest.raises(ConfigError, match="unknown regions"):
+        transfer_makeup(source, reference, regions=["nails"])
+
+
+def test_sigma_one_removes_the_makeup_exactly_and_zero_keeps_it(runs):
+    portrait = load_portrait(runs["astronaut"])
+    removed = edit_makeup(portrait, sigma=1.0)
+    assert torch.equal(removed.alpha, torch.ones_like(removed.alpha))
+    assert torch.equal(removed.albedo, portrait.layer("bare"))
+    assert torch.equal(removed.diffuse_shading, portrait.layer("diffuse_shading"))
+    kept = edit_makeup(portrait)
+    torch.testing.assert_close(kept.albedo * portrait.raster.covered, portrait.layer("albedo") * portrait.raster.covered, atol=4e-3, rtol=0)
+    stronger = edit_makeup(portrait, sigma=-0.3)
+    assert (stronger.alpha <= kept.alpha).all() and (stronger.alpha < kept.alpha).any()
+
+
+def test_relight_with_its_own_lighting_reproduces_the_shading(runs, tmp_path):
+    portrait = load_portrait(runs["hopper"])
+    own = load_lighting(str(runs["hopper"] / "lighting.json"))
+    same = edit_makeup(portrait, relight=own)
+    face = portrait.raster.covered
+    torch.testing.assert_close(same.diffuse_shading[:, face], portrait.layer("diffuse_shading")[:, face], atol=5e-3, rtol=0)
+    left = edit_makeup(portrait, relight=load_lighting("left"))
+    assert torch.equal(left.albedo, same.albedo)
+    assert (left.diffuse_shading - same.diffuse_shading)[:, face].abs().mean() > 0.02
+    (tmp_path / "bad.json").write_text(json.dumps({"sh": [1, 2]}))
+    with pytest.raises(ConfigError):
+        load_lighting(str(tmp_path / "bad.json"))
+
+
+def test_lerp_ends_are_the_two_makeups(runs):
+    a, b = load_portrait(runs["astronaut"]), load_portrait(runs["hopper"])
+    start = edit_makeup(a, lerp=b, t=0.0)
+    torch.testing.assert_close(start.alpha, a.layer("alpha"))
+    end = edit_makeup(a, lerp=b, t=1.0)
+    torch.testing.assert_close(end.alpha, b.layer("alpha"))
+
+
+def test_export_obj_and_glb_reload_with_uvs(runs, tmp_path):
+    import trimesh
+
+    from mkdata.apps.export import export_mesh
+
+    portrait = load_portrait(runs["astronaut"])
+    files = export_mesh(portrait, tmp_path / "face.obj", variant="bare")
+    assert {p.suffix for p in files} >= {".obj", ".png", ".mtl"}
+    mesh = trimesh.load(tmp_path / "face.obj", process=False)
+    assert len(mesh.vertices) == len(portrait.view.vertices)
+    assert mesh.visual.uv.shape == (len(mesh.vertices), 2)
+    assert mesh.visual.material.image.size == (128, 128)
+    export_mesh(portrait, tmp_path / "face.glb")
+    scene = trimesh.load(tmp_path / "face.glb")
+    glb = next(iter(scene.geometry.values()))
+    assert len(glb.faces) == len(portrait.view.layout.triangles)
+    assert glb.visual.material.baseColorTexture.size == (128, 128)
+    with pytest.raises(ConfigError):
+        export_mesh(portrait, tmp_path / "face.fbx")
+
+
+def test_cli_transfer_edit_export_and_errors(runs, tmp_path):
+    result = runner.invoke(app, ["transfer", str(runs["hopper"]), str(runs["astronaut"]), "-o", str(tmp_path / "t"), "--regions", "lips,eyes"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "t" / "transfer.png").is_file() and (tmp_path / "t" / "transfer.exr").is_file()
+    result = runner.invoke(app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "e"), "--sigma", "0.5", "--sequence", "3"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "e" / "removal.png").is_file()
+    result = runner.invoke(app, ["export", str(runs["astronaut"]), "-o", str(tmp_path / "x" / "face.glb")])
+    assert result.exit_code == 0, result.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = runner.invoke(app, ["edit", str(empty), "-o", str(tmp_path / "e2")])
+    assert result.exit_code == 2 and "materials.exr" in result.output
+    with pytest.raises(SchemaError):
+        load_portrait(empty)
