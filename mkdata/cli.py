@@ -31,6 +31,8 @@ train_app = typer.Typer(help="Train the learned parts.", no_args_is_help=True)
 app.add_typer(train_app, name="train")
 model_app = typer.Typer(help="PCA makeup models of a dataset (paper Sec. 6.1).", no_args_is_help=True)
 app.add_typer(model_app, name="model")
+eval_app = typer.Typer(help="Evaluations: synthetic ground truth, Table 1 on real portraits, relighting, false makeup.", no_args_is_help=True)
+app.add_typer(eval_app, name="eval")
 
 # Options shared by the per-image commands (typer allows one Option object in several commands).
 OUTPUT = typer.Option(..., "-o", "--output", help="output folder")
@@ -599,6 +601,145 @@ def export(
         return
     for path in paths:
         out.print(f"  {path}")
+
+
+def _write_report(report: dict, output: Path, root: Optional[Path] = None) -> None:
+    from mkdata.evaluation.html import write_eval_html
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tmp = output.with_name(f".{output.name}.tmp")
+    tmp.write_text(json.dumps(report, indent=1, default=str))
+    tmp.replace(output)
+    page = write_eval_html(report, output.with_suffix(".html"), root=root)
+    out.print(f"[green]{output}[/] and {page}")
+    for name, s in report.get("summary", {}).items():
+        out.print(f"  {name:28s} median {s['median']:.4f}  p90 {s['p90']:.4f}  max {s['max']:.4f}  (n={s['n']})")
+
+
+def _progress_bar(label: str):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
+                    TimeElapsedColumn(), console=console)
+
+
+def _geometry_sources(bases: Optional[Path]):
+    from mkdata.evaluation.synthetic import default_geometry_sources, portraits_in
+
+    if bases is not None:
+        if not bases.is_dir():
+            raise MkdataError("--bases is not a folder", bases)
+        return portraits_in(bases)
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data"
+    return default_geometry_sources(shared if shared.is_dir() else None)
+
+
+@eval_app.command("synthetic")
+def eval_synthetic(
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json (an .html page is written beside it)"),
+    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used"),
+    n: int = typer.Option(12, "--n", help="synthetic portraits"),
+    seed: int = typer.Option(0, "--seed"),
+    pipeline: str = typer.Option("preview", "--pipeline"),
+    extractor: str = typer.Option("prior", "--extractor"),
+) -> None:
+    """Synthetic portraits with known makeup, lighting and specular through the whole pipeline."""
+    try:
+        from mkdata.config import load_pipeline
+        from mkdata.evaluation.synthetic import evaluate_synthetic
+
+        config = load_pipeline(pipeline)
+        with _progress_bar("eval synthetic") as bar:
+            task = bar.add_task("eval", total=n, last="")
+            report = evaluate_synthetic(config, _geometry_sources(bases), n=n, seed=seed, extractor=extractor,
+                                        sheets=output.with_suffix("").with_name(output.stem + "-sheets"),
+                                        progress=lambda i, t, row: bar.update(task, completed=i, last=f"albedo {row['albedo_rmse']:.3f}"))
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output)
+    except MkdataError as error:
+        fail(error)
+
+
+@eval_app.command("relight")
+def eval_relight(
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
+    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used"),
+    faces: int = typer.Option(3, "--faces"),
+    lightings: int = typer.Option(3, "--lightings"),
+    seed: int = typer.Option(0, "--seed"),
+    pipeline: str = typer.Option("preview", "--pipeline"),
+    extractor: str = typer.Option("prior", "--extractor"),
+) -> None:
+    """Each synthetic face under several lightings: the spread of albedo, bare skin and makeup."""
+    try:
+        from mkdata.config import load_pipeline
+        from mkdata.evaluation.synthetic import evaluate_relight
+
+        config = load_pipeline(pipeline)
+        with _progress_bar("eval relight") as bar:
+            task = bar.add_task("eval", total=faces, last="")
+            report = evaluate_relight(config, _geometry_sources(bases), faces=faces, lightings=lightings, seed=seed,
+                                      extractor=extractor, progress=lambda i, t, row: bar.update(task, completed=i))
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output)
+    except MkdataError as error:
+        fail(error)
+
+
+def _real_dataset(path: Path, output: Path, pipeline: str, workers: Optional[int], limit: Optional[int]) -> Path:
+    from mkdata.evaluation.real import as_dataset
+
+    if not path.is_dir():
+        raise MkdataError("not a folder or dataset", path)
+    if (path / "catalog").exists():
+        return path
+    work = output.with_name(output.stem + "-dataset")
+    with _progress_bar("build") as bar:
+        task = bar.add_task("build", total=None, last="")
+        return as_dataset(path, work, pipeline=pipeline, workers=workers, limit=limit,
+                          on_row=lambda row: bar.update(task, advance=1, last=row["source_path"]))
+
+
+@eval_app.command("real")
+def eval_real(
+    source: Path = typer.Argument(..., help="dataset of mkdata build, or a folder of portraits (built first)"),
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
+    pipeline: str = typer.Option("preview", "--pipeline", help="preset when a folder is built"),
+    workers: Optional[int] = typer.Option(None, "--workers"),
+    limit: Optional[int] = typer.Option(None, "--limit"),
+) -> None:
+    """The paper's Table 1 protocol: portrait vs render in the image skin (coarse, +specular, final)."""
+    try:
+        from mkdata.evaluation.real import evaluate_real
+
+        dataset = _real_dataset(source, output, pipeline, workers, limit)
+        report = evaluate_real(dataset)
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output, root=dataset)
+    except MkdataError as error:
+        fail(error)
+
+
+@eval_app.command("false-makeup")
+def eval_false_makeup(
+    source: Path = typer.Argument(..., help="dataset, or a folder of non-makeup portraits (built first)"),
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
+    pipeline: str = typer.Option("preview", "--pipeline"),
+    workers: Optional[int] = typer.Option(None, "--workers"),
+    limit: Optional[int] = typer.Option(None, "--limit"),
+    threshold: float = typer.Option(0.02, "--threshold", help="mean 1 - A over skin counted as false makeup"),
+) -> None:
+    """Makeup coverage the extractor reports on non-makeup faces."""
+    try:
+        from mkdata.evaluation.real import evaluate_false_makeup
+
+        dataset = _real_dataset(source, output, pipeline, workers, limit)
+        report = evaluate_false_makeup(dataset, threshold)
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output, root=dataset)
+        out.print(f"  faces over {threshold}: {report['faces_over_threshold']} of {report['n']}")
+    except MkdataError as error:
+        fail(error)
 
 
 @layout_app.command("info")

@@ -206,7 +206,9 @@ def build_sample(task: dict) -> dict:
     Never raises for a bad sample: failures become rows with ``status = 'failed'``.
     """
     from mkdata.io.exr import write_exr
-    from mkdata.steps.decompose import decompose, decomposition_metrics, lighting_record, material_layers
+    from mkdata.steps.decompose import (json_safe, decompose, decomposition_metrics, lighting_record,
+                                        material_layers, table1_metrics)
+    from mkdata.steps.unwrap import geometry_record
     from mkdata.steps.extract import extract_albedo, made_up_layers
     from mkdata.steps.unwrap import unwrap_portrait
     from mkdata.pipeline import PortraitResult
@@ -253,6 +255,12 @@ def build_sample(task: dict) -> dict:
         with open(staging / "lighting.json", "w") as handle:
             json.dump(lighting, handle, indent=1)
         metrics = decomposition_metrics(decomposition)
+        final = made.albedo * decomposition.refined.diffuse_shading + decomposition.refined.specular
+        metrics["image_table1_srgb"] = table1_metrics(decomposition, {"final": final.clamp(0, 1)})
+        with open(staging / "metrics.json", "w") as handle:
+            json.dump(json_safe(metrics), handle, indent=1)
+        with open(staging / "geometry.json", "w") as handle:
+            json.dump({**geometry_record(unwrapped), "subdivision": config.subdivision}, handle)
         row["seconds_write"] = time.perf_counter() - t0
         if parent is not None and task.get("executor") == "local" and os.getpid() != parent and os.getppid() != parent:
             raise SystemExit("driver is gone")

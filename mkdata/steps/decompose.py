@@ -91,11 +91,12 @@ def _srgb(x: torch.Tensor) -> torch.Tensor:
     return linear_to_srgb(x.clamp(0, 1))
 
 
-def table1_metrics(result: Decomposition) -> dict:
+def table1_metrics(result: Decomposition, extra: dict | None = None) -> dict:
     """The paper's Table 1 protocol: RMSE and SSIM between the portrait and its rendered
     reconstruction over the skin region of the image, on sRGB values in [0, 1].
 
-    Rows: coarse without specular (R_c^d), coarse with specular (R_c), refined (R_f).
+    Rows: coarse without specular (R_c^d), coarse with specular (R_c), refined (R_f), and any
+    ``extra`` textures (e.g. the final render from bare + makeup + shading + specular).
     The region: pixels of the image mask (face surface) fully inside the rendered face.
     """
     u = result.unwrapped
@@ -104,6 +105,7 @@ def table1_metrics(result: Decomposition) -> dict:
         "coarse_no_specular": result.coarse.diffuse,
         "coarse": result.coarse.reconstruction,
         "refined": result.refined.reconstruction,
+        **(extra or {}),
     }
     out = {}
     for name, texture in renders.items():
@@ -184,9 +186,9 @@ def material_layers(result: Decomposition) -> dict[str, np.ndarray]:
     }
 
 
-def _json_safe(value):
+def json_safe(value):
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
@@ -231,7 +233,7 @@ def write_decomposition(
     from mkdata.steps.unwrap import geometry_record
 
     geometry = {**geometry_record(result.unwrapped), "subdivision": config.subdivision}
-    for name, record in (("lighting.json", lighting_record(result)), ("metrics.json", _json_safe(metrics)),
+    for name, record in (("lighting.json", lighting_record(result)), ("metrics.json", json_safe(metrics)),
                          ("geometry.json", geometry)):
         tmp = outdir / f".{name}.tmp"
         tmp.write_text(json.dumps(record, indent=1))
