@@ -4,6 +4,8 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= demo-output
+# make bench DEVICE=cuda runs the benchmarks on the GPU
+DEVICE ?= $(shell $(BIN)/python -c "import torch; print('cuda' if torch.cuda.is_available() else 'cpu')" 2>/dev/null || echo cpu)
 
 .PHONY: demo test bench eval layout clean-venv
 
@@ -20,14 +22,19 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -ra
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run.py --out bench-results
+	$(BIN)/python benchmarks/run.py --out bench-results --device $(DEVICE)
 
-# Quality figures of the README (synthetic ground truth; Table 1 protocol on ../shared/data)
+# Quality figures of the README: mkdata eval (synthetic ground truth needs no data; the real-data
+# evaluations build ../shared/data samples into bench-results/ first).
+SHARED ?= ../shared/data
 eval: $(STAMP)
-	$(BIN)/python benchmarks/eval_synthetic.py --pipeline preview --out bench-results/eval_synthetic_preview.json
-	$(BIN)/python benchmarks/eval_table1.py --pipeline preview --out bench-results/table1_preview.json
-	$(BIN)/python benchmarks/eval_table1.py --pipeline eg2023 --limit 12 --out bench-results/table1_eg2023.json
-	$(BIN)/python benchmarks/eval_false_makeup.py --out bench-results/false_makeup_prior.json
+	$(BIN)/mkdata eval synthetic --n 12 -o bench-results/eval_synthetic.json
+	$(BIN)/mkdata eval relight --faces 3 --lightings 3 -o bench-results/eval_relight.json
+	$(BIN)/mkdata eval real $(SHARED)/mt-sample -o bench-results/eval_real_mt.json
+	$(BIN)/mkdata eval real $(SHARED)/ladn-sample -o bench-results/eval_real_ladn.json
+	$(BIN)/mkdata eval false-makeup bench-results/eval_real_mt-dataset -o bench-results/eval_false_makeup_mt.json
+	$(BIN)/mkdata eval false-makeup bench-results/eval_real_ladn-dataset -o bench-results/eval_false_makeup_ladn.json
+	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --out bench-results/extractor_prior_on_datasets.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).
 layout: $(STAMP)

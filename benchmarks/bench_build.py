@@ -108,6 +108,35 @@ def main() -> int:
     return 0
 
 
+def run(*, repeats: int, device: str, timed, limit: int = 12) -> dict:
+    """For benchmarks/run.py: preview builds of ``limit`` images with 1 and 2 local workers and
+    with Ray (2 tasks), from ../shared/data/mt-sample when present, else the demo source."""
+    from mkdata.dataset import build_dataset
+
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data" / "mt-sample"
+    work = Path(tempfile.mkdtemp(prefix="mkdata-bench-build-"))
+    if shared.is_dir():
+        source = shared
+    else:
+        from mkdata.demo import make_sample_source
+
+        source = make_sample_source(work / "source")
+    out = {"source": str(source), "limit": limit, "runs": []}
+    for executor, workers in (("local", 1), ("local", 2), ("ray", 2)):
+        dataset = work / f"{executor}-{workers}"
+        start = time.perf_counter()
+        summary = build_dataset(source, dataset, pipeline="preview", workers=workers, executor=executor, limit=limit, device=device)
+        seconds = time.perf_counter() - start
+        rerun = time.perf_counter()
+        build_dataset(source, dataset, pipeline="preview", workers=workers, limit=limit, device=device)
+        out["runs"].append({"executor": executor, "workers": workers, "built": summary.built, "ok": summary.ok,
+                            "wall_s": seconds, "images_per_hour": 3600 * summary.built / seconds,
+                            "rerun_s": time.perf_counter() - rerun})
+        print(out["runs"][-1], flush=True)
+    shutil.rmtree(work, ignore_errors=True)
+    return out
+
+
 def catalog_rows(frame):
     """Catalog rows back as dicts (for timing a commit)."""
     for record in frame.to_dict(orient="records"):

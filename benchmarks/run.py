@@ -57,10 +57,13 @@ def main() -> int:
     parser.add_argument("--only", default=None)
     args = parser.parse_args()
     import bench_decompose
+    import bench_build
     import bench_masks
+    import bench_model
     import bench_unwrap
 
-    benches = {"unwrap": bench_unwrap.run, "mask_quality": bench_masks.run, "decompose": bench_decompose.run}
+    benches = {"unwrap": bench_unwrap.run, "mask_quality": bench_masks.run, "decompose": bench_decompose.run,
+               "build": bench_build.run, "model": bench_model.run, "train": bench_model.run_train}
     args.out.mkdir(parents=True, exist_ok=True)
     for name, fn in benches.items():
         if args.only and name != args.only:

@@ -226,7 +226,7 @@ def run(
 
 @train_app.command("extractor")
 def train_extractor_command(
-    sources: list[Path] = typer.Argument(None, help="mkdata decompose outputs (folders with materials.exr; 'makeup' / 'non-makeup' in the path labels them)"),
+    sources: list[Path] = typer.Argument(None, help="datasets of mkdata build, or mkdata decompose outputs (folders with materials.exr; makeup / non-makeup in the path labels them)"),
     output: Path = typer.Option(..., "-o", "--output", help="checkpoint file"),
     epochs: int = typer.Option(1, "--epochs", help="passes over the makeup albedos (100 steps per epoch without data)"),
     steps: Optional[int] = typer.Option(None, "--steps", help="total steps (overrides --epochs)"),

@@ -245,16 +245,24 @@ class LearnedExtractor:
 
 
 def load_albedo_folders(paths: list[str | Path], raster: UVRaster) -> AlbedoSet:
-    """Albedos of ``mkdata decompose`` outputs (every ``materials.exr`` below ``paths``).
-
-    A path containing a ``non-makeup`` folder counts as bare skin, one containing ``makeup`` as
-    made up; other files are skipped.
+    """Albedos of datasets of ``mkdata build`` (labels from the catalog) or of ``mkdata decompose``
+    outputs (every ``materials.exr`` below ``paths``; a path containing a ``non-makeup`` folder
+    counts as bare skin, one containing ``makeup`` as made up, other files are skipped).
     """
     from mkdata.io.exr import read_exr
 
     makeup, bare = [], []
     for root in paths:
         root = Path(root)
+        if (root / "catalog").exists():
+            from mkdata.dataset.catalog import load_textures, read_catalog
+
+            for _, row in read_catalog(root, "status == 'ok' and label != 'unknown'").iterrows():
+                albedo = torch.from_numpy(load_textures(root, row, ["albedo"])["albedo"]).permute(2, 0, 1).contiguous()
+                if albedo.shape[-1] != raster.size:
+                    albedo = F.interpolate(albedo[None], size=(raster.size,) * 2, mode="area")[0]
+                (makeup if row["label"] == "makeup" else bare).append(albedo)
+            continue
         files = [root] if root.suffix == ".exr" else sorted(root.rglob("materials.exr"))
         for file in files:
             parts = {p.lower() for p in file.parts}
