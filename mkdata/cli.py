@@ -44,6 +44,27 @@ PIPELINE = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg20
 MAX_PIXELS = typer.Option(50_000_000, "--max-pixels", help="refuse larger images")
 DEVICE = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto")
 IMAGE = typer.Argument(..., help="portrait image file")
+FACE_MODEL = typer.Option("mediapipe", "--face-model", help="mediapipe (default) or flame (needs --flame-dir)")
+FLAME_DIR = typer.Option(None, "--flame-dir", help="folder of the FLAME 2020 files (generic_model.pkl, FLAME_texture.npz, ...)")
+
+
+def geometry_options(face_model: str, flame_dir: Optional[Path], layout=None) -> dict:
+    """unwrap_portrait options of the face model: the FLAME backend and its UV layout, or none."""
+    if face_model == "mediapipe":
+        if flame_dir is not None:
+            raise MkdataError("--flame-dir needs --face-model flame")
+        return {} if layout is None else {"layout": layout}
+    if face_model != "flame":
+        raise MkdataError(f"--face-model must be mediapipe or flame, got {face_model!r}")
+    if flame_dir is None:
+        raise MkdataError("--face-model flame needs --flame-dir DIR (the FLAME files are licensed; mkdata ships none)")
+    import os
+
+    from mkdata.geometry.flame.backend import FLAME_DIR_ENV, FlameBackend
+
+    os.environ[FLAME_DIR_ENV] = str(flame_dir.resolve())
+    backend = FlameBackend(flame_dir)
+    return {"detector": backend, "layout": backend.layout}
 
 console = Console(stderr=True)
 out = Console()
@@ -83,6 +104,8 @@ def unwrap(
     pipeline: str = PIPELINE,
     max_pixels: int = MAX_PIXELS,
     device: str = DEVICE,
+    face_model: str = FACE_MODEL,
+    flame_dir: Optional[Path] = FLAME_DIR,
 ) -> None:
     """Detect the face and unwrap the portrait into UV space: uv.exr, uv.png, sheet.png, geometry.json."""
     try:
@@ -92,12 +115,12 @@ def unwrap(
 
         dev = resolve_device(device)
         config = load_pipeline(pipeline).with_overrides(uv_size=uv_size)
-        layout = load_layout(uv_layout)
+        geometry = geometry_options(face_model, flame_dir, load_layout(uv_layout))
         start = time.perf_counter()
         with console.status(f"unwrapping {image.name}"):
             result = unwrap_portrait(
-                image, config=config, layout=layout, mask_path=mask, labels=labels,
-                max_pixels=max_pixels, device=dev,
+                image, config=config, mask_path=mask, labels=labels,
+                max_pixels=max_pixels, device=dev, **geometry,
             )
             paths = write_unwrap(result, output)
         seconds = time.perf_counter() - start
@@ -129,6 +152,8 @@ def decompose(
     vgg_weights: Optional[Path] = typer.Option(None, "--vgg-weights", help="torchvision VGG16/VGG19 state dict for the perceptual loss"),
     max_pixels: int = MAX_PIXELS,
     device: str = DEVICE,
+    face_model: str = FACE_MODEL,
+    flame_dir: Optional[Path] = FLAME_DIR,
 ) -> None:
     """Decompose a portrait (paper Sec. 3.1-3.2): materials.exr, lighting.json, metrics.json, previews."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -144,14 +169,14 @@ def decompose(
 
         dev = resolve_device(device)
         config = load_pipeline(pipeline).with_overrides(uv_size=uv_size)
-        layout = load_layout(uv_layout)
+        geometry = geometry_options(face_model, flame_dir, load_layout(uv_layout))
         perceptual = VGGPerceptual.from_file(vgg_weights).to(dev) if vgg_weights else None
         start = time.perf_counter()
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                       TimeElapsedColumn(), console=console, transient=True) as bar:
             task = bar.add_task(f"unwrap {image.name}", total=1)
-            unwrapped = unwrap_portrait(image, config=config, layout=layout, mask_path=mask, labels=labels,
-                                        max_pixels=max_pixels, device=dev)
+            unwrapped = unwrap_portrait(image, config=config, mask_path=mask, labels=labels,
+                                        max_pixels=max_pixels, device=dev, **geometry)
             prior = load_albedo_prior(albedo_prior, unwrapped.raster) if albedo_prior else None
             bar.update(task, completed=1)
 
@@ -204,6 +229,8 @@ def run(
     labels: str = LABELS,
     extractor: str = typer.Option("prior", "--extractor", help="'prior' (no checkpoint)"),
     device: str = DEVICE,
+    face_model: str = FACE_MODEL,
+    flame_dir: Optional[Path] = FLAME_DIR,
 ) -> None:
     """Unwrap, decompose and extract makeup from one portrait; writes teaser.png with every layer."""
     try:
@@ -214,7 +241,8 @@ def run(
         config = load_pipeline(pipeline)
         start = time.perf_counter()
         with console.status(f"running {image.name} ({config.name})"):
-            result = run_portrait(image, config=config, extractor=extractor, mask_path=mask, labels=labels, device=dev)
+            result = run_portrait(image, config=config, extractor=extractor, mask_path=mask, labels=labels, device=dev,
+                                  **geometry_options(face_model, flame_dir))
             paths = write_run(result, output, config=config, extractor=extractor)
     except MkdataError as error:
         fail(error)
@@ -285,6 +313,8 @@ def build(
     force: bool = typer.Option(False, "--force", help="rebuild every sample"),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="rebuild the failed samples"),
     strict: bool = typer.Option(False, "--strict", help="exit 1 when any sample failed"),
+    face_model: str = FACE_MODEL,
+    flame_dir: Optional[Path] = FLAME_DIR,
 ) -> None:
     """Build a UV makeup dataset: EXR materials, thumbnails and a Parquet catalog per sample."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -293,6 +323,8 @@ def build(
         from mkdata.dataset.build import build_dataset
 
         dev = resolve_device(device)
+        if face_model not in ("mediapipe", "flame") or (face_model == "flame") != (flame_dir is not None):
+            raise MkdataError("--face-model flame goes with --flame-dir DIR (and mediapipe without it)")
         with Progress(TextColumn("build"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
             state = {}
@@ -312,7 +344,8 @@ def build(
             summary = build_dataset(source, output, layout=layout, pipeline=pipeline, extractor=extractor,
                                     workers=workers, executor=executor, ray_address=ray_address,
                                     gpus_per_task=gpus_per_task, limit=limit, device=dev, force=force,
-                                    retry_failed=retry_failed, on_ingest=on_ingest, on_row=on_row)
+                                    retry_failed=retry_failed, on_ingest=on_ingest, on_row=on_row,
+                                    flame_dir=flame_dir if face_model == "flame" else None)
     except MkdataError as error:
         fail(error)
         return

@@ -106,8 +106,8 @@ def build_hash(config, extractor_id: str, uv_layout: str) -> str:
 _CACHE: dict = {}
 
 
-def _worker_state(pipeline: str, extractor: str, device: str, uv_layout: str):
-    key = (pipeline, extractor, device, uv_layout)
+def _worker_state(pipeline: str, extractor: str, device: str, uv_layout: str, flame_dir: str | None = None):
+    key = (pipeline, extractor, device, uv_layout, flame_dir)
     if key not in _CACHE:
         from mkdata.config import load_pipeline
         from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
@@ -118,10 +118,16 @@ def _worker_state(pipeline: str, extractor: str, device: str, uv_layout: str):
             old["detector"].close()
         _CACHE.clear()
         config = load_pipeline(pipeline)
-        layout = load_layout(uv_layout)
-        detector = MediaPipeFaceMesh(canonical_vertices=layout.vertices, triangles=layout.triangles,
-                                     min_face_px=config.detect.min_face_px, max_faces=config.detect.max_faces,
-                                     max_outside=config.detect.max_outside)
+        options = dict(min_face_px=config.detect.min_face_px, max_faces=config.detect.max_faces,
+                       max_outside=config.detect.max_outside)
+        if flame_dir:
+            from mkdata.geometry.flame.backend import FlameBackend, cached_flame
+
+            layout = cached_flame(flame_dir)[1]
+            detector = FlameBackend(flame_dir, **options)
+        else:
+            layout = load_layout(uv_layout)
+            detector = MediaPipeFaceMesh(canonical_vertices=layout.vertices, triangles=layout.triangles, **options)
         _CACHE[key] = {"config": config, "layout": layout, "detector": detector,
                        "extractor": load_extractor(extractor, device=device), "raster": None}
     return _CACHE[key]
@@ -225,7 +231,7 @@ def build_sample(task: dict) -> dict:
     staging = sample_dir / f".tmp-{version}"
     parent = task.get("parent_pid")
     try:
-        state = _worker_state(task["pipeline"], task["extractor"], task["device"], task["uv_layout"])
+        state = _worker_state(task["pipeline"], task["extractor"], task["device"], task["uv_layout"], task.get("flame_dir"))
         config = state["config"]
         t0 = time.perf_counter()
         mask = Path(task["source"]) / sample["mask_path"] if sample["mask_path"] else None
@@ -505,6 +511,7 @@ def build_dataset(
     force: bool = False,
     retry_failed: bool = False,
     uv_layout: str = "mp468-v1",
+    flame_dir: str | Path | None = None,
     commit_every_s: float = 10.0,
     on_ingest: Callable[[Ingest, int], None] | None = None,
     on_row: Callable[[dict], None] | None = None,
@@ -523,6 +530,15 @@ def build_dataset(
 
     if executor not in ("local", "ray"):
         raise ConfigError(f"--executor must be local or ray, got {executor!r}")
+    if flame_dir is not None:
+        from mkdata.geometry.flame.backend import cached_flame
+        from mkdata.geometry.flame.layout import LAYOUT_NAME
+
+        from mkdata.geometry.flame.backend import FLAME_DIR_ENV
+
+        cached_flame(str(Path(flame_dir).resolve()))  # fail early on bad FLAME files
+        flame_dir, uv_layout = str(Path(flame_dir).resolve()), LAYOUT_NAME
+        os.environ[FLAME_DIR_ENV] = flame_dir  # workers and later steps find the layout
     started = time.perf_counter()
     source = Path(source)
     dataset = Path(dataset)
@@ -553,7 +569,7 @@ def build_dataset(
             "pipeline_name": config.name, "config_hash": config.config_hash, "build_hash": digest,
             "extractor": extractor, "extractor_id": extractor_id, "device": device, "uv_layout": uv_layout,
             "uv_size": config.uv_size, "git_commit": git_commit(), "dependencies": dependency_versions(),
-            "parent_pid": os.getpid(), "executor": executor,
+            "parent_pid": os.getpid(), "executor": executor, "flame_dir": flame_dir,
         }
         todo, reuse = [], {}
         for sample in ingest.samples:

@@ -60,12 +60,17 @@ def decompose(
     Args:
         unwrapped: step 0's result.
         config: the preset (its ``coarse`` and ``refine`` settings).
-        prior: albedo prior; the built-in regional prior when None.
+        prior: albedo prior; when None, FLAME's albedo model in the flame2020 UV space, else the
+            built-in regional prior.
         completer: UV completer; the preset's (``mirror``) when None.
         perceptual: VGG perceptual loss; the weight-free structural loss when None.
         progress: optional callable(stage, done, total).
     """
     raster = unwrapped.raster
+    if prior is None and raster.layout.name.startswith("flame2020"):
+        from mkdata.geometry.flame.backend import flame_albedo_prior
+
+        prior = flame_albedo_prior(raster)  # FLAME's own albedo model (AlbedoMM), as in the paper
     prior = prior or builtin_prior(raster)
     completer = completer or load_completer(config.completer)
     seconds = {}

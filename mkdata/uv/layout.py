@@ -109,6 +109,11 @@ def load_layout(name_or_path: str | Path | None = None) -> UVLayout:
     """
     if name_or_path is None or str(name_or_path) == DEFAULT_LAYOUT:
         return _builtin()
+    if str(name_or_path) == "flame2020":
+        # FLAME's UV space, built from the user's FLAME files (--flame-dir / MKDATA_FLAME_DIR)
+        from mkdata.geometry.flame.backend import cached_flame, flame_dir
+
+        return cached_flame(flame_dir())[1]
     path = Path(name_or_path)
     if path.suffix.lower() == ".obj":
         return layout_from_obj(path)

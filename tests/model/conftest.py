@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -19,44 +18,28 @@ def lipstick_look(raster, colour, opacity):
 
 def write_synthetic_dataset(root: Path, n: int = 24, seed: int = 0) -> Path:
     """n makeup samples: procedural bare skin + a lipstick whose colour and opacity vary (a
-    two-parameter family), plus 6 non-makeup samples; EXRs and a catalog as mkdata build writes."""
-    from mkdata.dataset.build import sample_row_base
-    from mkdata.dataset.catalog import commit_catalog
-    from mkdata.io.exr import write_exr
-    from mkdata.makeup.synthetic import apply_makeup
+    two-parameter family), plus 6 non-makeup samples, written as a dataset."""
+    from mkdata.dataset.textures import write_texture_dataset
+    from mkdata.makeup.synthetic import MakeupSpec, apply_makeup
     from mkdata.synthetic import skin_albedo
     from mkdata.uv.layout import load_layout, rasterize_layout
 
     raster = rasterize_layout(load_layout(), SIZE)
     rng = np.random.default_rng(seed)
-    rows = []
-    common = {"uv_layout": "mp468-v1", "uv_size": SIZE, "pipeline_name": "synthetic", "config_hash": "synthetic",
-              "build_hash": "synthetic", "extractor_id": "truth", "git_commit": None, "dependencies": {}, "device": "cpu"}
+    hwc = lambda x: x.permute(1, 2, 0).numpy()  # noqa: E731
+    items = []
     for i in range(n + 6):
         bare = skin_albedo(raster, np.random.default_rng(seed * 1000 + i))
-        makeup = i < n
-        if makeup:
+        if i < n:
             t = rng.uniform(0, 1)
             colour = np.array([0.75, 0.10, 0.20]) * (1 - t) + np.array([0.45, 0.05, 0.30]) * t
             made = apply_makeup(bare, lipstick_look(raster, colour, rng.uniform(0.5, 0.9)), raster)
         else:
-            from mkdata.makeup.synthetic import MakeupSpec
-
             made = apply_makeup(bare, MakeupSpec(), raster)
-        hwc = lambda x: x.permute(1, 2, 0).numpy()  # noqa: E731
-        sample_id = hashlib.sha256(f"{seed}-{i}".encode()).hexdigest()[:16]
-        rel = Path("samples") / sample_id / "v1" / "materials.exr"
-        (root / rel).parent.mkdir(parents=True, exist_ok=True)
-        write_exr(root / rel, {"albedo": hwc(made.albedo), "bare": hwc(made.bare), "makeup": hwc(made.makeup),
-                               "alpha": hwc(made.alpha), "makeup_blend": hwc(made.makeup_blend)}, kind="materials",
-                  attributes={"mkdata:uv_layout": "mp468-v1"})
-        sample = {"id": sample_id, "source_path": f"img{i}.png", "duplicate_paths": [], "label": "makeup" if makeup else "non-makeup",
-                  "split": "all", "mask_path": None, "mask_labels": None, "file_bytes": 1, "input_sha256": sample_id * 4}
-        row = sample_row_base(sample, common)
-        row.update(status="ok", exr_path=rel.as_posix())
-        rows.append(row)
-    commit_catalog(root, rows)
-    return root
+        items.append({"key": f"img{i}", "label": "makeup" if i < n else "non-makeup",
+                      "layers": {"albedo": hwc(made.albedo), "bare": hwc(made.bare), "makeup": hwc(made.makeup),
+                                 "alpha": hwc(made.alpha), "makeup_blend": hwc(made.makeup_blend)}})
+    return write_texture_dataset(root, items, name=f"lipstick-family-{seed}")
 
 
 @pytest.fixture(scope="session")
