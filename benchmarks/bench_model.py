@@ -84,12 +84,52 @@ def run_train(*, repeats: int, device: str, timed) -> dict:
     return {"extractor_training": out}
 
 
+def fit_on_dataset(dataset, components: int = 40, kinds=("residual", "alpha", "albedo"), augment: bool = False) -> dict:
+    """The three models on a built dataset: seconds, peak traced memory of the fit (the model
+    and its batches; the EXR reading included), the bound, and the held-out curves."""
+    import sys
+    from pathlib import Path
+
+    from mkdata.model.makeup_model import fit_dataset
+
+    out = {"dataset": str(dataset), "command": " ".join([Path(sys.executable).name, *sys.argv]), "fits": []}
+    for kind in kinds:
+        tracemalloc.start()
+        start = time.perf_counter()
+        model = fit_dataset(dataset, kind=kind, n_components=components, holdout=0.1, augment_flip=augment,
+                            where=None if kind == "albedo" else "label != 'non-makeup'")
+        seconds = time.perf_counter() - start
+        peak = tracemalloc.get_traced_memory()[1] / 2**20
+        tracemalloc.stop()
+        curve = model.meta["holdout_rmse_by_k"]
+        out["fits"].append({"kind": kind, "samples": len(model.meta["sample_ids"]), "holdout": len(model.meta["holdout_ids"]),
+                            "augment_flip": augment, "seconds": seconds, "peak_traced_mib": peak,
+                            "bound_mib": model.meta["peak_memory_bound_mib"],
+                            "explained_variance": float(model.pca.explained_variance_ratio_.sum()),
+                            "holdout_rmse": {k: curve[k] for k in sorted(curve, key=int) if int(k) in (0, 1, 2, 5, 10, 20, 40)},
+                            "holdout_rmse_by_k": curve})
+        print({k: v for k, v in out["fits"][-1].items() if k != "holdout_rmse_by_k"}, flush=True)
+    return out
+
+
 if __name__ == "__main__":
     import argparse
     import json
+    from pathlib import Path
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--dataset", type=Path, default=None, help="fit the three models on this dataset instead")
+    parser.add_argument("--components", type=int, default=40)
+    parser.add_argument("--augment-flip", action="store_true")
+    parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    print(json.dumps(run(repeats=2, device=args.device, timed=None), indent=1))
-    print(json.dumps(run_train(repeats=2, device=args.device, timed=None), indent=1))
+    if args.dataset:
+        result = fit_on_dataset(args.dataset, args.components, augment=args.augment_flip)
+    else:
+        result = {**run(repeats=2, device=args.device, timed=None), **run_train(repeats=2, device=args.device, timed=None)}
+    text = json.dumps(result, indent=1)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+    print(text[:2000])

@@ -15,6 +15,7 @@ from mkdata.geometry.face import FaceGeometry, HeadPose
 from mkdata.geometry.flame.fit import FlameFitSettings, fit_landmarks, mediapipe_landmarks
 from mkdata.geometry.flame.layout import LAYOUT_NAME, corner_vertices, flame_layout
 from mkdata.geometry.flame.model import FlameModel, load_flame, rodrigues
+from mkdata.geometry.flame.photometric import PhotometricSettings, refine_photometric
 from mkdata.geometry.mesh import vertex_normals
 
 #: Environment variable the CLI sets from ``--flame-dir`` so that later steps find the layout.
@@ -42,6 +43,7 @@ class FlameBackend:
     topology = LAYOUT_NAME
 
     def __init__(self, folder: str | Path | None = None, *, settings: FlameFitSettings = FlameFitSettings(),
+                 photometric: PhotometricSettings | None = PhotometricSettings(uv_size=256, iterations=60),
                  mediapipe=None, **mediapipe_options) -> None:
         from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
 
@@ -50,6 +52,7 @@ class FlameBackend:
         if self.model.landmarks is None:
             raise ConfigError("fitting FLAME needs its landmark embedding (landmark_embedding.npy)", self.folder)
         self.settings = settings
+        self.photometric = photometric
         self.mediapipe = mediapipe or MediaPipeFaceMesh(**mediapipe_options)
         self._vt2v = corner_vertices(self.model)
 
@@ -60,6 +63,13 @@ class FlameBackend:
         found = self.mediapipe.detect(srgb8, source=source)
         target = mediapipe_landmarks(self.model, found.vertices)
         fit = fit_landmarks(self.model, target[:, :2], self.settings)
+        if self.photometric is not None and self.photometric.iterations > 0:
+            from mkdata.color import srgb_to_linear
+
+            photo = torch.from_numpy(srgb_to_linear(srgb8.astype(np.float32) / 255.0)).permute(2, 0, 1).contiguous()
+            fit = refine_photometric(self.model, self.layout, fit, photo, target[:, :2],
+                                     prior=flame_albedo_prior_for(self.model, self.layout, self.photometric.uv_size),
+                                     settings=self.photometric)
         vertices = fit.vertices[self._vt2v].astype(np.float32)
         normals = vertex_normals(torch.from_numpy(vertices).double(), torch.from_numpy(self.layout.triangles)).float().numpy()
         rotation = rodrigues(torch.as_tensor(fit.pose[0])).numpy()
@@ -73,17 +83,30 @@ class FlameBackend:
                                    "mediapipe_box": list(found.box)})
 
 
+def flame_albedo_prior_for(model: FlameModel, layout, size: int):
+    """FLAME's albedo prior at ``size`` for the photometric fit (None without AlbedoMM)."""
+    from mkdata.uv.layout import rasterize_layout
+
+    if model.albedo is None:
+        return None
+    return _albedo_prior(model, rasterize_layout(layout, size))
+
+
 def flame_albedo_prior(raster, folder: str | Path | None = None):
     """AlbedoMM's FLAME albedo (diffuse and specular mean and PCA) as the coarse step's prior, at
     the raster's size (FLAME texture images: row 0 at v = 1, as mkdata's). None when the FLAME
     folder has no albedo model."""
+    model, _ = cached_flame(flame_dir(folder))
+    if model.albedo is None:
+        return None
+    return _albedo_prior(model, raster)
+
+
+def _albedo_prior(model: FlameModel, raster):
     import torch.nn.functional as F
 
     from mkdata.priors import AlbedoPrior
 
-    model, _ = cached_flame(flame_dir(folder))
-    if model.albedo is None:
-        return None
     size = raster.size
 
     def chw(image):  # (N, N, 3[, K]) -> (K, 3, size, size)
