@@ -48,7 +48,7 @@ def run(*, repeats: int, device: str, timed) -> dict:
                 tracemalloc.stop()
             d = 3 * int(mask.sum())
             rows.append({"uv_size": size, "n": n, "components": 40, "dims": d, "median_s": statistics.median(seconds),
-                         "peak_fit_mib": statistics.median(peaks), "bound_mib": 4 * d * (2 * 64 + 3 * 40) / 2**20,
+                         "peak_fit_mib": statistics.median(peaks), "bound_mib": 56 * d * (64 + 40 + 1) / 2**20,
                          "data_mib": X.nbytes / 2**20})
             print(rows[-1], flush=True)
     return {"pca_fit": rows, "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}

@@ -136,6 +136,14 @@ class MakeupModel:
                 "peak_memory_bound_mib": self.meta.get("peak_memory_bound_mib")}
 
 
+def peak_memory_bound_mib(dims: int, batch_size: int, n_components: int) -> float:
+    """Working memory of the incremental fit: scikit-learn stacks the components, a batch and a
+    float64 mean-correction row into one float64 (K + B + 1) x D matrix and takes its SVD; measured
+    at about 56 bytes per entry of it (tracemalloc, 256x256, B = 64, K = 40: 712 MiB for 128
+    samples, 719 MiB for 384), whatever the number of samples."""
+    return 56.0 * dims * (batch_size + n_components + 1) / 2**20
+
+
 def _is_holdout(sample_id: str, fraction: float) -> bool:
     return fraction > 0 and int(hashlib.sha256(sample_id.encode()).hexdigest()[:8], 16) / 0xFFFFFFFF < fraction
 
@@ -240,7 +248,7 @@ def fit_dataset(
         "sample_ids": list(train["id"]), "holdout_ids": list(held["id"]), "augment_flip": augment_flip,
         "holdout_rmse_by_k": curve, "fit_seconds": seconds, "colorspace": "lin_srgb",
         "channels": ["R", "G", "B"] if channels == 3 else ["R", "G", "B", "A"],
-        "peak_memory_bound_mib": 4 * channels * int(mask.sum()) * (2 * max(batch_size, k) + 3 * k) / 2**20,
+        "peak_memory_bound_mib": peak_memory_bound_mib(channels * int(mask.sum()), max(batch_size, k), k),
     }
     return MakeupModel(kind, pca, base.astype(np.float32), meta)
 

@@ -4,9 +4,11 @@ A texture is a (C, N, N) array; only the texels of ``mask`` (N, N) enter the mod
 is a vector of D = C x mask.sum() values. :class:`TexturePCA` fits with
 :class:`sklearn.decomposition.IncrementalPCA` on batches, so the data never has to fit in memory.
 
-Peak memory of ``fit`` (float32): about 4 D (2 batch_size + 3 n_components) bytes, plus the batch
-the caller holds; at 256x256 with the face mask (46,788 texels, D = 140k for RGB), 64-sample
-batches and 40 components that is about 140 MB, whatever the number of samples.
+Peak memory of ``fit`` does not grow with the number of samples: scikit-learn stacks the
+components, one batch and a float64 mean-correction row into a float64 (K + B + 1) x D matrix and
+takes its SVD, about 56 bytes per entry in all (measured). At 256x256 with the face mask
+(46,788 texels, D = 140k for RGB), 64-sample batches and 40 components that is about 720 MiB
+(:func:`mkdata.model.makeup_model.peak_memory_bound_mib`); halve the batch or K to halve it.
 """
 
 from __future__ import annotations

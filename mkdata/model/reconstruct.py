@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from mkdata.losses import masked_l1
 from mkdata.priors import AlbedoPrior
 from mkdata.shading.sh import DC
-from mkdata.steps.coarse import CoarseSettings, _CoarseModel, downsample
+from mkdata.steps.coarse import CoarseSettings, _CoarseModel, fit_targets
 from mkdata.uv.layout import UVRaster
 
 #: UV regions whose photometric error the comparison reports.
@@ -105,13 +105,7 @@ def fit_with_makeup(texture, raster: UVRaster, prior: AlbedoPrior, makeup_model=
     fit = min(settings.fit_size, size)
     coarse_settings = CoarseSettings(fit_size=fit, iterations=settings.iterations, lr=settings.lr)
     masks = raster.masks
-    face = masks["skin"].float()
-    skin_only = masks["skin_only"].float()
-    vis = texture.visibility * face
-    target = downsample(texture.observed * vis, fit) / downsample(vis[None], fit).clamp(min=1e-6)
-    weight = downsample(vis[None], fit)
-    skin_w = downsample((texture.visibility * skin_only)[None], fit)
-    normal = F.normalize(downsample(texture.normal, fit), dim=0, eps=1e-6)
+    target, weight, skin_w, normal = fit_targets(texture, raster, fit)
     small = prior.resized(fit)
     sh_init = torch.zeros(3, 9, device=device)
     sh_init[:, 0] = 1.0 / DC

@@ -145,6 +145,18 @@ class _CoarseModel(torch.nn.Module):
         )
 
 
+def fit_targets(texture: UVTexture, raster: UVRaster, fit: int):
+    """T_u at the fit size, normalised by its visibility, with its weights, the skin weights and
+    the texel normals: (target (3, n, n), weight (1, n, n), skin weight (1, n, n), normal (3, n, n))."""
+    masks = raster.masks
+    vis = texture.visibility * masks["skin"].float()
+    target = downsample(texture.observed * vis, fit) / downsample(vis[None], fit).clamp(min=1e-6)
+    weight = downsample(vis[None], fit)
+    skin_w = downsample((texture.visibility * masks["skin_only"].float())[None], fit)
+    normal = F.normalize(downsample(texture.normal, fit), dim=0, eps=1e-6)
+    return target, weight, skin_w, normal
+
+
 def fit_coarse(
     texture: UVTexture,
     raster: UVRaster,
@@ -164,14 +176,7 @@ def fit_coarse(
     """
     size = raster.size
     fit = min(settings.fit_size, size)
-    masks = raster.masks
-    face = masks["skin"].float()
-    skin_only = masks["skin_only"].float()
-    vis = texture.visibility * face
-    target = downsample(texture.observed * vis, fit) / downsample(vis[None], fit).clamp(min=1e-6)
-    weight = downsample(vis[None], fit)
-    skin_w = downsample((texture.visibility * skin_only)[None], fit)
-    normal = F.normalize(downsample(texture.normal, fit), dim=0, eps=1e-6)
+    target, weight, skin_w, normal = fit_targets(texture, raster, fit)
     small = prior.resized(fit)
 
     observed_mean = (target * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)

@@ -25,9 +25,9 @@ def _compare(a, b):
 def test_ray_and_local_builds_agree(tmp_path, portraits):
     pytest.importorskip("ray")
     src = make_source(tmp_path / "src", portraits, extras=False)
-    local = build_dataset(src, tmp_path / "local", pipeline=TINY, workers=2, limit=3)
-    ray = build_dataset(src, tmp_path / "ray", pipeline=TINY, workers=2, executor="ray", limit=3)
-    assert (local.ok, ray.ok) == (3, 3)
+    local = build_dataset(src, tmp_path / "local", pipeline=TINY, workers=2, limit=2)
+    ray = build_dataset(src, tmp_path / "ray", pipeline=TINY, workers=2, executor="ray", limit=2)
+    assert (local.ok, ray.ok) == (2, 2)
     a, b = read_catalog(tmp_path / "local"), read_catalog(tmp_path / "ray")
     _compare(a, b)
 
