@@ -127,8 +127,9 @@ def run(*, repeats: int, device: str, timed, limit: int = 12) -> dict:
         start = time.perf_counter()
         summary = build_dataset(source, dataset, pipeline="preview", workers=workers, executor=executor, limit=limit, device=device)
         seconds = time.perf_counter() - start
-        rerun = time.perf_counter()
-        build_dataset(source, dataset, pipeline="preview", workers=workers, limit=limit, device=device)
+        rerun = time.perf_counter()  # the same build again: every built sample is fresh, nothing new (limit 0)
+        again = build_dataset(source, dataset, pipeline="preview", workers=workers, limit=0, device=device)
+        assert again.built == 0
         out["runs"].append({"executor": executor, "workers": workers, "built": summary.built, "ok": summary.ok,
                             "wall_s": seconds, "images_per_hour": 3600 * summary.built / seconds,
                             "rerun_s": time.perf_counter() - rerun})
