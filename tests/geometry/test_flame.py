@@ -185,3 +185,27 @@ def test_photometric_refinement_improves_a_noisy_landmark_fit(model):
     refined = refine_photometric(model, layout, first, photo, noisy, settings=PhotometricSettings(uv_size=256, iterations=80))
     error = lambda fit: np.abs(fit.vertices[:, :2] - truth.numpy()[:, :2]).mean()  # noqa: E731
     assert error(refined) < 0.9 * error(first), (error(first), error(refined))
+
+
+def test_cli_face_model_flame(flame_dir, portraits, tmp_path, monkeypatch):
+    import json
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from mkdata.cli import app
+
+    monkeypatch.setenv("MKDATA_FLAME_DIR", "")  # recorded, so teardown unsets what the CLI sets
+    monkeypatch.delenv("MKDATA_FLAME_DIR")
+    tiny = str(Path(__file__).resolve().parents[1] / "data" / "tiny-pipeline.toml")
+    runner = CliRunner()
+    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path / "u"), "--pipeline", tiny,
+                                 "--face-model", "flame", "--flame-dir", str(flame_dir)])
+    assert result.exit_code == 0, result.output
+    record = json.loads((tmp_path / "u" / "geometry.json").read_text())
+    assert record["topology"] == "flame2020" and record["uv_layout"] == "flame2020" and record["backend"] == "flame"
+    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path / "v"), "--face-model", "flame"])
+    assert result.exit_code == 2 and "--flame-dir" in result.output
+    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path / "w"), "--face-model", "flame",
+                                 "--flame-dir", str(tmp_path / "nothing")])
+    assert result.exit_code == 2 and "not a folder" in " ".join(result.output.split())
