@@ -21,10 +21,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mkdata.losses import masked_l1
 from mkdata.priors import AlbedoPrior
 from mkdata.shading.sh import DC
-from mkdata.steps.coarse import CoarseSettings, _CoarseModel, fit_targets
+from mkdata.steps.coarse import CoarseSettings, _CoarseModel, fit_targets, optimise
 from mkdata.uv.layout import UVRaster
 
 #: UV regions whose photometric error the comparison reports.
@@ -121,27 +120,8 @@ def fit_with_makeup(texture, raster: UVRaster, prior: AlbedoPrior, makeup_model=
         model = _MakeupFit(small, coarse_settings, sh_init, mean, comps, variance, makeup_model.kind, settings.w_code)
     else:
         model = _CoarseModel(small, coarse_settings, sh_init)
-    observed_mean = (target * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
-    prior_mean = (small.mean * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
-    with torch.no_grad():
-        model.gain.copy_((observed_mean / prior_mean.clamp(min=1e-4)).clamp(0.2, 5.0))
-    optimiser = torch.optim.Adam(model.parameters(), lr=settings.lr)
-    history = []
-    for step in range(settings.iterations):
-        optimiser.zero_grad()
-        bare, spec_albedo, shading, spec_shading, _ = model(small, normal)
-        albedo = model.made_up(bare) if makeup_model is not None else bare
-        recon = albedo * shading + spec_albedo * spec_shading
-        photo = masked_l1(recon[None], target[None], weight[None])
-        bare_mean = (bare * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
-        skin = (bare_mean - observed_mean).abs().mean() if makeup_model is None else \
-            ((albedo * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6) - observed_mean).abs().mean()
-        loss = coarse_settings.w_photo * photo + coarse_settings.w_skin * skin + coarse_settings.w_reg * model.regulariser()
-        loss.backward()
-        optimiser.step()
-        history.append(float(loss.detach()))
-        if progress is not None:
-            progress(step, history[-1])
+    history = optimise(model, small, target, weight, skin_w, normal, coarse_settings,
+                       made_up=model.made_up if makeup_model is not None else None, progress=progress)
 
     with torch.no_grad():
         cover = raster.covered.float()

@@ -157,6 +157,38 @@ def fit_targets(texture: UVTexture, raster: UVRaster, fit: int):
     return target, weight, skin_w, normal
 
 
+def optimise(model: _CoarseModel, prior: AlbedoPrior, target, weight, skin_w, normal, settings: CoarseSettings,
+             *, made_up=None, progress=None) -> list[float]:
+    """The coarse step's optimisation (Eq. 6-7) of ``model`` against the fit-size ``target``.
+
+    The skin-tone gain starts at the observed skin tone over the prior's. ``made_up`` maps the
+    model's albedo to the one that is rendered (the makeup model of :mod:`mkdata.model.reconstruct`);
+    the skin-tone term compares the rendered albedo. Returns the loss per iteration.
+    """
+    observed_mean = (target * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
+    prior_mean = (prior.mean * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
+    with torch.no_grad():  # start with the albedo at the observed skin tone
+        model.gain.copy_((observed_mean / prior_mean.clamp(min=1e-4)).clamp(0.2, 5.0))
+    optimiser = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    history = []
+    for step in range(settings.iterations):
+        optimiser.zero_grad()
+        albedo, spec_albedo, shading, spec_shading, _ = model(prior, normal)
+        if made_up is not None:
+            albedo = made_up(albedo)
+        recon = albedo * shading + spec_albedo * spec_shading
+        photo = masked_l1(recon[None], target[None], weight[None])
+        albedo_mean = (albedo * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
+        skin = (albedo_mean - observed_mean).abs().mean()
+        loss = settings.w_photo * photo + settings.w_skin * skin + settings.w_reg * model.regulariser()
+        loss.backward()
+        optimiser.step()
+        history.append(float(loss.detach()))
+        if progress is not None:
+            progress(step, history[-1])
+    return history
+
+
 def fit_coarse(
     texture: UVTexture,
     raster: UVRaster,
@@ -179,28 +211,10 @@ def fit_coarse(
     target, weight, skin_w, normal = fit_targets(texture, raster, fit)
     small = prior.resized(fit)
 
-    observed_mean = (target * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
-    prior_mean = (small.mean * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
     sh_init = torch.zeros(3, 9, device=target.device)
     sh_init[:, 0] = 1.0 / DC
     model = _CoarseModel(small, settings, sh_init)
-    with torch.no_grad():  # start with the albedo at the observed skin tone
-        model.gain.copy_((observed_mean / prior_mean.clamp(min=1e-4)).clamp(0.2, 5.0))
-    optimiser = torch.optim.Adam(model.parameters(), lr=settings.lr)
-    history = []
-    for step in range(settings.iterations):
-        optimiser.zero_grad()
-        albedo, spec_albedo, shading, spec_shading, _ = model(small, normal)
-        recon = albedo * shading + spec_albedo * spec_shading
-        photo = masked_l1(recon[None], target[None], weight[None])
-        albedo_mean = (albedo * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
-        skin = (albedo_mean - observed_mean).abs().mean()
-        loss = settings.w_photo * photo + settings.w_skin * skin + settings.w_reg * model.regulariser()
-        loss.backward()
-        optimiser.step()
-        history.append(float(loss.detach()))
-        if progress is not None:
-            progress(step, history[-1])
+    history = optimise(model, small, target, weight, skin_w, normal, settings, progress=progress)
 
     with torch.no_grad():
         full_normal = F.normalize(texture.normal, dim=0, eps=1e-6) * raster.covered
