@@ -14,7 +14,7 @@ from mkdata.errors import ConfigError
 from mkdata.geometry.face import FaceGeometry, HeadPose
 from mkdata.geometry.flame.fit import FlameFitSettings, fit_landmarks, mediapipe_landmarks
 from mkdata.geometry.flame.layout import LAYOUT_NAME, corner_vertices, flame_layout
-from mkdata.geometry.flame.model import FlameModel, load_flame, rodrigues
+from mkdata.geometry.flame.model import FlameLayer, FlameModel, load_flame, rodrigues
 from mkdata.geometry.flame.photometric import PhotometricSettings, refine_photometric
 from mkdata.geometry.mesh import vertex_normals
 
@@ -55,6 +55,8 @@ class FlameBackend:
         self.photometric = photometric
         self.mediapipe = mediapipe or MediaPipeFaceMesh(**mediapipe_options)
         self._vt2v = corner_vertices(self.model)
+        self._layer = FlameLayer(self.model)  # the model's tensors, built once for every image
+        self._prior = None
 
     def close(self) -> None:
         self.mediapipe.close()
@@ -62,14 +64,15 @@ class FlameBackend:
     def detect(self, srgb8: np.ndarray, *, source: str = "<image>") -> FaceGeometry:
         found = self.mediapipe.detect(srgb8, source=source)
         target = mediapipe_landmarks(self.model, found.vertices)
-        fit = fit_landmarks(self.model, target[:, :2], self.settings)
+        fit = fit_landmarks(self.model, target[:, :2], self.settings, layer=self._layer)
         if self.photometric is not None and self.photometric.iterations > 0:
             from mkdata.color import srgb_to_linear
 
             photo = torch.from_numpy(srgb_to_linear(srgb8.astype(np.float32) / 255.0)).permute(2, 0, 1).contiguous()
-            fit = refine_photometric(self.model, self.layout, fit, photo, target[:, :2],
-                                     prior=flame_albedo_prior_for(self.model, self.layout, self.photometric.uv_size),
-                                     settings=self.photometric)
+            if self._prior is None:
+                self._prior = flame_albedo_prior_for(self.model, self.layout, self.photometric.uv_size)
+            fit = refine_photometric(self.model, self.layout, fit, photo, target[:, :2], prior=self._prior,
+                                     settings=self.photometric, layer=self._layer)
         vertices = fit.vertices[self._vt2v].astype(np.float32)
         normals = vertex_normals(torch.from_numpy(vertices).double(), torch.from_numpy(self.layout.triangles)).float().numpy()
         rotation = rodrigues(torch.as_tensor(fit.pose[0])).numpy()

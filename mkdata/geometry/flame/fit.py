@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mkdata.geometry.flame.model import FlameLayer, FlameModel, landmarks_3d, rodrigues
+from mkdata.geometry.flame.model import FlameLayer, FlameModel, landmarks_3d
 
 #: MediaPipe FaceMesh vertex for each of the 68 iBUG landmarks (contour 0-16, brows 17-26, nose
 #: 27-35, eyes 36-47, mouth 48-67), the correspondence commonly used between the two.
@@ -68,10 +68,20 @@ def project(vertices: torch.Tensor, scale: torch.Tensor, translation: torch.Tens
     return torch.cat([out[..., :2] + translation, out[..., 2:]], dim=-1)
 
 
+def posed(layer: FlameLayer, model: FlameModel, shape, expression, pose, log_scale, translation):
+    """Image-frame vertices (V, 3) and landmarks (L, 2) of one face; ``shape`` (1, n <= n_shape)
+    and ``expression`` (1, m <= n_expression) are padded with zeros to the model's counts."""
+    pad = lambda c, n: torch.cat([c, c.new_zeros(1, n - c.shape[1])], 1)  # noqa: E731
+    vertices, _ = layer(pad(shape, model.n_shape), pad(expression, model.n_expression), pose)
+    scale = log_scale.exp()
+    return project(vertices[0], scale, translation), project(landmarks_3d(model, vertices)[0], scale, translation)[:, :2]
+
+
 def fit_landmarks(model: FlameModel, target: np.ndarray, settings: FlameFitSettings = FlameFitSettings(),
-                  device="cpu") -> FlameFit:
-    """Fit to (L, 2) image landmarks (pixels) of the model's embedding."""
-    layer = FlameLayer(model, device=device)
+                  device="cpu", layer: FlameLayer | None = None) -> FlameFit:
+    """Fit to (L, 2) image landmarks (pixels) of the model's embedding (``layer``: a FlameLayer of
+    ``model`` to reuse across images)."""
+    layer = layer or FlameLayer(model, device=device)
     target_t = torch.as_tensor(np.asarray(target, np.float32)[:, :2], device=device)
     n_shape = min(settings.n_shape, model.n_shape)
     n_expr = min(settings.n_expression, model.n_expression)
@@ -90,16 +100,9 @@ def fit_landmarks(model: FlameModel, target: np.ndarray, settings: FlameFitSetti
     optimiser = torch.optim.Adam([shape, expression, pose, log_scale, translation], lr=settings.lr)
     size = float(target_t.std(0).norm())
 
-    def full(s, e):
-        pad_s = torch.zeros(1, model.n_shape - n_shape, device=device)
-        pad_e = torch.zeros(1, model.n_expression - n_expr, device=device)
-        return torch.cat([s, pad_s], 1), torch.cat([e, pad_e], 1)
-
     for step in range(settings.iterations):
         optimiser.zero_grad()
-        s_full, e_full = full(shape, expression)
-        vertices, _ = layer(s_full, e_full, pose)
-        points = project(landmarks_3d(model, vertices)[0], log_scale.exp(), translation)[:, :2]
+        _, points = posed(layer, model, shape, expression, pose, log_scale, translation)
         landmark = ((points - target_t).norm(dim=-1) / size).mean()
         reg = settings.alpha * shape.pow(2).sum() + settings.beta * expression.pow(2).sum() + pose[:, 1:].pow(2).sum()
         loss = settings.w_landmark * landmark + settings.w_reg * reg
@@ -109,14 +112,8 @@ def fit_landmarks(model: FlameModel, target: np.ndarray, settings: FlameFitSetti
             for group in optimiser.param_groups:
                 group["lr"] = settings.lr * 0.3
     with torch.no_grad():
-        s_full, e_full = full(shape, expression)
-        vertices, _ = layer(s_full, e_full, pose)
-        image_vertices = project(vertices[0], log_scale.exp(), translation)
-        lm = project(landmarks_3d(model, vertices)[0], log_scale.exp(), translation)[:, :2]
+        image_vertices, lm = posed(layer, model, shape, expression, pose, log_scale, translation)
         error = float((lm - target_t).norm(dim=-1).mean())
     return FlameFit(shape.detach()[0].cpu().numpy(), expression.detach()[0].cpu().numpy(), pose.detach()[0].cpu().numpy(),
                     float(log_scale.detach().exp()), translation.detach().cpu().numpy(), image_vertices.cpu().numpy(), error)
 
-
-def rotation_of(fit: FlameFit) -> np.ndarray:
-    return rodrigues(torch.as_tensor(fit.pose[0])).numpy()

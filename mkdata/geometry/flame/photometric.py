@@ -19,9 +19,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mkdata.geometry.flame.fit import FlameFit, project
+from mkdata.geometry.flame.fit import FlameFit, posed
 from mkdata.geometry.flame.layout import corner_vertices
-from mkdata.geometry.flame.model import FlameLayer, FlameModel, landmarks_3d
+from mkdata.geometry.flame.model import FlameLayer, FlameModel
 from mkdata.geometry.mesh import vertex_normals
 from mkdata.shading.sh import DC, sh_shading
 
@@ -42,20 +42,21 @@ class PhotometricSettings:
 
 
 def refine_photometric(model: FlameModel, layout, fit: FlameFit, photo: torch.Tensor, landmarks: np.ndarray,
-                       prior=None, settings: PhotometricSettings = PhotometricSettings()) -> FlameFit:
-    """Refine ``fit`` against the (3, H, W) linear ``photo``; ``landmarks`` as in the landmark fit."""
+                       prior=None, settings: PhotometricSettings = PhotometricSettings(),
+                       layer: FlameLayer | None = None) -> FlameFit:
+    """Refine ``fit`` against the (3, H, W) linear ``photo``; ``landmarks`` as in the landmark fit
+    (``layer``: a FlameLayer of ``model`` to reuse across images)."""
     from mkdata.priors import builtin_prior
     from mkdata.uv.layout import rasterize_layout
 
     raster = rasterize_layout(layout, settings.uv_size)
     prior = (prior or builtin_prior(raster)).resized(settings.uv_size)
-    layer = FlameLayer(model)
+    layer = layer or FlameLayer(model)
     tri = torch.as_tensor(layout.triangles)
     vt2v = torch.as_tensor(corner_vertices(model))
     h, w = photo.shape[-2:]
     target = torch.as_tensor(np.asarray(landmarks, np.float32)[:, :2])
     size = float(target.std(0).norm())
-    n_shape, n_expr = len(fit.shape), len(fit.expression)
     shape = torch.as_tensor(fit.shape).clone()[None].requires_grad_(True)
     expression = torch.as_tensor(fit.expression).clone()[None].requires_grad_(True)
     pose = torch.as_tensor(fit.pose).clone()[None].requires_grad_(True)
@@ -71,11 +72,7 @@ def refine_photometric(model: FlameModel, layout, fit: FlameFit, photo: torch.Te
     skin = raster.masks["skin_only"].float()
 
     def geometry():
-        s_full = torch.cat([shape, torch.zeros(1, model.n_shape - n_shape)], 1)
-        e_full = torch.cat([expression, torch.zeros(1, model.n_expression - n_expr)], 1)
-        vertices, _ = layer(s_full, e_full, pose)
-        image = project(vertices[0], log_scale.exp(), translation)
-        lm = project(landmarks_3d(model, vertices)[0], log_scale.exp(), translation)[:, :2]
+        image, lm = posed(layer, model, shape, expression, pose, log_scale, translation)
         return image[vt2v], lm
 
     def sample(split):
@@ -108,11 +105,7 @@ def refine_photometric(model: FlameModel, layout, fit: FlameFit, photo: torch.Te
         loss.backward()
         optimiser.step()
     with torch.no_grad():
-        s_full = torch.cat([shape, torch.zeros(1, model.n_shape - n_shape)], 1)
-        e_full = torch.cat([expression, torch.zeros(1, model.n_expression - n_expr)], 1)
-        vertices, _ = layer(s_full, e_full, pose)
-        image = project(vertices[0], log_scale.exp(), translation)
-        lm = project(landmarks_3d(model, vertices)[0], log_scale.exp(), translation)[:, :2]
+        image, lm = posed(layer, model, shape, expression, pose, log_scale, translation)
         error = float((lm - target).norm(dim=-1).mean())
     return FlameFit(shape.detach()[0].numpy(), expression.detach()[0].numpy(), pose.detach()[0].numpy(),
                     float(log_scale.detach().exp()), translation.detach().numpy(), image.numpy(), error)
