@@ -70,14 +70,7 @@ def makeup_of(portrait: DecomposedPortrait, model=None) -> MakeupLayers:
     feature = resize_chw(feature, model.uv_size)
     seen = resize_chw(portrait.layer("visibility").numpy(), model.uv_size)[0] > 0.5
     pca = model.pca
-    w = (seen & pca.mask)[pca.mask]
-    x = feature[:, pca.mask].reshape(-1)
-    weights = np.tile(w, pca.channels_).astype(np.float64)
-    comp = pca._comp_v.astype(np.float64)
-    prior = 1e-3 / np.maximum(pca.explained_variance_, 1e-12)
-    lhs = (comp * weights) @ comp.T + np.diag(prior * weights.sum() / len(weights))
-    rhs = (comp * weights) @ (x - pca._mean_v)
-    codes = np.linalg.solve(lhs, rhs)
+    codes = pca.transform_observed(feature, seen)
     recon = resize_chw(pca.inverse_transform(codes[None])[0], size)
     a = torch.from_numpy(np.clip(recon[3:4], 0, 1))
     # keep the observed texels as extracted, the model fills the rest

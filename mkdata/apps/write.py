@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -53,9 +52,3 @@ def write_edit(portrait: DecomposedPortrait, result, output: str | Path, *, name
 def write_sequence(portrait: DecomposedPortrait, frames: list[tuple[float, np.ndarray]], path: str | Path) -> Path:
     return save_sheet(path, [Panel(image, f"sigma = {sigma:.2f}") for sigma, image in frames])
 
-
-def write_json(path: Path, data) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=str))
-    tmp.replace(path)
-    return path

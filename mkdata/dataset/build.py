@@ -612,7 +612,8 @@ def build_dataset(
         finally:
             # also on Ctrl-C: what was built is committed
             journal = read_journal(dataset)
-            rows.update({k: v for k, v in journal.items() if k in {s.id for s in todo}})
+            todo_ids = {s.id for s in todo}
+            rows.update({k: v for k, v in journal.items() if k in todo_ids})
             committed = _catalog_rows(ingest, rows, common)
             summary.ok = sum(r["status"] == "ok" for r in committed)
             summary.failed = sum(r["status"] == "failed" for r in committed)

@@ -57,6 +57,10 @@ def column_names() -> list[str]:
     return [c["name"] for c in catalog_schema_spec()["columns"]]
 
 
+def _utc(stamp: pd.Timestamp) -> pd.Timestamp:
+    return stamp.tz_convert("UTC") if stamp.tzinfo else stamp.tz_localize("UTC")
+
+
 def rows_to_table(rows: list[dict]) -> pa.Table:
     """Rows (dicts) -> an Arrow table in schema order; missing keys are null, extra keys refused."""
     schema = arrow_schema()
@@ -69,7 +73,7 @@ def rows_to_table(rows: list[dict]) -> pa.Table:
     for f in schema:
         values = [row.get(f.name) for row in rows]
         if pa.types.is_timestamp(f.type):
-            values = [None if v is None else pd.Timestamp(v).tz_convert("UTC") if pd.Timestamp(v).tzinfo else pd.Timestamp(v, tz="UTC") for v in values]
+            values = [None if v is None else _utc(pd.Timestamp(v)) for v in values]
         columns[f.name] = pa.array(values, type=f.type)
     return pa.table(columns, schema=schema)
 

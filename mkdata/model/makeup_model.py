@@ -187,7 +187,7 @@ def fit_dataset(
     fit to measure the reconstruction error against the number of components.
     ``augment_flip``: also fit the left-right mirrored textures (the layout is symmetric).
     """
-    from mkdata.dataset.catalog import read_catalog
+    from mkdata.dataset.catalog import load_textures, read_catalog
     from mkdata.uv.layout import load_layout, rasterize_layout
 
     if kind not in KINDS:
@@ -237,7 +237,7 @@ def fit_dataset(
     base = np.zeros((3, size, size), np.float32)
     bare_rows = frame.head(64)
     if len(bare_rows):
-        base = np.mean([resize_chw(features("albedo", _layers(dataset, r, ["bare"]), "makeup"), size)
+        base = np.mean([resize_chw(features("albedo", load_textures(dataset, r, ["bare"]), "makeup"), size)
                         for _, r in bare_rows.iterrows()], axis=0) * mask
     manifest = json.loads((dataset / "dataset.json").read_text()) if (dataset / "dataset.json").is_file() else {}
     channels = CHANNELS[kind]
@@ -252,8 +252,3 @@ def fit_dataset(
     }
     return MakeupModel(kind, pca, base.astype(np.float32), meta)
 
-
-def _layers(dataset, row, names):
-    from mkdata.dataset.catalog import load_textures
-
-    return load_textures(dataset, row, names)

@@ -112,6 +112,19 @@ class TexturePCA:
         k = n_components or len(self._comp_v)
         return (self._vectors(X) - self._mean_v) @ self._comp_v[:k].T
 
+    def transform_observed(self, texture: np.ndarray, observed: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
+        """Codes (K,) of one (C, N, N) texture seen only where ``observed`` (N, N) is true:
+        weighted least squares over the observed texels with a Gaussian prior on the codes
+        (``ridge`` / explained variance, scaled by the observed share)."""
+        w = (np.asarray(observed, bool) & self.mask)[self.mask]
+        weights = np.tile(w, self.channels_).astype(np.float64)
+        comp = self._comp_v.astype(np.float64)
+        x = self._vectors(texture)[0]
+        prior = ridge / np.maximum(self.explained_variance_, 1e-12)
+        lhs = (comp * weights) @ comp.T + np.diag(prior * weights.sum() / len(weights))
+        rhs = (comp * weights) @ (x - self._mean_v)
+        return np.linalg.solve(lhs, rhs)
+
     def inverse_transform(self, codes: np.ndarray) -> np.ndarray:
         """(n, k) codes (k <= K) -> (n, C, N, N) textures (0 outside the mask)."""
         codes = np.atleast_2d(np.asarray(codes, dtype=np.float32))

@@ -69,3 +69,14 @@ def test_too_few_samples_and_wrong_shapes_are_refused(mask):
         pca.transform(np.zeros((1, 3, 8, 8), np.float32))
     with pytest.raises(ConfigError, match="channels"):
         pca.transform(np.zeros((1, 4, 16, 16), np.float32))
+
+
+def test_codes_from_a_partly_observed_texture(mask):
+    X = low_rank(n=120)
+    pca = TexturePCA(3, mask).fit(X)
+    truth = pca.transform(X[:1])[0]
+    seen = np.zeros_like(mask)
+    seen[:, :9] = True  # the left part of the face only
+    codes = pca.transform_observed(X[0], seen, ridge=1e-9)
+    np.testing.assert_allclose(codes, truth, rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(pca.inverse_transform(codes[None])[0][:, mask], X[0][:, mask], atol=1e-3)
