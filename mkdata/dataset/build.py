@@ -212,8 +212,7 @@ def build_sample(task: dict) -> dict:
     Never raises for a bad sample: failures become rows with ``status = 'failed'``.
     """
     from mkdata.io.exr import write_exr
-    from mkdata.steps.decompose import (json_safe, decompose, decomposition_metrics, lighting_record,
-                                        material_layers, table1_metrics)
+    from mkdata.steps.decompose import json_safe, decompose, decomposition_metrics, lighting_record, material_layers
     from mkdata.steps.unwrap import geometry_record
     from mkdata.steps.extract import extract_albedo, made_up_layers
     from mkdata.steps.unwrap import unwrap_portrait
@@ -260,9 +259,8 @@ def build_sample(task: dict) -> dict:
         lighting = lighting_record(decomposition)
         with open(staging / "lighting.json", "w") as handle:
             json.dump(lighting, handle, indent=1)
-        metrics = decomposition_metrics(decomposition)
         final = made.albedo * decomposition.refined.diffuse_shading + decomposition.refined.specular
-        metrics["image_table1_srgb"] = table1_metrics(decomposition, {"final": final.clamp(0, 1)})
+        metrics = decomposition_metrics(decomposition, {"final": final.clamp(0, 1)})
         with open(staging / "metrics.json", "w") as handle:
             json.dump(json_safe(metrics), handle, indent=1)
         with open(staging / "geometry.json", "w") as handle:

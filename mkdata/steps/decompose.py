@@ -121,7 +121,8 @@ def table1_metrics(result: Decomposition, extra: dict | None = None) -> dict:
     return out
 
 
-def decomposition_metrics(result: Decomposition) -> dict:
+def decomposition_metrics(result: Decomposition, extra_renders: dict | None = None) -> dict:
+    """UV errors, the Table 1 rows (plus ``extra_renders``, name -> texture), losses, timings."""
     u, r, c = result.unwrapped, result.refined, result.coarse
     observed = (u.texture.visibility > 0.5) & u.raster.covered
     skin = observed & u.raster.masks["skin_only"]
@@ -134,7 +135,7 @@ def decomposition_metrics(result: Decomposition) -> dict:
             "observed_fraction": float(observed.float().sum() / u.raster.covered.float().sum()),
             "filled_fraction": float(result.completion.filled.float().sum() / u.raster.covered.float().sum()),
         },
-        "image_table1_srgb": table1_metrics(result),
+        "image_table1_srgb": table1_metrics(result, extra_renders),
         "losses": {"coarse": c.loss, "refine": r.loss, "refine_terms": r.terms},
         "perceptual_loss": r.perceptual,
         "completer": result.completion.method,
