@@ -35,7 +35,8 @@ from mkdata.uv.layout import UVRaster
 
 #: Natural lip colour over the surrounding skin tone: mean and spread of log(lips / skin) per
 #: channel (linear RGB), measured on the 66 non-makeup faces of the shared data (MT and LADN
-#: samples, refined albedos of the preview preset); LIP_RATIO = exp(LIP_LOG_MEAN).
+#: samples, refined albedos of the preview preset; benchmarks/measure_natural_colours.py);
+#: LIP_RATIO = exp(LIP_LOG_MEAN).
 LIP_LOG_MEAN = (-0.184, -0.732, -0.517)
 LIP_LOG_SD = (0.067, 0.199, 0.163)
 LIP_RATIO = tuple(round(math.exp(v), 3) for v in LIP_LOG_MEAN)

@@ -138,9 +138,9 @@ class MakeupModel:
 
 def peak_memory_bound_mib(dims: int, batch_size: int, n_components: int) -> float:
     """Working memory of the incremental fit: scikit-learn stacks the components, a batch and a
-    float64 mean-correction row into one float64 (K + B + 1) x D matrix and takes its SVD; measured
-    at about 56 bytes per entry of it (tracemalloc, 256x256, B = 64, K = 40: 712 MiB for 128
-    samples, 719 MiB for 384), whatever the number of samples."""
+    float64 mean-correction row into one float64 (K + B + 1) x D matrix and takes its SVD: about 56
+    bytes per entry of it, whatever the number of samples (benchmarks/bench_model.py measures the
+    peak with tracemalloc: 688 MiB for 400 textures at 256x256 with B = 64, K = 40; bound 787)."""
     return 56.0 * dims * (batch_size + n_components + 1) / 2**20
 
 

@@ -6,8 +6,9 @@ is a vector of D = C x mask.sum() values. :class:`TexturePCA` fits with
 
 Peak memory of ``fit`` does not grow with the number of samples: scikit-learn stacks the
 components, one batch and a float64 mean-correction row into a float64 (K + B + 1) x D matrix and
-takes its SVD, about 56 bytes per entry in all (measured). At 256x256 with the face mask
-(46,788 texels, D = 140k for RGB), 64-sample batches and 40 components that is about 720 MiB
+takes its SVD, about 56 bytes per entry in all. At 256x256 with the face mask (46,788 texels,
+D = 140k for RGB), 64-sample batches and 40 components that bound is 787 MiB; benchmarks/bench_model.py
+measures 688 MiB for 400 textures
 (:func:`mkdata.model.makeup_model.peak_memory_bound_mib`); halve the batch or K to halve it.
 """
 

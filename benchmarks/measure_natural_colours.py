@@ -1,0 +1,63 @@
+"""Measure the natural-colour statistics the prior extractor uses (mkdata.makeup.prior_extractor:
+LIP_LOG_MEAN / LIP_LOG_SD and EYE_CHROMA_MEAN / EYE_CHROMA_SD) from the non-makeup samples of
+built datasets, and the same statistics on the makeup samples for comparison.
+
+Lips: per face, the median over the lip texels of log(albedo / skin field), with the field of the
+extractor's bare-skin prior; mean and spread across faces. Eye surrounds: the same log-ratio with
+its luminance removed (chromaticity), per-texel spread sqrt(between-face^2 + within-face^2).
+
+Usage: python benchmarks/measure_natural_colours.py DATASET [DATASET ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("datasets", nargs="+")
+    args = parser.parse_args()
+    from mkdata.dataset.catalog import load_textures, read_catalog
+    from mkdata.makeup import prior_extractor as pe
+    from mkdata.render.filters import gaussian_blur2d
+    from mkdata.uv.layout import load_layout, rasterize_layout
+
+    extractor = pe.PriorExtractor()
+    rasters = {}
+    stats = {"non-makeup": {"lips": [], "eyes": [], "eyes_within": []}, "makeup": {"lips": [], "eyes": [], "eyes_within": []}}
+    for dataset in args.datasets:
+        for _, row in read_catalog(dataset, "status == 'ok' and label != 'unknown'").iterrows():
+            size = int(row["uv_size"])
+            raster = rasters.setdefault(size, rasterize_layout(load_layout(row["uv_layout"]), size))
+            masks = raster.masks
+            albedo = torch.from_numpy(load_textures(dataset, row, ["albedo"])["albedo"].transpose(2, 0, 1).copy())
+            field, _ = extractor.bare_prior(albedo, raster)
+            field[:, masks["lips"]] /= torch.tensor(pe.LIP_RATIO)[:, None]  # the skin tone under the lips
+            smooth = gaussian_blur2d(albedo[None], max(size / 256, 0.5))[0]
+            lips = torch.log(albedo[:, masks["lips"]].clamp(min=1e-3)) - torch.log(field[:, masks["lips"]].clamp(min=1e-3))
+            eye = torch.log(smooth[:, masks["eye_surrounds"]].clamp(min=1e-3)) - torch.log(field[:, masks["eye_surrounds"]].clamp(min=1e-3))
+            chroma = eye - eye.mean(0, keepdim=True)
+            median = chroma.median(1).values
+            group = stats[row["label"]]
+            group["lips"].append(lips.median(1).values.numpy())
+            group["eyes"].append(median.numpy())
+            group["eyes_within"].append(((chroma - median[:, None]).abs().median(1).values * 1.4826).numpy())
+    out = {}
+    for label, group in stats.items():
+        if not group["lips"]:
+            continue
+        lips, eyes, within = (np.array(group[k]) for k in ("lips", "eyes", "eyes_within"))
+        out[label] = {"faces": len(lips), "lip_log_mean": lips.mean(0).round(3).tolist(), "lip_log_sd": lips.std(0).round(3).tolist(),
+                      "eye_chroma_mean": eyes.mean(0).round(3).tolist(),
+                      "eye_chroma_sd": np.sqrt(eyes.std(0) ** 2 + within.mean(0) ** 2).round(3).tolist()}
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
