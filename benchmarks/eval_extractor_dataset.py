@@ -7,7 +7,12 @@
   over the skin against the generator's exact layers (targets 0.03 / 0.05 / 0.03);
 - recall on real makeup samples: mean (1 - A) over lips, eye surrounds and cheeks.
 
-Usage: python benchmarks/eval_extractor_dataset.py DATASET [DATASET ...] [--extractor prior|CKPT] [--out FILE]
+With ``--cross-fit K`` (two datasets), the prior extractor gets a bare-skin subspace for each
+dataset fitted on the *other* dataset's non-makeup faces (``fit_dataset(kind="albedo",
+where="label == 'non-makeup'")``, the API behind ``mkdata model fit``), so every face is held out.
+
+Usage: python benchmarks/eval_extractor_dataset.py DATASET [DATASET ...] [--extractor prior|prior:BARE.npz|CKPT]
+       [--cross-fit K] [--out FILE]
 """
 
 from __future__ import annotations
@@ -28,8 +33,12 @@ def main(argv=None) -> int:
     parser.add_argument("--extractor", default="prior")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--limit", type=int, default=None)
+    parser.add_argument("--cross-fit", type=int, default=None, metavar="K",
+                        help="two datasets: a K-component bare-skin subspace per dataset, fitted on the other one")
     args = parser.parse_args(argv)
-    result = evaluate(args.datasets, args.extractor, args.limit)
+    if args.cross_fit and len(args.datasets) != 2:
+        parser.error("--cross-fit needs exactly two datasets")
+    result = evaluate(args.datasets, args.extractor, args.limit, cross_fit=args.cross_fit)
     text = json.dumps(result, indent=1)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -38,7 +47,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def evaluate(datasets, extractor_spec="prior", limit=None) -> dict:
+def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None) -> dict:
     from mkdata.dataset.catalog import load_textures, read_catalog
     from mkdata.makeup.synthetic import apply_makeup, sample_spec
     from mkdata.metrics import rmse
@@ -46,6 +55,16 @@ def evaluate(datasets, extractor_spec="prior", limit=None) -> dict:
     from mkdata.uv.layout import load_layout, rasterize_layout
 
     extractor = load_extractor(extractor_spec)
+    extractors = {d: extractor for d in datasets}
+    if cross_fit:
+        from mkdata.makeup.bare_subspace import BareSubspace
+        from mkdata.makeup.prior_extractor import PriorExtractor
+        from mkdata.model.makeup_model import fit_dataset
+
+        for d, other in zip(datasets, datasets[::-1]):
+            model = fit_dataset(other, kind="albedo", n_components=cross_fit, where="label == 'non-makeup'", holdout=0)
+            extractors[d] = PriorExtractor(bare_subspace=BareSubspace.from_model(model, f"{Path(other).name}-bare-k{cross_fit}"))
+        extractor_spec = f"prior with a bare-skin subspace (K={cross_fit}) fitted on the other dataset"
     rasters = {}
     bare_rows, makeup_rows = [], []
     for dataset in datasets:
@@ -60,6 +79,7 @@ def evaluate(datasets, extractor_spec="prior", limit=None) -> dict:
         raster = rasters.setdefault(size, rasterize_layout(load_layout(row["uv_layout"]), size))
         skin = raster.masks["skin"]
         albedo = torch.from_numpy(load_textures(dataset, row, ["albedo"])["albedo"].transpose(2, 0, 1).copy())
+        extractor = extractors[dataset]
         out = extractor.extract(albedo, raster)
         per_face.append({"id": row["id"], "source": row["source_path"], "false_makeup": float((1 - out.alpha[0])[skin].mean())})
         made = apply_makeup(albedo, sample_spec(np.random.default_rng(1000 + i)), raster)
@@ -76,7 +96,7 @@ def evaluate(datasets, extractor_spec="prior", limit=None) -> dict:
         size = int(row["uv_size"])
         raster = rasters.setdefault(size, rasterize_layout(load_layout(row["uv_layout"]), size))
         albedo = torch.from_numpy(load_textures(dataset, row, ["albedo"])["albedo"].transpose(2, 0, 1).copy())
-        out = extractor.extract(albedo, raster)
+        out = extractors[dataset].extract(albedo, raster)
         masks = raster.masks
         recall.append({"id": row["id"], "source": row["source_path"],
                        **{f"{r}_makeup": float((1 - out.alpha[0])[masks[r]].mean()) for r in ("lips", "eye_surrounds", "cheeks")}})

@@ -2,13 +2,19 @@
 
 1. Decompose (preview preset) every image of ../shared/data mt-sample and ladn-sample into
    DIR/albedos/<folder>/<makeup|non-makeup>/<name>/ (skipped when already there).
-2. Train E (``mkdata train extractor``) at 128x128 on the makeup albedos and on half of the bare
-   ones (the other half is held out), with synthetic makeup.
-3. Evaluate both extractors on synthetic makeup over the held-out bare albedos (blend RMSE,
-   alpha MAE, bare RMSE over the skin) and on false makeup (mean 1 - A over the skin of the
-   held-out bare albedos). Seconds per image for each extractor; training seconds per step.
+2. Split the bare (non-makeup) albedos in two halves: every other one is held out.
+3. Train E (``mkdata train extractor``) at 128x128 on the makeup albedos and on the training half
+   of the bare ones, with synthetic makeup (resumed when the checkpoint is there).
+4. Fit a bare-skin subspace (the ``albedo`` PCA of ``mkdata model fit``, K components) on the
+   training half: the prior extractor's ``prior:MODEL.npz`` mode.
+5. Evaluate the three extractors at 256x256 on the held-out half: synthetic makeup over each held-
+   out bare albedo (mkdata.makeup.synthetic.sample_spec, three fixed sequences of looks), makeup-blend
+   RMSE, alpha MAE and bare RMSE over the skin (targets 0.03 / 0.05 / 0.03), medians, also split
+   into looks with and without foundation; false makeup (mean 1 - A over the skin of each held-out
+   bare albedo, target <= 0.02 on every face). Seconds per image; training seconds per step.
 
-Usage: python benchmarks/train_eval_extractor.py [--steps 300] [--dir bench-results/extractor]
+Usage: python benchmarks/train_eval_extractor.py [--steps 1600] [--dir bench-results/extractor]
+       [--checkpoint FILE] [--components 20] [--out FILE]
 """
 
 from __future__ import annotations
@@ -26,10 +32,13 @@ import torch.nn.functional as F
 
 from mkdata.config import load_pipeline
 from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
+from mkdata.makeup.bare_subspace import BareSubspace
 from mkdata.makeup.prior_extractor import PriorExtractor
 from mkdata.makeup.synthetic import apply_makeup, sample_spec
 from mkdata.makeup.training import AlbedoSet, LearnedExtractor, TrainSettings, load_albedo_folders, train_extractor
 from mkdata.metrics import rmse
+from mkdata.model.makeup_model import MakeupModel
+from mkdata.model.pca import TexturePCA
 from mkdata.steps.decompose import decompose, write_decomposition
 from mkdata.steps.unwrap import unwrap_portrait
 from mkdata.uv.layout import load_layout, rasterize_layout
@@ -53,49 +62,79 @@ def decompose_all(root: Path) -> None:
             print(f"decomposed {path}", flush=True)
 
 
-def evaluate(extractor, bases, raster, rng_seed: int = 7) -> dict:
+def evaluate(extractor, bases, raster, seeds=(7, 8, 9)) -> dict:
+    """Each bare base wears one look per seed (the same looks for every extractor)."""
     skin = raster.masks["skin"]
-    rng = np.random.default_rng(rng_seed)
-    blend, alpha, bare, false, seconds = [], [], [], [], []
+    rows, false, seconds = [], [], []
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        for base in bases:
+            made = apply_makeup(base, sample_spec(rng), raster)
+            start = time.perf_counter()
+            out = extractor.extract(made.albedo, raster)
+            seconds.append(time.perf_counter() - start)
+            rows.append({"foundation": made.spec.foundation is not None,
+                         "blend_rmse": rmse(out.makeup_blend, made.makeup_blend, skin),
+                         "alpha_mae": float((out.alpha - made.alpha)[0][skin].abs().mean()),
+                         "bare_rmse": rmse(out.bare, made.bare, skin)})
     for base in bases:
-        made = apply_makeup(base, sample_spec(rng), raster)
-        start = time.perf_counter()
-        out = extractor.extract(made.albedo, raster)
-        seconds.append(time.perf_counter() - start)
-        blend.append(rmse(out.makeup_blend, made.makeup_blend, skin))
-        alpha.append(float((out.alpha - made.alpha)[0][skin].abs().mean()))
-        bare.append(rmse(out.bare, made.bare, skin))
         false.append(float((1 - extractor.extract(base, raster).alpha[0])[skin].mean()))
     med = statistics.median
-    return {"blend_rmse": med(blend), "alpha_mae": med(alpha), "bare_rmse": med(bare),
-            "false_makeup_median": med(false), "false_makeup_max": max(false), "seconds_per_image": med(seconds)}
+    keys = ("blend_rmse", "alpha_mae", "bare_rmse")
+    result = {"looks": len(rows), **{k: med(r[k] for r in rows) for k in keys},
+              "p90": {k: float(np.percentile([r[k] for r in rows], 90)) for k in keys}}
+    for name, subset in (("with_foundation", [r for r in rows if r["foundation"]]), ("without_foundation", [r for r in rows if not r["foundation"]])):
+        result[name] = {"looks": len(subset), **({k: med(r[k] for r in subset) for k in keys} if subset else {})}
+    result.update({"false_makeup_median": med(false), "false_makeup_max": max(false),
+                   "false_makeup_over_0.02": sum(f > 0.02 for f in false), "seconds_per_image": med(seconds)})
+    return result
+
+
+def fit_bare_subspace(albedos, raster, n_components: int) -> BareSubspace:
+    """The ``albedo`` model of mkdata model fit, fitted in memory on bare albedos (3, N, N)."""
+    pca = TexturePCA(n_components=n_components, mask=raster.covered.numpy()).fit(torch.stack(albedos).numpy())
+    model = MakeupModel("albedo", pca, pca.mean_.astype(np.float32), {"uv_layout": raster.layout.name})
+    return BareSubspace.from_model(model, f"bare-pca-{n_components}")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--steps", type=int, default=1600)
+    parser.add_argument("--components", type=int, default=20, help="K of the bare-skin subspace")
+    parser.add_argument("--out", type=Path, default=None, help="default: DIR/comparison.json")
     parser.add_argument("--dir", type=Path, default=Path("bench-results/extractor"))
+    parser.add_argument("--checkpoint", type=Path, default=None, help="default: DIR/extractor.ckpt (resumed when there)")
     args = parser.parse_args()
+    checkpoint = args.checkpoint or args.dir / "extractor.ckpt"
     if not SHARED.is_dir():
         print(f"{SHARED} not found", file=sys.stderr)
         return 1
     decompose_all(args.dir / "albedos")
-    raster = rasterize_layout(load_layout(), 128)
-    data = load_albedo_folders([args.dir / "albedos"], raster)
+    train_raster, raster = rasterize_layout(load_layout(), 128), rasterize_layout(load_layout(), 256)
+    data = load_albedo_folders([args.dir / "albedos"], train_raster)
     held_out, train_bare = data.bare[::2], data.bare[1::2]
     settings = TrainSettings(uv_size=128, steps=args.steps, checkpoint_every=100)
+    done_before = int(torch.load(checkpoint, weights_only=False)["step"]) if checkpoint.is_file() else 0
     start = time.perf_counter()
-    train_extractor(AlbedoSet(makeup=data.makeup, bare=train_bare), raster, settings, args.dir / "extractor.ckpt", resume=True)
+    train_extractor(AlbedoSet(makeup=data.makeup, bare=train_bare), train_raster, settings, checkpoint, resume=True)
     train_seconds = time.perf_counter() - start
+    trained_now = max(args.steps - done_before, 0)
+    full = load_albedo_folders([args.dir / "albedos"], raster)
+    held_out, train_bare = full.bare[::2], full.bare[1::2]
+    subspace = fit_bare_subspace(train_bare, raster, args.components)
     result = {
         "command": " ".join(sys.argv),
-        "data": f"{len(data.makeup)} makeup and {len(data.bare)} non-makeup albedos (preview decomposition of mt-sample + ladn-sample); {len(held_out)} bare held out",
-        "train_steps": args.steps, "train_seconds_per_step": train_seconds / max(args.steps, 1),
+        "data": f"{len(data.makeup)} makeup and {len(data.bare)} non-makeup albedos (preview decomposition of mt-sample + ladn-sample); "
+                f"{len(held_out)} bare held out, {len(train_bare)} for training and the bare-skin subspace",
+        "eval_uv_size": raster.size, "train_uv_size": settings.uv_size, "train_steps": args.steps,
+        "train_seconds_per_step": train_seconds / trained_now if trained_now else None,
         "prior": evaluate(PriorExtractor(), held_out, raster),
-        "learned": evaluate(LearnedExtractor(args.dir / "extractor.ckpt"), held_out, raster),
+        f"prior_with_bare_subspace_k{args.components}": evaluate(PriorExtractor(bare_subspace=subspace), held_out, raster),
+        "learned": evaluate(LearnedExtractor(checkpoint), held_out, raster),
         "targets": {"blend_rmse": 0.03, "alpha_mae": 0.05, "bare_rmse": 0.03, "false_makeup": 0.02},
     }
-    (args.dir / "comparison.json").write_text(json.dumps(result, indent=1))
+    out = args.out or args.dir / "comparison.json"
+    out.write_text(json.dumps(result, indent=1))
     print(json.dumps(result, indent=1))
     return 0
 

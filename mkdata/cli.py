@@ -18,6 +18,8 @@ from rich.console import Console
 from mkdata import __version__
 from mkdata.errors import MkdataError
 
+EXTRACTOR_HELP = ("'prior' (the default, no checkpoint), 'prior:BARE.npz' (the default with a bare-skin model of "
+                  "mkdata model fit --kind albedo --where \"label == 'non-makeup'\") or a checkpoint of mkdata train extractor")
 app = typer.Typer(
     name="mkdata",
     help="UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG 2023).",
@@ -203,7 +205,7 @@ def decompose(
 @app.command()
 def extract(
     outdir: Path = typer.Argument(..., help="a mkdata decompose output folder"),
-    extractor: str = typer.Option("prior", "--extractor", help="'prior' (no checkpoint)"),
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
     uv_layout: Optional[str] = typer.Option(None, "--uv-layout", help="the OBJ layout, when the folder used one"),
 ) -> None:
     """Extract bare skin, makeup and alpha from the refined albedo (adds layers to materials.exr)."""
@@ -227,7 +229,7 @@ def run(
     pipeline: str = PIPELINE,
     mask: Optional[Path] = MASK,
     labels: str = LABELS,
-    extractor: str = typer.Option("prior", "--extractor", help="'prior' (no checkpoint)"),
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
     device: str = DEVICE,
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
@@ -303,7 +305,7 @@ def build(
     output: Path = typer.Option(..., "-o", "--output", help="dataset folder (created, or completed when it exists)"),
     layout: str = typer.Option("auto", "--layout", help="auto, mt, ladn, celebamask-hq, folder, or a recipe FILE.toml"),
     pipeline: str = typer.Option("preview", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
-    extractor: str = typer.Option("prior", "--extractor", help="'prior' (no checkpoint) or a checkpoint of mkdata train extractor"),
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
     workers: Optional[int] = typer.Option(None, "--workers", help="worker processes / Ray tasks at once (default: CPU cores)"),
     executor: str = typer.Option("local", "--executor", help="local (processes) or ray"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="connect to this Ray cluster instead of starting one"),
@@ -558,7 +560,7 @@ def transfer(
     amount: float = typer.Option(1.0, "--amount", help="makeup opacity scale"),
     model: Optional[Path] = typer.Option(None, "--model", help="alpha makeup model: fills what the reference did not show"),
     pipeline: str = typer.Option("preview", "--pipeline", help="preset used when an image is given"),
-    extractor: str = typer.Option("prior", "--extractor"),
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
 ) -> None:
     """Illumination-aware makeup transfer: the reference's makeup under the source's lighting."""
     try:
@@ -674,7 +676,7 @@ def eval_synthetic(
     n: int = typer.Option(12, "--n", help="synthetic portraits"),
     seed: int = typer.Option(0, "--seed"),
     pipeline: str = typer.Option("preview", "--pipeline"),
-    extractor: str = typer.Option("prior", "--extractor"),
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
 ) -> None:
     """Synthetic portraits with known makeup, lighting and specular through the whole pipeline."""
     try:
@@ -701,7 +703,7 @@ def eval_relight(
     lightings: int = typer.Option(3, "--lightings"),
     seed: int = typer.Option(0, "--seed"),
     pipeline: str = typer.Option("preview", "--pipeline"),
-    extractor: str = typer.Option("prior", "--extractor"),
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
 ) -> None:
     """Each synthetic face under several lightings: the spread of albedo, bare skin and makeup."""
     try:

@@ -84,13 +84,16 @@ def dependency_versions() -> dict:
 
 
 def extractor_identity(spec: str) -> str:
+    """What the build records of an extractor: ``prior``, or a file's name and content hash
+    (``prior:NAME:HASH`` for a bare-skin model, ``NAME:HASH`` for a checkpoint)."""
     if spec == "prior":
         return "prior"
-    path = Path(spec)
+    prefix, file = ("prior:", spec.removeprefix("prior:")) if spec.startswith("prior:") else ("", spec)
+    path = Path(file)
     if not path.is_file():
-        raise ConfigError("no such extractor checkpoint", path)
+        raise ConfigError("no such bare-skin model" if prefix else "no such extractor checkpoint", path)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-    return f"{path.name}:{digest}"
+    return f"{prefix}{path.name}:{digest}"
 
 
 def build_hash(config, extractor_id: str, uv_layout: str) -> str:

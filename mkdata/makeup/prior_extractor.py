@@ -6,8 +6,9 @@ D = A (.) B + (1 - A) (.) M:
 1. **Bare-skin prior** B_p: a smooth skin-tone field fitted robustly to the face's bare-skin
    regions (normalised Gaussian convolution with Cauchy re-weighting, so blush and foundation
    patches do not pull it), extended over the whole face; over the lips a natural lip/skin colour
-   ratio. When a bare-skin subspace is given (PCA of non-makeup albedos), B_p is the robust
-   projection of D onto it instead.
+   ratio. When a bare-skin subspace is given (PCA of non-makeup albedos,
+   :class:`~mkdata.makeup.bare_subspace.BareSubspace`), B_p is the robust MAP projection of D onto
+   it instead, which knows the natural colour of lips and eye sockets.
 2. **Where makeup is**: the residual D - B_p against the natural variation of bare skin
    (robust scale over the bare regions, in colour and in chromaticity alone); on the lips against
    the natural spread of lip colours and around the eyes against the natural chromaticity of eye
@@ -28,6 +29,8 @@ from dataclasses import dataclass
 
 import torch
 
+from mkdata.errors import ConfigError
+from mkdata.makeup.bare_subspace import BareSubspace
 from mkdata.makeup.blend import exact_blend
 from mkdata.makeup.synthetic import MadeUp, MakeupSpec
 from mkdata.render.filters import gaussian_blur2d, smoothstep
@@ -108,11 +111,11 @@ class PriorExtractor:
 
     name = "prior"
 
-    def __init__(self, settings: PriorExtractorSettings = PriorExtractorSettings(), bare_basis: torch.Tensor | None = None,
-                 bare_mean: torch.Tensor | None = None) -> None:
+    def __init__(self, settings: PriorExtractorSettings = PriorExtractorSettings(), bare_subspace: BareSubspace | None = None) -> None:
         self.settings = settings
-        self.bare_basis = bare_basis
-        self.bare_mean = bare_mean
+        self.bare_subspace = bare_subspace
+        if bare_subspace is not None:
+            self.name = f"prior:{bare_subspace.name}"
 
     def bare_prior(self, albedo: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor]:
         """Smooth bare-skin estimate B_p (3, N, N) and the robust skin noise scale (3,)."""
@@ -128,25 +131,21 @@ class PriorExtractor:
             scale = resid[bare_regions > 0].median().clamp(min=1e-3) * 1.4826
             weight = bare_regions / (1 + (resid / (2.5 * scale)) ** 2)  # Cauchy: blush, foundation edges count little
             field = _normalised_blur(albedo, weight, sigma)
-        if self.bare_basis is not None and self.bare_mean is not None:
-            field = self._project(albedo, weight, raster)
         lips = masks["lips"]
-        ratio = torch.tensor(LIP_RATIO, device=albedo.device, dtype=albedo.dtype)[:, None]
-        field[:, lips] = field[:, lips] * ratio
+        if self.bare_subspace is not None:
+            if self.bare_subspace.uv_layout != raster.layout.name:
+                raise ConfigError(f"bare-skin model {self.bare_subspace.name} is in UV layout "
+                                  f"{self.bare_subspace.uv_layout!r}, the albedo in {raster.layout.name!r}")
+            # the subspace knows the natural colour of lips and eye sockets
+            field = self.bare_subspace.project(albedo, weight, float(scale))
+        else:
+            ratio = torch.tensor(LIP_RATIO, device=albedo.device, dtype=albedo.dtype)[:, None]
+            field[:, lips] = field[:, lips] * ratio
         brows = masks["brows"]
         field[:, brows] = albedo[:, brows]  # brow hair is bare; brow tint is not separated
         detail = albedo - gaussian_blur2d(albedo[None], max(n / 256, 0.5))[0]
         noise = (albedo - field)[:, masks["skin_only"]].abs().median(1).values * 1.4826
         return (field + detail * weight.clamp(0, 1)) * raster.covered, noise.clamp(min=2e-3)
-
-    def _project(self, albedo: torch.Tensor, weight: torch.Tensor, raster: UVRaster) -> torch.Tensor:
-        """Weighted least-squares projection of D onto mean + basis (the bare-skin subspace)."""
-        basis = self.bare_basis.flatten(1)  # (K, 3N^2)
-        w = weight.expand_as(albedo).flatten()
-        target = (albedo - self.bare_mean).flatten()
-        gram = (basis * w) @ basis.T + 1e-3 * torch.eye(len(basis), device=basis.device)
-        coeff = torch.linalg.solve(gram, (basis * w) @ target)
-        return (self.bare_mean.flatten() + coeff @ basis).view_as(albedo)
 
     def evidence(self, albedo: torch.Tensor, prior: torch.Tensor, noise: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-texel makeup evidence in [0, 1] and the residual strength (robust sigmas).

@@ -14,6 +14,7 @@ import torch
 
 from mkdata.errors import ConfigError, SchemaError
 from mkdata.io.exr import read_exr, write_exr
+from mkdata.makeup.bare_subspace import BareSubspace
 from mkdata.makeup.prior_extractor import PriorExtractor
 from mkdata.steps.decompose import write_previews
 from mkdata.makeup.synthetic import MadeUp
@@ -21,9 +22,17 @@ from mkdata.uv.layout import UVRaster, load_layout, rasterize_layout
 
 
 def load_extractor(spec: str = "prior", device: str = "cpu"):
-    """``prior`` (the default, no checkpoint) or the path of a checkpoint of ``mkdata train extractor``."""
+    """An extractor from its spec:
+
+    - ``prior``: the default, no checkpoint and no data;
+    - ``prior:MODEL.npz``: the default with a bare-skin subspace, an ``albedo`` model of
+      ``mkdata model fit DATASET --kind albedo --where "label == 'non-makeup'"``;
+    - the path of a checkpoint of ``mkdata train extractor``.
+    """
     if spec == "prior":
         return PriorExtractor()
+    if spec.startswith("prior:"):
+        return PriorExtractor(bare_subspace=BareSubspace.load(spec.removeprefix("prior:")))
     path = Path(spec)
     if not path.is_file():
         raise ConfigError("no such extractor checkpoint (give 'prior' or a file from mkdata train extractor)", path)

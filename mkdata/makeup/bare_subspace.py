@@ -1,0 +1,82 @@
+"""A bare-skin subspace for the default extractor: mean and basis of non-makeup albedos.
+
+Fitted by ``mkdata model fit DATASET --kind albedo --where "label == 'non-makeup'"`` (a PCA of
+the refined albedos of a dataset's non-makeup faces) and given to the prior extractor as
+``--extractor prior:MODEL.npz``. The bare-skin estimate B_p of a face is then the robust MAP
+projection of its albedo onto the subspace: the coefficients are fitted on the texels that look
+like bare skin, so the subspace supplies the natural colour of the lips, eye sockets and cheeks
+under makeup, which a smooth skin-tone field cannot know.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mkdata.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class BareSubspace:
+    """Attributes:
+        name: where it came from (file name).
+        uv_layout: the layout its textures are in.
+        mean: (3, N, N) mean bare albedo, linear RGB.
+        basis: (K, 3, N, N) principal directions scaled by their standard deviations, so that
+            coefficients are N(0, 1) a priori.
+    """
+
+    name: str
+    uv_layout: str
+    mean: torch.Tensor
+    basis: torch.Tensor
+
+    @property
+    def size(self) -> int:
+        return int(self.mean.shape[-1])
+
+    @classmethod
+    def from_model(cls, model, name: str = "model") -> "BareSubspace":
+        """From an ``albedo``-kind :class:`~mkdata.model.makeup_model.MakeupModel`."""
+        if model.kind != "albedo":
+            raise ConfigError(f"a bare-skin subspace needs an 'albedo' model, this one is {model.kind!r}", name)
+        pca = model.pca
+        mask = torch.from_numpy(np.asarray(pca.mask, bool))
+        mean = torch.from_numpy(np.asarray(pca.mean_, np.float32)) * mask
+        std = torch.from_numpy(np.sqrt(np.clip(pca.explained_variance_, 0, None)).astype(np.float32))
+        basis = torch.from_numpy(np.asarray(pca.components_, np.float32)) * std[:, None, None, None] * mask
+        return cls(name, str(model.meta.get("uv_layout", "mp468-v1")), mean, basis)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "BareSubspace":
+        from mkdata.model.makeup_model import MakeupModel
+
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError("no such bare-skin model (make one with mkdata model fit --kind albedo)", path)
+        return cls.from_model(MakeupModel.load(path), path.name)
+
+    def resized(self, size: int) -> "BareSubspace":
+        if size == self.size:
+            return self
+        r = lambda x: F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False, antialias=True)  # noqa: E731
+        return BareSubspace(self.name, self.uv_layout, r(self.mean[None])[0], r(self.basis))
+
+    def project(self, albedo: torch.Tensor, weight: torch.Tensor, noise: float) -> torch.Tensor:
+        """MAP estimate mean + basis c of the bare skin of ``albedo`` (3, N, N).
+
+        Minimises sum(weight * |albedo - mean - basis c|^2) / noise^2 + |c|^2, with ``weight``
+        (1 or 3, N, N) the confidence that a texel shows bare skin and ``noise`` the per-texel
+        spread of bare skin around the subspace (linear albedo units).
+        """
+        space = self.resized(albedo.shape[-1])
+        basis = space.basis.to(albedo).flatten(1)  # (K, 3N^2)
+        w = weight.expand_as(albedo).flatten()
+        target = (albedo - space.mean.to(albedo)).flatten()
+        gram = (basis * w) @ basis.T / noise**2 + torch.eye(len(basis), device=albedo.device, dtype=albedo.dtype)
+        coeff = torch.linalg.solve(gram, (basis * w) @ target / noise**2)
+        return (space.mean.to(albedo).flatten() + coeff @ basis).view_as(albedo)
