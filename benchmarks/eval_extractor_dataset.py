@@ -3,7 +3,7 @@
 - false makeup: the extractor on every non-makeup sample's refined albedo; mean (1 - A) over the
   UV skin (target <= 0.02 on every face);
 - synthetic looks over real bare bases: each non-makeup albedo wears a random look
-  (mkdata.makeup.synthetic.sample_spec, seed 1000 + i); makeup-blend RMSE, alpha MAE and bare RMSE
+  (mkdata.makeup.synthetic.sample_spec, seed 1000 + i; ``--looks N``: N looks per face); makeup-blend RMSE, alpha MAE and bare RMSE
   over the skin against the generator's exact layers (targets 0.03 / 0.05 / 0.03);
 - recall on real makeup samples: mean (1 - A) over lips, eye surrounds and cheeks.
 
@@ -33,12 +33,13 @@ def main(argv=None) -> int:
     parser.add_argument("--extractor", default="prior")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--limit", type=int, default=None)
+    parser.add_argument("--looks", type=int, default=1, help="synthetic looks per bare face (the first is seed 1000 + i)")
     parser.add_argument("--cross-fit", type=int, default=None, metavar="K",
                         help="two datasets: a K-component bare-skin subspace per dataset, fitted on the other one")
     args = parser.parse_args(argv)
     if args.cross_fit and len(args.datasets) != 2:
         parser.error("--cross-fit needs exactly two datasets")
-    result = evaluate(args.datasets, args.extractor, args.limit, cross_fit=args.cross_fit)
+    result = evaluate(args.datasets, args.extractor, args.limit, cross_fit=args.cross_fit, looks=args.looks)
     text = json.dumps(result, indent=1)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None) -> dict:
+def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None, looks=1) -> dict:
     from mkdata.dataset.catalog import load_textures, read_catalog
     from mkdata.makeup.synthetic import apply_makeup, sample_spec
     from mkdata.metrics import rmse
@@ -82,16 +83,17 @@ def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None) -> di
         extractor = extractors[dataset]
         out = extractor.extract(albedo, raster)
         per_face.append({"id": row["id"], "source": row["source_path"], "false_makeup": float((1 - out.alpha[0])[skin].mean())})
-        made = apply_makeup(albedo, sample_spec(np.random.default_rng(1000 + i)), raster)
-        got = extractor.extract(made.albedo, raster)
-        synthetic.append({
-            "id": row["id"], "foundation": made.spec.foundation is not None,
-            "blend_rmse": rmse(got.makeup_blend, made.makeup_blend, skin),
-            "alpha_mae": float((got.alpha - made.alpha)[0][skin].abs().mean()),
-            "bare_rmse": rmse(got.bare, made.bare, skin),
-            "true_mean_makeup": float((1 - made.alpha[0])[skin].mean()),
-            "found_mean_makeup": float((1 - got.alpha[0])[skin].mean()),
-        })
+        for j in range(looks):
+            made = apply_makeup(albedo, sample_spec(np.random.default_rng(1000 + i + 100_000 * j)), raster)
+            got = extractor.extract(made.albedo, raster)
+            synthetic.append({
+                "id": row["id"], "look": j, "foundation": made.spec.foundation is not None,
+                "blend_rmse": rmse(got.makeup_blend, made.makeup_blend, skin),
+                "alpha_mae": float((got.alpha - made.alpha)[0][skin].abs().mean()),
+                "bare_rmse": rmse(got.bare, made.bare, skin),
+                "true_mean_makeup": float((1 - made.alpha[0])[skin].mean()),
+                "found_mean_makeup": float((1 - got.alpha[0])[skin].mean()),
+            })
     for dataset, row in makeup_rows:
         size = int(row["uv_size"])
         raster = rasters.setdefault(size, rasterize_layout(load_layout(row["uv_layout"]), size))
@@ -111,6 +113,9 @@ def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None) -> di
         "false_makeup_over_0.02": sum(f > 0.02 for f in false),
         "synthetic_blend_rmse_median": med(synthetic, "blend_rmse"), "synthetic_alpha_mae_median": med(synthetic, "alpha_mae"),
         "synthetic_bare_rmse_median": med(synthetic, "bare_rmse"),
+        "synthetic_looks": len(synthetic), "synthetic_looks_with_foundation": sum(r["foundation"] for r in synthetic),
+        **{f"synthetic_{k}_median_{name}": med([r for r in synthetic if r["foundation"] == flag], k)
+           for name, flag in (("with_foundation", True), ("without_foundation", False)) for k in ("blend_rmse", "alpha_mae", "bare_rmse")},
         "synthetic_blend_rmse_p90": float(np.percentile([r["blend_rmse"] for r in synthetic], 90)) if synthetic else None,
         "real_makeup_lips_median": med(recall, "lips_makeup"), "real_makeup_eyes_median": med(recall, "eye_surrounds_makeup"),
         "real_makeup_cheeks_median": med(recall, "cheeks_makeup"),

@@ -1,8 +1,10 @@
 """The paper's Table 1 protocol on ../shared/data/mt-sample: RMSE and SSIM (sRGB, [0, 1]) between
 each portrait and its rendered reconstruction over the image's skin region, for the coarse step
-without and with the specular light stage, and for the refined result.
+without and with the specular light stage, and for the refined result. Two more rows bound what
+any decomposition can reach through the UV round trip (image -> UV -> image): the observed
+texture T_u and the completed texture T_f rendered back the same way.
 
-Usage: python benchmarks/eval_table1.py --pipeline preview [--limit N] [--out FILE.json]
+Usage: python benchmarks/eval_table1.py --pipeline preview [--uv-size N] [--limit N] [--out FILE.json]
 """
 
 from __future__ import annotations
@@ -29,12 +31,15 @@ def main() -> int:
     parser.add_argument("--limit", type=int, default=0)
     parser.add_argument("--folder", default="mt-sample")
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--uv-size", type=int, default=None, help="override the preset's UV size")
     args = parser.parse_args()
     root = SHARED / args.folder
     if not root.is_dir():
         print(f"{root} not found", file=sys.stderr)
         return 1
     config, layout, detector = load_pipeline(args.pipeline), load_layout(), MediaPipeFaceMesh()
+    if args.uv_size:
+        config = config.with_overrides(uv_size=args.uv_size)
     images = sorted(p for p in (root / "images").rglob("*") if p.is_file())
     if args.limit:
         images = images[:: max(1, len(images) // args.limit)][: args.limit]
@@ -45,14 +50,15 @@ def main() -> int:
         unwrapped = unwrap_portrait(path, config=config, detector=detector, layout=layout, mask_path=seg if seg.exists() else None)
         result = decompose(unwrapped, config)
         rows.append({"image": str(path.relative_to(root)), "mask": "labels" if seg.exists() else "mesh",
-                     "seconds": time.perf_counter() - start, **table1_metrics(result)})
+                     "seconds": time.perf_counter() - start,
+                **table1_metrics(result, {"observed_texture": unwrapped.texture.observed, "completed_texture": result.completion.texture})})
         print(json.dumps({k: rows[-1][k] for k in ("image", "refined")}), flush=True)
     summary = {}
-    for row_name in ("coarse_no_specular", "coarse", "refined"):
+    for row_name in ("coarse_no_specular", "coarse", "refined", "observed_texture", "completed_texture"):
         summary[row_name] = {m: statistics.median(r[row_name][m] for r in rows) for m in ("rmse", "ssim")}
     out = {
         "protocol": "sRGB [0,1], image skin region (label map where present, else mesh mask), medians over images",
-        "data": f"../shared/data/{args.folder}", "pipeline": config.name, "n_images": len(rows),
+        "data": f"../shared/data/{args.folder}", "pipeline": config.name, "uv_size": config.uv_size, "n_images": len(rows),
         "command": " ".join(sys.argv), "median": summary,
         "median_seconds_per_image": statistics.median(r["seconds"] for r in rows),
         "paper_table1": {"rmse": [0.053, 0.063], "ssim": [0.951, 0.968]}, "per_image": rows,

@@ -50,6 +50,10 @@ class UVTexture:
         image_xy: (N, N, 2) float32 image position (pixels) each texel sampled.
         normal: (3, N, N) float32 unit normals in the image frame (0 off the face).
         cosine: (N, N) float32 cosine between normal and the direction to the camera.
+        sampled: (N, N) bool, texels whose surface point shows in the photo (inside the image,
+            unoccluded, facing the camera, on the image mask before its erosion): their T_u is
+            the photo's colour there, even where a grazing angle or the mask border lowers the
+            visibility. None when unknown (textures read back from files).
     """
 
     observed: torch.Tensor
@@ -57,6 +61,7 @@ class UVTexture:
     image_xy: torch.Tensor
     normal: torch.Tensor
     cosine: torch.Tensor
+    sampled: torch.Tensor | None = None
 
 
 def sample_image(image: torch.Tensor, xy: torch.Tensor, mode: str = "bilinear") -> torch.Tensor:
@@ -115,9 +120,12 @@ def unwrap(
     cosine = (-normal[..., 2]).to(torch.float32)
     weight = smoothstep(settings.cos_min, settings.cos_full, cosine)
     visible = covered & inside & unoccluded
+    sampled = visible & (cosine > 0)
     if mask is not None:
+        on_mask = mask.to(device) > 0.5
+        sampled = sampled & (sample_image(on_mask[None].to(image.dtype), xy, mode="nearest")[0] > 0.5)
         radius = int(round(settings.mask_erode_px * view.face_width / 256.0))
-        clean = erode(mask.to(device) > 0.5, radius).to(image.dtype)
+        clean = erode(on_mask, radius).to(image.dtype)
         visible = visible & (sample_image(clean[None], xy, mode="nearest")[0] > 0.5)
     visibility = weight * visible
     return UVTexture(
@@ -126,4 +134,5 @@ def unwrap(
         image_xy=xy.to(torch.float32),
         normal=(normal.permute(2, 0, 1) * covered).to(torch.float32),
         cosine=cosine * covered,
+        sampled=sampled,
     )

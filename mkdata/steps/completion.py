@@ -4,7 +4,10 @@ Default completer (no trained network): work in the shading-normalised domain
 Q = (T_u - R_c^s) / D_c^S (an albedo estimate, so that mirroring does not copy the lighting of
 the other side), then
 
-1. mirror: texels seen badly (visibility < ``good``) take the mirror texel's value, weighted by
+0. keep: texels the photo shows (``sampled``: in the image, unoccluded, front-facing, on the
+   image mask) keep their observed value, however grazing the angle; only hidden, occluded,
+   off-image or masked-out texels are completed;
+1. mirror: those of them seen badly (visibility < ``good``) take the mirror texel's value, weighted by
    both visibilities, where the mirror side was seen better;
 2. fill: what is still unseen is filled smoothly from its surroundings (push-pull pyramid, then
    Jacobi relaxation of the Laplace equation on the filled texels), so the seam is continuous;
@@ -52,7 +55,8 @@ class Completer(Protocol):
 
     name: str
 
-    def complete(self, observed: torch.Tensor, visibility: torch.Tensor, raster: UVRaster, coarse: CoarseMaterials) -> Completion: ...
+    def complete(self, observed: torch.Tensor, visibility: torch.Tensor, raster: UVRaster, coarse: CoarseMaterials,
+                 sampled: torch.Tensor | None = None) -> Completion: ...
 
 
 def push_pull_fill(values: torch.Tensor, known: torch.Tensor, domain: torch.Tensor, relax: int = 30) -> torch.Tensor:
@@ -92,30 +96,41 @@ class MirrorCompleter:
         seen: visibility above which a texel counts as observed.
         good: visibility above which a texel keeps its own value (no mirror blending).
         relax: Jacobi steps of the smooth fill.
+        keep_sampled: keep the observed value of every texel the photo shows (``sampled``), not
+            only of those with visibility >= ``good``. Off, grazing and mask-border texels are
+            replaced by the mirror side or the fill, which moves the texture away from the photo
+            (Table 1 SSIM 0.953 instead of 0.988 for T_f itself at 512, benchmarks/eval_table1.py).
     """
 
     seen: float = 0.05
     good: float = 0.5
     relax: int = 40
+    keep_sampled: bool = True
     name: str = "mirror"
 
-    def complete(self, observed: torch.Tensor, visibility: torch.Tensor, raster: UVRaster, coarse: CoarseMaterials) -> Completion:
+    def complete(self, observed: torch.Tensor, visibility: torch.Tensor, raster: UVRaster, coarse: CoarseMaterials,
+                 sampled: torch.Tensor | None = None) -> Completion:
         face = raster.covered
         shading = coarse.diffuse_shading.clamp(min=0.05)
         albedo = ((observed - coarse.specular) / shading).clamp(0, 2)
         mirrored_albedo, reach = raster.mirror(albedo)
         mirrored_vis, _ = raster.mirror(visibility[None])
         mirrored_vis = mirrored_vis[0] * reach
+        keep = visibility >= self.good
+        seen = visibility >= self.seen
+        if self.keep_sampled and sampled is not None:
+            keep, seen = keep | sampled, seen | sampled
+        keep, seen = keep & face, seen & face
         own_w = visibility * (visibility >= self.seen)
-        blend = (visibility < self.good) & (mirrored_vis > own_w) & face
+        own_w = torch.where(keep, own_w.clamp(min=self.seen), own_w)  # kept texels are known to the fill
+        blend = ~keep & (mirrored_vis > own_w) & face
         mirror_w = torch.where(blend, mirrored_vis, torch.zeros_like(mirrored_vis))
         total = own_w + mirror_w
         combined = (albedo * own_w + mirrored_albedo * mirror_w) / total.clamp(min=1e-6)
         known = (total >= self.seen) & face
         filled_albedo = push_pull_fill(combined, known, face, relax=self.relax)
         texture = (filled_albedo * shading + coarse.specular) * face
-        texture = torch.where(((visibility >= self.good) & face)[None], observed, texture)
-        seen = (visibility >= self.seen) & face
+        texture = torch.where(keep[None], observed, texture)
         return Completion(
             texture=texture,
             observed=seen,

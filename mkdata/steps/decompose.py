@@ -81,7 +81,8 @@ def decompose(
     )
     seconds["coarse"] = time.perf_counter() - start
     start = time.perf_counter()
-    completion = completer.complete(unwrapped.texture.observed, unwrapped.texture.visibility, raster, coarse)
+    completion = completer.complete(unwrapped.texture.observed, unwrapped.texture.visibility, raster, coarse,
+                                    sampled=unwrapped.texture.sampled)
     seconds["completion"] = time.perf_counter() - start
     start = time.perf_counter()
     refined = refine(

@@ -43,6 +43,33 @@ def test_mirror_recovers_a_hidden_half_under_shading(layout):
     assert bool(out.mirrored[hidden & (raster.mirror_texel >= 0)].float().mean() > 0.9)
 
 
+def test_texels_the_photo_shows_keep_their_value(layout):
+    """A grazing band (visibility 0.02, but sampled) keeps the photo's value; the same band,
+    not sampled (hidden), is completed from the mirror side; keep_sampled=False mirrors both."""
+    raster = rasterize_layout(layout, 128)
+    observed = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(0)) * raster.covered
+    visibility = raster.covered.float()
+    band = raster.covered.clone()
+    band[:, 30:] = False
+    visibility[band] = 0.02
+    shading = torch.ones(3, 128, 128) * raster.covered
+
+    class Coarse:
+        diffuse_shading = shading
+        specular = torch.zeros_like(shading)
+
+    sampled = raster.covered.clone()
+    kept = MirrorCompleter().complete(observed, visibility, raster, Coarse(), sampled=sampled)
+    assert torch.equal(kept.texture[:, band], observed[:, band])
+    assert bool(kept.observed[band].all()) and not bool(kept.filled[band].any())
+    hidden = MirrorCompleter().complete(observed, visibility, raster, Coarse(), sampled=sampled & ~band)
+    old = MirrorCompleter(keep_sampled=False).complete(observed, visibility, raster, Coarse(), sampled=sampled)
+    mirrored = band & (raster.mirror_texel >= 0)
+    for out in (hidden, old):
+        assert float((out.texture - observed)[:, mirrored].abs().mean()) > 0.1  # random values: the mirror differs
+        assert bool(out.mirrored[mirrored].float().mean() > 0.9)
+
+
 def test_unknown_completer():
     import pytest
 
