@@ -53,7 +53,8 @@ class UVTexture:
         sampled: (N, N) bool, texels whose surface point shows in the photo (inside the image,
             unoccluded, facing the camera, on the image mask before its erosion): their T_u is
             the photo's colour there, even where a grazing angle or the mask border lowers the
-            visibility. None when unknown (textures read back from files).
+            visibility. None when unknown (textures read back from files) or untrusted (the
+            pipeline drops it when the image mask came from the mesh, not from a label map).
     """
 
     observed: torch.Tensor

@@ -5,8 +5,9 @@ Q = (T_u - R_c^s) / D_c^S (an albedo estimate, so that mirroring does not copy t
 the other side), then
 
 0. keep: texels the photo shows (``sampled``: in the image, unoccluded, front-facing, on the
-   image mask) keep their observed value, however grazing the angle; only hidden, occluded,
-   off-image or masked-out texels are completed;
+   image's label-map mask) keep their observed value, however grazing the angle; only hidden,
+   occluded, off-image or masked-out texels are completed. Without a label map ``sampled`` is
+   None and texels seen badly are completed as below;
 1. mirror: those of them seen badly (visibility < ``good``) take the mirror texel's value, weighted by
    both visibilities, where the mirror side was seen better;
 2. fill: what is still unseen is filled smoothly from its surroundings (push-pull pyramid, then

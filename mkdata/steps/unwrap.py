@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -147,6 +149,10 @@ def unwrap_loaded(
     mask, source = image_mask(image, view, config, mask_path=mask_path, labels=labels, device=device)
     tensor = torch.from_numpy(image.linear).permute(2, 0, 1).to(device)
     texture = unwrap(tensor, view, raster, mask=mask, settings=config.unwrap)
+    if source.kind != "labels":
+        # without a segmentation nothing vouches for the texels at the mesh silhouette (a slightly
+        # wide mesh samples the background there): they are completed, not kept
+        texture = dataclasses.replace(texture, sampled=None)
     return UnwrapResult(
         image=image, geometry=geometry, view=view, raster=raster, mask=mask, mask_source=source, texture=texture
     )
