@@ -146,44 +146,14 @@ def test_pipeline_and_dataset_in_flame_uv_space(flame_dir, portraits, tmp_path, 
 def test_photometric_refinement_improves_a_noisy_landmark_fit(model):
     """A synthetic render of a known FLAME face; landmarks with 4 px of noise; the photometric
     term (paper weights) pulls the geometry closer to the truth than the landmarks alone."""
-    import torch.nn.functional as F
-
-    from mkdata.geometry.face import FaceGeometry, HeadPose
-    from mkdata.geometry.flame.layout import corner_vertices, flame_layout
     from mkdata.geometry.flame.photometric import PhotometricSettings, refine_photometric
-    from mkdata.geometry.mesh import vertex_normals
-    from mkdata.render.mesh_view import face_view
-    from mkdata.render.render_back import render_back
-    from mkdata.shading.sh import sh_shading
-    from mkdata.synthetic import directional_sh, skin_albedo
-    from mkdata.uv.layout import rasterize_layout
+    from mkdata.geometry.flame.testing import photometric_scene
 
-    layout = flame_layout(model)
-    layer = FlameLayer(model)
-    g = torch.Generator().manual_seed(5)
-    shape, expression = torch.randn(1, 300, generator=g), 0.5 * torch.randn(1, 100, generator=g)
-    pose = torch.zeros(1, 5, 3)
-    pose[0, 0] = torch.tensor([0.05, 0.25, 0.0])
-    vertices, _ = layer(shape, expression, pose)
-    scale, shift = torch.tensor(2400.0), torch.tensor([256.0, 280.0])
-    truth = project(vertices[0], scale, shift)
-    split = truth[torch.as_tensor(corner_vertices(model))].numpy().astype(np.float32)
-    tris = torch.as_tensor(layout.triangles)
-    normals = vertex_normals(torch.from_numpy(split).double(), tris).float().numpy()
-    geometry = FaceGeometry(vertices=split, normals=normals, topology="flame2020", pose=HeadPose(np.eye(3), np.zeros(3), 1.0),
-                            score=1.0, box=(0, 0, 1, 1), faces_found=1, image_size=(512, 512), backend="flame")
-    view = face_view(geometry, layout)
-    raster = rasterize_layout(view.layout, 256)
-    albedo = skin_albedo(raster, np.random.default_rng(0))
-    texel_normals = F.normalize(raster.fragments.interpolate(torch.as_tensor(normals), tris), dim=-1).permute(2, 0, 1)
-    light = directional_sh(torch.tensor([0.3, -0.4, -0.85]), 0.8, 0.35, torch.ones(3))
-    texture = (albedo * sh_shading(texel_normals[None], light[None])[0]).clamp(0, 1) * raster.covered
-    photo = render_back(texture, view, torch.full((3, 512, 512), 0.2)).image
-    landmarks = project(landmarks_3d(model, vertices)[0], scale, shift)[:, :2].numpy()
-    noisy = landmarks + np.random.default_rng(1).normal(0, 4, landmarks.shape)
+    scene = photometric_scene(model)
+    noisy = scene["landmarks"] + np.random.default_rng(1).normal(0, 4, scene["landmarks"].shape)
     first = fit_landmarks(model, noisy, FlameFitSettings(iterations=200))
-    refined = refine_photometric(model, layout, first, photo, noisy, settings=PhotometricSettings(uv_size=256, iterations=80))
-    error = lambda fit: np.abs(fit.vertices[:, :2] - truth.numpy()[:, :2]).mean()  # noqa: E731
+    refined = refine_photometric(model, scene["layout"], first, scene["photo"], noisy, settings=PhotometricSettings(uv_size=256, iterations=80))
+    error = lambda fit: np.abs(fit.vertices[:, :2] - scene["truth"][:, :2]).mean()  # noqa: E731
     assert error(refined) < 0.9 * error(first), (error(first), error(refined))
 
 

@@ -113,3 +113,50 @@ def write_fake_flame(folder: str | Path, *, seed: int = 0, texture_size: int = 6
     with open(folder / "FLAME_masks.pkl", "wb") as handle:
         pickle.dump(masks, handle, protocol=2)
     return folder
+
+
+def photometric_scene(model, layer=None) -> dict:
+    """A known FLAME face rendered into a 512x512 portrait, for the photometric refinement's test
+    and benchmark: a fixed random shape, expression and head turn, projected with a known scale
+    and shift, textured with a procedural skin albedo under one directional SH light.
+
+    Returns a dict with ``layout`` (FLAME's UV layout), ``layer``, ``truth`` ((V, 3) projected
+    vertices, pixels), ``landmarks`` ((68, 2) noise-free projected landmarks) and ``photo``
+    ((3, 512, 512) linear render on a grey background).
+    """
+    import torch
+    import torch.nn.functional as F
+
+    from mkdata.geometry.face import FaceGeometry, HeadPose
+    from mkdata.geometry.flame.fit import project
+    from mkdata.geometry.flame.layout import corner_vertices, flame_layout
+    from mkdata.geometry.flame.model import FlameLayer, landmarks_3d
+    from mkdata.geometry.mesh import vertex_normals
+    from mkdata.render.mesh_view import face_view
+    from mkdata.render.render_back import render_back
+    from mkdata.shading.sh import sh_shading
+    from mkdata.synthetic import directional_sh, skin_albedo
+    from mkdata.uv.layout import rasterize_layout
+
+    layout = flame_layout(model)
+    layer = layer or FlameLayer(model)
+    g = torch.Generator().manual_seed(5)
+    shape, expression = torch.randn(1, 300, generator=g), 0.5 * torch.randn(1, 100, generator=g)
+    pose = torch.zeros(1, 5, 3)
+    pose[0, 0] = torch.tensor([0.05, 0.25, 0.0])
+    vertices, _ = layer(shape, expression, pose)
+    scale, shift = torch.tensor(2400.0), torch.tensor([256.0, 280.0])
+    truth = project(vertices[0], scale, shift)
+    split = truth[torch.as_tensor(corner_vertices(model))].numpy().astype(np.float32)
+    tris = torch.as_tensor(layout.triangles)
+    normals = vertex_normals(torch.from_numpy(split).double(), tris).float().numpy()
+    geometry = FaceGeometry(vertices=split, normals=normals, topology="flame2020", pose=HeadPose(np.eye(3), np.zeros(3), 1.0),
+                            score=1.0, box=(0, 0, 1, 1), faces_found=1, image_size=(512, 512), backend="flame")
+    view = face_view(geometry, layout)
+    raster = rasterize_layout(view.layout, 256)
+    texel_normals = F.normalize(raster.fragments.interpolate(torch.as_tensor(normals), tris), dim=-1).permute(2, 0, 1)
+    light = directional_sh(torch.tensor([0.3, -0.4, -0.85]), 0.8, 0.35, torch.ones(3))
+    texture = (skin_albedo(raster, np.random.default_rng(0)) * sh_shading(texel_normals[None], light[None])[0]).clamp(0, 1) * raster.covered
+    photo = render_back(texture, view, torch.full((3, 512, 512), 0.2)).image
+    landmarks = project(landmarks_3d(model, vertices)[0], scale, shift)[:, :2].numpy()
+    return {"layout": layout, "layer": layer, "truth": truth.numpy(), "landmarks": landmarks, "photo": photo}
