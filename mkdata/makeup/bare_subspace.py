@@ -73,10 +73,11 @@ class BareSubspace:
         (1 or 3, N, N) the confidence that a texel shows bare skin and ``noise`` the per-texel
         spread of bare skin around the subspace (linear albedo units).
         """
-        space = self.resized(albedo.shape[-1])
-        basis = space.basis.to(albedo).flatten(1)  # (K, 3N^2)
+        if self.size != albedo.shape[-1]:
+            raise ValueError(f"subspace is {self.size}x{self.size}, the albedo {tuple(albedo.shape[-2:])}: use resized()")
+        basis = self.basis.to(albedo).flatten(1)  # (K, 3N^2)
+        mean = self.mean.to(albedo).flatten()
         w = weight.expand_as(albedo).flatten()
-        target = (albedo - space.mean.to(albedo)).flatten()
         gram = (basis * w) @ basis.T / noise**2 + torch.eye(len(basis), device=albedo.device, dtype=albedo.dtype)
-        coeff = torch.linalg.solve(gram, (basis * w) @ target / noise**2)
-        return (space.mean.to(albedo).flatten() + coeff @ basis).view_as(albedo)
+        coeff = torch.linalg.solve(gram, (basis * w) @ (albedo.flatten() - mean) / noise**2)
+        return (mean + coeff @ basis).view_as(albedo)

@@ -25,7 +25,7 @@ D = A (.) B + (1 - A) (.) M:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -114,6 +114,7 @@ class PriorExtractor:
     def __init__(self, settings: PriorExtractorSettings = PriorExtractorSettings(), bare_subspace: BareSubspace | None = None) -> None:
         self.settings = settings
         self.bare_subspace = bare_subspace
+        self._subspaces: dict = {}  # (size, device) -> the subspace resampled there, made once
         if bare_subspace is not None:
             self.name = f"prior:{bare_subspace.name}"
 
@@ -137,7 +138,11 @@ class PriorExtractor:
                 raise ConfigError(f"bare-skin model {self.bare_subspace.name} is in UV layout "
                                   f"{self.bare_subspace.uv_layout!r}, the albedo in {raster.layout.name!r}")
             # the subspace knows the natural colour of lips and eye sockets
-            field = self.bare_subspace.project(albedo, weight, float(scale))
+            key = (n, str(albedo.device))
+            if key not in self._subspaces:
+                space = self.bare_subspace.resized(n)
+                self._subspaces[key] = replace(space, mean=space.mean.to(albedo.device), basis=space.basis.to(albedo.device))
+            field = self._subspaces[key].project(albedo, weight, float(scale))
         else:
             ratio = torch.tensor(LIP_RATIO, device=albedo.device, dtype=albedo.dtype)[:, None]
             field[:, lips] = field[:, lips] * ratio
