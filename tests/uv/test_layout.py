@@ -114,7 +114,14 @@ def test_bad_obj_layouts(tmp_path, layout):
 
 
 def test_committed_layout_is_what_the_generator_writes(tmp_path):
-    """The data file is reproducible from the wheel and dependencies (`make layout`)."""
+    """The data file is reproducible from the wheel and dependencies (`make layout`).
+
+    The connectivity, the mirror map and the regions must come out identical. The UVs come from
+    landmarks detected on the two public-domain portraits and a float64 descent whose line search
+    makes discrete choices, so dependency releases move them slightly: 8e-5 with the packages
+    resolved on 2026-12-15 (the same on every run of one environment), 0.04 texel at 512x512. The
+    bound is 1e-3, half a texel there.
+    """
     import subprocess
     import sys
     from pathlib import Path
@@ -126,7 +133,7 @@ def test_committed_layout_is_what_the_generator_writes(tmp_path):
     assert np.array_equal(fresh.triangles, committed.triangles)
     assert np.array_equal(fresh.mirror, committed.mirror)
     assert np.array_equal(fresh.triangle_region, committed.triangle_region)
-    np.testing.assert_allclose(fresh.uv, committed.uv, atol=1e-5)
+    np.testing.assert_allclose(fresh.uv, committed.uv, atol=1e-3)
 
 
 def texel_cover_count(layout, size: int) -> np.ndarray:
