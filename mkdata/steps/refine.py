@@ -48,6 +48,14 @@ class RefineSettings:
         init: "shading" (D_f starts at (T_f - R_c^s) / D_c^S, which reproduces T_f) or "coarse"
             (D_f starts at D_c, as the paper's Fig. 3 describes).
         blur_kernel, blur_sigma: the prior's Gaussian K at the output size (scaled at lower stages).
+        masked_pyramid: coarser stages average only face texels and weight each texel by the
+            face area it covers, and a stage change carries face texels up from face texels only.
+            Without it the texels along the mask's edge start every stage from a mix with the
+            background: half of the gap to the single-resolution schedule's albedo prior sat in
+            the 4-texel band along the edge (6% of the face texels at 512).
+        scale_tv: scale TV by size / output size at coarser stages (TV of a smooth map grows as
+            1 / texel size). scale_tv_normal: the same for the normal's TV only; without it the
+            coarse stages flatten N_f away from N_c.
     """
 
     stages: tuple = ((512, 500),)
@@ -66,8 +74,10 @@ class RefineSettings:
     init: str = "shading"
     decay_per_stage: bool = True
     reinit_albedo: bool = False
+    masked_pyramid: bool = False
     stage_lr: tuple = ()
     scale_tv: bool = False
+    scale_tv_normal: bool = False
 
     @property
     def iterations(self) -> int:
@@ -125,15 +135,35 @@ class _Targets:
     sh: torch.Tensor
 
 
-def _targets(target, face, coarse: CoarseMaterials, size: int) -> _Targets:
-    w = _resize(face.float()[None], size)
-    w = (w > 0.5).float()
+def _masked_resize(x: torch.Tensor, weight: torch.Tensor, size: int) -> torch.Tensor:
+    """Resize (C, n, n) maps using only the texels with weight (1, n, n) > 0: the resampled value
+    of a texel near the mask's edge is the average of the face texels it covers, not a mix with
+    the background (texels with no face texel nearby fall back to the plain resize)."""
+    num, den = _resize(x * weight, size), _resize(weight, size)
+    return torch.where(den > 1e-6, num / den.clamp(min=1e-6), _resize(x, size))
+
+
+def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = False) -> _Targets:
+    full = face.float()[None]
+    if masked and size < face.shape[-1]:
+        # a coarser level weights each texel by the face area it covers and averages only face
+        # texels, so the level's objective is the full-size one seen at that resolution
+        w = _resize(full, size)
+        w = torch.where(w > 1e-3, w, torch.zeros_like(w))
+
+        def down(x):
+            return _masked_resize(x, full, size)
+    else:
+        w = (_resize(full, size) > 0.5).float()
+
+        def down(x):
+            return _resize(x, size)
     return _Targets(
-        target=_resize(target, size)[None],
+        target=down(target)[None],
         weight=w[None],
-        albedo=_resize(coarse.albedo, size)[None],
-        normal=F.normalize(_resize(coarse.normal, size), dim=0, eps=1e-6)[None],
-        specular=_resize(coarse.specular.mean(0, keepdim=True), size)[None],
+        albedo=down(coarse.albedo)[None],
+        normal=F.normalize(down(coarse.normal), dim=0, eps=1e-6)[None],
+        specular=down(coarse.specular.mean(0, keepdim=True))[None],
         sh=coarse.sh[None],
     )
 
@@ -150,7 +180,8 @@ def refine_loss(
     # TV of D_f, N_f and R_f^s (each averaged over its channels), in one pass
     maps = torch.cat([albedo, normal, specular], 1)
     tv_channels = total_variation(maps, w, per_channel=True)
-    tv = tv_channels[:3].mean() + tv_channels[3:6].mean() + tv_channels[6]
+    normal_scale = sigma / settings.blur_sigma if settings.scale_tv_normal else 1.0
+    tv = tv_channels[:3].mean() + normal_scale * tv_channels[3:6].mean() + tv_channels[6]
     k = settings.blur_kernel if sigma >= settings.blur_sigma else max(3, 2 * round(3 * sigma) + 1)
     blurred = gaussian_blur2d(torch.cat([albedo, normal, specular], 1), sigma, kernel_size=k)  # one call
     b_albedo, b_normal, b_specular = blurred.split([3, 3, 1], dim=1)
@@ -196,7 +227,7 @@ def refine(
     history: list[float] = []
     done = 0
     for stage, (size, its) in enumerate(settings.stages):
-        t = _targets(target, face, coarse, size)
+        t = _targets(target, face, coarse, size, settings.masked_pyramid)
         sigma = settings.blur_sigma * size / full
         if params is None:
             if settings.init == "shading":
@@ -209,9 +240,17 @@ def refine(
                 raise ValueError(f"init must be 'shading' or 'coarse', got {settings.init!r}")
             params = [albedo0.clone(), t.normal.clone(), t.specular.clone(), t.sh.clone()]
         else:
-            # carry the low-frequency solution up; the albedo is re-derived from T_f with the
-            # carried shading (upsampling it would blur away the detail the finer level must fit)
-            params = [_resize(p[0], size)[None] for p in params[:3]] + [params[3]]
+            # carry the solution up (with reinit_albedo, the albedo's high band is re-derived
+            # from T_f under the carried shading)
+            if settings.masked_pyramid:
+                # face texels from face texels only; the background as before (the structural
+                # loss's SSIM windows see it at the edge)
+                inside = t.weight[0] > 0
+                carried = [torch.where(inside, _masked_resize(p[0], previous_weight[0], size), _resize(p[0], size))[None]
+                           for p in params[:3]]
+            else:
+                carried = [_resize(p[0], size)[None] for p in params[:3]]
+            params = carried + [params[3]]
             params[1] = F.normalize(params[1], dim=1, eps=1e-6)
             if settings.init == "shading" and settings.reinit_albedo:
                 # detail transfer: the low band of the carried albedo plus the high band of the
@@ -242,7 +281,7 @@ def refine(
             history.append(float(loss.detach()))
             if progress is not None:
                 progress(done, total_its, history[-1])
-        previous = size
+        previous, previous_weight = size, t.weight
     assert params is not None
     t = _targets(target, face, coarse, full)
     with torch.no_grad():
