@@ -9,7 +9,6 @@ from pathlib import Path
 
 import torch
 
-from mkdata.config import load_pipeline
 from mkdata.demo import demo_portraits
 from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
 from mkdata.io.images import load_image

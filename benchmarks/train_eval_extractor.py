@@ -28,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from mkdata.config import load_pipeline
 from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from mkdata.color import srgb_to_linear
 from mkdata.errors import ConfigError

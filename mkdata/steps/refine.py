@@ -223,7 +223,7 @@ def refine(
     full = settings.size
     gamma = settings.lr_decay ** (1.0 / max(total_its, 1))
     params = None
-    previous = 0
+    previous, previous_weight = 0, None
     history: list[float] = []
     done = 0
     for stage, (size, its) in enumerate(settings.stages):

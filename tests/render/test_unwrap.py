@@ -70,7 +70,6 @@ def test_image_mask_zeroes_visibility(hopper, layout):
 
 def test_texels_off_the_image_are_invisible(hopper, layout):
     image, geometry = hopper
-    view = face_view(geometry, layout)
     raster = rasterize_layout(layout, 256)
     photo = torch.from_numpy(image.linear).permute(2, 0, 1)
     crop_x = int(geometry.box[0] + 0.3 * geometry.face_width)

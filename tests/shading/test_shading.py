@@ -46,7 +46,6 @@ def test_gradients_float64():
     n = normal_map(4, dtype=torch.float64).requires_grad_(True)
     c = torch.randn(1, 3, 9, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(sh_shading, (n, c))
-    d = torch.nn.functional.normalize(torch.randn(1, 3, 3, dtype=torch.float64), dim=-1).requires_grad_(True)
     i = torch.rand(1, 3, dtype=torch.float64, requires_grad=True)
     rho = torch.full((1, 3), 20.0, dtype=torch.float64, requires_grad=True)
     front = torch.nn.functional.normalize(torch.tensor([[[0.1, 0.1, -1.0], [0.3, 0.0, -1.0], [0.0, 0.2, -1.0]]], dtype=torch.float64), dim=-1)
