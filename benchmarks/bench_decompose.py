@@ -8,7 +8,6 @@ import statistics
 import time
 from pathlib import Path
 
-
 from mkdata.config import load_pipeline
 from mkdata.demo import demo_portraits
 from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-
 from mkdata.config import PipelineConfig
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.makeup.synthetic import MadeUp

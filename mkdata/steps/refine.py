@@ -135,12 +135,14 @@ class _Targets:
     sh: torch.Tensor
 
 
-def _masked_resize(x: torch.Tensor, weight: torch.Tensor, size: int) -> torch.Tensor:
+def _masked_resize(x: torch.Tensor, weight: torch.Tensor, size: int, where: torch.Tensor | None = None) -> torch.Tensor:
     """Resize (C, n, n) maps using only the texels with weight (1, n, n) > 0: the resampled value
     of a texel near the mask's edge is the average of the face texels it covers, not a mix with
-    the background (texels with no face texel nearby fall back to the plain resize)."""
+    the background. Texels with no face texel nearby, and those outside ``where`` (a (1, size,
+    size) mask) when given, get the plain resize."""
     num, den = _resize(x * weight, size), _resize(weight, size)
-    return torch.where(den > 1e-6, num / den.clamp(min=1e-6), _resize(x, size))
+    use = den > 1e-6 if where is None else (den > 1e-6) & where
+    return torch.where(use, num / den.clamp(min=1e-6), _resize(x, size))
 
 
 def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = False) -> _Targets:
@@ -246,8 +248,7 @@ def refine(
                 # face texels from face texels only; the background as before (the structural
                 # loss's SSIM windows see it at the edge)
                 inside = t.weight[0] > 0
-                carried = [torch.where(inside, _masked_resize(p[0], previous_weight[0], size), _resize(p[0], size))[None]
-                           for p in params[:3]]
+                carried = [_masked_resize(p[0], previous_weight[0], size, where=inside)[None] for p in params[:3]]
             else:
                 carried = [_resize(p[0], size)[None] for p in params[:3]]
             params = carried + [params[3]]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import torch
 
 from mkdata.steps.refine import _masked_resize, _targets
@@ -10,13 +12,6 @@ from mkdata.steps.refine import _masked_resize, _targets
 def _disc(n: int, radius: float) -> torch.Tensor:
     ys, xs = torch.meshgrid(torch.arange(n) + 0.5, torch.arange(n) + 0.5, indexing="ij")
     return ((ys - n / 2) ** 2 + (xs - n / 2) ** 2) < radius**2
-
-
-class _Coarse:
-    """Just the fields _targets reads."""
-
-    def __init__(self, albedo, normal, specular, sh):
-        self.albedo, self.normal, self.specular, self.sh = albedo, normal, specular, sh
 
 
 def test_masked_resize_reads_face_texels_only():
@@ -41,7 +36,7 @@ def test_coarse_stage_targets_weight_edge_texels_by_face_area():
     target = torch.where(face, colour, torch.zeros(3, 1, 1))
     normal = torch.zeros(3, n, n)
     normal[2] = 1
-    coarse = _Coarse(target.clone(), normal, torch.zeros(3, n, n), torch.zeros(3, 9))
+    coarse = SimpleNamespace(albedo=target.clone(), normal=normal, specular=torch.zeros(3, n, n), sh=torch.zeros(3, 9))
     t = _targets(target, face, coarse, 16, masked=True)
     area = torch.nn.functional.interpolate(face.float()[None, None], size=(16, 16), mode="area")[0, 0]
     assert torch.allclose(t.weight[0, 0], torch.where(area > 1e-3, area, torch.zeros(())), atol=1e-6)
