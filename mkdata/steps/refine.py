@@ -51,8 +51,9 @@ class RefineSettings:
         masked_pyramid: coarser stages average only face texels and weight each texel by the
             face area it covers, and a stage change carries face texels up from face texels only.
             Without it the texels along the mask's edge start every stage from a mix with the
-            background: half of the gap to the single-resolution schedule's albedo prior sat in
-            the 4-texel band along the edge (6% of the face texels at 512).
+            background: on XMY-074 of mt-sample, half of the gap to the single-resolution
+            schedule's albedo prior sat in the 4-texel band along the edge (6% of the face texels
+            at 512; benchmarks/refine_schedule_variants.py).
         scale_tv: scale TV by size / output size at coarser stages (TV of a smooth map grows as
             1 / texel size). scale_tv_normal: the same for the normal's TV only; without it the
             coarse stages flatten N_f away from N_c.
