@@ -4,7 +4,12 @@ without and with the specular light stage, and for the refined result. Two more 
 any decomposition can reach through the UV round trip (image -> UV -> image): the observed
 texture T_u and the completed texture T_f rendered back the same way.
 
-Usage: python benchmarks/eval_table1.py --pipeline preview [--uv-size N] [--limit N] [--out FILE.json]
+``--labelled-only`` keeps the images that come with the dataset's own label map: the paper's
+protocol, whose skin region is the dataset's face parsing. Without it, images with no label map
+are evaluated over the mesh mask (mkdata's fallback, which the paper has no counterpart of).
+
+Usage: python benchmarks/eval_table1.py --pipeline preview [--folder mt-sample|ladn-sample]
+       [--labelled-only] [--uv-size N] [--limit N] [--out FILE.json]
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ def main() -> int:
     parser.add_argument("--folder", default="mt-sample")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--uv-size", type=int, default=None, help="override the preset's UV size")
+    parser.add_argument("--labelled-only", action="store_true", help="only images with the dataset's label map")
     args = parser.parse_args()
     root = SHARED / args.folder
     if not root.is_dir():
@@ -41,6 +47,8 @@ def main() -> int:
     if args.uv_size:
         config = config.with_overrides(uv_size=args.uv_size)
     images = sorted(p for p in (root / "images").rglob("*") if p.is_file())
+    if args.labelled_only:
+        images = [p for p in images if (root / "segs" / p.relative_to(root / "images")).with_suffix(".png").exists()]
     if args.limit:
         images = images[:: max(1, len(images) // args.limit)][: args.limit]
     rows = []

@@ -2,7 +2,9 @@
 
 1. Decompose (preview preset) every image of ../shared/data mt-sample and ladn-sample into
    DIR/albedos/<folder>/<makeup|non-makeup>/<name>/ (skipped when already there).
-2. Split the bare (non-makeup) albedos in two halves: every other one is held out.
+2. Split the bare (non-makeup) albedos in two halves: every other one is held out (``--fold 0``
+   holds out the even-numbered ones, ``--fold 1`` the odd-numbered ones, so two runs together
+   evaluate every bare face once on models that never saw it; ``--pool`` merges their JSONs).
 3. Train E (``mkdata train extractor``) at 128x128 on the makeup albedos and on the training half
    of the bare ones, with synthetic makeup (resumed when the checkpoint is there).
 4. Fit a bare-skin subspace (the ``albedo`` PCA of ``mkdata model fit``, K components) on the
@@ -14,7 +16,8 @@
    bare albedo, target <= 0.02 on every face). Seconds per image; training seconds per step.
 
 Usage: python benchmarks/train_eval_extractor.py [--steps 1600] [--dir bench-results/extractor]
-       [--checkpoint FILE] [--components 20] [--out FILE]
+       [--checkpoint FILE] [--components 20] [--fold 0|1] [--out FILE]
+       python benchmarks/train_eval_extractor.py --pool FOLD0.json FOLD1.json [--out FILE]
 """
 
 from __future__ import annotations
@@ -62,7 +65,8 @@ def decompose_all(root: Path) -> None:
 
 
 def evaluate(extractor, bases, raster, seeds=(7, 8, 9)) -> dict:
-    """Each bare base wears one look per seed (the same looks for every extractor)."""
+    """Each bare base wears one look per seed (the same looks for every extractor); the per-look
+    rows and per-face false-makeup values are kept for pooling folds."""
     skin = raster.masks["skin"]
     rows, false, seconds = [], [], []
     for seed in seeds:
@@ -78,6 +82,10 @@ def evaluate(extractor, bases, raster, seeds=(7, 8, 9)) -> dict:
                          "bare_rmse": rmse(out.bare, made.bare, skin)})
     for base in bases:
         false.append(float((1 - extractor.extract(base, raster).alpha[0])[skin].mean()))
+    return summarise(rows, false, seconds)
+
+
+def summarise(rows: list, false: list, seconds: list) -> dict:
     med = statistics.median
     keys = ("blend_rmse", "alpha_mae", "bare_rmse")
     result = {"looks": len(rows), **{k: med(r[k] for r in rows) for k in keys},
@@ -85,8 +93,34 @@ def evaluate(extractor, bases, raster, seeds=(7, 8, 9)) -> dict:
     for name, subset in (("with_foundation", [r for r in rows if r["foundation"]]), ("without_foundation", [r for r in rows if not r["foundation"]])):
         result[name] = {"looks": len(subset), **({k: med(r[k] for r in subset) for k in keys} if subset else {})}
     result.update({"false_makeup_median": med(false), "false_makeup_max": max(false),
-                   "false_makeup_over_0.02": sum(f > 0.02 for f in false), "seconds_per_image": med(seconds)})
+                   "false_makeup_over_0.02": sum(f > 0.02 for f in false), "seconds_per_image": med(seconds),
+                   "rows": rows, "false_makeup": false, "seconds": seconds})
     return result
+
+
+def pool(paths: list) -> dict:
+    """One summary per extractor over the looks and faces of several folds' JSONs."""
+    runs = [json.loads(Path(p).read_text()) for p in paths]
+    pooled = {"command": " ".join(sys.argv), "pooled": [r["command"] for r in runs],
+              "data": [r["data"] for r in runs], "targets": runs[0]["targets"]}
+    for name, first in runs[0].items():
+        if isinstance(first, dict) and "rows" in first:
+            parts = [r[name] for r in runs]
+            pooled[name] = summarise(sum((p["rows"] for p in parts), []), sum((p["false_makeup"] for p in parts), []),
+                                     sum((p["seconds"] for p in parts), []))
+    return pooled
+
+
+def brief(result: dict) -> dict:
+    """The result without its per-look rows (for the terminal)."""
+    drop = ("rows", "false_makeup", "seconds")
+    return {k: ({m: x for m, x in v.items() if m not in drop} if isinstance(v, dict) else v) for k, v in result.items()}
+
+
+def halves(bare: list, fold: int) -> tuple[list, list]:
+    """(held out, training): fold 0 holds out the even-numbered albedos, fold 1 the odd ones."""
+    even, odd = bare[::2], bare[1::2]
+    return (even, odd) if fold == 0 else (odd, even)
 
 
 def fit_bare_subspace(albedos, raster, n_components: int) -> BareSubspace:
@@ -102,16 +136,25 @@ def main() -> int:
     parser.add_argument("--components", type=int, default=20, help="K of the bare-skin subspace")
     parser.add_argument("--out", type=Path, default=None, help="default: DIR/comparison.json")
     parser.add_argument("--dir", type=Path, default=Path("bench-results/extractor"))
-    parser.add_argument("--checkpoint", type=Path, default=None, help="default: DIR/extractor.ckpt (resumed when there)")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="default: DIR/extractor[_foldN].ckpt (resumed when there)")
+    parser.add_argument("--fold", type=int, choices=(0, 1), default=0, help="which half of the bare albedos is held out")
+    parser.add_argument("--pool", type=Path, nargs="+", default=None, help="merge these fold JSONs and exit")
     args = parser.parse_args()
-    checkpoint = args.checkpoint or args.dir / "extractor.ckpt"
+    if args.pool:
+        result = pool(args.pool)
+        out = args.out or args.dir / "comparison_pooled.json"
+        out.write_text(json.dumps(result, indent=1))
+        print(json.dumps(brief(result), indent=1))
+        return 0
+    suffix = f"_fold{args.fold}" if args.fold else ""
+    checkpoint = args.checkpoint or args.dir / f"extractor{suffix}.ckpt"
     if not SHARED.is_dir():
         print(f"{SHARED} not found", file=sys.stderr)
         return 1
     decompose_all(args.dir / "albedos")
     train_raster, raster = rasterize_layout(load_layout(), 128), rasterize_layout(load_layout(), 256)
     data = load_albedo_folders([args.dir / "albedos"], train_raster)
-    held_out, train_bare = data.bare[::2], data.bare[1::2]
+    held_out, train_bare = halves(data.bare, args.fold)
     settings = TrainSettings(uv_size=128, steps=args.steps, checkpoint_every=100)
     done_before = int(torch.load(checkpoint, weights_only=False)["step"]) if checkpoint.is_file() else 0
     start = time.perf_counter()
@@ -119,7 +162,7 @@ def main() -> int:
     train_seconds = time.perf_counter() - start
     trained_now = max(args.steps - done_before, 0)
     full = load_albedo_folders([args.dir / "albedos"], raster)
-    held_out, train_bare = full.bare[::2], full.bare[1::2]
+    held_out, train_bare = halves(full.bare, args.fold)
     subspace = fit_bare_subspace(train_bare, raster, args.components)
     result = {
         "command": " ".join(sys.argv),
@@ -132,9 +175,9 @@ def main() -> int:
         "learned": evaluate(LearnedExtractor(checkpoint), held_out, raster),
         "targets": {"blend_rmse": 0.03, "alpha_mae": 0.05, "bare_rmse": 0.03, "false_makeup": 0.02},
     }
-    out = args.out or args.dir / "comparison.json"
+    out = args.out or args.dir / f"comparison{suffix}.json"
     out.write_text(json.dumps(result, indent=1))
-    print(json.dumps(result, indent=1))
+    print(json.dumps(brief(result), indent=1))
     return 0
 
 
