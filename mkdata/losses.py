@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -15,7 +16,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from mkdata.errors import ConfigError
-from mkdata.metrics import ssim_map
+from mkdata.metrics import ssim_map, ssim_statistics
 
 
 def masked_l1(a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -45,27 +46,63 @@ def _gradients(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return x[..., :, 1:] - x[..., :, :-1], x[..., 1:, :] - x[..., :-1, :]
 
 
+@dataclass(frozen=True)
+class StructuralTarget:
+    """What :func:`structural_loss` needs of a fixed target image, computed once
+    (:func:`structural_target`): an optimisation compares many reconstructions with one target.
+
+    Attributes:
+        image: (B, C, H, W) the target.
+        gradients: its horizontal and vertical differences.
+        weights: the horizontal and vertical pair weights w(x) w(x + 1).
+        scales: per SSIM downsampling factor, (factor, pooled target, its SSIM statistics, pooled
+            weight); factors that leave fewer than 8 pixels are skipped.
+        n_scales: the number of factors asked for (each scale's term is divided by it).
+    """
+
+    image: torch.Tensor
+    gradients: tuple
+    weights: tuple
+    scales: tuple
+    n_scales: int
+
+
+def structural_target(b: torch.Tensor, weight: torch.Tensor, ssim_scales: tuple[int, ...] = (2, 4)) -> StructuralTarget:
+    """Prepare (B, C, H, W) target ``b`` and its (B, 1, H, W) or (H, W) ``weight`` for
+    :func:`structural_loss`."""
+    w = weight if weight.ndim == 4 else weight[None, None]
+    scales = []
+    for factor in ssim_scales:
+        if min(b.shape[-2:]) // factor < 8:
+            continue
+        sb = F.avg_pool2d(b, factor)
+        scales.append((factor, sb, ssim_statistics(sb), F.avg_pool2d(w, factor)))
+    return StructuralTarget(image=b, gradients=_gradients(b), weights=(w[..., :, 1:] * w[..., :, :-1], w[..., 1:, :] * w[..., :-1, :]),
+                            scales=tuple(scales), n_scales=len(ssim_scales))
+
+
 def structural_loss(
-    a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor, ssim_scales: tuple[int, ...] = (2, 4)
+    a: torch.Tensor, b: torch.Tensor | StructuralTarget, weight: torch.Tensor | None = None, ssim_scales: tuple[int, ...] = (2, 4)
 ) -> torch.Tensor:
     """Weight-free perceptual loss: L1 of image gradients at full resolution plus (1 - SSIM) at
     the downsampling factors ``ssim_scales`` (multi-scale structure at a quarter of the cost of
     full-resolution SSIM).
 
     Args:
-        a, b: (B, C, H, W) images (the reconstruction and the target).
+        a, b: (B, C, H, W) images (the reconstruction and the target), or ``b`` prepared by
+            :func:`structural_target` (then ``weight`` and ``ssim_scales`` are the prepared ones).
         weight: (B, 1, H, W) or (H, W) mask of the pixels that count.
     """
-    w = weight if weight.ndim == 4 else weight[None, None]
-    (ax, ay), (bx, by) = _gradients(a), _gradients(b)
-    wx, wy = w[..., :, 1:] * w[..., :, :-1], w[..., 1:, :] * w[..., :-1, :]
+    if not isinstance(b, StructuralTarget):
+        if weight is None:
+            raise ValueError("structural_loss needs a weight unless b is a StructuralTarget")
+        b = structural_target(b, weight, ssim_scales)
+    (ax, ay), (bx, by) = _gradients(a), b.gradients
+    wx, wy = b.weights
     total = ((ax - bx).abs() * wx).sum() / wx.sum().clamp(min=1e-8) + ((ay - by).abs() * wy).sum() / wy.sum().clamp(min=1e-8)
-    for factor in ssim_scales:
-        if min(a.shape[-2:]) // factor < 8:
-            continue
-        sa, sb, sw = F.avg_pool2d(a, factor), F.avg_pool2d(b, factor), F.avg_pool2d(w, factor)
-        s = ssim_map(sa, sb)[:, None]
-        total = total + ((1 - s) * sw).sum() / sw.sum().clamp(min=1e-8) / len(ssim_scales)
+    for factor, sb, stats, sw in b.scales:
+        s = ssim_map(F.avg_pool2d(a, factor), sb, b_stats=stats)[:, None]
+        total = total + ((1 - s) * sw).sum() / sw.sum().clamp(min=1e-8) / b.n_scales
     return total
 
 

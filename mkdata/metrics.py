@@ -38,19 +38,32 @@ def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, pea
     return float("inf") if e == 0 else 20 * math.log10(peak / e)
 
 
-def ssim_map(a: torch.Tensor, b: torch.Tensor, *, sigma: float = 1.5, data_range: float = 1.0) -> torch.Tensor:
+def ssim_statistics(b: torch.Tensor, *, sigma: float = 1.5) -> tuple[torch.Tensor, torch.Tensor]:
+    """The local mean and second moment of (B, C, H, W) ``b`` under the SSIM window: pass them
+    to :func:`ssim_map` as ``b_stats`` when ``b`` is compared with many images (an optimisation
+    target), so they are computed once."""
+    return gaussian_blur2d(torch.cat([b, b * b], 1), sigma, kernel_size=11).split(b.shape[1], dim=1)
+
+
+def ssim_map(a: torch.Tensor, b: torch.Tensor, *, sigma: float = 1.5, data_range: float = 1.0,
+             b_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """Per-pixel SSIM (Wang et al. 2004, Gaussian window sigma 1.5), averaged over channels.
 
     Args:
         a, b: (B, C, H, W).
+        b_stats: ``ssim_statistics(b, sigma=sigma)``, when already computed.
 
     Returns:
         (B, H, W) SSIM map.
     """
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
     c = a.shape[1]
-    stats = gaussian_blur2d(torch.cat([a, b, a * a, b * b, a * b], 1), sigma, kernel_size=11)  # one call
-    mu_a, mu_b, e_aa, e_bb, e_ab = stats.split(c, dim=1)
+    if b_stats is None:
+        stats = gaussian_blur2d(torch.cat([a, b, a * a, b * b, a * b], 1), sigma, kernel_size=11)  # one call
+        mu_a, mu_b, e_aa, e_bb, e_ab = stats.split(c, dim=1)
+    else:
+        mu_b, e_bb = b_stats
+        mu_a, e_aa, e_ab = gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11).split(c, dim=1)
     var_a = e_aa - mu_a**2
     var_b = e_bb - mu_b**2
     cov = e_ab - mu_a * mu_b

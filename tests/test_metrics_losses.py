@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from mkdata.errors import ConfigError
-from mkdata.losses import VGGPerceptual, masked_l1, structural_loss, total_variation
+from mkdata.losses import VGGPerceptual, masked_l1, structural_loss, structural_target, total_variation
 from mkdata.metrics import psnr, rmse, ssim
 
 
@@ -51,6 +51,37 @@ def test_structural_loss_is_zero_only_for_equal_images():
     w = torch.ones(1, 1, 64, 64)
     assert float(structural_loss(x, x, w)) == pytest.approx(0.0, abs=1e-5)
     assert float(structural_loss(x, torch.rand(1, 3, 64, 64, generator=g), w)) > 0.1
+
+
+def test_prepared_structural_target_gives_the_same_loss_and_gradient():
+    # the refinement prepares T_f once per stage; the loss and its gradient must not change
+    g = torch.Generator().manual_seed(2)
+    a = torch.rand(1, 3, 48, 48, generator=g).requires_grad_(True)
+    b = torch.rand(1, 3, 48, 48, generator=g)
+    w = (torch.rand(1, 1, 48, 48, generator=g) > 0.3).float()
+    plain = structural_loss(a, b, w, ssim_scales=(2, 4, 8))  # 48 // 8 < 8: that scale is skipped
+    (grad_plain,) = torch.autograd.grad(plain, a)
+    prepared = structural_loss(a, structural_target(b, w, ssim_scales=(2, 4, 8)))
+    (grad_prepared,) = torch.autograd.grad(prepared, a)
+    assert float(prepared) == pytest.approx(float(plain), rel=1e-6)
+    assert torch.allclose(grad_prepared, grad_plain, atol=1e-9)
+    with pytest.raises(ValueError, match="weight"):
+        structural_loss(a, b)
+
+
+def test_zero_padded_blur_matches_reflect_away_from_the_border():
+    from mkdata.render.filters import gaussian_blur2d
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand(1, 2, 40, 40, generator=g)
+    reflect, zeros = gaussian_blur2d(x, 2.0, kernel_size=11), gaussian_blur2d(x, 2.0, kernel_size=11, padding="zeros")
+    assert torch.allclose(reflect[..., 5:-5, 5:-5], zeros[..., 5:-5, 5:-5], atol=1e-6)
+    # at the border zero padding darkens a constant image, reflect padding does not
+    ones = torch.ones(1, 1, 40, 40)
+    assert float(gaussian_blur2d(ones, 2.0, padding="zeros")[0, 0, 0, 0]) < 0.5
+    assert torch.allclose(gaussian_blur2d(ones, 2.0), ones)
+    with pytest.raises(ValueError, match="padding"):
+        gaussian_blur2d(x, 2.0, padding="wrap")
 
 
 def _fake_vgg16_state() -> dict:

@@ -26,13 +26,17 @@ def gaussian_kernel1d(sigma: float, radius: int | None = None, *, device=None, d
     return _kernel_cached(float(sigma), int(radius), str(torch.device(device or "cpu")), dtype)
 
 
-def gaussian_blur2d(image: torch.Tensor, sigma: float, kernel_size: int | None = None) -> torch.Tensor:
-    """Separable Gaussian blur with reflect padding.
+def gaussian_blur2d(image: torch.Tensor, sigma: float, kernel_size: int | None = None, padding: str = "reflect") -> torch.Tensor:
+    """Separable Gaussian blur.
 
     Args:
         image: (B, C, H, W) tensor.
         sigma: standard deviation in pixels.
         kernel_size: odd size; 2 * round(3 sigma) + 1 when None.
+        padding: "reflect" (replicate on images smaller than the kernel's radius) or "zeros".
+            The two differ only within the kernel's radius of the border; "zeros" is padded by
+            the convolution itself and is about twice as fast with gradients (reflect padding's
+            backward pass is a separate, slow kernel).
 
     Returns:
         (B, C, H, W) blurred tensor, same dtype and device.
@@ -43,6 +47,11 @@ def gaussian_blur2d(image: torch.Tensor, sigma: float, kernel_size: int | None =
     k = gaussian_kernel1d(sigma, radius, device=image.device, dtype=image.dtype)
     r = len(k) // 2
     c = image.shape[1]
+    if padding == "zeros":
+        x = F.conv2d(image, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), padding=(0, r), groups=c)
+        return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), padding=(r, 0), groups=c)
+    if padding != "reflect":
+        raise ValueError(f"padding must be 'reflect' or 'zeros', got {padding!r}")
     mode = "reflect" if min(image.shape[-2:]) > r else "replicate"
     x = F.pad(image, (r, r, 0, 0), mode=mode)
     x = F.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
-from mkdata.losses import VGGPerceptual, masked_l1, structural_loss, total_variation
+from mkdata.losses import StructuralTarget, VGGPerceptual, masked_l1, structural_loss, structural_target, total_variation
 from mkdata.render.filters import gaussian_blur2d
 from mkdata.shading.sh import sh_shading
 from mkdata.steps.coarse import CoarseMaterials
@@ -128,12 +128,27 @@ def _resize(x: torch.Tensor, size: int) -> torch.Tensor:
 
 @dataclass
 class _Targets:
+    """One resolution's targets. ``structural``: T_f prepared for the structural loss once per
+    stage; ``margin``: texels between the face and the map's border (when it is at least the
+    prior blur's radius, zero padding gives the blur of every face texel exactly)."""
+
     target: torch.Tensor
     weight: torch.Tensor
     albedo: torch.Tensor
     normal: torch.Tensor
     specular: torch.Tensor
     sh: torch.Tensor
+    structural: StructuralTarget | None = None
+    margin: int = 0
+
+
+def _margin(weight: torch.Tensor) -> int:
+    """Smallest distance in texels from a texel with weight > 0 to the border of (n, n) ``weight``."""
+    ys, xs = torch.nonzero(weight > 0, as_tuple=True)
+    if len(ys) == 0:
+        return 0
+    n_rows, n_cols = weight.shape
+    return int(min(ys.min(), xs.min(), n_rows - 1 - ys.max(), n_cols - 1 - xs.max()))
 
 
 def _masked_resize(x: torch.Tensor, weight: torch.Tensor, size: int, where: torch.Tensor | None = None) -> torch.Tensor:
@@ -161,13 +176,16 @@ def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = Fa
 
         def down(x):
             return _resize(x, size)
+    small_target = down(target)[None]
     return _Targets(
-        target=down(target)[None],
+        target=small_target,
         weight=w[None],
         albedo=down(coarse.albedo)[None],
         normal=F.normalize(down(coarse.normal), dim=0, eps=1e-6)[None],
         specular=down(coarse.specular.mean(0, keepdim=True))[None],
         sh=coarse.sh[None],
+        structural=structural_target(small_target, w[None]),
+        margin=_margin(w[0]),
     )
 
 
@@ -179,14 +197,19 @@ def refine_loss(
     recon = albedo * shading + specular
     w = t.weight
     recons = masked_l1(recon, t.target, w)
-    perc = perceptual(recon, t.target, w) if perceptual is not None else structural_loss(recon, t.target, w)
+    if perceptual is not None:
+        perc = perceptual(recon, t.target, w)
+    else:
+        perc = structural_loss(recon, t.structural if t.structural is not None else t.target, w)
     # TV of D_f, N_f and R_f^s (each averaged over its channels), in one pass
     maps = torch.cat([albedo, normal, specular], 1)
     tv_channels = total_variation(maps, w, per_channel=True)
     normal_scale = sigma / settings.blur_sigma if settings.scale_tv_normal else 1.0
     tv = tv_channels[:3].mean() + normal_scale * tv_channels[3:6].mean() + tv_channels[6]
     k = settings.blur_kernel if sigma >= settings.blur_sigma else max(3, 2 * round(3 * sigma) + 1)
-    blurred = gaussian_blur2d(torch.cat([albedo, normal, specular], 1), sigma, kernel_size=k)  # one call
+    # one call; zero padding (the fast one) is exact when no face texel is within the radius of the border
+    padding = "zeros" if t.margin >= k // 2 else "reflect"
+    blurred = gaussian_blur2d(torch.cat([albedo, normal, specular], 1), sigma, kernel_size=k, padding=padding)
     b_albedo, b_normal, b_specular = blurred.split([3, 3, 1], dim=1)
     prior = (
         settings.w_albedo * masked_l1(b_albedo, t.albedo, w)
