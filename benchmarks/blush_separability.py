@@ -29,21 +29,26 @@ from mkdata.makeup.training import load_albedo_folders
 from mkdata.uv.layout import load_layout, rasterize_layout
 
 
-def cheek_cue(albedo: torch.Tensor, raster, inner_sigma: float, ring_sigma: float) -> torch.Tensor:
-    """(3,) centre-minus-ring chromaticity of the cheeks of a (3, N, N) albedo."""
+def cheek_windows(raster, inner_sigma: float, ring_sigma: float) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Per cheek, the Gaussian window at its centre and the ring around it, both over bare skin."""
     masks, n = raster.masks, raster.size
     skin = masks["skin_only"].float()
-    log = torch.log(albedo.clamp(min=0) + 0.02)
-    chroma = log - log.mean(0, keepdim=True)
     rows, cols = torch.arange(n)[:, None].float(), torch.arange(n)[None].float()
-    cues = []
+    windows = []
     for side in ("left_cheek", "right_cheek"):
         ys, xs = torch.nonzero(masks[side], as_tuple=True)
         d2 = (rows - ys.float().mean()) ** 2 + (cols - xs.float().mean()) ** 2
         inner = torch.exp(-d2 / (2 * inner_sigma**2))
         ring = (torch.exp(-d2 / (2 * ring_sigma**2)) - inner).clamp(min=0) * skin
-        inner = inner * skin
-        cues.append((chroma * inner).sum((1, 2)) / inner.sum() - (chroma * ring).sum((1, 2)) / ring.sum())
+        windows.append((inner * skin, ring))
+    return windows
+
+
+def cheek_cue(albedo: torch.Tensor, windows) -> torch.Tensor:
+    """(3,) centre-minus-ring chromaticity of the cheeks of a (3, N, N) albedo."""
+    log = torch.log(albedo.clamp(min=0) + 0.02)
+    chroma = log - log.mean(0, keepdim=True)
+    cues = [(chroma * inner).sum((1, 2)) / inner.sum() - (chroma * ring).sum((1, 2)) / ring.sum() for inner, ring in windows]
     return torch.stack(cues).mean(0)
 
 
@@ -57,8 +62,8 @@ def main() -> int:
         return 1
     raster = rasterize_layout(load_layout(), 256)
     bare = load_albedo_folders([args.albedos], raster).bare
-    inner, ring = 0.047 * raster.size, 0.117 * raster.size
-    natural = torch.stack([cheek_cue(b, raster, inner, ring) for b in bare])
+    windows = cheek_windows(raster, 0.047 * raster.size, 0.117 * raster.size)
+    natural = torch.stack([cheek_cue(b, windows) for b in bare])
     rng = np.random.default_rng(0)
     result = {"command": " ".join(sys.argv), "bare_faces": len(bare), "uv_size": raster.size,
               "natural_cue_mean": natural.mean(0).tolist(), "natural_cue_sd": natural.std(0).tolist(), "opacities": []}
@@ -69,7 +74,7 @@ def main() -> int:
             while spec.blush is None:
                 spec = sample_spec(rng)
             blush = Blush(spec.blush.colour, opacity, spec.blush.position, spec.blush.spread)
-            blushed.append(cheek_cue(apply_makeup(b, MakeupSpec(blush=blush), raster).albedo, raster, inner, ring))
+            blushed.append(cheek_cue(apply_makeup(b, MakeupSpec(blush=blush), raster).albedo, windows))
         blushed = torch.stack(blushed)
         shift = (blushed - natural).mean(0)
         axis = shift / shift.norm()

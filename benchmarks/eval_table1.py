@@ -30,6 +30,11 @@ from mkdata.uv.layout import load_layout
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
+def label_map(root: Path, image: Path) -> Path:
+    """Where the dataset keeps the label map of ``image`` (it may not exist)."""
+    return (root / "segs" / image.relative_to(root / "images")).with_suffix(".png")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pipeline", default="preview")
@@ -48,12 +53,12 @@ def main() -> int:
         config = config.with_overrides(uv_size=args.uv_size)
     images = sorted(p for p in (root / "images").rglob("*") if p.is_file())
     if args.labelled_only:
-        images = [p for p in images if (root / "segs" / p.relative_to(root / "images")).with_suffix(".png").exists()]
+        images = [p for p in images if label_map(root, p).exists()]
     if args.limit:
         images = images[:: max(1, len(images) // args.limit)][: args.limit]
     rows = []
     for path in images:
-        seg = (root / "segs" / path.relative_to(root / "images")).with_suffix(".png")
+        seg = label_map(root, path)
         start = time.perf_counter()
         unwrapped = unwrap_portrait(path, config=config, detector=detector, layout=layout, mask_path=seg if seg.exists() else None)
         result = decompose(unwrapped, config)

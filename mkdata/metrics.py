@@ -58,12 +58,8 @@ def ssim_map(a: torch.Tensor, b: torch.Tensor, *, sigma: float = 1.5, data_range
     """
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
     c = a.shape[1]
-    if b_stats is None:
-        stats = gaussian_blur2d(torch.cat([a, b, a * a, b * b, a * b], 1), sigma, kernel_size=11)  # one call
-        mu_a, mu_b, e_aa, e_bb, e_ab = stats.split(c, dim=1)
-    else:
-        mu_b, e_bb = b_stats
-        mu_a, e_aa, e_ab = gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11).split(c, dim=1)
+    mu_b, e_bb = ssim_statistics(b, sigma=sigma) if b_stats is None else b_stats
+    mu_a, e_aa, e_ab = gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11).split(c, dim=1)
     var_a = e_aa - mu_a**2
     var_b = e_bb - mu_b**2
     cov = e_ab - mu_a * mu_b

@@ -10,6 +10,7 @@ import torch
 from mkdata.errors import ConfigError
 from mkdata.losses import VGGPerceptual, masked_l1, structural_loss, structural_target, total_variation
 from mkdata.metrics import psnr, rmse, ssim
+from mkdata.render.filters import gaussian_blur2d
 
 
 def test_rmse_psnr_known_answers():
@@ -70,8 +71,6 @@ def test_prepared_structural_target_gives_the_same_loss_and_gradient():
 
 
 def test_zero_padded_blur_matches_reflect_away_from_the_border():
-    from mkdata.render.filters import gaussian_blur2d
-
     g = torch.Generator().manual_seed(3)
     x = torch.rand(1, 2, 40, 40, generator=g)
     reflect, zeros = gaussian_blur2d(x, 2.0, kernel_size=11), gaussian_blur2d(x, 2.0, kernel_size=11, padding="zeros")
