@@ -1,5 +1,6 @@
 """Dataset build throughput: images per hour, peak memory per worker, catalog overhead, reruns,
-and the local-vs-Ray comparison of the catalog contents.
+and the local-vs-Ray comparison of the catalog contents. The wall time includes the second pass
+of the default extractor (bare-skin subspaces of the dataset's non-makeup faces, re-extraction).
 
 Usage:
   python benchmarks/bench_build.py --sources ../shared/data/mt-sample ../shared/data/ladn-sample \
@@ -89,7 +90,8 @@ def main() -> int:
                 "median_stage_s": {s: float(ok[f"seconds_{s}"].median()) for s in ("unwrap", "coarse", "completion", "refine", "extract", "write")} if len(ok) else {},
                 "median_recon_rmse": float(ok["recon_rmse"].median()) if len(ok) else None,
                 "median_recon_ssim": float(ok["recon_ssim"].median()) if len(ok) else None,
-                "rerun_s": rerun_s, "rerun_built": rerun.built,
+                "reextracted": summary.reextracted, "bare_subspace": summary.bare_subspace,
+                "rerun_s": rerun_s, "rerun_built": rerun.built, "rerun_reextracted": rerun.reextracted,
                 "catalog_commit_median_s": statistics.median(commit_times),
                 "catalog_commit_per_sample_ms": 1000 * statistics.median(commit_times) / max(1, len(rows)),
             }

@@ -7,11 +7,16 @@
   over the skin against the generator's exact layers (targets 0.03 / 0.05 / 0.03);
 - recall on real makeup samples: mean (1 - A) over lips, eye surrounds and cheeks.
 
+With ``--extractor as-built``, each sample gets the extractor its catalog row records: for a
+dataset of ``mkdata build`` (default ``prior:dataset``) a non-makeup face gets the subspace of the
+other fold, which never saw it (mkdata.dataset.bare_subspaces), so this evaluates the build's
+default extractor on held-out bare bases.
+
 With ``--cross-fit K`` (two datasets), the prior extractor gets a bare-skin subspace for each
 dataset fitted on the *other* dataset's non-makeup faces (``fit_dataset(kind="albedo",
 where="label == 'non-makeup'")``, the API behind ``mkdata model fit``), so every face is held out.
 
-Usage: python benchmarks/eval_extractor_dataset.py DATASET [DATASET ...] [--extractor prior|prior:BARE.npz|CKPT]
+Usage: python benchmarks/eval_extractor_dataset.py DATASET [DATASET ...] [--extractor prior|prior:BARE.npz|CKPT|as-built]
        [--cross-fit K] [--out FILE]
 """
 
@@ -55,8 +60,20 @@ def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None, looks
     from mkdata.steps.extract import load_extractor
     from mkdata.uv.layout import load_layout, rasterize_layout
 
-    extractor = load_extractor(extractor_spec)
+    as_built = extractor_spec == "as-built"
+    extractor = None if as_built else load_extractor(extractor_spec)
     extractors = {d: extractor for d in datasets}
+    loaded = {}
+
+    def extractor_of(dataset, row):
+        if not as_built:
+            return extractors[dataset]
+        from mkdata.dataset.bare_subspaces import recorded_spec
+
+        spec = recorded_spec(dataset, row["extractor"])
+        if spec not in loaded:
+            loaded[spec] = load_extractor(spec)
+        return loaded[spec]
     if cross_fit:
         from mkdata.makeup.bare_subspace import BareSubspace
         from mkdata.makeup.prior_extractor import PriorExtractor
@@ -80,9 +97,10 @@ def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None, looks
         raster = rasters.setdefault(size, rasterize_layout(load_layout(row["uv_layout"]), size))
         skin = raster.masks["skin"]
         albedo = torch.from_numpy(load_textures(dataset, row, ["albedo"])["albedo"].transpose(2, 0, 1).copy())
-        extractor = extractors[dataset]
+        extractor = extractor_of(dataset, row)
         out = extractor.extract(albedo, raster)
-        per_face.append({"id": row["id"], "source": row["source_path"], "false_makeup": float((1 - out.alpha[0])[skin].mean())})
+        per_face.append({"id": row["id"], "source": row["source_path"], "extractor": row["extractor"],
+                         "false_makeup": float((1 - out.alpha[0])[skin].mean())})
         for j in range(looks):
             made = apply_makeup(albedo, sample_spec(np.random.default_rng(1000 + i + 100_000 * j)), raster)
             got = extractor.extract(made.albedo, raster)
@@ -98,7 +116,7 @@ def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None, looks
         size = int(row["uv_size"])
         raster = rasters.setdefault(size, rasterize_layout(load_layout(row["uv_layout"]), size))
         albedo = torch.from_numpy(load_textures(dataset, row, ["albedo"])["albedo"].transpose(2, 0, 1).copy())
-        out = extractors[dataset].extract(albedo, raster)
+        out = extractor_of(dataset, row).extract(albedo, raster)
         masks = raster.masks
         recall.append({"id": row["id"], "source": row["source_path"],
                        **{f"{r}_makeup": float((1 - out.alpha[0])[masks[r]].mean()) for r in ("lips", "eye_surrounds", "cheeks")}})

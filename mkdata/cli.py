@@ -20,6 +20,9 @@ from mkdata.errors import MkdataError
 
 EXTRACTOR_HELP = ("'prior' (the default, no checkpoint), 'prior:BARE.npz' (the default with a bare-skin model of "
                   "mkdata model fit --kind albedo --where \"label == 'non-makeup'\") or a checkpoint of mkdata train extractor")
+BUILD_EXTRACTOR_HELP = ("'prior:dataset' (the default: the prior extractor with bare-skin subspaces fitted on the dataset's own "
+                        "non-makeup faces, each of those held out of the subspace it gets; the plain prior below "
+                        "--bare-min-faces), or any --extractor of mkdata extract; a changed extractor only re-extracts")
 app = typer.Typer(
     name="mkdata",
     help="UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG 2023).",
@@ -305,7 +308,11 @@ def build(
     output: Path = typer.Option(..., "-o", "--output", help="dataset folder (created, or completed when it exists)"),
     layout: str = typer.Option("auto", "--layout", help="auto, mt, ladn, celebamask-hq, folder, or a recipe FILE.toml"),
     pipeline: str = typer.Option("preview", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
-    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
+    extractor: str = typer.Option("prior:dataset", "--extractor", help=BUILD_EXTRACTOR_HELP),
+    bare_min_faces: int = typer.Option(10, "--bare-min-faces", help="prior:dataset: fewest non-makeup faces for the subspaces"),
+    bare_components: int = typer.Option(20, "--bare-components", help="prior:dataset: most components of a subspace (and at most half its faces)"),
+    bare_folds: int = typer.Option(5, "--bare-folds", help="prior:dataset: folds of the non-makeup faces (each held out of its subspace)"),
+    bare_flip: bool = typer.Option(True, "--bare-flip/--no-bare-flip", help="prior:dataset: also fit the mirrored faces"),
     workers: Optional[int] = typer.Option(None, "--workers", help="worker processes / Ray tasks at once (default: CPU cores)"),
     executor: str = typer.Option("local", "--executor", help="local (processes) or ray"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="connect to this Ray cluster instead of starting one"),
@@ -327,7 +334,7 @@ def build(
         dev = resolve_device(device)
         if face_model not in ("mediapipe", "flame") or (face_model == "flame") != (flame_dir is not None):
             raise MkdataError("--face-model flame goes with --flame-dir DIR (and mediapipe without it)")
-        with Progress(TextColumn("build"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
             state = {}
 
@@ -343,16 +350,34 @@ def build(
                 mark = "ok" if row["status"] == "ok" else f"[red]{row['status']}[/]"
                 bar.update(state["task"], advance=1, last=f"{row['source_path']} {mark}")
 
+            def on_reextract(todo: int):
+                console.print(f"re-extracting {todo} samples with {extractor}")
+                task = bar.add_task("extract", total=todo, last="")
+                return lambda row: bar.update(task, advance=1, last=row["source_path"])
+
             summary = build_dataset(source, output, layout=layout, pipeline=pipeline, extractor=extractor,
                                     workers=workers, executor=executor, ray_address=ray_address,
                                     gpus_per_task=gpus_per_task, limit=limit, device=dev, force=force,
                                     retry_failed=retry_failed, on_ingest=on_ingest, on_row=on_row,
+                                    on_reextract=on_reextract, bare_min_faces=bare_min_faces,
+                                    bare_components=bare_components, bare_folds=bare_folds, bare_flip=bare_flip,
                                     flame_dir=flame_dir if face_model == "flame" else None)
     except MkdataError as error:
         fail(error)
         return
     out.print(f"[green]{output}[/]: {summary.ok} ok, {summary.failed} failed, {summary.skipped} skipped "
-              f"({summary.built} built, {summary.reused} reused) in {summary.seconds:.1f} s")
+              f"({summary.built} built, {summary.reused} reused, {summary.reextracted} re-extracted) in {summary.seconds:.1f} s")
+    bare = summary.bare_subspace
+    if bare is not None:
+        if bare["used"]:
+            held = [v for k, v in bare["parts"].items() if k != "full"]
+            span = lambda key: f"{min(v[key] for v in held)}-{max(v[key] for v in held)}"  # noqa: E731
+            out.print(f"bare-skin subspaces of {bare['faces']} non-makeup faces: full (K={bare['parts']['full']['components']}) "
+                      f"and {bare['folds']} with one fold held out ({span('faces')} faces, K={span('components')}): {output}/models")
+        else:
+            out.print(f"[yellow]no bare-skin subspace[/]: {bare['reason']}")
+    for failure in summary.reextract_failures[:20]:
+        out.print(f"  [red]not re-extracted[/] {failure['source_path']}: {failure['error']}")
     for failure in summary.failures[:20]:
         out.print(f"  [red]failed[/] {failure['source_path']}: {failure['error']}")
     if len(summary.failures) > 20:

@@ -36,6 +36,10 @@ import numpy as np
 
 from mkdata import __version__
 from mkdata.color import LINEAR_COLORSPACE
+from mkdata.dataset.bare_subspaces import (
+    COMPONENTS as BARE_COMPONENTS, DATASET_SPEC, FLIP as BARE_FLIP, FOLDS as BARE_FOLDS, MIN_FACES as BARE_MIN_FACES, MODELS_DIR, Assignment,
+    model_file, plan_subspaces, remove_unused_models,
+)
 from mkdata.dataset.catalog import CATALOG_SCHEMA_FILE, commit_catalog, write_json_atomic
 from mkdata.dataset.ingest import Ingest, scan_source
 from mkdata.errors import ConfigError, MkdataError
@@ -85,9 +89,10 @@ def dependency_versions() -> dict:
 
 def extractor_identity(spec: str) -> str:
     """What the build records of an extractor: ``prior``, or a file's name and content hash
-    (``prior:NAME:HASH`` for a bare-skin model, ``NAME:HASH`` for a checkpoint)."""
-    if spec == "prior":
-        return "prior"
+    (``prior:NAME:HASH`` for a bare-skin model, ``NAME:HASH`` for a checkpoint); ``prior:dataset``
+    (the dataset's own subspaces) stays as it is, its rows record which subspace they got."""
+    if spec in ("prior", DATASET_SPEC):
+        return spec
     prefix, file = ("prior:", spec.removeprefix("prior:")) if spec.startswith("prior:") else ("", spec)
     path = Path(file)
     if not path.is_file():
@@ -96,10 +101,11 @@ def extractor_identity(spec: str) -> str:
     return f"{prefix}{path.name}:{digest}"
 
 
-def build_hash(config, extractor_id: str, uv_layout: str) -> str:
-    """What a sample's outputs depend on besides its input: the resolved config, the extractor,
-    the UV layout and the versions of the file schemas."""
-    payload = json.dumps({"config": config.resolved(), "extractor": extractor_id, "uv_layout": uv_layout,
+def build_hash(config, uv_layout: str) -> str:
+    """What a sample's decomposition depends on besides its input: the resolved config, the UV
+    layout and the versions of the file schemas. The extractor is not in it: a sample whose
+    extractor changed is only re-extracted (:func:`reextract_sample`), not decomposed again."""
+    payload = json.dumps({"config": config.resolved(), "uv_layout": uv_layout, "stage": "decomposition",
                           "exr": "exr-v1", "catalog": CATALOG_SCHEMA_FILE}, sort_keys=True, default=str)
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
@@ -109,12 +115,12 @@ def build_hash(config, extractor_id: str, uv_layout: str) -> str:
 _CACHE: dict = {}
 
 
-def _worker_state(pipeline: str, extractor: str, device: str, uv_layout: str, flame_dir: str | None = None):
-    key = (pipeline, extractor, device, uv_layout, flame_dir)
+def _worker_state(pipeline: str, device: str, uv_layout: str, flame_dir: str | None = None):
+    """The config, layout and detector of a worker, made once (and its extractors, by spec)."""
+    key = (pipeline, device, uv_layout, flame_dir)
     if key not in _CACHE:
         from mkdata.config import load_pipeline
         from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
-        from mkdata.steps.extract import load_extractor
         from mkdata.uv.layout import load_layout
 
         for old in _CACHE.values():
@@ -131,9 +137,30 @@ def _worker_state(pipeline: str, extractor: str, device: str, uv_layout: str, fl
         else:
             layout = load_layout(uv_layout)
             detector = MediaPipeFaceMesh(canonical_vertices=layout.vertices, triangles=layout.triangles, **options)
-        _CACHE[key] = {"config": config, "layout": layout, "detector": detector,
-                       "extractor": load_extractor(extractor, device=device), "raster": None}
+        _CACHE[key] = {"config": config, "layout": layout, "detector": detector, "extractors": {}, "raster": None}
     return _CACHE[key]
+
+
+def _extractor(state: dict, spec: str, device: str):
+    from mkdata.steps.extract import load_extractor
+
+    if spec not in state["extractors"]:
+        state["extractors"][spec] = load_extractor(spec, device=device)
+    return state["extractors"][spec]
+
+
+def _unwrap(task: dict, state: dict):
+    """Step 0 of a task's sample (deterministic: a re-extraction redoes it to render the result)."""
+    from mkdata.steps.unwrap import unwrap_portrait
+
+    sample = task["sample"]
+    mask = Path(task["source"]) / sample["mask_path"] if sample["mask_path"] else None
+    unwrapped = unwrap_portrait(Path(task["source"]) / sample["source_path"], config=state["config"],
+                                detector=state["detector"], layout=state["layout"], raster=state["raster"],
+                                mask_path=mask, labels=sample["mask_labels"] or "celebamask19",
+                                device=task["device"])
+    state["raster"] = unwrapped.raster
+    return unwrapped
 
 
 def _thumb(array: np.ndarray, size: int = THUMB_SIZE) -> np.ndarray:
@@ -151,26 +178,30 @@ def _thumb(array: np.ndarray, size: int = THUMB_SIZE) -> np.ndarray:
     return np.stack(out, axis=2)
 
 
-def write_thumbnails(folder: Path, result) -> list[str]:
-    """The sRGB PNG thumbnails of one sample (see :data:`THUMBNAILS`)."""
+def final_texture(made, diffuse_shading, specular):
+    """The texture of bare skin + makeup under the refined shading, plus specular, in [0, 1]."""
+    return (made.albedo * diffuse_shading + specular).clamp(0, 1)
+
+
+def write_thumbnails(folder: Path, unwrapped, albedo, diffuse_shading, specular, made) -> list[str]:
+    """The sRGB PNG thumbnails of one sample (see :data:`THUMBNAILS`) from its step-0 result, the
+    refined (3, N, N) albedo, diffuse shading and (1, N, N) specular, and the extractor's result."""
     from mkdata.io.images import save_png_data, save_png_srgb
     from mkdata.io.sheets import over_checker
     from mkdata.render.render_back import render_back
     from mkdata.steps.unwrap import to_hwc
 
-    d, m = result.decomposition, result.made_up
-    u, r = d.unwrapped, d.refined
+    u, m = unwrapped, made
     face = to_hwc(u.raster.covered.float())
-    final = (m.albedo * r.diffuse_shading + r.specular).clamp(0, 1)
-    render = render_back(final, u.view, u.image_tensor()).image
+    render = render_back(final_texture(m, diffuse_shading, specular), u.view, u.image_tensor()).image
     maps = {
         "input": u.image.linear,
         "uv": over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0),
-        "albedo": over_checker(to_hwc(r.albedo), face),
+        "albedo": over_checker(to_hwc(albedo), face),
         "bare": over_checker(to_hwc(m.bare), face),
         "makeup_blend": over_checker(to_hwc(m.makeup_blend), face),
-        "shading": over_checker(to_hwc(r.diffuse_shading) * 0.5, face),
-        "specular": over_checker(np.repeat(to_hwc(r.specular), 3, axis=2) * 4, face),
+        "shading": over_checker(to_hwc(diffuse_shading) * 0.5, face),
+        "specular": over_checker(np.repeat(to_hwc(specular), 3, axis=2) * 4, face),
         "render": to_hwc(render),
     }
     folder.mkdir(parents=True, exist_ok=True)
@@ -209,6 +240,30 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat()
 
 
+def _makeup_columns(made, raster) -> dict:
+    """The catalog's summary of a sample's extraction: 1 - A over the UV skin."""
+    one_minus_a = (1 - made.alpha[0])[raster.masks["skin"]]
+    return {"makeup_coverage": float((one_minus_a > 0.1).float().mean()),
+            "mean_alpha": float(1 - one_minus_a.mean()), "mean_makeup": float(one_minus_a.mean())}
+
+
+def _exr_attributes(task: dict, unwrapped, config) -> dict:
+    sample = task["sample"]
+    return {"mkdata:uv_layout": unwrapped.layout.name, "mkdata:source": sample["source_path"],
+            "mkdata:pipeline": config.name, "mkdata:config_hash": config.config_hash,
+            "mkdata:extractor": task["extractor_id"], "mkdata:sample_id": sample["id"],
+            "mkdata:build_hash": task["build_hash"]}
+
+
+def _publish(staging: Path, sample_dir: Path, version: str, task: dict) -> Path:
+    """Rename a whole staging folder to its version (the driver must still be there)."""
+    parent = task.get("parent_pid")
+    if parent is not None and task.get("executor") == "local" and os.getpid() != parent and os.getppid() != parent:
+        raise SystemExit("driver is gone")
+    os.replace(staging, sample_dir / version)
+    return Path("samples") / sample_dir.name / version
+
+
 def build_sample(task: dict) -> dict:
     """Build one sample (runs in a worker): write its files and journal row; return the row.
 
@@ -218,8 +273,6 @@ def build_sample(task: dict) -> dict:
     from mkdata.steps.decompose import json_safe, decompose, decomposition_metrics, lighting_record, material_layers
     from mkdata.steps.unwrap import geometry_record
     from mkdata.steps.extract import extract_albedo, made_up_layers
-    from mkdata.steps.unwrap import unwrap_portrait
-    from mkdata.pipeline import PortraitResult
 
     import torch
 
@@ -231,53 +284,36 @@ def build_sample(task: dict) -> dict:
     sample_dir = dataset / "samples" / sample["id"]
     version = f"{task['build_hash'][:10]}-{time.time_ns():x}"
     staging = sample_dir / f".tmp-{version}"
-    parent = task.get("parent_pid")
     try:
-        state = _worker_state(task["pipeline"], task["extractor"], task["device"], task["uv_layout"], task.get("flame_dir"))
+        state = _worker_state(task["pipeline"], task["device"], task["uv_layout"], task.get("flame_dir"))
         config = state["config"]
         t0 = time.perf_counter()
-        mask = Path(task["source"]) / sample["mask_path"] if sample["mask_path"] else None
-        unwrapped = unwrap_portrait(Path(task["source"]) / sample["source_path"], config=config,
-                                    detector=state["detector"], layout=state["layout"], raster=state["raster"],
-                                    mask_path=mask, labels=sample["mask_labels"] or "celebamask19",
-                                    device=task["device"])
-        state["raster"] = unwrapped.raster
+        unwrapped = _unwrap(task, state)
         row["seconds_unwrap"] = time.perf_counter() - t0
         decomposition = decompose(unwrapped, config)
         for stage in ("coarse", "completion", "refine"):
             row[f"seconds_{stage}"] = float(decomposition.seconds.get(stage, 0.0))
         t0 = time.perf_counter()
-        made = extract_albedo(decomposition.refined.albedo, unwrapped.raster, state["extractor"])
+        refined = decomposition.refined
+        made = extract_albedo(refined.albedo, unwrapped.raster, _extractor(state, task["extractor"], task["device"]))
         row["seconds_extract"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
         layers = {**material_layers(decomposition), **made_up_layers(made)}
         staging.mkdir(parents=True, exist_ok=True)
-        write_exr(staging / "materials.exr", layers, kind="materials", attributes={
-            "mkdata:uv_layout": unwrapped.layout.name, "mkdata:source": sample["source_path"],
-            "mkdata:pipeline": config.name, "mkdata:config_hash": config.config_hash,
-            "mkdata:extractor": task["extractor_id"], "mkdata:sample_id": sample["id"],
-            "mkdata:build_hash": task["build_hash"]})
-        thumbs = write_thumbnails(staging / "thumbs", PortraitResult(decomposition, made))
+        write_exr(staging / "materials.exr", layers, kind="materials", attributes=_exr_attributes(task, unwrapped, config))
+        thumbs = write_thumbnails(staging / "thumbs", unwrapped, refined.albedo, refined.diffuse_shading, refined.specular, made)
         lighting = lighting_record(decomposition)
-        with open(staging / "lighting.json", "w") as handle:
-            json.dump(lighting, handle, indent=1)
-        final = made.albedo * decomposition.refined.diffuse_shading + decomposition.refined.specular
-        metrics = decomposition_metrics(decomposition, {"final": final.clamp(0, 1)})
-        with open(staging / "metrics.json", "w") as handle:
-            json.dump(json_safe(metrics), handle, indent=1)
-        with open(staging / "geometry.json", "w") as handle:
-            json.dump({**geometry_record(unwrapped), "subdivision": config.subdivision}, handle)
+        write_json_atomic(staging / "lighting.json", lighting)
+        metrics = decomposition_metrics(decomposition, {"final": final_texture(made, refined.diffuse_shading, refined.specular)})
+        write_json_atomic(staging / "metrics.json", json_safe(metrics))
+        write_json_atomic(staging / "geometry.json", {**geometry_record(unwrapped), "subdivision": config.subdivision})
         row["seconds_write"] = time.perf_counter() - t0
-        if parent is not None and task.get("executor") == "local" and os.getpid() != parent and os.getppid() != parent:
-            raise SystemExit("driver is gone")
-        os.replace(staging, sample_dir / version)
-        rel = Path("samples") / sample["id"] / version
+        rel = _publish(staging, sample_dir, version, task)
 
         raster = unwrapped.raster
         skin = raster.masks["skin"]
         observed = (unwrapped.texture.visibility > 0.5) & raster.covered
-        one_minus_a = (1 - made.alpha[0])[skin]
         table1 = metrics["image_table1_srgb"]
         geometry = unwrapped.geometry
         pose = geometry.pose.to_dict()
@@ -297,8 +333,7 @@ def build_sample(task: dict) -> dict:
             "recon_rmse": table1["refined"]["rmse"], "recon_ssim": table1["refined"]["ssim"],
             "coarse_rmse": table1["coarse"]["rmse"],
             "uv_rmse_skin": metrics["uv"]["refined_vs_observed_rmse_skin"],
-            "makeup_coverage": float((one_minus_a > 0.1).float().mean()),
-            "mean_alpha": float(1 - one_minus_a.mean()), "mean_makeup": float(one_minus_a.mean()),
+            **_makeup_columns(made, raster),
             "uv_layout": unwrapped.layout.name, "uv_size": int(raster.size),
             "exr_path": (rel / "materials.exr").as_posix(),
             "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
@@ -320,6 +355,72 @@ def build_sample(task: dict) -> dict:
     return row
 
 
+def reextract_sample(task: dict) -> dict:
+    """Run another extractor on a built sample (runs in a worker); return its new row.
+
+    The decomposition is not redone: the refined albedo, shading and specular come from the
+    sample's EXR; only step 0 is redone (deterministic, about a second) to render the result over
+    the portrait. The sample gets a new version (EXR with the makeup layers replaced, thumbnails,
+    the ``final`` Table 1 row of metrics.json) and its row the new extractor. Never raises for a bad
+    sample: on failure the sample keeps its old version and row, and the returned row carries
+    ``reextract_error``.
+    """
+    import torch
+
+    from mkdata.io.exr import read_exr, write_exr
+    from mkdata.steps.decompose import json_safe, table1_row
+    from mkdata.steps.extract import extract_albedo, made_up_layers
+
+    old = task["row"]
+    sample = task["sample"]
+    dataset = Path(task["dataset"])
+    sample_dir = dataset / "samples" / sample["id"]
+    version = f"{task['build_hash'][:10]}-{time.time_ns():x}"
+    staging = sample_dir / f".tmp-{version}"
+    current = dataset / old["exr_path"]
+    try:
+        state = _worker_state(task["pipeline"], task["device"], task["uv_layout"], task.get("flame_dir"))
+        exr = read_exr(current)
+        chw = lambda name: torch.from_numpy(exr.layer(name)).permute(2, 0, 1).contiguous()  # noqa: E731
+        albedo, shading, specular = chw("albedo"), chw("diffuse_shading"), chw("specular")
+        unwrapped = _unwrap(task, state)
+        if unwrapped.raster.size != albedo.shape[-1]:
+            raise MkdataError(f"the EXR is {albedo.shape[-1]} texels wide, the pipeline {unwrapped.raster.size}", current)
+        t0 = time.perf_counter()
+        made = extract_albedo(albedo, unwrapped.raster, _extractor(state, task["extractor"], task["device"]))
+        seconds_extract = time.perf_counter() - t0
+
+        staging.mkdir(parents=True, exist_ok=True)
+        attributes = {k: v for k, v in exr.attributes.items() if k.startswith("mkdata:")
+                      and k not in ("mkdata:schema", "mkdata:file", "mkdata:version", "mkdata:colorspace")}
+        attributes["mkdata:extractor"] = task["extractor_id"]
+        write_exr(staging / "materials.exr", {**exr.layers, **made_up_layers(made)}, kind="materials", attributes=attributes)
+        thumbs = write_thumbnails(staging / "thumbs", unwrapped, albedo, shading, specular, made)
+        for name in ("lighting.json", "geometry.json"):
+            shutil.copyfile(current.parent / name, staging / name)
+        metrics = json.loads((current.parent / "metrics.json").read_text())
+        metrics["image_table1_srgb"]["final"] = table1_row(final_texture(made, shading, specular), unwrapped)
+        write_json_atomic(staging / "metrics.json", json_safe(metrics))
+        rel = _publish(staging, sample_dir, version, task)
+        row = {**old, **_makeup_columns(made, unwrapped.raster), "extractor": task["extractor_id"],
+               "seconds_extract": seconds_extract, "exr_path": (rel / "materials.exr").as_posix(),
+               "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
+               "mkdata_version": __version__, "git_commit": task["git_commit"],
+               "worker": f"{socket.gethostname()}:{os.getpid()}", "built_at": _now()}
+        write_json_atomic(dataset / "rows" / f"{sample['id']}.json", row)
+        return row
+    except (SystemExit, KeyboardInterrupt):
+        raise
+    except Exception as error:  # noqa: BLE001 - one bad sample must not stop a build
+        reason = str(error) if isinstance(error, MkdataError) else f"{type(error).__name__}: {error}"
+        return {**old, "reextract_error": f"re-extraction with {task['extractor_id']} failed ({reason}); "
+                                          f"the sample keeps {old['extractor']}"}
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+        if torch.cuda.is_available() and str(task["device"]).startswith("cuda"):
+            torch.cuda.empty_cache()
+
+
 def sample_row_base(sample: dict, task: dict) -> dict:
     """The columns of a row that come from the ingest and the build settings."""
     return {
@@ -337,18 +438,20 @@ def sample_row_base(sample: dict, task: dict) -> dict:
 
 # ------------------------------------------------------------------------------------- executors
 
-def run_local(tasks: list[dict], workers: int) -> Iterator[dict]:
-    """Rows of ``tasks`` built in ``workers`` processes (0: in this process), as they finish."""
+def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] | None = None) -> Iterator[dict]:
+    """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) in ``workers``
+    processes (0: in this process), as they finish."""
+    function = function or build_sample
     if workers <= 0:
         for task in tasks:
-            yield build_sample(task)
+            yield function(task)
         return
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                              initializer=worker_init, initargs=(1,)) as pool:
-        pending = {pool.submit(build_sample, task) for task in tasks}
+        pending = {pool.submit(function, task) for task in tasks}
         try:
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -360,15 +463,18 @@ def run_local(tasks: list[dict], workers: int) -> Iterator[dict]:
             raise
 
 
-def _ray_build_sample(task: dict) -> dict:
+def _ray_call(function, task: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    return build_sample(task)
+    return function(task)
 
 
-def run_ray(tasks: list[dict], workers: int, address: str | None, gpus_per_task: float = 0.0) -> Iterator[dict]:
-    """Rows of ``tasks`` built as Ray core tasks (a local Ray instance when ``address`` is None)."""
+def run_ray(tasks: list[dict], workers: int, address: str | None, gpus_per_task: float = 0.0,
+            function: Callable[[dict], dict] | None = None) -> Iterator[dict]:
+    """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) as Ray core tasks
+    (a local Ray instance when ``address`` is None)."""
+    function = function or build_sample
     try:
         import ray
     except ImportError as exc:
@@ -382,8 +488,8 @@ def run_ray(tasks: list[dict], workers: int, address: str | None, gpus_per_task:
             ray.init(num_cpus=max(1, workers), object_store_memory=256 * 1024 * 1024, **options)
         started = True
     try:
-        remote = ray.remote(num_cpus=1, num_gpus=gpus_per_task, max_retries=1)(_ray_build_sample)
-        pending = [remote.remote(task) for task in tasks]
+        remote = ray.remote(num_cpus=1, num_gpus=gpus_per_task, max_retries=1)(_ray_call)
+        pending = [remote.remote(function, task) for task in tasks]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             yield ray.get(done[0])
@@ -406,6 +512,9 @@ class BuildSummary:
     seconds: float = 0.0
     problems: dict = field(default_factory=dict)
     failures: list = field(default_factory=list)
+    reextracted: int = 0
+    reextract_failures: list = field(default_factory=list)
+    bare_subspace: dict | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -470,6 +579,8 @@ def _clean_leftovers(dataset: Path) -> None:
         tmp.unlink(missing_ok=True)
     for link in dataset.glob(".catalog-link-*"):
         link.unlink(missing_ok=True)
+    for tmp in (dataset / MODELS_DIR).glob(".*.tmp*"):
+        tmp.unlink(missing_ok=True)
 
 
 def _collect_garbage(dataset: Path, rows: dict[str, dict]) -> None:
@@ -502,7 +613,7 @@ def build_dataset(
     *,
     layout: str = "auto",
     pipeline: str = "preview",
-    extractor: str = "prior",
+    extractor: str = DATASET_SPEC,
     workers: int | None = None,
     executor: str = "local",
     ray_address: str | None = None,
@@ -514,13 +625,23 @@ def build_dataset(
     uv_layout: str = "mp468-v1",
     flame_dir: str | Path | None = None,
     commit_every_s: float = 10.0,
+    bare_min_faces: int = BARE_MIN_FACES,
+    bare_components: int = BARE_COMPONENTS,
+    bare_folds: int = BARE_FOLDS,
+    bare_flip: bool = BARE_FLIP,
     on_ingest: Callable[[Ingest, int], None] | None = None,
     on_row: Callable[[dict], None] | None = None,
+    on_reextract: Callable[[int], Callable[[dict], None]] | None = None,
 ) -> BuildSummary:
     """Build (or complete, or update) the dataset ``dataset`` from the images under ``source``.
 
-    Rerunning skips samples whose input hash and build hash are unchanged (``force`` rebuilds
-    all; ``retry_failed`` rebuilds failed ones). See the module docstring for the crash safety.
+    Two passes. The first decomposes (and extracts) the samples whose input hash or build hash
+    changed (``force``: all; ``retry_failed``: also the failed ones). The second re-extracts, from
+    their EXRs, the ok samples whose extractor is not the one asked for; with ``prior:dataset``
+    (the default) that is the prior extractor with the bare-skin subspaces of the dataset's own
+    non-makeup faces (:mod:`mkdata.dataset.bare_subspaces`; at least ``bare_min_faces`` of them,
+    ``bare_components`` components, ``bare_folds`` folds; fewer: the plain prior). See the module docstring for the
+    crash safety.
 
     Raises:
         DatasetLockedError: another build runs on ``dataset``.
@@ -546,7 +667,9 @@ def build_dataset(
     workers = os.cpu_count() or 1 if workers is None else workers
     config = load_pipeline(pipeline)
     extractor_id = extractor_identity(extractor)
-    digest = build_hash(config, extractor_id, uv_layout)
+    # the first pass of prior:dataset runs the plain prior: the subspaces need the decompositions
+    first_pass = "prior" if extractor == DATASET_SPEC else extractor
+    digest = build_hash(config, uv_layout)
     if dataset.exists() and not dataset.is_dir():
         raise ConfigError("dataset path exists and is not a folder", dataset)
     if dataset.is_dir() and any(dataset.iterdir()) and not (dataset / "dataset.json").exists() and not (dataset / ".lock").exists():
@@ -568,7 +691,7 @@ def build_dataset(
         common = {
             "dataset": str(dataset.resolve()), "source": str(source.resolve()), "pipeline": pipeline,
             "pipeline_name": config.name, "config_hash": config.config_hash, "build_hash": digest,
-            "extractor": extractor, "extractor_id": extractor_id, "device": device, "uv_layout": uv_layout,
+            "extractor": first_pass, "extractor_id": extractor_identity(first_pass), "device": device, "uv_layout": uv_layout,
             "uv_size": config.uv_size, "git_commit": git_commit(), "dependencies": dependency_versions(),
             "parent_pid": os.getpid(), "executor": executor, "flame_dir": flame_dir,
         }
@@ -596,7 +719,7 @@ def build_dataset(
         def commit() -> None:
             committed = _catalog_rows(ingest, rows, common)
             commit_catalog(dataset, committed)
-            _write_manifest(dataset, ingest, config, common, committed, summary, started)
+            _write_manifest(dataset, ingest, config, {**common, "extractor_id": extractor_id}, committed, summary, started)
 
         commit()
         last = time.monotonic()
@@ -625,6 +748,47 @@ def build_dataset(
             summary.seconds = time.perf_counter() - started
             commit()
             _collect_garbage(dataset, {r["id"]: r for r in committed})
+
+        # second pass: the extractor asked for, on every ok sample that has another one
+        ids = {s.id: s for s in ingest.samples}
+        ok_rows = [rows[i] for i in ids if i in rows and rows[i].get("status") == "ok" and rows[i].get("build_hash") == digest]
+        if extractor == DATASET_SPEC:
+            plan = plan_subspaces(dataset, ok_rows, components=bare_components, min_faces=bare_min_faces, folds=bare_folds,
+                                  flip=bare_flip)
+            summary.bare_subspace = plan.record
+            wanted = plan.assignments
+        else:
+            plan, wanted = None, {r["id"]: Assignment(extractor, extractor_id) for r in ok_rows}
+        redo = [r for r in ok_rows if r.get("extractor") != wanted[r["id"]].identity]
+        tasks = [{**common, "sample": asdict(ids[r["id"]]), "row": r, "extractor": wanted[r["id"]].spec,
+                  "extractor_id": wanted[r["id"]].identity} for r in redo]
+        on_done = on_reextract(len(tasks)) if on_reextract is not None and tasks else None
+        last = time.monotonic()
+        try:
+            if tasks:
+                run = (run_ray(tasks, workers, ray_address, gpus_per_task, function=reextract_sample) if executor == "ray"
+                       else run_local(tasks, workers, function=reextract_sample))
+                for row in run:
+                    if "reextract_error" in row:
+                        summary.reextract_failures.append({"id": row["id"], "source_path": row["source_path"],
+                                                           "error": row.pop("reextract_error")})
+                    else:
+                        rows[row["id"]] = row
+                        summary.reextracted += 1
+                    if on_done is not None:
+                        on_done(row)
+                    if time.monotonic() - last > commit_every_s:
+                        commit()
+                        last = time.monotonic()
+        finally:
+            journal = read_journal(dataset)
+            rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
+            summary.seconds = time.perf_counter() - started
+            commit()
+            committed = _catalog_rows(ingest, rows, common)
+            _collect_garbage(dataset, {r["id"]: r for r in committed})
+            in_use = {model_file(r.get("extractor", "")) for r in committed} - {None}
+            remove_unused_models(dataset, in_use | set(plan.files if plan is not None else ()))
     return summary
 
 
@@ -664,6 +828,7 @@ def _write_manifest(dataset: Path, ingest: Ingest, config, common: dict, rows: l
         "config_hash": common["config_hash"],
         "build_hash": common["build_hash"],
         "extractor": common["extractor_id"],
+        "bare_subspace": summary.bare_subspace if summary.bare_subspace is not None else old.get("bare_subspace"),
         "uv_layout": common["uv_layout"],
         "uv_size": common["uv_size"],
         "colorspace": LINEAR_COLORSPACE,

@@ -175,6 +175,7 @@ def fit_dataset(
     kind: str = "residual",
     n_components: int = 20,
     where: str | None = None,
+    ids=None,
     uv_size: int | None = None,
     holdout: float = 0.1,
     batch_size: int = 64,
@@ -183,6 +184,7 @@ def fit_dataset(
 ) -> MakeupModel:
     """Fit a model of ``kind`` on the ok samples of a built dataset (out of core).
 
+    ``ids``: only the samples with these ids (after ``where``).
     ``holdout``: the fraction of samples (chosen by a hash of the id, so stable) kept out of the
     fit to measure the reconstruction error against the number of components.
     ``augment_flip``: also fit the left-right mirrored textures (the layout is symmetric).
@@ -194,6 +196,8 @@ def fit_dataset(
         raise ConfigError(f"unknown model kind {kind!r}; use one of {', '.join(KINDS)}")
     dataset = Path(dataset)
     frame = _select(read_catalog(dataset, where), kind)
+    if ids is not None:
+        frame = frame[frame["id"].isin(set(ids))]
     if len(frame) == 0:
         raise ConfigError(f"no ok samples for a {kind} model{' matching ' + where if where else ''}", dataset)
     layouts = set(frame["uv_layout"])

@@ -105,21 +105,24 @@ def table1_metrics(result: Decomposition, extra: dict | None = None) -> dict:
     ``extra`` textures (e.g. the final render from bare + makeup + shading + specular).
     The region: pixels of the image mask (face surface) fully inside the rendered face.
     """
-    u = result.unwrapped
-    photo = u.image_tensor()
     renders = {
         "coarse_no_specular": result.coarse.diffuse,
         "coarse": result.coarse.reconstruction,
         "refined": result.refined.reconstruction,
         **(extra or {}),
     }
-    out = {}
-    for name, texture in renders.items():
-        rendered = render_back(texture, u.view, photo)
-        region = (rendered.alpha >= 1.0) & (u.mask > 0.5)
-        a, b = _srgb(rendered.image), _srgb(photo)
-        out[name] = {"rmse": rmse(a, b, region), "ssim": ssim(a, b, region), "pixels": int(region.sum())}
-    return out
+    return {name: table1_row(texture, result.unwrapped) for name, texture in renders.items()}
+
+
+def table1_row(texture: torch.Tensor, unwrapped: UnwrapResult) -> dict:
+    """One Table 1 row: the (3, N, N) linear ``texture`` rendered over the portrait; RMSE and SSIM
+    against the portrait over the skin region of the image, on sRGB values in [0, 1]."""
+    u = unwrapped
+    photo = u.image_tensor()
+    rendered = render_back(texture, u.view, photo)
+    region = (rendered.alpha >= 1.0) & (u.mask > 0.5)
+    a, b = _srgb(rendered.image), _srgb(photo)
+    return {"rmse": rmse(a, b, region), "ssim": ssim(a, b, region), "pixels": int(region.sum())}
 
 
 def decomposition_metrics(result: Decomposition, extra_renders: dict | None = None) -> dict:

@@ -26,11 +26,15 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
 
     - ``prior``: the default, no checkpoint and no data;
     - ``prior:MODEL.npz``: the default with a bare-skin subspace, an ``albedo`` model of
-      ``mkdata model fit DATASET --kind albedo --where "label == 'non-makeup'"``;
+      ``mkdata model fit DATASET --kind albedo --where "label == 'non-makeup'"`` (``mkdata build``
+      fits its own into ``DATASET/models/``: ``prior:dataset``, :mod:`mkdata.dataset.bare_subspaces`);
     - the path of a checkpoint of ``mkdata train extractor``.
     """
     if spec == "prior":
         return PriorExtractor()
+    if spec == "prior:dataset":
+        raise ConfigError("'prior:dataset' (the subspaces of a dataset's own non-makeup faces) is for mkdata build; "
+                          "here give 'prior', 'prior:MODEL.npz' (e.g. DATASET/models/bare-full-*.npz) or a checkpoint")
     if spec.startswith("prior:"):
         return PriorExtractor(bare_subspace=BareSubspace.load(spec.removeprefix("prior:")))
     path = Path(spec)

@@ -1,0 +1,166 @@
+"""A dataset's own bare-skin subspaces, for the default extractor of ``mkdata build``.
+
+With ``--extractor prior:dataset`` (the default of ``mkdata build``) the prior extractor's bare
+skin comes from a subspace fitted on the refined albedos of the dataset's own non-makeup faces
+(paper Sec. 3.3: "a bare-skin subspace fitted from non-makeup albedos when a dataset gives them").
+
+No face is explained by a subspace that saw it. The non-makeup faces are dealt into ``folds``
+balanced folds (in the order of the sha256 of their ids, so the split is stable); the faces of
+fold j are extracted with the subspace fitted on all the others (``heldout<j>``), and every other
+face (makeup, unlabelled) with the subspace fitted on all of them (``full``). So the dataset's own
+false-makeup figures are held-out figures, and each held-out subspace sees (folds - 1) / folds of
+the faces.
+
+Each subspace is an ``albedo`` :class:`~mkdata.model.makeup_model.MakeupModel` (the format of
+``mkdata model fit``) in ``DATASET/models/bare-<part>-<digest>.npz``; the digest is that of the
+ids, input hashes and decomposition hashes of the faces it was fitted on, its number of components and UV space, so a rerun on
+unchanged data fits nothing and re-extracts nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mkdata.errors import ConfigError
+
+DATASET_SPEC = "prior:dataset"
+MODELS_DIR = "models"
+MIN_FACES = 10
+COMPONENTS = 20
+FOLDS = 5
+FLIP = True
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """The extractor one sample gets: ``spec`` for :func:`~mkdata.steps.extract.load_extractor`
+    and ``identity``, what its catalog row records."""
+
+    spec: str
+    identity: str
+
+
+@dataclass(frozen=True)
+class SubspacePlan:
+    """Attributes:
+        assignments: sample id -> :class:`Assignment`.
+        record: what the manifest records (faces, components, files, or why there is none).
+        files: the model files in use (relative to the dataset).
+    """
+
+    assignments: dict
+    record: dict
+    files: tuple = field(default_factory=tuple)
+
+
+def bare_folds(ids, folds: int = FOLDS) -> dict[str, int]:
+    """Sample id -> fold in 0 .. folds - 1: ids sorted by their sha256 and dealt out in turn."""
+    order = sorted(ids, key=lambda i: hashlib.sha256(str(i).encode()).hexdigest())
+    return {sample_id: n % folds for n, sample_id in enumerate(order)}
+
+
+def _digest(rows: list[dict], components: int, uv_size: int, uv_layout: str, flip: bool) -> str:
+    payload = json.dumps({"version": VERSION, "components": components, "uv_size": uv_size, "uv_layout": uv_layout,
+                          "flip": flip,
+                          "faces": sorted((r["id"], r["input_sha256"], r["build_hash"]) for r in rows)})
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = COMPONENTS,
+                   min_faces: int = MIN_FACES, folds: int = FOLDS, flip: bool = FLIP, progress=None) -> SubspacePlan:
+    """Fit (or reuse) the subspaces for the ok ``rows`` of a dataset and assign one to each row.
+
+    Fewer than ``min_faces`` (at least 4) ok non-makeup rows: every row gets the plain prior, and
+    the record says why. ``flip``: also fit the mirrored faces (the layout is symmetric). Each
+    subspace has at most ``components`` components and at most half as many as it has faces
+    (more memorises single faces: measured in the README, "Makeup").
+    """
+    from mkdata.model.makeup_model import fit_dataset
+
+    if folds < 2:
+        raise ConfigError(f"the bare-skin subspaces need at least 2 folds, got {folds}")
+    min_faces = max(4, min_faces)
+    dataset = Path(dataset)
+    ok = [r for r in rows if r.get("status") == "ok"]
+    bare = [r for r in ok if r.get("label") == "non-makeup"]
+    if len(bare) < min_faces:
+        plain = Assignment("prior", "prior")
+        return SubspacePlan({r["id"]: plain for r in ok}, {
+            "faces": len(bare), "used": False,
+            "reason": f"{len(bare)} ok non-makeup faces, fewer than {min_faces}: the plain prior (a smooth skin model)"})
+    layouts = {r["uv_layout"] for r in ok}
+    sizes = {int(r["uv_size"]) for r in ok}
+    if len(layouts) != 1 or len(sizes) != 1:
+        raise ConfigError(f"ok samples are in several UV spaces or sizes ({sorted(layouts)}, {sorted(sizes)})", dataset)
+    uv_layout, uv_size = layouts.pop(), sizes.pop()
+    fold_of = bare_folds((r["id"] for r in bare), min(folds, len(bare) // 2))
+    parts = {"full": bare}
+    for j in sorted(set(fold_of.values())):
+        parts[f"heldout{j}"] = [r for r in bare if fold_of[r["id"]] != j]
+    folder = dataset / MODELS_DIR
+    folder.mkdir(exist_ok=True)
+    assign_part, record_parts = {}, {}
+    for n, (part, members) in enumerate(parts.items()):
+        k = max(1, min(components, len(members) // 2))
+        digest = _digest(members, k, uv_size, uv_layout, flip)
+        name = f"bare-{part}-{digest}.npz"
+        path = folder / name
+        if not path.is_file():
+            model = fit_dataset(dataset, kind="albedo", where="label == 'non-makeup'", ids=[r["id"] for r in members],
+                                holdout=0, n_components=k, augment_flip=flip)
+            model.meta["bare_subspace"] = {"part": part, "digest": digest}
+            model.save(path)  # atomic
+        identity = f"{DATASET_SPEC}/{part}:{digest}"
+        assert model_file(identity) == f"{MODELS_DIR}/{name}"
+        assign_part[part] = Assignment(f"prior:{path}", identity)
+        record_parts[part] = {"file": f"{MODELS_DIR}/{name}", "faces": len(members), "components": k}
+        if progress is not None:
+            progress(n + 1, len(parts))
+    assignments = {}
+    for r in ok:
+        fold = fold_of.get(r["id"])
+        # a non-makeup face gets the subspace fitted without its fold
+        assignments[r["id"]] = assign_part["full" if fold is None else f"heldout{fold}"]
+    record = {"faces": len(bare), "used": True, "folds": len(parts) - 1, "flip": flip, "parts": record_parts,
+              "rule": "non-makeup faces of fold j: heldout<j>, fitted on the other folds; every other face: full"}
+    return SubspacePlan(assignments, record, tuple(p["file"] for p in record_parts.values()))
+
+
+def model_file(identity: str) -> str | None:
+    """The model file (relative to the dataset) behind a row's extractor identity
+    ``prior:dataset/<part>:<digest>``; None for any other extractor."""
+    if not str(identity).startswith(DATASET_SPEC + "/"):
+        return None
+    part, digest = str(identity).removeprefix(DATASET_SPEC + "/").split(":", 1)
+    return f"{MODELS_DIR}/bare-{part}-{digest}.npz"
+
+
+def recorded_spec(dataset: str | Path, identity: str) -> str:
+    """The extractor spec that reproduces a row's extractor: ``prior``, or ``prior:FILE`` of one of
+    the dataset's subspaces.
+
+    Raises:
+        ConfigError: any other identity (a checkpoint is recorded by name and hash, not by path).
+    """
+    if identity == "prior":
+        return "prior"
+    file = model_file(identity)
+    if file is None:
+        raise ConfigError(f"extractor {identity!r} is not the prior or one of the dataset's subspaces: give it by path")
+    path = Path(dataset) / file
+    if not path.is_file():
+        raise ConfigError(f"the subspace of extractor {identity!r} is gone (rebuild the dataset)", path)
+    return f"prior:{path}"
+
+
+def remove_unused_models(dataset: str | Path, keep) -> None:
+    """Delete ``DATASET/models/bare-*.npz`` files not in ``keep`` (paths relative to the dataset)."""
+    dataset = Path(dataset)
+    keep = {str(k) for k in keep}
+    for path in (dataset / MODELS_DIR).glob("bare-*.npz"):
+        if str(path.relative_to(dataset)) not in keep:
+            path.unlink(missing_ok=True)

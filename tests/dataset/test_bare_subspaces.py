@@ -1,0 +1,223 @@
+"""mkdata build's default extractor, prior:dataset: bare-skin subspaces of the dataset's own
+non-makeup faces, each face held out of the subspace it gets; a changed extractor only re-extracts."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image, ImageEnhance
+
+from mkdata.dataset import build_dataset
+from mkdata.dataset.bare_subspaces import bare_folds, model_file, recorded_spec
+from mkdata.dataset.catalog import read_catalog
+from mkdata.errors import ConfigError
+from mkdata.io.exr import read_exr
+from mkdata.makeup.prior_extractor import PriorExtractor
+from mkdata.model.makeup_model import MakeupModel
+from mkdata.steps.extract import load_extractor
+from mkdata.uv.layout import load_layout, rasterize_layout
+
+from .conftest import TINY
+
+DECOMPOSITION_LAYERS = ("observed", "completed", "albedo_coarse", "albedo", "normal", "diffuse_shading", "specular")
+
+
+def _source(root, portraits):
+    """Six non-makeup faces (the two portraits, mirrored, brighter) and two makeup ones (more saturated)."""
+    (root / "images" / "makeup").mkdir(parents=True)
+    (root / "images" / "non-makeup").mkdir(parents=True)
+    for name, path in portraits.items():
+        image = Image.open(path).convert("RGB")
+        image.save(root / "images" / "non-makeup" / f"{name}.png")
+        image.transpose(Image.Transpose.FLIP_LEFT_RIGHT).save(root / "images" / "non-makeup" / f"{name}_flip.png")
+        ImageEnhance.Brightness(image).enhance(1.1).save(root / "images" / "non-makeup" / f"{name}_bright.png")
+        ImageEnhance.Color(image).enhance(1.3).save(root / "images" / "makeup" / f"{name}_sat.png")
+    return root
+
+
+@pytest.fixture(scope="module")
+def own(tmp_path_factory, portraits):
+    root = tmp_path_factory.mktemp("own")
+    src = _source(root / "src", portraits)
+    summary = build_dataset(src, root / "ds", pipeline=TINY, workers=2, bare_min_faces=4)
+    return src, root / "ds", summary
+
+
+def _copy(dataset, tmp_path):
+    copy = tmp_path / "ds"
+    shutil.copytree(dataset, copy, symlinks=True)
+    (copy / ".lock").unlink(missing_ok=True)
+    return copy
+
+
+def test_folds_are_balanced_and_stable():
+    ids = [f"{i:04x}" for i in range(11)]
+    folds = bare_folds(ids, 2)
+    assert sorted(folds) == sorted(ids) and sorted(np.bincount(list(folds.values()))) == [5, 6]
+    assert bare_folds(reversed(ids), 2) == folds
+    assert sorted(np.bincount(list(bare_folds(ids, 5).values()))) == [2, 2, 2, 2, 3]
+
+
+def test_every_bare_face_gets_a_subspace_that_never_saw_it(own):
+    _, dataset, summary = own
+    assert summary.built == 8 and summary.reextracted == 8 and not summary.reextract_failures
+    record = json.loads((dataset / "dataset.json").read_text())["bare_subspace"]
+    assert record["used"] and record["faces"] == 6
+    assert record == summary.bare_subspace
+    frame = read_catalog(dataset)
+    bare_ids = set(frame.loc[frame["label"] == "non-makeup", "id"])
+    assert record["folds"] == 3  # 6 faces: at most len // 2 folds
+    folds = bare_folds(bare_ids, record["folds"])
+    for _, row in frame.iterrows():
+        model = MakeupModel.load(recorded_spec(dataset, row["extractor"]).removeprefix("prior:"))
+        fitted_on = set(model.meta["sample_ids"])
+        # at most half as many components as faces; the mirrored faces are fitted too
+        assert model.kind == "albedo" and 1 <= model.n_components <= len(fitted_on) // 2 and model.meta["augment_flip"]
+        if row["label"] == "non-makeup":
+            assert row["id"] not in fitted_on
+            assert fitted_on == {i for i in bare_ids if folds[i] != folds[row["id"]]}
+        else:
+            assert fitted_on == bare_ids and row["extractor"].startswith("prior:dataset/full:")
+        # the EXR says which extractor made its makeup layers, and they are what that extractor gives
+        exr = read_exr(dataset / row["exr_path"])
+        assert exr.attributes["mkdata:extractor"] == row["extractor"]
+    files = sorted(v["file"] for v in record["parts"].values())
+    assert sorted(f"models/{p.name}" for p in (dataset / "models").iterdir()) == files
+    assert sorted({model_file(e) for e in frame["extractor"]}) == files
+
+
+def test_rerun_fits_and_extracts_nothing(own, tmp_path):
+    src, dataset, _ = own
+    copy = _copy(dataset, tmp_path)
+    before = read_catalog(copy)
+    models = sorted((copy / "models").iterdir())
+    again = build_dataset(src, copy, pipeline=TINY, workers=0, bare_min_faces=4)
+    assert (again.built, again.reused, again.reextracted) == (0, 8, 0)
+    after = read_catalog(copy)
+    assert list(after["exr_path"]) == list(before["exr_path"]) and list(after["extractor"]) == list(before["extractor"])
+    assert sorted((copy / "models").iterdir()) == models
+
+
+def test_another_extractor_only_reextracts(own, tmp_path):
+    src, dataset, _ = own
+    copy = _copy(dataset, tmp_path)
+    before = read_catalog(copy).set_index("id")
+    summary = build_dataset(src, copy, pipeline=TINY, workers=0, extractor="prior")
+    assert (summary.built, summary.reextracted, summary.bare_subspace) == (0, 8, None)
+    after = read_catalog(copy).set_index("id")
+    assert set(after["extractor"]) == {"prior"}
+    # the decomposition is the one already built: same timings, same layers to the bit
+    assert (after["seconds_refine"] == before["seconds_refine"]).all()
+    assert (after["recon_rmse"] == before["recon_rmse"]).all()
+    raster = rasterize_layout(load_layout(), int(after["uv_size"].iloc[0]))
+    prior = PriorExtractor()
+    for sample_id, row in after.iterrows():
+        assert row["exr_path"] != before.loc[sample_id, "exr_path"]
+        new, old = read_exr(copy / row["exr_path"]), read_exr(dataset / before.loc[sample_id, "exr_path"])
+        for name in DECOMPOSITION_LAYERS:
+            np.testing.assert_array_equal(new.layer(name), old.layer(name))
+        albedo = torch.from_numpy(new.layer("albedo")).permute(2, 0, 1).contiguous()
+        made = prior.extract(albedo, raster)
+        # alpha is stored as half (schemas/exr-v1.json): equal to the half rounding
+        np.testing.assert_array_equal(new.layer("alpha")[..., 0], made.alpha[0].numpy().astype(np.float16).astype(np.float32))
+        assert row["mean_makeup"] == pytest.approx(float((1 - made.alpha[0])[raster.masks["skin"]].mean()), abs=1e-6)
+        metrics = json.loads((copy / row["exr_path"]).with_name("metrics.json").read_text())
+        assert 0 < metrics["image_table1_srgb"]["final"]["rmse"] < 0.5
+        assert all((copy / t).is_file() for t in row["thumbnails"])
+    # no row refers to a subspace any more: the model files are gone
+    assert not list((copy / "models").glob("bare-*.npz"))
+
+
+def test_too_few_bare_faces_is_the_plain_prior_and_says_why(own, tmp_path):
+    src, dataset, _ = own
+    copy = _copy(dataset, tmp_path)
+    summary = build_dataset(src, copy, pipeline=TINY, workers=0, bare_min_faces=7)
+    assert summary.bare_subspace["used"] is False and "6 ok non-makeup faces, fewer than 7" in summary.bare_subspace["reason"]
+    assert set(read_catalog(copy)["extractor"]) == {"prior"} and summary.reextracted == 8
+
+
+def test_prior_dataset_outside_a_build_is_refused():
+    with pytest.raises(ConfigError, match="is for mkdata build"):
+        load_extractor("prior:dataset")
+
+
+def test_a_failed_reextraction_keeps_the_sample_as_it_was(own, tmp_path):
+    src, dataset, _ = own
+    copy = _copy(dataset, tmp_path)
+    before = read_catalog(copy).set_index("id")
+    broken = before.index[0]
+    (copy / before.loc[broken, "exr_path"]).with_name("lighting.json").unlink()
+    summary = build_dataset(src, copy, pipeline=TINY, workers=0, extractor="prior")
+    assert [f["id"] for f in summary.reextract_failures] == [broken] and summary.reextracted == 7
+    assert "lighting.json" in summary.reextract_failures[0]["error"]
+    after = read_catalog(copy).set_index("id")
+    assert after.loc[broken, "extractor"] == before.loc[broken, "extractor"]
+    assert after.loc[broken, "exr_path"] == before.loc[broken, "exr_path"] and (copy / after.loc[broken, "exr_path"]).is_file()
+    # its subspace stays while a row uses it
+    assert (copy / model_file(after.loc[broken, "extractor"])).is_file()
+
+
+@pytest.mark.slow
+def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
+    """Killed while decomposing or while re-extracting, the dataset stays consistent, and the next
+    run ends with every sample on its held-out subspace and nothing left over."""
+    import os
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from .test_crash import _check_consistent
+
+    src = _source(tmp_path / "src", portraits)
+    dataset = tmp_path / "ds"
+    command = [sys.executable, "-m", "mkdata", "build", str(src), "-o", str(dataset), "--pipeline", TINY,
+               "--workers", "2", "--bare-min-faces", "4"]
+    rng = random.Random(11)
+    seen = set()
+    for _ in range(4):
+        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        time.sleep(rng.uniform(4.0, 24.0))
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+        frame = _check_consistent(dataset)
+        if frame is not None:
+            seen |= {"first pass" if (frame["status"] != "ok").any() else
+                     "second pass" if (frame["extractor"] == "prior").any() else "done"}
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    frame = _check_consistent(dataset)
+    assert len(frame) == 8 and set(frame["status"]) == {"ok"}
+    assert all(e.startswith("prior:dataset/") for e in frame["extractor"])
+    assert all((dataset / model_file(e)).is_file() for e in frame["extractor"])
+    assert len(list((dataset / "samples").glob("*/*"))) == 8 and not list(dataset.rglob(".tmp*"))
+    assert {f"models/{p.name}" for p in (dataset / "models").iterdir()} == {model_file(e) for e in frame["extractor"]}
+    assert "first pass" in seen or "second pass" in seen, f"no kill landed mid-build ({seen})"
+
+
+def test_cli_build_reports_the_subspaces_and_reextracts(own, tmp_path):
+    from typer.testing import CliRunner
+
+    from mkdata.cli import app
+
+    src, dataset, _ = own
+    copy = _copy(dataset, tmp_path)
+    runner = CliRunner()
+    result = runner.invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0",
+                                 "--bare-min-faces", "4", "--bare-folds", "2"])
+    text = " ".join(result.output.split())
+    assert result.exit_code == 0, result.output
+    # two folds instead of three: new held-out subspaces; the full one (the makeup faces') is the same
+    assert "(0 built, 8 reused, 6 re-extracted)" in text
+    assert "bare-skin subspaces of 6 non-makeup faces: full (K=3) and 2 with one fold held out (3-3 faces, K=1-1)" in text
+    assert json.loads((copy / "dataset.json").read_text())["bare_subspace"]["folds"] == 2
+    result = runner.invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0", "--bare-min-faces", "100"])
+    text = " ".join(result.output.split())
+    assert result.exit_code == 0 and "no bare-skin subspace: 6 ok non-makeup faces, fewer than 100" in text
+    assert set(read_catalog(copy)["extractor"]) == {"prior"}
