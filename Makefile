@@ -34,6 +34,7 @@ eval: $(STAMP)
 	$(BIN)/mkdata eval real $(SHARED)/ladn-sample -o bench-results/eval_real_ladn.json
 	$(BIN)/mkdata eval false-makeup bench-results/eval_real_mt-dataset -o bench-results/eval_false_makeup_mt.json
 	$(BIN)/mkdata eval false-makeup bench-results/eval_real_ladn-dataset -o bench-results/eval_false_makeup_ladn.json
+	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --looks 3 --extractor as-built --out bench-results/extractor_asbuilt_on_datasets.json
 	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --looks 3 --out bench-results/extractor_prior_on_datasets.json
 	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --looks 3 --cross-fit 10 --out bench-results/extractor_prior_crossfit_on_datasets.json
 

@@ -121,6 +121,10 @@ def main(argv: list[str] | None = None) -> int:
         summary = build_dataset(source, dataset, pipeline=args.pipeline, workers=args.workers,
                                 on_ingest=on_ingest, on_row=on_row)
     console.print(f"dataset: [bold]{dataset}[/]: {summary.ok} ok, {summary.failed} failed ({summary.seconds:.0f} s)")
+    bare = summary.bare_subspace
+    if bare is not None:
+        console.print("extractor: " + (f"bare-skin subspaces of its {bare['faces']} non-makeup faces" if bare["used"]
+                                       else f"the plain prior ({bare['reason']})"))
     report = write_report(dataset, args.out / "report.html")
     config = load_pipeline(args.pipeline)
     example = source / "images" / "makeup" / "grace_hopper_look1.png"

@@ -103,6 +103,8 @@ def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = C
         parts[f"heldout{j}"] = [r for r in bare if fold_of[r["id"]] != j]
     folder = dataset / MODELS_DIR
     folder.mkdir(exist_ok=True)
+    # the folds overlap: read each face once when they all fit in memory (1 GiB), else stream
+    cache = {} if len(bare) * 3 * uv_size**2 * 4 <= 2**30 else None
     assign_part, record_parts = {}, {}
     for n, (part, members) in enumerate(parts.items()):
         k = max(1, min(components, len(members) // 2))
@@ -111,7 +113,7 @@ def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = C
         path = folder / name
         if not path.is_file():
             model = fit_dataset(dataset, kind="albedo", where="label == 'non-makeup'", ids=[r["id"] for r in members],
-                                holdout=0, n_components=k, augment_flip=flip)
+                                holdout=0, n_components=k, augment_flip=flip, with_base=False, cache=cache)
             model.meta["bare_subspace"] = {"part": part, "digest": digest}
             model.save(path)  # atomic
         identity = f"{DATASET_SPEC}/{part}:{digest}"

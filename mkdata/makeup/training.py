@@ -53,6 +53,8 @@ class TrainSettings:
     w_makeup: float = 1.0
     w_supervised: float = 20.0
     w_identity: float = 10.0
+    augment_bare: bool = True
+    tone_jitter: float = 0.05
 
 
 @dataclass
@@ -109,6 +111,21 @@ def _batch(items: list, rng: np.random.Generator, size: int, make) -> torch.Tens
     return torch.stack([make() for _ in range(size)])
 
 
+def augment_bare(albedos: torch.Tensor, raster: UVRaster, rng: np.random.Generator, tone_jitter: float) -> torch.Tensor:
+    """Other bare faces from (B, 3, N, N) bare albedos: each mirrored across the layout's symmetry
+    with probability 1/2, and its skin tone changed by a gain per channel, exp(N(0, tone_jitter)).
+    A bare face mirrored or in another tone is still bare: the identity term then sees more bare
+    faces than the dataset has (E put false makeup on held-out bare faces without it)."""
+    out = []
+    for albedo in albedos:
+        if rng.random() < 0.5:
+            mirrored, valid = raster.mirror(albedo)
+            albedo = torch.where(valid.to(albedo.device), mirrored, albedo)
+        gain = torch.from_numpy(np.exp(rng.normal(0.0, tone_jitter, 3)).astype(np.float32)).to(albedo)
+        out.append((albedo * gain[:, None, None]).clamp(0, 1))
+    return torch.stack(out)
+
+
 def train_extractor(
     data: AlbedoSet,
     raster: UVRaster,
@@ -156,11 +173,15 @@ def train_extractor(
         return skin_albedo(raster, rng).to(device)
 
     last: dict = {}
+    def bare_batch() -> torch.Tensor:
+        batch = _batch(data.bare, rng, n, procedural).to(device)
+        return augment_bare(batch, raster, rng, settings.tone_jitter) if settings.augment_bare and data.bare else batch
+
     while step < settings.steps:
-        bare_n = _batch(data.bare, rng, n, procedural).to(device)
+        bare_n = bare_batch()
         synthetic = rng.random() < settings.synthetic_ratio or not data.makeup
         if synthetic:
-            bases = _batch(data.bare, rng, n, procedural).to(device)
+            bases = bare_batch()
             made = [apply_makeup(b, sample_spec(rng), raster) for b in bases]
             d_m = torch.stack([m.albedo for m in made])
         else:

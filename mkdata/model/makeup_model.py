@@ -155,13 +155,19 @@ def _select(frame, kind: str):
     return ok
 
 
-def _batches(dataset: Path, rows, kind: str, size: int, batch: int) -> Iterator[np.ndarray]:
+def _batches(dataset: Path, rows, kind: str, size: int, batch: int, cache: dict | None = None) -> Iterator[np.ndarray]:
     from mkdata.dataset.catalog import load_textures
 
     chunk = []
     for _, row in rows.iterrows():
-        layers = load_textures(dataset, row, layers_needed(kind))
-        chunk.append(resize_chw(features(kind, layers, row["label"]), size))
+        key = (row["id"], row["exr_path"], kind, size)
+        if cache is not None and key in cache:
+            chunk.append(cache[key])
+        else:
+            layers = load_textures(dataset, row, layers_needed(kind))
+            chunk.append(resize_chw(features(kind, layers, row["label"]), size))
+            if cache is not None:
+                cache[key] = chunk[-1]
         if len(chunk) == batch:
             yield np.stack(chunk)
             chunk = []
@@ -180,6 +186,8 @@ def fit_dataset(
     holdout: float = 0.1,
     batch_size: int = 64,
     augment_flip: bool = False,
+    with_base: bool = True,
+    cache: dict | None = None,
     progress=None,
 ) -> MakeupModel:
     """Fit a model of ``kind`` on the ok samples of a built dataset (out of core).
@@ -188,6 +196,9 @@ def fit_dataset(
     ``holdout``: the fraction of samples (chosen by a hash of the id, so stable) kept out of the
     fit to measure the reconstruction error against the number of components.
     ``augment_flip``: also fit the left-right mirrored textures (the layout is symmetric).
+    ``with_base``: store the mean bare skin of (up to) 64 samples as the model's base albedo
+    (``made_up`` composes onto it); without, the base is zeros. ``cache``: a dict that keeps the
+    textures read (for several fits over overlapping samples; it holds them all in memory).
     """
     from mkdata.dataset.catalog import load_textures, read_catalog
     from mkdata.uv.layout import load_layout, rasterize_layout
@@ -224,7 +235,7 @@ def fit_dataset(
 
     def stream():
         done = 0
-        for block in _batches(dataset, train, kind, size, batch_size):
+        for block in _batches(dataset, train, kind, size, batch_size, cache):
             yield block
             if augment_flip:
                 yield mirror(block)
@@ -239,7 +250,7 @@ def fit_dataset(
     if len(held):
         curve = {int(n): v for n, v in pca.reconstruction_rmse(np.concatenate(list(_batches(dataset, held, kind, size, batch_size)))).items()}
     base = np.zeros((3, size, size), np.float32)
-    bare_rows = frame.head(64)
+    bare_rows = frame.head(64) if with_base else frame.head(0)
     if len(bare_rows):
         base = np.mean([resize_chw(features("albedo", load_textures(dataset, r, ["bare"]), "makeup"), size)
                         for _, r in bare_rows.iterrows()], axis=0) * mask

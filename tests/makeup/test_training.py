@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
 
 from mkdata.errors import ConfigError
-from mkdata.makeup.training import AlbedoSet, LearnedExtractor, TrainSettings, histogram_loss, train_extractor
+from mkdata.makeup.training import AlbedoSet, LearnedExtractor, TrainSettings, augment_bare, histogram_loss, train_extractor
 from mkdata.uv.layout import rasterize_layout
 
 
@@ -26,6 +27,29 @@ def test_histogram_loss_is_zero_for_matching_histograms():
     shuffled = x.flatten(2)[:, :, torch.randperm(64)].view(1, 3, 8, 8)
     assert float(histogram_loss(x, shuffled, mask)) == pytest.approx(0.0, abs=1e-7)
     assert float(histogram_loss(x, x * 0.5, mask)) > 0.05
+
+
+def test_bare_augmentation_mirrors_half_and_changes_the_tone_only(raster):
+    """Each augmented bare face is the face or its mirror image, times one gain per channel."""
+    n = raster.size
+    face = raster.covered
+    albedo = (torch.linspace(0.2, 0.6, n)[None, None, :] * torch.tensor([1.0, 0.8, 0.6])[:, None, None]).expand(3, n, n)
+    albedo = (albedo * face).contiguous()  # left-right ramp: its mirror image differs
+    mirrored, valid = raster.mirror(albedo)
+    mirrored = torch.where(valid, mirrored, albedo)
+    rng = np.random.default_rng(0)
+    out = augment_bare(albedo[None].expand(200, -1, -1, -1), raster, rng, tone_jitter=0.05)
+    inside = face & valid & (albedo[0] > 0.1)
+    flips = 0
+    for x in out:
+        gain = x[:, inside].sum(1) / albedo[:, inside].sum(1)
+        as_is = torch.allclose(x[:, inside], (albedo * gain[:, None, None])[:, inside], atol=1e-5)
+        gain_m = x[:, inside].sum(1) / mirrored[:, inside].sum(1)
+        as_mirror = torch.allclose(x[:, inside], (mirrored * gain_m[:, None, None])[:, inside], atol=1e-5)
+        assert as_is != as_mirror, "each output is the face or its mirror image, not both or neither"
+        assert ((gain > 0.8) & (gain < 1.25)).all()
+        flips += as_mirror
+    assert 70 < flips < 130
 
 
 def test_resume_continues_exactly(raster, tmp_path):
