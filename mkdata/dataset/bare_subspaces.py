@@ -119,7 +119,7 @@ def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = C
         identity = f"{DATASET_SPEC}/{part}:{digest}"
         assert model_file(identity) == f"{MODELS_DIR}/{name}"
         assign_part[part] = Assignment(f"prior:{path}", identity)
-        record_parts[part] = {"file": f"{MODELS_DIR}/{name}", "faces": len(members), "components": k}
+        record_parts[part] = {"file": f"{MODELS_DIR}/{name}", "identity": identity, "faces": len(members), "components": k}
         if progress is not None:
             progress(n + 1, len(parts))
     assignments = {}
@@ -130,6 +130,16 @@ def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = C
     record = {"faces": len(bare), "used": True, "folds": len(parts) - 1, "flip": flip, "parts": record_parts,
               "rule": "non-makeup faces of fold j: heldout<j>, fitted on the other folds; every other face: full"}
     return SubspacePlan(assignments, record, tuple(p["file"] for p in record_parts.values()))
+
+
+def current_full(dataset: str | Path, record: dict | None) -> Assignment | None:
+    """The ``full`` subspace of a dataset's last plan (its manifest's ``bare_subspace``), when its
+    file is still there: a new makeup face can be extracted with it at once (it is what the next
+    plan gives it unless the non-makeup faces changed)."""
+    part = ((record or {}).get("parts") or {}).get("full") if (record or {}).get("used") else None
+    if not part or "identity" not in part or not (Path(dataset) / part["file"]).is_file():
+        return None
+    return Assignment(f"prior:{Path(dataset) / part['file']}", part["identity"])
 
 
 def model_file(identity: str) -> str | None:

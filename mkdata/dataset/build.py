@@ -37,8 +37,8 @@ import numpy as np
 from mkdata import __version__
 from mkdata.color import LINEAR_COLORSPACE
 from mkdata.dataset.bare_subspaces import (
-    COMPONENTS as BARE_COMPONENTS, DATASET_SPEC, FLIP as BARE_FLIP, FOLDS as BARE_FOLDS, MIN_FACES as BARE_MIN_FACES, MODELS_DIR, Assignment,
-    model_file, plan_subspaces, remove_unused_models,
+    COMPONENTS as BARE_COMPONENTS, DATASET_SPEC, FLIP as BARE_FLIP, FOLDS as BARE_FOLDS, MIN_FACES as BARE_MIN_FACES,
+    MODELS_DIR, Assignment, current_full, model_file, plan_subspaces, remove_unused_models,
 )
 from mkdata.dataset.catalog import CATALOG_SCHEMA_FILE, commit_catalog, write_json_atomic
 from mkdata.dataset.ingest import Ingest, scan_source
@@ -708,6 +708,13 @@ def build_dataset(
         if limit is not None:
             todo = todo[: max(0, limit)]
         tasks = [{**common, "sample": asdict(sample)} for sample in todo]
+        full = current_full(dataset, (manifest or {}).get("bare_subspace")) if extractor == DATASET_SPEC else None
+        if full is not None:
+            # new makeup faces get the current full subspace now: no second extraction unless the
+            # non-makeup faces change
+            for task in tasks:
+                if task["sample"]["label"] != "non-makeup":
+                    task.update(extractor=full.spec, extractor_id=full.identity)
         if on_ingest is not None:
             on_ingest(ingest, len(tasks))
 

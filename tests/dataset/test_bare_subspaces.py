@@ -67,7 +67,7 @@ def test_every_bare_face_gets_a_subspace_that_never_saw_it(own):
     assert summary.built == 8 and summary.reextracted == 8 and not summary.reextract_failures
     record = json.loads((dataset / "dataset.json").read_text())["bare_subspace"]
     assert record["used"] and record["faces"] == 6
-    assert record == summary.bare_subspace
+    assert record == summary.bare_subspace and all("identity" in p for p in record["parts"].values())
     frame = read_catalog(dataset)
     bare_ids = set(frame.loc[frame["label"] == "non-makeup", "id"])
     assert record["folds"] == 3  # 6 faces: at most len // 2 folds
@@ -221,3 +221,24 @@ def test_cli_build_reports_the_subspaces_and_reextracts(own, tmp_path):
     text = " ".join(result.output.split())
     assert result.exit_code == 0 and "no bare-skin subspace: 6 ok non-makeup faces, fewer than 100" in text
     assert set(read_catalog(copy)["extractor"]) == {"prior"}
+
+
+def test_a_new_makeup_face_is_extracted_once(own, tmp_path, portraits):
+    """Adding makeup faces leaves the subspaces as they are: the new face gets the full one in the
+    first pass and nothing is re-extracted; adding a non-makeup face re-fits and re-extracts."""
+    src, dataset, _ = own
+    source = tmp_path / "src"
+    shutil.copytree(src, source)
+    copy = _copy(dataset, tmp_path)
+    manifest = json.loads((copy / "dataset.json").read_text())
+    (copy / "dataset.json").write_text(json.dumps({**manifest, "source": str(source.resolve())}))
+    image = Image.open(portraits["astronaut"]).convert("RGB")
+    ImageEnhance.Contrast(image).enhance(1.2).save(source / "images" / "makeup" / "astronaut_contrast.png")
+    summary = build_dataset(source, copy, pipeline=TINY, workers=0, bare_min_faces=4)
+    assert (summary.built, summary.reused, summary.reextracted) == (1, 8, 0)
+    frame = read_catalog(copy)
+    new = frame[frame["source_path"].str.endswith("astronaut_contrast.png")].iloc[0]
+    assert new["extractor"] == manifest["bare_subspace"]["parts"]["full"]["identity"]
+    ImageEnhance.Contrast(image).enhance(0.9).save(source / "images" / "non-makeup" / "astronaut_soft.png")
+    summary = build_dataset(source, copy, pipeline=TINY, workers=0, bare_min_faces=4)
+    assert (summary.built, summary.reextracted) == (1, 10) and summary.bare_subspace["faces"] == 7
