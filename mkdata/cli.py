@@ -268,6 +268,8 @@ def train_extractor_command(
     batch_size: int = typer.Option(2, "--batch-size"),
     seed: int = typer.Option(0, "--seed"),
     checkpoint_every: int = typer.Option(50, "--checkpoint-every"),
+    augment_bare: bool = typer.Option(True, "--augment-bare/--no-augment-bare",
+                                      help="also show E the bare faces mirrored and in other skin tones"),
     resume: bool = typer.Option(True, "--resume/--no-resume", help="continue from the checkpoint when it exists"),
     device: str = DEVICE,
 ) -> None:
@@ -286,7 +288,7 @@ def train_extractor_command(
         per_epoch = max(1, -(-len(data.makeup) // batch_size)) if data.makeup else 100
         total = steps if steps is not None else epochs * per_epoch
         settings = TrainSettings(uv_size=uv_size, steps=total, batch_size=batch_size, synthetic_ratio=synthetic_ratio,
-                                 seed=seed, checkpoint_every=checkpoint_every)
+                                 seed=seed, checkpoint_every=checkpoint_every, augment_bare=augment_bare)
         console.print(f"{len(data.makeup)} makeup and {len(data.bare)} bare albedos; {total} steps at {uv_size}x{uv_size}")
         with Progress(TextColumn("train E"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[loss]}"),
                       TimeElapsedColumn(), console=console) as bar:

@@ -728,18 +728,15 @@ def build_dataset(
             commit_catalog(dataset, committed)
             _write_manifest(dataset, ingest, config, {**common, "extractor_id": extractor_id}, committed, summary, started)
 
+        def built(row: dict) -> None:
+            rows[row["id"]] = row
+            summary.built += 1
+            if on_row is not None:
+                on_row(row)
+
         commit()
-        last = time.monotonic()
         try:
-            results = run_ray(tasks, workers, ray_address, gpus_per_task) if executor == "ray" else run_local(tasks, workers)
-            for row in results:
-                rows[row["id"]] = row
-                summary.built += 1
-                if on_row is not None:
-                    on_row(row)
-                if time.monotonic() - last > commit_every_s:
-                    commit()
-                    last = time.monotonic()
+            _consume(_execute(tasks, executor, workers, ray_address, gpus_per_task), built, commit, commit_every_s)
         finally:
             # also on Ctrl-C: what was built is committed
             journal = read_journal(dataset)
@@ -770,23 +767,21 @@ def build_dataset(
         tasks = [{**common, "sample": asdict(ids[r["id"]]), "row": r, "extractor": wanted[r["id"]].spec,
                   "extractor_id": wanted[r["id"]].identity} for r in redo]
         on_done = on_reextract(len(tasks)) if on_reextract is not None and tasks else None
-        last = time.monotonic()
+
+        def reextracted(row: dict) -> None:
+            if "reextract_error" in row:
+                summary.reextract_failures.append({"id": row["id"], "source_path": row["source_path"],
+                                                   "error": row.pop("reextract_error")})
+            else:
+                rows[row["id"]] = row
+                summary.reextracted += 1
+            if on_done is not None:
+                on_done(row)
+
         try:
             if tasks:
-                run = (run_ray(tasks, workers, ray_address, gpus_per_task, function=reextract_sample) if executor == "ray"
-                       else run_local(tasks, workers, function=reextract_sample))
-                for row in run:
-                    if "reextract_error" in row:
-                        summary.reextract_failures.append({"id": row["id"], "source_path": row["source_path"],
-                                                           "error": row.pop("reextract_error")})
-                    else:
-                        rows[row["id"]] = row
-                        summary.reextracted += 1
-                    if on_done is not None:
-                        on_done(row)
-                    if time.monotonic() - last > commit_every_s:
-                        commit()
-                        last = time.monotonic()
+                _consume(_execute(tasks, executor, workers, ray_address, gpus_per_task, reextract_sample),
+                         reextracted, commit, commit_every_s)
         finally:
             journal = read_journal(dataset)
             rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
@@ -797,6 +792,23 @@ def build_dataset(
             in_use = {model_file(r.get("extractor", "")) for r in committed} - {None}
             remove_unused_models(dataset, in_use | set(plan.files if plan is not None else ()))
     return summary
+
+
+def _execute(tasks: list[dict], executor: str, workers: int, ray_address: str | None, gpus_per_task: float,
+             function: Callable[[dict], dict] | None = None) -> Iterator[dict]:
+    if executor == "ray":
+        return run_ray(tasks, workers, ray_address, gpus_per_task, function=function)
+    return run_local(tasks, workers, function=function)
+
+
+def _consume(results: Iterator[dict], handle: Callable[[dict], None], commit: Callable[[], None], every_s: float) -> None:
+    """Hand each row to ``handle`` as it comes, committing the catalog every ``every_s`` seconds."""
+    last = time.monotonic()
+    for row in results:
+        handle(row)
+        if time.monotonic() - last > every_s:
+            commit()
+            last = time.monotonic()
 
 
 def _catalog_rows(ingest: Ingest, rows: dict[str, dict], common: dict) -> list[dict]:
