@@ -16,7 +16,7 @@
    bare albedo, target <= 0.02 on every face). Seconds per image; training seconds per step.
 
 Usage: python benchmarks/train_eval_extractor.py [--steps 1600] [--dir bench-results/extractor]
-       [--checkpoint FILE] [--components 20] [--fold 0|1] [--out FILE]
+       [--checkpoint FILE] [--components 20] [--fold 0|1] [--augment-bare] [--out FILE]
        python benchmarks/train_eval_extractor.py --pool FOLD0.json FOLD1.json [--out FILE]
 """
 
@@ -139,6 +139,7 @@ def main() -> int:
     parser.add_argument("--checkpoint", type=Path, default=None, help="default: DIR/extractor[_foldN].ckpt (resumed when there)")
     parser.add_argument("--fold", type=int, choices=(0, 1), default=0, help="which half of the bare albedos is held out")
     parser.add_argument("--pool", type=Path, nargs="+", default=None, help="merge these fold JSONs and exit")
+    parser.add_argument("--augment-bare", action="store_true", help="train E with mirrored and re-toned bare faces")
     args = parser.parse_args()
     if args.pool:
         result = pool(args.pool)
@@ -155,7 +156,7 @@ def main() -> int:
     train_raster, raster = rasterize_layout(load_layout(), 128), rasterize_layout(load_layout(), 256)
     data = load_albedo_folders([args.dir / "albedos"], train_raster)
     held_out, train_bare = halves(data.bare, args.fold)
-    settings = TrainSettings(uv_size=128, steps=args.steps, checkpoint_every=100)
+    settings = TrainSettings(uv_size=128, steps=args.steps, checkpoint_every=100, augment_bare=args.augment_bare)
     done_before = int(torch.load(checkpoint, weights_only=False)["step"]) if checkpoint.is_file() else 0
     start = time.perf_counter()
     train_extractor(AlbedoSet(makeup=data.makeup, bare=train_bare), train_raster, settings, checkpoint, resume=True)

@@ -268,7 +268,7 @@ def train_extractor_command(
     batch_size: int = typer.Option(2, "--batch-size"),
     seed: int = typer.Option(0, "--seed"),
     checkpoint_every: int = typer.Option(50, "--checkpoint-every"),
-    augment_bare: bool = typer.Option(True, "--augment-bare/--no-augment-bare",
+    augment_bare: bool = typer.Option(False, "--augment-bare/--no-augment-bare",
                                       help="also show E the bare faces mirrored and in other skin tones"),
     resume: bool = typer.Option(True, "--resume/--no-resume", help="continue from the checkpoint when it exists"),
     device: str = DEVICE,

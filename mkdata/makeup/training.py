@@ -53,7 +53,7 @@ class TrainSettings:
     w_makeup: float = 1.0
     w_supervised: float = 20.0
     w_identity: float = 10.0
-    augment_bare: bool = True
+    augment_bare: bool = False
     tone_jitter: float = 0.05
 
 
@@ -114,8 +114,10 @@ def _batch(items: list, rng: np.random.Generator, size: int, make) -> torch.Tens
 def augment_bare(albedos: torch.Tensor, raster: UVRaster, rng: np.random.Generator, tone_jitter: float) -> torch.Tensor:
     """Other bare faces from (B, 3, N, N) bare albedos: each mirrored across the layout's symmetry
     with probability 1/2, and its skin tone changed by a gain per channel, exp(N(0, tone_jitter)).
-    A bare face mirrored or in another tone is still bare: the identity term then sees more bare
-    faces than the dataset has (E put false makeup on held-out bare faces without it)."""
+    A bare face mirrored or in another tone is still bare, so the identity term sees more bare
+    faces than the dataset has. Off by default: on the held-out protocol of
+    benchmarks/train_eval_extractor.py it did not remove E's false makeup on unseen bare faces
+    (README, "Makeup")."""
     out = []
     for albedo in albedos:
         if rng.random() < 0.5:
