@@ -377,7 +377,7 @@ def build(
             out.print(f"bare-skin subspaces of {bare['faces']} non-makeup faces: full (K={bare['parts']['full']['components']}) "
                       f"and {bare['folds']} with one fold held out ({span('faces')} faces, K={span('components')}): {output}/models")
         else:
-            out.print(f"[yellow]no bare-skin subspace[/]: {bare['reason']}")
+            out.print(f"[yellow]no bare-skin subspace[/] ({bare['reason']}): the plain prior, a smooth skin model")
     for failure in summary.reextract_failures[:20]:
         out.print(f"  [red]not re-extracted[/] {failure['source_path']}: {failure['error']}")
     for failure in summary.failures[:20]:

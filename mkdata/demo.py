@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     bare = summary.bare_subspace
     if bare is not None:
         console.print("extractor: " + (f"bare-skin subspaces of its {bare['faces']} non-makeup faces" if bare["used"]
-                                       else f"the plain prior ({bare['reason']})"))
+                                       else f"the plain prior, a smooth skin model ({bare['reason']})"))
     report = write_report(dataset, args.out / "report.html")
     config = load_pipeline(args.pipeline)
     example = source / "images" / "makeup" / "grace_hopper_look1.png"

@@ -91,7 +91,7 @@ def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = C
         plain = Assignment("prior", "prior")
         return SubspacePlan({r["id"]: plain for r in ok}, {
             "faces": len(bare), "used": False,
-            "reason": f"{len(bare)} ok non-makeup faces, fewer than {min_faces}: the plain prior (a smooth skin model)"})
+            "reason": f"{len(bare)} ok non-makeup faces, fewer than {min_faces}"})
     layouts = {r["uv_layout"] for r in ok}
     sizes = {int(r["uv_size"]) for r in ok}
     if len(layouts) != 1 or len(sizes) != 1:

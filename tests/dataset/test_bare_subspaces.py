@@ -219,7 +219,7 @@ def test_cli_build_reports_the_subspaces_and_reextracts(own, tmp_path):
     assert json.loads((copy / "dataset.json").read_text())["bare_subspace"]["folds"] == 2
     result = runner.invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0", "--bare-min-faces", "100"])
     text = " ".join(result.output.split())
-    assert result.exit_code == 0 and "no bare-skin subspace: 6 ok non-makeup faces, fewer than 100" in text
+    assert result.exit_code == 0 and "no bare-skin subspace (6 ok non-makeup faces, fewer than 100): the plain prior" in text
     assert set(read_catalog(copy)["extractor"]) == {"prior"}
 
 
