@@ -8,9 +8,9 @@
 - recall on real makeup samples: mean (1 - A) over lips, eye surrounds and cheeks.
 
 With ``--extractor as-built``, each sample gets the extractor its catalog row records: for a
-dataset of ``mkdata build`` (default ``prior:dataset``) a non-makeup face gets the subspace of the
-other fold, which never saw it (mkdata.dataset.bare_subspaces), so this evaluates the build's
-default extractor on held-out bare bases.
+dataset of ``mkdata build`` (default ``prior:dataset``) a non-makeup face gets the subspace fitted
+without its fold, which never saw it (mkdata.dataset.bare_subspaces), so this evaluates the
+build's default extractor on held-out bare bases.
 
 With ``--cross-fit K`` (two datasets), the prior extractor gets a bare-skin subspace for each
 dataset fitted on the *other* dataset's non-makeup faces (``fit_dataset(kind="albedo",
@@ -60,6 +60,8 @@ def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None, looks
     from mkdata.steps.extract import load_extractor
     from mkdata.uv.layout import load_layout, rasterize_layout
 
+    from mkdata.dataset.bare_subspaces import recorded_spec
+
     as_built = extractor_spec == "as-built"
     extractor = None if as_built else load_extractor(extractor_spec)
     extractors = {d: extractor for d in datasets}
@@ -68,8 +70,6 @@ def evaluate(datasets, extractor_spec="prior", limit=None, cross_fit=None, looks
     def extractor_of(dataset, row):
         if not as_built:
             return extractors[dataset]
-        from mkdata.dataset.bare_subspaces import recorded_spec
-
         spec = recorded_spec(dataset, row["extractor"])
         if spec not in loaded:
             loaded[spec] = load_extractor(spec)

@@ -71,7 +71,7 @@ def _digest(rows: list[dict], components: int, uv_size: int, uv_layout: str, fli
 
 
 def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = COMPONENTS,
-                   min_faces: int = MIN_FACES, folds: int = FOLDS, flip: bool = FLIP, progress=None) -> SubspacePlan:
+                   min_faces: int = MIN_FACES, folds: int = FOLDS, flip: bool = FLIP) -> SubspacePlan:
     """Fit (or reuse) the subspaces for the ok ``rows`` of a dataset and assign one to each row.
 
     Fewer than ``min_faces`` (at least 4) ok non-makeup rows: every row gets the plain prior, and
@@ -106,22 +106,18 @@ def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = C
     # the folds overlap: read each face once when they all fit in memory (1 GiB), else stream
     cache = {} if len(bare) * 3 * uv_size**2 * 4 <= 2**30 else None
     assign_part, record_parts = {}, {}
-    for n, (part, members) in enumerate(parts.items()):
+    for part, members in parts.items():
         k = max(1, min(components, len(members) // 2))
-        digest = _digest(members, k, uv_size, uv_layout, flip)
-        name = f"bare-{part}-{digest}.npz"
-        path = folder / name
+        identity = f"{DATASET_SPEC}/{part}:{_digest(members, k, uv_size, uv_layout, flip)}"
+        file = model_file(identity)
+        path = dataset / file
         if not path.is_file():
             model = fit_dataset(dataset, kind="albedo", where="label == 'non-makeup'", ids=[r["id"] for r in members],
                                 holdout=0, n_components=k, augment_flip=flip, with_base=False, cache=cache)
-            model.meta["bare_subspace"] = {"part": part, "digest": digest}
+            model.meta["bare_subspace"] = {"part": part, "identity": identity}
             model.save(path)  # atomic
-        identity = f"{DATASET_SPEC}/{part}:{digest}"
-        assert model_file(identity) == f"{MODELS_DIR}/{name}"
         assign_part[part] = Assignment(f"prior:{path}", identity)
-        record_parts[part] = {"file": f"{MODELS_DIR}/{name}", "identity": identity, "faces": len(members), "components": k}
-        if progress is not None:
-            progress(n + 1, len(parts))
+        record_parts[part] = {"file": file, "identity": identity, "faces": len(members), "components": k}
     assignments = {}
     for r in ok:
         fold = fold_of.get(r["id"])

@@ -359,7 +359,7 @@ def reextract_sample(task: dict) -> dict:
     """Run another extractor on a built sample (runs in a worker); return its new row.
 
     The decomposition is not redone: the refined albedo, shading and specular come from the
-    sample's EXR; only step 0 is redone (deterministic, about a second) to render the result over
+    sample's EXR; only step 0 is redone (deterministic, about 0.1 s at 256) to render the result over
     the portrait. The sample gets a new version (EXR with the makeup layers replaced, thumbnails,
     the ``final`` Table 1 row of metrics.json) and its row the new extractor. Never raises for a bad
     sample: on failure the sample keeps its old version and row, and the returned row carries
@@ -391,9 +391,7 @@ def reextract_sample(task: dict) -> dict:
         seconds_extract = time.perf_counter() - t0
 
         staging.mkdir(parents=True, exist_ok=True)
-        attributes = {k: v for k, v in exr.attributes.items() if k.startswith("mkdata:")
-                      and k not in ("mkdata:schema", "mkdata:file", "mkdata:version", "mkdata:colorspace")}
-        attributes["mkdata:extractor"] = task["extractor_id"]
+        attributes = {**exr.provenance(), "mkdata:extractor": task["extractor_id"]}
         write_exr(staging / "materials.exr", {**exr.layers, **made_up_layers(made)}, kind="materials", attributes=attributes)
         thumbs = write_thumbnails(staging / "thumbs", unwrapped, albedo, shading, specular, made)
         for name in ("lighting.json", "geometry.json"):
@@ -723,10 +721,11 @@ def build_dataset(
                 if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256}
         summary = BuildSummary(dataset=str(dataset), total=len(ingest.samples), reused=len(reuse))
 
-        def commit() -> None:
+        def commit() -> list[dict]:
             committed = _catalog_rows(ingest, rows, common)
             commit_catalog(dataset, committed)
             _write_manifest(dataset, ingest, config, {**common, "extractor_id": extractor_id}, committed, summary, started)
+            return committed
 
         def built(row: dict) -> None:
             rows[row["id"]] = row
@@ -786,8 +785,7 @@ def build_dataset(
             journal = read_journal(dataset)
             rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
             summary.seconds = time.perf_counter() - started
-            commit()
-            committed = _catalog_rows(ingest, rows, common)
+            committed = commit()
             _collect_garbage(dataset, {r["id"]: r for r in committed})
             in_use = {model_file(r.get("extractor", "")) for r in committed} - {None}
             remove_unused_models(dataset, in_use | set(plan.files if plan is not None else ()))

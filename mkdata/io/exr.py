@@ -33,6 +33,12 @@ class ExrImage:
     layers: dict
     attributes: dict
 
+    def provenance(self) -> dict:
+        """The ``mkdata:`` attributes a rewrite of this file carries over: all but those
+        :func:`write_exr` sets itself (schema, file kind, colour space, version)."""
+        own = ("mkdata:schema", "mkdata:file", "mkdata:version", "mkdata:colorspace")
+        return {k: v for k, v in self.attributes.items() if k.startswith("mkdata:") and k not in own}
+
     def layer(self, name: str) -> np.ndarray:
         if name not in self.layers:
             raise KeyError(f"layer {name!r} not in file (has {sorted(self.layers)})")

@@ -175,6 +175,7 @@ def train_extractor(
         return skin_albedo(raster, rng).to(device)
 
     last: dict = {}
+
     def bare_batch() -> torch.Tensor:
         batch = _batch(data.bare, rng, n, procedural).to(device)
         return augment_bare(batch, raster, rng, settings.tone_jitter) if settings.augment_bare and data.bare else batch

@@ -77,8 +77,7 @@ def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout
     raster = rasterize_layout(layout, albedo.shape[-1])
     made = extract_albedo(albedo, raster, load_extractor(extractor))
     layers = {**exr.layers, **made_up_layers(made)}
-    keep = {k: v for k, v in exr.attributes.items() if k.startswith("mkdata:") and k not in ("mkdata:schema", "mkdata:file", "mkdata:version", "mkdata:colorspace")}
-    keep["mkdata:extractor"] = extractor
-    paths = {"materials.exr": write_exr(path, layers, kind="materials", attributes=keep)}
+    attributes = {**exr.provenance(), "mkdata:extractor": extractor}
+    paths = {"materials.exr": write_exr(path, layers, kind="materials", attributes=attributes)}
     paths.update(write_previews(outdir / "previews", made_up_layers(made)))
     return made, paths
