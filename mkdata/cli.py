@@ -19,7 +19,8 @@ from mkdata import __version__
 from mkdata.errors import MkdataError
 
 EXTRACTOR_HELP = ("'prior' (the default, no checkpoint), 'prior:BARE.npz' (the default with a bare-skin model of "
-                  "mkdata model fit --kind albedo --where \"label == 'non-makeup'\") or a checkpoint of mkdata train extractor")
+                  "mkdata model fit --kind albedo --where \"label == 'non-makeup'\"), 'prior:DATASET' (the bare-skin "
+                  "subspace mkdata build fitted on a dataset's non-makeup faces) or a checkpoint of mkdata train extractor")
 BUILD_EXTRACTOR_HELP = ("'prior:dataset' (the default: the prior extractor with bare-skin subspaces fitted on the dataset's own "
                         "non-makeup faces, each of those held out of the subspace it gets; the plain prior below "
                         "--bare-min-faces), or any --extractor of mkdata extract; a changed extractor only re-extracts")

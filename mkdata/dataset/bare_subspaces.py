@@ -138,6 +138,32 @@ def current_full(dataset: str | Path, record: dict | None) -> Assignment | None:
     return Assignment(f"prior:{Path(dataset) / part['file']}", part["identity"])
 
 
+def dataset_subspace(dataset: str | Path) -> Path:
+    """The ``full`` subspace file of a built dataset (fitted on all its ok non-makeup faces), for
+    ``--extractor prior:DATASET`` on portraits outside it.
+
+    Raises:
+        ConfigError: ``dataset`` is not a dataset of ``mkdata build``, or it has no subspace (too
+            few non-makeup faces, or built with another extractor); the message says which.
+    """
+    dataset = Path(dataset)
+    path = dataset / "dataset.json"
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError("not a dataset of mkdata build (no dataset.json)", dataset) from None
+    except ValueError as exc:
+        raise ConfigError(f"dataset.json is not valid JSON ({exc})", path) from exc
+    record = manifest.get("bare_subspace") or {}
+    part = (record.get("parts") or {}).get("full") if record.get("used") else None
+    if not part:
+        why = record.get("reason") or "it was built without --extractor prior:dataset"
+        raise ConfigError(f"dataset has no bare-skin subspace ({why})", dataset)
+    if not (dataset / part["file"]).is_file():
+        raise ConfigError(f"the dataset's bare-skin subspace {part['file']} is gone (run mkdata build again)", dataset)
+    return dataset / part["file"]
+
+
 def model_file(identity: str) -> str | None:
     """The model file (relative to the dataset) behind a row's extractor identity
     ``prior:dataset/<part>:<digest>``; None for any other extractor."""

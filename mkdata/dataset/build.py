@@ -664,6 +664,11 @@ def build_dataset(
     dataset = Path(dataset)
     workers = os.cpu_count() or 1 if workers is None else workers
     config = load_pipeline(pipeline)
+    from mkdata.steps.extract import resolve_extractor_spec
+
+    if extractor.startswith("prior:") and extractor != DATASET_SPEC and Path(extractor.removeprefix("prior:")).resolve() == dataset.resolve():
+        raise ConfigError("--extractor prior:DATASET names the dataset being built: use prior:dataset", dataset)
+    extractor = resolve_extractor_spec(extractor)  # prior:OTHER_DATASET -> its subspace file, fixed for this build
     extractor_id = extractor_identity(extractor)
     # the first pass of prior:dataset runs the plain prior: the subspaces need the decompositions
     first_pass = "prior" if extractor == DATASET_SPEC else extractor

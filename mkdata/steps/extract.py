@@ -28,6 +28,8 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     - ``prior:MODEL.npz``: the default with a bare-skin subspace, an ``albedo`` model of
       ``mkdata model fit DATASET --kind albedo --where "label == 'non-makeup'"`` (``mkdata build``
       fits its own into ``DATASET/models/``: ``prior:dataset``, :mod:`mkdata.dataset.bare_subspaces`);
+    - ``prior:DATASET``: a built dataset's own subspace, fitted on all its non-makeup faces (for
+      portraits outside the dataset);
     - the path of a checkpoint of ``mkdata train extractor``.
     """
     if spec == "prior":
@@ -35,6 +37,7 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     if spec == "prior:dataset":
         raise ConfigError("'prior:dataset' (the subspaces of a dataset's own non-makeup faces) is for mkdata build; "
                           "here give 'prior', 'prior:MODEL.npz' (e.g. DATASET/models/bare-full-*.npz) or a checkpoint")
+    spec = resolve_extractor_spec(spec)
     if spec.startswith("prior:"):
         return PriorExtractor(bare_subspace=BareSubspace.load(spec.removeprefix("prior:")))
     path = Path(spec)
@@ -43,6 +46,16 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     from mkdata.makeup.training import LearnedExtractor
 
     return LearnedExtractor(path, device=device)
+
+
+def resolve_extractor_spec(spec: str) -> str:
+    """``prior:DATASET`` (a folder) -> ``prior:FILE`` of that dataset's ``full`` bare-skin
+    subspace; every other spec as it is."""
+    if spec.startswith("prior:") and spec != "prior:dataset" and Path(spec.removeprefix("prior:")).is_dir():
+        from mkdata.dataset.bare_subspaces import dataset_subspace
+
+        return f"prior:{dataset_subspace(spec.removeprefix('prior:'))}"
+    return spec
 
 
 def made_up_layers(made: MadeUp) -> dict[str, np.ndarray]:

@@ -242,3 +242,48 @@ def test_a_new_makeup_face_is_extracted_once(own, tmp_path, portraits):
     ImageEnhance.Contrast(image).enhance(0.9).save(source / "images" / "non-makeup" / "astronaut_soft.png")
     summary = build_dataset(source, copy, pipeline=TINY, workers=0, bare_min_faces=4)
     assert (summary.built, summary.reextracted) == (1, 10) and summary.bare_subspace["faces"] == 7
+
+
+def test_prior_dataset_folder_is_its_full_subspace(own, tmp_path):
+    """``--extractor prior:DATASET`` (a folder) runs the prior with the subspace that dataset fitted on
+    all its non-makeup faces: for single portraits, and for building another collection."""
+    from typer.testing import CliRunner
+
+    from mkdata.cli import app
+    from mkdata.dataset.bare_subspaces import dataset_subspace
+    from mkdata.makeup.bare_subspace import BareSubspace
+    from mkdata.steps.extract import resolve_extractor_spec
+
+    src, dataset, _ = own
+    full = dataset / json.loads((dataset / "dataset.json").read_text())["bare_subspace"]["parts"]["full"]["file"]
+    assert dataset_subspace(dataset) == full and resolve_extractor_spec(f"prior:{dataset}") == f"prior:{full}"
+    extractor = load_extractor(f"prior:{dataset}")
+    expected = BareSubspace.load(full)
+    assert extractor.bare_subspace.name == full.name
+    torch.testing.assert_close(extractor.bare_subspace.basis, expected.basis, rtol=0, atol=0)
+    # another dataset built with it: every face re-extracted with that one file, recorded by name and hash
+    copy = _copy(dataset, tmp_path)
+    result = CliRunner().invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0",
+                                      "--extractor", f"prior:{dataset}"])
+    assert result.exit_code == 0, result.output
+    identities = set(read_catalog(copy)["extractor"])
+    assert len(identities) == 1 and identities.pop().startswith(f"prior:{full.name}:")
+    # naming the dataset being built is refused (that is prior:dataset)
+    with pytest.raises(ConfigError, match="names the dataset being built"):
+        build_dataset(src, copy, pipeline=TINY, workers=0, extractor=f"prior:{copy}")
+
+
+def test_prior_dataset_folder_errors_say_why(own, tmp_path):
+    src, dataset, _ = own
+    with pytest.raises(ConfigError, match="not a dataset of mkdata build"):
+        load_extractor(f"prior:{tmp_path}")
+    copy = _copy(dataset, tmp_path)
+    build_dataset(src, copy, pipeline=TINY, workers=0, bare_min_faces=7)
+    with pytest.raises(ConfigError, match="6 ok non-makeup faces, fewer than 7"):
+        load_extractor(f"prior:{copy}")
+    gone = tmp_path / "gone"
+    shutil.copytree(dataset, gone, symlinks=True)
+    for model in (gone / "models").glob("bare-full-*.npz"):
+        model.unlink()
+    with pytest.raises(ConfigError, match="is gone"):
+        load_extractor(f"prior:{gone}")
