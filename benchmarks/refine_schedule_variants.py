@@ -5,8 +5,9 @@ The completed textures, coarse materials and literal-schedule results are comput
 cached (``--cache``, a torch file; they hold research-only data, keep them out of the repository).
 Each variant is a JSON object of ``[refine]`` overrides on the eg2023 preset; for each portrait it
 reports the final loss relative to the literal schedule's, its terms, the parts of the prior
-(albedo, normal, specular, SH) and the share of the albedo-prior gap that lies in the 4-texel band
-along the face mask's edge.
+(albedo, normal, specular, SH), the share of the albedo-prior gap that lies in the 4-texel band
+along the face mask's edge, and how many of its iterations the literal schedule needs to reach the
+variant's final loss (with its own loss, relative to its final one, every 50 iterations).
 
 Usage: python benchmarks/refine_schedule_variants.py [VARIANT_JSON ...] [--cache FILE] [--out FILE]
   e.g. '{}' (the preset as it is) '{"masked_pyramid": false, "scale_tv_normal": false,
@@ -100,12 +101,20 @@ def main() -> int:
             face = item["face"]
             band = face & dilate(~face, 4)
             gap = gap_map - plain_map
+            # how many iterations the literal schedule needs to reach this variant's final loss
+            # (history[i] is its loss after i steps)
+            matched = next((i for i, value in enumerate(plain.history) if value <= result.loss), None)
             rows.append({
                 "image": item["name"], "loss_vs_plain": result.loss / plain.loss - 1, "seconds": result.seconds,
+                "literal_iterations_to_match": matched,
+                "literal_loss_vs_final_after": {str(i): plain.history[i] / plain.loss - 1
+                                                for i in range(50, len(plain.history), 50)},
                 "terms": result.terms, "plain_terms": plain.terms, "prior_parts": parts, "plain_prior_parts": plain_parts,
                 "edge_band_share_of_albedo_prior_gap": float(gap[band].sum() / gap[face].sum()),
             })
-            print(f"{text}  {item['name']}: {100 * rows[-1]['loss_vs_plain']:+.1f}% in {result.seconds:.1f} s, "
+            reached = (f"the literal schedule's loss after {matched} of its {len(plain.history)} iterations" if matched is not None
+                       else "below every iterate of the literal schedule")
+            print(f"{text}  {item['name']}: {100 * rows[-1]['loss_vs_plain']:+.1f}% in {result.seconds:.1f} s ({reached}), "
                   f"prior parts {json.dumps({k: round(v, 4) for k, v in parts.items()})} "
                   f"(literal {json.dumps({k: round(v, 4) for k, v in plain_parts.items()})}), "
                   f"edge band {rows[-1]['edge_band_share_of_albedo_prior_gap']:.2f}", flush=True)
