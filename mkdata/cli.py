@@ -214,8 +214,9 @@ def extract(
 ) -> None:
     """Extract bare skin, makeup and alpha from the refined albedo (adds layers to materials.exr)."""
     try:
-        from mkdata.steps.extract import extract_materials
+        from mkdata.steps.extract import extract_materials, resolve_extractor_spec
 
+        extractor = resolve_extractor_spec(extractor)
         made, paths = extract_materials(outdir, extractor=extractor, uv_layout=uv_layout)
     except MkdataError as error:
         fail(error)
@@ -242,9 +243,11 @@ def run(
     try:
         from mkdata.config import load_pipeline
         from mkdata.pipeline import run_portrait, write_run
+        from mkdata.steps.extract import resolve_extractor_spec
 
         dev = resolve_device(device)
         config = load_pipeline(pipeline)
+        extractor = resolve_extractor_spec(extractor)  # prior:DATASET -> the subspace file it stands for
         start = time.perf_counter()
         with console.status(f"running {image.name} ({config.name})"):
             result = run_portrait(image, config=config, extractor=extractor, mask_path=mask, labels=labels, device=dev,
@@ -253,7 +256,7 @@ def run(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{image}[/]: {config.name}, {time.perf_counter() - start:.1f} s")
+    out.print(f"[green]{image}[/]: {config.name}, extractor {extractor}, {time.perf_counter() - start:.1f} s")
     for name, path in paths.items():
         out.print(f"  {name:14s} {path}")
 

@@ -74,8 +74,10 @@ def extract_albedo(albedo: torch.Tensor, raster: UVRaster, extractor=None) -> Ma
 
 
 def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout: str | None = None) -> tuple[MadeUp, dict]:
-    """Add the makeup layers to ``outdir/materials.exr``; returns the result and the written paths."""
+    """Add the makeup layers to ``outdir/materials.exr``; returns the result and the written paths.
+    The EXR records the extractor's spec, ``prior:DATASET`` as the file it stands for."""
     outdir = Path(outdir)
+    extractor = resolve_extractor_spec(extractor)
     path = outdir / "materials.exr"
     if not path.is_file():
         raise SchemaError("no materials.exr here (run mkdata decompose first)", outdir)

@@ -261,6 +261,14 @@ def test_prior_dataset_folder_is_its_full_subspace(own, tmp_path):
     expected = BareSubspace.load(full)
     assert extractor.bare_subspace.name == full.name
     torch.testing.assert_close(extractor.bare_subspace.basis, expected.basis, rtol=0, atol=0)
+    # mkdata extract on a decomposition outside the dataset records the file, not the folder
+    row = read_catalog(dataset).iloc[0]
+    outdir = tmp_path / "one"
+    shutil.copytree((dataset / row["exr_path"]).parent, outdir)
+    result = CliRunner().invoke(app, ["extract", str(outdir), "--extractor", f"prior:{dataset}"])
+    assert result.exit_code == 0, result.output
+    assert f"prior:{full}" in "".join(result.output.split())  # the output names the file (rich wraps long lines)
+    assert read_exr(outdir / "materials.exr").attributes["mkdata:extractor"] == f"prior:{full}"
     # another dataset built with it: every face re-extracted with that one file, recorded by name and hash
     copy = _copy(dataset, tmp_path)
     result = CliRunner().invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0",
