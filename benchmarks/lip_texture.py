@@ -28,14 +28,9 @@ import torch
 OPACITIES = (0.4, 0.7, 0.9)
 
 
-def _normalised_blur(values, weight, sigma):
-    from mkdata.render.filters import gaussian_blur2d
-
-    return gaussian_blur2d((values * weight)[None], sigma)[0] / gaussian_blur2d(weight[None], sigma)[0].clamp(min=1e-6)
-
-
 def texture(albedo: torch.Tensor, region: torch.Tensor) -> float:
     """Spread of the fine detail of (3, N, N) ``albedo`` over the core of the bool ``region``."""
+    from mkdata.makeup.prior_extractor import _normalised_blur
     from mkdata.render.filters import dilate
 
     n = albedo.shape[-1]
