@@ -47,15 +47,18 @@ def gaussian_blur2d(image: torch.Tensor, sigma: float, kernel_size: int | None =
     k = gaussian_kernel1d(sigma, radius, device=image.device, dtype=image.dtype)
     r = len(k) // 2
     c = image.shape[1]
+    if c > 1:
+        # oneDNN's depthwise convolution is several times faster in channels-last layout
+        image = image.contiguous(memory_format=torch.channels_last)
     if padding == "zeros":
         x = F.conv2d(image, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), padding=(0, r), groups=c)
         return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), padding=(r, 0), groups=c)
     if padding != "reflect":
         raise ValueError(f"padding must be 'reflect' or 'zeros', got {padding!r}")
     mode = "reflect" if min(image.shape[-2:]) > r else "replicate"
-    x = F.pad(image, (r, r, 0, 0), mode=mode)
+    # one 2D pad: padding the rows after the horizontal pass only copies rows of its result
+    x = F.pad(image, (r, r, r, r), mode=mode)
     x = F.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
-    x = F.pad(x, (0, 0, r, r), mode=mode)
     return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
 
 
