@@ -25,21 +25,72 @@ def masked_l1(a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor) -> torch.T
     return ((a - b).abs() * w).sum() / (w.sum() * a.shape[1]).clamp(min=1e-8)
 
 
+class _DifferenceL1(torch.autograd.Function):
+    """Per-channel sum_x w_x |x(p + e) - x(p) - t(p)| along the last two axes, with a hand-written
+    backward pass: autograd's version of the same expression makes about twice as many passes
+    over the maps, which is what a refinement iteration at 512x512 spends its time on."""
+
+    @staticmethod
+    def forward(ctx, x, wx, wy, tx, ty):
+        dx = x[..., :, 1:] - x[..., :, :-1]
+        dy = x[..., 1:, :] - x[..., :-1, :]
+        if tx is not None:
+            dx -= tx
+            dy -= ty
+        sx = torch.sign(dx).mul_(wx)
+        sy = torch.sign(dy).mul_(wy)
+        ctx.save_for_backward(sx, sy)
+        ctx.shape = x.shape
+        return dx.mul_(sx).sum((0, 2, 3)) + dy.mul_(sy).sum((0, 2, 3))
+
+    @staticmethod
+    def backward(ctx, grad):
+        sx, sy = ctx.saved_tensors
+        g = grad.view(1, -1, 1, 1)
+        gx, gy = sx * g, sy * g
+        out = sx.new_zeros(ctx.shape)
+        out[..., :, 1:] += gx
+        out[..., :, :-1] -= gx
+        out[..., 1:, :] += gy
+        out[..., :-1, :] -= gy
+        return out, None, None, None, None
+
+
+def difference_l1(x: torch.Tensor, wx: torch.Tensor, wy: torch.Tensor, targets: tuple | None = None) -> torch.Tensor:
+    """(C,) weighted L1 of the horizontal and vertical neighbour differences of (B, C, H, W) ``x``
+    (minus ``targets`` = (t_x, t_y), the differences of a target image, when given):
+
+        sum_p wx(p) |x(p + e_x) - x(p) - t_x(p)| + sum_p wy(p) |x(p + e_y) - x(p) - t_y(p)|
+
+    ``wx`` (B, 1, H, W - 1) and ``wy`` (B, 1, H - 1, W) are the pair weights, normalisation
+    included. Same value and gradient as the plain expression (the gradient of |0| is 0).
+    """
+    tx, ty = (None, None) if targets is None else targets
+    return _DifferenceL1.apply(x, wx, wy, tx, ty)
+
+
 def total_variation(x: torch.Tensor, weight: torch.Tensor | None = None, *, per_channel: bool = False) -> torch.Tensor:
     """Anisotropic L1 total variation of (B, C, H, W) maps, averaged (optionally masked).
 
     With ``per_channel`` the result is (C,), the TV of each channel; else their mean.
     """
-    dx = (x[..., :, 1:] - x[..., :, :-1]).abs()
-    dy = (x[..., 1:, :] - x[..., :-1, :]).abs()
     if weight is None:
+        dx = (x[..., :, 1:] - x[..., :, :-1]).abs()
+        dy = (x[..., 1:, :] - x[..., :-1, :]).abs()
         tv = dx.mean((0, 2, 3)) + dy.mean((0, 2, 3))
     else:
-        w = weight if weight.ndim == 4 else weight[None, None]
-        wx = w[..., :, 1:] * w[..., :, :-1]
-        wy = w[..., 1:, :] * w[..., :-1, :]
-        tv = (dx * wx).sum((0, 2, 3)) / wx.sum().clamp(min=1e-8) + (dy * wy).sum((0, 2, 3)) / wy.sum().clamp(min=1e-8)
+        wx, wy = pair_weights(weight)
+        tv = difference_l1(x, wx, wy)
     return tv if per_channel else tv.mean()
+
+
+def pair_weights(weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The normalised horizontal and vertical pair weights w(p) w(p + e) / sum of a (B, 1, H, W)
+    or (H, W) texel weight, as :func:`difference_l1` takes them."""
+    w = weight if weight.ndim == 4 else weight[None, None]
+    wx = w[..., :, 1:] * w[..., :, :-1]
+    wy = w[..., 1:, :] * w[..., :-1, :]
+    return wx / wx.sum().clamp(min=1e-8), wy / wy.sum().clamp(min=1e-8)
 
 
 def _gradients(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -54,7 +105,7 @@ class StructuralTarget:
     Attributes:
         image: (B, C, H, W) the target.
         gradients: its horizontal and vertical differences.
-        weights: the horizontal and vertical pair weights w(x) w(x + 1).
+        weights: the normalised horizontal and vertical pair weights (:func:`pair_weights`).
         scales: per SSIM downsampling factor, (factor, pooled target, its SSIM statistics, pooled
             weight); factors that leave fewer than 8 pixels are skipped.
         n_scales: the number of factors asked for (each scale's term is divided by it).
@@ -77,7 +128,7 @@ def structural_target(b: torch.Tensor, weight: torch.Tensor, ssim_scales: tuple[
             continue
         sb = F.avg_pool2d(b, factor)
         scales.append((factor, sb, ssim_statistics(sb), F.avg_pool2d(w, factor)))
-    return StructuralTarget(image=b, gradients=_gradients(b), weights=(w[..., :, 1:] * w[..., :, :-1], w[..., 1:, :] * w[..., :-1, :]),
+    return StructuralTarget(image=b, gradients=_gradients(b), weights=pair_weights(w),
                             scales=tuple(scales), n_scales=len(ssim_scales))
 
 
@@ -97,11 +148,12 @@ def structural_loss(
         if weight is None:
             raise ValueError("structural_loss needs a weight unless b is a StructuralTarget")
         b = structural_target(b, weight, ssim_scales)
-    (ax, ay), (bx, by) = _gradients(a), b.gradients
-    wx, wy = b.weights
-    total = ((ax - bx).abs() * wx).sum() / wx.sum().clamp(min=1e-8) + ((ay - by).abs() * wy).sum() / wy.sum().clamp(min=1e-8)
+    total = difference_l1(a, *b.weights, b.gradients).sum()
+    pooled, done = a, 1
     for factor, sb, stats, sw in b.scales:
-        s = ssim_map(F.avg_pool2d(a, factor), sb, b_stats=stats)[:, None]
+        # a 4x4 average is the 2x2 average of the 2x2 averages: pool from the previous scale
+        pooled, done = (F.avg_pool2d(pooled, factor // done), factor) if factor % done == 0 else (F.avg_pool2d(a, factor), 1)
+        s = ssim_map(pooled, sb, b_stats=stats)[:, None]
         total = total + ((1 - s) * sw).sum() / sw.sum().clamp(min=1e-8) / b.n_scales
     return total
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from mkdata.errors import ConfigError
-from mkdata.losses import VGGPerceptual, masked_l1, structural_loss, structural_target, total_variation
+from mkdata.losses import VGGPerceptual, difference_l1, masked_l1, pair_weights, structural_loss, structural_target, total_variation
 from mkdata.metrics import psnr, rmse, ssim
 from mkdata.render.filters import gaussian_blur2d
 
@@ -46,6 +46,29 @@ def test_tv_and_l1_known_answers():
     assert float(masked_l1(torch.ones(1, 3, 8, 8), torch.zeros(1, 3, 8, 8), w)) == pytest.approx(1.0)
 
 
+def test_difference_l1_matches_the_plain_expression():
+    # the hand-written backward pass against autograd's, with a target's differences, a batch of
+    # two, a partial mask and exact ties (integer maps: many differences are exactly 0, where
+    # |.| has gradient 0)
+    g = torch.Generator().manual_seed(4)
+    for x0 in (torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64),
+               torch.randint(0, 3, (2, 3, 9, 11), generator=g).double()):
+        target = torch.randint(0, 3, (2, 3, 9, 11), generator=g).double()
+        weight = (torch.rand(2, 1, 9, 11, generator=g) > 0.3).double()
+        tx, ty = target[..., :, 1:] - target[..., :, :-1], target[..., 1:, :] - target[..., :-1, :]
+        wx, wy = pair_weights(weight)
+        x = x0.clone().requires_grad_(True)
+        fast = difference_l1(x, wx, wy, (tx, ty))
+        plain = (((x[..., :, 1:] - x[..., :, :-1] - tx).abs() * wx).sum((0, 2, 3))
+                 + ((x[..., 1:, :] - x[..., :-1, :] - ty).abs() * wy).sum((0, 2, 3)))
+        assert fast.shape == (3,) and torch.allclose(fast, plain, rtol=1e-12)
+        upstream = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+        (g_fast,) = torch.autograd.grad(fast, x, upstream)
+        (g_plain,) = torch.autograd.grad(plain, x, upstream)
+        assert torch.allclose(g_fast, g_plain, rtol=1e-12, atol=1e-15)
+    assert torch.autograd.gradcheck(lambda y: difference_l1(y, wx, wy), (torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64).requires_grad_(True),))
+
+
 def test_structural_loss_is_zero_only_for_equal_images():
     g = torch.Generator().manual_seed(1)
     x = torch.rand(1, 3, 64, 64, generator=g)
@@ -81,6 +104,27 @@ def test_zero_padded_blur_matches_reflect_away_from_the_border():
     assert torch.allclose(gaussian_blur2d(ones, 2.0), ones)
     with pytest.raises(ValueError, match="padding"):
         gaussian_blur2d(x, 2.0, padding="wrap")
+
+
+def test_blur_matches_a_direct_convolution():
+    # reflect padding of the whole image once, then the separable taps, written out per texel;
+    # several channels (the convolution runs in channels-last layout) and one
+    import numpy as np
+
+    from mkdata.render.filters import gaussian_kernel1d
+
+    g = torch.Generator().manual_seed(6)
+    for channels in (1, 4):
+        x = torch.rand(1, channels, 13, 17, generator=g, dtype=torch.float64)
+        k = gaussian_kernel1d(1.5, 5, dtype=torch.float64).numpy()
+        padded = np.pad(x[0].numpy(), ((0, 0), (5, 5), (5, 5)), mode="reflect")
+        rows = sum(k[i] * padded[:, :, i:i + 17] for i in range(11))
+        expected = sum(k[i] * rows[:, i:i + 13, :] for i in range(11))
+        assert np.allclose(gaussian_blur2d(x, 1.5, kernel_size=11)[0].numpy(), expected, rtol=1e-12)
+        zero = np.pad(x[0].numpy(), ((0, 0), (5, 5), (5, 5)))
+        rows = sum(k[i] * zero[:, :, i:i + 17] for i in range(11))
+        expected = sum(k[i] * rows[:, i:i + 13, :] for i in range(11))
+        assert np.allclose(gaussian_blur2d(x, 1.5, kernel_size=11, padding="zeros")[0].numpy(), expected, rtol=1e-12)
 
 
 def _fake_vgg16_state() -> dict:
