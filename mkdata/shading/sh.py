@@ -67,8 +67,23 @@ def sh_shading(normals: torch.Tensor, coefficients: torch.Tensor) -> torch.Tenso
         raise ValueError(f"normals must be (B, 3, H, W), got {tuple(normals.shape)}")
     if coefficients.shape[-2:] != (3, 9):
         raise ValueError(f"coefficients must be (B, 3, 9), got {tuple(coefficients.shape)}")
-    basis = sh_basis(normals.permute(0, 2, 3, 1))  # (B, H, W, 9)
-    return torch.einsum("bhwk,bck->bchw", basis, coefficients)
+    # the 8 non-constant basis maps, channel-first: one (3, 8) x (8, H W) product per image
+    x, y, z = normals.unbind(1)
+    basis = torch.stack(
+        [
+            _A1 * _C1 * x,
+            _A1 * _C1 * y,
+            _A1 * _C1 * z,
+            _A2 * _C2 * x * y,
+            _A2 * _C2 * y * z,
+            _A2 * _C2 / (2 * math.sqrt(3)) * (3 * z * z - 1),
+            _A2 * _C2 * x * z,
+            _A2 * _C2 / 2 * (x * x - y * y),
+        ],
+        dim=1,
+    )
+    shading = torch.einsum("bkhw,bck->bchw", basis, coefficients[..., 1:])
+    return shading + DC * coefficients[..., :1, None]
 
 
 def sh_uniform(batch: int = 1, level: float = 1.0, *, device=None, dtype=torch.float32) -> torch.Tensor:

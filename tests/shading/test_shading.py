@@ -42,6 +42,14 @@ def test_shading_is_linear_in_the_coefficients():
     assert torch.allclose(sh_shading(n, a + 2 * b), sh_shading(n, a) + 2 * sh_shading(n, b), atol=1e-5)
 
 
+def test_shading_is_the_basis_weighted_by_the_coefficients():
+    # sh_shading evaluates the basis channel-first; it must equal sum_k L_ck Y_k(n) per texel
+    n = normal_map(6, seed=3, dtype=torch.float64)
+    c = torch.randn(2, 3, 9, dtype=torch.float64)
+    expected = torch.einsum("bhwk,bck->bchw", sh_basis(n.expand(2, -1, -1, -1).permute(0, 2, 3, 1)), c)
+    assert torch.allclose(sh_shading(n.expand(2, -1, -1, -1), c), expected, rtol=1e-12, atol=1e-14)
+
+
 def test_gradients_float64():
     n = normal_map(4, dtype=torch.float64).requires_grad_(True)
     c = torch.randn(1, 3, 9, dtype=torch.float64, requires_grad=True)
