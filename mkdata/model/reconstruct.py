@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from mkdata.geometry.vectors import normalize
 from mkdata.priors import AlbedoPrior
 from mkdata.shading.sh import DC
 from mkdata.steps.coarse import CoarseSettings, _CoarseModel, fit_targets, optimise
@@ -125,7 +126,7 @@ def fit_with_makeup(texture, raster: UVRaster, prior: AlbedoPrior, makeup_model=
 
     with torch.no_grad():
         cover = raster.covered.float()
-        full_normal = F.normalize(texture.normal, dim=0, eps=1e-6) * raster.covered
+        full_normal = normalize(texture.normal, dim=0, eps=1e-6) * raster.covered
         if makeup_model is not None:
             mean, comps, variance = _model_tensors(makeup_model, size, device)
             model.m_mean, model.m_components = mean, comps

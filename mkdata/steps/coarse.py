@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
+from mkdata.geometry.vectors import normalize
 from mkdata.losses import masked_l1
 from mkdata.priors import AlbedoPrior
 from mkdata.render.unwrap import UVTexture
@@ -153,7 +154,7 @@ def fit_targets(texture: UVTexture, raster: UVRaster, fit: int):
     target = downsample(texture.observed * vis, fit) / downsample(vis[None], fit).clamp(min=1e-6)
     weight = downsample(vis[None], fit)
     skin_w = downsample((texture.visibility * masks["skin_only"].float())[None], fit)
-    normal = F.normalize(downsample(texture.normal, fit), dim=0, eps=1e-6)
+    normal = normalize(downsample(texture.normal, fit), dim=0, eps=1e-6)
     return target, weight, skin_w, normal
 
 
@@ -217,7 +218,7 @@ def fit_coarse(
     history = optimise(model, small, target, weight, skin_w, normal, settings, progress=progress)
 
     with torch.no_grad():
-        full_normal = F.normalize(texture.normal, dim=0, eps=1e-6) * raster.covered
+        full_normal = normalize(texture.normal, dim=0, eps=1e-6) * raster.covered
         albedo, spec_albedo, shading, spec_shading, stage = model(prior, full_normal)
         cover = raster.covered.float()
         albedo = albedo.clamp(0, 1) * cover

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
+from mkdata.geometry.vectors import normalize
 from mkdata.losses import StructuralTarget, VGGPerceptual, masked_l1, structural_loss, structural_target, total_variation
 from mkdata.render.filters import gaussian_blur2d
 from mkdata.shading.sh import sh_shading
@@ -181,7 +182,7 @@ def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = Fa
         target=small_target,
         weight=w[None],
         albedo=down(coarse.albedo)[None],
-        normal=F.normalize(down(coarse.normal), dim=0, eps=1e-6)[None],
+        normal=normalize(down(coarse.normal), dim=0, eps=1e-6)[None],
         specular=down(coarse.specular.mean(0, keepdim=True))[None],
         sh=coarse.sh[None],
         structural=structural_target(small_target, w[None]),
@@ -189,10 +190,15 @@ def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = Fa
     )
 
 
-def refine_loss(
-    albedo, normal, specular, sh, t: _Targets, settings: RefineSettings, sigma: float, perceptual=None
-) -> tuple[torch.Tensor, dict]:
-    """The refinement objective for (1, C, n, n) maps at one resolution; returns (total, terms)."""
+def refine_loss(maps, sh, t: _Targets, settings: RefineSettings, sigma: float, perceptual=None) -> tuple[torch.Tensor, dict]:
+    """The refinement objective at one resolution; returns (total, terms).
+
+    Args:
+        maps: (1, 7, n, n) the refined maps stacked, [D_f (3), N_f (3), R_f^s (1)] (one tensor, so
+            that TV, the prior's blur and Adam each make one pass over all of them).
+        sh: (1, 3, 9) L_f^sh.
+    """
+    albedo, normal, specular = maps.split([3, 3, 1], dim=1)
     shading = sh_shading(normal, sh)
     recon = albedo * shading + specular
     w = t.weight
@@ -202,14 +208,13 @@ def refine_loss(
     else:
         perc = structural_loss(recon, t.structural if t.structural is not None else t.target, w)
     # TV of D_f, N_f and R_f^s (each averaged over its channels), in one pass
-    maps = torch.cat([albedo, normal, specular], 1)
     tv_channels = total_variation(maps, w, per_channel=True)
     normal_scale = sigma / settings.blur_sigma if settings.scale_tv_normal else 1.0
     tv = tv_channels[:3].mean() + normal_scale * tv_channels[3:6].mean() + tv_channels[6]
     k = settings.blur_kernel if sigma >= settings.blur_sigma else max(3, 2 * round(3 * sigma) + 1)
     # one call; zero padding (the fast one) is exact when no face texel is within the radius of the border
     padding = "zeros" if t.margin >= k // 2 else "reflect"
-    blurred = gaussian_blur2d(torch.cat([albedo, normal, specular], 1), sigma, kernel_size=k, padding=padding)
+    blurred = gaussian_blur2d(maps, sigma, kernel_size=k, padding=padding)
     b_albedo, b_normal, b_specular = blurred.split([3, 3, 1], dim=1)
     prior = (
         settings.w_albedo * masked_l1(b_albedo, t.albedo, w)
@@ -276,7 +281,7 @@ def refine(
             else:
                 carried = [_resize(p[0], size)[None] for p in params[:3]]
             params = carried + [params[3]]
-            params[1] = F.normalize(params[1], dim=1, eps=1e-6)
+            params[1] = normalize(params[1], dim=1, eps=1e-6)
             if settings.init == "shading" and settings.reinit_albedo:
                 # detail transfer: the low band of the carried albedo plus the high band of the
                 # albedo that reproduces T_f under the carried shading
@@ -285,33 +290,36 @@ def refine(
                 fresh = torch.where(t.weight > 0, fresh, params[0])
                 low = _resize(_resize(fresh[0], previous)[None][0], size)[None]
                 params[0] = (params[0] + fresh - low).clamp(0, 1)
-        params = [p.detach().requires_grad_(True) for p in params]
+        # the optimised variables: [D_f, N_f, R_f^s] stacked in one (1, 7, n, n) tensor, and L_f^sh
+        maps = torch.cat(params[:3], 1).detach().requires_grad_(True)
+        sh = params[3].detach().requires_grad_(True)
         if settings.decay_per_stage:
             gamma = settings.lr_decay ** (1.0 / max(its, 1))
             start_lr = settings.stage_lr[stage] if settings.stage_lr else settings.lr
-            optimiser = torch.optim.Adam(params, lr=start_lr)
+            optimiser = torch.optim.Adam([maps, sh], lr=start_lr)
         else:
-            optimiser = torch.optim.Adam(params, lr=settings.lr * gamma**done)
+            optimiser = torch.optim.Adam([maps, sh], lr=settings.lr * gamma**done)
         for _ in range(its):
             optimiser.zero_grad(set_to_none=True)
-            loss, _ = refine_loss(*params, t, settings, sigma, perceptual)
+            loss, _ = refine_loss(maps, sh, t, settings, sigma, perceptual)
             loss.backward()
             optimiser.step()
             with torch.no_grad():
-                params[1].copy_(F.normalize(params[1], dim=1, eps=1e-6))
-                params[2].clamp_(min=0)
+                maps[:, 3:6] = normalize(maps[:, 3:6], dim=1, eps=1e-6)
+                maps[:, 6:].clamp_(min=0)
                 for group in optimiser.param_groups:
                     group["lr"] *= gamma
             done += 1
             history.append(float(loss.detach()))
             if progress is not None:
                 progress(done, total_its, history[-1])
+        params = [*maps.detach().split([3, 3, 1], dim=1), sh.detach()]
         previous, previous_weight = size, t.weight
     assert params is not None
     t = _targets(target, face, coarse, full)
     with torch.no_grad():
         albedo, normal, specular, sh = params
-        loss, terms = refine_loss(albedo, normal, specular, sh, t, settings, settings.blur_sigma, perceptual)
+        loss, terms = refine_loss(torch.cat([albedo, normal, specular], 1), sh, t, settings, settings.blur_sigma, perceptual)
         shading = sh_shading(normal, sh)
         recon = albedo * shading + specular
         cover = t.weight[0]

@@ -45,15 +45,17 @@ def test_prepared_stage_targets_leave_loss_and_gradients_unchanged(start):
     face[start + 1:41, start:40] = True
     t = _scene(n, face)
     assert t.margin == start and t.structural is not None
-    params = [p.requires_grad_(True) for p in (t.target * 0.9, t.normal.clone(), t.specular + 0.01, t.sh.clone())]
-    _, terms = refine_loss(*params, t, settings, settings.blur_sigma)
-    reference = _reference_terms(*params, t, settings)
+    maps = torch.cat([t.target * 0.9, t.normal, t.specular + 0.01], 1).requires_grad_(True)
+    sh = t.sh.clone().requires_grad_(True)
+    _, terms = refine_loss(maps, sh, t, settings, settings.blur_sigma)
+    separate = [p.detach().clone().requires_grad_(True) for p in (*maps.split([3, 3, 1], 1), sh)]
+    reference = _reference_terms(*separate, t, settings)
     for name in ("prior", "perceptual"):
         assert float(terms[name]) == pytest.approx(float(reference[name]), rel=1e-6)
-        grads = torch.autograd.grad(terms[name], params, retain_graph=True)
-        expected = torch.autograd.grad(reference[name], params, retain_graph=True)
-        for a, b in zip(grads, expected):
-            assert torch.allclose(a, b, atol=1e-8, rtol=1e-5)
+        grads = torch.autograd.grad(terms[name], (maps, sh), retain_graph=True)
+        expected = torch.autograd.grad(reference[name], separate, retain_graph=True)
+        assert torch.allclose(grads[0], torch.cat(expected[:3], 1), atol=1e-8, rtol=1e-5)
+        assert torch.allclose(grads[1], expected[3], atol=1e-8, rtol=1e-5)
 
 
 def test_margin_is_the_face_distance_to_the_border():
