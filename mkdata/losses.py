@@ -16,7 +16,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from mkdata.errors import ConfigError
-from mkdata.metrics import ssim_map, ssim_statistics
+from mkdata.metrics import ssim_statistics
+from mkdata.render.filters import gaussian_blur2d
 
 
 def masked_l1(a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -93,8 +94,85 @@ def pair_weights(weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return wx / wx.sum().clamp(min=1e-8), wy / wy.sum().clamp(min=1e-8)
 
 
+class _BlurredL1(torch.autograd.Function):
+    """sum over channels and texels of w |K * x - t| for a zero-padded separable Gaussian K, with
+    a hand-written backward pass: zero-padded correlation with a symmetric kernel is self-adjoint,
+    so the gradient is K * (w sign(K * x - t)), one more blur instead of autograd's convolution
+    backward and its intermediate maps."""
+
+    @staticmethod
+    def forward(ctx, x, target, weight, sigma, kernel_size):
+        residual = gaussian_blur2d(x, sigma, kernel_size=kernel_size, padding="zeros") - target
+        signs = torch.sign(residual).mul_(weight)
+        ctx.save_for_backward(signs)
+        ctx.blur = (sigma, kernel_size)
+        ctx.contiguous = x.is_contiguous()
+        return residual.mul_(signs).sum()
+
+    @staticmethod
+    def backward(ctx, grad):
+        (signs,) = ctx.saved_tensors
+        sigma, kernel_size = ctx.blur
+        out = gaussian_blur2d(signs, sigma, kernel_size=kernel_size, padding="zeros").mul_(grad)
+        return (out.contiguous() if ctx.contiguous else out), None, None, None, None
+
+
+def blurred_l1(x: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, sigma: float, kernel_size: int) -> torch.Tensor:
+    """sum_{c, p} weight_c(p) |(K * x)_c(p) - target_c(p)|, K the zero-padded Gaussian of
+    :func:`~mkdata.render.filters.gaussian_blur2d` (``sigma`` in texels, odd ``kernel_size``).
+
+    Args:
+        x, target: (B, C, H, W); weight: broadcastable to them (per-channel weights and the
+            normalisation included). Passing ``target`` and ``weight`` in channels-last layout
+            saves a conversion per call for C > 1 (the blur runs in that layout).
+    """
+    return _BlurredL1.apply(x, target, weight, float(sigma), int(kernel_size))
+
+
 def _gradients(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return x[..., :, 1:] - x[..., :, :-1], x[..., 1:, :] - x[..., :-1, :]
+
+
+class _WeightedSSIM(torch.autograd.Function):
+    """sum_{c, p} w(p) SSIM_c(p) from the local statistics of ``a`` (mu_a, E[a^2], E[ab]) and of
+    the fixed ``b`` (mu_b, E[b^2]), with the gradient with respect to a's statistics written out:
+
+        SSIM = A1 B1 / (A2 B2),  A1 = 2 mu_a mu_b + c1,  B1 = 2 (E[ab] - mu_a mu_b) + c2,
+        A2 = mu_a^2 + mu_b^2 + c1,  B2 = E[a^2] - mu_a^2 + E[b^2] - mu_b^2 + c2,
+        dS/dmu_a = 2 mu_b (B1 - A1) / (A2 B2) - 2 mu_a S (1 / A2 - 1 / B2),
+        dS/dE[ab] = 2 A1 / (A2 B2),  dS/dE[a^2] = -S / B2.
+
+    Autograd takes the statistics' gradient on through the window blur; this replaces its
+    graph of some thirty elementwise maps."""
+
+    @staticmethod
+    def forward(ctx, mu_a, e_aa, e_ab, mu_b, e_bb, weight, c1, c2):
+        mu_ab = mu_a * mu_b
+        a1 = 2 * mu_ab + c1
+        b1 = 2 * (e_ab - mu_ab) + c2
+        a2 = mu_a * mu_a + mu_b * mu_b + c1
+        b2 = e_aa - mu_a * mu_a + (e_bb - mu_b * mu_b) + c2
+        inverse = (a2 * b2).reciprocal_()
+        ssim = a1 * b1 * inverse
+        ctx.save_for_backward(mu_a, mu_b, a1, b1, a2, b2, inverse, ssim, weight)
+        return (ssim * weight).sum()
+
+    @staticmethod
+    def backward(ctx, grad):
+        mu_a, mu_b, a1, b1, a2, b2, inverse, ssim, weight = ctx.saved_tensors
+        g = weight * grad
+        d_mu = (2 * mu_b * (b1 - a1) * inverse - 2 * mu_a * ssim * (a2.reciprocal() - b2.reciprocal())) * g
+        d_ab = 2 * a1 * inverse * g
+        d_aa = -ssim / b2 * g
+        return d_mu, d_aa, d_ab, None, None, None, None, None
+
+
+def _weighted_ssim(a: torch.Tensor, b: torch.Tensor, b_stats: tuple, weight: torch.Tensor, sigma: float = 1.5) -> torch.Tensor:
+    """sum_{c, p} weight(p) SSIM_c(p) of (B, C, H, W) ``a`` against ``b`` (the Gaussian window and
+    constants of :func:`mkdata.metrics.ssim_map`, data range 1)."""
+    c = a.shape[1]
+    mu_a, e_aa, e_ab = gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11).contiguous().split(c, dim=1)
+    return _WeightedSSIM.apply(mu_a, e_aa, e_ab, *b_stats, weight, 0.01**2, 0.03**2)
 
 
 @dataclass(frozen=True)
@@ -153,8 +231,9 @@ def structural_loss(
     for factor, sb, stats, sw in b.scales:
         # a 4x4 average is the 2x2 average of the 2x2 averages: pool from the previous scale
         pooled, done = (F.avg_pool2d(pooled, factor // done), factor) if factor % done == 0 else (F.avg_pool2d(a, factor), 1)
-        s = ssim_map(pooled, sb, b_stats=stats)[:, None]
-        total = total + ((1 - s) * sw).sum() / sw.sum().clamp(min=1e-8) / b.n_scales
+        # mean over pixels of w (1 - SSIM averaged over channels) = 1 - sum w SSIM / (C sum w)
+        norm = sw.sum().clamp(min=1e-8)
+        total = total + (sw.sum() / norm - _weighted_ssim(pooled, sb, stats, sw / (norm * a.shape[1]))) / b.n_scales
     return total
 
 

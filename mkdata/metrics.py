@@ -42,7 +42,9 @@ def ssim_statistics(b: torch.Tensor, *, sigma: float = 1.5) -> tuple[torch.Tenso
     """The local mean and second moment of (B, C, H, W) ``b`` under the SSIM window: pass them
     to :func:`ssim_map` as ``b_stats`` when ``b`` is compared with many images (an optimisation
     target), so they are computed once."""
-    return gaussian_blur2d(torch.cat([b, b * b], 1), sigma, kernel_size=11).split(b.shape[1], dim=1)
+    # the blur returns channels-last maps; each statistic is made one dense block again, so the
+    # elementwise SSIM arithmetic runs on contiguous tensors
+    return gaussian_blur2d(torch.cat([b, b * b], 1), sigma, kernel_size=11).contiguous().split(b.shape[1], dim=1)
 
 
 def ssim_map(a: torch.Tensor, b: torch.Tensor, *, sigma: float = 1.5, data_range: float = 1.0,
@@ -59,7 +61,7 @@ def ssim_map(a: torch.Tensor, b: torch.Tensor, *, sigma: float = 1.5, data_range
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
     c = a.shape[1]
     mu_b, e_bb = ssim_statistics(b, sigma=sigma) if b_stats is None else b_stats
-    mu_a, e_aa, e_ab = gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11).split(c, dim=1)
+    mu_a, e_aa, e_ab = gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11).contiguous().split(c, dim=1)
     var_a = e_aa - mu_a**2
     var_b = e_bb - mu_b**2
     cov = e_ab - mu_a * mu_b

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from mkdata.errors import ConfigError
-from mkdata.losses import VGGPerceptual, difference_l1, masked_l1, pair_weights, structural_loss, structural_target, total_variation
+from mkdata.losses import VGGPerceptual, blurred_l1, difference_l1, masked_l1, pair_weights, structural_loss, structural_target, total_variation
 from mkdata.metrics import psnr, rmse, ssim
 from mkdata.render.filters import gaussian_blur2d
 
@@ -67,6 +67,46 @@ def test_difference_l1_matches_the_plain_expression():
         (g_plain,) = torch.autograd.grad(plain, x, upstream)
         assert torch.allclose(g_fast, g_plain, rtol=1e-12, atol=1e-15)
     assert torch.autograd.gradcheck(lambda y: difference_l1(y, wx, wy), (torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64).requires_grad_(True),))
+
+
+def test_blurred_l1_matches_the_plain_expression():
+    g = torch.Generator().manual_seed(7)
+    x0 = torch.rand(1, 4, 20, 18, generator=g, dtype=torch.float64)
+    target = torch.rand(1, 4, 20, 18, generator=g, dtype=torch.float64)
+    weight = torch.rand(1, 4, 20, 18, generator=g, dtype=torch.float64) * (torch.rand(1, 1, 20, 18, generator=g) > 0.3)
+    x = x0.clone().requires_grad_(True)
+    fast = blurred_l1(x, target, weight, 1.3, 7)
+    y = x0.clone().requires_grad_(True)
+    plain = ((gaussian_blur2d(y, 1.3, kernel_size=7, padding="zeros") - target).abs() * weight).sum()
+    assert float(fast) == pytest.approx(float(plain), rel=1e-12)
+    (g_fast,), (g_plain,) = torch.autograd.grad(fast, x), torch.autograd.grad(plain, y)
+    assert torch.allclose(g_fast, g_plain, rtol=1e-10, atol=1e-14)
+    assert torch.autograd.gradcheck(lambda z: blurred_l1(z, target, weight, 1.3, 7), (x0.clone().requires_grad_(True),))
+
+
+def test_structural_loss_matches_its_definition():
+    # gradient L1 plus the mean of w (1 - SSIM) at each scale, written with autograd and the
+    # metrics' ssim_map: the fused SSIM term's hand-written gradient must give the same
+    from mkdata.metrics import ssim_map
+
+    g = torch.Generator().manual_seed(8)
+    a0 = torch.rand(1, 3, 40, 44, generator=g, dtype=torch.float64)
+    b = (a0 + 0.2 * torch.rand(1, 3, 40, 44, generator=g, dtype=torch.float64)).clamp(0, 1)
+    w = (torch.rand(1, 1, 40, 44, generator=g) > 0.2).double()
+    a = a0.clone().requires_grad_(True)
+    ours = structural_loss(a, b, w)
+    r = a0.clone().requires_grad_(True)
+    wx, wy = w[..., :, 1:] * w[..., :, :-1], w[..., 1:, :] * w[..., :-1, :]
+    dx = (r[..., :, 1:] - r[..., :, :-1]) - (b[..., :, 1:] - b[..., :, :-1])
+    dy = (r[..., 1:, :] - r[..., :-1, :]) - (b[..., 1:, :] - b[..., :-1, :])
+    reference = (dx.abs() * wx).sum() / wx.sum() + (dy.abs() * wy).sum() / wy.sum()
+    for factor in (2, 4):
+        sw = torch.nn.functional.avg_pool2d(w, factor)
+        s = ssim_map(torch.nn.functional.avg_pool2d(r, factor), torch.nn.functional.avg_pool2d(b, factor))[:, None]
+        reference = reference + ((1 - s) * sw).sum() / sw.sum() / 2
+    assert float(ours) == pytest.approx(float(reference), rel=1e-10)
+    (g_ours,), (g_ref,) = torch.autograd.grad(ours, a), torch.autograd.grad(reference, r)
+    assert torch.allclose(g_ours, g_ref, rtol=1e-8, atol=1e-12)
 
 
 def test_structural_loss_is_zero_only_for_equal_images():
