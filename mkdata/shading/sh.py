@@ -67,23 +67,49 @@ def sh_shading(normals: torch.Tensor, coefficients: torch.Tensor) -> torch.Tenso
         raise ValueError(f"normals must be (B, 3, H, W), got {tuple(normals.shape)}")
     if coefficients.shape[-2:] != (3, 9):
         raise ValueError(f"coefficients must be (B, 3, 9), got {tuple(coefficients.shape)}")
-    # the 8 non-constant basis maps, channel-first: one (3, 8) x (8, H W) product per image
+    batch = max(normals.shape[0], coefficients.shape[0])  # either may be shared by a batch
+    return _SHShading.apply(normals.expand(batch, -1, -1, -1), coefficients.expand(batch, -1, -1))
+
+
+# the constants of the 8 non-constant basis functions Y1..Y8 (Y0 is DC)
+_K1, _K4 = _A1 * _C1, _A2 * _C2
+_K6, _K8 = _A2 * _C2 / (2 * math.sqrt(3)), _A2 * _C2 / 2
+
+
+def _basis_maps(normals: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) normals -> (B, 8, H, W) the basis maps Y1..Y8, channel-first."""
     x, y, z = normals.unbind(1)
-    basis = torch.stack(
-        [
-            _A1 * _C1 * x,
-            _A1 * _C1 * y,
-            _A1 * _C1 * z,
-            _A2 * _C2 * x * y,
-            _A2 * _C2 * y * z,
-            _A2 * _C2 / (2 * math.sqrt(3)) * (3 * z * z - 1),
-            _A2 * _C2 * x * z,
-            _A2 * _C2 / 2 * (x * x - y * y),
-        ],
-        dim=1,
-    )
-    shading = torch.einsum("bkhw,bck->bchw", basis, coefficients[..., 1:])
-    return shading + DC * coefficients[..., :1, None]
+    return torch.stack([_K1 * x, _K1 * y, _K1 * z, _K4 * x * y, _K4 * y * z, _K6 * (3 * z * z - 1), _K4 * x * z, _K8 * (x * x - y * y)], dim=1)
+
+
+class _SHShading(torch.autograd.Function):
+    """D^S = sum_k L_ck Y_k(n) as one (3, 8) x (8, H W) product per image, with the gradient
+    with respect to the normals written out from dY_k/dn (a third of the maps autograd keeps)."""
+
+    @staticmethod
+    def forward(ctx, normals, coefficients):
+        b, _, h, w = normals.shape
+        basis = _basis_maps(normals)
+        shading = torch.bmm(coefficients[..., 1:], basis.view(b, 8, h * w)).view(b, 3, h, w)
+        ctx.save_for_backward(normals, basis, coefficients)
+        return shading + DC * coefficients[..., :1, None]
+
+    @staticmethod
+    def backward(ctx, grad):
+        normals, basis, coefficients = ctx.saved_tensors
+        b, _, h, w = normals.shape
+        flat = grad.reshape(b, 3, h * w)
+        grad_normals = grad_coefficients = None
+        if ctx.needs_input_grad[1]:
+            grad_coefficients = torch.cat([DC * flat.sum(-1, keepdim=True), torch.bmm(flat, basis.view(b, 8, h * w).transpose(1, 2))], -1)
+        if ctx.needs_input_grad[0]:
+            g = torch.bmm(coefficients[..., 1:].transpose(1, 2), flat).view(b, 8, h, w)
+            x, y, z = normals.unbind(1)
+            gx = _K1 * g[:, 0] + _K4 * (g[:, 3] * y + g[:, 6] * z) + 2 * _K8 * g[:, 7] * x
+            gy = _K1 * g[:, 1] + _K4 * (g[:, 3] * x + g[:, 4] * z) - 2 * _K8 * g[:, 7] * y
+            gz = _K1 * g[:, 2] + _K4 * (g[:, 4] * y + g[:, 6] * x) + 6 * _K6 * g[:, 5] * z
+            grad_normals = torch.stack([gx, gy, gz], 1)
+        return grad_normals, grad_coefficients
 
 
 def sh_uniform(batch: int = 1, level: float = 1.0, *, device=None, dtype=torch.float32) -> torch.Tensor:

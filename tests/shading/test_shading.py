@@ -48,6 +48,10 @@ def test_shading_is_the_basis_weighted_by_the_coefficients():
     c = torch.randn(2, 3, 9, dtype=torch.float64)
     expected = torch.einsum("bhwk,bck->bchw", sh_basis(n.expand(2, -1, -1, -1).permute(0, 2, 3, 1)), c)
     assert torch.allclose(sh_shading(n.expand(2, -1, -1, -1), c), expected, rtol=1e-12, atol=1e-14)
+    assert torch.allclose(sh_shading(n, c), expected, rtol=1e-12, atol=1e-14)  # one normal map, two lights
+    # the hand-written gradient, with one light shared by a batch of normal maps
+    normals = normal_map(4, seed=4, dtype=torch.float64).expand(3, -1, -1, -1).clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(sh_shading, (normals, c[:1].clone().requires_grad_(True)))
 
 
 def test_gradients_float64():
