@@ -28,7 +28,15 @@ import torch
 import torch.nn.functional as F
 
 from mkdata.geometry.vectors import normalize
-from mkdata.losses import StructuralTarget, VGGPerceptual, masked_l1, structural_loss, structural_target, total_variation
+from mkdata.losses import (
+    StructuralTarget,
+    VGGPerceptual,
+    blurred_l1,
+    masked_l1,
+    structural_loss,
+    structural_target,
+    total_variation,
+)
 from mkdata.render.filters import gaussian_blur2d
 from mkdata.shading.sh import sh_shading
 from mkdata.steps.coarse import CoarseMaterials
@@ -131,7 +139,10 @@ def _resize(x: torch.Tensor, size: int) -> torch.Tensor:
 class _Targets:
     """One resolution's targets. ``structural``: T_f prepared for the structural loss once per
     stage; ``margin``: texels between the face and the map's border (when it is at least the
-    prior blur's radius, zero padding gives the blur of every face texel exactly)."""
+    prior blur's radius, zero padding gives the blur of every face texel exactly).
+    ``prior_target``, ``prior_weight``: (1, 7, n, n) [D_c, N_c, R_c^s] and the prior's per-texel
+    weights of each channel (its weight, the channel mean and the mask's normalisation folded
+    in), channels-last for :func:`~mkdata.losses.blurred_l1`; set when settings are given."""
 
     target: torch.Tensor
     weight: torch.Tensor
@@ -141,6 +152,8 @@ class _Targets:
     sh: torch.Tensor
     structural: StructuralTarget | None = None
     margin: int = 0
+    prior_target: torch.Tensor | None = None
+    prior_weight: torch.Tensor | None = None
 
 
 def _margin(weight: torch.Tensor) -> int:
@@ -162,7 +175,7 @@ def _masked_resize(x: torch.Tensor, weight: torch.Tensor, size: int, where: torc
     return torch.where(use, num / den.clamp(min=1e-6), _resize(x, size))
 
 
-def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = False) -> _Targets:
+def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = False, settings: RefineSettings | None = None) -> _Targets:
     full = face.float()[None]
     if masked and size < face.shape[-1]:
         # a coarser level weights each texel by the face area it covers and averages only face
@@ -178,16 +191,34 @@ def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = Fa
         def down(x):
             return _resize(x, size)
     small_target = down(target)[None]
+    albedo = down(coarse.albedo)[None]
+    normal = normalize(down(coarse.normal), dim=0, eps=1e-6)[None]
+    specular = down(coarse.specular.mean(0, keepdim=True))[None]
+    prior_target = prior_weight = None
+    if settings is not None:
+        per_channel = torch.tensor([settings.w_albedo / 3] * 3 + [settings.w_normal / 3] * 3 + [settings.w_specular],
+                                   dtype=w.dtype, device=w.device).view(1, 7, 1, 1)
+        channels_last = torch.channels_last
+        prior_target = torch.cat([albedo, normal, specular], 1).contiguous(memory_format=channels_last)
+        prior_weight = (w[None] * per_channel / w.sum().clamp(min=1e-8)).contiguous(memory_format=channels_last)
     return _Targets(
         target=small_target,
         weight=w[None],
-        albedo=down(coarse.albedo)[None],
-        normal=normalize(down(coarse.normal), dim=0, eps=1e-6)[None],
-        specular=down(coarse.specular.mean(0, keepdim=True))[None],
+        albedo=albedo,
+        normal=normal,
+        specular=specular,
         sh=coarse.sh[None],
         structural=structural_target(small_target, w[None]),
         margin=_margin(w[0]),
+        prior_target=prior_target,
+        prior_weight=prior_weight,
     )
+
+
+def _adam(params: list, lr: float) -> torch.optim.Adam:
+    """Adam, with torch's fused single-kernel step where the device has one (CPU and CUDA): the
+    same update, about a quarter of the time of the multi-tensor one on a 512 texture's maps."""
+    return torch.optim.Adam(params, lr=lr, fused=params[0].device.type in ("cpu", "cuda"))
 
 
 def refine_loss(maps, sh, t: _Targets, settings: RefineSettings, sigma: float, perceptual=None) -> tuple[torch.Tensor, dict]:
@@ -213,15 +244,16 @@ def refine_loss(maps, sh, t: _Targets, settings: RefineSettings, sigma: float, p
     tv = tv_channels[:3].mean() + normal_scale * tv_channels[3:6].mean() + tv_channels[6]
     k = settings.blur_kernel if sigma >= settings.blur_sigma else max(3, 2 * round(3 * sigma) + 1)
     # one call; zero padding (the fast one) is exact when no face texel is within the radius of the border
-    padding = "zeros" if t.margin >= k // 2 else "reflect"
-    blurred = gaussian_blur2d(maps, sigma, kernel_size=k, padding=padding)
-    b_albedo, b_normal, b_specular = blurred.split([3, 3, 1], dim=1)
-    prior = (
-        settings.w_albedo * masked_l1(b_albedo, t.albedo, w)
-        + settings.w_normal * masked_l1(b_normal, t.normal, w)
-        + settings.w_specular * masked_l1(b_specular, t.specular, w)
-        + settings.w_sh * (sh - t.sh).pow(2).mean()
-    )
+    if t.margin >= k // 2 and t.prior_weight is not None:
+        # the three map priors in one fused pass (same value and gradient)
+        prior = blurred_l1(maps, t.prior_target, t.prior_weight, sigma, k)
+    else:
+        padding = "zeros" if t.margin >= k // 2 else "reflect"
+        blurred = gaussian_blur2d(maps, sigma, kernel_size=k, padding=padding)
+        b_albedo, b_normal, b_specular = blurred.split([3, 3, 1], dim=1)
+        prior = (settings.w_albedo * masked_l1(b_albedo, t.albedo, w) + settings.w_normal * masked_l1(b_normal, t.normal, w)
+                 + settings.w_specular * masked_l1(b_specular, t.specular, w))
+    prior = prior + settings.w_sh * (sh - t.sh).pow(2).mean()
     # TV is a mean of neighbour differences: on a smooth map it grows as 1 / texel size, so at a
     # coarser stage it is scaled by size / output size to keep the objective the same
     tv_scale = sigma / settings.blur_sigma if settings.scale_tv else 1.0
@@ -258,7 +290,7 @@ def refine(
     history: list[float] = []
     done = 0
     for stage, (size, its) in enumerate(settings.stages):
-        t = _targets(target, face, coarse, size, settings.masked_pyramid)
+        t = _targets(target, face, coarse, size, settings.masked_pyramid, settings)
         sigma = settings.blur_sigma * size / full
         if params is None:
             if settings.init == "shading":
@@ -296,9 +328,9 @@ def refine(
         if settings.decay_per_stage:
             gamma = settings.lr_decay ** (1.0 / max(its, 1))
             start_lr = settings.stage_lr[stage] if settings.stage_lr else settings.lr
-            optimiser = torch.optim.Adam([maps, sh], lr=start_lr)
+            optimiser = _adam([maps, sh], start_lr)
         else:
-            optimiser = torch.optim.Adam([maps, sh], lr=settings.lr * gamma**done)
+            optimiser = _adam([maps, sh], settings.lr * gamma**done)
         for _ in range(its):
             optimiser.zero_grad(set_to_none=True)
             loss, _ = refine_loss(maps, sh, t, settings, sigma, perceptual)
@@ -316,7 +348,7 @@ def refine(
         params = [*maps.detach().split([3, 3, 1], dim=1), sh.detach()]
         previous, previous_weight = size, t.weight
     assert params is not None
-    t = _targets(target, face, coarse, full)
+    t = _targets(target, face, coarse, full, settings=settings)
     with torch.no_grad():
         albedo, normal, specular, sh = params
         loss, terms = refine_loss(torch.cat([albedo, normal, specular], 1), sh, t, settings, settings.blur_sigma, perceptual)

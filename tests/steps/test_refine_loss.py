@@ -1,5 +1,6 @@
-"""The refinement's per-stage shortcuts (T_f prepared once for the structural loss, zero-padded
-prior blur away from the border) change neither its loss nor its gradients."""
+"""The refinement's per-stage shortcuts (T_f prepared once for the structural loss, the map priors
+fused into one zero-padded blurred L1 with a hand-written gradient away from the border) change
+neither its loss nor its gradients."""
 
 from __future__ import annotations
 
@@ -16,13 +17,13 @@ from mkdata.shading.sh import sh_shading
 from mkdata.steps.refine import _margin, _targets, refine_loss
 
 
-def _scene(n: int, face: torch.Tensor):
+def _scene(n: int, face: torch.Tensor, settings=None):
     g = torch.Generator().manual_seed(5)
     target = torch.rand(3, n, n, generator=g) * 0.8
     normal = F.normalize(torch.randn(3, n, n, generator=g) * 0.2 + torch.tensor([0.0, 0.0, 1.0])[:, None, None], dim=0)
     coarse = SimpleNamespace(albedo=torch.rand(3, n, n, generator=g), normal=normal,
                              specular=torch.rand(3, n, n, generator=g) * 0.1, sh=torch.randn(3, 9, generator=g) * 0.2)
-    return _targets(target, face, coarse, n)
+    return _targets(target, face, coarse, n, settings=settings)
 
 
 def _reference_terms(albedo, normal, specular, sh, t, settings):
@@ -43,8 +44,8 @@ def test_prepared_stage_targets_leave_loss_and_gradients_unchanged(start):
     n = 48
     face = torch.zeros(n, n, dtype=torch.bool)
     face[start + 1:41, start:40] = True
-    t = _scene(n, face)
-    assert t.margin == start and t.structural is not None
+    t = _scene(n, face, settings)
+    assert t.margin == start and t.structural is not None and t.prior_weight is not None
     maps = torch.cat([t.target * 0.9, t.normal, t.specular + 0.01], 1).requires_grad_(True)
     sh = t.sh.clone().requires_grad_(True)
     _, terms = refine_loss(maps, sh, t, settings, settings.blur_sigma)
