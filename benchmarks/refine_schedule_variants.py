@@ -31,6 +31,7 @@ from bench_decompose import images  # noqa: E402
 from mkdata.config import load_pipeline  # noqa: E402
 from mkdata.losses import masked_l1  # noqa: E402
 from mkdata.render.filters import dilate, gaussian_blur2d  # noqa: E402
+from mkdata.runtime import allocator_setting, keep_freed_memory  # noqa: E402
 from mkdata.steps.refine import _targets, refine  # noqa: E402
 
 
@@ -81,7 +82,10 @@ def main() -> int:
     parser.add_argument("variants", nargs="*", default=["{}"])
     parser.add_argument("--cache", type=Path, default=Path("bench-results/refine_inputs.pt"))
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--default-allocator", action="store_true", help="leave glibc's malloc as it is (mkdata.runtime)")
     args = parser.parse_args()
+    if not args.default_allocator:
+        keep_freed_memory()
     items = cached_inputs(args.cache)
     preset = load_pipeline("eg2023").refine
     report = []
@@ -121,7 +125,7 @@ def main() -> int:
         report.append({"overrides": text, "rows": rows})
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"command": " ".join(sys.argv), "variants": report}, indent=1))
+        args.out.write_text(json.dumps({"command": " ".join(sys.argv), "allocator": allocator_setting(), "variants": report}, indent=1))
     return 0
 
 

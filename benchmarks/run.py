@@ -17,6 +17,8 @@ from pathlib import Path
 
 import torch
 
+from mkdata.runtime import allocator_setting
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
@@ -28,6 +30,7 @@ def machine(device: str) -> dict:
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "device": device,
+        "allocator": allocator_setting(),
     }
     if device.startswith("cuda") and torch.cuda.is_available():
         info["gpu"] = torch.cuda.get_device_name(0)
@@ -55,7 +58,13 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--only", default=None)
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="leave glibc's malloc as it is (the mkdata command keeps freed memory: mkdata.runtime)")
     args = parser.parse_args()
+    if not args.default_allocator:
+        from mkdata.runtime import keep_freed_memory
+
+        keep_freed_memory()
     import bench_decompose
     import bench_build
     import bench_masks

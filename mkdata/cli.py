@@ -851,6 +851,9 @@ def layout_export(
 
 def main() -> None:
     """Console-script entry point."""
+    from mkdata.runtime import keep_freed_memory
+
+    keep_freed_memory()
     try:
         app()
     except KeyboardInterrupt:

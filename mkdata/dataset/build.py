@@ -229,11 +229,15 @@ def _set_parent_death_signal() -> None:
 
 
 def worker_init(threads: int = 1) -> None:
-    """Initializer of a build worker process: one torch thread, die with the driver."""
+    """Initializer of a build worker process: one torch thread, die with the driver, freed
+    memory kept for reuse (:mod:`mkdata.runtime`)."""
     import torch
+
+    from mkdata.runtime import keep_freed_memory
 
     _set_parent_death_signal()
     torch.set_num_threads(max(1, threads))
+    keep_freed_memory()
 
 
 def _now() -> str:
@@ -464,7 +468,10 @@ def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] 
 def _ray_call(function, task: dict) -> dict:
     import torch
 
+    from mkdata.runtime import keep_freed_memory
+
     torch.set_num_threads(1)
+    keep_freed_memory()
     return function(task)
 
 

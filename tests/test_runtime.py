@@ -1,0 +1,48 @@
+"""keep_freed_memory: glibc keeps freed blocks for reuse, so a 512x512 refinement stops faulting
+in fresh pages on every iteration (page faults counted, not timed)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+SCRIPT = textwrap.dedent("""
+    import resource, sys
+    from types import SimpleNamespace
+    import torch
+    from mkdata.runtime import allocator_setting, keep_freed_memory
+    from mkdata.steps.refine import RefineSettings, refine
+    applied = keep_freed_memory() if sys.argv[1] == "keep" else False
+    n = 512
+    g = torch.Generator().manual_seed(0)
+    face = torch.zeros(n, n, dtype=torch.bool)
+    face[20:-20, 20:-20] = True
+    normal = torch.randn(3, n, n, generator=g) * 0.1 + torch.tensor([0.0, 0.0, -1.0])[:, None, None]
+    coarse = SimpleNamespace(albedo=torch.rand(3, n, n, generator=g), normal=normal / normal.norm(dim=0),
+                             specular=torch.rand(3, n, n, generator=g) * 0.05,
+                             sh=torch.randn(3, 9, generator=g) * 0.1 + torch.tensor([1.0] + [0.0] * 8))
+    target = torch.rand(3, n, n, generator=g)
+    refine(target, face, coarse, RefineSettings(stages=((n, 3),)))  # the heap grows to its working size
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    refine(target, face, coarse, RefineSettings(stages=((n, 10),)))
+    print(applied, allocator_setting(), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+""")
+
+
+def _faults(mode: str) -> tuple[str, str, int]:
+    out = subprocess.run([sys.executable, "-c", SCRIPT, mode], capture_output=True, text=True, check=True).stdout.split()
+    return out[0], out[1], int(out[2])
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
+def test_keep_freed_memory_stops_the_page_faults_of_a_refinement():
+    applied, setting, kept = _faults("keep")
+    _, default_setting, default = _faults("default")
+    assert (applied, setting, default_setting) == ("True", "keep-freed", "default")
+    # 10 iterations at 512: by default tens of thousands of pages are faulted in anew (80,000 to
+    # 125,000 measured here), kept: about 8,000 in all
+    assert default > 30_000
+    assert kept < default / 4
