@@ -196,6 +196,16 @@ class StructuralTarget:
     n_scales: int
 
 
+def _average_pool(x: torch.Tensor, factor: int) -> torch.Tensor:
+    """``F.avg_pool2d(x, factor)``; as block sums of a reshaped view when the size divides (its
+    backward pass is a broadcast, several times cheaper than avg_pool2d's on the CPU)."""
+    b, c, h, w = x.shape
+    if h % factor or w % factor or not x.is_contiguous():
+        return F.avg_pool2d(x, factor)
+    rows = x.view(b, c, h // factor, factor, w).sum(3)
+    return rows.view(b, c, h // factor, w // factor, factor).sum(-1).mul_(1.0 / (factor * factor))
+
+
 def structural_target(b: torch.Tensor, weight: torch.Tensor, ssim_scales: tuple[int, ...] = (2, 4)) -> StructuralTarget:
     """Prepare (B, C, H, W) target ``b`` and its (B, 1, H, W) or (H, W) ``weight`` for
     :func:`structural_loss`."""
@@ -230,7 +240,7 @@ def structural_loss(
     pooled, done = a, 1
     for factor, sb, stats, sw in b.scales:
         # a 4x4 average is the 2x2 average of the 2x2 averages: pool from the previous scale
-        pooled, done = (F.avg_pool2d(pooled, factor // done), factor) if factor % done == 0 else (F.avg_pool2d(a, factor), 1)
+        pooled, done = (_average_pool(pooled, factor // done), factor) if factor % done == 0 else (_average_pool(a, factor), 1)
         # mean over pixels of w (1 - SSIM averaged over channels) = 1 - sum w SSIM / (C sum w)
         norm = sw.sum().clamp(min=1e-8)
         total = total + (sw.sum() / norm - _weighted_ssim(pooled, sb, stats, sw / (norm * a.shape[1]))) / b.n_scales

@@ -77,9 +77,20 @@ _K6, _K8 = _A2 * _C2 / (2 * math.sqrt(3)), _A2 * _C2 / 2
 
 
 def _basis_maps(normals: torch.Tensor) -> torch.Tensor:
-    """(B, 3, H, W) normals -> (B, 8, H, W) the basis maps Y1..Y8, channel-first."""
+    """(B, 3, H, W) normals -> (B, 8, H, W) the basis maps Y1..Y8, channel-first (written in
+    place into one tensor: no stacking copy)."""
     x, y, z = normals.unbind(1)
-    return torch.stack([_K1 * x, _K1 * y, _K1 * z, _K4 * x * y, _K4 * y * z, _K6 * (3 * z * z - 1), _K4 * x * z, _K8 * (x * x - y * y)], dim=1)
+    basis = normals.new_empty(normals.shape[0], 8, *normals.shape[2:])
+    y1, y2, y3, y4, y5, y6, y7, y8 = basis.unbind(1)
+    torch.mul(x, _K1, out=y1)
+    torch.mul(y, _K1, out=y2)
+    torch.mul(z, _K1, out=y3)
+    torch.mul(x, y, out=y4).mul_(_K4)
+    torch.mul(y, z, out=y5).mul_(_K4)
+    torch.mul(z, z, out=y6).mul_(3 * _K6).sub_(_K6)
+    torch.mul(x, z, out=y7).mul_(_K4)
+    torch.mul(x, x, out=y8).sub_(y * y).mul_(_K8)
+    return basis
 
 
 class _SHShading(torch.autograd.Function):
@@ -105,10 +116,14 @@ class _SHShading(torch.autograd.Function):
         if ctx.needs_input_grad[0]:
             g = torch.bmm(coefficients[..., 1:].transpose(1, 2), flat).view(b, 8, h, w)
             x, y, z = normals.unbind(1)
-            gx = _K1 * g[:, 0] + _K4 * (g[:, 3] * y + g[:, 6] * z) + 2 * _K8 * g[:, 7] * x
-            gy = _K1 * g[:, 1] + _K4 * (g[:, 3] * x + g[:, 4] * z) - 2 * _K8 * g[:, 7] * y
-            gz = _K1 * g[:, 2] + _K4 * (g[:, 4] * y + g[:, 6] * x) + 6 * _K6 * g[:, 5] * z
-            grad_normals = torch.stack([gx, gy, gz], 1)
+            g1, g2, g3, g4, g5, g6, g7, g8 = g.unbind(1)
+            grad_normals = normals.new_empty(normals.shape)
+            gx, gy, gz = grad_normals.unbind(1)
+            # dY/dx: K1 (Y1), K4 y (Y4), K4 z (Y7), 2 K8 x (Y8); dY/dy: K1, K4 x, K4 z (Y5),
+            # -2 K8 y; dY/dz: K1, K4 y (Y5), 6 K6 z (Y6), K4 x (Y7)
+            torch.mul(g4, y, out=gx).add_(g7 * z).mul_(_K4).add_(g1, alpha=_K1).add_(g8 * x, alpha=2 * _K8)
+            torch.mul(g4, x, out=gy).add_(g5 * z).mul_(_K4).add_(g2, alpha=_K1).sub_(g8 * y, alpha=2 * _K8)
+            torch.mul(g5, y, out=gz).add_(g7 * x).mul_(_K4).add_(g3, alpha=_K1).add_(g6 * z, alpha=6 * _K6)
         return grad_normals, grad_coefficients
 
 
