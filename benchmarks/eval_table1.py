@@ -23,6 +23,7 @@ from pathlib import Path
 
 from mkdata.config import load_pipeline
 from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
+from mkdata.runtime import keep_freed_memory
 from mkdata.steps.decompose import decompose, table1_metrics
 from mkdata.steps.unwrap import unwrap_portrait
 from mkdata.uv.layout import load_layout
@@ -44,6 +45,7 @@ def main() -> int:
     parser.add_argument("--uv-size", type=int, default=None, help="override the preset's UV size")
     parser.add_argument("--labelled-only", action="store_true", help="only images with the dataset's label map")
     args = parser.parse_args()
+    keep_freed_memory()  # as the mkdata command runs (mkdata.runtime)
     root = SHARED / args.folder
     if not root.is_dir():
         print(f"{root} not found", file=sys.stderr)
