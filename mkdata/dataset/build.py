@@ -228,14 +228,24 @@ def _set_parent_death_signal() -> None:
         pass
 
 
-def worker_init(threads: int = 1) -> None:
-    """Initializer of a build worker process: one torch thread, die with the driver, freed
-    memory kept for reuse (:mod:`mkdata.runtime`)."""
+def worker_init(threads: int = 1, driver_pid: int | None = None) -> None:
+    """Initializer of a build worker process: die with the driver, one torch thread, freed
+    memory kept for reuse (:mod:`mkdata.runtime`).
+
+    The death signal only covers a driver that dies after it is set. A spawned worker spends
+    seconds importing before it gets here, and a driver killed in that window leaves it an
+    orphan that would wait for tasks forever (or run one already queued and write into the
+    dataset). So a worker whose parent is no longer ``driver_pid`` exits at once.
+    """
+    import os
+
+    _set_parent_death_signal()
+    if driver_pid is not None and os.getppid() != driver_pid:
+        os._exit(1)
     import torch
 
     from mkdata.runtime import keep_freed_memory
 
-    _set_parent_death_signal()
     torch.set_num_threads(max(1, threads))
     keep_freed_memory()
 
@@ -452,7 +462,7 @@ def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] 
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                             initializer=worker_init, initargs=(1,)) as pool:
+                             initializer=worker_init, initargs=(1, os.getpid())) as pool:
         pending = {pool.submit(function, task) for task in tasks}
         try:
             while pending:

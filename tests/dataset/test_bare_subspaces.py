@@ -172,7 +172,7 @@ def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
     import sys
     import time
 
-    from .test_crash import _check_consistent
+    from .test_crash import _assert_no_survivors, _check_consistent
 
     src = _source(tmp_path / "src", portraits)
     dataset = tmp_path / "ds"
@@ -186,6 +186,7 @@ def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
         process.wait()
+        _assert_no_survivors(process.pid)
         frame = _check_consistent(dataset)
         if frame is not None:
             seen |= {"first pass" if (frame["status"] != "ok").any() else

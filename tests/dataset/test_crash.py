@@ -29,6 +29,40 @@ def _check_consistent(dataset):
     return frame
 
 
+def _session_processes(session: int) -> list[int]:
+    """Pids of the live processes of a session (Linux /proc), zombies excluded."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as handle:
+                fields = handle.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == session and fields[0] != "Z":  # after "(comm)": state, ppid, pgrp, session
+            pids.append(int(entry))
+    return pids
+
+
+def _assert_no_survivors(session: int, within: float = 30.0) -> None:
+    """Every process the killed build started (workers, the resource tracker) is gone soon."""
+    deadline = time.monotonic() + within
+    while (left := _session_processes(session)) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not left, f"processes of the killed build still running: {left}"
+
+
+def test_worker_of_a_dead_driver_exits(tmp_path):
+    """A build worker that finds its parent is no longer the driver it was started for exits before
+    doing anything (the driver was killed while the worker was still importing)."""
+    probe = "import os, sys; from mkdata.dataset.build import worker_init; worker_init(1, int(sys.argv[1])); print('ready')"
+    ours = subprocess.run([sys.executable, "-c", probe, str(os.getpid())], capture_output=True, text=True, timeout=120)
+    assert ours.returncode == 0 and ours.stdout.strip() == "ready", ours.stderr
+    orphan = subprocess.run([sys.executable, "-c", probe, str(os.getpid() + 1)], capture_output=True, text=True, timeout=120)
+    assert orphan.returncode == 1 and orphan.stdout == ""
+
+
 @pytest.mark.slow
 def test_kill_9_at_random_points_then_resume(tmp_path, portraits):
     src = make_source(tmp_path / "src", portraits, extras=False)
@@ -42,6 +76,7 @@ def test_kill_9_at_random_points_then_resume(tmp_path, portraits):
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)  # the driver and its workers, as an OOM killer would
         process.wait()
+        _assert_no_survivors(process.pid)
         frame = _check_consistent(dataset)
         if frame is not None and (frame["status"] != "ok").any():
             seen_partial = True
@@ -54,10 +89,12 @@ def test_kill_9_at_random_points_then_resume(tmp_path, portraits):
     assert not list(dataset.rglob(".tmp-*")) and not list((dataset / ".catalog").glob(".staging*"))
     assert seen_partial, "no kill landed mid-build: the test did not test anything"
     # kill only the driver: its workers die with it (no writes after the kill)
-    process = subprocess.Popen(command + ["--force"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(command + ["--force"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
     time.sleep(8.0)
     process.kill()
     process.wait()
+    _assert_no_survivors(process.pid)
     time.sleep(1.0)
     snapshot = sorted(p.name for p in (dataset / "rows").iterdir())
     mtimes = {p: p.stat().st_mtime for p in (dataset / "rows").iterdir()}
