@@ -22,6 +22,42 @@ from mkdata.runtime import allocator_setting
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
+def speed_probe() -> dict:
+    """How fast this machine is at the kinds of work the benchmarks do, so that figures taken on
+    different (virtual) machines can be compared: interpreter speed, the cost of one small torch
+    operation, one-thread matrix products and memory copies. About a second."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        start = time.perf_counter()
+        total = 0
+        for i in range(1_000_000):
+            total += i
+        loop = time.perf_counter() - start
+        small = torch.ones(4)
+        start = time.perf_counter()
+        for _ in range(20_000):
+            small.add(1.0)
+        op = (time.perf_counter() - start) / 20_000
+        a = torch.randn(1024, 1024)
+        a @ a
+        start = time.perf_counter()
+        for _ in range(5):
+            a @ a
+        gflops = 5 * 2 * 1024**3 / (time.perf_counter() - start) / 1e9
+        src = torch.empty(16 * 1024 * 1024)
+        dst = torch.empty_like(src)
+        dst.copy_(src)
+        start = time.perf_counter()
+        for _ in range(10):
+            dst.copy_(src)
+        copy = 10 * 2 * src.numel() * 4 / (time.perf_counter() - start) / 1e9
+    finally:
+        torch.set_num_threads(threads)
+    return {"python_loop_1M_s": loop, "small_torch_op_us": op * 1e6,
+            "matmul_1024_gflops_1thread": gflops, "copy_gb_s_1thread": copy}
+
+
 def machine(device: str) -> dict:
     info = {
         "platform": platform.platform(),
@@ -31,6 +67,7 @@ def machine(device: str) -> dict:
         "torch_threads": torch.get_num_threads(),
         "device": device,
         "allocator": allocator_setting(),
+        "speed_probe": speed_probe(),
     }
     if device.startswith("cuda") and torch.cuda.is_available():
         info["gpu"] = torch.cuda.get_device_name(0)
