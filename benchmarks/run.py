@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from mkdata.runtime import allocator_setting
+from mkdata.runtime import allocator_setting, keep_freed_memory
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -99,8 +99,6 @@ def main() -> int:
                         help="leave glibc's malloc as it is (the mkdata command keeps freed memory: mkdata.runtime)")
     args = parser.parse_args()
     if not args.default_allocator:
-        from mkdata.runtime import keep_freed_memory
-
         keep_freed_memory()
     import bench_decompose
     import bench_build

@@ -228,26 +228,29 @@ def _set_parent_death_signal() -> None:
         pass
 
 
-def worker_init(threads: int = 1, driver_pid: int | None = None) -> None:
-    """Initializer of a build worker process: die with the driver, one torch thread, freed
-    memory kept for reuse (:mod:`mkdata.runtime`).
-
-    The death signal only covers a driver that dies after it is set. A spawned worker spends
-    seconds importing before it gets here, and a driver killed in that window leaves it an
-    orphan that would wait for tasks forever (or run one already queued and write into the
-    dataset). So a worker whose parent is no longer ``driver_pid`` exits at once.
-    """
-    import os
-
-    _set_parent_death_signal()
-    if driver_pid is not None and os.getppid() != driver_pid:
-        os._exit(1)
+def _worker_setup(threads: int) -> None:
+    """What every build worker, local or Ray, does before its first task: a fixed number of torch
+    threads and freed memory kept for reuse (:mod:`mkdata.runtime`)."""
     import torch
 
     from mkdata.runtime import keep_freed_memory
 
     torch.set_num_threads(max(1, threads))
     keep_freed_memory()
+
+
+def worker_init(threads: int = 1, driver_pid: int | None = None) -> None:
+    """Initializer of a local build worker process: die with the driver, then :func:`_worker_setup`.
+
+    The death signal only covers a driver that dies after it is set. A spawned worker spends
+    seconds importing before it gets here, and a driver killed in that window leaves it an
+    orphan that would wait for tasks forever (or run one already queued and write into the
+    dataset). So a worker whose parent is no longer ``driver_pid`` exits at once.
+    """
+    _set_parent_death_signal()
+    if driver_pid is not None and os.getppid() != driver_pid:
+        os._exit(1)
+    _worker_setup(threads)
 
 
 def _now() -> str:
@@ -476,12 +479,7 @@ def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] 
 
 
 def _ray_call(function, task: dict) -> dict:
-    import torch
-
-    from mkdata.runtime import keep_freed_memory
-
-    torch.set_num_threads(1)
-    keep_freed_memory()
+    _worker_setup(1)
     return function(task)
 
 

@@ -56,7 +56,7 @@ def _assert_no_survivors(session: int, within: float = 30.0) -> None:
 def test_worker_of_a_dead_driver_exits(tmp_path):
     """A build worker that finds its parent is no longer the driver it was started for exits before
     doing anything (the driver was killed while the worker was still importing)."""
-    probe = "import os, sys; from mkdata.dataset.build import worker_init; worker_init(1, int(sys.argv[1])); print('ready')"
+    probe = "import sys; from mkdata.dataset.build import worker_init; worker_init(1, int(sys.argv[1])); print('ready')"
     ours = subprocess.run([sys.executable, "-c", probe, str(os.getpid())], capture_output=True, text=True, timeout=120)
     assert ours.returncode == 0 and ours.stdout.strip() == "ready", ours.stderr
     orphan = subprocess.run([sys.executable, "-c", probe, str(os.getpid() + 1)], capture_output=True, text=True, timeout=120)
