@@ -102,12 +102,13 @@ def main() -> int:
         keep_freed_memory()
     import bench_decompose
     import bench_build
+    import bench_extract
     import bench_masks
     import bench_model
     import bench_unwrap
 
     benches = {"unwrap": bench_unwrap.run, "mask_quality": bench_masks.run, "decompose": bench_decompose.run,
-               "build": bench_build.run, "model": bench_model.run, "train": bench_model.run_train}
+               "build": bench_build.run, "extract": bench_extract.run, "model": bench_model.run, "train": bench_model.run_train}
     args.out.mkdir(parents=True, exist_ok=True)
     for name, fn in benches.items():
         if args.only and name != args.only:

@@ -1,0 +1,88 @@
+"""Seconds per image of each makeup extractor (step 3), at UV 256 and 512.
+
+- ``prior``: the default with no data (``mkdata extract`` with no model);
+- ``prior+subspace``: the default with a bare-skin subspace of K = 20 components (what
+  ``mkdata build`` gives every face; here fitted on procedural bare albedos, the time does not
+  depend on where the faces came from);
+- ``E``: the learned extractor at its training size 256 (a checkpoint of one training step: the
+  time of a forward pass does not depend on the weights), on the albedo resampled to 256 and back.
+
+Inputs are procedural bare albedos wearing random synthetic looks. Run from benchmarks/run.py
+(``--only extract``) or alone: python benchmarks/bench_extract.py [--device cpu|cuda]
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def _subspace(raster, components: int = 20):
+    from mkdata.makeup.bare_subspace import BareSubspace
+    from mkdata.synthetic import skin_albedo
+
+    faces = torch.stack([skin_albedo(raster, np.random.default_rng(100 + i)) for i in range(2 * components)])
+    mean = faces.mean(0)
+    flat = (faces - mean).flatten(1)
+    _, s, vt = torch.linalg.svd(flat, full_matrices=False)
+    std = s[:components] / (len(faces) - 1) ** 0.5
+    basis = (vt[:components] * std[:, None]).view(components, *mean.shape)
+    return BareSubspace("procedural-k20", raster.layout.name, mean, basis)
+
+
+def _learned(raster, device: str):
+    from mkdata.makeup.synthetic import apply_makeup, sample_spec
+    from mkdata.makeup.training import AlbedoSet, LearnedExtractor, TrainSettings, train_extractor
+    from mkdata.synthetic import skin_albedo
+
+    bare = [skin_albedo(raster, np.random.default_rng(i)) for i in range(2)]
+    made = [apply_makeup(b, sample_spec(np.random.default_rng(10 + i)), raster).albedo for i, b in enumerate(bare)]
+    tmp = tempfile.mkdtemp(prefix="mkdata-bench-extract-")
+    path = Path(tmp) / "e.pt"
+    train_extractor(AlbedoSet(makeup=made, bare=bare), raster, TrainSettings(uv_size=raster.size, steps=1, checkpoint_every=1),
+                    path, device=device, resume=False)
+    return LearnedExtractor(path, device=device)
+
+
+def run(*, repeats: int, device: str, timed) -> dict:
+    from mkdata.makeup.prior_extractor import PriorExtractor
+    from mkdata.makeup.synthetic import apply_makeup, sample_spec
+    from mkdata.synthetic import skin_albedo
+    from mkdata.uv.layout import load_layout, rasterize_layout
+
+    layout = load_layout()
+    learned = _learned(rasterize_layout(layout, 256), device)
+    rows = []
+    for size in (256, 512):
+        raster = rasterize_layout(layout, size)
+        inputs = [apply_makeup(skin_albedo(raster, np.random.default_rng(i)), sample_spec(np.random.default_rng(50 + i)), raster).albedo
+                  for i in range(3)]
+        extractors = {"prior": PriorExtractor(), "prior+subspace": PriorExtractor(bare_subspace=_subspace(raster)), "E": learned}
+        for name, extractor in extractors.items():
+            seconds = []
+            for albedo in inputs:
+                extractor.extract(albedo, raster)  # warm-up (resampled subspace, first-call allocations)
+                for _ in range(max(1, repeats)):
+                    start = time.perf_counter()
+                    extractor.extract(albedo, raster)
+                    if device.startswith("cuda"):
+                        torch.cuda.synchronize()
+                    seconds.append(time.perf_counter() - start)
+            rows.append({"extractor": name, "uv_size": size, "median_s": statistics.median(seconds), "runs": len(seconds)})
+            print(rows[-1], flush=True)
+    return {"extractors": rows}
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    run(repeats=args.repeats, device=args.device, timed=None)
