@@ -10,10 +10,11 @@ D = A (.) B + (1 - A) (.) M:
    :class:`~mkdata.makeup.bare_subspace.BareSubspace`), B_p is the robust MAP projection of D onto
    it instead, which knows the natural colour of lips and eye sockets.
 2. **Where makeup is**: the residual D - B_p against the natural variation of bare skin
-   (robust scale over the bare regions, in colour and in chromaticity alone); on the lips against
-   the natural spread of lip colours and around the eyes against the natural chromaticity of eye
-   sockets (both measured on real non-makeup faces); times a region prior (lips, eye surrounds,
-   cheeks, brows likely; forehead, nose, chin unlikely).
+   (robust scale over the bare regions, in colour and in chromaticity alone); the lips as one
+   region, by the Mahalanobis distance of their mean colour from that of bare lips under B_p;
+   around the eyes against the natural chromaticity of eye sockets (both measured on real
+   non-makeup faces); times a region prior (lips, eye surrounds, cheeks, brows likely; forehead,
+   nose, chin unlikely).
 3. **Makeup colour** M: one colour per region, from the strongest residuals assuming the densest
    texels of a region have the typical opacity of the product worn there (the alpha / colour
    ambiguity of a single image: only (1 - A)(M - B) is observed).
@@ -48,6 +49,16 @@ LIP_RATIO = tuple(round(math.exp(v), 3) for v in LIP_LOG_MEAN)
 #: widely varying amount (shadow left in the albedo, dark circles), so only the colour counts there.
 EYE_CHROMA_MEAN = (0.056, -0.036, -0.017)
 EYE_CHROMA_SD = (0.117, 0.047, 0.104)
+#: The lip test: mean and covariance across bare faces of the lips' mean log(albedo / B_p) per
+#: channel, B_p the bare-skin prior with its natural lip colour, for the prior without a subspace
+#: ("ratio") and with a dataset's bare-skin subspace held out of the face ("subspace"); the same 66
+#: faces, benchmarks/measure_natural_colours.py (its "lip_test").
+LIP_TEST_STATS = {
+    "ratio": ((-0.0985, -0.1786, -0.1640),
+              ((0.00688, 0.00769, 0.00629), (0.00769, 0.04565, 0.03445), (0.00629, 0.03445, 0.03452))),
+    "subspace": ((-0.0204, -0.0441, -0.0234),
+                 ((0.00612, 0.00507, 0.00474), (0.00507, 0.06571, 0.04503), (0.00474, 0.04503, 0.04028))),
+}
 #: Prior probability of makeup per region.
 REGION_PRIOR = {
     "lips": 1.0, "eye_surrounds": 1.0, "cheeks": 0.8, "brows": 0.5,
@@ -83,6 +94,12 @@ class PriorExtractorSettings:
             the product worn there (:data:`REGION_COVERAGE`), raised where the colour would leave
             [0, 1].
         alpha_blur: smoothing of the alpha matte, fraction of the texture size.
+        lip_test: decide lipstick for the lips as one region: the Mahalanobis distance of their
+            mean log(D / B_p) from that of bare lips (:data:`LIP_TEST_STATS`), between
+            ``lip_test_low`` and ``lip_test_high``, instead of texel by texel (``lip_low``,
+            ``lip_high``). A lipstick covers the whole lips, so their mean colour is a far less
+            noisy witness than any texel, and the test keeps the lips' coverage whole instead of
+            scaling it by a per-texel doubt.
     """
 
     skin_sigma: float = 1 / 14
@@ -98,6 +115,16 @@ class PriorExtractorSettings:
     product_coverage: bool = True
     alpha_blur: float = 1 / 256
     iterations: int = 4
+    lip_test: bool = True
+    lip_test_low: float = 2.5
+    lip_test_high: float = 4.0
+
+
+def lip_log_ratio(albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster) -> torch.Tensor:
+    """Mean over the lip texels of log(D / B_p) per channel (3,): how far the lips are from
+    the colour the bare-skin prior expects of them."""
+    lips = raster.masks["lips"]
+    return (torch.log(albedo[:, lips].clamp(min=1e-3)) - torch.log(prior[:, lips].clamp(min=1e-3))).mean(1)
 
 
 def _normalised_blur(values: torch.Tensor, weight: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -117,6 +144,8 @@ class PriorExtractor:
         self._subspaces: dict = {}  # (size, device) -> the subspace resampled there, made once
         if bare_subspace is not None:
             self.name = f"prior:{bare_subspace.name}"
+        #: (mean, covariance) of the lip test for bare lips under this prior
+        self.lip_stats = LIP_TEST_STATS["ratio" if bare_subspace is None else "subspace"]
 
     def bare_prior(self, albedo: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor]:
         """Smooth bare-skin estimate B_p (3, N, N) and the robust skin noise scale (3,)."""
@@ -152,6 +181,13 @@ class PriorExtractor:
         noise = (albedo - field)[:, masks["skin_only"]].abs().median(1).values * 1.4826
         return (field + detail * weight.clamp(0, 1)) * raster.covered, noise.clamp(min=2e-3)
 
+    def lip_distance(self, albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster) -> torch.Tensor:
+        """Mahalanobis distance (scalar tensor) of the lips' :func:`lip_log_ratio` from that of
+        bare lips under this prior (:attr:`lip_stats`)."""
+        mean, cov = (torch.tensor(v, dtype=torch.float64) for v in self.lip_stats)
+        d = lip_log_ratio(albedo, prior, raster).double().cpu() - mean
+        return torch.sqrt(d @ torch.linalg.solve(cov, d))
+
     def evidence(self, albedo: torch.Tensor, prior: torch.Tensor, noise: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-texel makeup evidence in [0, 1] and the residual strength (robust sigmas).
 
@@ -181,6 +217,8 @@ class PriorExtractor:
         lip_log = torch.log(smooth[:, lips].clamp(min=1e-3)) - torch.log((prior[:, lips] / torch.exp(mean)).clamp(min=1e-3))
         lip_z = ((lip_log - mean) / sd).abs().amax(0)
         cue[lips] = smoothstep(s.lip_low, s.lip_high, lip_z)
+        if s.lip_test:
+            cue[lips] = float(smoothstep(s.lip_test_low, s.lip_test_high, self.lip_distance(albedo, prior, raster)))
         # eye surrounds: against the natural colour of eye sockets
         eyes = masks["eye_surrounds"]
         eye_log = torch.log(smooth[:, eyes].clamp(min=1e-3)) - torch.log(prior[:, eyes].clamp(min=1e-3))
