@@ -42,6 +42,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=Path("docs/images"))
     parser.add_argument("--extractor", default="prior", help="'prior' or a checkpoint of mkdata train extractor")
     args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
     config = load_pipeline("preview")
     work = Path(tempfile.mkdtemp(prefix="mkdata-figures-"))
     tag = "prior" if args.extractor == "prior" else "learned"
