@@ -23,16 +23,17 @@ import torch
 
 
 def _subspace(raster, components: int = 20):
+    """A K-component bare-skin subspace made the way ``mkdata model fit --kind albedo`` makes
+    one (TexturePCA over the UV skin), here from procedural bare albedos."""
     from mkdata.makeup.bare_subspace import BareSubspace
+    from mkdata.model.makeup_model import MakeupModel
+    from mkdata.model.pca import TexturePCA
     from mkdata.synthetic import skin_albedo
 
-    faces = torch.stack([skin_albedo(raster, np.random.default_rng(100 + i)) for i in range(2 * components)])
-    mean = faces.mean(0)
-    flat = (faces - mean).flatten(1)
-    _, s, vt = torch.linalg.svd(flat, full_matrices=False)
-    std = s[:components] / (len(faces) - 1) ** 0.5
-    basis = (vt[:components] * std[:, None]).view(components, *mean.shape)
-    return BareSubspace("procedural-k20", raster.layout.name, mean, basis)
+    faces = np.stack([skin_albedo(raster, np.random.default_rng(100 + i)).numpy() for i in range(2 * components)])
+    pca = TexturePCA(components, raster.masks["skin"].numpy(), batch_size=len(faces)).fit(iter([faces]))
+    model = MakeupModel("albedo", pca, faces.mean(0), {"uv_layout": raster.layout.name})
+    return BareSubspace.from_model(model, "procedural-k20")
 
 
 def _learned(raster, device: str):
@@ -42,11 +43,11 @@ def _learned(raster, device: str):
 
     bare = [skin_albedo(raster, np.random.default_rng(i)) for i in range(2)]
     made = [apply_makeup(b, sample_spec(np.random.default_rng(10 + i)), raster).albedo for i, b in enumerate(bare)]
-    tmp = tempfile.mkdtemp(prefix="mkdata-bench-extract-")
-    path = Path(tmp) / "e.pt"
-    train_extractor(AlbedoSet(makeup=made, bare=bare), raster, TrainSettings(uv_size=raster.size, steps=1, checkpoint_every=1),
-                    path, device=device, resume=False)
-    return LearnedExtractor(path, device=device)
+    with tempfile.TemporaryDirectory(prefix="mkdata-bench-extract-") as tmp:
+        path = Path(tmp) / "e.pt"
+        train_extractor(AlbedoSet(makeup=made, bare=bare), raster, TrainSettings(uv_size=raster.size, steps=1, checkpoint_every=1),
+                        path, device=device, resume=False)
+        return LearnedExtractor(path, device=device)  # the weights are loaded: the file may go
 
 
 def run(*, repeats: int, device: str, timed) -> dict:

@@ -216,9 +216,10 @@ class PriorExtractor:
         smooth = gaussian_blur2d(albedo[None], max(raster.size / 256, 0.5))[0]
         lip_log = torch.log(smooth[:, lips].clamp(min=1e-3)) - torch.log((prior[:, lips] / torch.exp(mean)).clamp(min=1e-3))
         lip_z = ((lip_log - mean) / sd).abs().amax(0)
-        cue[lips] = smoothstep(s.lip_low, s.lip_high, lip_z)
         if s.lip_test:
             cue[lips] = float(smoothstep(s.lip_test_low, s.lip_test_high, self.lip_distance(albedo, prior, raster)))
+        else:
+            cue[lips] = smoothstep(s.lip_low, s.lip_high, lip_z)
         # eye surrounds: against the natural colour of eye sockets
         eyes = masks["eye_surrounds"]
         eye_log = torch.log(smooth[:, eyes].clamp(min=1e-3)) - torch.log(prior[:, eyes].clamp(min=1e-3))
