@@ -51,6 +51,9 @@ MAX_PIXELS = typer.Option(50_000_000, "--max-pixels", help="refuse larger images
 DEVICE = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto")
 IMAGE = typer.Argument(..., help="portrait image file")
 FACE_MODEL = typer.Option("mediapipe", "--face-model", help="mediapipe (default) or flame (needs --flame-dir)")
+COMPOSITE = typer.Option("delta", "--composite", help="how the edit goes into the photo: delta (the photo plus the change "
+                         "the edit makes to the render; pixels it does not change keep their values), ratio, or render "
+                         "(the full re-render pasted over the face)")
 FLAME_DIR = typer.Option(None, "--flame-dir", help="folder of the FLAME 2020 files (generic_model.pkl, FLAME_texture.npz, ...)")
 
 
@@ -74,6 +77,13 @@ def geometry_options(face_model: str, flame_dir: Optional[Path], layout=None) ->
 
 console = Console(stderr=True)
 out = Console()
+
+
+def check_composite(mode: str) -> None:
+    from mkdata.render.composite import COMPOSITE_MODES
+
+    if mode not in COMPOSITE_MODES:
+        raise MkdataError(f"--composite must be one of {', '.join(COMPOSITE_MODES)}, got {mode!r}")
 
 
 def fail(error: MkdataError) -> None:
@@ -592,6 +602,7 @@ def transfer(
     model: Optional[Path] = typer.Option(None, "--model", help="alpha makeup model: fills what the reference did not show"),
     pipeline: str = typer.Option("preview", "--pipeline", help="preset used when an image is given"),
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
+    composite: str = COMPOSITE,
 ) -> None:
     """Illumination-aware makeup transfer: the reference's makeup under the source's lighting."""
     try:
@@ -599,6 +610,7 @@ def transfer(
         from mkdata.apps.transfer import transfer_makeup
         from mkdata.apps.write import write_edit
 
+        check_composite(composite)
         with console.status("decomposing"):
             src = ensure_decomposed(source, output / "source", pipeline=pipeline, extractor=extractor)
             ref = ensure_decomposed(reference, output / "reference", pipeline=pipeline, extractor=extractor)
@@ -607,7 +619,7 @@ def transfer(
             from mkdata.model.makeup_model import MakeupModel
 
             makeup_model = MakeupModel.load(model)
-        result = transfer_makeup(src, ref, regions=_regions(regions), amount=amount, model=makeup_model)
+        result = transfer_makeup(src, ref, regions=_regions(regions), amount=amount, model=makeup_model, composite=composite)
         paths = write_edit(src, result, output, name="transfer", reference=ref)
     except MkdataError as error:
         fail(error)
@@ -627,6 +639,7 @@ def edit(
     relight: Optional[str] = typer.Option(None, "--relight", help="SH.json (a lighting.json) or a preset: front, left, right, top, ambient"),
     sequence: int = typer.Option(0, "--sequence", help="also write a removal sequence of N steps (sigma 0..1)"),
     pipeline: str = typer.Option("preview", "--pipeline", help="preset used when an image is given"),
+    composite: str = COMPOSITE,
 ) -> None:
     """Interpolate, remove, scale or blend makeup and relight, keeping the illumination otherwise."""
     try:
@@ -634,14 +647,16 @@ def edit(
         from mkdata.apps.portrait import ensure_decomposed
         from mkdata.apps.write import write_edit, write_sequence
 
+        check_composite(composite)
         with console.status("decomposing"):
             portrait = ensure_decomposed(target, output / "input", pipeline=pipeline)
             other = ensure_decomposed(lerp, output / "lerp", pipeline=pipeline) if lerp else None
         light = load_lighting(relight) if relight else None
-        result = edit_makeup(portrait, sigma=sigma, scale=scale, lerp=other, t=t, relight=light)
+        result = edit_makeup(portrait, sigma=sigma, scale=scale, lerp=other, t=t, relight=light, composite=composite)
         paths = write_edit(portrait, result, output, name="edited")
         if sequence:
-            paths["sequence"] = write_sequence(portrait, removal_sequence(portrait, sequence), output / "removal.png")
+            frames = removal_sequence(portrait, sequence, composite=composite)
+            paths["sequence"] = write_sequence(portrait, frames, output / "removal.png")
     except MkdataError as error:
         fail(error)
         return

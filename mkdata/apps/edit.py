@@ -55,24 +55,30 @@ def load_lighting(spec: str) -> torch.Tensor:
 
 @dataclass(frozen=True, eq=False)
 class EditResult:
+    """An edited portrait: the edited UV layers and the photo with the edit.
+
+    Attributes:
+        albedo, alpha, makeup, diffuse_shading: the edited layers (C, N, N).
+        texture: the edited reconstruction T' = D' (.) S' + R^s.
+        image: (H, W, 3) linear photo with the edit (see ``composite``).
+        changed: (H, W) bool, the pixels that differ from the photo.
+        composite: how the edit was put into the photo (:mod:`mkdata.render.composite`).
+    """
+
     albedo: torch.Tensor
     alpha: torch.Tensor
     makeup: torch.Tensor
     diffuse_shading: torch.Tensor
     texture: torch.Tensor
     image: np.ndarray
+    changed: np.ndarray
+    composite: str = "delta"
 
 
-def edit_makeup(portrait: DecomposedPortrait, *, sigma: float = 0.0, scale: float = 1.0,
-                lerp: DecomposedPortrait | None = None, t: float = 0.5, relight: torch.Tensor | None = None) -> EditResult:
-    """Edit a decomposed portrait; every other layer (bare skin, normals, specular) is kept.
-
-    Args:
-        sigma: A_sigma = clamp(A + sigma, 0, 1): 1 removes the makeup, negative values strengthen it.
-        scale: makeup opacity scale, 1 - A' = scale (1 - A).
-        lerp: another portrait whose makeup to blend towards, by ``t`` in [0, 1] (premultiplied).
-        relight: (3, 9) SH lighting that replaces the portrait's in the diffuse shading.
-    """
+def _layers(portrait: DecomposedPortrait, *, sigma: float = 0.0, scale: float = 1.0,
+            lerp: DecomposedPortrait | None = None, t: float = 0.5, relight: torch.Tensor | None = None):
+    """(albedo, alpha, makeup, shading, texture) of an edit; the neutral arguments give the
+    unedited reconstruction through the same arithmetic, bit for bit."""
     bare, makeup, alpha = portrait.layer("bare"), portrait.layer("makeup"), portrait.layer("alpha")
     if lerp is not None:
         if not 0.0 <= t <= 1.0:
@@ -93,15 +99,34 @@ def edit_makeup(portrait: DecomposedPortrait, *, sigma: float = 0.0, scale: floa
     if relight is not None:
         shading = sh_shading(portrait.layer("normal")[None], relight[None])[0].clamp(min=0) * portrait.raster.covered.float()
     texture = albedo * shading + portrait.layer("specular")
-    return EditResult(albedo, alpha, makeup, shading, texture, portrait.render(texture))
+    return albedo, alpha, makeup, shading, texture
 
 
-def removal_sequence(portrait: DecomposedPortrait, steps: int = 5) -> list[tuple[float, np.ndarray]]:
+def edit_makeup(portrait: DecomposedPortrait, *, sigma: float = 0.0, scale: float = 1.0,
+                lerp: DecomposedPortrait | None = None, t: float = 0.5, relight: torch.Tensor | None = None,
+                composite: str = "delta") -> EditResult:
+    """Edit a decomposed portrait; every other layer (bare skin, normals, specular) is kept.
+
+    Args:
+        sigma: A_sigma = clamp(A + sigma, 0, 1): 1 removes the makeup, negative values strengthen it.
+        scale: makeup opacity scale, 1 - A' = scale (1 - A).
+        lerp: another portrait whose makeup to blend towards, by ``t`` in [0, 1] (premultiplied).
+        relight: (3, 9) SH lighting that replaces the portrait's in the diffuse shading.
+        composite: ``delta`` (the photo plus the change the edit makes to the render), ``ratio``
+            or ``render`` (the full re-render pasted over the photo); :mod:`mkdata.render.composite`.
+    """
+    albedo, alpha, makeup, shading, texture = _layers(portrait, sigma=sigma, scale=scale, lerp=lerp, t=t, relight=relight)
+    original = _layers(portrait)[-1]
+    image, changed = portrait.composite(texture, original, composite)
+    return EditResult(albedo, alpha, makeup, shading, texture, image, changed, composite)
+
+
+def removal_sequence(portrait: DecomposedPortrait, steps: int = 5, composite: str = "delta") -> list[tuple[float, np.ndarray]]:
     """The portrait at sigma = 0, 1/(steps-1), ..., 1 (the paper's removal figure)."""
     out = []
     for i in range(steps):
         sigma = i / max(1, steps - 1)
-        out.append((sigma, edit_makeup(portrait, sigma=sigma).image))
+        out.append((sigma, edit_makeup(portrait, sigma=sigma, composite=composite).image))
     return out
 
 

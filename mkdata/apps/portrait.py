@@ -56,6 +56,15 @@ class DecomposedPortrait:
         out = render_back(texture.clamp(0, 1), self.view, self.photo()).image
         return out.permute(1, 2, 0).numpy()
 
+    def composite(self, edited: torch.Tensor, original: torch.Tensor, mode: str = "delta") -> tuple[np.ndarray, np.ndarray]:
+        """The photo with the change from texture ``original`` to ``edited`` applied
+        (:func:`~mkdata.render.composite.composite_edit`): the (H, W, 3) linear image and the
+        (H, W) bool mask of the pixels that differ from the photo."""
+        from mkdata.render.composite import composite_edit
+
+        result = composite_edit(self.photo(), edited, original, self.view, mode=mode)
+        return result.image.permute(1, 2, 0).numpy(), result.changed.numpy()
+
 
 def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> DecomposedPortrait:
     """Read a folder written by ``mkdata run`` (or ``decompose`` then ``extract``)."""

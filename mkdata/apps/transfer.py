@@ -83,16 +83,22 @@ def makeup_of(portrait: DecomposedPortrait, model=None) -> MakeupLayers:
 
 @dataclass(frozen=True, eq=False)
 class TransferResult:
+    """The source with the reference's makeup: the UV layers, T' and the photo with the change
+    (``changed``: the pixels that differ from the photo; ``composite``: how it was put in)."""
+
     albedo: torch.Tensor
     alpha: torch.Tensor
     makeup: torch.Tensor
     texture: torch.Tensor
     image: np.ndarray
+    changed: np.ndarray
+    composite: str = "delta"
 
 
 def transfer_makeup(source: DecomposedPortrait, reference: DecomposedPortrait, *, regions: list[str] | None = None,
-                    amount: float = 1.0, model=None) -> TransferResult:
-    """Put the reference's makeup on the source (see the module docstring)."""
+                    amount: float = 1.0, model=None, composite: str = "delta") -> TransferResult:
+    """Put the reference's makeup on the source (see the module docstring); ``composite`` as in
+    :func:`mkdata.apps.edit.edit_makeup`."""
     if source.attributes.get("mkdata:uv_layout") != reference.attributes.get("mkdata:uv_layout"):
         raise ConfigError("source and reference are in different UV spaces")
     ref = makeup_of(reference, model)
@@ -105,5 +111,10 @@ def transfer_makeup(source: DecomposedPortrait, reference: DecomposedPortrait, *
     weight = region_weight(source.raster, regions) * float(amount)
     alpha = 1 - (1 - ref.alpha) * weight
     albedo = (alpha * source.layer("bare") + (1 - alpha) * ref.makeup) * source.raster.covered.float()
-    texture = albedo * source.layer("diffuse_shading") + source.layer("specular")
-    return TransferResult(albedo, alpha, ref.makeup, texture, source.render(texture))
+    shading, specular = source.layer("diffuse_shading"), source.layer("specular")
+    texture = albedo * shading + specular
+    own_alpha = source.layer("alpha")
+    own = (own_alpha * source.layer("bare") + (1 - own_alpha) * source.layer("makeup")) * source.raster.covered.float()
+    original = own * shading + specular
+    image, changed = source.composite(texture, original, composite)
+    return TransferResult(albedo, alpha, ref.makeup, texture, image, changed, composite)

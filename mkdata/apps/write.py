@@ -6,14 +6,26 @@ from pathlib import Path
 
 import numpy as np
 
+from PIL import Image
+
 from mkdata.apps.portrait import DecomposedPortrait
+from mkdata.color import to_uint8_srgb
 from mkdata.io.exr import write_exr
-from mkdata.io.images import save_png_srgb
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 
 
 def _hwc(t) -> np.ndarray:
     return t.detach().cpu().permute(1, 2, 0).numpy()
+
+
+def save_edited_png(path: Path, portrait: DecomposedPortrait, image: np.ndarray, changed: np.ndarray | None) -> Path:
+    """Write an edited photo as sRGB PNG; the pixels the edit did not change keep the source's
+    own 8-bit values (no decode-encode round trip)."""
+    encoded = to_uint8_srgb(image)
+    if changed is not None and portrait.image.bit_depth == 8:
+        encoded = np.where(changed[..., None], encoded, portrait.image.srgb8)
+    Image.fromarray(encoded).save(path)
+    return path
 
 
 def write_edit(portrait: DecomposedPortrait, result, output: str | Path, *, name: str,
@@ -33,7 +45,7 @@ def write_edit(portrait: DecomposedPortrait, result, output: str | Path, *, name
         f"{name}.exr": write_exr(output / f"{name}.exr", layers, kind="materials", attributes={
             "mkdata:uv_layout": portrait.attributes.get("mkdata:uv_layout", ""), "mkdata:source": str(portrait.folder),
             "mkdata:application": name})}
-    save_png_srgb(output / f"{name}.png", result.image)
+    save_edited_png(output / f"{name}.png", portrait, result.image, getattr(result, "changed", None))
     paths[f"{name}.png"] = output / f"{name}.png"
     panels = [Panel(portrait.image.linear, "source")]
     if reference is not None:

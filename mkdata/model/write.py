@@ -17,7 +17,7 @@ def write_reconstruction(unwrapped, with_model, without, output: str | Path, *, 
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
     photo = unwrapped.image_tensor()
-    face = to_hwc(unwrapped.raster.covered.float())
+    face = to_hwc(unwrapped.raster.covered.float())  # (N, N)
     layers = {
         "observed": to_hwc(unwrapped.texture.observed), "visibility": to_hwc(unwrapped.texture.visibility),
         "albedo": to_hwc(with_model.albedo), "albedo_coarse": to_hwc(without.albedo), "bare": to_hwc(with_model.bare),
@@ -50,7 +50,7 @@ def write_reconstruction(unwrapped, with_model, without, output: str | Path, *, 
     err = lambda tag: f"lips {comparison['lips'][tag]:.3f} eyes {comparison['eye_surrounds'][tag]:.3f}"  # noqa: E731
     panels = [
         Panel(unwrapped.image.linear, "input"),
-        Panel(over_checker(layers["observed"], layers["visibility"][..., 0] > 0), "T_u"),
+        Panel(over_checker(layers["observed"], layers["visibility"].reshape(face.shape[:2]) > 0), "T_u"),
         Panel(over_checker(layers["albedo_coarse"], face), "albedo, no makeup model"),
         Panel(renders["without_model"], f"render: {err('without_model')}"),
         Panel(over_checker(layers["albedo"], face), "albedo D + D^m"),

@@ -57,6 +57,25 @@ def bleed(values: torch.Tensor, cover: torch.Tensor, radius: int = 2) -> torch.T
     return out
 
 
+def soft_face_alpha(cover: torch.Tensor, view: FaceView, feather: float = 0.01) -> tuple[torch.Tensor, int]:
+    """The soft compositing mask of the face.
+
+    Args:
+        cover: (h, w) hard coverage of the face window, 0 or 1.
+        view: the face in the image.
+        feather: width of the soft edge as a fraction of the face width.
+
+    Returns:
+        The (h, w) soft alpha in [0, 1] and the radius (pixels) by which values must be bled
+        outwards so that the outer half of the edge has face values to show.
+    """
+    sigma = max(0.5, feather * view.face_width)
+    soft = gaussian_blur2d(cover[None, None], sigma)[0, 0]
+    # the soft edge straddles the mesh boundary: alpha is 0.5 on it and reaches 1 about
+    # 0.7 sigma inside
+    return ((soft - 0.25) / 0.5).clamp(0, 1), max(2, int(2 * sigma + 1))
+
+
 def render_back(
     texture: torch.Tensor,
     view: FaceView,
@@ -83,12 +102,8 @@ def render_back(
     if texture_mask is not None:
         valid, _ = texture_at_pixels(texture_mask[None].to(texture.dtype), view, mode="nearest")
         cover = cover * (valid[0] > 0.5)
-    sigma = max(0.5, feather * view.face_width)
-    soft = gaussian_blur2d(cover[None, None], sigma)[0, 0]
-    # the soft edge straddles the mesh boundary: alpha is 0.5 on it and reaches 1 about
-    # 0.7 sigma inside; colours are bled outwards so the outer half has face colour to show
-    alpha_window = ((soft - 0.25) / 0.5).clamp(0, 1)
-    render = view.full_size(bleed(values * cover, cover, radius=max(2, int(2 * sigma + 1))))
+    alpha_window, radius = soft_face_alpha(cover, view, feather)
+    render = view.full_size(bleed(values * cover, cover, radius=radius))
     alpha = view.full_size(alpha_window)
     if background is None:
         background = torch.zeros_like(render)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -126,3 +127,67 @@ def test_cli_transfer_edit_export_and_errors(runs, tmp_path):
     assert result.exit_code == 2 and "materials.exr" in result.output
     with pytest.raises(SchemaError):
         load_portrait(empty)
+
+
+def test_an_edit_that_changes_nothing_returns_the_photo_to_the_last_bit(runs, tmp_path):
+    from PIL import Image
+
+    portrait = load_portrait(runs["astronaut"])
+    for mode in ("delta", "ratio"):
+        same = edit_makeup(portrait, sigma=0.0, composite=mode)
+        assert not same.changed.any()
+        assert np.array_equal(same.image, portrait.image.linear)
+    result = runner.invoke(app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "e"), "--sigma", "0"])
+    assert result.exit_code == 0, result.output
+    written = np.asarray(Image.open(tmp_path / "e" / "edited.png").convert("RGB"))
+    assert np.array_equal(written, portrait.image.srgb8)
+    # the full re-render is still there on request, and it changes the face
+    render = edit_makeup(portrait, sigma=0.0, composite="render")
+    assert render.changed.mean() > 0.02
+
+
+def test_removal_changes_only_the_pixels_of_made_up_texels(runs, tmp_path):
+    from PIL import Image
+
+    from mkdata.render.render_back import texture_at_pixels
+
+    portrait = load_portrait(runs["astronaut"])
+    removed = edit_makeup(portrait, sigma=1.0)
+    coverage, _ = texture_at_pixels(1 - portrait.layer("alpha"), portrait.view)
+    made_up = portrait.view.full_size(coverage)[0].numpy() > 0
+    # soft edge: the change is bled outwards by the feather radius at the silhouette only
+    assert removed.changed.any()
+    assert not (removed.changed & ~_dilate(made_up, 8)).any()
+    inside = portrait.view.full_size(texture_at_pixels(torch.ones(1, 128, 128), portrait.view)[1].float()[None])[0].numpy() > 0
+    assert not (removed.changed & ~made_up & _erode(inside, 8)).any()
+    # the photo outside the change is untouched in the written PNG too
+    result = runner.invoke(app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "r"), "--sigma", "1"])
+    assert result.exit_code == 0, result.output
+    written = np.asarray(Image.open(tmp_path / "r" / "edited.png").convert("RGB"))
+    assert np.array_equal(written[~removed.changed], portrait.image.srgb8[~removed.changed])
+    assert (written[removed.changed] != portrait.image.srgb8[removed.changed]).any()
+    result = runner.invoke(app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "bad"), "--composite", "paste"])
+    assert result.exit_code == 2 and "--composite" in result.output and not (tmp_path / "bad").exists()
+
+
+def test_delta_composite_applies_the_render_change(runs):
+    portrait = load_portrait(runs["astronaut"])
+    removed = edit_makeup(portrait, sigma=1.0)
+    kept = edit_makeup(portrait, sigma=0.0, composite="render")
+    gone = edit_makeup(portrait, sigma=1.0, composite="render")
+    # inside the face, delta = photo + (render after - render before)
+    inner = removed.changed & (gone.image != kept.image).any(-1)
+    expected = np.clip(portrait.image.linear + gone.image - kept.image, 0, 1)
+    assert np.abs(removed.image[inner] - expected[inner]).max() < 1e-4
+
+
+def _dilate(mask, r):
+    from scipy.ndimage import binary_dilation
+
+    return binary_dilation(mask, iterations=r)
+
+
+def _erode(mask, r):
+    from scipy.ndimage import binary_erosion
+
+    return binary_erosion(mask, iterations=r)
