@@ -37,7 +37,8 @@ train_app = typer.Typer(help="Train the learned parts.", no_args_is_help=True)
 app.add_typer(train_app, name="train")
 model_app = typer.Typer(help="PCA makeup models of a dataset (paper Sec. 6.1).", no_args_is_help=True)
 app.add_typer(model_app, name="model")
-eval_app = typer.Typer(help="Evaluations: synthetic ground truth, Table 1 on real portraits, relighting, false makeup.", no_args_is_help=True)
+eval_app = typer.Typer(help="Evaluations: synthetic ground truth, Table 1 on real portraits, relighting, false makeup, "
+                       "removal of makeup painted on bare portraits.", no_args_is_help=True)
 app.add_typer(eval_app, name="eval")
 
 # Options shared by the per-image commands (typer allows one Option object in several commands).
@@ -819,6 +820,51 @@ def eval_false_makeup(
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
         _write_report(report, output, root=dataset)
         out.print(f"  faces over {threshold}: {report['faces_over_threshold']} of {report['n']}")
+    except MkdataError as error:
+        fail(error)
+
+
+@eval_app.command("removal")
+def eval_removal(
+    folder: Path = typer.Argument(..., help="folder of bare portraits (its images/non-makeup/ when it has an MT-style layout)"),
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json (the cases go beside it, in REPORT-cases/)"),
+    pipeline: str = PIPELINE,
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
+    composite: str = COMPOSITE,
+    looks: int = typer.Option(1, "--looks", help="painted looks per portrait"),
+    seed: int = typer.Option(0, "--seed"),
+    limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
+    false_makeup: bool = typer.Option(True, "--false-makeup/--no-false-makeup", help="also run each unpainted portrait"),
+    device: str = DEVICE,
+) -> None:
+    """Makeup painted in image space on bare portraits, then mkdata run + edit --sigma 1: removal
+    error against doing nothing, and the opacity found per product (lips, eyes, cheeks)."""
+    try:
+        from mkdata.config import load_pipeline
+        from mkdata.evaluation.removal import bare_portraits, evaluate_removal
+        from mkdata.steps.extract import resolve_extractor_spec
+
+        check_composite(composite)
+        if not folder.is_dir():
+            raise MkdataError("not a folder", folder)
+        if not bare_portraits(folder):
+            raise MkdataError("no portraits in this folder", folder)
+        if looks < 1:
+            raise MkdataError(f"--looks must be >= 1, got {looks}")
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline)
+        extractor = resolve_extractor_spec(extractor)
+        work = output.with_name(output.stem + "-cases")
+        n = len(bare_portraits(folder)[:limit]) * looks
+        with _progress_bar("eval removal") as bar:
+            task = bar.add_task("eval", total=n, last="")
+            report = evaluate_removal(folder, work, config=config, extractor=extractor, composite=composite, looks=looks,
+                                      seed=seed, limit=limit, false_makeup=false_makeup, device=dev,
+                                      progress=lambda i, t, row: bar.update(task, completed=i, last=row["case"]))
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output)
+        for key, ok in report["targets_met"].items():
+            out.print(f"  target {key:22s} {report['targets'][key]:10s} {'met' if ok else 'MISSED'}")
     except MkdataError as error:
         fail(error)
 

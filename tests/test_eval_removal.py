@@ -1,0 +1,117 @@
+"""mkdata eval removal: makeup painted in image space on bare portraits, then run + edit --sigma 1."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mkdata.cli import app
+from mkdata.evaluation.removal import (PRODUCTS, face_regions, paint_look, photo_shading, sample_look,
+                                       score_removal)
+
+TINY = str(Path(__file__).resolve().parent / "data" / "tiny-pipeline.toml")
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def hopper_regions(hopper):
+    image, geometry = hopper
+    return image, face_regions(geometry.vertices, image.linear.shape[:2])
+
+
+def test_products_go_where_the_landmarks_say(hopper_regions, hopper):
+    image, regions = hopper_regions
+    v = hopper[1].vertices
+    ys = {name: np.average(np.nonzero(m > 0.5)[0]) for name, m in regions.products.items()}
+    xs = {name: np.nonzero(m > 0.5)[1] for name, m in regions.products.items()}
+    nose_tip = v[1]
+    # eyeshadow above the nose tip, lipstick below, the blush on both sides of the nose
+    assert ys["eyeshadow"] < nose_tip[1] < ys["lipstick"]
+    assert (xs["blush"] < nose_tip[0]).any() and (xs["blush"] > nose_tip[0]).any()
+    for name, m in regions.products.items():
+        assert 0 <= m.min() and m.max() <= 1 and (m > 0.5).sum() > 50, name
+        assert (m * (1 - regions.face) > 0.5).sum() < 0.05 * (m > 0.5).sum(), name
+
+
+def test_paint_follows_the_compositing_equation(hopper_regions):
+    image, regions = hopper_regions
+    look = sample_look(np.random.default_rng(3))
+    shading = photo_shading(image.linear, regions)
+    painted, opacities = paint_look(image.linear, look, regions, shading)
+    outside = np.maximum.reduce(list(opacities.values())) == 0
+    assert np.array_equal(painted[outside], image.linear[outside])
+    lips = opacities["lipstick"] > 0.3
+    o = opacities["lipstick"][lips][:, None]
+    expected = (1 - o) * image.linear[lips] + o * shading[lips][:, None] * look.colours["lipstick"]
+    # the lipstick is painted last but one; away from the other products it is the equation itself
+    alone = (opacities["eyeshadow"][lips] == 0) & (opacities["blush"][lips] < 1e-6)
+    assert alone.sum() > 50
+    np.testing.assert_allclose(painted[lips][alone], np.clip(expected[alone], 0, 1), atol=1e-5)
+    # S is 1 at the median skin pixel and smooth; opacities stay in the documented ranges
+    skin = regions.face * (1 - regions.features) > 0.5
+    assert abs(np.median(shading[skin]) - 1) < 0.05
+    for name, o in opacities.items():
+        low, high = PRODUCTS[name].opacity
+        assert o.max() <= high + 1e-6 and o.max() >= 0.9 * low, name
+
+
+def test_scores_of_known_answers():
+    rng = np.random.default_rng(0)
+    bare = rng.uniform(0.2, 0.6, (40, 40, 3)).astype(np.float32)
+    o = np.zeros((40, 40), np.float32)
+    o[10:20, 10:30] = 0.6
+    painted = (1 - o[..., None]) * bare + o[..., None] * np.array([0.5, 0.05, 0.1], np.float32)
+    face = np.ones((40, 40), np.float32)
+    perfect = score_removal(bare, painted, bare, {"lipstick": o}, o, face)
+    assert perfect["painted_rmse_ratio"] == 0 and perfect["lips_recall"] == pytest.approx(1) and perfect["lips_opacity_mae"] == 0
+    nothing = score_removal(bare, painted, painted, {"lipstick": o}, np.zeros_like(o), face)
+    assert nothing["painted_rmse_ratio"] == pytest.approx(1) and nothing["face_rmse_ratio"] == pytest.approx(1)
+    assert nothing["lips_recall"] == 0 and nothing["lips_opacity_mae"] == pytest.approx(0.6)
+    half = score_removal(bare, painted, painted, {"lipstick": o}, o / 2, face)
+    assert half["lips_recall"] == pytest.approx(0.5)
+
+
+def test_cli_eval_removal_runs_the_real_path_and_reuses_decompositions(portraits, tmp_path):
+    folder = tmp_path / "bare" / "images" / "non-makeup"
+    folder.mkdir(parents=True)
+    (folder / "hopper.jpg").write_bytes(portraits["grace_hopper"].read_bytes())
+    (tmp_path / "bare" / "images" / "makeup").mkdir()
+    (tmp_path / "bare" / "images" / "makeup" / "other.jpg").write_bytes(portraits["astronaut"].read_bytes())
+    out = tmp_path / "removal.json"
+    args = ["eval", "removal", str(tmp_path / "bare"), "--pipeline", TINY, "-o", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    report = json.loads(out.read_text())
+    assert report["n"] == 1 and report["cases"][0]["source_path"].endswith("hopper.jpg")  # only the bare faces
+    case = report["cases"][0]
+    for key in ("painted_rmse", "painted_rmse_nothing", "face_rmse", "face_rmse_nothing", "lips_recall", "eyes_recall",
+                "cheeks_recall", "lips_opacity_mae", "false_makeup"):
+        assert key in case and np.isfinite(case[key]), key
+    assert 0 <= case["lips_recall"] <= 1 and case["painted_rmse_nothing"] > 0.01
+    assert Path(case["sheet"]).is_file() and out.with_suffix(".html").is_file()
+    work = tmp_path / "removal-cases"
+    assert (work / "hopper-look0" / "removed" / "edited.png").is_file()
+    assert set(report["targets_met"]) >= {"painted_rmse_ratio", "lips_recall", "false_makeup"}
+    # the same looks again: the decompositions are reused, the scores are the same
+    stamp = (work / "hopper-look0" / "geometry.json").stat().st_mtime_ns
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    again = json.loads(out.read_text())["cases"][0]
+    assert (work / "hopper-look0" / "geometry.json").stat().st_mtime_ns == stamp
+    # re-extracted from the albedo as stored in materials.exr (half floats), not the one in memory
+    assert again["painted_rmse"] == pytest.approx(case["painted_rmse"], abs=1e-3)
+    assert again["look"] == case["look"]
+
+
+def test_cli_eval_removal_refuses_bad_input_before_work(tmp_path):
+    result = runner.invoke(app, ["eval", "removal", str(tmp_path / "none"), "-o", str(tmp_path / "r.json")])
+    assert result.exit_code == 2 and "not a folder" in result.output
+    (tmp_path / "empty").mkdir()
+    result = runner.invoke(app, ["eval", "removal", str(tmp_path / "empty"), "-o", str(tmp_path / "r.json")])
+    assert result.exit_code == 2 and "no portraits" in result.output
+    result = runner.invoke(app, ["eval", "removal", str(tmp_path), "--composite", "x", "-o", str(tmp_path / "r.json")])
+    assert result.exit_code == 2 and "--composite" in result.output
