@@ -20,7 +20,8 @@ from mkdata.errors import MkdataError
 
 EXTRACTOR_HELP = ("'prior' (the default, no checkpoint), 'prior:BARE.npz' (the default with a bare-skin model of "
                   "mkdata model fit --kind albedo --where \"label == 'non-makeup'\"), 'prior:DATASET' (the bare-skin "
-                  "subspace mkdata build fitted on a dataset's non-makeup faces) or a checkpoint of mkdata train extractor")
+                  "subspace mkdata build fitted on a dataset's non-makeup faces), 'prior:NATURAL.json' (the default with the natural "
+                  "colours of mkdata train prior) or a checkpoint of mkdata train extractor")
 BUILD_EXTRACTOR_HELP = ("'prior:dataset' (the default: the prior extractor with bare-skin subspaces fitted on the dataset's own "
                         "non-makeup faces, each of those held out of the subspace it gets; the plain prior below "
                         "--bare-min-faces), or any --extractor of mkdata extract; a changed extractor only re-extracts")
@@ -270,6 +271,45 @@ def run(
     out.print(f"[green]{image}[/]: {config.name}, extractor {extractor}, {time.perf_counter() - start:.1f} s")
     for name, path in paths.items():
         out.print(f"  {name:14s} {path}")
+
+
+@train_app.command("prior")
+def train_prior_command(
+    sources: list[Path] = typer.Argument(..., help="datasets of mkdata build (their non-makeup faces), or folders of "
+                                                   "mkdata run / decompose outputs of bare faces"),
+    output: Path = typer.Option(..., "-o", "--output", help="natural-colours JSON (use it as --extractor prior:FILE.json)"),
+    where: str = typer.Option("label == 'non-makeup'", "--where", help="which rows of a dataset are bare faces"),
+    name: Optional[str] = typer.Option(None, "--name", help="what the faces are, recorded in the file (default: the paths)"),
+) -> None:
+    """Measure the natural colours of bare faces (lips, eye sockets, cheeks) that the default
+    extractor compares a face against."""
+    try:
+        import torch
+
+        from mkdata.dataset.catalog import bare_face_textures
+        from mkdata.makeup.natural_colours import measure_natural_colours
+        from mkdata.uv.layout import load_layout, rasterize_layout
+
+        if output.exists() and output.is_dir():
+            raise MkdataError("is a folder, give a file name", output)
+        rasters = {}
+
+        def faces():
+            for name, albedo, visibility, layout in bare_face_textures(sources, where=where):
+                key = (layout, albedo.shape[0])
+                if key not in rasters:
+                    rasters[key] = rasterize_layout(load_layout(layout), albedo.shape[0])
+                vis = None if visibility is None else torch.from_numpy(visibility.copy())
+                yield torch.from_numpy(albedo.transpose(2, 0, 1).copy()), rasters[key], vis
+
+        with console.status("measuring bare faces"):
+            natural = measure_natural_colours(faces(), source=name or ", ".join(str(s) for s in sources))
+        output.parent.mkdir(parents=True, exist_ok=True)
+        natural.save(output)
+    except MkdataError as error:
+        fail(error)
+        return
+    out.print(f"[green]{output}[/]: natural colours of {natural.faces} bare faces")
 
 
 @train_app.command("extractor")

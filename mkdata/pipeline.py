@@ -25,7 +25,8 @@ def run_portrait(path, *, config: PipelineConfig, extractor: str = "prior", **un
     unwrapped = unwrap_portrait(path, config=config, **unwrap_options)
     decomposition = decompose(unwrapped, config)
     raster = unwrapped.raster
-    made = extract_albedo(decomposition.refined.albedo, raster, load_extractor(extractor))
+    made = extract_albedo(decomposition.refined.albedo, raster, load_extractor(extractor),
+                          visibility=unwrapped.texture.visibility)
     return PortraitResult(decomposition, made)
 
 

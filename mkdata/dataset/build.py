@@ -312,7 +312,8 @@ def build_sample(task: dict) -> dict:
             row[f"seconds_{stage}"] = float(decomposition.seconds.get(stage, 0.0))
         t0 = time.perf_counter()
         refined = decomposition.refined
-        made = extract_albedo(refined.albedo, unwrapped.raster, _extractor(state, task["extractor"], task["device"]))
+        made = extract_albedo(refined.albedo, unwrapped.raster, _extractor(state, task["extractor"], task["device"]),
+                              visibility=unwrapped.texture.visibility)
         row["seconds_extract"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -404,7 +405,8 @@ def reextract_sample(task: dict) -> dict:
         if unwrapped.raster.size != albedo.shape[-1]:
             raise MkdataError(f"the EXR is {albedo.shape[-1]} texels wide, the pipeline {unwrapped.raster.size}", current)
         t0 = time.perf_counter()
-        made = extract_albedo(albedo, unwrapped.raster, _extractor(state, task["extractor"], task["device"]))
+        made = extract_albedo(albedo, unwrapped.raster, _extractor(state, task["extractor"], task["device"]),
+                              visibility=unwrapped.texture.visibility)
         seconds_extract = time.perf_counter() - t0
 
         staging.mkdir(parents=True, exist_ok=True)

@@ -232,3 +232,29 @@ class TextureDataset:
         item = {k: torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1))) for k, v in textures.items()}
         item["id"] = row["id"]
         return item
+
+
+def bare_face_textures(paths, *, where: str = "label == 'non-makeup'"):
+    """``(name, albedo (N, N, 3), visibility (N, N) or None, uv_layout)`` of bare faces: the rows
+    of a dataset of ``mkdata build`` that match ``where`` (status ok), or every ``materials.exr``
+    below a folder of ``mkdata run`` / ``decompose`` outputs (the caller names bare faces)."""
+    from mkdata.errors import ConfigError, SchemaError
+    from mkdata.io.exr import read_exr
+
+    for root in map(Path, paths):
+        if (root / "catalog").exists():
+            frame = read_catalog(root, f"status == 'ok' and ({where})")
+            for _, row in frame.iterrows():
+                exr = read_exr(root / row["exr_path"])
+                vis = exr.layers.get("visibility")
+                yield str(row["source_path"]), exr.layer("albedo"), None if vis is None else vis[..., 0], row["uv_layout"]
+            continue
+        files = [root] if root.suffix == ".exr" else sorted(root.rglob("materials.exr"))
+        if not files:
+            raise ConfigError("no dataset (catalog) and no materials.exr here", root)
+        for file in files:
+            exr = read_exr(file)
+            if "albedo" not in exr.layers:
+                raise SchemaError("materials.exr has no 'albedo' layer", file)
+            vis = exr.layers.get("visibility")
+            yield str(file.parent), exr.layer("albedo"), None if vis is None else vis[..., 0], exr.attributes.get("mkdata:uv_layout", "mp468-v1")

@@ -198,7 +198,7 @@ def paint_look(linear: np.ndarray, look: PaintedLook, regions: FaceRegions, shad
 
 
 def _rmse(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
-    sel = mask > 0.5
+    sel = mask > 0.5 if mask.dtype != bool else mask
     return float(np.sqrt(((a[sel] - b[sel]) ** 2).mean())) if sel.any() else float("nan")
 
 
@@ -232,6 +232,8 @@ def score_removal(bare: np.ndarray, painted: np.ndarray, edited: np.ndarray, opa
         sel = o > PAINTED
         if not sel.any():
             continue
+        row[f"{region}_rmse_nothing"] = _rmse(painted, bare, sel)
+        row[f"{region}_rmse"] = _rmse(edited, bare, sel)
         row[f"{region}_opacity_mae"] = float(np.abs(found[sel] - o[sel]).mean())
         row[f"{region}_recall"] = float(np.minimum(found[sel], o[sel]).sum() / o[sel].sum())
     sel = total > PAINTED
@@ -240,7 +242,8 @@ def score_removal(bare: np.ndarray, painted: np.ndarray, edited: np.ndarray, opa
 
 
 SUMMARY_KEYS = ("painted_rmse_ratio", "face_rmse_ratio", "painted_rmse", "painted_rmse_nothing", "face_rmse",
-                "face_rmse_nothing", "lips_recall", "eyes_recall", "cheeks_recall", "lips_opacity_mae",
+                "face_rmse_nothing", "lips_rmse", "lips_rmse_nothing", "eyes_rmse", "eyes_rmse_nothing", "cheeks_rmse",
+                "cheeks_rmse_nothing", "lips_recall", "eyes_recall", "cheeks_recall", "lips_opacity_mae",
                 "eyes_opacity_mae", "cheeks_opacity_mae", "opacity_mae", "false_makeup")
 #: issue H's targets (medians; false makeup on every face)
 TARGETS = {"painted_rmse_ratio": ("<=", 0.4), "face_rmse_ratio": ("<=", 0.6), "lips_recall": (">=", 0.7),

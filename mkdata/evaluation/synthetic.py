@@ -113,7 +113,7 @@ def run_case(maker: SceneMaker, index: int, seed: int, extractor, **scene_args) 
     path, scene, made = maker.scene(index, seed, **scene_args)
     unwrapped = unwrap_loaded(loaded_from_linear(scene.image), scene.geometry, config=maker.config, layout=maker.layout)
     result = decompose(unwrapped, maker.config)
-    got = extract_albedo(result.refined.albedo, unwrapped.raster, extractor)
+    got = extract_albedo(result.refined.albedo, unwrapped.raster, extractor, visibility=unwrapped.texture.visibility)
     raster = unwrapped.raster
     seen = (unwrapped.texture.visibility > 0.5) & raster.covered
     skin = seen & raster.masks["skin"]

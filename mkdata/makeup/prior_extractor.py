@@ -5,20 +5,23 @@ D = A (.) B + (1 - A) (.) M:
 
 1. **Bare-skin prior** B_p: a smooth skin-tone field fitted robustly to the face's bare-skin
    regions (normalised Gaussian convolution with Cauchy re-weighting, so blush and foundation
-   patches do not pull it), extended over the whole face; over the lips a natural lip/skin colour
-   ratio. When a bare-skin subspace is given (PCA of non-makeup albedos,
+   patches do not pull it), extended over the whole face; over the lips and the eye sockets their
+   natural colour over the skin tone (:class:`~mkdata.makeup.natural_colours.NaturalColours`,
+   measured on bare faces by ``mkdata train prior``). When a bare-skin subspace is given (PCA of non-makeup albedos,
    :class:`~mkdata.makeup.bare_subspace.BareSubspace`), B_p is the robust MAP projection of D onto
    it instead, which knows the natural colour of lips and eye sockets.
 2. **Where makeup is**: the residual D - B_p against the natural variation of bare skin
    (robust scale over the bare regions, in colour and in chromaticity alone); the lips as one
-   region, by the Mahalanobis distance of their mean colour from that of bare lips under B_p;
+   region, by the Mahalanobis distance of their median colour (over the texels the photo showed)
+   from that of bare lips under B_p;
    around the eyes against the natural chromaticity of eye sockets (both measured on real
    non-makeup faces); times a region prior (lips, eye surrounds, cheeks, brows likely; forehead,
    nose, chin unlikely).
 3. **Makeup colour** M: one colour per region, from the strongest residuals assuming the densest
    texels of a region have the typical opacity of the product worn there (the alpha / colour
    ambiguity of a single image: only (1 - A)(M - B) is observed).
-4. **Alpha**: the projection of the residual on M - B_p, smoothed, zero where the evidence is
+4. **Alpha**: over the lips one opacity (a lipstick covers them whole), elsewhere the projection
+   of the residual on M - B_p, smoothed, zero where the evidence is
    below the noise; then B = (D - (1 - A) M) / A so that the blend holds exactly and B keeps the
    skin texture of D.
 """
@@ -33,32 +36,16 @@ import torch
 from mkdata.errors import ConfigError
 from mkdata.makeup.bare_subspace import BareSubspace
 from mkdata.makeup.blend import exact_blend
+from mkdata.makeup.natural_colours import NaturalColours, default_natural_colours, mahalanobis, region_log_ratio
 from mkdata.makeup.synthetic import MadeUp, MakeupSpec
 from mkdata.render.filters import gaussian_blur2d, smoothstep
 from mkdata.uv.layout import UVRaster
 
-#: Natural lip colour over the surrounding skin tone: mean and spread of log(lips / skin) per
-#: channel (linear RGB), measured on the 66 non-makeup faces of the shared data (MT and LADN
-#: samples, refined albedos of the preview preset; benchmarks/measure_natural_colours.py);
-#: LIP_RATIO = exp(LIP_LOG_MEAN).
-LIP_LOG_MEAN = (-0.184, -0.732, -0.517)
-LIP_LOG_SD = (0.067, 0.199, 0.163)
-LIP_RATIO = tuple(round(math.exp(v), 3) for v in LIP_LOG_MEAN)
-#: Natural chromaticity of the eye surrounds against the skin field: mean and per-texel spread of
-#: the log-ratio with its luminance removed (same faces). Eye sockets are darker than the skin by a
-#: widely varying amount (shadow left in the albedo, dark circles), so only the colour counts there.
-EYE_CHROMA_MEAN = (0.056, -0.036, -0.017)
-EYE_CHROMA_SD = (0.117, 0.047, 0.104)
-#: The lip test: mean and covariance across bare faces of the lips' mean log(albedo / B_p) per
-#: channel, B_p the bare-skin prior with its natural lip colour, for the prior without a subspace
-#: ("ratio") and with a dataset's bare-skin subspace held out of the face ("subspace"); the same 66
-#: faces, benchmarks/measure_natural_colours.py (its "lip_test").
-LIP_TEST_STATS = {
-    "ratio": ((-0.0985, -0.1786, -0.1640),
-              ((0.00688, 0.00769, 0.00629), (0.00769, 0.04565, 0.03445), (0.00629, 0.03445, 0.03452))),
-    "subspace": ((-0.0204, -0.0441, -0.0234),
-                 ((0.00612, 0.00507, 0.00474), (0.00507, 0.06571, 0.04503), (0.00474, 0.04503, 0.04028))),
-}
+#: The lip test with a dataset's bare-skin subspace (``prior:dataset`` of ``mkdata build``): mean and
+#: covariance across bare faces of the lips' mean log(albedo / B_p), B_p the subspace's projection
+#: held out of the face (66 non-makeup faces of the MT and LADN samples).
+SUBSPACE_LIP_TEST_STATS = ((-0.0204, -0.0441, -0.0234),
+                           ((0.00612, 0.00507, 0.00474), (0.00507, 0.06571, 0.04503), (0.00474, 0.04503, 0.04028)))
 #: Prior probability of makeup per region.
 REGION_PRIOR = {
     "lips": 1.0, "eye_surrounds": 1.0, "cheeks": 0.8, "brows": 0.5,
@@ -86,7 +73,8 @@ class PriorExtractorSettings:
             ``noise_high`` certainly makeup (8 and 16: measured on the shared non-makeup faces,
             lower thresholds report false makeup on bare skin; benchmarks/eval_false_makeup.py).
         chroma_low, chroma_high: the same for the chromaticity of the residual (luminance removed).
-        lip_low, lip_high: lips, in standard deviations of natural lip colour (:data:`LIP_LOG_MEAN`).
+        lip_low, lip_high: lips, in standard deviations of natural lip colour
+            (:attr:`NaturalColours.lip_log_sd`).
         eye_low, eye_high: eye surrounds, in standard deviations of their natural chromaticity.
         peak_coverage: assumed coverage 1 - A of the densest texels of a region when
             ``product_coverage`` is off.
@@ -95,11 +83,27 @@ class PriorExtractorSettings:
             [0, 1].
         alpha_blur: smoothing of the alpha matte, fraction of the texture size.
         lip_test: decide lipstick for the lips as one region: the Mahalanobis distance of their
-            mean log(D / B_p) from that of bare lips (:data:`LIP_TEST_STATS`), between
-            ``lip_test_low`` and ``lip_test_high``, instead of texel by texel (``lip_low``,
+            median log(D / B_p) over the lip texels the photo showed from that of bare lips
+            (:attr:`NaturalColours.lip_test_mean` / ``lip_test_cov``), between ``lip_test_low``
+            and ``lip_test_high`` (3 and 4: the largest distance of the 31 bare faces of
+            mt-sample the statistics were measured on is 3.0), instead of texel by texel (``lip_low``,
             ``lip_high``). A lipstick covers the whole lips, so their mean colour is a far less
             noisy witness than any texel, and the test keeps the lips' coverage whole instead of
             scaling it by a per-texel doubt.
+        lip_uniform: a lipstick found on the lips covers them with one opacity (the product's
+            typical one, :data:`REGION_COVERAGE`), its colour from the lips' mean residual;
+            otherwise each texel's coverage is its residual's projection on the colour.
+        eye_ratio: B_p over the eye surrounds is the skin tone times the natural colour of eye
+            sockets (darker, :attr:`NaturalColours.eye_log_mean`), not the skin tone itself, so
+            that removing eyeshadow brings back a socket, not a patch of cheek.
+        cheek_test: judge each cheek as one region, like the lips: the skin field is fitted
+            without the cheeks (a blush is smooth and wide, and a field fitted over it absorbs
+            it), times the natural cheek colour, and the Mahalanobis distance of the cheek's
+            mean log(D / B_p) from that of bare cheeks decides, between ``cheek_test_low`` and
+            ``cheek_test_high``; the coverage inside follows the residual's projection on the
+            blush colour. Off by default: measured on collections it was not fitted on, bare
+            cheeks of in-the-wild photos lie as far from those of MT as painted blush does
+            (docs/extraction.md).
     """
 
     skin_sigma: float = 1 / 14
@@ -116,15 +120,28 @@ class PriorExtractorSettings:
     alpha_blur: float = 1 / 256
     iterations: int = 4
     lip_test: bool = True
-    lip_test_low: float = 2.5
+    lip_test_low: float = 3.0
     lip_test_high: float = 4.0
+    lip_uniform: bool = True
+    eye_ratio: bool = True
+    cheek_test: bool = False
+    cheek_test_low: float = 2.5
+    cheek_test_high: float = 4.0
 
 
 def lip_log_ratio(albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster) -> torch.Tensor:
     """Mean over the lip texels of log(D / B_p) per channel (3,): how far the lips are from
     the colour the bare-skin prior expects of them."""
-    lips = raster.masks["lips"]
-    return (torch.log(albedo[:, lips].clamp(min=1e-3)) - torch.log(prior[:, lips].clamp(min=1e-3))).mean(1)
+    return region_log_ratio(albedo, prior, raster.masks["lips"])
+
+
+def seen_part(mask: torch.Tensor, visibility: torch.Tensor | None, min_texels: int = 16) -> torch.Tensor:
+    """The texels of ``mask`` the photo showed (visibility > 0.5); all of ``mask`` when the
+    visibility is unknown or shows fewer than ``min_texels`` of them."""
+    if visibility is None:
+        return mask
+    seen = mask & (visibility.to(mask.device) > 0.5)
+    return seen if int(seen.sum()) >= min_texels else mask
 
 
 def _normalised_blur(values: torch.Tensor, weight: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -138,29 +155,51 @@ class PriorExtractor:
 
     name = "prior"
 
-    def __init__(self, settings: PriorExtractorSettings = PriorExtractorSettings(), bare_subspace: BareSubspace | None = None) -> None:
+    def __init__(self, settings: PriorExtractorSettings = PriorExtractorSettings(), bare_subspace: BareSubspace | None = None,
+                 natural: NaturalColours | None | str = "default") -> None:
         self.settings = settings
         self.bare_subspace = bare_subspace
         self._subspaces: dict = {}  # (size, device) -> the subspace resampled there, made once
         if bare_subspace is not None:
             self.name = f"prior:{bare_subspace.name}"
-        #: (mean, covariance) of the lip test for bare lips under this prior
-        self.lip_stats = LIP_TEST_STATS["ratio" if bare_subspace is None else "subspace"]
+        #: the statistics of bare faces it compares against (None: only :meth:`skin_field` works)
+        self.natural = default_natural_colours() if natural == "default" else natural
+        if self.natural is not None:
+            #: (mean, covariance) of the lip test for bare lips under this prior
+            self.lip_stats = ((self.natural.lip_test_mean, self.natural.lip_test_cov) if bare_subspace is None
+                              else SUBSPACE_LIP_TEST_STATS)
 
-    def bare_prior(self, albedo: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor]:
-        """Smooth bare-skin estimate B_p (3, N, N) and the robust skin noise scale (3,)."""
-        s = self.settings
+    def _bare_regions(self, raster: UVRaster) -> torch.Tensor:
         masks = raster.masks
-        n = raster.size
-        bare_regions = masks["skin_only"].float()[None]
+        regions = masks["skin_only"]
+        if self.settings.cheek_test and self.bare_subspace is None:  # a subspace knows natural cheeks
+            regions = regions & ~masks["cheeks"]
+        return regions.float()[None]
+
+    def _field(self, albedo: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        s = self.settings
+        bare_regions = self._bare_regions(raster)
         weight = bare_regions.clone()
-        sigma = s.skin_sigma * n
+        sigma = s.skin_sigma * raster.size
         field = _normalised_blur(albedo, weight, sigma)
+        scale = torch.tensor(1e-3)
         for _ in range(s.iterations):
             resid = (albedo - field).abs().mean(0, keepdim=True)
             scale = resid[bare_regions > 0].median().clamp(min=1e-3) * 1.4826
             weight = bare_regions / (1 + (resid / (2.5 * scale)) ** 2)  # Cauchy: blush, foundation edges count little
             field = _normalised_blur(albedo, weight, sigma)
+        return field, weight, scale
+
+    def skin_field(self, albedo: torch.Tensor, raster: UVRaster) -> torch.Tensor:
+        """The smooth skin tone F (3, N, N) fitted robustly to the bare-skin regions (the cheeks
+        left out under ``cheek_test``) and extended over the whole face."""
+        return self._field(albedo, raster)[0]
+
+    def bare_prior(self, albedo: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor]:
+        """Smooth bare-skin estimate B_p (3, N, N) and the robust skin noise scale (3,)."""
+        masks = raster.masks
+        n = raster.size
+        field, weight, scale = self._field(albedo, raster)
         lips = masks["lips"]
         if self.bare_subspace is not None:
             if self.bare_subspace.uv_layout != raster.layout.name:
@@ -173,22 +212,38 @@ class PriorExtractor:
                 self._subspaces[key] = replace(space, mean=space.mean.to(albedo.device), basis=space.basis.to(albedo.device))
             field = self._subspaces[key].project(albedo, weight, float(scale))
         else:
-            ratio = torch.tensor(LIP_RATIO, device=albedo.device, dtype=albedo.dtype)[:, None]
+            ratio = torch.tensor(self.natural.lip_ratio, device=albedo.device, dtype=albedo.dtype)[:, None]
             field[:, lips] = field[:, lips] * ratio
+            if self.settings.eye_ratio:
+                eyes = masks["eye_surrounds"]
+                ratio = torch.tensor(self.natural.eye_ratio, device=albedo.device, dtype=albedo.dtype)[:, None]
+                field[:, eyes] = field[:, eyes] * ratio
+            if self.settings.cheek_test:
+                cheeks = masks["cheeks"]
+                ratio = torch.tensor(self.natural.cheek_ratio, device=albedo.device, dtype=albedo.dtype)[:, None]
+                field[:, cheeks] = field[:, cheeks] * ratio
         brows = masks["brows"]
         field[:, brows] = albedo[:, brows]  # brow hair is bare; brow tint is not separated
         detail = albedo - gaussian_blur2d(albedo[None], max(n / 256, 0.5))[0]
         noise = (albedo - field)[:, masks["skin_only"]].abs().median(1).values * 1.4826
         return (field + detail * weight.clamp(0, 1)) * raster.covered, noise.clamp(min=2e-3)
 
-    def lip_distance(self, albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster) -> torch.Tensor:
+    def lip_distance(self, albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster,
+                     visibility: torch.Tensor | None = None) -> torch.Tensor:
         """Mahalanobis distance (scalar tensor) of the lips' :func:`lip_log_ratio` from that of
-        bare lips under this prior (:attr:`lip_stats`)."""
-        mean, cov = (torch.tensor(v, dtype=torch.float64) for v in self.lip_stats)
-        d = lip_log_ratio(albedo, prior, raster).double().cpu() - mean
-        return torch.sqrt(d @ torch.linalg.solve(cov, d))
+        bare lips under this prior (:attr:`lip_stats`), over the lip texels the photo showed."""
+        lips = seen_part(raster.masks["lips"], visibility)
+        return torch.tensor(mahalanobis(region_log_ratio(albedo, prior, lips), *self.lip_stats), dtype=torch.float64)
 
-    def evidence(self, albedo: torch.Tensor, prior: torch.Tensor, noise: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor]:
+    def cheek_distances(self, albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster,
+                        visibility: torch.Tensor | None = None) -> dict[str, float]:
+        """Mahalanobis distance of each cheek's median log(D / B_p) from that of bare cheeks."""
+        stats = (self.natural.cheek_test_mean, self.natural.cheek_test_cov)
+        return {side: mahalanobis(region_log_ratio(albedo, prior, seen_part(raster.masks[side], visibility)), *stats)
+                for side in ("left_cheek", "right_cheek")}
+
+    def evidence(self, albedo: torch.Tensor, prior: torch.Tensor, noise: torch.Tensor, raster: UVRaster,
+                 visibility: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-texel makeup evidence in [0, 1] and the residual strength (robust sigmas).
 
         Two cues: the residual D - B_p against the bare-skin noise (luminance and colour alike),
@@ -211,23 +266,30 @@ class PriorExtractor:
                             smoothstep(s.chroma_low, s.chroma_high, chroma_strength))
         # lips: against the natural spread of lip colours, not the skin's
         lips = masks["lips"]
-        mean = torch.tensor(LIP_LOG_MEAN, device=albedo.device)[:, None]
-        sd = torch.tensor(LIP_LOG_SD, device=albedo.device)[:, None]
+        mean = torch.tensor(self.natural.lip_log_mean, device=albedo.device)[:, None]
+        sd = torch.tensor(self.natural.lip_log_sd, device=albedo.device)[:, None]
         smooth = gaussian_blur2d(albedo[None], max(raster.size / 256, 0.5))[0]
         lip_log = torch.log(smooth[:, lips].clamp(min=1e-3)) - torch.log((prior[:, lips] / torch.exp(mean)).clamp(min=1e-3))
         lip_z = ((lip_log - mean) / sd).abs().amax(0)
         if s.lip_test:
-            cue[lips] = float(smoothstep(s.lip_test_low, s.lip_test_high, self.lip_distance(albedo, prior, raster)))
+            distance = self.lip_distance(albedo, prior, raster, visibility)
+            cue[lips] = float(smoothstep(s.lip_test_low, s.lip_test_high, distance))
         else:
             cue[lips] = smoothstep(s.lip_low, s.lip_high, lip_z)
         # eye surrounds: against the natural colour of eye sockets
         eyes = masks["eye_surrounds"]
         eye_log = torch.log(smooth[:, eyes].clamp(min=1e-3)) - torch.log(prior[:, eyes].clamp(min=1e-3))
+        if s.eye_ratio and self.bare_subspace is None:  # judged against the skin tone, as measured
+            eye_log = eye_log + torch.tensor(self.natural.eye_log_mean, device=albedo.device)[:, None]
         eye_chroma = eye_log - eye_log.mean(0, keepdim=True)
-        eye_z = ((eye_chroma - torch.tensor(EYE_CHROMA_MEAN, device=albedo.device)[:, None])
-                 / torch.tensor(EYE_CHROMA_SD, device=albedo.device)[:, None]).abs().amax(0)
+        eye_z = ((eye_chroma - torch.tensor(self.natural.eye_chroma_mean, device=albedo.device)[:, None])
+                 / torch.tensor(self.natural.eye_chroma_sd, device=albedo.device)[:, None]).abs().amax(0)
         eye_lum = (eye_log.mean(0) - math.log(0.7)).abs() / 0.6
         cue[eyes] = torch.maximum(smoothstep(s.eye_low, s.eye_high, eye_z), smoothstep(s.eye_low, s.eye_high, eye_lum))
+        if s.cheek_test and self.bare_subspace is None:
+            for side, distance in self.cheek_distances(albedo, prior, raster, visibility).items():
+                cue[masks[side]] = float(smoothstep(s.cheek_test_low, s.cheek_test_high, torch.tensor(distance)))
+                region_prior[masks[side]] = 1.0  # the test is the judge
         strength = strength.clone()
         strength[lips] = lip_z * s.noise_low / s.lip_low
         strength[eyes] = torch.maximum(eye_z, eye_lum) * s.noise_low / s.eye_low
@@ -236,14 +298,18 @@ class PriorExtractor:
         chroma_strength[eyes] = 0
         return cue * region_prior, torch.maximum(strength, chroma_strength * s.noise_low / s.chroma_low)
 
-    def extract(self, albedo: torch.Tensor, raster: UVRaster) -> MadeUp:
-        """Decompose a refined albedo (3, N, N) into bare skin, makeup colour and alpha."""
+    def extract(self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None) -> MadeUp:
+        """Decompose a refined albedo (3, N, N) into bare skin, makeup colour and alpha.
+
+        ``visibility`` (N, N) in [0, 1], where known: the region tests judge the texels the photo
+        showed (visibility > 0.5), not the ones the UV completion filled in.
+        """
         s = self.settings
         masks = raster.masks
         face = raster.covered
         prior, noise = self.bare_prior(albedo, raster)
         resid = (albedo - prior) * face
-        evidence, strength = self.evidence(albedo, prior, noise, raster)
+        evidence, strength = self.evidence(albedo, prior, noise, raster, visibility)
         makeup = torch.zeros_like(albedo)
         coverage = torch.zeros_like(strength)
         for region in COLOUR_REGIONS:
@@ -261,11 +327,16 @@ class PriorExtractor:
                 cover = torch.clamp(torch.maximum(torch.tensor(REGION_COVERAGE[region]), gamut), 0.05, 1.0)
             else:
                 cover = torch.tensor(s.peak_coverage)
-            colour = (prior[:, dense] + resid[:, dense] / cover).mean(1).clamp(0, 1)
-            direction = colour[:, None] - prior[:, masks[region]]
-            along = (resid[:, masks[region]] * direction).sum(0) / (direction * direction).sum(0).clamp(min=1e-6)
             region_cov = torch.zeros_like(strength)
-            region_cov[masks[region]] = along.clamp(0, 1)
+            if region == "lips" and s.lip_uniform:
+                # one product over the whole lips: one opacity, the colour of their mean residual
+                colour = (prior[:, sel] + resid[:, sel] / cover).mean(1).clamp(0, 1)
+                region_cov[masks[region]] = cover
+            else:
+                colour = (prior[:, dense] + resid[:, dense] / cover).mean(1).clamp(0, 1)
+                direction = colour[:, None] - prior[:, masks[region]]
+                along = (resid[:, masks[region]] * direction).sum(0) / (direction * direction).sum(0).clamp(min=1e-6)
+                region_cov[masks[region]] = along.clamp(0, 1)
             coverage = torch.where(masks[region], region_cov * evidence, coverage)
             makeup[:, masks[region]] = colour[:, None]
         coverage = gaussian_blur2d(coverage[None, None], max(s.alpha_blur * raster.size, 0.5))[0, 0] * face

@@ -248,7 +248,7 @@ class LearnedExtractor:
         self.device = device
 
     @torch.no_grad()
-    def extract(self, albedo: torch.Tensor, raster: UVRaster) -> MadeUp:
+    def extract(self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None) -> MadeUp:
         if raster.layout.name != self.uv_layout:
             raise ConfigError(f"extractor was trained in UV layout {self.uv_layout!r}, the albedo is in {raster.layout.name!r}")
         size = albedo.shape[-1]

@@ -30,6 +30,8 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
       fits its own into ``DATASET/models/``: ``prior:dataset``, :mod:`mkdata.dataset.bare_subspaces`);
     - ``prior:DATASET``: a built dataset's own subspace, fitted on all its non-makeup faces (for
       portraits outside the dataset);
+    - ``prior:NATURAL.json``: the default with the natural colours of other bare faces
+      (``mkdata train prior``) instead of the shipped ones;
     - the path of a checkpoint of ``mkdata train extractor``.
     """
     if spec == "prior":
@@ -38,6 +40,10 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
         raise ConfigError("'prior:dataset' (the subspaces of a dataset's own non-makeup faces) is for mkdata build; "
                           "here give 'prior', 'prior:MODEL.npz' (e.g. DATASET/models/bare-full-*.npz) or a checkpoint")
     spec = resolve_extractor_spec(spec)
+    if spec.startswith("prior:") and spec.endswith(".json"):
+        from mkdata.makeup.natural_colours import NaturalColours
+
+        return PriorExtractor(natural=NaturalColours.load(spec.removeprefix("prior:")))
     if spec.startswith("prior:"):
         return PriorExtractor(bare_subspace=BareSubspace.load(spec.removeprefix("prior:")))
     path = Path(spec)
@@ -68,9 +74,10 @@ def made_up_layers(made: MadeUp) -> dict[str, np.ndarray]:
     }
 
 
-def extract_albedo(albedo: torch.Tensor, raster: UVRaster, extractor=None) -> MadeUp:
-    """Run an extractor on a (3, N, N) albedo in the UV space of ``raster``."""
-    return (extractor or load_extractor()).extract(albedo, raster)
+def extract_albedo(albedo: torch.Tensor, raster: UVRaster, extractor=None, *, visibility: torch.Tensor | None = None) -> MadeUp:
+    """Run an extractor on a (3, N, N) albedo in the UV space of ``raster``; ``visibility``
+    (N, N), where known, tells which texels the photo showed (the rest was completed)."""
+    return (extractor or load_extractor()).extract(albedo, raster, visibility=visibility)
 
 
 def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout: str | None = None) -> tuple[MadeUp, dict]:
@@ -90,7 +97,8 @@ def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout
     layout = load_layout(uv_layout or layout_name)
     albedo = torch.from_numpy(exr.layer("albedo")).permute(2, 0, 1).contiguous()
     raster = rasterize_layout(layout, albedo.shape[-1])
-    made = extract_albedo(albedo, raster, load_extractor(extractor))
+    visibility = torch.from_numpy(exr.layer("visibility")[..., 0].copy()) if "visibility" in exr.layers else None
+    made = extract_albedo(albedo, raster, load_extractor(extractor), visibility=visibility)
     layers = {**exr.layers, **made_up_layers(made)}
     attributes = {**exr.provenance(), "mkdata:extractor": extractor}
     paths = {"materials.exr": write_exr(path, layers, kind="materials", attributes=attributes)}

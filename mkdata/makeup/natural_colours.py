@@ -1,0 +1,174 @@
+"""Natural colours of bare faces: what the prior extractor compares a face against.
+
+Every number the default extractor uses to tell makeup from a bare face's own colour is a
+statistic of bare faces measured by :func:`measure_natural_colours` (``mkdata train prior``) on a
+collection of refined albedos, and stored as JSON. The one shipped with mkdata
+(``mkdata/makeup/data/natural-colours.json``) records the collection it was measured on; the
+extraction figures in the docs are measured on other collections.
+
+The statistics, all of log-ratios log(D / F) of the albedo D against the bare-skin field F of the
+extractor (a smooth skin tone fitted to the face's bare-skin regions, lips and cheeks left out):
+
+- lips: per texel (``lip_log_mean`` / ``lip_log_sd``: the natural lip colour over the skin tone,
+  the mean is the prior's lip ratio) and per face (``lip_test``: mean and covariance across faces
+  of the lips' mean log(D / B_p), B_p the prior with the natural lip colour);
+- cheeks: the same per face (``cheek_log_mean``, the natural cheek colour over the field from the
+  surrounding skin, and ``cheek_test``), each cheek one sample;
+- eye surrounds: the natural colour of eye sockets over the skin tone (``eye_log_mean``, per face
+  the median over the texels, mean across faces; the prior's eye ratio) and the chromaticity of
+  the log-ratio (luminance removed), per texel (``eye_chroma_mean`` / ``eye_chroma_sd``,
+  between- and within-face spread together).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mkdata.errors import ConfigError
+
+FORMAT = "mkdata-natural-colours-v1"
+Vec3 = tuple[float, float, float]
+Cov3 = tuple[Vec3, Vec3, Vec3]
+
+
+@dataclass(frozen=True)
+class NaturalColours:
+    """Statistics of bare faces (see the module docstring). ``source`` names the faces."""
+
+    lip_log_mean: Vec3
+    lip_log_sd: Vec3
+    lip_test_mean: Vec3
+    lip_test_cov: Cov3
+    cheek_log_mean: Vec3
+    cheek_test_mean: Vec3
+    cheek_test_cov: Cov3
+    eye_chroma_mean: Vec3
+    eye_chroma_sd: Vec3
+    eye_log_mean: Vec3 = (0.0, 0.0, 0.0)
+    faces: int = 0
+    source: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def lip_ratio(self) -> Vec3:
+        return tuple(float(np.exp(v)) for v in self.lip_log_mean)
+
+    @property
+    def eye_ratio(self) -> Vec3:
+        return tuple(float(np.exp(v)) for v in self.eye_log_mean)
+
+    @property
+    def cheek_ratio(self) -> Vec3:
+        return tuple(float(np.exp(v)) for v in self.cheek_log_mean)
+
+    def to_json(self) -> str:
+        return json.dumps({"format": FORMAT, **asdict(self)}, indent=1)
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(self.to_json())
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> NaturalColours:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise ConfigError(f"not a natural-colours JSON file ({exc})", path) from exc
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            raise ConfigError(f"not a natural-colours file (format {FORMAT!r} expected)", path)
+        data.pop("format")
+        try:
+            made = cls(**{k: _tuples(v) if k not in ("faces", "source", "extra") else v for k, v in data.items()})
+            for name in ("lip_test_cov", "cheek_test_cov"):
+                if np.asarray(getattr(made, name), dtype=np.float64).shape != (3, 3):
+                    raise ValueError(f"{name} is not 3 x 3")
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"bad natural-colours file ({exc})", path) from exc
+        return made
+
+
+def _tuples(value):
+    return tuple(_tuples(v) for v in value) if isinstance(value, (list, tuple)) else float(value)
+
+
+def default_natural_colours() -> NaturalColours:
+    """The statistics shipped with mkdata (see ``source`` in the file for the faces they saw)."""
+    return NaturalColours.load(Path(__file__).with_name("data") / "natural-colours.json")
+
+
+def region_log_ratio(albedo: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Median over the texels of ``mask`` of log(D / reference) per channel, (3,): the median
+    keeps teeth, tongue and specks of the inner mouth in the lip region from moving it."""
+    ratio = torch.log(albedo[:, mask].clamp(min=1e-3)) - torch.log(reference[:, mask].clamp(min=1e-3))
+    return ratio.median(1).values
+
+
+def mahalanobis(x: torch.Tensor, mean: Vec3, cov: Cov3) -> float:
+    d = x.double().cpu() - torch.tensor(mean, dtype=torch.float64)
+    return float(torch.sqrt(d @ torch.linalg.solve(torch.tensor(cov, dtype=torch.float64), d)))
+
+
+def measure_natural_colours(albedos, *, source: str = "", progress=None) -> NaturalColours:
+    """Measure the statistics on bare faces.
+
+    Args:
+        albedos: iterable of ``(albedo (3, N, N), raster)`` or ``(albedo, raster, visibility
+            (N, N))`` of bare (non-makeup) faces; with the visibility, the lips and cheeks are
+            measured where the photo showed them, as the extractor judges them.
+        source: what the faces are, recorded in the result.
+    """
+    from mkdata.makeup.prior_extractor import PriorExtractor, seen_part
+    from mkdata.render.filters import gaussian_blur2d
+
+    lips_texel, lip_means, cheeks, eyes, eyes_within, eye_logs = [], [], [], [], [], []
+    raw = PriorExtractor(natural=None)
+    for i, item in enumerate(albedos):
+        albedo, raster = item[0], item[1]
+        visibility = item[2] if len(item) > 2 else None
+        masks = raster.masks
+        skin_field = raw.skin_field(albedo, raster)
+        smooth = gaussian_blur2d(albedo[None], max(raster.size / 256, 0.5))[0]
+        lips = seen_part(masks["lips"], visibility)
+        lips_texel.append((torch.log(albedo[:, lips].clamp(min=1e-3)) - torch.log(skin_field[:, lips].clamp(min=1e-3))).median(1).values)
+        lip_means.append(region_log_ratio(albedo, skin_field, lips))
+        for side in ("left_cheek", "right_cheek"):
+            cheeks.append(region_log_ratio(albedo, skin_field, seen_part(masks[side], visibility)))
+        eye = torch.log(smooth[:, masks["eye_surrounds"]].clamp(min=1e-3)) - torch.log(skin_field[:, masks["eye_surrounds"]].clamp(min=1e-3))
+        chroma = eye - eye.mean(0, keepdim=True)
+        median = chroma.median(1).values
+        eyes.append(median)
+        eye_logs.append(eye.median(1).values)
+        eyes_within.append((chroma - median[:, None]).abs().median(1).values * 1.4826)
+        if progress is not None:
+            progress(i + 1)
+    if len(lip_means) < 5:
+        raise ConfigError(f"measuring natural colours needs at least 5 bare faces, got {len(lip_means)}")
+    lips_texel, lip_means, cheeks = (torch.stack(v).double().numpy() for v in (lips_texel, lip_means, cheeks))
+    eyes, eyes_within = torch.stack(eyes).double().numpy(), torch.stack(eyes_within).double().numpy()
+    lip_log_mean = lips_texel.mean(0)
+    # the lip test runs on log(D / B_p), B_p = field x the natural lip ratio: the same
+    # differences, shifted by the ratio
+    lip_test = lip_means - lip_log_mean
+    cheek_log_mean = cheeks.mean(0)
+
+    def vec(a):
+        return tuple(round(float(x), 5) for x in a)
+
+    def cov(a):
+        return tuple(vec(r) for r in np.cov(a.T))
+
+    return NaturalColours(
+        lip_log_mean=vec(lip_log_mean), lip_log_sd=vec(lips_texel.std(0)),
+        lip_test_mean=vec(lip_test.mean(0)), lip_test_cov=cov(lip_test),
+        cheek_log_mean=vec(cheek_log_mean), cheek_test_mean=(0.0, 0.0, 0.0), cheek_test_cov=cov(cheeks - cheek_log_mean),
+        eye_log_mean=vec(torch.stack(eye_logs).double().numpy().mean(0)), eye_chroma_mean=vec(eyes.mean(0)), eye_chroma_sd=vec(np.sqrt(eyes.std(0) ** 2 + eyes_within.mean(0) ** 2)),
+        faces=len(lip_means), source=source)
