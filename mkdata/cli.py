@@ -447,7 +447,7 @@ def build(
 @app.command()
 def catalog(
     dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
-    where: Optional[str] = typer.Option(None, "--where", help="pandas query, e.g. \"label == 'makeup' and recon_rmse < 0.05\""),
+    where: Optional[str] = typer.Option(None, "--where", help="filter (mkdata's own grammar, docs/datasets.md), e.g. \"label == 'makeup' and recon_rmse < 0.05\""),
     columns: Optional[str] = typer.Option(None, "--columns", help="comma-separated columns"),
     output_format: str = typer.Option("table", "--format", help="table, csv or json"),
     limit: Optional[int] = typer.Option(None, "--limit", help="at most N rows"),
@@ -486,7 +486,7 @@ def catalog(
 def report(
     dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
     output: Path = typer.Option(..., "-o", "--output", help="HTML file to write"),
-    where: Optional[str] = typer.Option(None, "--where", help="pandas query over the catalog"),
+    where: Optional[str] = typer.Option(None, "--where", help="filter over the catalog (docs/datasets.md: the --where grammar)"),
     max_samples: int = typer.Option(200, "--max-samples", help="samples shown with thumbnails"),
     sort: str = typer.Option("id", "--sort", help="catalog column, '-' prefix for descending (e.g. -recon_rmse)"),
 ) -> None:
@@ -507,7 +507,7 @@ def model_fit(
     output: Path = typer.Option(..., "-o", "--output", help="model file (.npz)"),
     kind: str = typer.Option("residual", "--kind", help="residual (paper), alpha (follow-up) or albedo (bare skin)"),
     components: int = typer.Option(20, "--components", help="K"),
-    where: Optional[str] = typer.Option(None, "--where", help="pandas query selecting catalog rows"),
+    where: Optional[str] = typer.Option(None, "--where", help="filter selecting catalog rows (docs/datasets.md: the --where grammar)"),
     uv_size: Optional[int] = typer.Option(None, "--uv-size", help="fit at this texture size (default: the dataset's)"),
     holdout: float = typer.Option(0.1, "--holdout", help="fraction of samples held out for the error curve"),
     batch_size: int = typer.Option(64, "--batch-size", help="samples per incremental step (memory bound)"),

@@ -161,8 +161,9 @@ def commit_catalog(dataset: str | Path, rows: list[dict]) -> Path:
 
 
 def read_catalog(dataset: str | Path, where: str | None = None, columns: list[str] | None = None) -> pd.DataFrame:
-    """The catalog of a dataset as a DataFrame, optionally filtered with a pandas query
-    (``"label == 'makeup' and recon_rmse < 0.05"``) and reduced to ``columns``.
+    """The catalog of a dataset as a DataFrame, optionally filtered (``"label == 'makeup' and
+    recon_rmse < 0.05"``, the grammar of :mod:`mkdata.dataset.where`, never pandas' query) and
+    reduced to ``columns``.
 
     Raises:
         SchemaError: not a dataset (no catalog), an unknown column, or a bad query.
@@ -178,10 +179,12 @@ def read_catalog(dataset: str | Path, where: str | None = None, columns: list[st
     frame = frame[[c for c in column_names() if c in frame.columns]]
     frame = frame.sort_values("id").reset_index(drop=True)
     if where:
+        from mkdata.dataset.where import filter_frame
+
         try:
-            frame = frame.query(where, engine="python").reset_index(drop=True)
-        except Exception as exc:  # noqa: BLE001 - pandas raises many kinds
-            raise SchemaError(f"bad --where expression {where!r} ({exc})", dataset) from exc
+            frame = filter_frame(frame, where).reset_index(drop=True)
+        except SchemaError as exc:
+            raise SchemaError(exc.reason, dataset) from None
     if columns:
         unknown = [c for c in columns if c not in frame.columns]
         if unknown:
