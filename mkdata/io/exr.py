@@ -17,6 +17,7 @@ import numpy as np
 from mkdata import __version__
 from mkdata.color import LINEAR_COLORSPACE
 from mkdata.errors import SchemaError
+from mkdata.io.files import default_file_mode
 from mkdata.resources import load_schema
 
 SCHEMA_FILE = "exr-v1.json"
@@ -106,6 +107,7 @@ def write_exr(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".exr", dir=path.parent)
+    os.fchmod(fd, default_file_mode())
     os.close(fd)
     try:
         out = oiio.ImageOutput.create(tmp)

@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from mkdata.errors import ConfigError
+from mkdata.io.files import default_file_mode
 from mkdata.losses import structural_loss, total_variation
 from mkdata.makeup.blend import exact_blend
 from mkdata.makeup.networks import ExtractorNet, PatchDiscriminator
@@ -92,10 +93,29 @@ def _checkpoint_state(settings, generator, disc_m, disc_b, opt_g, opt_d, step, l
     }
 
 
+def _load_checkpoint(path: Path, device: str) -> dict:
+    """A checkpoint read with ``weights_only=True``: tensors and plain containers only, so a
+    file that carries code (a pickle payload) is refused before anything in it runs."""
+    import pickle
+
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError:
+        raise ConfigError("cannot load extractor checkpoint: it holds objects other than tensors and plain data "
+                          "(refused unread: mkdata loads checkpoints with weights_only=True)", path) from None
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is an input error
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"cannot load extractor checkpoint ({reason[:200]})", path) from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ConfigError("not an mkdata extractor checkpoint", path)
+    return state
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
     """Atomic save: a half-written checkpoint never replaces a good one."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.fchmod(fd, default_file_mode())
     os.close(fd)
     try:
         torch.save(state, tmp)
@@ -152,7 +172,7 @@ def train_extractor(
     opt_d = torch.optim.Adam(list(disc_m.parameters()) + list(disc_b.parameters()), lr=settings.lr, betas=(0.5, 0.999))
     step = 0
     if resume and checkpoint.is_file():
-        state = torch.load(checkpoint, map_location=device, weights_only=False)
+        state = _load_checkpoint(checkpoint, device)
         if state.get("format") != CHECKPOINT_FORMAT:
             raise ConfigError("not an mkdata extractor checkpoint", checkpoint)
         saved = {k: v for k, v in state["settings"].items() if k != "steps"}
@@ -233,12 +253,7 @@ class LearnedExtractor:
 
     def __init__(self, path: str | Path, device: str = "cpu") -> None:
         path = Path(path)
-        try:
-            state = torch.load(path, map_location=device, weights_only=False)
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is an input error
-            raise ConfigError(f"cannot load extractor checkpoint ({exc})", path) from exc
-        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-            raise ConfigError("not an mkdata extractor checkpoint", path)
+        state = _load_checkpoint(path, device)
         self.settings = TrainSettings(**state["settings"])
         self.uv_layout = state["uv_layout"]
         self.name = str(path)

@@ -49,3 +49,18 @@ def test_failed_write_keeps_the_previous_file(tmp_path):
     with pytest.raises(SchemaError):
         write_exr(path, {"observed": np.zeros((4, 4, 3)), "visibility": np.zeros((8, 8))}, kind="uv")
     assert read_exr(path).layer("observed").min() == 1.0
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o002, 0o077])
+def test_exr_files_follow_the_umask_like_every_other_output(tmp_path, umask):
+    import os
+    import stat
+
+    old = os.umask(umask)
+    try:
+        path = write_exr(tmp_path / f"m{umask:o}.exr", {"albedo": np.zeros((8, 8, 3), np.float32)}, kind="materials")
+        png = tmp_path / f"p{umask:o}.txt"
+        png.write_text("x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == stat.S_IMODE(png.stat().st_mode) == 0o666 & ~umask

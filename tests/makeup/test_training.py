@@ -91,3 +91,38 @@ def test_cli_train_and_extract(portraits, tmp_path):
     assert runner.invoke(app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]).exit_code == 0
     result = runner.invoke(app, ["extract", str(out), "--extractor", str(ckpt)])
     assert result.exit_code == 0, result.output
+
+
+class _Payload:
+    """Unpickling this runs os.system: what a hostile checkpoint carries."""
+
+    def __init__(self, command: str) -> None:
+        self.command = command
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (self.command,))
+
+
+def test_a_checkpoint_with_code_is_refused_before_it_runs(raster, tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from mkdata.cli import app
+    from mkdata.errors import ConfigError
+    from mkdata.makeup.training import LearnedExtractor
+
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "x", "payload": _Payload(f"touch {marker}")}, evil)
+    with pytest.raises(ConfigError, match="evil.pt"):
+        LearnedExtractor(evil)
+    assert not marker.exists()
+    run = tmp_path / "run"
+    run.mkdir()
+    result = CliRunner().invoke(app, ["extract", str(run), "--extractor", str(evil)])
+    assert result.exit_code == 2 and not marker.exists()
+    # resuming training from it is refused the same way
+    with pytest.raises(ConfigError, match="evil.pt"):
+        train_extractor(AlbedoSet([], []), raster, settings(1), evil)
+    assert not marker.exists()
