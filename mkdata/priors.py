@@ -13,6 +13,7 @@ D_c = (D_mean + B_d gamma) (.) C_gain + C_bias and S_c = S_mean + B_s delta.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,8 +109,8 @@ def load_albedo_prior(path: str | Path, raster: UVRaster) -> AlbedoPrior:
         mean = torch.from_numpy(np.asarray(data["mean"], np.float32))
         components = torch.from_numpy(np.asarray(data["components"], np.float32))
         variance = torch.from_numpy(np.asarray(data["explained_variance"], np.float32))
-    except (OSError, KeyError, ValueError) as exc:
-        raise ConfigError(f"not an albedo prior model ({exc})", path) from exc
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ConfigError(f"not an albedo prior model, or a truncated one ({str(exc) or type(exc).__name__})", path) from None
     if meta.get("uv_layout", raster.layout.name) != raster.layout.name:
         raise ConfigError(f"prior is in UV layout {meta.get('uv_layout')!r}, the pipeline uses {raster.layout.name!r}", path)
     if mean.ndim != 3 or mean.shape[0] != 3 or components.shape[1:] != mean.shape:

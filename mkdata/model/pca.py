@@ -15,6 +15,7 @@ measures 688 MiB for 400 textures
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -193,6 +194,6 @@ def load_npz(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files if k != "meta"}
             meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
-    except (OSError, ValueError, KeyError) as exc:
-        raise ConfigError(f"not an mkdata model file ({exc})", path) from exc
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        raise ConfigError(f"not an mkdata model file, or a truncated one ({str(exc) or type(exc).__name__})", path) from None
     return arrays, meta

@@ -85,6 +85,7 @@ def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout
     The EXR records the extractor's spec, ``prior:DATASET`` as the file it stands for."""
     outdir = Path(outdir)
     extractor = resolve_extractor_spec(extractor)
+    model = load_extractor(extractor)  # a bad extractor file is reported before anything is read
     path = outdir / "materials.exr"
     if not path.is_file():
         raise SchemaError("no materials.exr here (run mkdata decompose first)", outdir)
@@ -98,7 +99,7 @@ def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout
     albedo = torch.from_numpy(exr.layer("albedo")).permute(2, 0, 1).contiguous()
     raster = rasterize_layout(layout, albedo.shape[-1])
     visibility = torch.from_numpy(exr.layer("visibility")[..., 0].copy()) if "visibility" in exr.layers else None
-    made = extract_albedo(albedo, raster, load_extractor(extractor), visibility=visibility)
+    made = extract_albedo(albedo, raster, model, visibility=visibility)
     layers = {**exr.layers, **made_up_layers(made)}
     attributes = {**exr.provenance(), "mkdata:extractor": extractor}
     paths = {"materials.exr": write_exr(path, layers, kind="materials", attributes=attributes)}

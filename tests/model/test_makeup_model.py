@@ -122,3 +122,17 @@ def test_cli_reconstruct_writes_the_comparison(synthetic_dataset, portraits, tmp
     assert len(record["makeup_code"]) == 3 and record["kind"] == "alpha"
     assert set(record["photometric_error_by_region"]) >= {"lips", "eye_surrounds"}
     assert (out / "sheet.png").is_file() and (out / "render_with_model.png").is_file()
+
+
+def test_a_truncated_model_file_is_one_line_everywhere(synthetic_dataset, tmp_path):
+    """The landed hole: a truncated .npz gave a zipfile.BadZipFile traceback."""
+    model = fit_dataset(synthetic_dataset, kind="albedo", n_components=2, holdout=0).save(tmp_path / "bare.npz")
+    data = model.read_bytes()
+    for name, size in (("trunc.npz", len(data) // 2), ("head.npz", 30), ("empty.npz", 0)):
+        bad = tmp_path / name
+        bad.write_bytes(data[:size])
+        for args in (["model", "info", str(bad)], ["model", "sample", str(bad), "-o", str(tmp_path / "s")],
+                     ["extract", str(tmp_path), "--extractor", f"prior:{bad}"]):
+            result = runner.invoke(app, args)
+            assert result.exit_code == 2, (args, result.output)
+            assert name in result.output and "Traceback" not in result.output, result.output
