@@ -81,6 +81,18 @@ console = Console(stderr=True)
 out = Console()
 
 
+def check_output_folder(path: Path) -> None:
+    from mkdata.io.files import check_output_folder as check
+
+    check(path)
+
+
+def check_output_file(path: Path) -> None:
+    from mkdata.io.files import check_output_file as check
+
+    check(path)
+
+
 def check_composite(mode: str) -> None:
     from mkdata.render.composite import COMPOSITE_MODES
 
@@ -127,6 +139,7 @@ def unwrap(
 ) -> None:
     """Detect the face and unwrap the portrait into UV space: uv.exr, uv.png, sheet.png, geometry.json."""
     try:
+        check_output_folder(output)
         from mkdata.config import load_pipeline
         from mkdata.steps.unwrap import unwrap_portrait, write_unwrap
         from mkdata.uv.layout import load_layout
@@ -177,6 +190,7 @@ def decompose(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     try:
+        check_output_folder(output)
         from mkdata.config import load_pipeline
         from mkdata.losses import VGGPerceptual
         from mkdata.priors import load_albedo_prior
@@ -226,6 +240,7 @@ def extract(
 ) -> None:
     """Extract bare skin, makeup and alpha from the refined albedo (adds layers to materials.exr)."""
     try:
+        check_output_folder(outdir)
         from mkdata.steps.extract import extract_materials, resolve_extractor_spec
 
         extractor = resolve_extractor_spec(extractor)
@@ -253,6 +268,7 @@ def run(
 ) -> None:
     """Unwrap, decompose and extract makeup from one portrait; writes teaser.png with every layer."""
     try:
+        check_output_folder(output)
         from mkdata.config import load_pipeline
         from mkdata.pipeline import run_portrait, write_run
         from mkdata.steps.extract import resolve_extractor_spec
@@ -284,6 +300,7 @@ def train_prior_command(
     """Measure the natural colours of bare faces (lips, eye sockets, cheeks) that the default
     extractor compares a face against."""
     try:
+        check_output_file(output)
         import torch
 
         from mkdata.dataset.catalog import bare_face_textures
@@ -332,6 +349,7 @@ def train_extractor_command(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     try:
+        check_output_file(output)
         from mkdata.makeup.training import TrainSettings, load_albedo_folders, train_extractor
         from mkdata.uv.layout import load_layout, rasterize_layout
 
@@ -386,6 +404,7 @@ def build(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     try:
+        check_output_folder(output)
         from mkdata.dataset.build import build_dataset
 
         dev = resolve_device(device)
@@ -492,6 +511,7 @@ def report(
 ) -> None:
     """Write a self-contained HTML page: thumbnails, failures and histograms of the quality metrics."""
     try:
+        check_output_file(output)
         from mkdata.dataset.report import write_report
 
         path = write_report(dataset, output, where=where, max_samples=max_samples, sort=sort)
@@ -517,6 +537,7 @@ def model_fit(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     try:
+        check_output_file(output)
         from mkdata.model.makeup_model import fit_dataset
         from mkdata.model.sheets import save_components_sheet, save_curve_png
 
@@ -561,6 +582,7 @@ def model_sample(
 ) -> None:
     """Draw random textures: an EXR each (the model texture and the made-up albedo) and a sheet."""
     try:
+        check_output_folder(output)
         import numpy as np
 
         from mkdata.io.exr import write_exr
@@ -602,6 +624,7 @@ def reconstruct(
 ) -> None:
     """Fit a portrait with the makeup model (D' = D + D^m), and without it for comparison."""
     try:
+        check_output_folder(output)
         from mkdata.config import load_pipeline
         from mkdata.model.makeup_model import MakeupModel
         from mkdata.model.reconstruct import ReconstructSettings, fit_with_makeup
@@ -647,6 +670,7 @@ def transfer(
 ) -> None:
     """Illumination-aware makeup transfer: the reference's makeup under the source's lighting."""
     try:
+        check_output_folder(output)
         from mkdata.apps.portrait import ensure_decomposed
         from mkdata.apps.transfer import transfer_makeup
         from mkdata.apps.write import write_edit
@@ -684,6 +708,7 @@ def edit(
 ) -> None:
     """Interpolate, remove, scale or blend makeup and relight, keeping the illumination otherwise."""
     try:
+        check_output_folder(output)
         from mkdata.apps.edit import edit_makeup, load_lighting, removal_sequence
         from mkdata.apps.portrait import ensure_decomposed
         from mkdata.apps.write import write_edit, write_sequence
@@ -714,6 +739,7 @@ def export(
 ) -> None:
     """Export the textured face mesh (OBJ + MTL + PNG, or GLB) for DCC tools."""
     try:
+        check_output_file(output)
         from mkdata.apps.export import export_mesh
         from mkdata.apps.portrait import load_portrait
 
@@ -767,6 +793,7 @@ def eval_synthetic(
 ) -> None:
     """Synthetic portraits with known makeup, lighting and specular through the whole pipeline."""
     try:
+        check_output_file(output)
         from mkdata.config import load_pipeline
         from mkdata.evaluation.synthetic import evaluate_synthetic
 
@@ -794,6 +821,7 @@ def eval_relight(
 ) -> None:
     """Each synthetic face under several lightings: the spread of albedo, bare skin and makeup."""
     try:
+        check_output_file(output)
         from mkdata.config import load_pipeline
         from mkdata.evaluation.synthetic import evaluate_relight
 
@@ -832,6 +860,7 @@ def eval_real(
 ) -> None:
     """The paper's Table 1 protocol: portrait vs render in the image skin (coarse, +specular, final)."""
     try:
+        check_output_file(output)
         from mkdata.evaluation.real import evaluate_real
 
         dataset = _real_dataset(source, output, pipeline, workers, limit)
@@ -853,6 +882,7 @@ def eval_false_makeup(
 ) -> None:
     """Makeup coverage the extractor reports on non-makeup faces."""
     try:
+        check_output_file(output)
         from mkdata.evaluation.real import evaluate_false_makeup
 
         dataset = _real_dataset(source, output, pipeline, workers, limit)
@@ -880,6 +910,7 @@ def eval_removal(
     """Makeup painted in image space on bare portraits, then mkdata run + edit --sigma 1: removal
     error against doing nothing, and the opacity found per product (lips, eyes, cheeks)."""
     try:
+        check_output_file(output)
         from mkdata.config import load_pipeline
         from mkdata.evaluation.removal import bare_portraits, evaluate_removal
         from mkdata.steps.extract import resolve_extractor_spec
@@ -938,6 +969,7 @@ def layout_export(
 ) -> None:
     """Write the canonical face with its UVs as OBJ, textured with a colour map of the regions."""
     try:
+        check_output_file(output)
         from mkdata.uv.export import export_layout
 
         from mkdata.uv.layout import load_layout

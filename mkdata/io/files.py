@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 
 def default_file_mode() -> int:
@@ -11,3 +12,53 @@ def default_file_mode() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return 0o666 & ~mask
+
+
+def _probe(folder: Path, target: Path) -> None:
+    import tempfile
+
+    from mkdata.errors import MkdataError
+
+    try:
+        fd, name = tempfile.mkstemp(prefix=".mkdata-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise MkdataError(f"cannot write in {folder} ({exc.strerror or exc})", target) from None
+
+
+def _existing_parent(path: Path) -> Path:
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    return probe
+
+
+def check_output_folder(path: str | Path) -> Path:
+    """Fail now, in one line, if ``path`` cannot become a writable output folder: it is a file,
+    a parent on the way is a file, or the nearest existing folder is not writable (read-only,
+    disk full). Nothing is created."""
+    from mkdata.errors import MkdataError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise MkdataError("exists and is not a folder (give a folder for the output)", path)
+    parent = _existing_parent(path)
+    if not parent.is_dir():
+        raise MkdataError(f"cannot create a folder here: {parent} is a file", path)
+    _probe(parent, path)
+    return path
+
+
+def check_output_file(path: str | Path) -> Path:
+    """The same for an output file: not a folder, and its folder can be created and written."""
+    from mkdata.errors import MkdataError
+
+    path = Path(path)
+    if path.is_dir():
+        raise MkdataError("is a folder (give a file name for the output)", path)
+    parent = _existing_parent(path.parent)
+    if not parent.is_dir():
+        raise MkdataError(f"cannot create the file: {parent} is a file", path)
+    _probe(parent, path)
+    return path
