@@ -209,10 +209,19 @@ def scan_source(source: str | Path, layout: str | Path = "auto") -> Ingest:
     images_root = source / recipe.images
     if not images_root.is_dir():
         raise ConfigError(f"layout {recipe.name!r} expects an images folder {recipe.images!r}", source)
+    relative = images_root.relative_to(source)
+    for folder in (relative, *relative.parents):
+        target = (source / folder).resolve()
+        if not _inside(target, real_root):
+            raise ConfigError(f"the images folder leads outside the source root ({source / folder} -> {target}): refused", source)
     problems: list[Problem] = []
     images = _walk(images_root, real_root, problems, source, IMAGE_EXTENSIONS)
     masks_root = source / recipe.masks if recipe.masks else None
     masks: list[Path] = []
+    if masks_root is not None and masks_root.is_dir() and not _inside(masks_root.resolve(), real_root):
+        problems.append(Problem("symlink_outside", str(recipe.masks),
+                                f"masks folder leads to {masks_root.resolve()}, outside the source root: refused"))
+        masks_root = None
     if masks_root is not None and masks_root.is_dir():
         masks = _walk(masks_root, real_root, problems, source, tuple(recipe.mask_suffixes))
         if masks_root.resolve() == images_root.resolve():

@@ -90,3 +90,29 @@ def test_shared_samples_masks_and_label_orders(shared_data):
     ladn = scan_source(shared_data / "ladn-sample")
     assert ladn.recipe.name == "ladn" and len(ladn.samples) == 42
     assert all(s.mask_path for s in ladn.samples)
+
+
+def test_layout_folders_that_are_symlinks_out_of_the_source_are_refused(tmp_path, portraits):
+    """The landed hole: images -> /elsewhere/images was read and catalogued."""
+    import shutil
+
+    from mkdata.dataset.ingest import scan_source
+    from mkdata.errors import ConfigError
+
+    elsewhere = tmp_path / "elsewhere" / "images" / "makeup"
+    elsewhere.mkdir(parents=True)
+    shutil.copy(portraits["grace_hopper"], elsewhere / "secret.jpg")
+    source = tmp_path / "src"
+    source.mkdir()
+    (source / "images").symlink_to(tmp_path / "elsewhere" / "images")
+    with pytest.raises(ConfigError, match="outside the source root"):
+        scan_source(source, "mt")
+    # the masks folder alone pointing out: the images are read, the masks refused with a problem
+    inside = tmp_path / "src2"
+    (inside / "images" / "makeup").mkdir(parents=True)
+    shutil.copy(portraits["grace_hopper"], inside / "images" / "makeup" / "a.jpg")
+    (tmp_path / "elsewhere" / "segs" / "makeup").mkdir(parents=True)
+    (inside / "segs").symlink_to(tmp_path / "elsewhere" / "segs")
+    ingest = scan_source(inside, "mt")
+    assert len(ingest.samples) == 1 and ingest.samples[0].mask_path is None
+    assert any(p.kind == "symlink_outside" for p in ingest.problems)
