@@ -395,7 +395,9 @@ def build(
     limit: Optional[int] = typer.Option(None, "--limit", help="build at most N new samples"),
     device: str = DEVICE,
     force: bool = typer.Option(False, "--force", help="rebuild every sample"),
-    retry_failed: bool = typer.Option(False, "--retry-failed", help="rebuild the failed samples"),
+    retry_failed: bool = typer.Option(False, "--retry-failed", help="rebuild the failed samples (failures of the machine "
+                                      "-- a full disk, memory, a worker that died -- are retried without it)"),
+    verify: bool = typer.Option(False, "--verify", help="check the sha256 of every reused sample's files (sizes are always checked)"),
     strict: bool = typer.Option(False, "--strict", help="exit 1 when any sample failed"),
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
@@ -434,7 +436,7 @@ def build(
             summary = build_dataset(source, output, layout=layout, pipeline=pipeline, extractor=extractor,
                                     workers=workers, executor=executor, ray_address=ray_address,
                                     gpus_per_task=gpus_per_task, limit=limit, device=dev, force=force,
-                                    retry_failed=retry_failed, on_ingest=on_ingest, on_row=on_row,
+                                    retry_failed=retry_failed, verify=verify, on_ingest=on_ingest, on_row=on_row,
                                     on_reextract=on_reextract, bare_min_faces=bare_min_faces,
                                     bare_components=bare_components, bare_folds=bare_folds, bare_flip=bare_flip,
                                     flame_dir=flame_dir if face_model == "flame" else None)

@@ -328,6 +328,7 @@ def build_sample(task: dict) -> dict:
         write_json_atomic(staging / "geometry.json", {**geometry_record(unwrapped), "subdivision": config.subdivision})
         row["seconds_write"] = time.perf_counter() - t0
         rel = _publish(staging, sample_dir, version, task)
+        row["files"] = file_records(dataset, dataset / rel)
 
         raster = unwrapped.raster
         skin = raster.masks["skin"]
@@ -357,20 +358,74 @@ def build_sample(task: dict) -> dict:
             "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
         })
     except MkdataError as error:
-        row.update(status="failed", error=error.reason if error.path else str(error))
+        row.update(status="failed", error=error.reason if error.path else str(error), failure="input")
     except (SystemExit, KeyboardInterrupt):
         shutil.rmtree(staging, ignore_errors=True)
         raise
+    except (OSError, MemoryError) as error:  # disk full, out of memory, I/O: the machine, not the portrait
+        reason = getattr(error, "strerror", None) or str(error) or type(error).__name__
+        row.update(status="failed", error=f"{type(error).__name__}: {reason}", failure="environment")
     except Exception as error:  # noqa: BLE001 - one bad sample must not stop a build
-        row.update(status="failed", error=f"internal error: {type(error).__name__}: {error}")
+        row.update(status="failed", error=f"internal error: {type(error).__name__}: {error}", failure="internal")
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         if torch.cuda.is_available() and str(task["device"]).startswith("cuda"):
             torch.cuda.empty_cache()
     row["seconds_total"] = time.perf_counter() - start
     row["built_at"] = _now()
-    write_json_atomic(dataset / "rows" / f"{sample['id']}.json", row)
+    _journal(dataset, row)
     return row
+
+
+def _journal(dataset: Path, row: dict) -> None:
+    """Write a sample's journal row; a full disk loses the row (the driver still gets it, and the
+    next build retries the sample), never the build."""
+    try:
+        write_json_atomic(dataset / "rows" / f"{row['id']}.json", row)
+    except OSError as error:
+        if row.get("status") == "ok":
+            row.update(status="failed", error=f"cannot write the journal row ({error.strerror or error})",
+                       failure="environment")
+
+
+def file_records(dataset: Path, folder: Path) -> dict:
+    """``{path relative to the dataset: [size, sha256]}`` of every file of a published version."""
+    import hashlib
+
+    records = {}
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        digest = hashlib.sha256()
+        with open(path, "rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+        records[path.relative_to(dataset).as_posix()] = [path.stat().st_size, digest.hexdigest()]
+    return records
+
+
+def verify_row(dataset: Path, row: dict, *, hashes: bool = False) -> str | None:
+    """Why the files of an ok row do not match what its journal recorded (None: they do). Sizes
+    always; sha256 too with ``hashes``. Rows written before records existed check existence."""
+    import hashlib
+
+    records = row.get("files")
+    if not records:
+        return None if (dataset / str(row.get("exr_path"))).is_file() else "materials.exr is missing"
+    for rel, (size, sha) in records.items():
+        path = dataset / rel
+        try:
+            actual = path.stat().st_size
+        except OSError:
+            return f"{rel} is missing"
+        if actual != size:
+            return f"{rel} is {actual} bytes, the journal recorded {size}"
+        if hashes:
+            digest = hashlib.sha256()
+            with open(path, "rb") as handle:
+                for block in iter(lambda: handle.read(1 << 20), b""):
+                    digest.update(block)
+            if digest.hexdigest() != sha:
+                return f"{rel} does not match its recorded sha256"
+    return None
 
 
 def reextract_sample(task: dict) -> dict:
@@ -420,6 +475,7 @@ def reextract_sample(task: dict) -> dict:
         write_json_atomic(staging / "metrics.json", json_safe(metrics))
         rel = _publish(staging, sample_dir, version, task)
         row = {**old, **_makeup_columns(made, unwrapped.raster), "extractor": task["extractor_id"],
+               "files": file_records(dataset, dataset / rel),
                "seconds_extract": seconds_extract, "exr_path": (rel / "materials.exr").as_posix(),
                "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
                "mkdata_version": __version__, "git_commit": task["git_commit"],
@@ -455,29 +511,78 @@ def sample_row_base(sample: dict, task: dict) -> dict:
 
 # ------------------------------------------------------------------------------------- executors
 
-def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] | None = None) -> Iterator[dict]:
+#: keys of a journal row that are not catalog columns: the files' sizes and hashes, and whether a
+#: failure was the input's or the machine's
+JOURNAL_ONLY = ("files", "failure")
+#: a sample whose worker died this many times (killed, out of memory) is marked failed
+MAX_WORKER_DEATHS = 3
+
+
+def _died_row(task: dict, deaths: int) -> dict:
+    row = sample_row_base(task["sample"], task)
+    row.update(status="failed", failure="environment", built_at=_now(),
+               error=f"the worker building it died {deaths} times (killed, or out of memory)")
+    _journal(Path(task["dataset"]), row)
+    return row
+
+
+def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] | None = None,
+              max_deaths: int = MAX_WORKER_DEATHS) -> Iterator[dict]:
     """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) in ``workers``
-    processes (0: in this process), as they finish."""
+    processes (0: in this process), as they finish.
+
+    A worker that dies (``kill -9``, the kernel's OOM killer) breaks the process pool: the pool is
+    started again and the samples that were running are submitted again; one that was running at
+    ``max_deaths`` deaths is returned as a failed row. At most ``workers`` samples run at a time,
+    so a death is charged only to the samples that were running.
+    """
     function = function or build_sample
     if workers <= 0:
         for task in tasks:
             yield function(task)
         return
     import multiprocessing as mp
+    from collections import deque
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                             initializer=worker_init, initargs=(1, os.getpid())) as pool:
-        pending = {pool.submit(function, task) for task in tasks}
+    queue = deque(tasks)
+    deaths: dict[int, int] = {}
+    while queue:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                   initializer=worker_init, initargs=(1, os.getpid()))
+        running: dict = {}
         try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            broken = False
+            while (queue or running) and not broken:
+                while queue and len(running) < workers:
+                    task = queue.popleft()
+                    running[pool.submit(function, task)] = task
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
-                    yield future.result()
+                    task = running.pop(future)
+                    try:
+                        row = future.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        running[future] = task  # charged below with the others that were running
+                        continue
+                    yield row
+            lost = list(running.values())
+            running.clear()
+            for task in reversed(lost):
+                key = id(task)
+                deaths[key] = deaths.get(key, 0) + 1
+                if deaths[key] >= max_deaths:
+                    yield _died_row(task, deaths[key])
+                else:
+                    queue.appendleft(task)
         except BaseException:
-            for future in pending:
+            for future in running:
                 future.cancel()
             raise
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _ray_call(function, task: dict) -> dict:
@@ -543,8 +648,11 @@ class DatasetLock:
         self.handle = None
 
     def __enter__(self) -> "DatasetLock":
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        handle = open(self.path, "a+")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            handle = open(self.path, "a+")
+        except OSError as exc:
+            raise MkdataError(f"cannot create the dataset lock ({exc.strerror or exc})", self.path) from None
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -553,10 +661,15 @@ class DatasetLock:
             handle.close()
             raise DatasetLockedError(f"another mkdata build is running on this dataset ({holder}); wait for it or stop it",
                                      self.path.parent) from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"pid {os.getpid()} on {socket.gethostname()} since {_now()}\n")
-        handle.flush()
+        try:
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"pid {os.getpid()} on {socket.gethostname()} since {_now()}\n")
+            handle.flush()
+        except OSError as exc:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+            handle.close()
+            raise MkdataError(f"cannot write the dataset lock ({exc.strerror or exc}); nothing was changed", self.path) from None
         self.handle = handle
         return self
 
@@ -567,8 +680,10 @@ class DatasetLock:
             self.handle.close()
 
 
-def read_journal(dataset: Path) -> dict[str, dict]:
-    """Rows of ``rows/*.json`` whose files are whole (ok rows with a missing EXR are dropped)."""
+def read_journal(dataset: Path, *, verify: bool = False) -> dict[str, dict]:
+    """Rows of ``rows/*.json`` whose files are whole: an ok row whose files are missing or differ
+    in size from the journal's record (in sha256 too with ``verify``) is dropped, so the sample is
+    built again."""
     rows = {}
     folder = dataset / "rows"
     if not folder.is_dir():
@@ -579,7 +694,7 @@ def read_journal(dataset: Path) -> dict[str, dict]:
         except (OSError, ValueError):
             path.unlink(missing_ok=True)
             continue
-        if row.get("status") == "ok" and not (dataset / str(row.get("exr_path"))).is_file():
+        if row.get("status") == "ok" and verify_row(dataset, row, hashes=verify) is not None:
             path.unlink(missing_ok=True)
             continue
         rows[row["id"]] = row
@@ -637,6 +752,7 @@ def build_dataset(
     device: str = "cpu",
     force: bool = False,
     retry_failed: bool = False,
+    verify: bool = False,
     uv_layout: str = "mp468-v1",
     flame_dir: str | Path | None = None,
     commit_every_s: float = 10.0,
@@ -651,7 +767,9 @@ def build_dataset(
     """Build (or complete, or update) the dataset ``dataset`` from the images under ``source``.
 
     Two passes. The first decomposes (and extracts) the samples whose input hash or build hash
-    changed (``force``: all; ``retry_failed``: also the failed ones). The second re-extracts, from
+    changed (``force``: all; ``retry_failed``: also the failed ones; failures of the machine, a
+    full disk, memory or a worker that died, are retried always; ``verify``: check the sha256 of
+    every reused sample's files, not just their sizes). The second re-extracts, from
     their EXRs, the ok samples whose extractor is not the one asked for; with ``prior:dataset``
     (the default) that is the prior extractor with the bare-skin subspaces of the dataset's own
     non-makeup faces (:mod:`mkdata.dataset.bare_subspaces`; at least ``bare_min_faces`` of them,
@@ -706,7 +824,7 @@ def build_dataset(
         _clean_leftovers(dataset)
         (dataset / "rows").mkdir(exist_ok=True)
         (dataset / "samples").mkdir(exist_ok=True)
-        journal = read_journal(dataset)
+        journal = read_journal(dataset, verify=verify)
 
         common = {
             "dataset": str(dataset.resolve()), "source": str(source.resolve()), "pipeline": pipeline,
@@ -720,7 +838,7 @@ def build_dataset(
             old = journal.get(sample.id)
             fresh = (old is not None and old.get("input_sha256") == sample.input_sha256
                      and old.get("build_hash") == digest and old.get("status") in ("ok", "failed")
-                     and not (old.get("status") == "failed" and retry_failed))
+                     and not (old.get("status") == "failed" and (retry_failed or old.get("failure") == "environment")))
             if fresh and not force:
                 reuse[sample.id] = old
             else:
@@ -842,7 +960,7 @@ def _catalog_rows(ingest: Ingest, rows: dict[str, dict], common: dict) -> list[d
             meta["error"] = "not built yet (--limit, or the build was interrupted)"
             out.append(meta)
             continue
-        row = dict(row)
+        row = {k: v for k, v in row.items() if k not in JOURNAL_ONLY}
         for key in ("source_path", "duplicate_paths", "label", "split", "mask_path", "mask_labels"):
             row[key] = meta[key]
         out.append(row)

@@ -112,16 +112,33 @@ def write_exr(
     try:
         out = oiio.ImageOutput.create(tmp)
         if out is None or not out.open(tmp, spec):
-            raise OSError(f"cannot open {tmp} for writing: {oiio.geterror()}")
+            raise _write_error(f"cannot open {path.name} for writing", oiio.geterror(), path)
         ok = out.write_image(data)
-        out.close()
-        if not ok:
-            raise OSError(f"cannot write {tmp}: {oiio.geterror()}")
+        closed = out.close()
+        if not ok or closed is False:
+            raise _write_error(f"cannot write {path.name}", oiio.geterror(), path)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
     return path
+
+
+def _write_error(what: str, reason: str, path: Path) -> OSError:
+    """An OSError with a reason: OpenImageIO's, or what the file system says (a full disk leaves
+    OpenImageIO without a message)."""
+    import errno
+    import shutil
+
+    if not reason:
+        try:
+            free = shutil.disk_usage(path.parent).free
+        except OSError:
+            free = None
+        if free is not None and free < 64 * 1024 * 1024:
+            return OSError(errno.ENOSPC, f"{what}: no space left on device ({free // 1024} KiB free)")
+        reason = "OpenImageIO gave no reason"
+    return OSError(errno.EIO, f"{what}: {reason}")
 
 
 def read_exr(path: str | Path) -> ExrImage:
@@ -131,7 +148,7 @@ def read_exr(path: str | Path) -> ExrImage:
     path = Path(path)
     source = oiio.ImageInput.open(str(path))
     if source is None:
-        raise SchemaError(f"cannot open EXR ({oiio.geterror()})", path)
+        raise SchemaError(f"cannot open EXR ({oiio.geterror() or 'not an EXR file'})", path)
     try:
         spec = source.spec()
         data = source.read_image(0, 0, 0, spec.nchannels, "float")
@@ -139,7 +156,7 @@ def read_exr(path: str | Path) -> ExrImage:
     finally:
         source.close()
     if data is None:
-        raise SchemaError(f"cannot read pixels ({oiio.geterror()})", path)
+        raise SchemaError(f"cannot read pixels ({oiio.geterror() or 'truncated or corrupt file'})", path)
     data = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     kind = attributes.get("mkdata:file")
     layout = exr_schema()["files"].get(kind, {}).get("layers", {})

@@ -145,15 +145,24 @@ def test_prior_dataset_outside_a_build_is_refused():
         load_extractor("prior:dataset")
 
 
-def test_a_failed_reextraction_keeps_the_sample_as_it_was(own, tmp_path):
+def test_a_failed_reextraction_keeps_the_sample_as_it_was(own, tmp_path, monkeypatch):
+    import mkdata.dataset.build as build
+
     src, dataset, _ = own
     copy = _copy(dataset, tmp_path)
     before = read_catalog(copy).set_index("id")
     broken = before.index[0]
-    (copy / before.loc[broken, "exr_path"]).with_name("lighting.json").unlink()
+    real = build.write_thumbnails
+
+    def failing(folder, *args, **kwargs):  # the re-extraction of one sample fails half-way
+        if broken in str(folder):
+            raise OSError(28, "No space left on device")
+        return real(folder, *args, **kwargs)
+
+    monkeypatch.setattr(build, "write_thumbnails", failing)
     summary = build_dataset(src, copy, pipeline=TINY, workers=0, extractor="prior")
     assert [f["id"] for f in summary.reextract_failures] == [broken] and summary.reextracted == 7
-    assert "lighting.json" in summary.reextract_failures[0]["error"]
+    assert "No space left" in summary.reextract_failures[0]["error"]
     after = read_catalog(copy).set_index("id")
     assert after.loc[broken, "extractor"] == before.loc[broken, "extractor"]
     assert after.loc[broken, "exr_path"] == before.loc[broken, "exr_path"] and (copy / after.loc[broken, "exr_path"]).is_file()
