@@ -534,6 +534,7 @@ def model_fit(
     holdout: float = typer.Option(0.1, "--holdout", help="fraction of samples held out for the error curve"),
     batch_size: int = typer.Option(64, "--batch-size", help="samples per incremental step (memory bound)"),
     augment_flip: bool = typer.Option(False, "--augment-flip", help="also fit the mirrored textures"),
+    strict: bool = typer.Option(False, "--strict", help="stop at a sample whose files cannot be read (default: skip it with a warning)"),
 ) -> None:
     """Fit a PCA model out of core on the ok samples of a dataset."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -546,8 +547,10 @@ def model_fit(
         with Progress(TextColumn(f"fit {kind}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console) as bar:
             task = bar.add_task("fit", total=None)
             model = fit_dataset(dataset, kind=kind, n_components=components, where=where, uv_size=uv_size,
-                                holdout=holdout, batch_size=batch_size, augment_flip=augment_flip,
+                                holdout=holdout, batch_size=batch_size, augment_flip=augment_flip, strict=strict,
                                 progress=lambda done, total: bar.update(task, completed=done, total=total))
+        for sample_id, reason in model.meta.get("skipped", {}).items():
+            console.print(f"[yellow]mkdata: warning:[/] sample {sample_id} skipped: {reason}", highlight=False, soft_wrap=True)
         path = model.save(output)
         sheet = save_components_sheet(model, output.with_suffix(".components.png"))
         curve = model.meta.get("holdout_rmse_by_k")

@@ -127,23 +127,28 @@ def commit_catalog(dataset: str | Path, rows: list[dict]) -> Path:
     if staging.exists():
         shutil.rmtree(staging)
     table = rows_to_table(sorted(rows, key=lambda r: r["id"]))
-    staging.mkdir()
-    if table.num_rows:
-        groups = {}
-        for i, (label, split) in enumerate(zip(table.column("label").to_pylist(), table.column("split").to_pylist())):
-            groups.setdefault((label, split), []).append(i)
-        body = table.drop(["label", "split"])
-        for (label, split), index in sorted(groups.items()):
-            folder = staging / f"label={label}" / f"split={split}"
-            folder.mkdir(parents=True)
-            part = folder / "part-0.parquet"
-            pq.write_table(body.take(pa.array(index)), part)
-            with open(part, "rb+") as handle:
-                os.fsync(handle.fileno())
-    else:
-        # an empty catalog still has the columns
-        pq.write_table(table, staging / "part-0.parquet")
-    _fsync_dir(staging)
+    try:
+        staging.mkdir()
+        if table.num_rows:
+            groups = {}
+            for i, (label, split) in enumerate(zip(table.column("label").to_pylist(), table.column("split").to_pylist())):
+                groups.setdefault((label, split), []).append(i)
+            body = table.drop(["label", "split"])
+            for (label, split), index in sorted(groups.items()):
+                folder = staging / f"label={label}" / f"split={split}"
+                folder.mkdir(parents=True)
+                part = folder / "part-0.parquet"
+                pq.write_table(body.take(pa.array(index)), part)
+                with open(part, "rb+") as handle:
+                    os.fsync(handle.fileno())
+        else:
+            # an empty catalog still has the columns
+            pq.write_table(table, staging / "part-0.parquet")
+        _fsync_dir(staging)
+    except (OSError, pa.ArrowException) as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        reason = getattr(exc, "strerror", None) or (str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        raise SchemaError(f"cannot write the catalog ({reason}); the previous catalog is kept", dataset) from None
     os.replace(staging, snapshot)
     link = dataset / "catalog"
     tmp_link = dataset / f".catalog-link-{os.getpid()}"

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mkdata.errors import ConfigError
+from mkdata.errors import ConfigError, SchemaError
 from mkdata.model.pca import MODEL_SCHEMA, TexturePCA, load_npz, save_npz
 
 KINDS = ("residual", "alpha", "albedo")
@@ -155,8 +155,12 @@ def _select(frame, kind: str):
     return ok
 
 
-def _batches(dataset: Path, rows, kind: str, size: int, batch: int, cache: dict | None = None) -> Iterator[np.ndarray]:
+def _batches(dataset: Path, rows, kind: str, size: int, batch: int, cache: dict | None = None,
+             skipped: dict | None = None) -> Iterator[np.ndarray]:
+    """Feature blocks of ``rows``; a sample whose files cannot be read is left out and recorded in
+    ``skipped`` (id -> reason), or stops the fit when ``skipped`` is None."""
     from mkdata.dataset.catalog import load_textures
+    from mkdata.errors import MkdataError
 
     chunk = []
     for _, row in rows.iterrows():
@@ -164,7 +168,14 @@ def _batches(dataset: Path, rows, kind: str, size: int, batch: int, cache: dict 
         if cache is not None and key in cache:
             chunk.append(cache[key])
         else:
-            layers = load_textures(dataset, row, layers_needed(kind))
+            try:
+                layers = load_textures(dataset, row, layers_needed(kind))
+            except (MkdataError, OSError) as exc:
+                if skipped is None:
+                    raise SchemaError(f"sample {row['id']} cannot be read ({exc}); without --strict it is skipped",
+                                      Path(dataset) / str(row["exr_path"])) from None
+                skipped[row["id"]] = str(exc)
+                continue
             chunk.append(resize_chw(features(kind, layers, row["label"]), size))
             if cache is not None:
                 cache[key] = chunk[-1]
@@ -189,6 +200,7 @@ def fit_dataset(
     with_base: bool = True,
     cache: dict | None = None,
     progress=None,
+    strict: bool = False,
 ) -> MakeupModel:
     """Fit a model of ``kind`` on the ok samples of a built dataset (out of core).
 
@@ -196,6 +208,8 @@ def fit_dataset(
     ``holdout``: the fraction of samples (chosen by a hash of the id, so stable) kept out of the
     fit to measure the reconstruction error against the number of components.
     ``augment_flip``: also fit the left-right mirrored textures (the layout is symmetric).
+    ``strict``: an unreadable sample stops the fit; by default it is left out and named in
+    ``meta["skipped"]``.
     ``with_base``: store the mean bare skin of (up to) 64 samples as the model's base albedo
     (``made_up`` composes onto it); without, the base is zeros. ``cache``: a dict that keeps the
     textures read (for several fits over overlapping samples; it holds them all in memory).
@@ -233,9 +247,11 @@ def fit_dataset(
         out[..., valid] = flat[..., mirror_texel[valid]]
         return out.reshape(block.shape)
 
+    skipped: dict | None = None if strict else {}
+
     def stream():
         done = 0
-        for block in _batches(dataset, train, kind, size, batch_size, cache):
+        for block in _batches(dataset, train, kind, size, batch_size, cache, skipped):
             yield block
             if augment_flip:
                 yield mirror(block)
@@ -248,9 +264,11 @@ def fit_dataset(
     seconds = time.perf_counter() - start
     curve = None
     if len(held):
-        curve = {int(n): v for n, v in pca.reconstruction_rmse(np.concatenate(list(_batches(dataset, held, kind, size, batch_size)))).items()}
+        blocks = list(_batches(dataset, held, kind, size, batch_size, skipped=skipped))
+        curve = {int(n): v for n, v in pca.reconstruction_rmse(np.concatenate(blocks)).items()} if blocks else None
     base = np.zeros((3, size, size), np.float32)
     bare_rows = frame.head(64) if with_base else frame.head(0)
+    bare_rows = bare_rows[~bare_rows["id"].isin(set(skipped or {}))]
     if len(bare_rows):
         base = np.mean([resize_chw(features("albedo", load_textures(dataset, r, ["bare"]), "makeup"), size)
                         for _, r in bare_rows.iterrows()], axis=0) * mask
@@ -260,7 +278,9 @@ def fit_dataset(
         "uv_layout": layout_name, "dataset": {"path": str(dataset.resolve()), "id": manifest.get("id"),
                                               "build_hash": manifest.get("build_hash"), "pipeline": manifest.get("pipeline")},
         "where": where, "config_hashes": sorted(set(frame["config_hash"])),
-        "sample_ids": list(train["id"]), "holdout_ids": list(held["id"]), "augment_flip": augment_flip,
+        "sample_ids": [i for i in train["id"] if i not in (skipped or {})],
+        "holdout_ids": [i for i in held["id"] if i not in (skipped or {})], "augment_flip": augment_flip,
+        "skipped": dict(skipped or {}),
         "holdout_rmse_by_k": curve, "fit_seconds": seconds, "colorspace": "lin_srgb",
         "channels": ["R", "G", "B"] if channels == 3 else ["R", "G", "B", "A"],
         "peak_memory_bound_mib": peak_memory_bound_mib(channels * int(mask.sum()), max(batch_size, k), k),
