@@ -556,8 +556,14 @@ def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] 
             broken = False
             while (queue or running) and not broken:
                 while queue and len(running) < workers:
-                    task = queue.popleft()
-                    running[pool.submit(function, task)] = task
+                    try:
+                        future = pool.submit(function, queue[0])
+                    except BrokenProcessPool:  # a worker died since the last result
+                        broken = True
+                        break
+                    running[future] = queue.popleft()
+                if not running:
+                    break
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
                     task = running.pop(future)
