@@ -24,8 +24,9 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --out bench-results --device $(DEVICE)
 
-# Quality figures of the README: mkdata eval (synthetic ground truth needs no data; the real-data
-# evaluations build ../shared/data samples into bench-results/ first).
+# Quality figures of the README and docs/: mkdata eval (synthetic ground truth needs no data; the
+# real-data evaluations build ../shared/data samples into bench-results/ first; eval removal
+# paints makeup on the bare faces of held-out collections, docs/extraction.md).
 SHARED ?= ../shared/data
 eval: $(STAMP)
 	$(BIN)/mkdata eval synthetic --n 12 -o bench-results/eval_synthetic.json
@@ -37,6 +38,10 @@ eval: $(STAMP)
 	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --looks 3 --extractor as-built --out bench-results/extractor_asbuilt_on_datasets.json
 	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --looks 3 --out bench-results/extractor_prior_on_datasets.json
 	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --looks 3 --cross-fit 10 --out bench-results/extractor_prior_crossfit_on_datasets.json
+	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview -o bench-results/removal_preview_ladn-sample.json
+	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview -o bench-results/removal_preview_wild-sample.json
+	$(BIN)/mkdata eval removal $(SHARED)/wild-sample -o bench-results/removal_eg2023_wild-sample.json
+	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --out bench-results/real_makeup_coverage.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).
 layout: $(STAMP)

@@ -1,7 +1,8 @@
-"""Measure the natural-colour statistics the prior extractor uses (mkdata.makeup.prior_extractor:
-LIP_LOG_MEAN / LIP_LOG_SD, EYE_CHROMA_MEAN / EYE_CHROMA_SD and the lip test's LIP_TEST_STATS)
-from the non-makeup samples of built datasets, and the same statistics on the makeup samples for
-comparison.
+"""Measure the lip test's statistics with a dataset's bare-skin subspace
+(mkdata.makeup.prior_extractor.SUBSPACE_LIP_TEST_STATS, the "subspace" part below) from the
+non-makeup samples of built datasets, and the prior's statistics on the makeup samples for
+comparison. The prior's own statistics without a subspace are made by ``mkdata train prior``
+(mkdata.makeup.natural_colours); the "ratio" part here is the same measurement.
 
 Lips: per face, the median over the lip texels of log(albedo / skin field), with the field of the
 extractor's bare-skin prior; mean and spread across faces. Eye surrounds: the same log-ratio with
@@ -53,7 +54,7 @@ def main() -> int:
                 if spec != "prior":
                     own = as_built.setdefault(spec, load_extractor(spec))
                     lip_test["subspace"].append(pe.lip_log_ratio(albedo, own.bare_prior(albedo, raster)[0], raster).numpy())
-            field[:, masks["lips"]] /= torch.tensor(pe.LIP_RATIO)[:, None]  # the skin tone under the lips
+            field[:, masks["lips"]] /= torch.tensor(extractor.natural.lip_ratio)[:, None]  # the skin tone under the lips
             smooth = gaussian_blur2d(albedo[None], max(size / 256, 0.5))[0]
             lips = torch.log(albedo[:, masks["lips"]].clamp(min=1e-3)) - torch.log(field[:, masks["lips"]].clamp(min=1e-3))
             eye = torch.log(smooth[:, masks["eye_surrounds"]].clamp(min=1e-3)) - torch.log(field[:, masks["eye_surrounds"]].clamp(min=1e-3))
