@@ -42,10 +42,12 @@ from mkdata.render.filters import gaussian_blur2d, smoothstep
 from mkdata.uv.layout import UVRaster
 
 #: The lip test with a dataset's bare-skin subspace (``prior:dataset`` of ``mkdata build``): mean and
-#: covariance across bare faces of the lips' mean log(albedo / B_p), B_p the subspace's projection
-#: held out of the face (66 non-makeup faces of the MT and LADN samples).
-SUBSPACE_LIP_TEST_STATS = ((-0.0204, -0.0441, -0.0234),
-                           ((0.00612, 0.00507, 0.00474), (0.00507, 0.06571, 0.04503), (0.00474, 0.04503, 0.04028)))
+#: covariance across bare faces of the lips' median log(albedo / B_p) over all lip texels (the
+#: extractor takes those the photo showed), B_p the subspace's projection held out of the face;
+#: the 66 non-makeup faces of the MT and LADN samples, preview (``python
+#: benchmarks/measure_natural_colours.py MT_DATASET LADN_DATASET``, its "subspace" part).
+SUBSPACE_LIP_TEST_STATS = ((-0.0078, -0.0254, -0.0063),
+                           ((0.00489, 0.00283, 0.00275), (0.00283, 0.04162, 0.02677), (0.00275, 0.02677, 0.02499)))
 #: Prior probability of makeup per region.
 REGION_PRIOR = {
     "lips": 1.0, "eye_surrounds": 1.0, "cheeks": 0.8, "brows": 0.5,
