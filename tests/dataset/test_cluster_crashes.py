@@ -16,7 +16,7 @@ import pytest
 from mkdata.dataset.build import read_journal, verify_row
 
 from .conftest import TINY, make_source
-from .test_crash import _assert_no_survivors, _check_consistent
+from .test_crash import _assert_no_survivors, _check_consistent, processes
 
 KILLS = 5
 
@@ -28,18 +28,16 @@ def _command(src, dataset, *extra):
 def _workers(driver: int) -> list[int]:
     """Pids of the build workers of a driver (spawned children, not the resource tracker)."""
     found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
+    for pid, fields in processes():
+        if int(fields[1]) != driver:
             continue
         try:
-            with open(f"/proc/{entry}/stat") as handle:
-                ppid = int(handle.read().rsplit(")", 1)[1].split()[1])
-            with open(f"/proc/{entry}/cmdline", "rb") as handle:
+            with open(f"/proc/{pid}/cmdline", "rb") as handle:
                 cmdline = handle.read().decode(errors="replace")
         except OSError:
             continue
-        if ppid == driver and "spawn_main" in cmdline and "resource_tracker" not in cmdline:
-            found.append(int(entry))
+        if "spawn_main" in cmdline and "resource_tracker" not in cmdline:
+            found.append(pid)
     return found
 
 

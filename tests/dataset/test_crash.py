@@ -29,20 +29,22 @@ def _check_consistent(dataset):
     return frame
 
 
-def _session_processes(session: int) -> list[int]:
-    """Pids of the live processes of a session (Linux /proc), zombies excluded."""
-    pids = []
+def processes():
+    """(pid, fields after "(comm)" of /proc/PID/stat: state, ppid, pgrp, session, ...) of every
+    process (Linux)."""
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
         try:
             with open(f"/proc/{entry}/stat") as handle:
-                fields = handle.read().rsplit(")", 1)[1].split()
+                yield int(entry), handle.read().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        if int(fields[3]) == session and fields[0] != "Z":  # after "(comm)": state, ppid, pgrp, session
-            pids.append(int(entry))
-    return pids
+
+
+def _session_processes(session: int) -> list[int]:
+    """Pids of the live processes of a session, zombies excluded."""
+    return [pid for pid, fields in processes() if int(fields[3]) == session and fields[0] != "Z"]
 
 
 def _assert_no_survivors(session: int, within: float = 30.0) -> None:
