@@ -64,3 +64,21 @@ def test_exr_files_follow_the_umask_like_every_other_output(tmp_path, umask):
     finally:
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == stat.S_IMODE(png.stat().st_mode) == 0o666 & ~umask
+
+
+def test_a_failed_write_always_says_why(tmp_path, monkeypatch):
+    """The landed hole: a full disk gave failed rows "cannot write ...exr: " with no reason."""
+    import errno
+    import shutil
+    from collections import namedtuple
+
+    from mkdata.io.exr import _write_error
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**9, 10**9 - 4096, 4096))
+    full = _write_error("cannot write materials.exr", "", tmp_path / "materials.exr")
+    assert full.errno == errno.ENOSPC and "no space left on device" in str(full)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**12, 0, 10**12))
+    other = _write_error("cannot write materials.exr", "", tmp_path / "materials.exr")
+    assert str(other).endswith("OpenImageIO gave no reason")
+    assert str(_write_error("cannot write m.exr", "disk quota exceeded", tmp_path / "m.exr")).endswith(": disk quota exceeded")
