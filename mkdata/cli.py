@@ -510,13 +510,15 @@ def report(
     where: Optional[str] = typer.Option(None, "--where", help="filter over the catalog (docs/datasets.md: the --where grammar)"),
     max_samples: int = typer.Option(200, "--max-samples", help="samples shown with thumbnails"),
     sort: str = typer.Option("id", "--sort", help="catalog column, '-' prefix for descending (e.g. -recon_rmse)"),
+    inline: bool = typer.Option(False, "--inline", help="one self-contained file (thumbnails inlined) instead of the page and REPORT_files/"),
 ) -> None:
-    """Write a self-contained HTML page: thumbnails, failures and histograms of the quality metrics."""
+    """Write the dataset's HTML page: histograms of the quality metrics, the samples with their
+    thumbnails (in REPORT_files/ beside the page), failures and source problems by kind."""
     try:
         check_output_file(output)
         from mkdata.dataset.report import write_report
 
-        path = write_report(dataset, output, where=where, max_samples=max_samples, sort=sort)
+        path = write_report(dataset, output, where=where, max_samples=max_samples, sort=sort, inline=inline)
     except MkdataError as error:
         fail(error)
         return

@@ -1,5 +1,8 @@
-"""``mkdata report``: one self-contained HTML page of a dataset (thumbnails inlined as data URIs,
-histograms as inline SVG), viewable offline and attachable to a message."""
+"""``mkdata report``: the HTML page of a dataset: a summary and histograms (inline SVG), then the
+samples with their thumbnails, then failures and source problems summarised by kind (the rows
+behind ``<details>``). Thumbnails are copied into a folder beside the page (``REPORT_files/``)
+and load lazily, so a page of hundreds of samples opens at once; ``inline`` writes one
+self-contained file with the thumbnails as data URIs instead (to attach to a message)."""
 
 from __future__ import annotations
 
@@ -7,6 +10,8 @@ import base64
 import html
 import json
 import math
+import shutil
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -33,8 +38,21 @@ table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ddd;paddin
 .sample .cap{font-size:13px;margin-bottom:4px}.thumbs{display:flex;gap:4px;flex-wrap:wrap}
 .thumbs figure{margin:0;text-align:center;font-size:11px;color:#555}
 .thumbs img{width:112px;height:112px;object-fit:contain;background:#333;display:block}
-.failed{color:#b00}
+.failed{color:#b00}summary{cursor:pointer;margin:4px 0}
 """
+
+
+def _kinds_table(counts: Counter, title: str) -> str:
+    rows = "".join(f"<tr><td>{html.escape(str(kind))}</td><td>{n}</td></tr>" for kind, n in counts.most_common())
+    return f"<table><tr><th>{html.escape(title)}</th><th>count</th></tr>{rows}</table>"
+
+
+def _failure_kind(reason) -> str:
+    """The kind of a failure reason: its text up to the first parenthesis or colon."""
+    text = str(reason or "unknown")
+    for mark in (" (", ": "):
+        text = text.split(mark)[0]
+    return text[:80]
 
 
 def _data_uri(path: Path) -> str:
@@ -75,11 +93,12 @@ def _fmt(value, digits: int = 4) -> str:
 
 
 def write_report(dataset: str | Path, output: str | Path, *, where: str | None = None, max_samples: int = 200,
-                 sort: str = "id") -> Path:
+                 sort: str = "id", inline: bool = False) -> Path:
     """Write the report page of ``dataset`` to ``output``; returns its path.
 
     ``sort``: a catalog column (prefix ``-`` for descending), e.g. ``-recon_rmse`` to see the worst
-    reconstructions first. At most ``max_samples`` samples get thumbnails.
+    reconstructions first. At most ``max_samples`` samples get thumbnails. ``inline``: one
+    self-contained file (thumbnails as data URIs) instead of the page plus ``OUTPUT_files/``.
     """
     dataset = Path(dataset)
     output = Path(output)
@@ -87,6 +106,20 @@ def write_report(dataset: str | Path, output: str | Path, *, where: str | None =
     manifest = json.loads((dataset / "dataset.json").read_text()) if (dataset / "dataset.json").is_file() else {}
     ok = frame[frame["status"] == "ok"]
     failed = frame[frame["status"] == "failed"]
+    files = output.with_name(f"{output.stem}_files")
+    if not inline:
+        shutil.rmtree(files, ignore_errors=True)
+        files.mkdir(parents=True, exist_ok=True)
+
+    def source(path: Path, name: str) -> str:
+        """The img src of a thumbnail: a data URI, or a copy beside the page."""
+        if inline:
+            return _data_uri(path)
+        if not path.is_file():
+            return ""
+        shutil.copyfile(path, files / name)
+        return f"{files.name}/{name}"
+
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>mkdata report: {html.escape(dataset.name)}</title>",
              f"<style>{_STYLE}</style></head><body>",
              f"<h1>mkdata dataset {html.escape(dataset.name)}</h1>",
@@ -107,19 +140,6 @@ def write_report(dataset: str | Path, output: str | Path, *, where: str | None =
         for label, r in by_label.iterrows():
             parts.append(f"<tr><td>{html.escape(str(label))}</td><td>{_fmt(r['recon_rmse'])}</td><td>{_fmt(r['recon_ssim'])}</td><td>{_fmt(r['mean_makeup'])}</td></tr>")
         parts.append("</table>")
-    parts.append(f"<h2>Failures ({len(failed)})</h2>")
-    if len(failed):
-        parts.append("<table><tr><th>id</th><th>source</th><th>reason</th></tr>")
-        for _, r in failed.iterrows():
-            parts.append(f"<tr class='failed'><td>{r['id']}</td><td>{html.escape(r['source_path'])}</td><td>{html.escape(str(r['error']))}</td></tr>")
-        parts.append("</table>")
-    problems = manifest.get("problems", [])
-    parts.append(f"<h2>Source problems ({len(problems)})</h2>")
-    if problems:
-        parts.append("<table><tr><th>kind</th><th>path</th><th>reason</th></tr>")
-        for p in problems[:500]:
-            parts.append(f"<tr><td>{html.escape(p['kind'])}</td><td>{html.escape(p['path'])}</td><td>{html.escape(p['reason'])}</td></tr>")
-        parts.append("</table>")
     descending = sort.startswith("-")
     key = sort.lstrip("-")
     if key not in ok.columns:
@@ -129,12 +149,30 @@ def write_report(dataset: str | Path, output: str | Path, *, where: str | None =
     for _, r in shown.iterrows():
         thumbs = list(r["thumbnails"]) if r["thumbnails"] is not None else []
         figures = "".join(
-            f"<figure><img alt='{name}' src='{_data_uri(dataset / path)}'><figcaption>{name}</figcaption></figure>"
+            f"<figure><img alt='{name}' loading='lazy' src='{source(dataset / path, f'{r.id}_{name}.png')}'>"
+            f"<figcaption>{name}</figcaption></figure>"
             for name, path in zip(THUMBNAILS, thumbs))
         parts.append(
             f"<div class='sample'><div class='cap'><b>{r['id']}</b> {html.escape(r['source_path'])} &middot; {html.escape(r['label'])}/{html.escape(r['split'])}"
             f" &middot; RMSE {_fmt(r['recon_rmse'])} SSIM {_fmt(r['recon_ssim'])} &middot; mean 1-A {_fmt(r['mean_makeup'])}"
             f" &middot; yaw {_fmt(r['pose_yaw_deg'], 1)}&deg;</div><div class='thumbs'>{figures}</div></div>")
+    parts.append(f"<h2>Failures ({len(failed)})</h2>")
+    if len(failed):
+        parts.append(_kinds_table(Counter(_failure_kind(e) for e in failed["error"]), "reason"))
+        parts.append(f"<details><summary>the {len(failed)} failed samples</summary>"
+                     "<table><tr><th>id</th><th>source</th><th>reason</th></tr>")
+        for _, r in failed.iterrows():
+            parts.append(f"<tr class='failed'><td>{r['id']}</td><td>{html.escape(r['source_path'])}</td><td>{html.escape(str(r['error']))}</td></tr>")
+        parts.append("</table></details>")
+    problems = manifest.get("problems", [])
+    parts.append(f"<h2>Source problems ({len(problems)})</h2>")
+    if problems:
+        parts.append(_kinds_table(Counter(p["kind"] for p in problems), "kind"))
+        parts.append(f"<details><summary>the {len(problems)} problems{' (first 500)' if len(problems) > 500 else ''}</summary>"
+                     "<table><tr><th>kind</th><th>path</th><th>reason</th></tr>")
+        for p in problems[:500]:
+            parts.append(f"<tr><td>{html.escape(p['kind'])}</td><td>{html.escape(p['path'])}</td><td>{html.escape(p['reason'])}</td></tr>")
+        parts.append("</table></details>")
     parts.append("</body></html>")
     output.parent.mkdir(parents=True, exist_ok=True)
     tmp = output.with_name(f".{output.name}.tmp")

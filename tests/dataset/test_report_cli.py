@@ -58,8 +58,19 @@ def test_report_page_and_a_browser_screenshot(built, tmp_path):
     result = runner.invoke(app, ["report", str(dataset), "-o", str(page), "--sort", "-recon_rmse"])
     assert result.exit_code == 0, result.output
     text = page.read_text()
-    assert text.count("data:image/png;base64,") == 4 * 9
+    # thumbnails are files beside the page, lazily loaded; the samples come before the problems,
+    # which are counted by kind with their rows folded away
+    assert "data:image/png;base64," not in text
+    files = sorted((tmp_path / "report_files").iterdir())
+    assert len(files) == 4 * 9 and text.count("loading='lazy' src='report_files/") == 4 * 9
+    assert all(f.name in text for f in files)
+    assert text.index("<h2>Samples") < text.index("<h2>Failures") < text.index("<h2>Source problems")
     assert "broken.png" in text and "symlink_outside" in text and "<svg" in text
+    assert text.count("<details>") == 2 and "<th>kind</th><th>count</th>" in text
+    inline = tmp_path / "inline.html"
+    result = runner.invoke(app, ["report", str(dataset), "-o", str(inline), "--inline"])
+    assert result.exit_code == 0, result.output
+    assert inline.read_text().count("data:image/png;base64,") == 4 * 9 and not (tmp_path / "inline_files").exists()
     browser = _chromium()
     if browser is None:
         pytest.skip("Chromium not installed (apt-get install chromium): the page itself was checked")
