@@ -1,0 +1,142 @@
+"""What every command group shares: the typer apps, the options used by several commands, the
+one-line error, and the checks made before any work."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+
+from mkdata.errors import MkdataError
+
+EXTRACTOR_HELP = ("'prior' (the default, no checkpoint), 'prior:BARE.npz' (the default with a bare-skin model of "
+                  "mkdata model fit --kind albedo --where \"label == 'non-makeup'\"), 'prior:DATASET' (the bare-skin "
+                  "subspace mkdata build fitted on a dataset's non-makeup faces), 'prior:NATURAL.json' (the default with the natural "
+                  "colours of mkdata train prior) or a checkpoint of mkdata train extractor")
+BUILD_EXTRACTOR_HELP = ("'prior:dataset' (the default: the prior extractor with bare-skin subspaces fitted on the dataset's own "
+                        "non-makeup faces, each of those held out of the subspace it gets; the plain prior below "
+                        "--bare-min-faces), or any --extractor of mkdata extract; a changed extractor only re-extracts")
+app = typer.Typer(
+    name="mkdata",
+    help="UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG 2023).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+layout_app = typer.Typer(help="Inspect and export the UV layout.", no_args_is_help=True)
+app.add_typer(layout_app, name="layout")
+train_app = typer.Typer(help="Train the learned parts.", no_args_is_help=True)
+app.add_typer(train_app, name="train")
+model_app = typer.Typer(help="PCA makeup models of a dataset (paper Sec. 6.1).", no_args_is_help=True)
+app.add_typer(model_app, name="model")
+eval_app = typer.Typer(help="Evaluations: synthetic ground truth, Table 1 on real portraits, relighting, false makeup, "
+                       "removal of makeup painted on bare portraits.", no_args_is_help=True)
+app.add_typer(eval_app, name="eval")
+
+# Options shared by the per-image commands (typer allows one Option object in several commands).
+OUTPUT = typer.Option(..., "-o", "--output", help="output folder")
+MASK = typer.Option(None, "--mask", help="segmentation label map of the image")
+LABELS = typer.Option("celebamask19", "--labels", help="label order of --mask (celebamask19, mt14, or a TOML file)")
+UV_SIZE = typer.Option(None, "--uv-size", help="texture size (128, 256, 512, 1024)")
+UV_LAYOUT = typer.Option(None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology")
+PIPELINE = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file")
+MAX_PIXELS = typer.Option(50_000_000, "--max-pixels", help="refuse larger images")
+DEVICE = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto")
+IMAGE = typer.Argument(..., help="portrait image file")
+FACE_MODEL = typer.Option("mediapipe", "--face-model", help="mediapipe (default) or flame (needs --flame-dir)")
+COMPOSITE = typer.Option("delta", "--composite", help="how the edit goes into the photo: delta (the photo plus the change "
+                         "the edit makes to the render; pixels it does not change keep their values), ratio, or render "
+                         "(the full re-render pasted over the face)")
+FLAME_DIR = typer.Option(None, "--flame-dir", help="folder of the FLAME 2020 files (generic_model.pkl, FLAME_texture.npz, ...)")
+
+
+def geometry_options(face_model: str, flame_dir: Optional[Path], layout=None) -> dict:
+    """unwrap_portrait options of the face model: the FLAME backend and its UV layout, or none."""
+    if face_model == "mediapipe":
+        if flame_dir is not None:
+            raise MkdataError("--flame-dir needs --face-model flame")
+        return {} if layout is None else {"layout": layout}
+    if face_model != "flame":
+        raise MkdataError(f"--face-model must be mediapipe or flame, got {face_model!r}")
+    if flame_dir is None:
+        raise MkdataError("--face-model flame needs --flame-dir DIR (the FLAME files are licensed; mkdata ships none)")
+    import os
+
+    from mkdata.geometry.flame.backend import FLAME_DIR_ENV, FlameBackend
+
+    os.environ[FLAME_DIR_ENV] = str(flame_dir.resolve())
+    backend = FlameBackend(flame_dir)
+    return {"detector": backend, "layout": backend.layout}
+
+console = Console(stderr=True)
+out = Console()
+
+
+def check_output_folder(path: Path) -> None:
+    from mkdata.io.files import check_output_folder as check
+
+    check(path)
+
+
+def check_output_file(path: Path) -> None:
+    from mkdata.io.files import check_output_file as check
+
+    check(path)
+
+
+def check_composite(mode: str) -> None:
+    from mkdata.render.composite import COMPOSITE_MODES
+
+    if mode not in COMPOSITE_MODES:
+        raise MkdataError(f"--composite must be one of {', '.join(COMPOSITE_MODES)}, got {mode!r}")
+
+
+def fail(error: MkdataError) -> None:
+    console.print(f"[bold red]mkdata: error:[/] {error}", highlight=False, soft_wrap=True)
+    raise typer.Exit(2)
+
+
+def resolve_device(device: str) -> str:
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise MkdataError(f"--device {device}: CUDA is not available on this machine")
+    if device != "cpu" and not device.startswith("cuda"):
+        raise MkdataError(f"--device must be cpu, cuda, cuda:N or auto, got {device!r}")
+    return device
+
+
+def _write_report(report: dict, output: Path, root: Optional[Path] = None) -> None:
+    from mkdata.evaluation.html import write_eval_html
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tmp = output.with_name(f".{output.name}.tmp")
+    tmp.write_text(json.dumps(report, indent=1, default=str))
+    tmp.replace(output)
+    page = write_eval_html(report, output.with_suffix(".html"), root=root)
+    out.print(f"[green]{output}[/] and {page}")
+    for name, s in report.get("summary", {}).items():
+        out.print(f"  {name:28s} median {s['median']:.4f}  p90 {s['p90']:.4f}  max {s['max']:.4f}  (n={s['n']})")
+
+
+def _progress_bar(label: str):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
+                    TimeElapsedColumn(), console=console)
+
+
+def _geometry_sources(bases: Optional[Path]):
+    from mkdata.evaluation.synthetic import default_geometry_sources, portraits_in
+
+    if bases is not None:
+        if not bases.is_dir():
+            raise MkdataError("--bases is not a folder", bases)
+        return portraits_in(bases)
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data"
+    return default_geometry_sources(shared if shared.is_dir() else None)

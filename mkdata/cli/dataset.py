@@ -1,0 +1,172 @@
+"""Datasets: build, catalog, report."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mkdata.errors import MkdataError
+from mkdata.cli.common import (
+    BUILD_EXTRACTOR_HELP,
+    app,
+    DEVICE,
+    FACE_MODEL,
+    FLAME_DIR,
+    console,
+    out,
+    check_output_folder,
+    check_output_file,
+    fail,
+    resolve_device,
+)
+
+
+@app.command()
+def build(
+    source: Path = typer.Argument(..., help="folder of portraits (MT, LADN, CelebAMask-HQ layout, or any tree)"),
+    output: Path = typer.Option(..., "-o", "--output", help="dataset folder (created, or completed when it exists)"),
+    layout: str = typer.Option("auto", "--layout", help="auto, mt, ladn, celebamask-hq, folder, or a recipe FILE.toml"),
+    pipeline: str = typer.Option("preview", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
+    extractor: str = typer.Option("prior:dataset", "--extractor", help=BUILD_EXTRACTOR_HELP),
+    bare_min_faces: int = typer.Option(10, "--bare-min-faces", help="prior:dataset: fewest non-makeup faces for the subspaces"),
+    bare_components: int = typer.Option(20, "--bare-components", help="prior:dataset: most components of a subspace (and at most half its faces)"),
+    bare_folds: int = typer.Option(5, "--bare-folds", help="prior:dataset: folds of the non-makeup faces (each held out of its subspace)"),
+    bare_flip: bool = typer.Option(True, "--bare-flip/--no-bare-flip", help="prior:dataset: also fit the mirrored faces"),
+    workers: Optional[int] = typer.Option(None, "--workers", help="worker processes / Ray tasks at once (default: CPU cores)"),
+    executor: str = typer.Option("local", "--executor", help="local (processes) or ray"),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="connect to this Ray cluster instead of starting one"),
+    gpus_per_task: float = typer.Option(0.0, "--gpus-per-task", help="GPUs each Ray task declares"),
+    limit: Optional[int] = typer.Option(None, "--limit", help="build at most N new samples"),
+    device: str = DEVICE,
+    force: bool = typer.Option(False, "--force", help="rebuild every sample"),
+    retry_failed: bool = typer.Option(False, "--retry-failed", help="rebuild the failed samples (failures of the machine "
+                                      "-- a full disk, memory, a worker that died -- are retried without it)"),
+    verify: bool = typer.Option(False, "--verify", help="check the sha256 of every reused sample's files (sizes are always checked)"),
+    strict: bool = typer.Option(False, "--strict", help="exit 1 when any sample failed"),
+    face_model: str = FACE_MODEL,
+    flame_dir: Optional[Path] = FLAME_DIR,
+) -> None:
+    """Build a UV makeup dataset: EXR materials, thumbnails and a Parquet catalog per sample."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    try:
+        check_output_folder(output)
+        from mkdata.dataset.build import build_dataset
+
+        dev = resolve_device(device)
+        if face_model not in ("mediapipe", "flame") or (face_model == "flame") != (flame_dir is not None):
+            raise MkdataError("--face-model flame goes with --flame-dir DIR (and mediapipe without it)")
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
+            state = {}
+
+            def on_ingest(ingest, todo: int) -> None:
+                counts = ingest.counts()
+                console.print(f"{source}: layout [bold]{ingest.recipe.name}[/], {counts['samples']} samples "
+                              f"({counts['labels']}), {counts['with_mask']} with masks; {todo} to build")
+                for kind, n in counts["problems"].items():
+                    console.print(f"  [yellow]{n} {kind.replace('_', ' ')}[/]")
+                state["task"] = bar.add_task("build", total=todo, last="")
+
+            def on_row(row: dict) -> None:
+                mark = "ok" if row["status"] == "ok" else f"[red]{row['status']}[/]"
+                bar.update(state["task"], advance=1, last=f"{row['source_path']} {mark}")
+
+            def on_reextract(todo: int):
+                console.print(f"re-extracting {todo} samples with {extractor}")
+                task = bar.add_task("extract", total=todo, last="")
+                return lambda row: bar.update(task, advance=1, last=row["source_path"])
+
+            summary = build_dataset(source, output, layout=layout, pipeline=pipeline, extractor=extractor,
+                                    workers=workers, executor=executor, ray_address=ray_address,
+                                    gpus_per_task=gpus_per_task, limit=limit, device=dev, force=force,
+                                    retry_failed=retry_failed, verify=verify, on_ingest=on_ingest, on_row=on_row,
+                                    on_reextract=on_reextract, bare_min_faces=bare_min_faces,
+                                    bare_components=bare_components, bare_folds=bare_folds, bare_flip=bare_flip,
+                                    flame_dir=flame_dir if face_model == "flame" else None)
+    except MkdataError as error:
+        fail(error)
+        return
+    out.print(f"[green]{output}[/]: {summary.ok} ok, {summary.failed} failed, {summary.skipped} skipped "
+              f"({summary.built} built, {summary.reused} reused, {summary.reextracted} re-extracted) in {summary.seconds:.1f} s")
+    bare = summary.bare_subspace
+    if bare is not None:
+        if bare["used"]:
+            held = [v for k, v in bare["parts"].items() if k != "full"]
+            span = lambda key: f"{min(v[key] for v in held)}-{max(v[key] for v in held)}"  # noqa: E731
+            out.print(f"bare-skin subspaces of {bare['faces']} non-makeup faces: full (K={bare['parts']['full']['components']}) "
+                      f"and {bare['folds']} with one fold held out ({span('faces')} faces, K={span('components')}): {output}/models")
+        else:
+            out.print(f"[yellow]no bare-skin subspace[/] ({bare['reason']}): the plain prior, a smooth skin model")
+    for failure in summary.reextract_failures[:20]:
+        out.print(f"  [red]not re-extracted[/] {failure['source_path']}: {failure['error']}")
+    for failure in summary.failures[:20]:
+        out.print(f"  [red]failed[/] {failure['source_path']}: {failure['error']}")
+    if len(summary.failures) > 20:
+        out.print(f"  ... and {len(summary.failures) - 20} more (mkdata catalog {output} --where \"status == 'failed'\")")
+    out.print(f"catalog: pandas.read_parquet('{output}/catalog'); report: mkdata report {output} -o report.html")
+    if (strict and summary.failed) or (summary.ok == 0 and summary.total > 0 and summary.skipped < summary.total):
+        raise typer.Exit(1)
+
+
+@app.command()
+def catalog(
+    dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
+    where: Optional[str] = typer.Option(None, "--where", help="filter (mkdata's own grammar, docs/datasets.md), e.g. \"label == 'makeup' and recon_rmse < 0.05\""),
+    columns: Optional[str] = typer.Option(None, "--columns", help="comma-separated columns"),
+    output_format: str = typer.Option("table", "--format", help="table, csv or json"),
+    limit: Optional[int] = typer.Option(None, "--limit", help="at most N rows"),
+) -> None:
+    """Query the catalog of a dataset."""
+    try:
+        from mkdata.dataset.catalog import read_catalog
+
+        if output_format not in ("table", "csv", "json"):
+            raise MkdataError(f"--format must be table, csv or json, got {output_format!r}")
+        default = ["id", "source_path", "label", "split", "status", "recon_rmse", "recon_ssim", "mean_makeup", "error"]
+        cols = [c.strip() for c in columns.split(",")] if columns else None
+        frame = read_catalog(dataset, where, cols)
+        if limit is not None:
+            frame = frame.head(limit)
+    except MkdataError as error:
+        fail(error)
+        return
+    if output_format == "csv":
+        sys.stdout.write(frame.to_csv(index=False))
+    elif output_format == "json":
+        sys.stdout.write(frame.to_json(orient="records", date_format="iso") + "\n")
+    else:
+        from rich.table import Table
+
+        shown = frame[cols or [c for c in default if c in frame.columns]]
+        table = Table(title=f"{dataset}: {len(frame)} rows")
+        for name in shown.columns:
+            table.add_column(name)
+        for row in shown.itertuples(index=False):
+            table.add_row(*["" if v is None or (isinstance(v, float) and v != v) else f"{v:.4f}" if isinstance(v, float) else str(v) for v in row])
+        out.print(table)
+
+
+@app.command()
+def report(
+    dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
+    output: Path = typer.Option(..., "-o", "--output", help="HTML file to write"),
+    where: Optional[str] = typer.Option(None, "--where", help="filter over the catalog (docs/datasets.md: the --where grammar)"),
+    max_samples: int = typer.Option(200, "--max-samples", help="samples shown with thumbnails"),
+    sort: str = typer.Option("id", "--sort", help="catalog column, '-' prefix for descending (e.g. -recon_rmse)"),
+    inline: bool = typer.Option(False, "--inline", help="one self-contained file (thumbnails inlined) instead of the page and REPORT_files/"),
+) -> None:
+    """Write the dataset's HTML page: histograms of the quality metrics, the samples with their
+    thumbnails (in REPORT_files/ beside the page), failures and source problems by kind."""
+    try:
+        check_output_file(output)
+        from mkdata.dataset.report import write_report
+
+        path = write_report(dataset, output, where=where, max_samples=max_samples, sort=sort, inline=inline)
+    except MkdataError as error:
+        fail(error)
+        return
+    out.print(f"[green]{path}[/]")

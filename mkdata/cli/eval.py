@@ -1,0 +1,184 @@
+"""mkdata eval: synthetic ground truth, Table 1, relighting, false makeup, removal."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mkdata.errors import MkdataError
+from mkdata.cli.common import (
+    EXTRACTOR_HELP,
+    eval_app,
+    PIPELINE,
+    DEVICE,
+    COMPOSITE,
+    out,
+    check_output_file,
+    check_composite,
+    fail,
+    resolve_device,
+    _write_report,
+    _progress_bar,
+    _geometry_sources,
+)
+
+
+@eval_app.command("synthetic")
+def eval_synthetic(
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json (an .html page is written beside it)"),
+    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used"),
+    n: int = typer.Option(12, "--n", help="synthetic portraits"),
+    seed: int = typer.Option(0, "--seed"),
+    pipeline: str = typer.Option("preview", "--pipeline"),
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
+) -> None:
+    """Synthetic portraits with known makeup, lighting and specular through the whole pipeline."""
+    try:
+        check_output_file(output)
+        from mkdata.config import load_pipeline
+        from mkdata.evaluation.synthetic import evaluate_synthetic
+
+        config = load_pipeline(pipeline)
+        with _progress_bar("eval synthetic") as bar:
+            task = bar.add_task("eval", total=n, last="")
+            report = evaluate_synthetic(config, _geometry_sources(bases), n=n, seed=seed, extractor=extractor,
+                                        sheets=output.with_suffix("").with_name(output.stem + "-sheets"),
+                                        progress=lambda i, t, row: bar.update(task, completed=i, last=f"albedo {row['albedo_rmse']:.3f}"))
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output)
+    except MkdataError as error:
+        fail(error)
+
+
+@eval_app.command("relight")
+def eval_relight(
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
+    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used"),
+    faces: int = typer.Option(3, "--faces"),
+    lightings: int = typer.Option(3, "--lightings"),
+    seed: int = typer.Option(0, "--seed"),
+    pipeline: str = typer.Option("preview", "--pipeline"),
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
+) -> None:
+    """Each synthetic face under several lightings: the spread of albedo, bare skin and makeup."""
+    try:
+        check_output_file(output)
+        from mkdata.config import load_pipeline
+        from mkdata.evaluation.synthetic import evaluate_relight
+
+        config = load_pipeline(pipeline)
+        with _progress_bar("eval relight") as bar:
+            task = bar.add_task("eval", total=faces, last="")
+            report = evaluate_relight(config, _geometry_sources(bases), faces=faces, lightings=lightings, seed=seed,
+                                      extractor=extractor, progress=lambda i, t, row: bar.update(task, completed=i))
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output)
+    except MkdataError as error:
+        fail(error)
+
+
+def _real_dataset(path: Path, output: Path, pipeline: str, workers: Optional[int], limit: Optional[int]) -> Path:
+    from mkdata.evaluation.real import as_dataset
+
+    if not path.is_dir():
+        raise MkdataError("not a folder or dataset", path)
+    if (path / "catalog").exists():
+        return path
+    work = output.with_name(output.stem + "-dataset")
+    with _progress_bar("build") as bar:
+        task = bar.add_task("build", total=None, last="")
+        return as_dataset(path, work, pipeline=pipeline, workers=workers, limit=limit,
+                          on_row=lambda row: bar.update(task, advance=1, last=row["source_path"]))
+
+
+@eval_app.command("real")
+def eval_real(
+    source: Path = typer.Argument(..., help="dataset of mkdata build, or a folder of portraits (built first)"),
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
+    pipeline: str = typer.Option("preview", "--pipeline", help="preset when a folder is built"),
+    workers: Optional[int] = typer.Option(None, "--workers"),
+    limit: Optional[int] = typer.Option(None, "--limit"),
+) -> None:
+    """The paper's Table 1 protocol: portrait vs render in the image skin (coarse, +specular, final)."""
+    try:
+        check_output_file(output)
+        from mkdata.evaluation.real import evaluate_real
+
+        dataset = _real_dataset(source, output, pipeline, workers, limit)
+        report = evaluate_real(dataset)
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output, root=dataset)
+    except MkdataError as error:
+        fail(error)
+
+
+@eval_app.command("false-makeup")
+def eval_false_makeup(
+    source: Path = typer.Argument(..., help="dataset, or a folder of non-makeup portraits (built first)"),
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
+    pipeline: str = typer.Option("preview", "--pipeline"),
+    workers: Optional[int] = typer.Option(None, "--workers"),
+    limit: Optional[int] = typer.Option(None, "--limit"),
+    threshold: float = typer.Option(0.02, "--threshold", help="mean 1 - A over skin counted as false makeup"),
+) -> None:
+    """Makeup coverage the extractor reports on non-makeup faces."""
+    try:
+        check_output_file(output)
+        from mkdata.evaluation.real import evaluate_false_makeup
+
+        dataset = _real_dataset(source, output, pipeline, workers, limit)
+        report = evaluate_false_makeup(dataset, threshold)
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output, root=dataset)
+        out.print(f"  faces over {threshold}: {report['faces_over_threshold']} of {report['n']}")
+    except MkdataError as error:
+        fail(error)
+
+
+@eval_app.command("removal")
+def eval_removal(
+    folder: Path = typer.Argument(..., help="folder of bare portraits (its images/non-makeup/ when it has an MT-style layout)"),
+    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json (the cases go beside it, in REPORT-cases/)"),
+    pipeline: str = PIPELINE,
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
+    composite: str = COMPOSITE,
+    looks: int = typer.Option(1, "--looks", help="painted looks per portrait"),
+    seed: int = typer.Option(0, "--seed"),
+    limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
+    false_makeup: bool = typer.Option(True, "--false-makeup/--no-false-makeup", help="also run each unpainted portrait"),
+    device: str = DEVICE,
+) -> None:
+    """Makeup painted in image space on bare portraits, then mkdata run + edit --sigma 1: removal
+    error against doing nothing, and the opacity found per product (lips, eyes, cheeks)."""
+    try:
+        check_output_file(output)
+        from mkdata.config import load_pipeline
+        from mkdata.evaluation.removal import bare_portraits, evaluate_removal
+        from mkdata.steps.extract import resolve_extractor_spec
+
+        check_composite(composite)
+        if not folder.is_dir():
+            raise MkdataError("not a folder", folder)
+        if not bare_portraits(folder):
+            raise MkdataError("no portraits in this folder", folder)
+        if looks < 1:
+            raise MkdataError(f"--looks must be >= 1, got {looks}")
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline)
+        extractor = resolve_extractor_spec(extractor)
+        work = output.with_name(output.stem + "-cases")
+        n = len(bare_portraits(folder)[:limit]) * looks
+        with _progress_bar("eval removal") as bar:
+            task = bar.add_task("eval", total=n, last="")
+            report = evaluate_removal(folder, work, config=config, extractor=extractor, composite=composite, looks=looks,
+                                      seed=seed, limit=limit, false_makeup=false_makeup, device=dev,
+                                      progress=lambda i, t, row: bar.update(task, completed=i, last=row["case"]))
+        report["command"] = " ".join(["mkdata", *sys.argv[1:]])
+        _write_report(report, output)
+        for key, ok in report["targets_met"].items():
+            out.print(f"  target {key:22s} {report['targets'][key]:10s} {'met' if ok else 'MISSED'}")
+    except MkdataError as error:
+        fail(error)

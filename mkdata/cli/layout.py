@@ -1,0 +1,54 @@
+"""mkdata layout: inspect and export the UV layout."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mkdata.errors import MkdataError
+from mkdata.cli.common import layout_app, out, check_output_file, fail
+
+
+@layout_app.command("info")
+def layout_info(uv_layout: Optional[str] = typer.Argument(None, help="layout name or OBJ")) -> None:
+    """Print the layout's metadata and per-region texel counts at 512."""
+    try:
+        from mkdata.uv.layout import load_layout, rasterize_layout
+
+        layout = load_layout(uv_layout)
+    except MkdataError as error:
+        fail(error)
+        return
+    raster = rasterize_layout(layout, 512)
+    info = {
+        "name": layout.name,
+        "vertices": layout.n_vertices,
+        "triangles": int(len(layout.triangles)),
+        "meta": dict(layout.meta),
+        "texels_at_512": {k: int(v.sum()) for k, v in raster.masks.items()},
+    }
+    out.print_json(json.dumps(info))
+
+
+@layout_app.command("export")
+def layout_export(
+    output: Path = typer.Argument(..., help="OBJ file to write (regions.png and a .mtl beside it)"),
+    uv_layout: Optional[str] = typer.Option(None, "--uv-layout"),
+    size: int = typer.Option(1024, "--size", help="size of the region-map PNG"),
+) -> None:
+    """Write the canonical face with its UVs as OBJ, textured with a colour map of the regions."""
+    try:
+        check_output_file(output)
+        from mkdata.uv.export import export_layout
+
+        from mkdata.uv.layout import load_layout
+
+        paths = export_layout(load_layout(uv_layout), output, size=size)
+    except MkdataError as error:
+        fail(error)
+        return
+    for path in paths:
+        out.print(f"  {path}")

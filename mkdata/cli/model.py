@@ -1,0 +1,158 @@
+"""PCA makeup models (paper Sec. 6.1): fit, info, sample; reconstruction."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mkdata.errors import MkdataError
+from mkdata.cli.common import (
+    app,
+    model_app,
+    OUTPUT,
+    DEVICE,
+    IMAGE,
+    console,
+    out,
+    check_output_folder,
+    check_output_file,
+    fail,
+    resolve_device,
+)
+
+
+@model_app.command("fit")
+def model_fit(
+    dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
+    output: Path = typer.Option(..., "-o", "--output", help="model file (.npz)"),
+    kind: str = typer.Option("residual", "--kind", help="residual (paper), alpha (follow-up) or albedo (bare skin)"),
+    components: int = typer.Option(20, "--components", help="K"),
+    where: Optional[str] = typer.Option(None, "--where", help="filter selecting catalog rows (docs/datasets.md: the --where grammar)"),
+    uv_size: Optional[int] = typer.Option(None, "--uv-size", help="fit at this texture size (default: the dataset's)"),
+    holdout: float = typer.Option(0.1, "--holdout", help="fraction of samples held out for the error curve"),
+    batch_size: int = typer.Option(64, "--batch-size", help="samples per incremental step (memory bound)"),
+    augment_flip: bool = typer.Option(False, "--augment-flip", help="also fit the mirrored textures"),
+    strict: bool = typer.Option(False, "--strict", help="stop at a sample whose files cannot be read (default: skip it with a warning)"),
+) -> None:
+    """Fit a PCA model out of core on the ok samples of a dataset."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    try:
+        check_output_file(output)
+        from mkdata.model.makeup_model import fit_dataset
+        from mkdata.model.sheets import save_components_sheet, save_curve_png
+
+        with Progress(TextColumn(f"fit {kind}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console) as bar:
+            task = bar.add_task("fit", total=None)
+            model = fit_dataset(dataset, kind=kind, n_components=components, where=where, uv_size=uv_size,
+                                holdout=holdout, batch_size=batch_size, augment_flip=augment_flip, strict=strict,
+                                progress=lambda done, total: bar.update(task, completed=done, total=total))
+        for sample_id, reason in model.meta.get("skipped", {}).items():
+            console.print(f"[yellow]mkdata: warning:[/] sample {sample_id} skipped: {reason}", highlight=False, soft_wrap=True)
+        path = model.save(output)
+        sheet = save_components_sheet(model, output.with_suffix(".components.png"))
+        curve = model.meta.get("holdout_rmse_by_k")
+        plot = save_curve_png({kind: curve}, output.with_suffix(".curve.png")) if curve else None
+    except MkdataError as error:
+        fail(error)
+        return
+    info = model.info()
+    out.print(f"[green]{path}[/]: {kind}, {info['n_components']} components from {info['samples']} samples "
+              f"({info['holdout']} held out), {info['cumulative'][-1]:.3f} of the variance, {model.meta['fit_seconds']:.1f} s")
+    out.print(f"  {sheet}" + (f"\n  {plot}" if plot else ""))
+
+
+@model_app.command("info")
+def model_info(model: Path = typer.Argument(..., help="model file")) -> None:
+    """Print a model's metadata and explained variance."""
+    try:
+        from mkdata.model.makeup_model import MakeupModel
+
+        info = MakeupModel.load(model).info()
+    except MkdataError as error:
+        fail(error)
+        return
+    out.print_json(json.dumps(info, default=str))
+
+
+@model_app.command("sample")
+def model_sample(
+    model: Path = typer.Argument(..., help="model file"),
+    n: int = typer.Option(16, "-n", help="number of samples"),
+    output: Path = typer.Option(..., "-o", "--output", help="folder"),
+    seed: int = typer.Option(0, "--seed"),
+    scale: float = typer.Option(1.0, "--scale", help="standard deviations of the code distribution"),
+) -> None:
+    """Draw random textures: an EXR each (the model texture and the made-up albedo) and a sheet."""
+    try:
+        check_output_folder(output)
+        import numpy as np
+
+        from mkdata.io.exr import write_exr
+        from mkdata.model.makeup_model import MakeupModel
+        from mkdata.model.sheets import save_components_sheet, save_samples_sheet
+
+        m = MakeupModel.load(model)
+        textures = m.sample(n, random_state=seed, scale=scale)
+        albedos = m.made_up(textures)
+        output.mkdir(parents=True, exist_ok=True)
+        for i, (texture, albedo) in enumerate(zip(textures, albedos)):
+            layers = {"albedo": albedo.transpose(1, 2, 0)}
+            if m.kind == "residual":
+                layers["makeup_blend"] = texture.transpose(1, 2, 0)
+            elif m.kind == "alpha":
+                a = np.clip(texture[3:4], 1e-4, 1)
+                layers["makeup_blend"] = texture[:3].transpose(1, 2, 0)
+                layers["alpha"] = (1 - np.clip(texture[3:4], 0, 1)).transpose(1, 2, 0)
+                layers["makeup"] = np.clip(texture[:3] / a, 0, 1).transpose(1, 2, 0)
+            write_exr(output / f"sample_{i:03d}.exr", layers, kind="materials",
+                      attributes={"mkdata:uv_layout": m.meta.get("uv_layout", ""), "mkdata:model": model.name})
+        sheet = save_samples_sheet(m, textures, output / "samples.png")
+        components = save_components_sheet(m, output / "components.png")
+    except MkdataError as error:
+        fail(error)
+        return
+    out.print(f"[green]{output}[/]: {n} samples; {sheet}; {components}")
+
+
+@app.command()
+def reconstruct(
+    image: Path = IMAGE,
+    model: Path = typer.Option(..., "--model", help="residual or alpha makeup model (mkdata model fit)"),
+    albedo_model: Optional[Path] = typer.Option(None, "--albedo-model", help="bare-skin albedo model (--kind albedo); built-in prior when absent"),
+    output: Path = OUTPUT,
+    pipeline: str = typer.Option("preview", "--pipeline", help="preset of the unwrap"),
+    iterations: int = typer.Option(300, "--iterations"),
+    device: str = DEVICE,
+) -> None:
+    """Fit a portrait with the makeup model (D' = D + D^m), and without it for comparison."""
+    try:
+        check_output_folder(output)
+        from mkdata.config import load_pipeline
+        from mkdata.model.makeup_model import MakeupModel
+        from mkdata.model.reconstruct import ReconstructSettings, fit_with_makeup
+        from mkdata.model.write import write_reconstruction
+        from mkdata.priors import builtin_prior, load_albedo_prior
+        from mkdata.steps.unwrap import unwrap_portrait
+
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline)
+        makeup = MakeupModel.load(model)
+        with console.status(f"fitting {image.name}"):
+            unwrapped = unwrap_portrait(image, config=config, device=dev)
+            prior = load_albedo_prior(albedo_model, unwrapped.raster) if albedo_model else builtin_prior(unwrapped.raster)
+            settings = ReconstructSettings(iterations=iterations)
+            with_model = fit_with_makeup(unwrapped.texture, unwrapped.raster, prior, makeup, settings)
+            without = fit_with_makeup(unwrapped.texture, unwrapped.raster, prior, None, settings)
+            paths, comparison = write_reconstruction(unwrapped, with_model, without, output, model=makeup, model_path=model)
+    except MkdataError as error:
+        fail(error)
+        return
+    out.print(f"[green]{output}[/]: photometric error with / without the makeup model")
+    for region, row in comparison.items():
+        out.print(f"  {region:14s} {row['with_model']:.4f} / {row['without_model']:.4f}")
+    for name, path in paths.items():
+        out.print(f"  {name:14s} {path}")

@@ -1,0 +1,205 @@
+"""One portrait: unwrap, decompose, extract, run (paper Sec. 3)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mkdata.errors import MkdataError
+from mkdata import __version__
+from mkdata.cli.common import (
+    EXTRACTOR_HELP,
+    app,
+    OUTPUT,
+    MASK,
+    LABELS,
+    UV_SIZE,
+    UV_LAYOUT,
+    PIPELINE,
+    MAX_PIXELS,
+    DEVICE,
+    IMAGE,
+    FACE_MODEL,
+    FLAME_DIR,
+    geometry_options,
+    console,
+    out,
+    check_output_folder,
+    fail,
+    resolve_device,
+)
+
+
+@app.command()
+def version() -> None:
+    """Print the mkdata version."""
+    out.print(__version__)
+
+
+@app.command()
+def unwrap(
+    image: Path = IMAGE,
+    output: Path = OUTPUT,
+    mask: Optional[Path] = MASK,
+    labels: str = LABELS,
+    uv_size: Optional[int] = UV_SIZE,
+    uv_layout: Optional[str] = UV_LAYOUT,
+    pipeline: str = PIPELINE,
+    max_pixels: int = MAX_PIXELS,
+    device: str = DEVICE,
+    face_model: str = FACE_MODEL,
+    flame_dir: Optional[Path] = FLAME_DIR,
+) -> None:
+    """Detect the face and unwrap the portrait into UV space: uv.exr, uv.png, sheet.png, geometry.json."""
+    try:
+        check_output_folder(output)
+        from mkdata.config import load_pipeline
+        from mkdata.steps.unwrap import unwrap_portrait, write_unwrap
+        from mkdata.uv.layout import load_layout
+
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline).with_overrides(uv_size=uv_size)
+        geometry = geometry_options(face_model, flame_dir, load_layout(uv_layout))
+        start = time.perf_counter()
+        with console.status(f"unwrapping {image.name}"):
+            result = unwrap_portrait(
+                image, config=config, mask_path=mask, labels=labels,
+                max_pixels=max_pixels, device=dev, **geometry,
+            )
+            paths = write_unwrap(result, output)
+        seconds = time.perf_counter() - start
+    except MkdataError as error:
+        fail(error)
+        return
+    vis = result.texture.visibility
+    covered = result.raster.covered
+    observed = float((vis[covered] > 0).float().mean())
+    out.print(
+        f"[green]{image}[/]: face {result.geometry.face_width:.0f} px, {result.geometry.faces_found} found, "
+        f"yaw {result.geometry.pose.yaw_pitch_roll[0]:+.1f} deg; {observed:.0%} of the UV face observed "
+        f"({config.uv_size}x{config.uv_size}, {seconds:.2f} s)"
+    )
+    for name, path in paths.items():
+        out.print(f"  {name:14s} {path}")
+
+
+@app.command()
+def decompose(
+    image: Path = IMAGE,
+    output: Path = OUTPUT,
+    pipeline: str = PIPELINE,
+    mask: Optional[Path] = MASK,
+    labels: str = LABELS,
+    uv_size: Optional[int] = UV_SIZE,
+    uv_layout: Optional[str] = UV_LAYOUT,
+    albedo_prior: Optional[Path] = typer.Option(None, "--albedo-prior", help="albedo PCA model (.npz); built-in regional prior when absent"),
+    vgg_weights: Optional[Path] = typer.Option(None, "--vgg-weights", help="torchvision VGG16/VGG19 state dict for the perceptual loss"),
+    max_pixels: int = MAX_PIXELS,
+    device: str = DEVICE,
+    face_model: str = FACE_MODEL,
+    flame_dir: Optional[Path] = FLAME_DIR,
+) -> None:
+    """Decompose a portrait (paper Sec. 3.1-3.2): materials.exr, lighting.json, metrics.json, previews."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    try:
+        check_output_folder(output)
+        from mkdata.config import load_pipeline
+        from mkdata.losses import VGGPerceptual
+        from mkdata.priors import load_albedo_prior
+        from mkdata.steps.decompose import decompose as run_decompose
+        from mkdata.steps.decompose import write_decomposition
+        from mkdata.steps.unwrap import unwrap_portrait
+        from mkdata.uv.layout import load_layout
+
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline).with_overrides(uv_size=uv_size)
+        geometry = geometry_options(face_model, flame_dir, load_layout(uv_layout))
+        perceptual = VGGPerceptual.from_file(vgg_weights).to(dev) if vgg_weights else None
+        start = time.perf_counter()
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TimeElapsedColumn(), console=console, transient=True) as bar:
+            task = bar.add_task(f"unwrap {image.name}", total=1)
+            unwrapped = unwrap_portrait(image, config=config, mask_path=mask, labels=labels,
+                                        max_pixels=max_pixels, device=dev, **geometry)
+            prior = load_albedo_prior(albedo_prior, unwrapped.raster) if albedo_prior else None
+            bar.update(task, completed=1)
+
+            def progress(stage: str, done: int, total: int) -> None:
+                bar.update(task, description=f"{stage} {image.name}", completed=done, total=total)
+
+            result = run_decompose(unwrapped, config, prior=prior, perceptual=perceptual, progress=progress)
+        paths = write_decomposition(result, output, config=config)
+        seconds = time.perf_counter() - start
+    except MkdataError as error:
+        fail(error)
+        return
+    table = result.metrics()["image_table1_srgb"]
+    out.print(
+        f"[green]{image}[/]: {config.name} {config.uv_size}x{config.uv_size}, {seconds:.1f} s "
+        f"(coarse {result.seconds['coarse']:.1f}, refine {result.seconds['refine']:.1f}); "
+        f"image RMSE/SSIM coarse {table['coarse']['rmse']:.3f}/{table['coarse']['ssim']:.3f}, "
+        f"refined {table['refined']['rmse']:.3f}/{table['refined']['ssim']:.3f}; perceptual: {result.refined.perceptual}"
+    )
+    for name, path in paths.items():
+        out.print(f"  {name:14s} {path}")
+
+
+@app.command()
+def extract(
+    outdir: Path = typer.Argument(..., help="a mkdata decompose output folder"),
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
+    uv_layout: Optional[str] = typer.Option(None, "--uv-layout", help="the OBJ layout, when the folder used one"),
+) -> None:
+    """Extract bare skin, makeup and alpha from the refined albedo (adds layers to materials.exr)."""
+    try:
+        check_output_folder(outdir)
+        from mkdata.steps.extract import extract_materials, resolve_extractor_spec
+
+        extractor = resolve_extractor_spec(extractor)
+        made, paths = extract_materials(outdir, extractor=extractor, uv_layout=uv_layout)
+    except MkdataError as error:
+        fail(error)
+        return
+    coverage = float((1 - made.alpha).mean())
+    out.print(f"[green]{outdir}[/]: makeup layers added ({extractor}); mean coverage 1 - A = {coverage:.3f}")
+    for name, path in paths.items():
+        out.print(f"  {name:24s} {path}")
+
+
+@app.command()
+def run(
+    image: Path = IMAGE,
+    output: Path = OUTPUT,
+    pipeline: str = PIPELINE,
+    mask: Optional[Path] = MASK,
+    labels: str = LABELS,
+    extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
+    device: str = DEVICE,
+    face_model: str = FACE_MODEL,
+    flame_dir: Optional[Path] = FLAME_DIR,
+) -> None:
+    """Unwrap, decompose and extract makeup from one portrait; writes teaser.png with every layer."""
+    try:
+        check_output_folder(output)
+        from mkdata.config import load_pipeline
+        from mkdata.pipeline import run_portrait, write_run
+        from mkdata.steps.extract import resolve_extractor_spec
+
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline)
+        extractor = resolve_extractor_spec(extractor)  # prior:DATASET -> the subspace file it stands for
+        start = time.perf_counter()
+        with console.status(f"running {image.name} ({config.name})"):
+            result = run_portrait(image, config=config, extractor=extractor, mask_path=mask, labels=labels, device=dev,
+                                  **geometry_options(face_model, flame_dir))
+            paths = write_run(result, output, config=config, extractor=extractor)
+    except MkdataError as error:
+        fail(error)
+        return
+    out.print(f"[green]{image}[/]: {config.name}, extractor {extractor}, {time.perf_counter() - start:.1f} s")
+    for name, path in paths.items():
+        out.print(f"  {name:14s} {path}")
