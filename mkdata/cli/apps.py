@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from mkdata.errors import MkdataError
+from mkdata.io.files import check_output_file, check_output_folder
 from mkdata.cli.common import (
     EXTRACTOR_HELP,
     app,
@@ -15,8 +16,6 @@ from mkdata.cli.common import (
     COMPOSITE,
     console,
     out,
-    check_output_folder,
-    check_output_file,
     check_composite,
     fail,
 )

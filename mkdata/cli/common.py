@@ -75,18 +75,6 @@ console = Console(stderr=True)
 out = Console()
 
 
-def check_output_folder(path: Path) -> None:
-    from mkdata.io.files import check_output_folder as check
-
-    check(path)
-
-
-def check_output_file(path: Path) -> None:
-    from mkdata.io.files import check_output_file as check
-
-    check(path)
-
-
 def check_composite(mode: str) -> None:
     from mkdata.render.composite import COMPOSITE_MODES
 

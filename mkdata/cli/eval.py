@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from mkdata.errors import MkdataError
+from mkdata.io.files import check_output_file
 from mkdata.cli.common import (
     EXTRACTOR_HELP,
     eval_app,
@@ -16,7 +17,6 @@ from mkdata.cli.common import (
     DEVICE,
     COMPOSITE,
     out,
-    check_output_file,
     check_composite,
     fail,
     resolve_device,

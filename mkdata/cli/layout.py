@@ -9,7 +9,8 @@ from typing import Optional
 import typer
 
 from mkdata.errors import MkdataError
-from mkdata.cli.common import layout_app, out, check_output_file, fail
+from mkdata.io.files import check_output_file
+from mkdata.cli.common import layout_app, out, fail
 
 
 @layout_app.command("info")

@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from mkdata.errors import MkdataError
+from mkdata.io.files import check_output_file, check_output_folder
 from mkdata.cli.common import (
     app,
     model_app,
@@ -17,8 +18,6 @@ from mkdata.cli.common import (
     IMAGE,
     console,
     out,
-    check_output_folder,
-    check_output_file,
     fail,
     resolve_device,
 )

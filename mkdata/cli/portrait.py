@@ -10,6 +10,7 @@ import typer
 
 from mkdata.errors import MkdataError
 from mkdata import __version__
+from mkdata.io.files import check_output_folder
 from mkdata.cli.common import (
     EXTRACTOR_HELP,
     app,
@@ -27,7 +28,6 @@ from mkdata.cli.common import (
     geometry_options,
     console,
     out,
-    check_output_folder,
     fail,
     resolve_device,
 )

@@ -8,12 +8,12 @@ from typing import Optional
 import typer
 
 from mkdata.errors import MkdataError
+from mkdata.io.files import check_output_file
 from mkdata.cli.common import (
     train_app,
     DEVICE,
     console,
     out,
-    check_output_file,
     fail,
     resolve_device,
 )

@@ -41,7 +41,7 @@ from mkdata.dataset.bare_subspaces import (
     MODELS_DIR, Assignment, current_full, model_file, plan_subspaces, remove_unused_models,
 )
 from mkdata.dataset.catalog import CATALOG_SCHEMA_FILE, commit_catalog, write_json_atomic
-from mkdata.dataset.ingest import Ingest, scan_source
+from mkdata.dataset.ingest import Ingest, scan_source, sha256_file
 from mkdata.errors import ConfigError, MkdataError
 
 DATASET_SCHEMA = "mkdata-dataset-v1"
@@ -390,23 +390,13 @@ def _journal(dataset: Path, row: dict) -> None:
 
 def file_records(dataset: Path, folder: Path) -> dict:
     """``{path relative to the dataset: [size, sha256]}`` of every file of a published version."""
-    import hashlib
-
-    records = {}
-    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
-        digest = hashlib.sha256()
-        with open(path, "rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                digest.update(block)
-        records[path.relative_to(dataset).as_posix()] = [path.stat().st_size, digest.hexdigest()]
-    return records
+    return {path.relative_to(dataset).as_posix(): [path.stat().st_size, sha256_file(path)]
+            for path in sorted(p for p in folder.rglob("*") if p.is_file())}
 
 
 def verify_row(dataset: Path, row: dict, *, hashes: bool = False) -> str | None:
     """Why the files of an ok row do not match what its journal recorded (None: they do). Sizes
     always; sha256 too with ``hashes``. Rows written before records existed check existence."""
-    import hashlib
-
     records = row.get("files")
     if not records:
         return None if (dataset / str(row.get("exr_path"))).is_file() else "materials.exr is missing"
@@ -418,13 +408,8 @@ def verify_row(dataset: Path, row: dict, *, hashes: bool = False) -> str | None:
             return f"{rel} is missing"
         if actual != size:
             return f"{rel} is {actual} bytes, the journal recorded {size}"
-        if hashes:
-            digest = hashlib.sha256()
-            with open(path, "rb") as handle:
-                for block in iter(lambda: handle.read(1 << 20), b""):
-                    digest.update(block)
-            if digest.hexdigest() != sha:
-                return f"{rel} does not match its recorded sha256"
+        if hashes and sha256_file(path) != sha:
+            return f"{rel} does not match its recorded sha256"
     return None
 
 

@@ -90,6 +90,7 @@ def parse_where(expression: str, columns) -> ast.Expression:
     if len(nodes) > MAX_NODES:
         raise SchemaError(f"--where has more than {MAX_NODES} parts")
     known = set(columns)
+    callees = {id(node.func) for node in nodes if isinstance(node, ast.Call)}
     for node in nodes:
         if isinstance(node, ast.Name):
             if node.id not in known and node.id not in FUNCTIONS:
@@ -109,10 +110,8 @@ def parse_where(expression: str, columns) -> ast.Expression:
                                    ast.USub, ast.UAdd, ast.BinOp, ast.BitAnd, ast.BitOr, ast.Compare, ast.List,
                                    ast.Tuple, ast.Load, ast.In, ast.NotIn, ast.Is, ast.IsNot, *_COMPARE, *_ARITH)):
             raise SchemaError(f"--where: {type(node).__name__.lower()} is not allowed (see the grammar in docs/datasets.md)")
-    for node in nodes:  # function names only as callees, never as values
-        if isinstance(node, ast.Name) and node.id in FUNCTIONS and node.id not in known:
-            if not any(isinstance(c, ast.Call) and c.func is node for c in nodes):
-                raise SchemaError(f"--where: {node.id} is a function, call it as {node.id}(column)")
+        if isinstance(node, ast.Name) and node.id in FUNCTIONS and node.id not in known and id(node) not in callees:
+            raise SchemaError(f"--where: {node.id} is a function, call it as {node.id}(column)")  # a value, not a call
     return tree
 
 

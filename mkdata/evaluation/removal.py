@@ -21,9 +21,7 @@ baseline (the painted photo itself):
 
 from __future__ import annotations
 
-import math
-import statistics
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -203,13 +201,10 @@ def _rmse(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
 
 
 def _read_linear(path: Path) -> np.ndarray:
-    return srgb_to_linear(np.asarray(Image.open(path).convert("RGB"), dtype=np.float32) / 255.0)
+    """A written PNG as the user gets it, decoded to linear RGB."""
+    from mkdata.io.images import load_image
 
-
-@dataclass
-class RemovalCase:
-    name: str
-    scores: dict = field(default_factory=dict)
+    return load_image(path).linear
 
 
 def score_removal(bare: np.ndarray, painted: np.ndarray, edited: np.ndarray, opacities: dict,
@@ -268,16 +263,21 @@ def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prio
     from mkdata.apps.edit import edit_makeup
     from mkdata.apps.write import write_edit
     from mkdata.errors import MkdataError
+    from mkdata.evaluation.synthetic import summarise
     from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
     from mkdata.io.images import load_image, save_png_srgb
     from mkdata.render.render_back import texture_at_pixels
+    from mkdata.uv.layout import load_layout
 
     paths = bare_portraits(folder)[:limit]
     work.mkdir(parents=True, exist_ok=True)
     rows, skipped = [], []
     total = len(paths) * looks
     done = 0
-    with MediaPipeFaceMesh() as detector:
+    layout = load_layout()
+    settings = config.detect
+    with MediaPipeFaceMesh(canonical_vertices=layout.vertices, triangles=layout.triangles, min_face_px=settings.min_face_px,
+                           max_faces=settings.max_faces, max_outside=settings.max_outside) as detector:
         for path in paths:
             try:
                 image = load_image(path)
@@ -294,7 +294,7 @@ def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prio
             false = None
             if false_makeup:
                 try:
-                    bare_run = _run(bare_png, work / f"{path.stem}-bare", config, extractor, device)
+                    bare_run = _run(bare_png, work / f"{path.stem}-bare", config, extractor, device, detector)
                     false = float((1 - bare_run.layer("alpha")[0])[bare_run.raster.masks["skin"]].mean())
                 except MkdataError as exc:
                     skipped.append({"source_path": str(path), "reason": f"bare run: {exc}"})
@@ -307,7 +307,7 @@ def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prio
                 painted = _read_linear(painted_png)
                 run_dir = work / name
                 try:  # mkdata run PAINTED -o RUN; mkdata edit RUN --sigma 1 -o RUN/removed
-                    portrait = _run(painted_png, run_dir, config, extractor, device)
+                    portrait = _run(painted_png, run_dir, config, extractor, device, detector)
                     write_edit(portrait, edit_makeup(portrait, sigma=1.0, composite=composite), run_dir / "removed", name="edited")
                 except MkdataError as exc:
                     skipped.append({"source_path": str(path), "case": name, "reason": str(exc)})
@@ -326,7 +326,7 @@ def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prio
                 done += 1
                 if progress is not None:
                     progress(done, total, row)
-    summary = _summarise(rows)
+    summary = summarise(rows, SUMMARY_KEYS)
     return {"kind": "removal", "folder": str(folder), "pipeline": config.name, "extractor": extractor,
             "composite": composite, "seed": seed, "looks_per_face": looks, "n": len(rows),
             "products": {k: {"opacity": v.opacity, "palette_srgb8": v.palette, "jitter_srgb8": v.jitter}
@@ -335,23 +335,23 @@ def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prio
             "targets_met": _targets_met(summary, rows), "skipped": skipped, "cases": rows, "rank_by": "painted_rmse_ratio"}
 
 
-def _run(image: Path, run_dir: Path, config, extractor: str, device: str):
+def _run(image: Path, run_dir: Path, config, extractor: str, device: str, detector=None):
     """``mkdata run IMAGE -o RUN_DIR``, or, when RUN_DIR already holds the decomposition of the
     same image file under the same preset (``eval-key.json``), ``mkdata extract RUN_DIR`` alone:
     an extractor is evaluated again without decomposing every portrait again."""
-    import hashlib
     import json
 
     from mkdata.apps.portrait import load_portrait
+    from mkdata.dataset.ingest import sha256_file
     from mkdata.pipeline import run_portrait, write_run
     from mkdata.steps.extract import extract_materials
 
-    key = {"image_sha256": hashlib.sha256(image.read_bytes()).hexdigest(), "pipeline": config.config_hash}
+    key = {"image_sha256": sha256_file(image), "pipeline": config.config_hash}
     key_path = run_dir / "eval-key.json"
     if key_path.is_file() and (run_dir / "materials.exr").is_file() and json.loads(key_path.read_text()) == key:
         extract_materials(run_dir, extractor=extractor)
     else:
-        write_run(run_portrait(image, config=config, extractor=extractor, device=device), run_dir,
+        write_run(run_portrait(image, config=config, extractor=extractor, device=device, detector=detector), run_dir,
                   config=config, extractor=extractor)
         key_path.write_text(json.dumps(key))
     return load_portrait(run_dir)
@@ -362,16 +362,6 @@ def hash_name(name: str) -> int:
     import zlib
 
     return zlib.crc32(name.encode())
-
-
-def _summarise(rows: list[dict]) -> dict:
-    out = {}
-    for key in SUMMARY_KEYS:
-        values = [r[key] for r in rows if r.get(key) is not None and not math.isnan(r[key])]
-        if values:
-            out[key] = {"median": statistics.median(values), "p90": float(np.percentile(values, 90)),
-                        "max": max(values), "n": len(values)}
-    return out
 
 
 def _targets_met(summary: dict, rows: list[dict]) -> dict:

@@ -22,6 +22,7 @@ extractor (a smooth skin tone fitted to the face's bare-skin regions, lips and c
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -100,6 +101,7 @@ def _tuples(value):
     return tuple(_tuples(v) for v in value) if isinstance(value, (list, tuple)) else float(value)
 
 
+@functools.lru_cache(maxsize=1)
 def default_natural_colours() -> NaturalColours:
     """The statistics shipped with mkdata (see ``source`` in the file for the faces they saw)."""
     return NaturalColours.load(Path(__file__).with_name("data") / "natural-colours.json")
