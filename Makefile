@@ -7,7 +7,7 @@ DEMO_OUT ?= demo-output
 # make bench DEVICE=cuda runs the benchmarks on the GPU
 DEVICE ?= $(shell $(BIN)/python -c "import torch; print('cuda' if torch.cuda.is_available() else 'cpu')" 2>/dev/null || echo cpu)
 
-.PHONY: demo test bench eval layout clean-venv
+.PHONY: demo test docs bench eval layout clean-venv
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,6 +21,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -ra
 
+# The documentation site (docs/ and the API reference from the docstrings); warnings are errors.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict --quiet
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --out bench-results --device $(DEVICE)
 
@@ -29,8 +33,8 @@ bench: $(STAMP)
 # paints makeup on the bare faces of held-out collections, docs/extraction.md).
 SHARED ?= ../shared/data
 eval: $(STAMP)
-	$(BIN)/mkdata eval synthetic --n 12 -o bench-results/eval_synthetic.json
-	$(BIN)/mkdata eval relight --faces 3 --lightings 3 -o bench-results/eval_relight.json
+	$(BIN)/mkdata eval synthetic --n 12 --bases $(SHARED)/mt-sample/images/non-makeup -o bench-results/eval_synthetic.json
+	$(BIN)/mkdata eval relight --faces 3 --lightings 3 --bases $(SHARED)/mt-sample/images/non-makeup -o bench-results/eval_relight.json
 	$(BIN)/mkdata eval real $(SHARED)/mt-sample -o bench-results/eval_real_mt.json
 	$(BIN)/mkdata eval real $(SHARED)/ladn-sample -o bench-results/eval_real_ladn.json
 	$(BIN)/mkdata eval false-makeup bench-results/eval_real_mt-dataset -o bench-results/eval_false_makeup_mt.json

@@ -1,4 +1,4 @@
-"""FLAME fitting on generated FLAME-format files (mkdata.geometry.flame.testing): landmark-fit
+"""FLAME fitting on generated FLAME-format files (tests/flame_files.py): landmark-fit
 accuracy on a synthetic face, and the photometric refinement against noisy landmarks on a
 synthetic render (the scenarios of tests/geometry/test_flame.py), with seconds.
 
@@ -26,7 +26,8 @@ def main() -> int:
     from mkdata.geometry.flame.layout import flame_layout
     from mkdata.geometry.flame.model import FlameLayer, landmarks_3d, load_flame
     from mkdata.geometry.flame.photometric import PhotometricSettings, refine_photometric
-    from mkdata.geometry.flame.testing import photometric_scene, write_fake_flame
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the generator lives with the tests
+    from tests.flame_files import photometric_scene, write_fake_flame
 
     model = load_flame(write_fake_flame(Path(tempfile.mkdtemp()) / "flame"))
     layout, layer = flame_layout(model), FlameLayer(model)

@@ -90,7 +90,7 @@ def fit_on_dataset(dataset, components: int = 40, kinds=("residual", "alpha", "a
     import sys
     from pathlib import Path
 
-    from mkdata.model.makeup_model import fit_dataset
+    from mkdata.dataset.model_fit import fit_dataset
 
     out = {"dataset": str(dataset), "command": " ".join([Path(sys.executable).name, *sys.argv]), "fits": []}
     for kind in kinds:

@@ -13,21 +13,11 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from mkdata.errors import ConfigError
-from mkdata.masks import MeshMaskSettings
-from mkdata.render.unwrap import UnwrapSettings
-from mkdata.steps.coarse import CoarseSettings
-from mkdata.steps.refine import RefineSettings
 from mkdata.resources import read_toml, resource_dir
+from mkdata.settings import CoarseSettings, DetectSettings, MeshMaskSettings, RefineSettings, UnwrapSettings
 from mkdata.uv.layout import SUPPORTED_UV_SIZES
 
-
-@dataclass(frozen=True)
-class DetectSettings:
-    """Face detection settings (``[detect]``)."""
-
-    min_face_px: int = 64
-    max_faces: int = 5
-    max_outside: float = 0.15
+__all__ = ["DetectSettings", "PipelineConfig", "load_pipeline", "preset_names"]
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,8 @@ def wear_look(path: str | Path, spec: MakeupSpec, config):
     from mkdata.makeup.synthetic import apply_makeup
     from mkdata.render.render_back import render_back
     from mkdata.steps.decompose import decompose
-    from mkdata.steps.unwrap import to_hwc, unwrap_portrait
+    from mkdata.io.images import to_hwc
+    from mkdata.steps.unwrap import unwrap_portrait
 
     unwrapped = unwrap_portrait(path, config=config)
     refined = decompose(unwrapped, config).refined

@@ -18,6 +18,7 @@ from mkdata.render.filters import dilate, erode
 from mkdata.render.mesh_view import FaceView
 from mkdata.resources import read_toml, resource_dir
 from mkdata.uv.regions import REGION_CODES
+from mkdata.settings import MeshMaskSettings
 
 
 @dataclass(frozen=True)
@@ -108,23 +109,6 @@ def mask_from_labels(
         )
     resized = resize_nearest(labels, h, w) if (lh, lw) != (h, w) else labels
     return np.isin(resized, order.texture_ids()).astype(np.float32)
-
-
-@dataclass(frozen=True)
-class MeshMaskSettings:
-    """Colour-outlier rejection for masks derived from the mesh.
-
-    Attributes:
-        threshold: robust z-score (median / MAD) above which a skin pixel is an outlier.
-        dark_ratio: pixels darker than this fraction of the median skin luminance are outliers
-            (hair fringes, dark frames).
-        min_blob_px: outlier speckles smaller than this radius (pixels per 256 px of face width)
-            are removed by an opening.
-    """
-
-    threshold: float = 4.0
-    dark_ratio: float = 0.3
-    min_blob_px: float = 1.0
 
 
 def mask_from_mesh(

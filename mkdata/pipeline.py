@@ -6,12 +6,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mkdata.config import PipelineConfig
+from mkdata.io.images import to_hwc
+from mkdata.face_setup import FaceSetup, resolve_face_setup
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.makeup.synthetic import MadeUp
 from mkdata.render.render_back import render_back
 from mkdata.steps.decompose import Decomposition, decompose, write_decomposition
 from mkdata.steps.extract import extract_albedo, load_extractor, made_up_layers
-from mkdata.steps.unwrap import to_hwc, unwrap_portrait
+from mkdata.steps.unwrap import unwrap_portrait
 
 
 @dataclass(frozen=True, eq=False)
@@ -20,10 +22,18 @@ class PortraitResult:
     made_up: MadeUp
 
 
-def run_portrait(path, *, config: PipelineConfig, extractor: str = "prior", **unwrap_options) -> PortraitResult:
-    """Unwrap, decompose and extract one portrait (``unwrap_options`` go to ``unwrap_portrait``)."""
-    unwrapped = unwrap_portrait(path, config=config, **unwrap_options)
-    decomposition = decompose(unwrapped, config)
+def run_portrait(path, *, setup: FaceSetup | None = None, config: PipelineConfig | None = None, extractor: str = "prior",
+                 **unwrap_options) -> PortraitResult:
+    """Unwrap, decompose and extract one portrait.
+
+    ``setup`` (:func:`~mkdata.face_setup.resolve_face_setup`) gives the config, layout, geometry
+    backend and albedo prior; ``config`` alone stands for the setup of that preset with MediaPipe
+    in ``mp468-v1``. ``unwrap_options`` go to :func:`~mkdata.steps.unwrap.unwrap_portrait`.
+    """
+    if setup is None:
+        setup = resolve_face_setup(config or "eg2023", uv_layout=unwrap_options.pop("layout", None))
+    unwrapped = unwrap_portrait(path, setup=setup, **unwrap_options)
+    decomposition = decompose(unwrapped, setup.config, prior=setup.prior)
     raster = unwrapped.raster
     made = extract_albedo(decomposition.refined.albedo, raster, load_extractor(extractor),
                           visibility=unwrapped.texture.visibility)

@@ -79,7 +79,7 @@ def main() -> int:
 
     # PCA models on a synthetic dataset over the two portraits' bare skins
     from mkdata.dataset.textures import synthetic_makeup_items, write_texture_dataset
-    from mkdata.model.makeup_model import fit_dataset
+    from mkdata.dataset.model_fit import fit_dataset
     from mkdata.model.sheets import save_components_sheet, save_curve_png
 
     bases = {n: load_portrait(runs[n]).layer("bare") for n in ("grace_hopper", "astronaut")}

@@ -53,23 +53,29 @@ COMPOSITE = typer.Option("delta", "--composite", help="how the edit goes into th
 FLAME_DIR = typer.Option(None, "--flame-dir", help="folder of the FLAME 2020 files (generic_model.pkl, FLAME_texture.npz, ...)")
 
 
-def geometry_options(face_model: str, flame_dir: Optional[Path], layout=None) -> dict:
-    """unwrap_portrait options of the face model: the FLAME backend and its UV layout, or none."""
-    if face_model == "mediapipe":
-        if flame_dir is not None:
-            raise MkdataError("--flame-dir needs --face-model flame")
-        return {} if layout is None else {"layout": layout}
-    if face_model != "flame":
-        raise MkdataError(f"--face-model must be mediapipe or flame, got {face_model!r}")
-    if flame_dir is None:
+def face_setup(pipeline, *, uv_size=None, uv_layout=None, face_model: str = "mediapipe", flame_dir: Optional[Path] = None):
+    """The :class:`~mkdata.face_setup.FaceSetup` of a command's options (resolved once, before any
+    portrait is read)."""
+    from mkdata.face_setup import resolve_face_setup
+
+    if face_model == "flame" and flame_dir is None:
         raise MkdataError("--face-model flame needs --flame-dir DIR (the FLAME files are licensed; mkdata ships none)")
+    if face_model == "mediapipe" and flame_dir is not None:
+        raise MkdataError("--flame-dir needs --face-model flame")
+    return resolve_face_setup(pipeline, uv_size=uv_size, uv_layout=uv_layout, face_model=face_model, flame_dir=flame_dir)
+
+
+def register_flame_from_environment() -> None:
+    """``MKDATA_FLAME_DIR``: the user's FLAME folder for commands that read results in FLAME's UV
+    space (``edit``, ``export``, ``model fit``, ...): its layout is registered, loaded on first use."""
     import os
 
-    from mkdata.geometry.flame.backend import FLAME_DIR_ENV, FlameBackend
+    folder = os.environ.get("MKDATA_FLAME_DIR")
+    if folder:
+        from mkdata.geometry.flame.backend import register_flame_layout
 
-    os.environ[FLAME_DIR_ENV] = str(flame_dir.resolve())
-    backend = FlameBackend(flame_dir)
-    return {"detector": backend, "layout": backend.layout}
+        register_flame_layout(folder, load=False)
+
 
 console = Console(stderr=True)
 out = Console()
@@ -119,12 +125,17 @@ def _progress_bar(label: str):
                     TimeElapsedColumn(), console=console)
 
 
-def _geometry_sources(bases: Optional[Path]):
-    from mkdata.evaluation.synthetic import default_geometry_sources, portraits_in
+def geometry_sources(bases: Optional[Path]):
+    """Portraits whose geometries the synthetic evaluations use: the public-domain ones, then
+    those of ``--bases FOLDER`` (6 in all)."""
+    from mkdata.evaluation.synthetic import default_geometry_sources
 
-    if bases is not None:
-        if not bases.is_dir():
-            raise MkdataError("--bases is not a folder", bases)
-        return portraits_in(bases)
-    shared = Path(__file__).resolve().parents[2] / "shared" / "data"
-    return default_geometry_sources(shared if shared.is_dir() else None)
+    if bases is not None and not bases.is_dir():
+        raise MkdataError("--bases is not a folder", bases)
+    return default_geometry_sources(bases)
+
+
+@app.callback()
+def _root() -> None:
+    """UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG 2023)."""
+    register_flame_from_environment()

@@ -17,6 +17,7 @@ from mkdata.cli.common import (
     FACE_MODEL,
     FLAME_DIR,
     console,
+    face_setup,
     out,
     fail,
     resolve_device,
@@ -53,11 +54,15 @@ def build(
 
     try:
         check_output_folder(output)
-        from mkdata.dataset.build import build_dataset
+        from mkdata.dataset.build import BuildOptions, build_dataset
 
         dev = resolve_device(device)
-        if face_model not in ("mediapipe", "flame") or (face_model == "flame") != (flame_dir is not None):
-            raise MkdataError("--face-model flame goes with --flame-dir DIR (and mediapipe without it)")
+        setup = face_setup(pipeline, face_model=face_model, flame_dir=flame_dir)
+        options = BuildOptions(layout=layout, pipeline=pipeline, extractor=extractor, workers=workers, executor=executor,
+                               ray_address=ray_address, gpus_per_task=gpus_per_task, limit=limit, device=dev,
+                               force=force, retry_failed=retry_failed, verify=verify, setup=setup,
+                               bare_min_faces=bare_min_faces, bare_components=bare_components, bare_folds=bare_folds,
+                               bare_flip=bare_flip)
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
             state = {}
@@ -79,13 +84,7 @@ def build(
                 task = bar.add_task("extract", total=todo, last="")
                 return lambda row: bar.update(task, advance=1, last=row["source_path"])
 
-            summary = build_dataset(source, output, layout=layout, pipeline=pipeline, extractor=extractor,
-                                    workers=workers, executor=executor, ray_address=ray_address,
-                                    gpus_per_task=gpus_per_task, limit=limit, device=dev, force=force,
-                                    retry_failed=retry_failed, verify=verify, on_ingest=on_ingest, on_row=on_row,
-                                    on_reextract=on_reextract, bare_min_faces=bare_min_faces,
-                                    bare_components=bare_components, bare_folds=bare_folds, bare_flip=bare_flip,
-                                    flame_dir=flame_dir if face_model == "flame" else None)
+            summary = build_dataset(source, output, options, on_ingest=on_ingest, on_row=on_row, on_reextract=on_reextract)
     except MkdataError as error:
         fail(error)
         return

@@ -22,14 +22,14 @@ from mkdata.cli.common import (
     resolve_device,
     _write_report,
     _progress_bar,
-    _geometry_sources,
+    geometry_sources,
 )
 
 
 @eval_app.command("synthetic")
 def eval_synthetic(
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json (an .html page is written beside it)"),
-    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used"),
+    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used after the two public-domain ones (6 in all)"),
     n: int = typer.Option(12, "--n", help="synthetic portraits"),
     seed: int = typer.Option(0, "--seed"),
     pipeline: str = typer.Option("preview", "--pipeline"),
@@ -44,7 +44,7 @@ def eval_synthetic(
         config = load_pipeline(pipeline)
         with _progress_bar("eval synthetic") as bar:
             task = bar.add_task("eval", total=n, last="")
-            report = evaluate_synthetic(config, _geometry_sources(bases), n=n, seed=seed, extractor=extractor,
+            report = evaluate_synthetic(config, geometry_sources(bases), n=n, seed=seed, extractor=extractor,
                                         sheets=output.with_suffix("").with_name(output.stem + "-sheets"),
                                         progress=lambda i, t, row: bar.update(task, completed=i, last=f"albedo {row['albedo_rmse']:.3f}"))
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
@@ -56,7 +56,7 @@ def eval_synthetic(
 @eval_app.command("relight")
 def eval_relight(
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
-    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used"),
+    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used after the two public-domain ones (6 in all)"),
     faces: int = typer.Option(3, "--faces"),
     lightings: int = typer.Option(3, "--lightings"),
     seed: int = typer.Option(0, "--seed"),
@@ -72,7 +72,7 @@ def eval_relight(
         config = load_pipeline(pipeline)
         with _progress_bar("eval relight") as bar:
             task = bar.add_task("eval", total=faces, last="")
-            report = evaluate_relight(config, _geometry_sources(bases), faces=faces, lightings=lightings, seed=seed,
+            report = evaluate_relight(config, geometry_sources(bases), faces=faces, lightings=lightings, seed=seed,
                                       extractor=extractor, progress=lambda i, t, row: bar.update(task, completed=i))
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
         _write_report(report, output)
@@ -157,7 +157,7 @@ def eval_removal(
         check_output_file(output)
         from mkdata.config import load_pipeline
         from mkdata.evaluation.removal import bare_portraits, evaluate_removal
-        from mkdata.steps.extract import resolve_extractor_spec
+        from mkdata.dataset.bare_subspaces import resolve_extractor_spec
 
         check_composite(composite)
         if not folder.is_dir():

@@ -41,7 +41,7 @@ def model_fit(
 
     try:
         check_output_file(output)
-        from mkdata.model.makeup_model import fit_dataset
+        from mkdata.dataset.model_fit import fit_dataset
         from mkdata.model.sheets import save_components_sheet, save_curve_png
 
         with Progress(TextColumn(f"fit {kind}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console) as bar:
@@ -88,33 +88,14 @@ def model_sample(
     """Draw random textures: an EXR each (the model texture and the made-up albedo) and a sheet."""
     try:
         check_output_folder(output)
-        import numpy as np
-
-        from mkdata.io.exr import write_exr
         from mkdata.model.makeup_model import MakeupModel
-        from mkdata.model.sheets import save_components_sheet, save_samples_sheet
+        from mkdata.model.write import write_samples
 
-        m = MakeupModel.load(model)
-        textures = m.sample(n, random_state=seed, scale=scale)
-        albedos = m.made_up(textures)
-        output.mkdir(parents=True, exist_ok=True)
-        for i, (texture, albedo) in enumerate(zip(textures, albedos)):
-            layers = {"albedo": albedo.transpose(1, 2, 0)}
-            if m.kind == "residual":
-                layers["makeup_blend"] = texture.transpose(1, 2, 0)
-            elif m.kind == "alpha":
-                a = np.clip(texture[3:4], 1e-4, 1)
-                layers["makeup_blend"] = texture[:3].transpose(1, 2, 0)
-                layers["alpha"] = (1 - np.clip(texture[3:4], 0, 1)).transpose(1, 2, 0)
-                layers["makeup"] = np.clip(texture[:3] / a, 0, 1).transpose(1, 2, 0)
-            write_exr(output / f"sample_{i:03d}.exr", layers, kind="materials",
-                      attributes={"mkdata:uv_layout": m.meta.get("uv_layout", ""), "mkdata:model": model.name})
-        sheet = save_samples_sheet(m, textures, output / "samples.png")
-        components = save_components_sheet(m, output / "components.png")
+        paths = write_samples(MakeupModel.load(model), output, n=n, seed=seed, scale=scale, model_name=model.name)
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{output}[/]: {n} samples; {sheet}; {components}")
+    out.print(f"[green]{output}[/]: {n} samples; {paths['samples.png']}; {paths['components.png']}")
 
 
 @app.command()

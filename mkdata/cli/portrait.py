@@ -25,7 +25,7 @@ from mkdata.cli.common import (
     IMAGE,
     FACE_MODEL,
     FLAME_DIR,
-    geometry_options,
+    face_setup,
     console,
     out,
     fail,
@@ -56,19 +56,14 @@ def unwrap(
     """Detect the face and unwrap the portrait into UV space: uv.exr, uv.png, sheet.png, geometry.json."""
     try:
         check_output_folder(output)
-        from mkdata.config import load_pipeline
         from mkdata.steps.unwrap import unwrap_portrait, write_unwrap
-        from mkdata.uv.layout import load_layout
 
         dev = resolve_device(device)
-        config = load_pipeline(pipeline).with_overrides(uv_size=uv_size)
-        geometry = geometry_options(face_model, flame_dir, load_layout(uv_layout))
+        setup = face_setup(pipeline, uv_size=uv_size, uv_layout=uv_layout, face_model=face_model, flame_dir=flame_dir)
+        config = setup.config
         start = time.perf_counter()
         with console.status(f"unwrapping {image.name}"):
-            result = unwrap_portrait(
-                image, config=config, mask_path=mask, labels=labels,
-                max_pixels=max_pixels, device=dev, **geometry,
-            )
+            result = unwrap_portrait(image, setup=setup, mask_path=mask, labels=labels, max_pixels=max_pixels, device=dev)
             paths = write_unwrap(result, output)
         seconds = time.perf_counter() - start
     except MkdataError as error:
@@ -107,25 +102,22 @@ def decompose(
 
     try:
         check_output_folder(output)
-        from mkdata.config import load_pipeline
         from mkdata.losses import VGGPerceptual
         from mkdata.priors import load_albedo_prior
         from mkdata.steps.decompose import decompose as run_decompose
         from mkdata.steps.decompose import write_decomposition
         from mkdata.steps.unwrap import unwrap_portrait
-        from mkdata.uv.layout import load_layout
 
         dev = resolve_device(device)
-        config = load_pipeline(pipeline).with_overrides(uv_size=uv_size)
-        geometry = geometry_options(face_model, flame_dir, load_layout(uv_layout))
+        setup = face_setup(pipeline, uv_size=uv_size, uv_layout=uv_layout, face_model=face_model, flame_dir=flame_dir)
+        config = setup.config
         perceptual = VGGPerceptual.from_file(vgg_weights).to(dev) if vgg_weights else None
         start = time.perf_counter()
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                       TimeElapsedColumn(), console=console, transient=True) as bar:
             task = bar.add_task(f"unwrap {image.name}", total=1)
-            unwrapped = unwrap_portrait(image, config=config, mask_path=mask, labels=labels,
-                                        max_pixels=max_pixels, device=dev, **geometry)
-            prior = load_albedo_prior(albedo_prior, unwrapped.raster) if albedo_prior else None
+            unwrapped = unwrap_portrait(image, setup=setup, mask_path=mask, labels=labels, max_pixels=max_pixels, device=dev)
+            prior = load_albedo_prior(albedo_prior, unwrapped.raster) if albedo_prior else setup.prior
             bar.update(task, completed=1)
 
             def progress(stage: str, done: int, total: int) -> None:
@@ -157,7 +149,8 @@ def extract(
     """Extract bare skin, makeup and alpha from the refined albedo (adds layers to materials.exr)."""
     try:
         check_output_folder(outdir)
-        from mkdata.steps.extract import extract_materials, resolve_extractor_spec
+        from mkdata.dataset.bare_subspaces import resolve_extractor_spec
+        from mkdata.steps.extract import extract_materials
 
         extractor = resolve_extractor_spec(extractor)
         made, paths = extract_materials(outdir, extractor=extractor, uv_layout=uv_layout)
@@ -185,17 +178,16 @@ def run(
     """Unwrap, decompose and extract makeup from one portrait; writes teaser.png with every layer."""
     try:
         check_output_folder(output)
-        from mkdata.config import load_pipeline
         from mkdata.pipeline import run_portrait, write_run
-        from mkdata.steps.extract import resolve_extractor_spec
+        from mkdata.dataset.bare_subspaces import resolve_extractor_spec
 
         dev = resolve_device(device)
-        config = load_pipeline(pipeline)
+        setup = face_setup(pipeline, face_model=face_model, flame_dir=flame_dir)
+        config = setup.config
         extractor = resolve_extractor_spec(extractor)  # prior:DATASET -> the subspace file it stands for
         start = time.perf_counter()
         with console.status(f"running {image.name} ({config.name})"):
-            result = run_portrait(image, config=config, extractor=extractor, mask_path=mask, labels=labels, device=dev,
-                                  **geometry_options(face_model, flame_dir))
+            result = run_portrait(image, setup=setup, extractor=extractor, mask_path=mask, labels=labels, device=dev)
             paths = write_run(result, output, config=config, extractor=extractor)
     except MkdataError as error:
         fail(error)

@@ -34,7 +34,7 @@ def train_prior_command(
         import torch
 
         from mkdata.dataset.catalog import bare_face_textures
-        from mkdata.makeup.natural_colours import measure_natural_colours
+        from mkdata.makeup.training import measure_natural_colours
         from mkdata.uv.layout import load_layout, rasterize_layout
 
         if output.exists() and output.is_dir():
@@ -80,7 +80,8 @@ def train_extractor_command(
 
     try:
         check_output_file(output)
-        from mkdata.makeup.training import TrainSettings, load_albedo_folders, train_extractor
+        from mkdata.dataset.textures import load_albedo_folders
+        from mkdata.makeup.training import TrainSettings, train_extractor
         from mkdata.uv.layout import load_layout, rasterize_layout
 
         dev = resolve_device(device)

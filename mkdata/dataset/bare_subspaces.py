@@ -79,7 +79,7 @@ def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = C
     subspace has at most ``components`` components and at most half as many as it has faces
     (more memorises single faces: measured in the README, "Makeup").
     """
-    from mkdata.model.makeup_model import fit_dataset
+    from mkdata.dataset.model_fit import fit_dataset
 
     if folds < 2:
         raise ConfigError(f"the bare-skin subspaces need at least 2 folds, got {folds}")
@@ -198,3 +198,11 @@ def remove_unused_models(dataset: str | Path, keep) -> None:
     for path in (dataset / MODELS_DIR).glob("bare-*.npz"):
         if str(path.relative_to(dataset)) not in keep:
             path.unlink(missing_ok=True)
+
+
+def resolve_extractor_spec(spec: str) -> str:
+    """``prior:DATASET`` (a folder) -> ``prior:FILE`` of that dataset's ``full`` bare-skin
+    subspace; every other spec as it is."""
+    if spec.startswith("prior:") and spec != "prior:dataset" and Path(spec.removeprefix("prior:")).is_dir():
+        return f"prior:{dataset_subspace(spec.removeprefix('prior:'))}"
+    return spec

@@ -7,6 +7,8 @@ import hashlib
 from pathlib import Path
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 
 
 def write_texture_dataset(root: str | Path, items: list[dict], *, uv_layout: str = "mp468-v1",
@@ -65,3 +67,36 @@ def synthetic_makeup_items(bases: dict, raster, looks_per_base: int, seed: int =
                           "layers": {"albedo": hwc(made.albedo), "bare": hwc(made.bare), "makeup": hwc(made.makeup),
                                      "alpha": hwc(made.alpha), "makeup_blend": hwc(made.makeup_blend)}})
     return items
+
+
+def load_albedo_folders(paths: list[str | Path], raster):
+    """Albedos of datasets of ``mkdata build`` (labels from the catalog) or of ``mkdata decompose``
+    outputs (every ``materials.exr`` below ``paths``; a path containing a ``non-makeup`` folder
+    counts as bare skin, one containing ``makeup`` as made up, other files are skipped).
+    """
+    from mkdata.dataset.catalog import load_textures, read_catalog
+    from mkdata.io.exr import read_exr
+    from mkdata.makeup.training import AlbedoSet
+
+    makeup, bare = [], []
+    for root in paths:
+        root = Path(root)
+        if (root / "catalog").exists():
+            for _, row in read_catalog(root, "status == 'ok' and label != 'unknown'").iterrows():
+                albedo = torch.from_numpy(load_textures(root, row, ["albedo"])["albedo"]).permute(2, 0, 1).contiguous()
+                if albedo.shape[-1] != raster.size:
+                    albedo = F.interpolate(albedo[None], size=(raster.size,) * 2, mode="area")[0]
+                (makeup if row["label"] == "makeup" else bare).append(albedo)
+            continue
+        files = [root] if root.suffix == ".exr" else sorted(root.rglob("materials.exr"))
+        for file in files:
+            parts = {p.lower() for p in file.parts}
+            albedo = torch.from_numpy(read_exr(file).layer("albedo")).permute(2, 0, 1).contiguous()
+            if albedo.shape[-1] != raster.size:
+                albedo = F.interpolate(albedo[None], size=(raster.size,) * 2, mode="area")[0]
+            if "non-makeup" in parts or "nonmakeup" in parts:
+                bare.append(albedo)
+            elif "makeup" in parts:
+                makeup.append(albedo)
+    return AlbedoSet(makeup=makeup, bare=bare)
+

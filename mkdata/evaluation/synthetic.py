@@ -23,13 +23,14 @@ LAYER_ERRORS = ("albedo_rmse", "bare_rmse", "makeup_blend_rmse", "alpha_mae", "d
                 "specular_rmse", "light_angle_deg", "rerender_rmse")
 
 
-def default_geometry_sources(shared: Path | None = None, limit: int = 6) -> list[Path]:
-    """The public-domain portraits, then non-makeup portraits of ../shared/data/mt-sample if present."""
+def default_geometry_sources(folder: Path | None = None, limit: int = 6) -> list[Path]:
+    """The public-domain portraits (matplotlib's and scikit-image's), then the portraits of
+    ``folder`` in name order, ``limit`` in all."""
     from mkdata.demo import demo_portraits
 
     paths = list(demo_portraits().values())
-    if shared is not None and (shared / "mt-sample" / "images" / "non-makeup").is_dir():
-        paths += sorted((shared / "mt-sample" / "images" / "non-makeup").glob("*.png"))
+    if folder is not None:
+        paths += portraits_in(folder)
     return paths[:limit]
 
 

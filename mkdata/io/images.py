@@ -255,3 +255,11 @@ def save_png_data(path: str | Path, values: np.ndarray) -> None:
     data = np.round(np.clip(np.asarray(values, dtype=np.float32), 0, 1) * 255.0).astype(np.uint8)
     Image.fromarray(data).save(path)
 
+
+def to_hwc(t) -> np.ndarray:
+    """(C, H, W) or (H, W) tensor -> (H, W, C) / (H, W) float32 numpy, on the CPU (what the image
+    writers and sheets take)."""
+    import torch
+
+    a = t.detach().to("cpu", torch.float32)
+    return (a.permute(1, 2, 0) if a.ndim == 3 else a).numpy()

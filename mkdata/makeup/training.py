@@ -26,8 +26,11 @@ from mkdata.errors import ConfigError
 from mkdata.io.files import default_file_mode
 from mkdata.losses import structural_loss, total_variation
 from mkdata.makeup.blend import exact_blend
+from mkdata.makeup.natural_colours import NaturalColours, region_log_ratio
 from mkdata.makeup.networks import ExtractorNet, PatchDiscriminator
+from mkdata.makeup.prior_extractor import PriorExtractor, seen_part
 from mkdata.makeup.synthetic import MadeUp, MakeupSpec, apply_makeup, sample_spec
+from mkdata.render.filters import gaussian_blur2d
 from mkdata.synthetic import skin_albedo
 from mkdata.uv.layout import UVRaster
 
@@ -282,33 +285,55 @@ class LearnedExtractor:
         return MadeUp(albedo=albedo, bare=bare.cpu(), makeup=makeup.cpu(), alpha=alpha.cpu(), spec=MakeupSpec(), layers={})
 
 
-def load_albedo_folders(paths: list[str | Path], raster: UVRaster) -> AlbedoSet:
-    """Albedos of datasets of ``mkdata build`` (labels from the catalog) or of ``mkdata decompose``
-    outputs (every ``materials.exr`` below ``paths``; a path containing a ``non-makeup`` folder
-    counts as bare skin, one containing ``makeup`` as made up, other files are skipped).
+def measure_natural_colours(albedos, *, source: str = "", progress=None) -> NaturalColours:
+    """Measure the statistics on bare faces.
+
+    Args:
+        albedos: iterable of ``(albedo (3, N, N), raster)`` or ``(albedo, raster, visibility
+            (N, N))`` of bare (non-makeup) faces; with the visibility, the lips and cheeks are
+            measured where the photo showed them, as the extractor judges them.
+        source: what the faces are, recorded in the result.
     """
-    from mkdata.io.exr import read_exr
+    lips_texel, lip_means, cheeks, eyes, eyes_within, eye_logs = [], [], [], [], [], []
+    raw = PriorExtractor(natural=None)
+    for i, item in enumerate(albedos):
+        albedo, raster = item[0], item[1]
+        visibility = item[2] if len(item) > 2 else None
+        masks = raster.masks
+        skin_field = raw.skin_field(albedo, raster)
+        smooth = gaussian_blur2d(albedo[None], max(raster.size / 256, 0.5))[0]
+        lips = seen_part(masks["lips"], visibility)
+        lips_texel.append((torch.log(albedo[:, lips].clamp(min=1e-3)) - torch.log(skin_field[:, lips].clamp(min=1e-3))).median(1).values)
+        lip_means.append(region_log_ratio(albedo, skin_field, lips))
+        for side in ("left_cheek", "right_cheek"):
+            cheeks.append(region_log_ratio(albedo, skin_field, seen_part(masks[side], visibility)))
+        eye = torch.log(smooth[:, masks["eye_surrounds"]].clamp(min=1e-3)) - torch.log(skin_field[:, masks["eye_surrounds"]].clamp(min=1e-3))
+        chroma = eye - eye.mean(0, keepdim=True)
+        median = chroma.median(1).values
+        eyes.append(median)
+        eye_logs.append(eye.median(1).values)
+        eyes_within.append((chroma - median[:, None]).abs().median(1).values * 1.4826)
+        if progress is not None:
+            progress(i + 1)
+    if len(lip_means) < 5:
+        raise ConfigError(f"measuring natural colours needs at least 5 bare faces, got {len(lip_means)}")
+    lips_texel, lip_means, cheeks = (torch.stack(v).double().numpy() for v in (lips_texel, lip_means, cheeks))
+    eyes, eyes_within = torch.stack(eyes).double().numpy(), torch.stack(eyes_within).double().numpy()
+    lip_log_mean = lips_texel.mean(0)
+    # the lip test runs on log(D / B_p), B_p = field x the natural lip ratio: the same
+    # differences, shifted by the ratio
+    lip_test = lip_means - lip_log_mean
+    cheek_log_mean = cheeks.mean(0)
 
-    makeup, bare = [], []
-    for root in paths:
-        root = Path(root)
-        if (root / "catalog").exists():
-            from mkdata.dataset.catalog import load_textures, read_catalog
+    def vec(a):
+        return tuple(round(float(x), 5) for x in a)
 
-            for _, row in read_catalog(root, "status == 'ok' and label != 'unknown'").iterrows():
-                albedo = torch.from_numpy(load_textures(root, row, ["albedo"])["albedo"]).permute(2, 0, 1).contiguous()
-                if albedo.shape[-1] != raster.size:
-                    albedo = F.interpolate(albedo[None], size=(raster.size,) * 2, mode="area")[0]
-                (makeup if row["label"] == "makeup" else bare).append(albedo)
-            continue
-        files = [root] if root.suffix == ".exr" else sorted(root.rglob("materials.exr"))
-        for file in files:
-            parts = {p.lower() for p in file.parts}
-            albedo = torch.from_numpy(read_exr(file).layer("albedo")).permute(2, 0, 1).contiguous()
-            if albedo.shape[-1] != raster.size:
-                albedo = F.interpolate(albedo[None], size=(raster.size,) * 2, mode="area")[0]
-            if "non-makeup" in parts or "nonmakeup" in parts:
-                bare.append(albedo)
-            elif "makeup" in parts:
-                makeup.append(albedo)
-    return AlbedoSet(makeup=makeup, bare=bare)
+    def cov(a):
+        return tuple(vec(r) for r in np.cov(a.T))
+
+    return NaturalColours(
+        lip_log_mean=vec(lip_log_mean), lip_log_sd=vec(lips_texel.std(0)),
+        lip_test_mean=vec(lip_test.mean(0)), lip_test_cov=cov(lip_test),
+        cheek_log_mean=vec(cheek_log_mean), cheek_test_mean=(0.0, 0.0, 0.0), cheek_test_cov=cov(cheeks - cheek_log_mean),
+        eye_log_mean=vec(torch.stack(eye_logs).double().numpy().mean(0)), eye_chroma_mean=vec(eyes.mean(0)), eye_chroma_sd=vec(np.sqrt(eyes.std(0) ** 2 + eyes_within.mean(0) ** 2)),
+        faces=len(lip_means), source=source)

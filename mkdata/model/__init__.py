@@ -1,6 +1,10 @@
-"""Statistical makeup models of a dataset (PCA, out of core) and reconstruction with them."""
+"""Statistical makeup models (PCA, out of core) and reconstruction with them.
 
-from mkdata.model.makeup_model import KINDS, MakeupModel, fit_dataset
+Fitting one on a built dataset is :func:`mkdata.dataset.model_fit.fit_dataset` (also
+``mkdata.dataset.fit_dataset``): the models know nothing of datasets.
+"""
+
+from mkdata.model.makeup_model import KINDS, MakeupModel
 from mkdata.model.pca import TexturePCA
 
-__all__ = ["KINDS", "MakeupModel", "TexturePCA", "fit_dataset"]
+__all__ = ["KINDS", "MakeupModel", "TexturePCA"]

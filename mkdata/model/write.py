@@ -7,10 +7,9 @@ from pathlib import Path
 
 
 from mkdata.io.exr import write_exr
-from mkdata.io.images import save_png_srgb
+from mkdata.io.images import save_png_srgb, to_hwc
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.render.render_back import render_back
-from mkdata.steps.unwrap import to_hwc
 
 
 def write_reconstruction(unwrapped, with_model, without, output: str | Path, *, model, model_path) -> tuple[dict, dict]:
@@ -58,3 +57,41 @@ def write_reconstruction(unwrapped, with_model, without, output: str | Path, *, 
     ]
     paths["sheet.png"] = save_sheet(output / "sheet.png", panels)
     return paths, comparison
+
+
+def sample_layers(model, texture, albedo) -> dict:
+    """The materials EXR layers of one drawn sample: the made-up ``albedo`` D' and, by kind, the
+    model's texture as ``makeup_blend`` ((1 - A) M), ``alpha`` A and ``makeup`` M. Arrays are
+    (C, N, N); layers (N, N, C)."""
+    import numpy as np
+
+    layers = {"albedo": albedo.transpose(1, 2, 0)}
+    if model.kind == "residual":
+        layers["makeup_blend"] = texture.transpose(1, 2, 0)
+    elif model.kind == "alpha":
+        coverage = np.clip(texture[3:4], 0, 1)
+        layers["makeup_blend"] = texture[:3].transpose(1, 2, 0)
+        layers["alpha"] = (1 - coverage).transpose(1, 2, 0)
+        layers["makeup"] = np.clip(texture[:3] / np.clip(texture[3:4], 1e-4, 1), 0, 1).transpose(1, 2, 0)
+    return layers
+
+
+def write_samples(model, output: str | Path, *, n: int = 16, seed: int = 0, scale: float = 1.0,
+                  model_name: str = "") -> dict[str, Path]:
+    """``mkdata model sample``: ``n`` textures drawn from ``model`` (codes ~ N(0, scale^2) per
+    component), one materials EXR each (``sample_000.exr``, ...), the samples' sheet and the
+    sheet of the first components at -2..2 standard deviations."""
+    from mkdata.model.sheets import save_components_sheet, save_samples_sheet
+
+    output = Path(output)
+    textures = model.sample(n, random_state=seed, scale=scale)
+    albedos = model.made_up(textures)
+    output.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for i, (texture, albedo) in enumerate(zip(textures, albedos)):
+        paths[f"sample_{i:03d}.exr"] = write_exr(
+            output / f"sample_{i:03d}.exr", sample_layers(model, texture, albedo), kind="materials",
+            attributes={"mkdata:uv_layout": model.meta.get("uv_layout", ""), "mkdata:model": model_name})
+    paths["samples.png"] = save_samples_sheet(model, textures, output / "samples.png")
+    paths["components.png"] = save_components_sheet(model, output / "components.png")
+    return paths

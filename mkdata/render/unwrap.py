@@ -20,24 +20,7 @@ import torch.nn.functional as F
 from mkdata.render.filters import erode, smoothstep
 from mkdata.render.mesh_view import FaceView
 from mkdata.uv.layout import UVRaster
-
-
-@dataclass(frozen=True)
-class UnwrapSettings:
-    """Settings of :func:`unwrap` (the ``[unwrap]`` table of a pipeline preset).
-
-    Attributes:
-        cos_min: cosine between normal and view direction below which visibility is 0.
-        cos_full: cosine above which foreshortening no longer lowers visibility.
-        depth_tolerance: self-occlusion tolerance as a fraction of the face width.
-        mask_erode_px: erosion (pixels per 256 px of face width) of the image mask, so that
-            texels at a mask boundary do not mix skin and occluder colours.
-    """
-
-    cos_min: float = 0.15
-    cos_full: float = 0.65
-    depth_tolerance: float = 0.02
-    mask_erode_px: float = 1.0
+from mkdata.settings import UnwrapSettings
 
 
 @dataclass(frozen=True)

@@ -31,24 +31,7 @@ from mkdata.render.unwrap import UVTexture
 from mkdata.shading.light_stage import LightStage, blinn_phong, icosahedron_directions
 from mkdata.shading.sh import DC, sh_shading
 from mkdata.uv.layout import UVRaster
-
-
-@dataclass(frozen=True)
-class CoarseSettings:
-    """Settings of the coarse fit (``[coarse]`` of a preset); weights are the paper's."""
-
-    fit_size: int = 128
-    iterations: int = 300
-    lr: float = 0.03
-    w_photo: float = 19.2
-    w_skin: float = 3.0
-    w_reg: float = 3e-4
-    w_gamma: float = 1.7e-2
-    w_delta: float = 1.0
-    w_light: float = 1.0
-    shininess_init: float = 200.0
-    min_shininess: float = 32.0
-    max_direction_offset: float = 0.2
+from mkdata.settings import CoarseSettings
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ import torch
 from mkdata.color import LINEAR_COLORSPACE, linear_to_srgb
 from mkdata.config import PipelineConfig
 from mkdata.io.exr import write_exr
-from mkdata.io.images import save_png_data, save_png_srgb
+from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.losses import VGGPerceptual
 from mkdata.metrics import rmse, ssim
@@ -29,7 +29,7 @@ from mkdata.shading.sh import dominant_direction, fit_directional_light
 from mkdata.steps.coarse import CoarseMaterials, fit_coarse
 from mkdata.steps.completion import Completer, Completion, load_completer
 from mkdata.steps.refine import RefinedMaterials, refine
-from mkdata.steps.unwrap import UnwrapResult, to_hwc
+from mkdata.steps.unwrap import UnwrapResult
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,17 +60,13 @@ def decompose(
     Args:
         unwrapped: step 0's result.
         config: the preset (its ``coarse`` and ``refine`` settings).
-        prior: albedo prior; when None, FLAME's albedo model in the flame2020 UV space, else the
-            built-in regional prior.
+        prior: albedo prior (a :class:`~mkdata.face_setup.FaceSetup`'s, e.g. AlbedoMM's in
+            FLAME's UV space); when None, the built-in regional prior.
         completer: UV completer; the preset's (``mirror``) when None.
         perceptual: VGG perceptual loss; the weight-free structural loss when None.
         progress: optional callable(stage, done, total).
     """
     raster = unwrapped.raster
-    if prior is None and raster.layout.name.startswith("flame2020"):
-        from mkdata.geometry.flame.backend import flame_albedo_prior
-
-        prior = flame_albedo_prior(raster)  # FLAME's own albedo model (AlbedoMM), as in the paper
     prior = prior or builtin_prior(raster)
     completer = completer or load_completer(config.completer)
     seconds = {}

@@ -28,8 +28,8 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     - ``prior:MODEL.npz``: the default with a bare-skin subspace, an ``albedo`` model of
       ``mkdata model fit DATASET --kind albedo --where "label == 'non-makeup'"`` (``mkdata build``
       fits its own into ``DATASET/models/``: ``prior:dataset``, :mod:`mkdata.dataset.bare_subspaces`);
-    - ``prior:DATASET``: a built dataset's own subspace, fitted on all its non-makeup faces (for
-      portraits outside the dataset);
+    - ``prior:DATASET``, resolved first by :func:`mkdata.dataset.bare_subspaces.resolve_extractor_spec`
+      into the file of the dataset's own subspace, fitted on all its non-makeup faces;
     - ``prior:NATURAL.json``: the default with the natural colours of other bare faces
       (``mkdata train prior``) instead of the shipped ones;
     - the path of a checkpoint of ``mkdata train extractor``.
@@ -39,7 +39,9 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     if spec == "prior:dataset":
         raise ConfigError("'prior:dataset' (the subspaces of a dataset's own non-makeup faces) is for mkdata build; "
                           "here give 'prior', 'prior:MODEL.npz' (e.g. DATASET/models/bare-full-*.npz) or a checkpoint")
-    spec = resolve_extractor_spec(spec)
+    if spec.startswith("prior:") and Path(spec.removeprefix("prior:")).is_dir():
+        raise ConfigError("prior:DATASET names a dataset folder: resolve it to its subspace file first "
+                          "(mkdata.dataset.bare_subspaces.resolve_extractor_spec; the CLI does)", spec.removeprefix("prior:"))
     if spec.startswith("prior:") and spec.endswith(".json"):
         from mkdata.makeup.natural_colours import NaturalColours
 
@@ -52,16 +54,6 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     from mkdata.makeup.training import LearnedExtractor
 
     return LearnedExtractor(path, device=device)
-
-
-def resolve_extractor_spec(spec: str) -> str:
-    """``prior:DATASET`` (a folder) -> ``prior:FILE`` of that dataset's ``full`` bare-skin
-    subspace; every other spec as it is."""
-    if spec.startswith("prior:") and spec != "prior:dataset" and Path(spec.removeprefix("prior:")).is_dir():
-        from mkdata.dataset.bare_subspaces import dataset_subspace
-
-        return f"prior:{dataset_subspace(spec.removeprefix('prior:'))}"
-    return spec
 
 
 def made_up_layers(made: MadeUp) -> dict[str, np.ndarray]:
@@ -82,9 +74,8 @@ def extract_albedo(albedo: torch.Tensor, raster: UVRaster, extractor=None, *, vi
 
 def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout: str | None = None) -> tuple[MadeUp, dict]:
     """Add the makeup layers to ``outdir/materials.exr``; returns the result and the written paths.
-    The EXR records the extractor's spec, ``prior:DATASET`` as the file it stands for."""
+    The EXR records the extractor's spec (``prior:DATASET`` resolved beforehand to its file)."""
     outdir = Path(outdir)
-    extractor = resolve_extractor_spec(extractor)
     model = load_extractor(extractor)  # a bad extractor file is reported before anything is read
     path = outdir / "materials.exr"
     if not path.is_file():

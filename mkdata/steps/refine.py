@@ -40,62 +40,7 @@ from mkdata.losses import (
 from mkdata.render.filters import gaussian_blur2d
 from mkdata.shading.sh import sh_shading
 from mkdata.steps.coarse import CoarseMaterials
-
-
-@dataclass(frozen=True)
-class RefineSettings:
-    """Settings of the refinement (``[refine]`` of a preset); weights are the paper's.
-
-    Attributes:
-        stages: ((size, iterations), ...) run in order; the last size is the output size.
-        lr, lr_decay: Adam learning rate, multiplied by ``lr_decay`` over each stage
-            (``decay_per_stage``) or over the whole schedule.
-        stage_lr: optional starting learning rate of each stage (with ``decay_per_stage``); a
-            later stage starts near the optimum and a full-size first Adam step would perturb it.
-        reinit_albedo: at a stage change, take the albedo's high band from (T_f - R^s) / D^S
-            instead of carrying it up (measured worse; kept for experiments).
-        init: "shading" (D_f starts at (T_f - R_c^s) / D_c^S, which reproduces T_f) or "coarse"
-            (D_f starts at D_c, as the paper's Fig. 3 describes).
-        blur_kernel, blur_sigma: the prior's Gaussian K at the output size (scaled at lower stages).
-        masked_pyramid: coarser stages average only face texels and weight each texel by the
-            face area it covers, and a stage change carries face texels up from face texels only.
-            Without it the texels along the mask's edge start every stage from a mix with the
-            background: on XMY-074 of mt-sample, half of the gap to the single-resolution
-            schedule's albedo prior sat in the 4-texel band along the edge (6% of the face texels
-            at 512; benchmarks/refine_schedule_variants.py).
-        scale_tv: scale TV by size / output size at coarser stages (TV of a smooth map grows as
-            1 / texel size). scale_tv_normal: the same for the normal's TV only; without it the
-            coarse stages flatten N_f away from N_c.
-    """
-
-    stages: tuple = ((512, 500),)
-    lr: float = 1e-2
-    lr_decay: float = 0.1
-    w_recons: float = 40.0
-    w_perceptual: float = 5.0
-    w_tv: float = 10.0
-    w_prior: float = 1.0
-    w_albedo: float = 4.0
-    w_normal: float = 1.0
-    w_specular: float = 1.0
-    w_sh: float = 1.0
-    blur_kernel: int = 11
-    blur_sigma: float = 2.0
-    init: str = "shading"
-    decay_per_stage: bool = True
-    reinit_albedo: bool = False
-    masked_pyramid: bool = False
-    stage_lr: tuple = ()
-    scale_tv: bool = False
-    scale_tv_normal: bool = False
-
-    @property
-    def iterations(self) -> int:
-        return int(sum(it for _, it in self.stages))
-
-    @property
-    def size(self) -> int:
-        return int(self.stages[-1][0])
+from mkdata.settings import RefineSettings
 
 
 @dataclass(frozen=True)

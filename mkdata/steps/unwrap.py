@@ -16,7 +16,7 @@ from mkdata.config import PipelineConfig, load_pipeline
 from mkdata.geometry.face import FaceGeometry, GeometryBackend
 from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
 from mkdata.io.exr import write_exr
-from mkdata.io.images import DEFAULT_MAX_PIXELS, LoadedImage, load_image, load_label_map, save_png_srgb
+from mkdata.io.images import DEFAULT_MAX_PIXELS, LoadedImage, load_image, load_label_map, save_png_srgb, to_hwc
 from mkdata.io.sheets import Panel, draw_wireframe, over_checker, save_sheet
 from mkdata.masks import load_label_order, mask_from_labels, mask_from_mesh
 from mkdata.render.mesh_view import FaceView, face_view
@@ -94,6 +94,7 @@ def image_mask(
 def unwrap_portrait(
     path: str | Path,
     *,
+    setup=None,
     config: PipelineConfig | None = None,
     detector: GeometryBackend | None = None,
     layout: UVLayout | None = None,
@@ -105,15 +106,22 @@ def unwrap_portrait(
 ) -> UnwrapResult:
     """Load a portrait, detect its face and unwrap it into UV space.
 
-    Pass ``detector``, ``layout`` and ``raster`` when processing many images so they are built once.
+    ``setup`` (a :class:`~mkdata.face_setup.FaceSetup`) gives the config, the layout and the
+    geometry backend; without it ``config`` (default ``preview``), ``layout`` (default
+    ``mp468-v1``) and ``detector`` (default MediaPipe FaceMesh) do. Pass ``detector`` and
+    ``raster`` when processing many images so they are built once.
 
     Raises:
         MkdataError subclasses naming the file: unreadable image, no / small / cut face, bad mask.
     """
+    if setup is not None:
+        config, layout = setup.config, setup.layout
     config = config or load_pipeline("preview")
     layout = layout or load_layout()
     own_detector = detector is None
-    if detector is None:
+    if detector is None and setup is not None:
+        detector = setup.detector()
+    elif detector is None:
         detector = MediaPipeFaceMesh(
             canonical_vertices=layout.vertices,
             triangles=layout.triangles,
@@ -169,12 +177,6 @@ def loaded_from_linear(linear: torch.Tensor | np.ndarray, name: str = "<syntheti
     srgb8 = np.round(linear_to_srgb(a) * 255).astype(np.uint8)
     return LoadedImage(path=name, linear=np.ascontiguousarray(a), srgb8=srgb8, alpha=None,
                        bit_depth=32, source_mode="linear", exif_orientation=1)
-
-
-def to_hwc(t: torch.Tensor) -> np.ndarray:
-    """(C, H, W) or (H, W) tensor -> (H, W, C) / (H, W) float32 numpy."""
-    a = t.detach().to("cpu", torch.float32)
-    return (a.permute(1, 2, 0) if a.ndim == 3 else a).numpy()
 
 
 def geometry_record(result: UnwrapResult) -> dict:

@@ -14,6 +14,7 @@ import json
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
+from collections.abc import Callable
 from pathlib import Path
 from types import MappingProxyType
 
@@ -57,6 +58,11 @@ class UVLayout:
     def n_vertices(self) -> int:
         return int(len(self.vertices))
 
+    def __reduce__(self):
+        # a layout travels to build workers inside their task; mappingproxy does not pickle
+        return _rebuild_layout, (self.name, self.vertices, self.triangles, self.uv, self.mirror,
+                                 self.triangle_region, dict(self.holes), dict(self.meta))
+
     def texel_positions(self, size: int) -> np.ndarray:
         """(V, 2) vertex positions in texel units of a size x size texture (x right, y down)."""
         return np.stack([self.uv[:, 0] * size, (1.0 - self.uv[:, 1]) * size], axis=1)
@@ -81,6 +87,10 @@ class UVLayout:
                 meta=MappingProxyType({**layout.meta, "subdivision_levels": levels}),
             )
         return layout
+
+
+def _rebuild_layout(name, vertices, triangles, uv, mirror, triangle_region, holes, meta) -> UVLayout:
+    return UVLayout(name, vertices, triangles, uv, mirror, triangle_region, MappingProxyType(holes), MappingProxyType(meta))
 
 
 def _load_npz(path: Path | None = None) -> UVLayout:
@@ -109,17 +119,35 @@ def load_layout(name_or_path: str | Path | None = None) -> UVLayout:
     """
     if name_or_path is None or str(name_or_path) == DEFAULT_LAYOUT:
         return _builtin()
-    if str(name_or_path) == "flame2020":
-        # FLAME's UV space, built from the user's FLAME files (--flame-dir / MKDATA_FLAME_DIR)
-        from mkdata.geometry.flame.backend import cached_flame, flame_dir
-
-        return cached_flame(flame_dir())[1]
+    provider = _PROVIDERS.get(str(name_or_path))
+    if provider is not None:
+        return provider()
     path = Path(name_or_path)
     if path.suffix.lower() == ".obj":
         return layout_from_obj(path)
     if path.suffix.lower() == ".npz" and path.is_file():
         return _load_npz(path)
+    if path.suffix == "" and not path.exists():
+        # the name of a layout that a geometry backend owns (flame2020) and nobody registered
+        raise LayoutError(f"unknown UV layout (built in: {DEFAULT_LAYOUT}; registered in this process: "
+                          f"{', '.join(sorted(_PROVIDERS)) or 'none'}; flame2020 needs --flame-dir DIR or "
+                          "MKDATA_FLAME_DIR; or give an .obj file)", name_or_path)
     raise LayoutError(f"unknown UV layout (expected {DEFAULT_LAYOUT!r} or an .obj file)", name_or_path)
+
+
+#: layouts registered by the geometry backends that own them (name -> a function that makes it)
+_PROVIDERS: dict[str, Callable[[], UVLayout]] = {}
+
+
+def register_layout(name: str, provider: Callable[[], UVLayout]) -> None:
+    """Make ``load_layout(name)`` return ``provider()`` in this process.
+
+    A geometry backend whose meshes come with their own UV space registers it here (the FLAME
+    backend registers ``flame2020``); the UV layer knows no backend.
+    """
+    if name == DEFAULT_LAYOUT:
+        raise LayoutError("the built-in layout cannot be replaced", name)
+    _PROVIDERS[name] = provider
 
 
 @functools.cache

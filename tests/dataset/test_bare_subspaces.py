@@ -146,7 +146,7 @@ def test_prior_dataset_outside_a_build_is_refused():
 
 
 def test_a_failed_reextraction_keeps_the_sample_as_it_was(own, tmp_path, monkeypatch):
-    import mkdata.dataset.build as build
+    import mkdata.dataset.worker as build
 
     src, dataset, _ = own
     copy = _copy(dataset, tmp_path)
@@ -262,12 +262,12 @@ def test_prior_dataset_folder_is_its_full_subspace(own, tmp_path):
     from mkdata.cli import app
     from mkdata.dataset.bare_subspaces import dataset_subspace
     from mkdata.makeup.bare_subspace import BareSubspace
-    from mkdata.steps.extract import resolve_extractor_spec
+    from mkdata.dataset.bare_subspaces import resolve_extractor_spec
 
     src, dataset, _ = own
     full = dataset / json.loads((dataset / "dataset.json").read_text())["bare_subspace"]["parts"]["full"]["file"]
     assert dataset_subspace(dataset) == full and resolve_extractor_spec(f"prior:{dataset}") == f"prior:{full}"
-    extractor = load_extractor(f"prior:{dataset}")
+    extractor = load_extractor(resolve_extractor_spec(f"prior:{dataset}"))
     expected = BareSubspace.load(full)
     assert extractor.bare_subspace.name == full.name
     torch.testing.assert_close(extractor.bare_subspace.basis, expected.basis, rtol=0, atol=0)
@@ -292,16 +292,20 @@ def test_prior_dataset_folder_is_its_full_subspace(own, tmp_path):
 
 
 def test_prior_dataset_folder_errors_say_why(own, tmp_path):
+    from mkdata.dataset.bare_subspaces import resolve_extractor_spec
+
     src, dataset, _ = own
+    with pytest.raises(ConfigError, match="resolve it to its subspace file first"):
+        load_extractor(f"prior:{dataset}")  # below the dataset layer a folder is not looked into
     with pytest.raises(ConfigError, match="not a dataset of mkdata build"):
-        load_extractor(f"prior:{tmp_path}")
+        resolve_extractor_spec(f"prior:{tmp_path}")
     copy = _copy(dataset, tmp_path)
     build_dataset(src, copy, pipeline=TINY, workers=0, bare_min_faces=7)
     with pytest.raises(ConfigError, match="6 ok non-makeup faces, fewer than 7"):
-        load_extractor(f"prior:{copy}")
+        resolve_extractor_spec(f"prior:{copy}")
     gone = tmp_path / "gone"
     shutil.copytree(dataset, gone, symlinks=True)
     for model in (gone / "models").glob("bare-full-*.npz"):
         model.unlink()
     with pytest.raises(ConfigError, match="is gone"):
-        load_extractor(f"prior:{gone}")
+        resolve_extractor_spec(f"prior:{gone}")

@@ -115,7 +115,15 @@ def test_other_source_or_uv_space_or_foreign_folder_is_refused(built, tmp_path, 
     src, dataset, _ = built
     with pytest.raises(DatasetMismatchError, match="built from"):
         build_dataset(tmp_path, dataset, pipeline=TINY)
+    import dataclasses
+
+    from mkdata.errors import LayoutError
+    from mkdata.uv.layout import load_layout, register_layout
+
+    register_layout("other-space", lambda: dataclasses.replace(load_layout(), name="other-space"))
     with pytest.raises(DatasetMismatchError, match="mixing UV spaces"):
+        build_dataset(src, dataset, pipeline=TINY, uv_layout="other-space")
+    with pytest.raises(LayoutError, match="unknown UV layout"):  # before the dataset is touched
         build_dataset(src, dataset, pipeline=TINY, uv_layout="flame-2020")
     foreign = tmp_path / "foreign"
     foreign.mkdir()

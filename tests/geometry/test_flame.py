@@ -12,7 +12,7 @@ import torch
 from mkdata.errors import ConfigError
 from mkdata.geometry.flame.fit import FlameFitSettings, fit_landmarks, project
 from mkdata.geometry.flame.model import FlameLayer, landmarks_3d, load_flame, rodrigues
-from mkdata.geometry.flame.testing import write_fake_flame
+from tests.flame_files import write_fake_flame
 from mkdata.geometry.flame.unpickle import load_pickle
 
 
@@ -114,17 +114,19 @@ def test_pipeline_and_dataset_in_flame_uv_space(flame_dir, portraits, tmp_path, 
     from mkdata.config import load_pipeline
     from mkdata.dataset import build_dataset, read_catalog
     from mkdata.dataset.build import DatasetMismatchError
-    from mkdata.geometry.flame.backend import FLAME_DIR_ENV, FlameBackend
+    from mkdata.face_setup import resolve_face_setup
+    from mkdata.geometry.flame.backend import FlameBackend
     from mkdata.geometry.flame.photometric import PhotometricSettings
     from mkdata.pipeline import run_portrait, write_run
     from mkdata.uv.layout import load_layout
 
     tiny = str(Path(__file__).resolve().parents[1] / "data" / "tiny-pipeline.toml")
-    monkeypatch.setenv(FLAME_DIR_ENV, str(flame_dir))
     backend = FlameBackend(flame_dir, settings=FlameFitSettings(iterations=120),
                            photometric=PhotometricSettings(uv_size=128, iterations=20))
     config = load_pipeline(tiny)
-    result = run_portrait(portraits["grace_hopper"], config=config, detector=backend, layout=backend.layout)
+    setup = resolve_face_setup(config, face_model="flame", flame_dir=flame_dir)
+    assert setup.uv_layout == "flame2020" and setup.prior is not None  # AlbedoMM's, as in the paper
+    result = run_portrait(portraits["grace_hopper"], setup=setup, detector=backend)
     assert result.decomposition.unwrapped.layout.name == "flame2020"
     assert result.decomposition.coarse.albedo.shape == (3, 128, 128)
     assert load_layout("flame2020").n_vertices == backend.layout.n_vertices
@@ -147,7 +149,7 @@ def test_photometric_refinement_improves_a_noisy_landmark_fit(model):
     """A synthetic render of a known FLAME face; landmarks with 4 px of noise; the photometric
     term (paper weights) pulls the geometry closer to the truth than the landmarks alone."""
     from mkdata.geometry.flame.photometric import PhotometricSettings, refine_photometric
-    from mkdata.geometry.flame.testing import photometric_scene
+    from tests.flame_files import photometric_scene
 
     scene = photometric_scene(model)
     noisy = scene["landmarks"] + np.random.default_rng(1).normal(0, 4, scene["landmarks"].shape)
@@ -165,8 +167,7 @@ def test_cli_face_model_flame(flame_dir, portraits, tmp_path, monkeypatch):
 
     from mkdata.cli import app
 
-    monkeypatch.setenv("MKDATA_FLAME_DIR", "")  # recorded, so teardown unsets what the CLI sets
-    monkeypatch.delenv("MKDATA_FLAME_DIR")
+    monkeypatch.delenv("MKDATA_FLAME_DIR", raising=False)
     tiny = str(Path(__file__).resolve().parents[1] / "data" / "tiny-pipeline.toml")
     runner = CliRunner()
     result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path / "u"), "--pipeline", tiny,

@@ -110,7 +110,8 @@ def test_the_lip_test_judges_the_texels_the_photo_showed(raster):
 
 def test_natural_colours_measured_on_faces_of_known_colour(raster, tmp_path):
     from mkdata.errors import ConfigError
-    from mkdata.makeup.natural_colours import NaturalColours, measure_natural_colours
+    from mkdata.makeup.natural_colours import NaturalColours
+    from mkdata.makeup.training import measure_natural_colours
 
     raw = PriorExtractor(natural=None)
     lips, eyes = raster.masks["lips"], raster.masks["eye_surrounds"]

@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 
 from mkdata.cli import app
 from mkdata.errors import ConfigError
-from mkdata.model.makeup_model import MakeupModel, compose, fit_dataset
+from mkdata.dataset.model_fit import fit_dataset
+from mkdata.model.makeup_model import MakeupModel, compose
 
 runner = CliRunner()
 

@@ -3,7 +3,6 @@ layout (``flame2020``): the rest of the pipeline runs on it unchanged."""
 
 from __future__ import annotations
 
-import os
 from functools import lru_cache
 from pathlib import Path
 
@@ -18,21 +17,26 @@ from mkdata.geometry.flame.model import FlameLayer, FlameModel, load_flame, rodr
 from mkdata.geometry.flame.photometric import PhotometricSettings, refine_photometric
 from mkdata.geometry.mesh import vertex_normals
 
-#: Environment variable the CLI sets from ``--flame-dir`` so that later steps find the layout.
-FLAME_DIR_ENV = "MKDATA_FLAME_DIR"
-
-
 @lru_cache(maxsize=2)
 def cached_flame(folder: str) -> tuple[FlameModel, object]:
     model = load_flame(folder)
     return model, flame_layout(model)
 
 
-def flame_dir(folder: str | Path | None = None) -> str:
-    folder = folder or os.environ.get(FLAME_DIR_ENV)
+def flame_dir(folder: str | Path | None) -> str:
     if not folder:
-        raise ConfigError(f"the {LAYOUT_NAME} UV layout needs the FLAME files: pass --flame-dir DIR (or set {FLAME_DIR_ENV})")
+        raise ConfigError(f"the {LAYOUT_NAME} UV layout needs the FLAME files: pass --flame-dir DIR")
     return str(Path(folder).resolve())
+
+
+def register_flame_layout(folder: str | Path, *, load: bool = True):
+    """Register FLAME's UV layout (``flame2020``) of ``folder`` with :func:`mkdata.uv.layout.load_layout`
+    for this process and return it (``load=False``: register only, loaded on first use)."""
+    from mkdata.uv.layout import register_layout
+
+    folder = flame_dir(folder)
+    register_layout(LAYOUT_NAME, lambda: cached_flame(folder)[1])
+    return cached_flame(folder)[1] if load else None
 
 
 class FlameBackend:
@@ -49,6 +53,7 @@ class FlameBackend:
 
         self.folder = flame_dir(folder)
         self.model, self.layout = cached_flame(self.folder)
+        register_flame_layout(self.folder, load=False)
         if self.model.landmarks is None:
             raise ConfigError("fitting FLAME needs its landmark embedding (landmark_embedding.npy)", self.folder)
         self.settings = settings
@@ -95,7 +100,7 @@ def flame_albedo_prior_for(model: FlameModel, layout, size: int):
     return _albedo_prior(model, rasterize_layout(layout, size))
 
 
-def flame_albedo_prior(raster, folder: str | Path | None = None):
+def flame_albedo_prior(raster, folder: str | Path):
     """AlbedoMM's FLAME albedo (diffuse and specular mean and PCA) as the coarse step's prior, at
     the raster's size (FLAME texture images: row 0 at v = 1, as mkdata's). None when the FLAME
     folder has no albedo model."""

@@ -1,0 +1,130 @@
+"""Executors of a build: worker processes on this machine (:func:`run_local`) or Ray core tasks
+(:func:`run_ray`). Each yields the rows of its tasks as they finish."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+from mkdata.dataset.journal import now_utc, write_journal_row
+from mkdata.dataset.worker import _worker_setup, build_sample, sample_row_base, worker_init
+from mkdata.errors import ConfigError
+
+#: a sample whose worker died this many times (killed, out of memory) is marked failed
+MAX_WORKER_DEATHS = 3
+
+
+
+def died_row(task: dict, deaths: int) -> dict:
+    row = sample_row_base(task["sample"], task)
+    row.update(status="failed", failure="environment", built_at=now_utc(),
+               error=f"the worker building it died {deaths} times (killed, or out of memory)")
+    write_journal_row(Path(task["dataset"]), row)
+    return row
+
+
+def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] | None = None,
+              max_deaths: int = MAX_WORKER_DEATHS) -> Iterator[dict]:
+    """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) in ``workers``
+    processes (0: in this process), as they finish.
+
+    A worker that dies (``kill -9``, the kernel's OOM killer) breaks the process pool: the pool is
+    started again and the samples that were running are submitted again; one that was running at
+    ``max_deaths`` deaths is returned as a failed row. At most ``workers`` samples run at a time,
+    so a death is charged only to the samples that were running.
+    """
+    function = function or build_sample
+    if workers <= 0:
+        for task in tasks:
+            yield function(task)
+        return
+    import multiprocessing as mp
+    from collections import deque
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    queue = deque(tasks)
+    deaths: dict[int, int] = {}
+    while queue:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                   initializer=worker_init, initargs=(1, os.getpid()))
+        running: dict = {}
+        try:
+            broken = False
+            while (queue or running) and not broken:
+                while queue and len(running) < workers:
+                    try:
+                        future = pool.submit(function, queue[0])
+                    except BrokenProcessPool:  # a worker died since the last result
+                        broken = True
+                        break
+                    running[future] = queue.popleft()
+                if not running:
+                    break
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    task = running.pop(future)
+                    try:
+                        row = future.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        running[future] = task  # charged below with the others that were running
+                        continue
+                    yield row
+            lost = list(running.values())
+            running.clear()
+            for task in reversed(lost):
+                key = id(task)
+                deaths[key] = deaths.get(key, 0) + 1
+                if deaths[key] >= max_deaths:
+                    yield died_row(task, deaths[key])
+                else:
+                    queue.appendleft(task)
+        except BaseException:
+            for future in running:
+                future.cancel()
+            raise
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _ray_call(function, task: dict) -> dict:
+    _worker_setup(1)
+    return function(task)
+
+
+def run_ray(tasks: list[dict], workers: int, address: str | None, gpus_per_task: float = 0.0,
+            function: Callable[[dict], dict] | None = None) -> Iterator[dict]:
+    """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) as Ray core tasks
+    (a local Ray instance when ``address`` is None)."""
+    function = function or build_sample
+    try:
+        import ray
+    except ImportError as exc:
+        raise ConfigError("--executor ray needs the 'ray' package (pip install 'mkdata[ray]')") from exc
+    started = False
+    if not ray.is_initialized():
+        options = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+        if address:
+            ray.init(address=address, **options)
+        else:
+            ray.init(num_cpus=max(1, workers), object_store_memory=256 * 1024 * 1024, **options)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, num_gpus=gpus_per_task, max_retries=1)(_ray_call)
+        pending = [remote.remote(function, task) for task in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def execute(tasks: list[dict], executor: str, workers: int, ray_address: str | None, gpus_per_task: float,
+             function: Callable[[dict], dict] | None = None) -> Iterator[dict]:
+    if executor == "ray":
+        return run_ray(tasks, workers, ray_address, gpus_per_task, function=function)
+    return run_local(tasks, workers, function=function)
+

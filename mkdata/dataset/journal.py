@@ -1,0 +1,169 @@
+"""The dataset's journal and lock: one JSON row per built sample (``rows/<id>.json``) with the
+size and sha256 of every file it published, the ``flock`` that keeps a second build out, and the
+clean-up of what a killed build left (see :mod:`mkdata.dataset.build` for the order of writes)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import fcntl
+import json
+import os
+import shutil
+import socket
+from pathlib import Path
+
+from mkdata.dataset.bare_subspaces import MODELS_DIR
+from mkdata.dataset.catalog import write_json_atomic
+from mkdata.dataset.ingest import sha256_file
+from mkdata.errors import MkdataError
+
+#: keys of a journal row that are not catalog columns: the files' sizes and hashes, and whether a
+#: failure was the input's or the machine's
+JOURNAL_ONLY = ("files", "failure")
+
+
+
+class DatasetLockedError(MkdataError):
+    """Another build holds the dataset."""
+
+
+class DatasetMismatchError(MkdataError):
+    """The dataset was built from another source or in another UV space."""
+
+
+def now_utc() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat()
+
+
+def write_journal_row(dataset: Path, row: dict) -> None:
+    """Write a sample's journal row; a full disk loses the row (the driver still gets it, and the
+    next build retries the sample), never the build."""
+    try:
+        write_json_atomic(dataset / "rows" / f"{row['id']}.json", row)
+    except OSError as error:
+        if row.get("status") == "ok":
+            row.update(status="failed", error=f"cannot write the journal row ({error.strerror or error})",
+                       failure="environment")
+
+
+def file_records(dataset: Path, folder: Path) -> dict:
+    """``{path relative to the dataset: [size, sha256]}`` of every file of a published version."""
+    return {path.relative_to(dataset).as_posix(): [path.stat().st_size, sha256_file(path)]
+            for path in sorted(p for p in folder.rglob("*") if p.is_file())}
+
+
+def verify_row(dataset: Path, row: dict, *, hashes: bool = False) -> str | None:
+    """Why the files of an ok row do not match what its journal recorded (None: they do). Sizes
+    always; sha256 too with ``hashes``. Rows written before records existed check existence."""
+    records = row.get("files")
+    if not records:
+        return None if (dataset / str(row.get("exr_path"))).is_file() else "materials.exr is missing"
+    for rel, (size, sha) in records.items():
+        path = dataset / rel
+        try:
+            actual = path.stat().st_size
+        except OSError:
+            return f"{rel} is missing"
+        if actual != size:
+            return f"{rel} is {actual} bytes, the journal recorded {size}"
+        if hashes and sha256_file(path) != sha:
+            return f"{rel} does not match its recorded sha256"
+    return None
+
+
+def read_journal(dataset: Path, *, verify: bool = False) -> dict[str, dict]:
+    """Rows of ``rows/*.json`` whose files are whole: an ok row whose files are missing or differ
+    in size from the journal's record (in sha256 too with ``verify``) is dropped, so the sample is
+    built again."""
+    rows = {}
+    folder = dataset / "rows"
+    if not folder.is_dir():
+        return rows
+    for path in sorted(folder.glob("*.json")):
+        try:
+            row = json.loads(path.read_text())
+        except (OSError, ValueError):
+            path.unlink(missing_ok=True)
+            continue
+        if row.get("status") == "ok" and verify_row(dataset, row, hashes=verify) is not None:
+            path.unlink(missing_ok=True)
+            continue
+        rows[row["id"]] = row
+    return rows
+
+
+class DatasetLock:
+    """An exclusive, non-blocking ``flock`` on ``DATASET/.lock``."""
+
+    def __init__(self, dataset: Path) -> None:
+        self.path = dataset / ".lock"
+        self.handle = None
+
+    def __enter__(self) -> "DatasetLock":
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            handle = open(self.path, "a+")
+        except OSError as exc:
+            raise MkdataError(f"cannot create the dataset lock ({exc.strerror or exc})", self.path) from None
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "unknown"
+            handle.close()
+            raise DatasetLockedError(f"another mkdata build is running on this dataset ({holder}); wait for it or stop it",
+                                     self.path.parent) from None
+        try:
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"pid {os.getpid()} on {socket.gethostname()} since {now_utc()}\n")
+            handle.flush()
+        except OSError as exc:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+            handle.close()
+            raise MkdataError(f"cannot write the dataset lock ({exc.strerror or exc}); nothing was changed", self.path) from None
+        self.handle = handle
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.handle is not None:
+            self.handle.truncate(0)
+            fcntl.flock(self.handle, fcntl.LOCK_UN)
+            self.handle.close()
+
+
+def clean_leftovers(dataset: Path) -> None:
+    """Remove what a killed build left half-written (only called under the lock)."""
+    for staging in (dataset / "samples").glob("*/.tmp-*"):
+        shutil.rmtree(staging, ignore_errors=True)
+    for tmp in list((dataset / "rows").glob(".*.tmp-*")) + list(dataset.glob(".*.tmp-*")):
+        tmp.unlink(missing_ok=True)
+    for link in dataset.glob(".catalog-link-*"):
+        link.unlink(missing_ok=True)
+    for tmp in (dataset / MODELS_DIR).glob(".*.tmp*"):
+        tmp.unlink(missing_ok=True)
+
+
+def collect_garbage(dataset: Path, rows: dict[str, dict]) -> None:
+    """Delete sample versions that no committed row refers to."""
+    keep = {str(Path(r["exr_path"]).parent) for r in rows.values() if r.get("exr_path")}
+    samples = dataset / "samples"
+    if not samples.is_dir():
+        return
+    for sample_dir in samples.iterdir():
+        for version in sample_dir.iterdir():
+            if not version.name.startswith(".") and str(version.relative_to(dataset)) not in keep:
+                shutil.rmtree(version, ignore_errors=True)
+        if not any(sample_dir.iterdir()):
+            sample_dir.rmdir()
+
+
+def read_manifest(dataset: Path) -> dict | None:
+    path = dataset / "dataset.json"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except ValueError as exc:
+        raise DatasetMismatchError(f"dataset.json is not valid JSON ({exc})", path) from exc
+
