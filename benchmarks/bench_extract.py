@@ -30,8 +30,12 @@ def _subspace(raster, components: int = 20):
     from mkdata.model.pca import TexturePCA
     from mkdata.synthetic import skin_albedo
 
-    faces = np.stack([skin_albedo(raster, np.random.default_rng(100 + i)).numpy() for i in range(2 * components)])
-    pca = TexturePCA(components, raster.masks["skin"].numpy(), batch_size=len(faces)).fit(iter([faces]))
+    faces = np.stack(
+        [skin_albedo(raster, np.random.default_rng(100 + i)).numpy() for i in range(2 * components)]
+    )
+    pca = TexturePCA(components, raster.masks["skin"].numpy(), batch_size=len(faces)).fit(
+        iter([faces])
+    )
     model = MakeupModel("albedo", pca, faces.mean(0), {"uv_layout": raster.layout.name})
     return BareSubspace.from_model(model, "procedural-k20")
 
@@ -42,11 +46,20 @@ def _learned(raster, device: str):
     from mkdata.synthetic import skin_albedo
 
     bare = [skin_albedo(raster, np.random.default_rng(i)) for i in range(2)]
-    made = [apply_makeup(b, sample_spec(np.random.default_rng(10 + i)), raster).albedo for i, b in enumerate(bare)]
+    made = [
+        apply_makeup(b, sample_spec(np.random.default_rng(10 + i)), raster).albedo
+        for i, b in enumerate(bare)
+    ]
     with tempfile.TemporaryDirectory(prefix="mkdata-bench-extract-") as tmp:
         path = Path(tmp) / "e.pt"
-        train_extractor(AlbedoSet(makeup=made, bare=bare), raster, TrainSettings(uv_size=raster.size, steps=1, checkpoint_every=1),
-                        path, device=device, resume=False)
+        train_extractor(
+            AlbedoSet(makeup=made, bare=bare),
+            raster,
+            TrainSettings(uv_size=raster.size, steps=1, checkpoint_every=1),
+            path,
+            device=device,
+            resume=False,
+        )
         return LearnedExtractor(path, device=device)  # the weights are loaded: the file may go
 
 
@@ -61,20 +74,39 @@ def run(*, repeats: int, device: str, timed) -> dict:
     rows = []
     for size in (256, 512):
         raster = rasterize_layout(layout, size)
-        inputs = [apply_makeup(skin_albedo(raster, np.random.default_rng(i)), sample_spec(np.random.default_rng(50 + i)), raster).albedo
-                  for i in range(3)]
-        extractors = {"prior": PriorExtractor(), "prior+subspace": PriorExtractor(bare_subspace=_subspace(raster)), "E": learned}
+        inputs = [
+            apply_makeup(
+                skin_albedo(raster, np.random.default_rng(i)),
+                sample_spec(np.random.default_rng(50 + i)),
+                raster,
+            ).albedo
+            for i in range(3)
+        ]
+        extractors = {
+            "prior": PriorExtractor(),
+            "prior+subspace": PriorExtractor(bare_subspace=_subspace(raster)),
+            "E": learned,
+        }
         for name, extractor in extractors.items():
             seconds = []
             for albedo in inputs:
-                extractor.extract(albedo, raster)  # warm-up (resampled subspace, first-call allocations)
+                extractor.extract(
+                    albedo, raster
+                )  # warm-up (resampled subspace, first-call allocations)
                 for _ in range(max(1, repeats)):
                     start = time.perf_counter()
                     extractor.extract(albedo, raster)
                     if device.startswith("cuda"):
                         torch.cuda.synchronize()
                     seconds.append(time.perf_counter() - start)
-            rows.append({"extractor": name, "uv_size": size, "median_s": statistics.median(seconds), "runs": len(seconds)})
+            rows.append(
+                {
+                    "extractor": name,
+                    "uv_size": size,
+                    "median_s": statistics.median(seconds),
+                    "runs": len(seconds),
+                }
+            )
             print(rows[-1], flush=True)
     return {"extractors": rows}
 

@@ -34,7 +34,9 @@ def run(*, repeats: int, device: str, timed) -> dict:
             image = load_image(path)
             view = face_view(detector.detect(image.srgb8), layout)
             labels = resize_nearest(load_label_map(seg), image.height, image.width)
-            mask = mask_from_mesh(torch.from_numpy(image.linear).permute(2, 0, 1), view).numpy() > 0.5
+            mask = (
+                mask_from_mesh(torch.from_numpy(image.linear).permute(2, 0, 1), view).numpy() > 0.5
+            )
             covered = view.full_size(view.fragments.covered.float()).numpy() > 0.5
             occ = covered & np.isin(labels, occluders)
             face = covered & np.isin(labels, order.texture_ids())

@@ -24,7 +24,12 @@ def _textures(n: int, size: int, seed: int = 0) -> np.ndarray:
     raster = rasterize_layout(load_layout(), size)
     rng = np.random.default_rng(seed)
     base = skin_albedo(raster, rng)
-    looks = [apply_makeup(base, sample_spec(np.random.default_rng(seed + i)), raster).makeup_blend.numpy() for i in range(32)]
+    looks = [
+        apply_makeup(
+            base, sample_spec(np.random.default_rng(seed + i)), raster
+        ).makeup_blend.numpy()
+        for i in range(32)
+    ]
     # N textures: the 32 looks mixed at random (a realistic low-rank-plus-noise family)
     weights = rng.dirichlet(np.ones(32) * 0.3, size=n).astype(np.float32)
     return np.einsum("nl,lchw->nchw", weights, np.stack(looks)), raster.masks["skin"].numpy()
@@ -37,7 +42,7 @@ def run(*, repeats: int, device: str, timed) -> dict:
     for size in (128, 256):
         for n in (100, 400):
             X, mask = _textures(n, size)
-            batches = [X[i:i + 64] for i in range(0, n, 64)]
+            batches = [X[i : i + 64] for i in range(0, n, 64)]
             seconds, peaks = [], []
             for _ in range(max(1, repeats // 2)):
                 tracemalloc.start()
@@ -47,26 +52,42 @@ def run(*, repeats: int, device: str, timed) -> dict:
                 peaks.append(tracemalloc.get_traced_memory()[1] / 2**20)
                 tracemalloc.stop()
             d = 3 * int(mask.sum())
-            rows.append({"uv_size": size, "n": n, "components": 40, "dims": d, "median_s": statistics.median(seconds),
-                         "peak_fit_mib": statistics.median(peaks), "bound_mib": 56 * d * (64 + 40 + 1) / 2**20,
-                         "data_mib": X.nbytes / 2**20})
+            rows.append(
+                {
+                    "uv_size": size,
+                    "n": n,
+                    "components": 40,
+                    "dims": d,
+                    "median_s": statistics.median(seconds),
+                    "peak_fit_mib": statistics.median(peaks),
+                    "bound_mib": 56 * d * (64 + 40 + 1) / 2**20,
+                    "data_mib": X.nbytes / 2**20,
+                }
+            )
             print(rows[-1], flush=True)
-    return {"pca_fit": rows, "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    return {
+        "pca_fit": rows,
+        "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
 
 
 def run_train(*, repeats: int, device: str, timed) -> dict:
+    import tempfile
+    from pathlib import Path
+
     from mkdata.makeup.synthetic import apply_makeup, sample_spec
     from mkdata.makeup.training import AlbedoSet, TrainSettings, train_extractor
     from mkdata.synthetic import skin_albedo
     from mkdata.uv.layout import load_layout, rasterize_layout
-    import tempfile
-    from pathlib import Path
 
     out = {}
     for size in (128, 256):
         raster = rasterize_layout(load_layout(), size)
         bare = [skin_albedo(raster, np.random.default_rng(i)) for i in range(4)]
-        made = [apply_makeup(b, sample_spec(np.random.default_rng(10 + i)), raster).albedo for i, b in enumerate(bare)]
+        made = [
+            apply_makeup(b, sample_spec(np.random.default_rng(10 + i)), raster).albedo
+            for i, b in enumerate(bare)
+        ]
         steps = 6
         with tempfile.TemporaryDirectory() as tmp:
             times = []
@@ -76,15 +97,27 @@ def run_train(*, repeats: int, device: str, timed) -> dict:
                 times.append(now - _t[0])
                 _t[0] = now
 
-            train_extractor(AlbedoSet(makeup=made, bare=bare), raster,
-                            TrainSettings(uv_size=size, steps=steps, checkpoint_every=1000), Path(tmp) / "e.pt",
-                            device=device, resume=False, progress=progress)
-        out[str(size)] = {"seconds_per_step_median": statistics.median(times[1:]), "steps": steps, "batch_size": 2}
+            train_extractor(
+                AlbedoSet(makeup=made, bare=bare),
+                raster,
+                TrainSettings(uv_size=size, steps=steps, checkpoint_every=1000),
+                Path(tmp) / "e.pt",
+                device=device,
+                resume=False,
+                progress=progress,
+            )
+        out[str(size)] = {
+            "seconds_per_step_median": statistics.median(times[1:]),
+            "steps": steps,
+            "batch_size": 2,
+        }
         print(size, out[str(size)], flush=True)
     return {"extractor_training": out}
 
 
-def fit_on_dataset(dataset, components: int = 40, kinds=("residual", "alpha", "albedo"), augment: bool = False) -> dict:
+def fit_on_dataset(
+    dataset, components: int = 40, kinds=("residual", "alpha", "albedo"), augment: bool = False
+) -> dict:
     """The three models on a built dataset: seconds, peak traced memory of the fit (the model
     and its batches; the EXR reading included), the bound, and the held-out curves."""
     import sys
@@ -92,22 +125,44 @@ def fit_on_dataset(dataset, components: int = 40, kinds=("residual", "alpha", "a
 
     from mkdata.dataset.model_fit import fit_dataset
 
-    out = {"dataset": str(dataset), "command": " ".join([Path(sys.executable).name, *sys.argv]), "fits": []}
+    out = {
+        "dataset": str(dataset),
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "fits": [],
+    }
     for kind in kinds:
         tracemalloc.start()
         start = time.perf_counter()
-        model = fit_dataset(dataset, kind=kind, n_components=components, holdout=0.1, augment_flip=augment,
-                            where=None if kind == "albedo" else "label != 'non-makeup'")
+        model = fit_dataset(
+            dataset,
+            kind=kind,
+            n_components=components,
+            holdout=0.1,
+            augment_flip=augment,
+            where=None if kind == "albedo" else "label != 'non-makeup'",
+        )
         seconds = time.perf_counter() - start
         peak = tracemalloc.get_traced_memory()[1] / 2**20
         tracemalloc.stop()
         curve = model.meta["holdout_rmse_by_k"]
-        out["fits"].append({"kind": kind, "samples": len(model.meta["sample_ids"]), "holdout": len(model.meta["holdout_ids"]),
-                            "augment_flip": augment, "seconds": seconds, "peak_traced_mib": peak,
-                            "bound_mib": model.meta["peak_memory_bound_mib"],
-                            "explained_variance": float(model.pca.explained_variance_ratio_.sum()),
-                            "holdout_rmse": {k: curve[k] for k in sorted(curve, key=int) if int(k) in (0, 1, 2, 5, 10, 20, 40)},
-                            "holdout_rmse_by_k": curve})
+        out["fits"].append(
+            {
+                "kind": kind,
+                "samples": len(model.meta["sample_ids"]),
+                "holdout": len(model.meta["holdout_ids"]),
+                "augment_flip": augment,
+                "seconds": seconds,
+                "peak_traced_mib": peak,
+                "bound_mib": model.meta["peak_memory_bound_mib"],
+                "explained_variance": float(model.pca.explained_variance_ratio_.sum()),
+                "holdout_rmse": {
+                    k: curve[k]
+                    for k in sorted(curve, key=int)
+                    if int(k) in (0, 1, 2, 5, 10, 20, 40)
+                },
+                "holdout_rmse_by_k": curve,
+            }
+        )
         print({k: v for k, v in out["fits"][-1].items() if k != "holdout_rmse_by_k"}, flush=True)
     return out
 
@@ -119,7 +174,9 @@ if __name__ == "__main__":
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--dataset", type=Path, default=None, help="fit the three models on this dataset instead")
+    parser.add_argument(
+        "--dataset", type=Path, default=None, help="fit the three models on this dataset instead"
+    )
     parser.add_argument("--components", type=int, default=40)
     parser.add_argument("--augment-flip", action="store_true")
     parser.add_argument("--out", type=Path, default=None)
@@ -127,7 +184,10 @@ if __name__ == "__main__":
     if args.dataset:
         result = fit_on_dataset(args.dataset, args.components, augment=args.augment_flip)
     else:
-        result = {**run(repeats=2, device=args.device, timed=None), **run_train(repeats=2, device=args.device, timed=None)}
+        result = {
+            **run(repeats=2, device=args.device, timed=None),
+            **run_train(repeats=2, device=args.device, timed=None),
+        }
     text = json.dumps(result, indent=1)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

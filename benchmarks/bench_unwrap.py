@@ -26,9 +26,14 @@ def run(*, repeats: int, device: str, timed) -> dict:
     images = list(demo_portraits().values())
     mt = sorted((SHARED / "mt-sample" / "images").rglob("*.png"))[:20] if SHARED.is_dir() else []
     sync = torch.cuda.synchronize if device.startswith("cuda") else None
-    out: dict = {"images": [str(p) for p in images] + [f"{len(mt)} of ../shared/data/mt-sample"], "stages": {}}
+    out: dict = {
+        "images": [str(p) for p in images] + [f"{len(mt)} of ../shared/data/mt-sample"],
+        "stages": {},
+    }
     loaded = [load_image(p) for p in images + mt]
-    out["stages"]["detect"] = timed(lambda: [detector.detect(im.srgb8) for im in loaded[:2]], repeats, sync=None)
+    out["stages"]["detect"] = timed(
+        lambda: [detector.detect(im.srgb8) for im in loaded[:2]], repeats, sync=None
+    )
     out["stages"]["detect"]["per_image_median_s"] = out["stages"]["detect"]["median_s"] / 2
     geometries = [detector.detect(im.srgb8) for im in loaded]
     for size in (256, 512, 1024):
@@ -43,7 +48,10 @@ def run(*, repeats: int, device: str, timed) -> dict:
                     unwrap(photo, view, raster)
 
                 per_image.append(timed(step, repeats, sync=sync)["median_s"])
-            out["stages"][f"unwrap_{size}_sub{subdivision}"] = {"median_s": statistics.median(per_image), "n_images": len(per_image)}
+            out["stages"][f"unwrap_{size}_sub{subdivision}"] = {
+                "median_s": statistics.median(per_image),
+                "n_images": len(per_image),
+            }
     # detect + unwrap at 512, per image, the figure the README quotes
     raster = rasterize_layout(layout, 512, device=device)
     total = []
@@ -61,6 +69,8 @@ def run(*, repeats: int, device: str, timed) -> dict:
     out["layout_raster_512_s"] = time.perf_counter() - start
     tex = torch.as_tensor(layout.texel_positions(1024), device=device)
     tris = torch.as_tensor(layout.triangles, device=device)
-    out["rasterize_1024_s"] = timed(lambda: rasterize(tex, tris, 1024, 1024), repeats, sync=sync)["median_s"]
+    out["rasterize_1024_s"] = timed(lambda: rasterize(tex, tris, 1024, 1024), repeats, sync=sync)[
+        "median_s"
+    ]
     detector.close()
     return out

@@ -43,7 +43,9 @@ def main() -> int:
     parser.add_argument("--folder", default="mt-sample")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--uv-size", type=int, default=None, help="override the preset's UV size")
-    parser.add_argument("--labelled-only", action="store_true", help="only images with the dataset's label map")
+    parser.add_argument(
+        "--labelled-only", action="store_true", help="only images with the dataset's label map"
+    )
     args = parser.parse_args()
     keep_freed_memory()  # as the mkdata command runs (mkdata.runtime)
     root = SHARED / args.folder
@@ -62,21 +64,52 @@ def main() -> int:
     for path in images:
         seg = label_map(root, path)
         start = time.perf_counter()
-        unwrapped = unwrap_portrait(path, config=config, detector=detector, layout=layout, mask_path=seg if seg.exists() else None)
+        unwrapped = unwrap_portrait(
+            path,
+            config=config,
+            detector=detector,
+            layout=layout,
+            mask_path=seg if seg.exists() else None,
+        )
         result = decompose(unwrapped, config)
-        rows.append({"image": str(path.relative_to(root)), "mask": "labels" if seg.exists() else "mesh",
-                     "seconds": time.perf_counter() - start,
-                **table1_metrics(result, {"observed_texture": unwrapped.texture.observed, "completed_texture": result.completion.texture})})
+        rows.append(
+            {
+                "image": str(path.relative_to(root)),
+                "mask": "labels" if seg.exists() else "mesh",
+                "seconds": time.perf_counter() - start,
+                **table1_metrics(
+                    result,
+                    {
+                        "observed_texture": unwrapped.texture.observed,
+                        "completed_texture": result.completion.texture,
+                    },
+                ),
+            }
+        )
         print(json.dumps({k: rows[-1][k] for k in ("image", "refined")}), flush=True)
     summary = {}
-    for row_name in ("coarse_no_specular", "coarse", "refined", "observed_texture", "completed_texture"):
-        summary[row_name] = {m: statistics.median(r[row_name][m] for r in rows) for m in ("rmse", "ssim")}
+    for row_name in (
+        "coarse_no_specular",
+        "coarse",
+        "refined",
+        "observed_texture",
+        "completed_texture",
+    ):
+        summary[row_name] = {
+            m: statistics.median(r[row_name][m] for r in rows) for m in ("rmse", "ssim")
+        }
     out = {
-        "protocol": "sRGB [0,1], image skin region (label map where present, else mesh mask), medians over images",
-        "data": f"../shared/data/{args.folder}", "pipeline": config.name, "uv_size": config.uv_size, "n_images": len(rows),
-        "command": " ".join(sys.argv), "median": summary,
+        "protocol": "sRGB [0,1], image skin region (label map where present, else mesh mask), "
+        "medians over images",
+        "data": f"../shared/data/{args.folder}",
+        "pipeline": config.name,
+        "uv_size": config.uv_size,
+        "n_images": len(rows),
+        "command": " ".join(sys.argv),
+        "median": summary,
         "median_seconds_per_image": statistics.median(r["seconds"] for r in rows),
-        "paper_table1": {"rmse": [0.053, 0.063], "ssim": [0.951, 0.968]}, "per_image": rows,
+        "paper_table1": {"rmse": [0.053, 0.063], "ssim": [0.951, 0.968]},
+        "per_image": rows,
     }
     text = json.dumps(out, indent=1)
     if args.out:

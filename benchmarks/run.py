@@ -54,8 +54,12 @@ def speed_probe() -> dict:
         copy = 10 * 2 * src.numel() * 4 / (time.perf_counter() - start) / 1e9
     finally:
         torch.set_num_threads(threads)
-    return {"python_loop_1M_s": loop, "small_torch_op_us": op * 1e6,
-            "matmul_1024_gflops_1thread": gflops, "copy_gb_s_1thread": copy}
+    return {
+        "python_loop_1M_s": loop,
+        "small_torch_op_us": op * 1e6,
+        "matmul_1024_gflops_1thread": gflops,
+        "copy_gb_s_1thread": copy,
+    }
 
 
 def machine(device: str) -> dict:
@@ -86,7 +90,12 @@ def timed(fn, repeats: int, warmup: int = 1, sync=None) -> dict:
         if sync:
             sync()
         seconds.append(time.perf_counter() - start)
-    return {"median_s": statistics.median(seconds), "min_s": min(seconds), "max_s": max(seconds), "runs": len(seconds)}
+    return {
+        "median_s": statistics.median(seconds),
+        "min_s": min(seconds),
+        "max_s": max(seconds),
+        "runs": len(seconds),
+    }
 
 
 def main() -> int:
@@ -95,20 +104,31 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--only", default=None)
-    parser.add_argument("--default-allocator", action="store_true",
-                        help="leave glibc's malloc as it is (the mkdata command keeps freed memory: mkdata.runtime)")
+    parser.add_argument(
+        "--default-allocator",
+        action="store_true",
+        help="leave glibc's malloc as it is "
+        "(the mkdata command keeps freed memory: mkdata.runtime)",
+    )
     args = parser.parse_args()
     if not args.default_allocator:
         keep_freed_memory()
-    import bench_decompose
     import bench_build
+    import bench_decompose
     import bench_extract
     import bench_masks
     import bench_model
     import bench_unwrap
 
-    benches = {"unwrap": bench_unwrap.run, "mask_quality": bench_masks.run, "decompose": bench_decompose.run,
-               "build": bench_build.run, "extract": bench_extract.run, "model": bench_model.run, "train": bench_model.run_train}
+    benches = {
+        "unwrap": bench_unwrap.run,
+        "mask_quality": bench_masks.run,
+        "decompose": bench_decompose.run,
+        "build": bench_build.run,
+        "extract": bench_extract.run,
+        "model": bench_model.run,
+        "train": bench_model.run_train,
+    }
     args.out.mkdir(parents=True, exist_ok=True)
     for name, fn in benches.items():
         if args.only and name != args.only:
@@ -117,7 +137,11 @@ def main() -> int:
         result.update(fn(repeats=args.repeats, device=args.device, timed=timed))
         path = args.out / f"{name}.json"
         path.write_text(json.dumps(result, indent=1))
-        print(json.dumps({k: v for k, v in result.items() if k not in ("machine", "per_image")}, indent=1))
+        print(
+            json.dumps(
+                {k: v for k, v in result.items() if k not in ("machine", "per_image")}, indent=1
+            )
+        )
         print(f"-> {path}")
     return 0
 

@@ -14,7 +14,13 @@ from pathlib import Path
 
 from mkdata.errors import ConfigError
 from mkdata.resources import read_toml, resource_dir
-from mkdata.settings import CoarseSettings, DetectSettings, MeshMaskSettings, RefineSettings, UnwrapSettings
+from mkdata.settings import (
+    CoarseSettings,
+    DetectSettings,
+    MeshMaskSettings,
+    RefineSettings,
+    UnwrapSettings,
+)
 from mkdata.uv.layout import SUPPORTED_UV_SIZES
 
 __all__ = ["DetectSettings", "PipelineConfig", "load_pipeline", "preset_names"]
@@ -62,7 +68,12 @@ class PipelineConfig:
         # the refinement schedule follows the texture size: its last stage is the output size
         stages = tuple((min(size, uv_size), its) for size, its in self.refine.stages[:-1])
         stages += ((uv_size, self.refine.stages[-1][1]),)
-        refine = RefineSettings(**{**{f.name: getattr(self.refine, f.name) for f in fields(self.refine)}, "stages": stages})
+        refine = RefineSettings(
+            **{
+                **{f.name: getattr(self.refine, f.name) for f in fields(self.refine)},
+                "stages": stages,
+            }
+        )
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         return PipelineConfig(**{**values, "uv_size": uv_size, "refine": refine})
 
@@ -73,7 +84,9 @@ def preset_names() -> list[str]:
 
 def _check_uv_size(size: int, source: str) -> None:
     if size not in SUPPORTED_UV_SIZES:
-        raise ConfigError(f"uv_size must be one of {SUPPORTED_UV_SIZES}, got {size}", source or None)
+        raise ConfigError(
+            f"uv_size must be one of {SUPPORTED_UV_SIZES}, got {size}", source or None
+        )
 
 
 def _section(cls, table: dict, name: str, source: str, rename: dict | None = None):
@@ -98,7 +111,9 @@ def _raw(name_or_path: str | Path, depth: int = 0) -> tuple[dict, str]:
     if path.suffix != ".toml":
         path = resource_dir("pipelines") / f"{name_or_path}.toml"
         if not path.is_file():
-            raise ConfigError(f"unknown pipeline preset {str(name_or_path)!r}; known: {', '.join(preset_names())}")
+            raise ConfigError(
+                f"unknown pipeline preset {str(name_or_path)!r}; known: {', '.join(preset_names())}"
+            )
     elif not path.is_file():
         raise ConfigError("no such pipeline file", path)
     data = read_toml(path)
@@ -134,7 +149,10 @@ def load_pipeline(name_or_path: str | Path = "preview") -> PipelineConfig:
         detect=_section(DetectSettings, data.get("detect", {}), "detect", source),
         unwrap=_section(UnwrapSettings, unwrap_table, "unwrap", source),
         mask=_section(
-            MeshMaskSettings, data.get("mask", {}), "mask", source,
+            MeshMaskSettings,
+            data.get("mask", {}),
+            "mask",
+            source,
             rename={"outlier_threshold": "threshold"},
         ),
         coarse=_section(CoarseSettings, data.get("coarse", {}), "coarse", source),
@@ -150,14 +168,23 @@ def _refine(table: dict, uv_size: int, source: str) -> RefineSettings:
     try:
         stages = tuple((int(size), int(its)) for size, its in stages)
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"[refine] stages must be [[size, iterations], ...] ({exc})", source) from exc
+        raise ConfigError(
+            f"[refine] stages must be [[size, iterations], ...] ({exc})", source
+        ) from exc
     if not stages or stages[-1][0] != uv_size:
-        raise ConfigError(f"[refine] the last stage must be at uv_size {uv_size}, got {stages}", source)
+        raise ConfigError(
+            f"[refine] the last stage must be at uv_size {uv_size}, got {stages}", source
+        )
     if any(size > uv_size or its < 0 for size, its in stages):
-        raise ConfigError(f"[refine] stages must not exceed uv_size and need iterations >= 0: {stages}", source)
+        raise ConfigError(
+            f"[refine] stages must not exceed uv_size and need iterations >= 0: {stages}", source
+        )
     stage_lr = tuple(float(x) for x in table.pop("stage_lr", ()))
     if stage_lr and len(stage_lr) != len(stages):
-        raise ConfigError(f"[refine] stage_lr needs one value per stage ({len(stages)}), got {len(stage_lr)}", source)
+        raise ConfigError(
+            f"[refine] stage_lr needs one value per stage ({len(stages)}), got {len(stage_lr)}",
+            source,
+        )
     settings = _section(RefineSettings, table, "refine", source)
     values = {f.name: getattr(settings, f.name) for f in fields(settings)}
     return RefineSettings(**{**values, "stages": stages, "stage_lr": stage_lr})

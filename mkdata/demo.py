@@ -22,15 +22,28 @@ from mkdata.makeup.synthetic import Blush, Eyeliner, Eyeshadow, Lipstick, Makeup
 #: Hand-made looks of the demo (the README figures use the first of each).
 LOOKS = {
     "grace_hopper": [
-        MakeupSpec(lipstick=Lipstick((0.72, 0.08, 0.16), 0.85), eyeshadow=Eyeshadow((0.40, 0.22, 0.45), 0.6),
-                   blush=Blush((0.85, 0.38, 0.40), 0.35), eyeliner=Eyeliner()),
-        MakeupSpec(lipstick=Lipstick((0.85, 0.35, 0.30), 0.6), eyeshadow=Eyeshadow((0.55, 0.40, 0.22), 0.45)),
+        MakeupSpec(
+            lipstick=Lipstick((0.72, 0.08, 0.16), 0.85),
+            eyeshadow=Eyeshadow((0.40, 0.22, 0.45), 0.6),
+            blush=Blush((0.85, 0.38, 0.40), 0.35),
+            eyeliner=Eyeliner(),
+        ),
+        MakeupSpec(
+            lipstick=Lipstick((0.85, 0.35, 0.30), 0.6),
+            eyeshadow=Eyeshadow((0.55, 0.40, 0.22), 0.45),
+        ),
     ],
     "astronaut": [
-        MakeupSpec(lipstick=Lipstick((0.85, 0.30, 0.35), 0.7), eyeshadow=Eyeshadow((0.55, 0.38, 0.25), 0.5),
-                   blush=Blush((0.90, 0.45, 0.45), 0.3)),
-        MakeupSpec(lipstick=Lipstick((0.55, 0.05, 0.12), 0.9), eyeshadow=Eyeshadow((0.20, 0.25, 0.50), 0.7),
-                   eyeliner=Eyeliner()),
+        MakeupSpec(
+            lipstick=Lipstick((0.85, 0.30, 0.35), 0.7),
+            eyeshadow=Eyeshadow((0.55, 0.38, 0.25), 0.5),
+            blush=Blush((0.90, 0.45, 0.45), 0.3),
+        ),
+        MakeupSpec(
+            lipstick=Lipstick((0.55, 0.05, 0.12), 0.9),
+            eyeshadow=Eyeshadow((0.20, 0.25, 0.50), 0.7),
+            eyeliner=Eyeliner(),
+        ),
     ],
 }
 
@@ -47,10 +60,10 @@ def demo_portraits() -> dict[str, Path]:
 
 def wear_look(path: str | Path, spec: MakeupSpec, config):
     """The portrait at ``path`` wearing ``spec``: (linear (H, W, 3) image, MadeUp ground truth)."""
+    from mkdata.io.images import to_hwc
     from mkdata.makeup.synthetic import apply_makeup
     from mkdata.render.render_back import render_back
     from mkdata.steps.decompose import decompose
-    from mkdata.io.images import to_hwc
     from mkdata.steps.unwrap import unwrap_portrait
 
     unwrapped = unwrap_portrait(path, config=config)
@@ -61,7 +74,9 @@ def wear_look(path: str | Path, spec: MakeupSpec, config):
     return to_hwc(image), made
 
 
-def make_sample_source(folder: str | Path, *, looks_per_portrait: int = 2, pipeline: str = "preview") -> Path:
+def make_sample_source(
+    folder: str | Path, *, looks_per_portrait: int = 2, pipeline: str = "preview"
+) -> Path:
     """Write the demo source (MT layout) to ``folder``; reuses it when ``looks.json`` is there."""
     from PIL import Image
 
@@ -82,7 +97,10 @@ def make_sample_source(folder: str | Path, *, looks_per_portrait: int = 2, pipel
             image, _ = wear_look(path, spec, config)
             target = folder / "images" / "makeup" / f"{name}_look{k + 1}.png"
             save_png_srgb(target, image)
-            looks[target.relative_to(folder).as_posix()] = {"portrait": name, "look": spec.to_dict()}
+            looks[target.relative_to(folder).as_posix()] = {
+                "portrait": name,
+                "look": spec.to_dict(),
+            }
     tmp = record.with_suffix(".tmp")
     tmp.write_text(json.dumps({"pipeline": pipeline, "looks": looks}, indent=1))
     tmp.replace(record)
@@ -105,12 +123,20 @@ def main(argv: list[str] | None = None) -> int:
     from mkdata.pipeline import run_portrait, write_run
 
     source = args.out / "source"
-    with console.status("making the sample source: the public-domain portraits with synthetic makeup"):
+    with console.status(
+        "making the sample source: the public-domain portraits with synthetic makeup"
+    ):
         make_sample_source(source)
     console.print(f"source: [bold]{source}[/] (MT layout; looks.json has the ground truth)")
     dataset = args.out / "dataset"
-    with Progress(TextColumn("mkdata build"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
-                  TimeElapsedColumn(), console=console) as bar:
+    with Progress(
+        TextColumn("mkdata build"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[last]}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
         task = {}
 
         def on_ingest(ingest, todo):
@@ -119,22 +145,43 @@ def main(argv: list[str] | None = None) -> int:
         def on_row(row):
             bar.update(task["id"], advance=1, last=f"{row['source_path']} {row['status']}")
 
-        summary = build_dataset(source, dataset, pipeline=args.pipeline, workers=args.workers,
-                                on_ingest=on_ingest, on_row=on_row)
-    console.print(f"dataset: [bold]{dataset}[/]: {summary.ok} ok, {summary.failed} failed ({summary.seconds:.0f} s)")
+        summary = build_dataset(
+            source,
+            dataset,
+            pipeline=args.pipeline,
+            workers=args.workers,
+            on_ingest=on_ingest,
+            on_row=on_row,
+        )
+    console.print(
+        f"dataset: [bold]{dataset}[/]: {summary.ok} ok, {summary.failed} failed "
+        f"({summary.seconds:.0f} s)"
+    )
     bare = summary.bare_subspace
     if bare is not None:
-        console.print("extractor: " + (f"bare-skin subspaces of its {bare['faces']} non-makeup faces" if bare["used"]
-                                       else f"the plain prior, a smooth skin model ({bare['reason']})"))
+        console.print(
+            "extractor: "
+            + (
+                f"bare-skin subspaces of its {bare['faces']} non-makeup faces"
+                if bare["used"]
+                else f"the plain prior, a smooth skin model ({bare['reason']})"
+            )
+        )
     report = write_report(dataset, args.out / "report.html")
     config = load_pipeline(args.pipeline)
     example = source / "images" / "makeup" / "grace_hopper_look1.png"
     with console.status("one portrait through every step (mkdata run)"):
-        paths = write_run(run_portrait(example, config=config), args.out / "run-grace_hopper_look1", config=config)
+        paths = write_run(
+            run_portrait(example, config=config), args.out / "run-grace_hopper_look1", config=config
+        )
     console.print("\nResults:")
     console.print(f"  {report}  the dataset's report page (open it in a browser)")
-    console.print(f"  {dataset}/catalog  the Parquet catalog: pandas.read_parquet('{dataset}/catalog')")
-    console.print(f"  {dataset}/samples/<id>/<version>/materials.exr  the UV materials of each sample")
+    console.print(
+        f"  {dataset}/catalog  the Parquet catalog: pandas.read_parquet('{dataset}/catalog')"
+    )
+    console.print(
+        f"  {dataset}/samples/<id>/<version>/materials.exr  the UV materials of each sample"
+    )
     console.print(f"  {paths['teaser.png']}  every layer of one made-up portrait")
     return 0
 

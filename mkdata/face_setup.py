@@ -42,8 +42,10 @@ class GeometrySpec:
         if self.face_model not in FACE_MODELS:
             raise ConfigError(f"--face-model must be mediapipe or flame, got {self.face_model!r}")
         if (self.face_model == "flame") != (self.flame_dir is not None):
-            raise ConfigError("--face-model flame goes with --flame-dir DIR (and mediapipe without it; "
-                              "the FLAME files are licensed, mkdata ships none)")
+            raise ConfigError(
+                "--face-model flame goes with --flame-dir DIR (and mediapipe without it; "
+                "the FLAME files are licensed, mkdata ships none)"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,22 +74,37 @@ class FaceSetup:
     def detector(self):
         """A new geometry backend for this setup (the caller closes it)."""
         detect = self.config.detect
-        options = dict(min_face_px=detect.min_face_px, max_faces=detect.max_faces, max_outside=detect.max_outside)
+        options = dict(
+            min_face_px=detect.min_face_px,
+            max_faces=detect.max_faces,
+            max_outside=detect.max_outside,
+        )
         if self.geometry.face_model == "flame":
             from mkdata.geometry.flame.backend import FlameBackend
 
             return FlameBackend(self.geometry.flame_dir, **options)
         from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
 
-        return MediaPipeFaceMesh(canonical_vertices=self.layout.vertices, triangles=self.layout.triangles, **options)
+        return MediaPipeFaceMesh(
+            canonical_vertices=self.layout.vertices, triangles=self.layout.triangles, **options
+        )
 
     def with_config(self, config: PipelineConfig) -> FaceSetup:
-        return FaceSetup(config, self.layout, self.geometry, self.prior, _key(config, self.layout, self.geometry))
+        return FaceSetup(
+            config, self.layout, self.geometry, self.prior, _key(config, self.layout, self.geometry)
+        )
 
 
 def _key(config: PipelineConfig, layout: UVLayout, geometry: GeometrySpec) -> str:
-    payload = json.dumps({"config": config.config_hash, "layout": layout.name, "vertices": layout.n_vertices,
-                          "geometry": [geometry.face_model, geometry.flame_dir]}, sort_keys=True)
+    payload = json.dumps(
+        {
+            "config": config.config_hash,
+            "layout": layout.name,
+            "vertices": layout.n_vertices,
+            "geometry": [geometry.face_model, geometry.flame_dir],
+        },
+        sort_keys=True,
+    )
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -122,7 +139,9 @@ def resolve_face_setup(
     prior = None
     if face_model == "flame":
         if uv_layout is not None:
-            raise ConfigError("--uv-layout does not go with --face-model flame (FLAME brings its own UV layout)")
+            raise ConfigError(
+                "--uv-layout does not go with --face-model flame (FLAME brings its own UV layout)"
+            )
         from mkdata.geometry.flame.backend import flame_albedo_prior, register_flame_layout
         from mkdata.uv.layout import rasterize_layout
 

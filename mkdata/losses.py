@@ -57,7 +57,9 @@ class _DifferenceL1(torch.autograd.Function):
         return out, None, None, None, None
 
 
-def difference_l1(x: torch.Tensor, wx: torch.Tensor, wy: torch.Tensor, targets: tuple | None = None) -> torch.Tensor:
+def difference_l1(
+    x: torch.Tensor, wx: torch.Tensor, wy: torch.Tensor, targets: tuple | None = None
+) -> torch.Tensor:
     """(C,) weighted L1 of the horizontal and vertical neighbour differences of (B, C, H, W) ``x``
     (minus ``targets`` = (t_x, t_y), the differences of a target image, when given):
 
@@ -70,7 +72,9 @@ def difference_l1(x: torch.Tensor, wx: torch.Tensor, wy: torch.Tensor, targets: 
     return _DifferenceL1.apply(x, wx, wy, tx, ty)
 
 
-def total_variation(x: torch.Tensor, weight: torch.Tensor | None = None, *, per_channel: bool = False) -> torch.Tensor:
+def total_variation(
+    x: torch.Tensor, weight: torch.Tensor | None = None, *, per_channel: bool = False
+) -> torch.Tensor:
     """Anisotropic L1 total variation of (B, C, H, W) maps, averaged (optionally masked).
 
     With ``per_channel`` the result is (C,), the TV of each channel; else their mean.
@@ -117,7 +121,9 @@ class _BlurredL1(torch.autograd.Function):
         return (out.contiguous() if ctx.contiguous else out), None, None, None, None
 
 
-def blurred_l1(x: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, sigma: float, kernel_size: int) -> torch.Tensor:
+def blurred_l1(
+    x: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, sigma: float, kernel_size: int
+) -> torch.Tensor:
     """sum_{c, p} weight_c(p) |(K * x)_c(p) - target_c(p)|, K the zero-padded Gaussian of
     :func:`~mkdata.render.filters.gaussian_blur2d` (``sigma`` in texels, odd ``kernel_size``).
 
@@ -161,17 +167,25 @@ class _WeightedSSIM(torch.autograd.Function):
     def backward(ctx, grad):
         mu_a, mu_b, a1, b1, a2, b2, inverse, ssim, weight = ctx.saved_tensors
         g = weight * grad
-        d_mu = (2 * mu_b * (b1 - a1) * inverse - 2 * mu_a * ssim * (a2.reciprocal() - b2.reciprocal())) * g
+        d_mu = (
+            2 * mu_b * (b1 - a1) * inverse - 2 * mu_a * ssim * (a2.reciprocal() - b2.reciprocal())
+        ) * g
         d_ab = 2 * a1 * inverse * g
         d_aa = -ssim / b2 * g
         return d_mu, d_aa, d_ab, None, None, None, None, None
 
 
-def _weighted_ssim(a: torch.Tensor, b: torch.Tensor, b_stats: tuple, weight: torch.Tensor, sigma: float = 1.5) -> torch.Tensor:
+def _weighted_ssim(
+    a: torch.Tensor, b: torch.Tensor, b_stats: tuple, weight: torch.Tensor, sigma: float = 1.5
+) -> torch.Tensor:
     """sum_{c, p} weight(p) SSIM_c(p) of (B, C, H, W) ``a`` against ``b`` (the Gaussian window and
     constants of :func:`mkdata.metrics.ssim_map`, data range 1)."""
     c = a.shape[1]
-    mu_a, e_aa, e_ab = gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11).contiguous().split(c, dim=1)
+    mu_a, e_aa, e_ab = (
+        gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11)
+        .contiguous()
+        .split(c, dim=1)
+    )
     return _WeightedSSIM.apply(mu_a, e_aa, e_ab, *b_stats, weight, 0.01**2, 0.03**2)
 
 
@@ -206,7 +220,9 @@ def _average_pool(x: torch.Tensor, factor: int) -> torch.Tensor:
     return rows.view(b, c, h // factor, w // factor, factor).sum(-1).mul_(1.0 / (factor * factor))
 
 
-def structural_target(b: torch.Tensor, weight: torch.Tensor, ssim_scales: tuple[int, ...] = (2, 4)) -> StructuralTarget:
+def structural_target(
+    b: torch.Tensor, weight: torch.Tensor, ssim_scales: tuple[int, ...] = (2, 4)
+) -> StructuralTarget:
     """Prepare (B, C, H, W) target ``b`` and its (B, 1, H, W) or (H, W) ``weight`` for
     :func:`structural_loss`."""
     w = weight if weight.ndim == 4 else weight[None, None]
@@ -216,12 +232,20 @@ def structural_target(b: torch.Tensor, weight: torch.Tensor, ssim_scales: tuple[
             continue
         sb = F.avg_pool2d(b, factor)
         scales.append((factor, sb, ssim_statistics(sb), F.avg_pool2d(w, factor)))
-    return StructuralTarget(image=b, gradients=_gradients(b), weights=pair_weights(w),
-                            scales=tuple(scales), n_scales=len(ssim_scales))
+    return StructuralTarget(
+        image=b,
+        gradients=_gradients(b),
+        weights=pair_weights(w),
+        scales=tuple(scales),
+        n_scales=len(ssim_scales),
+    )
 
 
 def structural_loss(
-    a: torch.Tensor, b: torch.Tensor | StructuralTarget, weight: torch.Tensor | None = None, ssim_scales: tuple[int, ...] = (2, 4)
+    a: torch.Tensor,
+    b: torch.Tensor | StructuralTarget,
+    weight: torch.Tensor | None = None,
+    ssim_scales: tuple[int, ...] = (2, 4),
 ) -> torch.Tensor:
     """Weight-free perceptual loss: L1 of image gradients at full resolution plus (1 - SSIM) at
     the downsampling factors ``ssim_scales`` (multi-scale structure at a quarter of the cost of
@@ -240,18 +264,68 @@ def structural_loss(
     pooled, done = a, 1
     for factor, sb, stats, sw in b.scales:
         # a 4x4 average is the 2x2 average of the 2x2 averages: pool from the previous scale
-        pooled, done = (_average_pool(pooled, factor // done), factor) if factor % done == 0 else (_average_pool(a, factor), 1)
+        pooled, done = (
+            (_average_pool(pooled, factor // done), factor)
+            if factor % done == 0
+            else (_average_pool(a, factor), 1)
+        )
         # mean over pixels of w (1 - SSIM averaged over channels) = 1 - sum w SSIM / (C sum w)
         norm = sw.sum().clamp(min=1e-8)
-        total = total + (sw.sum() / norm - _weighted_ssim(pooled, sb, stats, sw / (norm * a.shape[1]))) / b.n_scales
+        total = (
+            total
+            + (sw.sum() / norm - _weighted_ssim(pooled, sb, stats, sw / (norm * a.shape[1])))
+            / b.n_scales
+        )
     return total
 
 
 _VGG_CONFIGS = {
-    "vgg16": [64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512, "M"],
-    "vgg19": [64, 64, "M", 128, 128, "M", 256, 256, 256, 256, "M", 512, 512, 512, 512, "M", 512, 512, 512, 512, "M"],
+    "vgg16": [
+        64,
+        64,
+        "M",
+        128,
+        128,
+        "M",
+        256,
+        256,
+        256,
+        "M",
+        512,
+        512,
+        512,
+        "M",
+        512,
+        512,
+        512,
+        "M",
+    ],
+    "vgg19": [
+        64,
+        64,
+        "M",
+        128,
+        128,
+        "M",
+        256,
+        256,
+        256,
+        256,
+        "M",
+        512,
+        512,
+        512,
+        512,
+        "M",
+        512,
+        512,
+        512,
+        512,
+        "M",
+    ],
 }
-#: Layers (indices in ``features``) whose activations are compared: relu1_2, relu2_2, relu3_3/4, relu4_3/4.
+#: Layers (indices in ``features``) whose activations are compared: relu1_2, relu2_2, relu3_3/4,
+# relu4_3/4.
 _VGG_TAPS = {"vgg16": (3, 8, 15, 22), "vgg19": (3, 8, 17, 26)}
 
 
@@ -278,11 +352,13 @@ class VGGPerceptual(nn.Module):
         super().__init__()
         self.arch = arch
         self.features = _vgg_features(_VGG_CONFIGS[arch])[: _VGG_TAPS[arch][-1] + 1]
-        own = {k[len("features."):]: v for k, v in state_dict.items() if k.startswith("features.")}
+        own = {k[len("features.") :]: v for k, v in state_dict.items() if k.startswith("features.")}
         wanted = self.features.state_dict()
         missing = [k for k in wanted if k not in own]
         if missing:
-            raise ConfigError(f"VGG weights lack {missing[:3]}... (not a torchvision {arch} state dict?)")
+            raise ConfigError(
+                f"VGG weights lack {missing[:3]}... (not a torchvision {arch} state dict?)"
+            )
         self.features.load_state_dict({k: own[k] for k in wanted})
         self.features.requires_grad_(False).eval()
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1))
@@ -300,7 +376,10 @@ class VGGPerceptual(nn.Module):
         n_convs = sum(1 for k in state if k.startswith("features.") and k.endswith(".weight"))
         arch = {13: "vgg16", 16: "vgg19"}.get(n_convs)
         if arch is None:
-            raise ConfigError(f"expected a torchvision VGG16 or VGG19 state dict, found {n_convs} conv layers", path)
+            raise ConfigError(
+                f"expected a torchvision VGG16 or VGG19 state dict, found {n_convs} conv layers",
+                path,
+            )
         return cls(state, arch)
 
     def forward(self, a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -335,14 +414,16 @@ class LPIPS(nn.Module):
     def __init__(self, vgg_state: dict, lin_state: dict) -> None:
         super().__init__()
         self.features = _vgg_features(_VGG_CONFIGS["vgg16"])[: _LPIPS_TAPS[-1] + 1]
-        own = {k[len("features."):]: v for k, v in vgg_state.items() if k.startswith("features.")}
+        own = {k[len("features.") :]: v for k, v in vgg_state.items() if k.startswith("features.")}
         try:
             self.features.load_state_dict({k: own[k] for k in self.features.state_dict()})
         except KeyError as exc:
             raise ConfigError(f"VGG16 weights lack {exc}") from exc
         lins = []
         for i, c in enumerate(_LPIPS_CHANNELS):
-            key = next((k for k in (f"lin{i}.model.1.weight", f"lin{i}.weight") if k in lin_state), None)
+            key = next(
+                (k for k in (f"lin{i}.model.1.weight", f"lin{i}.weight") if k in lin_state), None
+            )
             if key is None or tuple(lin_state[key].shape) != (1, c, 1, 1):
                 raise ConfigError(f"LPIPS weights lack lin{i} of shape (1, {c}, 1, 1)")
             lins.append(lin_state[key].clamp(min=0))

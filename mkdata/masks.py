@@ -17,8 +17,8 @@ from mkdata.errors import ConfigError, LabelMapError
 from mkdata.render.filters import dilate, erode
 from mkdata.render.mesh_view import FaceView
 from mkdata.resources import read_toml, resource_dir
-from mkdata.uv.regions import REGION_CODES
 from mkdata.settings import MeshMaskSettings
+from mkdata.uv.regions import REGION_CODES
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,9 @@ def load_label_order(name: str) -> LabelOrder:
     if not path.suffix:
         path = resource_dir("catalog") / "labels" / f"{name}.toml"
         if not path.is_file():
-            raise ConfigError(f"unknown label order {name!r}; known: {', '.join(label_order_names())}")
+            raise ConfigError(
+                f"unknown label order {name!r}; known: {', '.join(label_order_names())}"
+            )
     data = read_toml(path)
     try:
         classes = tuple(data["classes"])
@@ -133,7 +135,10 @@ def mask_from_mesh(
     tid = frags.triangle_id
     region = torch.as_tensor(view.layout.triangle_region, device=tid.device)[tid.clamp(min=0)]
     skin_codes = torch.tensor(
-        [REGION_CODES[n] for n in ("other_skin", "forehead", "nose", "left_cheek", "right_cheek", "chin")],
+        [
+            REGION_CODES[n]
+            for n in ("other_skin", "forehead", "nose", "left_cheek", "right_cheek", "chin")
+        ],
         device=tid.device,
     )
     covered = frags.covered
@@ -142,7 +147,9 @@ def mask_from_mesh(
     hh, ww = tid.shape
     window = image[:, y0 : y0 + hh, x0 : x0 + ww].to(torch.float64).clamp(min=1e-4)
     lum = window.mean(0)
-    feats = torch.stack([torch.log(window[0] / window[1]), torch.log(window[2] / window[1]), torch.log(lum)])
+    feats = torch.stack(
+        [torch.log(window[0] / window[1]), torch.log(window[2] / window[1]), torch.log(lum)]
+    )
     values = feats[:, skin]
     outlier = torch.zeros_like(covered)
     if values.shape[1] >= 50:

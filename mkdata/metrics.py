@@ -1,4 +1,5 @@
-"""Image metrics over a mask: RMSE, PSNR, SSIM (LPIPS lives in :mod:`mkdata.losses` and needs weights).
+"""Image metrics over a mask: RMSE, PSNR, SSIM (LPIPS lives in :mod:`mkdata.losses` and needs
+weights).
 
 All functions take (C, H, W) or (B, C, H, W) tensors and an optional (H, W) / (B, H, W) mask, and
 return Python floats averaged over the masked pixels.
@@ -19,7 +20,9 @@ def _batched(x: torch.Tensor) -> torch.Tensor:
 
 def _mask(mask: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
     if mask is None:
-        return torch.ones(like.shape[0], like.shape[2], like.shape[3], dtype=torch.bool, device=like.device)
+        return torch.ones(
+            like.shape[0], like.shape[2], like.shape[3], dtype=torch.bool, device=like.device
+        )
     m = mask.bool()
     return m[None] if m.ndim == 2 else m
 
@@ -32,7 +35,9 @@ def rmse(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> 
     return float(diff.pow(2).mean().sqrt()) if diff.numel() else float("nan")
 
 
-def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, peak: float = 1.0) -> float:
+def psnr(
+    a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, peak: float = 1.0
+) -> float:
     """Peak signal-to-noise ratio in dB over masked pixels."""
     e = rmse(a, b, mask)
     return float("inf") if e == 0 else 20 * math.log10(peak / e)
@@ -44,11 +49,21 @@ def ssim_statistics(b: torch.Tensor, *, sigma: float = 1.5) -> tuple[torch.Tenso
     target), so they are computed once."""
     # the blur returns channels-last maps; each statistic is made one dense block again, so the
     # elementwise SSIM arithmetic runs on contiguous tensors
-    return gaussian_blur2d(torch.cat([b, b * b], 1), sigma, kernel_size=11).contiguous().split(b.shape[1], dim=1)
+    return (
+        gaussian_blur2d(torch.cat([b, b * b], 1), sigma, kernel_size=11)
+        .contiguous()
+        .split(b.shape[1], dim=1)
+    )
 
 
-def ssim_map(a: torch.Tensor, b: torch.Tensor, *, sigma: float = 1.5, data_range: float = 1.0,
-             b_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+def ssim_map(
+    a: torch.Tensor,
+    b: torch.Tensor,
+    *,
+    sigma: float = 1.5,
+    data_range: float = 1.0,
+    b_stats: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> torch.Tensor:
     """Per-pixel SSIM (Wang et al. 2004, Gaussian window sigma 1.5), averaged over channels.
 
     Args:
@@ -61,11 +76,17 @@ def ssim_map(a: torch.Tensor, b: torch.Tensor, *, sigma: float = 1.5, data_range
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
     c = a.shape[1]
     mu_b, e_bb = ssim_statistics(b, sigma=sigma) if b_stats is None else b_stats
-    mu_a, e_aa, e_ab = gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11).contiguous().split(c, dim=1)
+    mu_a, e_aa, e_ab = (
+        gaussian_blur2d(torch.cat([a, a * a, a * b], 1), sigma, kernel_size=11)
+        .contiguous()
+        .split(c, dim=1)
+    )
     var_a = e_aa - mu_a**2
     var_b = e_bb - mu_b**2
     cov = e_ab - mu_a * mu_b
-    s = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / ((mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2))
+    s = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / (
+        (mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2)
+    )
     return s.mean(1)
 
 

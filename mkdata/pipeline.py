@@ -6,8 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mkdata.config import PipelineConfig
-from mkdata.io.images import to_hwc
 from mkdata.face_setup import FaceSetup, resolve_face_setup
+from mkdata.io.images import to_hwc
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.makeup.synthetic import MadeUp
 from mkdata.render.render_back import render_back
@@ -22,8 +22,14 @@ class PortraitResult:
     made_up: MadeUp
 
 
-def run_portrait(path, *, setup: FaceSetup | None = None, config: PipelineConfig | None = None, extractor: str = "prior",
-                 **unwrap_options) -> PortraitResult:
+def run_portrait(
+    path,
+    *,
+    setup: FaceSetup | None = None,
+    config: PipelineConfig | None = None,
+    extractor: str = "prior",
+    **unwrap_options,
+) -> PortraitResult:
     """Unwrap, decompose and extract one portrait.
 
     ``setup`` (:func:`~mkdata.face_setup.resolve_face_setup`) gives the config, layout, geometry
@@ -35,8 +41,12 @@ def run_portrait(path, *, setup: FaceSetup | None = None, config: PipelineConfig
     unwrapped = unwrap_portrait(path, setup=setup, **unwrap_options)
     decomposition = decompose(unwrapped, setup.config, prior=setup.prior)
     raster = unwrapped.raster
-    made = extract_albedo(decomposition.refined.albedo, raster, load_extractor(extractor),
-                          visibility=unwrapped.texture.visibility)
+    made = extract_albedo(
+        decomposition.refined.albedo,
+        raster,
+        load_extractor(extractor),
+        visibility=unwrapped.texture.visibility,
+    )
     return PortraitResult(decomposition, made)
 
 
@@ -69,10 +79,18 @@ def teaser_panels(result: PortraitResult) -> list[Panel]:
     return panels
 
 
-def write_run(result: PortraitResult, outdir: str | Path, *, config: PipelineConfig, extractor: str = "prior") -> dict[str, Path]:
-    """Everything ``mkdata decompose`` writes, the makeup layers in materials.exr, and teaser.png."""
+def write_run(
+    result: PortraitResult, outdir: str | Path, *, config: PipelineConfig, extractor: str = "prior"
+) -> dict[str, Path]:
+    """Everything ``mkdata decompose`` writes, the makeup layers in materials.exr, and
+    teaser.png."""
     outdir = Path(outdir)
-    paths = write_decomposition(result.decomposition, outdir, config=config,
-                                extra_layers=made_up_layers(result.made_up), attributes={"mkdata:extractor": extractor})
+    paths = write_decomposition(
+        result.decomposition,
+        outdir,
+        config=config,
+        extra_layers=made_up_layers(result.made_up),
+        attributes={"mkdata:extractor": extractor},
+    )
     paths["teaser.png"] = save_sheet(outdir / "teaser.png", teaser_panels(result), columns=6)
     return paths

@@ -34,7 +34,14 @@ REGION_ALBEDO = {
     "eye_surrounds": (0.50, 0.34, 0.28),
 }
 #: Specular albedo (grey) per region: oily T-zone higher, brows lower.
-REGION_SPECULAR = {"skin": 0.30, "forehead": 0.38, "nose": 0.40, "lips": 0.30, "brows": 0.08, "eye_surrounds": 0.22}
+REGION_SPECULAR = {
+    "skin": 0.30,
+    "forehead": 0.38,
+    "nose": 0.40,
+    "lips": 0.30,
+    "brows": 0.08,
+    "eye_surrounds": 0.22,
+}
 
 
 @dataclass(frozen=True)
@@ -67,12 +74,26 @@ class AlbedoPrior:
         def r(x: torch.Tensor) -> torch.Tensor:
             if x.shape[0] == 0:
                 return x.new_zeros(0, x.shape[1], size, size)
-            return F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
+            return F.interpolate(
+                x, size=(size, size), mode="bilinear", align_corners=False, antialias=True
+            )
 
-        return AlbedoPrior(self.name, r(self.mean[None])[0], r(self.basis), r(self.specular_mean[None])[0], r(self.specular_basis))
+        return AlbedoPrior(
+            self.name,
+            r(self.mean[None])[0],
+            r(self.basis),
+            r(self.specular_mean[None])[0],
+            r(self.specular_basis),
+        )
 
     def to(self, device) -> AlbedoPrior:
-        return AlbedoPrior(self.name, *(t.to(device) for t in (self.mean, self.basis, self.specular_mean, self.specular_basis)))
+        return AlbedoPrior(
+            self.name,
+            *(
+                t.to(device)
+                for t in (self.mean, self.basis, self.specular_mean, self.specular_basis)
+            ),
+        )
 
 
 def builtin_prior(raster: UVRaster) -> AlbedoPrior:
@@ -110,12 +131,23 @@ def load_albedo_prior(path: str | Path, raster: UVRaster) -> AlbedoPrior:
         components = torch.from_numpy(np.asarray(data["components"], np.float32))
         variance = torch.from_numpy(np.asarray(data["explained_variance"], np.float32))
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise ConfigError(f"not an albedo prior model, or a truncated one ({str(exc) or type(exc).__name__})", path) from None
+        raise ConfigError(
+            f"not an albedo prior model, or a truncated one ({str(exc) or type(exc).__name__})",
+            path,
+        ) from None
     if meta.get("uv_layout", raster.layout.name) != raster.layout.name:
-        raise ConfigError(f"prior is in UV layout {meta.get('uv_layout')!r}, the pipeline uses {raster.layout.name!r}", path)
+        raise ConfigError(
+            f"prior is in UV layout {meta.get('uv_layout')!r}, the pipeline uses "
+            f"{raster.layout.name!r}",
+            path,
+        )
     if mean.ndim != 3 or mean.shape[0] != 3 or components.shape[1:] != mean.shape:
-        raise ConfigError(f"prior arrays have shapes {tuple(mean.shape)} / {tuple(components.shape)}", path)
+        raise ConfigError(
+            f"prior arrays have shapes {tuple(mean.shape)} / {tuple(components.shape)}", path
+        )
     basis = components * variance.clamp(min=0).sqrt()[:, None, None, None]
     builtin = builtin_prior(raster)
-    prior = AlbedoPrior(path.name, mean, basis, builtin.specular_mean.cpu(), builtin.specular_basis.cpu())
+    prior = AlbedoPrior(
+        path.name, mean, basis, builtin.specular_mean.cpu(), builtin.specular_basis.cpu()
+    )
     return prior.resized(raster.size).to(raster.device)

@@ -67,7 +67,9 @@ class SyntheticScene:
     seed: int
 
 
-def directional_sh(direction: torch.Tensor, intensity: float, ambient: float, tint: torch.Tensor) -> torch.Tensor:
+def directional_sh(
+    direction: torch.Tensor, intensity: float, ambient: float, tint: torch.Tensor
+) -> torch.Tensor:
     """(3, 9) SH coefficients of a distant light (unit ``direction`` towards it) plus ambient.
 
     The clamped-cosine irradiance of the light is projected on the basis of
@@ -110,9 +112,15 @@ def random_lighting(rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tenso
     """(3, 9) SH of a light within 50 degrees of the camera direction, and that direction."""
     theta = math.radians(float(rng.uniform(5, 50)))
     phi = float(rng.uniform(0, 2 * math.pi))
-    direction = torch.tensor([math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), -math.cos(theta)])
-    tint = torch.tensor([1.0, 1.0, 1.0]) + torch.tensor(rng.uniform(-0.06, 0.06, 3), dtype=torch.float32)
-    sh = directional_sh(direction, float(rng.uniform(0.6, 0.9)), float(rng.uniform(0.35, 0.6)), tint)
+    direction = torch.tensor(
+        [math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), -math.cos(theta)]
+    )
+    tint = torch.tensor([1.0, 1.0, 1.0]) + torch.tensor(
+        rng.uniform(-0.06, 0.06, 3), dtype=torch.float32
+    )
+    sh = directional_sh(
+        direction, float(rng.uniform(0.6, 0.9)), float(rng.uniform(0.35, 0.6)), tint
+    )
     return sh, direction
 
 
@@ -121,7 +129,9 @@ def random_light_stage(rng: np.random.Generator) -> LightStage:
     base = icosahedron_directions()
     intensities = torch.zeros(20)
     front = torch.nonzero(base[:, 2] < -0.3).flatten()
-    chosen = front[torch.tensor(rng.choice(len(front), size=int(rng.integers(2, 5)), replace=False))]
+    chosen = front[
+        torch.tensor(rng.choice(len(front), size=int(rng.integers(2, 5)), replace=False))
+    ]
     intensities[chosen] = torch.tensor(rng.uniform(0.05, 0.25, len(chosen)), dtype=torch.float32)
     shininess = torch.tensor(rng.uniform(40, 300, 20), dtype=torch.float32)
     return LightStage(base.clone(), intensities, shininess, base)
@@ -157,11 +167,19 @@ def make_scene(
     d = skin_albedo(raster, rng) if albedo is None else albedo
     lighting = random_lighting(rng)[0] if sh is None else sh
     stage = random_light_stage(rng)
-    specular_albedo = (torch.full((3, uv_size, uv_size), float(rng.uniform(0.3, 0.6))) * raster.covered)
+    specular_albedo = (
+        torch.full((3, uv_size, uv_size), float(rng.uniform(0.3, 0.6))) * raster.covered
+    )
     shading = sh_shading(normal[None], lighting[None])[0] * raster.covered
-    spec_shading = blinn_phong(normal[None], stage.directions[None], stage.intensities[None], stage.shininess[None])[0]
+    spec_shading = blinn_phong(
+        normal[None], stage.directions[None], stage.intensities[None], stage.shininess[None]
+    )[0]
     specular = specular_albedo * spec_shading
     texture = (d * shading + specular).clamp(0, 1) * raster.covered
     image = render_back(texture, view, photo).image.clamp(0, 1)
-    truth = SceneTruth(d, specular_albedo, normal, shading, spec_shading, specular, texture, lighting, stage)
-    return SyntheticScene(image=image, geometry=geometry, view=view, raster=raster, truth=truth, seed=seed)
+    truth = SceneTruth(
+        d, specular_albedo, normal, shading, spec_shading, specular, texture, lighting, stage
+    )
+    return SyntheticScene(
+        image=image, geometry=geometry, view=view, raster=raster, truth=truth, seed=seed
+    )

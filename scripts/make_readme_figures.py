@@ -40,7 +40,9 @@ def crop(image, portrait, margin: float = 0.3):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/images"))
-    parser.add_argument("--extractor", default="prior", help="'prior' or a checkpoint of mkdata train extractor")
+    parser.add_argument(
+        "--extractor", default="prior", help="'prior' or a checkpoint of mkdata train extractor"
+    )
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     config = load_pipeline("preview")
@@ -52,10 +54,17 @@ def main() -> int:
         synthetic_path = work / f"{name}_look1.png"
         save_png_srgb(synthetic_path, portrait)
         result = run_portrait(synthetic_path, config=config, extractor=args.extractor)
-        save_sheet(args.out / f"{name}_makeup_teaser_{tag}.png", teaser_panels(result), columns=6, height=200)
+        save_sheet(
+            args.out / f"{name}_makeup_teaser_{tag}.png",
+            teaser_panels(result),
+            columns=6,
+            height=200,
+        )
         write_run(result, work / f"{name}_look1", config=config, extractor=args.extractor)
         runs[f"{name}_look1"] = work / f"{name}_look1"
-        write_run(run_portrait(path, config=config, extractor=args.extractor), work / name, config=config)
+        write_run(
+            run_portrait(path, config=config, extractor=args.extractor), work / name, config=config
+        )
         runs[name] = work / name
         print(args.out / f"{name}_makeup_teaser_{tag}.png")
     if tag == "learned":
@@ -65,27 +74,42 @@ def main() -> int:
     source, reference = load_portrait(runs["grace_hopper"]), load_portrait(runs["astronaut_look1"])
     moved = transfer_makeup(source, reference)
     lips_only = transfer_makeup(source, reference, regions=["lips"])
-    save_sheet(args.out / "transfer.png", [Panel(crop(source.image.linear, source), "source"),
-                                             Panel(crop(reference.image.linear, reference), "reference"),
-                                             Panel(crop(moved.image, source), "transfer (all)"),
-                                             Panel(crop(lips_only.image, source), "transfer (lips)")], height=260)
+    save_sheet(
+        args.out / "transfer.png",
+        [
+            Panel(crop(source.image.linear, source), "source"),
+            Panel(crop(reference.image.linear, reference), "reference"),
+            Panel(crop(moved.image, source), "transfer (all)"),
+            Panel(crop(lips_only.image, source), "transfer (lips)"),
+        ],
+        height=260,
+    )
     # removal sequence and relighting
     made_up = load_portrait(runs["grace_hopper_look1"])
-    save_sheet(args.out / "removal.png", [Panel(crop(img, made_up), f"sigma = {s:.2f}") for s, img in removal_sequence(made_up, 5)], height=260)
+    save_sheet(
+        args.out / "removal.png",
+        [Panel(crop(img, made_up), f"sigma = {s:.2f}") for s, img in removal_sequence(made_up, 5)],
+        height=260,
+    )
     relit = [Panel(crop(made_up.image.linear, made_up), "input")] + [
-        Panel(crop(edit_makeup(made_up, relight=load_lighting(p)).image, made_up), f"relit: {p}") for p in ("left", "right", "top")]
+        Panel(crop(edit_makeup(made_up, relight=load_lighting(p)).image, made_up), f"relit: {p}")
+        for p in ("left", "right", "top")
+    ]
     save_sheet(args.out / "relight.png", relit, height=260)
     print(args.out / "transfer.png", args.out / "removal.png", args.out / "relight.png")
 
     # PCA models on a synthetic dataset over the two portraits' bare skins
-    from mkdata.dataset.textures import synthetic_makeup_items, write_texture_dataset
     from mkdata.dataset.model_fit import fit_dataset
+    from mkdata.dataset.textures import synthetic_makeup_items, write_texture_dataset
     from mkdata.model.sheets import save_components_sheet, save_curve_png
 
     bases = {n: load_portrait(runs[n]).layer("bare") for n in ("grace_hopper", "astronaut")}
     raster = load_portrait(runs["grace_hopper"]).raster
-    dataset = write_texture_dataset(work / "pca-dataset", synthetic_makeup_items(bases, raster, 80, seed=3, bare_copies=4),
-                                    name="readme-figures")
+    dataset = write_texture_dataset(
+        work / "pca-dataset",
+        synthetic_makeup_items(bases, raster, 80, seed=3, bare_copies=4),
+        name="readme-figures",
+    )
     curves = {}
     models = {}
     for kind in ("residual", "alpha"):
@@ -95,7 +119,11 @@ def main() -> int:
         save_components_sheet(model, args.out / f"pca_components_{kind}.png", n=4)
         curves[kind] = model.meta["holdout_rmse_by_k"]
     save_curve_png(curves, args.out / "pca_curve.png")
-    (args.out / "pca_curve.json").write_text(json.dumps({k: {str(a): round(b, 5) for a, b in v.items()} for k, v in curves.items()}, indent=1))
+    (args.out / "pca_curve.json").write_text(
+        json.dumps(
+            {k: {str(a): round(b, 5) for a, b in v.items()} for k, v in curves.items()}, indent=1
+        )
+    )
     print(args.out / "pca_curve.png")
 
     # reconstruction with and without the alpha model (paper Fig. 11)
@@ -108,7 +136,14 @@ def main() -> int:
     prior = builtin_prior(unwrapped.raster)
     with_model = fit_with_makeup(unwrapped.texture, unwrapped.raster, prior, models["alpha"])
     without = fit_with_makeup(unwrapped.texture, unwrapped.raster, prior, None)
-    paths, comparison = write_reconstruction(unwrapped, with_model, without, work / "reconstruct", model=models["alpha"], model_path="alpha")
+    paths, comparison = write_reconstruction(
+        unwrapped,
+        with_model,
+        without,
+        work / "reconstruct",
+        model=models["alpha"],
+        model_path="alpha",
+    )
     (args.out / "reconstruct.png").write_bytes(paths["sheet.png"].read_bytes())
     (args.out / "reconstruct.json").write_text(json.dumps(comparison, indent=1))
     print(args.out / "reconstruct.png", comparison)

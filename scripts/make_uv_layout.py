@@ -1,4 +1,5 @@
-"""Generate the mkdata UV layout `mp468-v1` from what the MediaPipe wheel and our dependencies carry.
+"""Generate the mkdata UV layout `mp468-v1` from what the MediaPipe wheel and our dependencies
+carry.
 
 Run with ``make layout``; it writes ``mkdata/uv/data/mp468-v1.npz`` (committed, a few tens of kB).
 
@@ -92,7 +93,9 @@ def asymmetric_diagonals(perm: np.ndarray, edges: set, tris: np.ndarray) -> list
     MediaPipe's triangulation splits three quads per side along opposite diagonals; anything
     other than such quad diagonals means the mirror assignment is wrong.
     """
-    bad = [e for e in sorted(edges) if tuple(sorted((int(perm[e[0]]), int(perm[e[1]])))) not in edges]
+    bad = [
+        e for e in sorted(edges) if tuple(sorted((int(perm[e[0]]), int(perm[e[1]])))) not in edges
+    ]
     for a, b in bad:
         quad = {int(v) for t in tris if a in t and b in t for v in t}
         mirrored = {int(perm[v]) for v in quad}
@@ -142,7 +145,10 @@ def _local_frames(vertices: np.ndarray, tris: np.ndarray) -> np.ndarray:
     n = np.cross(e1, e2)
     y = np.cross(n / np.linalg.norm(n, axis=1, keepdims=True), x)
     return np.stack(
-        [np.stack([(e1 * x).sum(1), (e1 * y).sum(1)], 1), np.stack([(e2 * x).sum(1), (e2 * y).sum(1)], 1)],
+        [
+            np.stack([(e1 * x).sum(1), (e1 * y).sum(1)], 1),
+            np.stack([(e2 * x).sum(1), (e2 * y).sum(1)], 1),
+        ],
         axis=2,
     )  # columns are e1, e2
 
@@ -157,7 +163,9 @@ def inner_lip_pairs(vertices: np.ndarray, contours: dict) -> list[tuple[int, int
     order = np.roll(np.array(inner), -left)
     r = int(np.where(order == inner[right])[0][0])
     arc_a, arc_b = list(order[1:r]), list(order[r + 1 :])
-    upper, lower = (arc_a, arc_b) if vertices[arc_a, 1].mean() > vertices[arc_b, 1].mean() else (arc_b, arc_a)
+    upper, lower = (
+        (arc_a, arc_b) if vertices[arc_a, 1].mean() > vertices[arc_b, 1].mean() else (arc_b, arc_a)
+    )
     pairs = []
     for u in upper:
         low = min(lower, key=lambda w: abs(vertices[w, 0] - vertices[u, 0]))
@@ -166,7 +174,11 @@ def inner_lip_pairs(vertices: np.ndarray, contours: dict) -> list[tuple[int, int
 
 
 def symmetric_dirichlet_uv(
-    vertices: np.ndarray, tris: np.ndarray, steps: int = 4000, separations: list | None = None, margin: float = 0.25
+    vertices: np.ndarray,
+    tris: np.ndarray,
+    steps: int = 4000,
+    separations: list | None = None,
+    margin: float = 0.25,
 ) -> np.ndarray:
     """Flip-free minimiser of sum_t A_t (|J|^2 + |J^-1|^2), starting from a cylindrical map.
 
@@ -273,7 +285,9 @@ def _inside(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     return MplPath(polygon).contains_points(points)
 
 
-def label_triangles(uv: np.ndarray, tris: np.ndarray, perm: np.ndarray, contours: dict) -> np.ndarray:
+def label_triangles(
+    uv: np.ndarray, tris: np.ndarray, perm: np.ndarray, contours: dict
+) -> np.ndarray:
     """Semantic region code per triangle (see mkdata.uv.regions.REGION_CODES)."""
     centroid = uv[tris].mean(1)
     labels = np.full(len(tris), REGION_CODES["other_skin"], dtype=np.int8)
@@ -349,7 +363,11 @@ def label_triangles(uv: np.ndarray, tris: np.ndarray, perm: np.ndarray, contours
     half = 0.5 * (corners_x[1] - corners_x[0])
     mid = 0.5 * sum(corners_x)
     free = labels == REGION_CODES["other_skin"]
-    chin = free & (centroid[:, 1] < lower_lip_bottom - 0.01) & (np.abs(centroid[:, 0] - mid) < 1.15 * half)
+    chin = (
+        free
+        & (centroid[:, 1] < lower_lip_bottom - 0.01)
+        & (np.abs(centroid[:, 0] - mid) < 1.15 * half)
+    )
     labels[chin] = REGION_CODES["chin"]
 
     eye_level = 0.5 * (eye_centres["left"][1] + eye_centres["right"][1])
@@ -361,10 +379,16 @@ def label_triangles(uv: np.ndarray, tris: np.ndarray, perm: np.ndarray, contours
     return symmetrise_labels(labels, tris, perm, left_side)
 
 
-_SWAP = {"left_cheek": "right_cheek", "left_brow": "right_brow", "left_eye_surround": "right_eye_surround"}
+_SWAP = {
+    "left_cheek": "right_cheek",
+    "left_brow": "right_brow",
+    "left_eye_surround": "right_eye_surround",
+}
 
 
-def symmetrise_labels(labels: np.ndarray, tris: np.ndarray, perm: np.ndarray, left_side: np.ndarray) -> np.ndarray:
+def symmetrise_labels(
+    labels: np.ndarray, tris: np.ndarray, perm: np.ndarray, left_side: np.ndarray
+) -> np.ndarray:
     names = {v: k for k, v in REGION_CODES.items()}
     swap = {**_SWAP, **{v: k for k, v in _SWAP.items()}}
     index = {tuple(sorted(t)): i for i, t in enumerate(tris)}
@@ -410,7 +434,9 @@ def main() -> None:
     tris = orient_outwards(tris, vertices)
     flips = asymmetric_diagonals(perm, edges, tris)
     loops = boundary_loops(tris)
-    uv = symmetric_dirichlet_uv(vertices, tris, steps=args.steps, separations=inner_lip_pairs(vertices, contours))
+    uv = symmetric_dirichlet_uv(
+        vertices, tris, steps=args.steps, separations=inner_lip_pairs(vertices, contours)
+    )
     uv, anisotropy = fit_unit_square(symmetrise(uv, perm))
     labels = label_triangles(uv, tris, perm, contours)
 
@@ -425,7 +451,9 @@ def main() -> None:
         else:
             named["mouth"] = loop
     stats = density_stats(vertices, uv, tris)
-    sources = [{"file": p.name, "sha256": hashlib.sha256(p.read_bytes()).hexdigest()} for p in paths]
+    sources = [
+        {"file": p.name, "sha256": hashlib.sha256(p.read_bytes()).hexdigest()} for p in paths
+    ]
     meta = {
         "name": VERSION,
         "topology": "mp468",

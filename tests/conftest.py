@@ -32,7 +32,9 @@ def portraits() -> dict[str, Path]:
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
-        pytest.skip(f"shared research data not found at {SHARED_DATA} (fresh clone without ../shared)")
+        pytest.skip(
+            f"shared research data not found at {SHARED_DATA} (fresh clone without ../shared)"
+        )
     return SHARED_DATA
 
 

@@ -48,7 +48,9 @@ def _fake_chumpy():
                 sys.modules[k] = v
 
 
-def write_fake_flame(folder: str | Path, *, seed: int = 0, texture_size: int = 64, texture_components: int = 5) -> Path:
+def write_fake_flame(
+    folder: str | Path, *, seed: int = 0, texture_size: int = 64, texture_components: int = 5
+) -> Path:
     from mkdata.geometry.flame.fit import MEDIAPIPE_TO_IBUG68
     from mkdata.uv.layout import load_layout
     from mkdata.uv.regions import REGION_CODES
@@ -63,12 +65,24 @@ def write_fake_flame(folder: str | Path, *, seed: int = 0, texture_size: int = 6
     # smooth random blendshapes: low-order polynomials of the position, a few mm each
     x, y, z = (v - v.mean(0)).T / 0.08
     basis = np.stack([np.ones(n), x, y, z, x * y, y * z, x * z, x * x, y * y, z * z], 1)
-    shapedirs = np.einsum("vb,bck->vck", basis, rng.normal(0, 1, (basis.shape[1], 3, 400))) * 0.002 / np.sqrt(basis.shape[1])
+    shapedirs = (
+        np.einsum("vb,bck->vck", basis, rng.normal(0, 1, (basis.shape[1], 3, 400)))
+        * 0.002
+        / np.sqrt(basis.shape[1])
+    )
     posedirs = rng.normal(0, 1e-4, (n, 3, 36))
     mouth_y = v[[13, 14], 1].mean()
     centre = v.mean(0)
-    joints = np.array([centre + [0, -0.09, -0.03], centre + [0, -0.06, -0.03], [centre[0], mouth_y, centre[2] - 0.04],
-                       v[468 // 2 % n], v[0]], dtype=np.float64)
+    joints = np.array(
+        [
+            centre + [0, -0.09, -0.03],
+            centre + [0, -0.06, -0.03],
+            [centre[0], mouth_y, centre[2] - 0.04],
+            v[468 // 2 % n],
+            v[0],
+        ],
+        dtype=np.float64,
+    )
     regressor = np.zeros((5, n))
     for j, point in enumerate(joints):
         nearest = np.argsort(((v - point) ** 2).sum(1))[:8]
@@ -80,36 +94,62 @@ def write_fake_flame(folder: str | Path, *, seed: int = 0, texture_size: int = 6
     weights[:, 0] = 1 - weights[:, 1] - weights[:, 2]
     kintree = np.array([[4294967295, 0, 1, 1, 1], [0, 1, 2, 3, 4]], dtype=np.int64)
     with _fake_chumpy() as Ch:
-        model = {"v_template": v, "f": faces, "shapedirs": Ch(shapedirs), "posedirs": posedirs,
-                 "J_regressor": sp.csc_matrix(regressor), "weights": weights, "kintree_table": kintree,
-                 "bs_style": "lbs", "bs_type": "lrotmin", "J": joints}
+        model = {
+            "v_template": v,
+            "f": faces,
+            "shapedirs": Ch(shapedirs),
+            "posedirs": posedirs,
+            "J_regressor": sp.csc_matrix(regressor),
+            "weights": weights,
+            "kintree_table": kintree,
+            "bs_style": "lbs",
+            "bs_type": "lrotmin",
+            "J": joints,
+        }
         with open(folder / "generic_model.pkl", "wb") as handle:
             pickle.dump(model, handle, protocol=2)
     s, k = texture_size, texture_components
-    np.savez(folder / "FLAME_texture.npz", mean=np.full((s, s, 3), 150.0, np.float32) + rng.normal(0, 5, (s, s, 3)).astype(np.float32),
-             tex_dir=rng.normal(0, 3, (s, s, 3, k)).astype(np.float32), vt=layout.uv.astype(np.float64), ft=layout.triangles.astype(np.int64))
-    np.savez(folder / "albedoModel2020_FLAME_albedoPart.npz",
-             MU=np.full((s, s, 3), 0.45, np.float32) * np.array([1.0, 0.75, 0.6], np.float32),
-             PC=rng.normal(0, 0.01, (s, s, 3, k)).astype(np.float32),
-             specMU=np.full((s, s, 3), 0.3, np.float32), specPC=rng.normal(0, 0.01, (s, s, 3, k)).astype(np.float32))
+    np.savez(
+        folder / "FLAME_texture.npz",
+        mean=np.full((s, s, 3), 150.0, np.float32) + rng.normal(0, 5, (s, s, 3)).astype(np.float32),
+        tex_dir=rng.normal(0, 3, (s, s, 3, k)).astype(np.float32),
+        vt=layout.uv.astype(np.float64),
+        ft=layout.triangles.astype(np.int64),
+    )
+    np.savez(
+        folder / "albedoModel2020_FLAME_albedoPart.npz",
+        MU=np.full((s, s, 3), 0.45, np.float32) * np.array([1.0, 0.75, 0.6], np.float32),
+        PC=rng.normal(0, 0.01, (s, s, 3, k)).astype(np.float32),
+        specMU=np.full((s, s, 3), 0.3, np.float32),
+        specPC=rng.normal(0, 0.01, (s, s, 3, k)).astype(np.float32),
+    )
     lmk_faces, lmk_bary = [], []
     for vertex in MEDIAPIPE_TO_IBUG68:
         tri = int(np.nonzero((layout.triangles == vertex).any(1))[0][0])
         bary = (layout.triangles[tri] == vertex).astype(np.float32)
         lmk_faces.append(tri)
         lmk_bary.append(bary)
-    embedding = {"full_lmk_faces_idx": np.array([lmk_faces], np.int64), "full_lmk_bary_coords": np.array([lmk_bary], np.float32),
-                 "static_lmk_faces_idx": np.array(lmk_faces[17:], np.int64), "static_lmk_bary_coords": np.array(lmk_bary[17:], np.float32)}
+    embedding = {
+        "full_lmk_faces_idx": np.array([lmk_faces], np.int64),
+        "full_lmk_bary_coords": np.array([lmk_bary], np.float32),
+        "static_lmk_faces_idx": np.array(lmk_faces[17:], np.int64),
+        "static_lmk_bary_coords": np.array(lmk_bary[17:], np.float32),
+    }
     np.save(folder / "landmark_embedding.npy", np.array(embedding, dtype=object), allow_pickle=True)
     region = layout.triangle_region
 
     def verts(*codes):
         return np.unique(layout.triangles[np.isin(region, [REGION_CODES[c] for c in codes])])
 
-    masks = {"face": np.arange(n), "lips": verts("upper_lip", "lower_lip"), "nose": verts("nose"),
-             "forehead": verts("forehead"),
-             "eye_region": verts("left_eye_surround", "right_eye_surround", "left_brow", "right_brow"),
-             "left_eyeball": np.array([], np.int64), "right_eyeball": np.array([], np.int64)}
+    masks = {
+        "face": np.arange(n),
+        "lips": verts("upper_lip", "lower_lip"),
+        "nose": verts("nose"),
+        "forehead": verts("forehead"),
+        "eye_region": verts("left_eye_surround", "right_eye_surround", "left_brow", "right_brow"),
+        "left_eyeball": np.array([], np.int64),
+        "right_eyeball": np.array([], np.int64),
+    }
     with open(folder / "FLAME_masks.pkl", "wb") as handle:
         pickle.dump(masks, handle, protocol=2)
     return folder
@@ -150,13 +190,33 @@ def photometric_scene(model, layer=None) -> dict:
     split = truth[torch.as_tensor(corner_vertices(model))].numpy().astype(np.float32)
     tris = torch.as_tensor(layout.triangles)
     normals = vertex_normals(torch.from_numpy(split).double(), tris).float().numpy()
-    geometry = FaceGeometry(vertices=split, normals=normals, topology="flame2020", pose=HeadPose(np.eye(3), np.zeros(3), 1.0),
-                            score=1.0, box=(0, 0, 1, 1), faces_found=1, image_size=(512, 512), backend="flame")
+    geometry = FaceGeometry(
+        vertices=split,
+        normals=normals,
+        topology="flame2020",
+        pose=HeadPose(np.eye(3), np.zeros(3), 1.0),
+        score=1.0,
+        box=(0, 0, 1, 1),
+        faces_found=1,
+        image_size=(512, 512),
+        backend="flame",
+    )
     view = face_view(geometry, layout)
     raster = rasterize_layout(view.layout, 256)
-    texel_normals = F.normalize(raster.fragments.interpolate(torch.as_tensor(normals), tris), dim=-1).permute(2, 0, 1)
+    texel_normals = F.normalize(
+        raster.fragments.interpolate(torch.as_tensor(normals), tris), dim=-1
+    ).permute(2, 0, 1)
     light = directional_sh(torch.tensor([0.3, -0.4, -0.85]), 0.8, 0.35, torch.ones(3))
-    texture = (skin_albedo(raster, np.random.default_rng(0)) * sh_shading(texel_normals[None], light[None])[0]).clamp(0, 1) * raster.covered
+    texture = (
+        skin_albedo(raster, np.random.default_rng(0))
+        * sh_shading(texel_normals[None], light[None])[0]
+    ).clamp(0, 1) * raster.covered
     photo = render_back(texture, view, torch.full((3, 512, 512), 0.2)).image
     landmarks = project(landmarks_3d(model, vertices)[0], scale, shift)[:, :2].numpy()
-    return {"layout": layout, "layer": layer, "truth": truth.numpy(), "landmarks": landmarks, "photo": photo}
+    return {
+        "layout": layout,
+        "layer": layer,
+        "truth": truth.numpy(),
+        "landmarks": landmarks,
+        "photo": photo,
+    }

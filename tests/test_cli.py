@@ -19,7 +19,9 @@ runner = CliRunner()
 
 @pytest.mark.parametrize("pipeline,size", [("preview", 256), ("eg2023", 512)])
 def test_unwrap_writes_what_the_schemas_say(portraits, tmp_path, pipeline, size):
-    result = runner.invoke(app, ["unwrap", str(portraits["grace_hopper"]), "-o", str(tmp_path), "--pipeline", pipeline])
+    result = runner.invoke(
+        app, ["unwrap", str(portraits["grace_hopper"]), "-o", str(tmp_path), "--pipeline", pipeline]
+    )
     assert result.exit_code == 0, result.output
     assert validate_exr(tmp_path / "uv.exr") == []
     exr = read_exr(tmp_path / "uv.exr")
@@ -39,8 +41,23 @@ def test_unwrap_writes_what_the_schemas_say(portraits, tmp_path, pipeline, size)
 def test_unwrap_with_label_map_and_uv_size(shared_data, tmp_path):
     image = shared_data / "mt-sample" / "images" / "makeup" / "XMY-014.png"
     seg = shared_data / "mt-sample" / "segs" / "makeup" / "XMY-014.png"
-    result = runner.invoke(app, ["unwrap", str(image), "-o", str(tmp_path), "--mask", str(seg),
-                                 "--labels", "celebamask19", "--uv-size", "1024", "--pipeline", "preview"])
+    result = runner.invoke(
+        app,
+        [
+            "unwrap",
+            str(image),
+            "-o",
+            str(tmp_path),
+            "--mask",
+            str(seg),
+            "--labels",
+            "celebamask19",
+            "--uv-size",
+            "1024",
+            "--pipeline",
+            "preview",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert read_exr(tmp_path / "uv.exr").layer("observed").shape == (1024, 1024, 3)
     record = json.loads((tmp_path / "geometry.json").read_text())
@@ -49,8 +66,19 @@ def test_unwrap_with_label_map_and_uv_size(shared_data, tmp_path):
 
 def test_unwrap_with_an_obj_layout(portraits, shared_data, tmp_path):
     obj = shared_data / "mediapipe" / "canonical_face_model.obj"
-    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path),
-                                 "--uv-layout", str(obj), "--pipeline", "preview"])
+    result = runner.invoke(
+        app,
+        [
+            "unwrap",
+            str(portraits["astronaut"]),
+            "-o",
+            str(tmp_path),
+            "--uv-layout",
+            str(obj),
+            "--pipeline",
+            "preview",
+        ],
+    )
     assert result.exit_code == 0, result.output
     exr = read_exr(tmp_path / "uv.exr")
     assert exr.attributes["mkdata:uv_layout"] == "obj:canonical_face_model.obj"
@@ -64,8 +92,13 @@ def test_layout_export_round_trips_as_obj(tmp_path):
     assert result.exit_code == 0, result.output
     mesh = trimesh.load(tmp_path / "face.obj", process=False)
     assert len(mesh.faces) == 852
-    again = runner.invoke(app, ["unwrap", "x.jpg", "-o", str(tmp_path / "o"), "--uv-layout", str(tmp_path / "face.obj")])
-    assert again.exit_code == 2 and "no such file" in again.output  # the layout loaded; the image is missing
+    again = runner.invoke(
+        app,
+        ["unwrap", "x.jpg", "-o", str(tmp_path / "o"), "--uv-layout", str(tmp_path / "face.obj")],
+    )
+    assert (
+        again.exit_code == 2 and "no such file" in again.output
+    )  # the layout loaded; the image is missing
     from mkdata.uv.layout import load_layout
 
     exported = load_layout(tmp_path / "face.obj")
@@ -73,7 +106,11 @@ def test_layout_export_round_trips_as_obj(tmp_path):
 
 
 def test_unknown_options_fail_cleanly(portraits, tmp_path):
-    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path), "--pipeline", "nope"])
+    result = runner.invoke(
+        app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path), "--pipeline", "nope"]
+    )
     assert result.exit_code == 2 and "unknown pipeline preset" in result.output
-    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path), "--device", "tpu"])
+    result = runner.invoke(
+        app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path), "--device", "tpu"]
+    )
     assert result.exit_code == 2 and "--device" in result.output

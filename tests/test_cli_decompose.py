@@ -16,7 +16,9 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def decomposed(portraits, tmp_path_factory):
     out = tmp_path_factory.mktemp("decompose")
-    result = runner.invoke(app, ["decompose", str(portraits["grace_hopper"]), "-o", str(out), "--pipeline", "preview"])
+    result = runner.invoke(
+        app, ["decompose", str(portraits["grace_hopper"]), "-o", str(out), "--pipeline", "preview"]
+    )
     assert result.exit_code == 0, result.output
     return out
 
@@ -24,7 +26,9 @@ def decomposed(portraits, tmp_path_factory):
 def test_materials_exr_has_every_layer(decomposed):
     assert validate_exr(decomposed / "materials.exr") == []
     exr = read_exr(decomposed / "materials.exr")
-    required = [k for k, v in exr_schema()["files"]["materials"]["layers"].items() if not v.get("optional")]
+    required = [
+        k for k, v in exr_schema()["files"]["materials"]["layers"].items() if not v.get("optional")
+    ]
     assert set(required) <= set(exr.layers)
     assert exr.layer("albedo").shape == (256, 256, 3) and exr.layer("normal").shape == (256, 256, 3)
     assert exr.attributes["mkdata:pipeline"] == "preview"
@@ -49,7 +53,10 @@ def test_lighting_and_metrics(decomposed):
 def test_real_makeup_portrait_meets_the_papers_table1(shared_data, tmp_path):
     image = shared_data / "mt-sample" / "images" / "makeup" / "XMY-014.png"
     seg = shared_data / "mt-sample" / "segs" / "makeup" / "XMY-014.png"
-    result = runner.invoke(app, ["decompose", str(image), "-o", str(tmp_path), "--mask", str(seg), "--pipeline", "preview"])
+    result = runner.invoke(
+        app,
+        ["decompose", str(image), "-o", str(tmp_path), "--mask", str(seg), "--pipeline", "preview"],
+    )
     assert result.exit_code == 0, result.output
     table = json.loads((tmp_path / "metrics.json").read_text())["image_table1_srgb"]
     assert table["refined"]["rmse"] < 0.055  # the paper's best RMSE on MT/LADN

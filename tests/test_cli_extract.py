@@ -14,7 +14,12 @@ runner = CliRunner()
 
 def test_extract_adds_layers_and_keeps_the_rest(portraits, tmp_path):
     out = tmp_path / "d"
-    assert runner.invoke(app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]).exit_code == 0
+    assert (
+        runner.invoke(
+            app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]
+        ).exit_code
+        == 0
+    )
     before = read_exr(out / "materials.exr")
     result = runner.invoke(app, ["extract", str(out)])
     assert result.exit_code == 0, result.output
@@ -35,7 +40,12 @@ def test_extract_errors(tmp_path):
 
 def test_learned_extractor_not_available(portraits, tmp_path):
     out = tmp_path / "d"
-    assert runner.invoke(app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]).exit_code == 0
+    assert (
+        runner.invoke(
+            app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]
+        ).exit_code
+        == 0
+    )
     result = runner.invoke(app, ["extract", str(out), "--extractor", "model.ckpt"])
     assert result.exit_code == 2 and "no such extractor checkpoint" in result.output
     assert "bare" not in read_exr(out / "materials.exr").layers  # nothing was changed
@@ -43,7 +53,9 @@ def test_learned_extractor_not_available(portraits, tmp_path):
 
 @pytest.mark.slow
 def test_run_writes_everything(portraits, tmp_path):
-    result = runner.invoke(app, ["run", str(portraits["grace_hopper"]), "-o", str(tmp_path), "--pipeline", "preview"])
+    result = runner.invoke(
+        app, ["run", str(portraits["grace_hopper"]), "-o", str(tmp_path), "--pipeline", "preview"]
+    )
     assert result.exit_code == 0, result.output
     exr = read_exr(tmp_path / "materials.exr")
     assert {"albedo", "bare", "alpha", "makeup_blend", "reconstruction"} <= set(exr.layers)

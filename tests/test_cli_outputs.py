@@ -53,8 +53,12 @@ def test_run_refuses_unwritable_outputs_before_any_work(portraits, tmp_path, mon
     a_file.write_text("keep me")
     locked = tmp_path / "locked"
     _read_only(locked, monkeypatch)
-    cases = [(a_file, "not a folder"), (a_file / "sub", "is a file"), (locked / "out", "cannot write"),
-             (locked, "cannot write")]
+    cases = [
+        (a_file, "not a folder"),
+        (a_file / "sub", "is a file"),
+        (locked / "out", "cannot write"),
+        (locked, "cannot write"),
+    ]
     for output, reason in cases:
         result = runner.invoke(app, ["run", image, "-o", str(output), "--pipeline", TINY])
         assert result.exit_code == 2, (output, result.output)
@@ -63,18 +67,21 @@ def test_run_refuses_unwritable_outputs_before_any_work(portraits, tmp_path, mon
     assert a_file.read_text() == "keep me"
 
 
-@pytest.mark.parametrize("args", [
-    ["unwrap", "{image}", "-o", "{file}"],
-    ["decompose", "{image}", "-o", "{file}/x"],
-    ["build", "{folder}", "-o", "{file}"],
-    ["edit", "{folder}", "-o", "{file}"],
-    ["report", "{folder}", "-o", "{folder}"],
-    ["model", "fit", "{folder}", "-o", "{file}/m.npz"],
-    ["eval", "removal", "{folder}", "-o", "{file}/r.json"],
-    ["eval", "false-makeup", "{folder}", "-o", "{folder}"],
-    ["train", "prior", "{folder}", "-o", "{file}/n.json"],
-    ["layout", "export", "{file}/x.obj"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["unwrap", "{image}", "-o", "{file}"],
+        ["decompose", "{image}", "-o", "{file}/x"],
+        ["build", "{folder}", "-o", "{file}"],
+        ["edit", "{folder}", "-o", "{file}"],
+        ["report", "{folder}", "-o", "{folder}"],
+        ["model", "fit", "{folder}", "-o", "{file}/m.npz"],
+        ["eval", "removal", "{folder}", "-o", "{file}/r.json"],
+        ["eval", "false-makeup", "{folder}", "-o", "{folder}"],
+        ["train", "prior", "{folder}", "-o", "{file}/n.json"],
+        ["layout", "export", "{file}/x.obj"],
+    ],
+)
 def test_every_command_checks_its_output_first(portraits, tmp_path, args, no_work):
     a_file = tmp_path / "file.txt"
     a_file.write_text("x")
@@ -83,4 +90,6 @@ def test_every_command_checks_its_output_first(portraits, tmp_path, args, no_wor
     filled = [a.format(image=portraits["grace_hopper"], file=a_file, folder=folder) for a in args]
     result = runner.invoke(app, filled)
     assert result.exit_code == 2, result.output
-    assert "Traceback" not in result.output and ("file" in result.output or "folder" in result.output), result.output
+    assert "Traceback" not in result.output and (
+        "file" in result.output or "folder" in result.output
+    ), result.output

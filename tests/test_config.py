@@ -29,12 +29,12 @@ def test_bad_presets(tmp_path):
     with pytest.raises(ConfigError, match="unknown pipeline preset"):
         load_pipeline("fastest")
     bad = tmp_path / "bad.toml"
-    bad.write_text('[unwrap]\ncos_mni = 0.2\n')
+    bad.write_text("[unwrap]\ncos_mni = 0.2\n")
     with pytest.raises(ConfigError, match="unknown key 'cos_mni'"):
         load_pipeline(bad)
-    bad.write_text('[unwrap]\nuv_size = 300\n')
+    bad.write_text("[unwrap]\nuv_size = 300\n")
     with pytest.raises(ConfigError, match="uv_size must be one of"):
         load_pipeline(bad)
-    bad.write_text('[unwrap\n')
+    bad.write_text("[unwrap\n")
     with pytest.raises(ConfigError, match="invalid TOML"):
         load_pipeline(bad)

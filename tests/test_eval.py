@@ -23,12 +23,34 @@ def bases(tmp_path_factory, portraits):
 
 def test_eval_synthetic_reports_every_layer_against_the_truth(bases, tmp_path):
     out = tmp_path / "syn.json"
-    result = runner.invoke(app, ["eval", "synthetic", "--bases", str(bases), "--n", "1", "--pipeline", TINY, "-o", str(out)])
+    result = runner.invoke(
+        app,
+        [
+            "eval",
+            "synthetic",
+            "--bases",
+            str(bases),
+            "--n",
+            "1",
+            "--pipeline",
+            TINY,
+            "-o",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(out.read_text())
     summary = report["summary"]
-    for key in ("albedo_rmse", "bare_rmse", "makeup_blend_rmse", "alpha_mae", "diffuse_shading_rmse", "specular_rmse",
-                "light_angle_deg", "rerender_rmse"):
+    for key in (
+        "albedo_rmse",
+        "bare_rmse",
+        "makeup_blend_rmse",
+        "alpha_mae",
+        "diffuse_shading_rmse",
+        "specular_rmse",
+        "light_angle_deg",
+        "rerender_rmse",
+    ):
         assert key in summary and summary[key]["n"] == 1
     # even the tiny preset recovers the albedo and the light roughly
     assert summary["albedo_rmse"]["median"] < 0.06
@@ -39,8 +61,23 @@ def test_eval_synthetic_reports_every_layer_against_the_truth(bases, tmp_path):
 
 def test_eval_relight_measures_the_spread_over_lightings(bases, tmp_path):
     out = tmp_path / "relight.json"
-    result = runner.invoke(app, ["eval", "relight", "--bases", str(bases), "--faces", "1", "--lightings", "2",
-                                 "--pipeline", TINY, "-o", str(out)])
+    result = runner.invoke(
+        app,
+        [
+            "eval",
+            "relight",
+            "--bases",
+            str(bases),
+            "--faces",
+            "1",
+            "--lightings",
+            "2",
+            "--pipeline",
+            TINY,
+            "-o",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(out.read_text())
     assert 0 < report["summary"]["albedo_mutual_rmse"]["median"] < 0.1
@@ -49,7 +86,9 @@ def test_eval_relight_measures_the_spread_over_lightings(bases, tmp_path):
 
 def test_eval_real_and_false_makeup_build_a_folder_first(bases, tmp_path):
     out = tmp_path / "real.json"
-    result = runner.invoke(app, ["eval", "real", str(bases), "--pipeline", TINY, "--workers", "0", "-o", str(out)])
+    result = runner.invoke(
+        app, ["eval", "real", str(bases), "--pipeline", TINY, "--workers", "0", "-o", str(out)]
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(out.read_text())
     assert report["n"] == 1

@@ -1,4 +1,5 @@
-"""mkdata eval removal: makeup painted in image space on bare portraits, then run + edit --sigma 1."""
+"""mkdata eval removal: makeup painted in image space on bare portraits, then run + edit --sigma
+1."""
 
 from __future__ import annotations
 
@@ -10,8 +11,14 @@ import pytest
 from typer.testing import CliRunner
 
 from mkdata.cli import app
-from mkdata.evaluation.removal import (PRODUCTS, face_regions, paint_look, photo_shading, sample_look,
-                                       score_removal)
+from mkdata.evaluation.removal import (
+    PRODUCTS,
+    face_regions,
+    paint_look,
+    photo_shading,
+    sample_look,
+    score_removal,
+)
 
 TINY = str(Path(__file__).resolve().parent / "data" / "tiny-pipeline.toml")
 runner = CliRunner()
@@ -67,9 +74,15 @@ def test_scores_of_known_answers():
     painted = (1 - o[..., None]) * bare + o[..., None] * np.array([0.5, 0.05, 0.1], np.float32)
     face = np.ones((40, 40), np.float32)
     perfect = score_removal(bare, painted, bare, {"lipstick": o}, o, face)
-    assert perfect["painted_rmse_ratio"] == 0 and perfect["lips_recall"] == pytest.approx(1) and perfect["lips_opacity_mae"] == 0
+    assert (
+        perfect["painted_rmse_ratio"] == 0
+        and perfect["lips_recall"] == pytest.approx(1)
+        and perfect["lips_opacity_mae"] == 0
+    )
     nothing = score_removal(bare, painted, painted, {"lipstick": o}, np.zeros_like(o), face)
-    assert nothing["painted_rmse_ratio"] == pytest.approx(1) and nothing["face_rmse_ratio"] == pytest.approx(1)
+    assert nothing["painted_rmse_ratio"] == pytest.approx(1) and nothing[
+        "face_rmse_ratio"
+    ] == pytest.approx(1)
     assert nothing["lips_recall"] == 0 and nothing["lips_opacity_mae"] == pytest.approx(0.6)
     half = score_removal(bare, painted, painted, {"lipstick": o}, o / 2, face)
     assert half["lips_recall"] == pytest.approx(0.5)
@@ -80,16 +93,29 @@ def test_cli_eval_removal_runs_the_real_path_and_reuses_decompositions(portraits
     folder.mkdir(parents=True)
     (folder / "hopper.jpg").write_bytes(portraits["grace_hopper"].read_bytes())
     (tmp_path / "bare" / "images" / "makeup").mkdir()
-    (tmp_path / "bare" / "images" / "makeup" / "other.jpg").write_bytes(portraits["astronaut"].read_bytes())
+    (tmp_path / "bare" / "images" / "makeup" / "other.jpg").write_bytes(
+        portraits["astronaut"].read_bytes()
+    )
     out = tmp_path / "removal.json"
     args = ["eval", "removal", str(tmp_path / "bare"), "--pipeline", TINY, "-o", str(out)]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     report = json.loads(out.read_text())
-    assert report["n"] == 1 and report["cases"][0]["source_path"].endswith("hopper.jpg")  # only the bare faces
+    assert report["n"] == 1 and report["cases"][0]["source_path"].endswith(
+        "hopper.jpg"
+    )  # only the bare faces
     case = report["cases"][0]
-    for key in ("painted_rmse", "painted_rmse_nothing", "face_rmse", "face_rmse_nothing", "lips_recall", "eyes_recall",
-                "cheeks_recall", "lips_opacity_mae", "false_makeup"):
+    for key in (
+        "painted_rmse",
+        "painted_rmse_nothing",
+        "face_rmse",
+        "face_rmse_nothing",
+        "lips_recall",
+        "eyes_recall",
+        "cheeks_recall",
+        "lips_opacity_mae",
+        "false_makeup",
+    ):
         assert key in case and np.isfinite(case[key]), key
     assert 0 <= case["lips_recall"] <= 1 and case["painted_rmse_nothing"] > 0.01
     assert Path(case["sheet"]).is_file() and out.with_suffix(".html").is_file()
@@ -108,10 +134,16 @@ def test_cli_eval_removal_runs_the_real_path_and_reuses_decompositions(portraits
 
 
 def test_cli_eval_removal_refuses_bad_input_before_work(tmp_path):
-    result = runner.invoke(app, ["eval", "removal", str(tmp_path / "none"), "-o", str(tmp_path / "r.json")])
+    result = runner.invoke(
+        app, ["eval", "removal", str(tmp_path / "none"), "-o", str(tmp_path / "r.json")]
+    )
     assert result.exit_code == 2 and "not a folder" in result.output
     (tmp_path / "empty").mkdir()
-    result = runner.invoke(app, ["eval", "removal", str(tmp_path / "empty"), "-o", str(tmp_path / "r.json")])
+    result = runner.invoke(
+        app, ["eval", "removal", str(tmp_path / "empty"), "-o", str(tmp_path / "r.json")]
+    )
     assert result.exit_code == 2 and "no portraits" in result.output
-    result = runner.invoke(app, ["eval", "removal", str(tmp_path), "--composite", "x", "-o", str(tmp_path / "r.json")])
+    result = runner.invoke(
+        app, ["eval", "removal", str(tmp_path), "--composite", "x", "-o", str(tmp_path / "r.json")]
+    )
     assert result.exit_code == 2 and "--composite" in result.output

@@ -67,7 +67,9 @@ def test_build_tasks_carry_the_setup_not_a_name(tmp_path, portraits, monkeypatch
     setup = resolve_face_setup(tiny)
     seen = []
 
-    def execute(tasks, *args, function=None, **kwargs):  # what a worker process gets: the pickled task
+    def execute(
+        tasks, *args, function=None, **kwargs
+    ):  # what a worker process gets: the pickled task
         for task in tasks:
             seen.append(task)
             yield (function or build_module.build_sample)(pickle.loads(pickle.dumps(task)))
@@ -81,7 +83,10 @@ def test_build_tasks_carry_the_setup_not_a_name(tmp_path, portraits, monkeypatch
     source.mkdir()
     (source / "hopper.jpg").write_bytes(portraits["grace_hopper"].read_bytes())
     monkeypatch.setattr(mkdata.config, "load_pipeline", no_lookups)
-    summary = build_dataset(source, tmp_path / "ds", BuildOptions(pipeline=tiny, setup=setup, workers=0,
-                                                                  extractor="prior"))
+    summary = build_dataset(
+        source,
+        tmp_path / "ds",
+        BuildOptions(pipeline=tiny, setup=setup, workers=0, extractor="prior"),
+    )
     assert summary.ok == 1
     assert seen and all(task["setup"] is setup for task in seen)

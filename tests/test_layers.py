@@ -12,12 +12,33 @@ PACKAGE = Path(__file__).resolve().parents[1] / "mkdata"
 #: lowest first: each entry lists module prefixes; a module belongs to its longest matching prefix
 LAYERS = [
     ("base", ["mkdata", "mkdata.errors", "mkdata.color", "mkdata.resources", "mkdata.runtime"]),
-    ("ops", ["mkdata.render.rasterize", "mkdata.render.filters", "mkdata.geometry.vectors", "mkdata.geometry.mesh",
-             "mkdata.geometry.pose", "mkdata.shading", "mkdata.io", "mkdata.metrics", "mkdata.losses",
-             "mkdata.settings"]),
+    (
+        "ops",
+        [
+            "mkdata.render.rasterize",
+            "mkdata.render.filters",
+            "mkdata.geometry.vectors",
+            "mkdata.geometry.mesh",
+            "mkdata.geometry.pose",
+            "mkdata.shading",
+            "mkdata.io",
+            "mkdata.metrics",
+            "mkdata.losses",
+            "mkdata.settings",
+        ],
+    ),
     ("uv", ["mkdata.uv"]),
-    ("geometry", ["mkdata.geometry", "mkdata.render", "mkdata.masks", "mkdata.priors", "mkdata.config",
-                  "mkdata.synthetic"]),
+    (
+        "geometry",
+        [
+            "mkdata.geometry",
+            "mkdata.render",
+            "mkdata.masks",
+            "mkdata.priors",
+            "mkdata.config",
+            "mkdata.synthetic",
+        ],
+    ),
     ("statistics", ["mkdata.model.pca", "mkdata.model.makeup_model", "mkdata.model.sheets"]),
     ("setup", ["mkdata.face_setup"]),
     ("makeup", ["mkdata.makeup"]),
@@ -42,7 +63,12 @@ def imports() -> dict[str, set[str]]:
         name = module_name(path)
         found = set()
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and node.module.split(".")[0] == "mkdata":
+            if (
+                isinstance(node, ast.ImportFrom)
+                and node.level == 0
+                and node.module
+                and node.module.split(".")[0] == "mkdata"
+            ):
                 found.add(node.module)
                 for alias in node.names:  # "from mkdata.dataset import build" imports a module
                     candidate = f"{node.module}.{alias.name}"
@@ -69,7 +95,10 @@ def upward_arrows() -> list[str]:
     for source, targets in imports().items():
         for target in sorted(targets):
             if layer_of(target) > layer_of(source):
-                arrows.append(f"{source} ({LAYERS[layer_of(source)][0]}) -> {target} ({LAYERS[layer_of(target)][0]})")
+                arrows.append(
+                    f"{source} ({LAYERS[layer_of(source)][0]}) -> {target} "
+                    f"({LAYERS[layer_of(target)][0]})"
+                )
     return arrows
 
 
@@ -77,7 +106,9 @@ def cycles() -> list[list[str]]:
     """Import circles among modules (package __init__ re-exports left out: importing a package runs
     its __init__ before its modules, so an arrow into it is the modules' arrow)."""
     graph = {m: {t for t in ts if t in imports_cache} for m, ts in imports_cache.items()}
-    packages = {m for m in graph if (PACKAGE.parent / m.replace(".", "/") / "__init__.py").is_file()}
+    packages = {
+        m for m in graph if (PACKAGE.parent / m.replace(".", "/") / "__init__.py").is_file()
+    }
     graph = {m: ts - packages for m, ts in graph.items() if m not in packages}
     found, state = [], {}
 
@@ -86,7 +117,7 @@ def cycles() -> list[list[str]]:
         stack.append(node)
         for nxt in graph.get(node, ()):
             if state.get(nxt) == 1:
-                found.append(stack[stack.index(nxt):] + [nxt])
+                found.append(stack[stack.index(nxt) :] + [nxt])
             elif nxt not in state:
                 visit(nxt, stack)
         stack.pop()

@@ -7,7 +7,13 @@ import pytest
 import torch
 
 from mkdata.errors import ConfigError
-from mkdata.masks import label_order_names, load_label_order, mask_from_labels, mask_from_mesh, resize_nearest
+from mkdata.masks import (
+    label_order_names,
+    load_label_order,
+    mask_from_labels,
+    mask_from_mesh,
+    resize_nearest,
+)
 from mkdata.render.mesh_view import face_view
 
 
@@ -16,13 +22,22 @@ def test_label_orders_ship_and_parse():
     celeb = load_label_order("celebamask19")
     mt = load_label_order("mt14")
     assert len(celeb.classes) == 19 and len(mt.classes) == 14
-    assert celeb.classes[12:14] == ("u_lip", "l_lip") and mt.classes[7] == "u_lip" and mt.classes[9] == "l_lip"
+    assert (
+        celeb.classes[12:14] == ("u_lip", "l_lip")
+        and mt.classes[7] == "u_lip"
+        and mt.classes[9] == "l_lip"
+    )
     with pytest.raises(ConfigError, match="unknown label order"):
         load_label_order("ade20k")
 
 
-@pytest.mark.parametrize("order_name,texture,other", [("celebamask19", [1, 2, 3, 10, 12, 13], [0, 4, 5, 6, 11, 17]),
-                                                     ("mt14", [1, 2, 3, 6, 7, 9], [0, 4, 5, 8, 10, 13])])
+@pytest.mark.parametrize(
+    "order_name,texture,other",
+    [
+        ("celebamask19", [1, 2, 3, 10, 12, 13], [0, 4, 5, 6, 11, 17]),
+        ("mt14", [1, 2, 3, 6, 7, 9], [0, 4, 5, 8, 10, 13]),
+    ],
+)
 def test_mask_from_labels_known_answer(order_name, texture, other):
     order = load_label_order(order_name)
     labels = np.array([texture + other], dtype=np.uint8)
@@ -46,7 +61,10 @@ def test_mesh_mask_rejects_an_occluder(hopper, layout):
     covered = view.full_size(view.fragments.covered.float()) > 0.5
     assert float(clean[covered].mean()) > 0.85
     # paint a dark-brown "hair lock" across the forehead
-    x0, x1 = int(geometry.box[0] + 0.3 * geometry.face_width), int(geometry.box[0] + 0.6 * geometry.face_width)
+    x0, x1 = (
+        int(geometry.box[0] + 0.3 * geometry.face_width),
+        int(geometry.box[0] + 0.6 * geometry.face_width),
+    )
     y0 = int(geometry.box[1] + 0.05 * geometry.face_width)
     photo[:, y0 : y0 + 25, x0:x1] = torch.tensor([0.03, 0.015, 0.008])[:, None, None]
     masked = mask_from_mesh(photo, view)

@@ -8,7 +8,16 @@ import pytest
 import torch
 
 from mkdata.errors import ConfigError
-from mkdata.losses import VGGPerceptual, blurred_l1, difference_l1, masked_l1, pair_weights, structural_loss, structural_target, total_variation
+from mkdata.losses import (
+    VGGPerceptual,
+    blurred_l1,
+    difference_l1,
+    masked_l1,
+    pair_weights,
+    structural_loss,
+    structural_target,
+    total_variation,
+)
 from mkdata.metrics import psnr, rmse, ssim
 from mkdata.render.filters import gaussian_blur2d
 
@@ -43,7 +52,9 @@ def test_tv_and_l1_known_answers():
     assert per.shape == (2,) and torch.allclose(per, torch.full((2,), 1 / 7))
     w = torch.zeros(1, 1, 8, 8)
     w[..., :2, :] = 1
-    assert float(masked_l1(torch.ones(1, 3, 8, 8), torch.zeros(1, 3, 8, 8), w)) == pytest.approx(1.0)
+    assert float(masked_l1(torch.ones(1, 3, 8, 8), torch.zeros(1, 3, 8, 8), w)) == pytest.approx(
+        1.0
+    )
 
 
 def test_difference_l1_matches_the_plain_expression():
@@ -51,37 +62,49 @@ def test_difference_l1_matches_the_plain_expression():
     # two, a partial mask and exact ties (integer maps: many differences are exactly 0, where
     # |.| has gradient 0)
     g = torch.Generator().manual_seed(4)
-    for x0 in (torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64),
-               torch.randint(0, 3, (2, 3, 9, 11), generator=g).double()):
+    for x0 in (
+        torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64),
+        torch.randint(0, 3, (2, 3, 9, 11), generator=g).double(),
+    ):
         target = torch.randint(0, 3, (2, 3, 9, 11), generator=g).double()
         weight = (torch.rand(2, 1, 9, 11, generator=g) > 0.3).double()
         tx, ty = target[..., :, 1:] - target[..., :, :-1], target[..., 1:, :] - target[..., :-1, :]
         wx, wy = pair_weights(weight)
         x = x0.clone().requires_grad_(True)
         fast = difference_l1(x, wx, wy, (tx, ty))
-        plain = (((x[..., :, 1:] - x[..., :, :-1] - tx).abs() * wx).sum((0, 2, 3))
-                 + ((x[..., 1:, :] - x[..., :-1, :] - ty).abs() * wy).sum((0, 2, 3)))
+        plain = ((x[..., :, 1:] - x[..., :, :-1] - tx).abs() * wx).sum((0, 2, 3)) + (
+            (x[..., 1:, :] - x[..., :-1, :] - ty).abs() * wy
+        ).sum((0, 2, 3))
         assert fast.shape == (3,) and torch.allclose(fast, plain, rtol=1e-12)
         upstream = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
         (g_fast,) = torch.autograd.grad(fast, x, upstream)
         (g_plain,) = torch.autograd.grad(plain, x, upstream)
         assert torch.allclose(g_fast, g_plain, rtol=1e-12, atol=1e-15)
-    assert torch.autograd.gradcheck(lambda y: difference_l1(y, wx, wy), (torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64).requires_grad_(True),))
+    assert torch.autograd.gradcheck(
+        lambda y: difference_l1(y, wx, wy),
+        (torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64).requires_grad_(True),),
+    )
 
 
 def test_blurred_l1_matches_the_plain_expression():
     g = torch.Generator().manual_seed(7)
     x0 = torch.rand(1, 4, 20, 18, generator=g, dtype=torch.float64)
     target = torch.rand(1, 4, 20, 18, generator=g, dtype=torch.float64)
-    weight = torch.rand(1, 4, 20, 18, generator=g, dtype=torch.float64) * (torch.rand(1, 1, 20, 18, generator=g) > 0.3)
+    weight = torch.rand(1, 4, 20, 18, generator=g, dtype=torch.float64) * (
+        torch.rand(1, 1, 20, 18, generator=g) > 0.3
+    )
     x = x0.clone().requires_grad_(True)
     fast = blurred_l1(x, target, weight, 1.3, 7)
     y = x0.clone().requires_grad_(True)
-    plain = ((gaussian_blur2d(y, 1.3, kernel_size=7, padding="zeros") - target).abs() * weight).sum()
+    plain = (
+        (gaussian_blur2d(y, 1.3, kernel_size=7, padding="zeros") - target).abs() * weight
+    ).sum()
     assert float(fast) == pytest.approx(float(plain), rel=1e-12)
     (g_fast,), (g_plain,) = torch.autograd.grad(fast, x), torch.autograd.grad(plain, y)
     assert torch.allclose(g_fast, g_plain, rtol=1e-10, atol=1e-14)
-    assert torch.autograd.gradcheck(lambda z: blurred_l1(z, target, weight, 1.3, 7), (x0.clone().requires_grad_(True),))
+    assert torch.autograd.gradcheck(
+        lambda z: blurred_l1(z, target, weight, 1.3, 7), (x0.clone().requires_grad_(True),)
+    )
 
 
 def test_structural_loss_matches_its_definition():
@@ -102,7 +125,9 @@ def test_structural_loss_matches_its_definition():
     reference = (dx.abs() * wx).sum() / wx.sum() + (dy.abs() * wy).sum() / wy.sum()
     for factor in (2, 4):
         sw = torch.nn.functional.avg_pool2d(w, factor)
-        s = ssim_map(torch.nn.functional.avg_pool2d(r, factor), torch.nn.functional.avg_pool2d(b, factor))[:, None]
+        s = ssim_map(
+            torch.nn.functional.avg_pool2d(r, factor), torch.nn.functional.avg_pool2d(b, factor)
+        )[:, None]
         reference = reference + ((1 - s) * sw).sum() / sw.sum() / 2
     assert float(ours) == pytest.approx(float(reference), rel=1e-10)
     (g_ours,), (g_ref,) = torch.autograd.grad(ours, a), torch.autograd.grad(reference, r)
@@ -136,7 +161,10 @@ def test_prepared_structural_target_gives_the_same_loss_and_gradient():
 def test_zero_padded_blur_matches_reflect_away_from_the_border():
     g = torch.Generator().manual_seed(3)
     x = torch.rand(1, 2, 40, 40, generator=g)
-    reflect, zeros = gaussian_blur2d(x, 2.0, kernel_size=11), gaussian_blur2d(x, 2.0, kernel_size=11, padding="zeros")
+    reflect, zeros = (
+        gaussian_blur2d(x, 2.0, kernel_size=11),
+        gaussian_blur2d(x, 2.0, kernel_size=11, padding="zeros"),
+    )
     assert torch.allclose(reflect[..., 5:-5, 5:-5], zeros[..., 5:-5, 5:-5], atol=1e-6)
     # at the border zero padding darkens a constant image, reflect padding does not
     ones = torch.ones(1, 1, 40, 40)
@@ -158,13 +186,17 @@ def test_blur_matches_a_direct_convolution():
         x = torch.rand(1, channels, 13, 17, generator=g, dtype=torch.float64)
         k = gaussian_kernel1d(1.5, 5, dtype=torch.float64).numpy()
         padded = np.pad(x[0].numpy(), ((0, 0), (5, 5), (5, 5)), mode="reflect")
-        rows = sum(k[i] * padded[:, :, i:i + 17] for i in range(11))
-        expected = sum(k[i] * rows[:, i:i + 13, :] for i in range(11))
+        rows = sum(k[i] * padded[:, :, i : i + 17] for i in range(11))
+        expected = sum(k[i] * rows[:, i : i + 13, :] for i in range(11))
         assert np.allclose(gaussian_blur2d(x, 1.5, kernel_size=11)[0].numpy(), expected, rtol=1e-12)
         zero = np.pad(x[0].numpy(), ((0, 0), (5, 5), (5, 5)))
-        rows = sum(k[i] * zero[:, :, i:i + 17] for i in range(11))
-        expected = sum(k[i] * rows[:, i:i + 13, :] for i in range(11))
-        assert np.allclose(gaussian_blur2d(x, 1.5, kernel_size=11, padding="zeros")[0].numpy(), expected, rtol=1e-12)
+        rows = sum(k[i] * zero[:, :, i : i + 17] for i in range(11))
+        expected = sum(k[i] * rows[:, i : i + 13, :] for i in range(11))
+        assert np.allclose(
+            gaussian_blur2d(x, 1.5, kernel_size=11, padding="zeros")[0].numpy(),
+            expected,
+            rtol=1e-12,
+        )
 
 
 def _fake_vgg16_state() -> dict:
@@ -203,7 +235,10 @@ def test_lpips_from_weight_files(tmp_path):
 
     torch.save(_fake_vgg16_state(), tmp_path / "vgg16.pth")
     torch.manual_seed(0)
-    lins = {f"lin{i}.model.1.weight": torch.rand(1, c, 1, 1) for i, c in enumerate((64, 128, 256, 512, 512))}
+    lins = {
+        f"lin{i}.model.1.weight": torch.rand(1, c, 1, 1)
+        for i, c in enumerate((64, 128, 256, 512, 512))
+    }
     torch.save(lins, tmp_path / "lpips_vgg.pth")
     metric = LPIPS.from_files(tmp_path / "vgg16.pth", tmp_path / "lpips_vgg.pth")
     x = torch.rand(2, 3, 64, 64)

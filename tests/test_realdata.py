@@ -19,8 +19,13 @@ def test_every_sample_image_unwraps(shared_data, detector, layout, folder):
     with_masks = 0
     for path in images:
         seg = (root / "segs" / path.relative_to(root / "images")).with_suffix(".png")
-        result = unwrap_portrait(path, config=config, detector=detector, layout=layout,
-                                 mask_path=seg if seg.exists() else None)
+        result = unwrap_portrait(
+            path,
+            config=config,
+            detector=detector,
+            layout=layout,
+            mask_path=seg if seg.exists() else None,
+        )
         with_masks += seg.exists()
         covered = result.raster.covered
         observed = float((result.texture.visibility[covered] > 0.5).float().mean())

@@ -21,11 +21,13 @@ SCRIPT = textwrap.dedent("""
     face = torch.zeros(n, n, dtype=torch.bool)
     face[20:-20, 20:-20] = True
     normal = torch.randn(3, n, n, generator=g) * 0.1 + torch.tensor([0.0, 0.0, -1.0])[:, None, None]
-    coarse = SimpleNamespace(albedo=torch.rand(3, n, n, generator=g), normal=normal / normal.norm(dim=0),
-                             specular=torch.rand(3, n, n, generator=g) * 0.05,
-                             sh=torch.randn(3, 9, generator=g) * 0.1 + torch.tensor([1.0] + [0.0] * 8))
+    sh = torch.randn(3, 9, generator=g) * 0.1 + torch.tensor([1.0] + [0.0] * 8)
+    albedo, specular = torch.rand(3, n, n, generator=g), torch.rand(3, n, n, generator=g) * 0.05
+    normal = normal / normal.norm(dim=0)
+    coarse = SimpleNamespace(albedo=albedo, normal=normal, specular=specular, sh=sh)
     target = torch.rand(3, n, n, generator=g)
-    refine(target, face, coarse, RefineSettings(stages=((n, 3),)))  # the heap grows to its working size
+    # the heap grows to its working size
+    refine(target, face, coarse, RefineSettings(stages=((n, 3),)))
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     refine(target, face, coarse, RefineSettings(stages=((n, 10),)))
     print(applied, allocator_setting(), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
@@ -33,7 +35,9 @@ SCRIPT = textwrap.dedent("""
 
 
 def _faults(mode: str) -> tuple[str, str, int]:
-    out = subprocess.run([sys.executable, "-c", SCRIPT, mode], capture_output=True, text=True, check=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT, mode], capture_output=True, text=True, check=True
+    ).stdout.split()
     return out[0], out[1], int(out[2])
 
 

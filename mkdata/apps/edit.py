@@ -43,7 +43,9 @@ def load_lighting(spec: str) -> torch.Tensor:
         return presets[spec]
     path = Path(spec)
     if not path.is_file():
-        raise ConfigError(f"no lighting {spec!r}: use a preset ({', '.join(presets)}) or a JSON file")
+        raise ConfigError(
+            f"no lighting {spec!r}: use a preset ({', '.join(presets)}) or a JSON file"
+        )
     try:
         data = json.loads(path.read_text())
         values = data.get("sh_refined", data.get("sh")) if isinstance(data, dict) else data
@@ -75,8 +77,15 @@ class EditResult:
     composite: str = "delta"
 
 
-def _layers(portrait: DecomposedPortrait, *, sigma: float = 0.0, scale: float = 1.0,
-            lerp: DecomposedPortrait | None = None, t: float = 0.5, relight: torch.Tensor | None = None):
+def _layers(
+    portrait: DecomposedPortrait,
+    *,
+    sigma: float = 0.0,
+    scale: float = 1.0,
+    lerp: DecomposedPortrait | None = None,
+    t: float = 0.5,
+    relight: torch.Tensor | None = None,
+):
     """(albedo, alpha, makeup, shading, texture) of an edit; the neutral arguments give the
     unedited reconstruction through the same arithmetic, bit for bit."""
     bare, makeup, alpha = portrait.layer("bare"), portrait.layer("makeup"), portrait.layer("alpha")
@@ -97,36 +106,50 @@ def _layers(portrait: DecomposedPortrait, *, sigma: float = 0.0, scale: float = 
     albedo = alpha * bare + (1 - alpha) * makeup
     shading = portrait.layer("diffuse_shading")
     if relight is not None:
-        shading = sh_shading(portrait.layer("normal")[None], relight[None])[0].clamp(min=0) * portrait.raster.covered.float()
+        shading = (
+            sh_shading(portrait.layer("normal")[None], relight[None])[0].clamp(min=0)
+            * portrait.raster.covered.float()
+        )
     texture = albedo * shading + portrait.layer("specular")
     return albedo, alpha, makeup, shading, texture
 
 
-def edit_makeup(portrait: DecomposedPortrait, *, sigma: float = 0.0, scale: float = 1.0,
-                lerp: DecomposedPortrait | None = None, t: float = 0.5, relight: torch.Tensor | None = None,
-                composite: str = "delta") -> EditResult:
+def edit_makeup(
+    portrait: DecomposedPortrait,
+    *,
+    sigma: float = 0.0,
+    scale: float = 1.0,
+    lerp: DecomposedPortrait | None = None,
+    t: float = 0.5,
+    relight: torch.Tensor | None = None,
+    composite: str = "delta",
+) -> EditResult:
     """Edit a decomposed portrait; every other layer (bare skin, normals, specular) is kept.
 
     Args:
-        sigma: A_sigma = clamp(A + sigma, 0, 1): 1 removes the makeup, negative values strengthen it.
+        sigma: A_sigma = clamp(A + sigma, 0, 1): 1 removes the makeup, negative values strengthen
+        it.
         scale: makeup opacity scale, 1 - A' = scale (1 - A).
         lerp: another portrait whose makeup to blend towards, by ``t`` in [0, 1] (premultiplied).
         relight: (3, 9) SH lighting that replaces the portrait's in the diffuse shading.
         composite: ``delta`` (the photo plus the change the edit makes to the render), ``ratio``
-            or ``render`` (the full re-render pasted over the photo); :mod:`mkdata.render.composite`.
+            or ``render`` (the full re-render pasted over the photo);
+            :mod:`mkdata.render.composite`.
     """
-    albedo, alpha, makeup, shading, texture = _layers(portrait, sigma=sigma, scale=scale, lerp=lerp, t=t, relight=relight)
+    albedo, alpha, makeup, shading, texture = _layers(
+        portrait, sigma=sigma, scale=scale, lerp=lerp, t=t, relight=relight
+    )
     original = _layers(portrait)[-1]
     image, changed = portrait.composite(texture, original, composite)
     return EditResult(albedo, alpha, makeup, shading, texture, image, changed, composite)
 
 
-def removal_sequence(portrait: DecomposedPortrait, steps: int = 5, composite: str = "delta") -> list[tuple[float, np.ndarray]]:
+def removal_sequence(
+    portrait: DecomposedPortrait, steps: int = 5, composite: str = "delta"
+) -> list[tuple[float, np.ndarray]]:
     """The portrait at sigma = 0, 1/(steps-1), ..., 1 (the paper's removal figure)."""
     out = []
     for i in range(steps):
         sigma = i / max(1, steps - 1)
         out.append((sigma, edit_makeup(portrait, sigma=sigma, composite=composite).image))
     return out
-
-

@@ -40,8 +40,13 @@ def mesh_frame(vertices_px: np.ndarray) -> np.ndarray:
     return np.stack([v[:, 0], -v[:, 1], -v[:, 2]], axis=1)
 
 
-def export_mesh(portrait: DecomposedPortrait, output: str | Path, *, file_format: str | None = None,
-                variant: str = "albedo") -> list[Path]:
+def export_mesh(
+    portrait: DecomposedPortrait,
+    output: str | Path,
+    *,
+    file_format: str | None = None,
+    variant: str = "albedo",
+) -> list[Path]:
     """Write the textured face; returns the files written."""
     import trimesh
 
@@ -62,15 +67,28 @@ def export_mesh(portrait: DecomposedPortrait, output: str | Path, *, file_format
     specular = np.repeat(portrait.layer("specular").permute(1, 2, 0).numpy(), 3, axis=2)
     output.parent.mkdir(parents=True, exist_ok=True)
     stem = output.with_suffix("")
-    extra = {f"{stem}_normal_object.png": _png(normal_obj, srgb=False), f"{stem}_specular.png": _png(np.clip(specular * 4, 0, 1), srgb=False)}
+    extra = {
+        f"{stem}_normal_object.png": _png(normal_obj, srgb=False),
+        f"{stem}_specular.png": _png(np.clip(specular * 4, 0, 1), srgb=False),
+    }
     material = trimesh.visual.material.SimpleMaterial(image=image, diffuse=(255, 255, 255, 255))
     if file_format == "glb":
-        material = trimesh.visual.material.PBRMaterial(baseColorTexture=image, metallicFactor=0.0, roughnessFactor=0.6)
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False,
-                           visual=trimesh.visual.TextureVisuals(uv=np.asarray(layout.uv, np.float64), material=material))
+        material = trimesh.visual.material.PBRMaterial(
+            baseColorTexture=image, metallicFactor=0.0, roughnessFactor=0.6
+        )
+    mesh = trimesh.Trimesh(
+        vertices=vertices,
+        faces=faces,
+        process=False,
+        visual=trimesh.visual.TextureVisuals(
+            uv=np.asarray(layout.uv, np.float64), material=material
+        ),
+    )
     written = [output]
     if file_format == "obj":
-        export = mesh.export(file_type="obj", mtl_name=f"{stem.name}.mtl", include_texture=True, return_texture=True)
+        export = mesh.export(
+            file_type="obj", mtl_name=f"{stem.name}.mtl", include_texture=True, return_texture=True
+        )
         text, textures = export if isinstance(export, tuple) else (export, {})
         output.write_text(text)
         for name, data in textures.items():

@@ -1,4 +1,5 @@
-"""A decomposed portrait loaded back from the folder of ``mkdata run`` / ``decompose`` + ``extract``:
+"""A decomposed portrait loaded back from the folder of ``mkdata run`` / ``decompose`` +
+``extract``:
 its UV layers, its photo and face geometry, so that edited textures render over the photo."""
 
 from __future__ import annotations
@@ -24,14 +25,14 @@ MAKEUP_LAYERS = ("bare", "makeup", "alpha", "makeup_blend")
 @dataclass(frozen=True, eq=False)
 class DecomposedPortrait:
     """Attributes:
-        folder: where it was read from.
-        layers: name -> (C, N, N) float32 tensor (every layer of materials.exr).
-        attributes: the EXR header's mkdata attributes.
-        image: the portrait.
-        geometry: its face.
-        view: the face mesh in the image.
-        raster: the UV layout at the texture size.
-        lighting: lighting.json.
+    folder: where it was read from.
+    layers: name -> (C, N, N) float32 tensor (every layer of materials.exr).
+    attributes: the EXR header's mkdata attributes.
+    image: the portrait.
+    geometry: its face.
+    view: the face mesh in the image.
+    raster: the UV layout at the texture size.
+    lighting: lighting.json.
     """
 
     folder: Path
@@ -45,7 +46,10 @@ class DecomposedPortrait:
 
     def layer(self, name: str) -> torch.Tensor:
         if name not in self.layers:
-            raise SchemaError(f"materials.exr has no {name!r} layer (run mkdata run, or mkdata extract)", self.folder / "materials.exr")
+            raise SchemaError(
+                f"materials.exr has no {name!r} layer (run mkdata run, or mkdata extract)",
+                self.folder / "materials.exr",
+            )
         return self.layers[name]
 
     def photo(self) -> torch.Tensor:
@@ -56,7 +60,9 @@ class DecomposedPortrait:
         out = render_back(texture.clamp(0, 1), self.view, self.photo()).image
         return out.permute(1, 2, 0).numpy()
 
-    def composite(self, edited: torch.Tensor, original: torch.Tensor, mode: str = "delta") -> tuple[np.ndarray, np.ndarray]:
+    def composite(
+        self, edited: torch.Tensor, original: torch.Tensor, mode: str = "delta"
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The photo with the change from texture ``original`` to ``edited`` applied
         (:func:`~mkdata.render.composite.composite_edit`): the (H, W, 3) linear image and the
         (H, W) bool mask of the pixels that differ from the photo."""
@@ -76,7 +82,10 @@ def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> Decompo
     if require_makeup:
         missing = [n for n in MAKEUP_LAYERS if n not in exr.layers]
         if missing:
-            raise SchemaError(f"materials.exr lacks the makeup layers {missing}: run mkdata extract on it", exr_path)
+            raise SchemaError(
+                f"materials.exr lacks the makeup layers {missing}: run mkdata extract on it",
+                exr_path,
+            )
     geometry_path = folder / "geometry.json"
     if not geometry_path.is_file():
         raise SchemaError("no geometry.json here (written by mkdata run / decompose)", folder)
@@ -87,16 +96,23 @@ def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> Decompo
     image = load_image(image_path)
     geometry = FaceGeometry.from_dict(record)
     layout = load_layout(exr.attributes.get("mkdata:uv_layout", "mp468-v1"))
-    layers = {k: torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1))) for k, v in exr.layers.items()}
+    layers = {
+        k: torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1)))
+        for k, v in exr.layers.items()
+    }
     size = next(iter(layers.values())).shape[-1]
     view = face_view(geometry, layout, subdivision=int(record.get("subdivision", 0)))
     raster = rasterize_layout(view.layout, size)
     lighting_path = folder / "lighting.json"
     lighting = json.loads(lighting_path.read_text()) if lighting_path.is_file() else {}
-    return DecomposedPortrait(folder, layers, dict(exr.attributes), image, geometry, view, raster, lighting)
+    return DecomposedPortrait(
+        folder, layers, dict(exr.attributes), image, geometry, view, raster, lighting
+    )
 
 
-def ensure_decomposed(path: str | Path, workdir: Path, *, pipeline: str = "preview", extractor: str = "prior") -> DecomposedPortrait:
+def ensure_decomposed(
+    path: str | Path, workdir: Path, *, pipeline: str = "preview", extractor: str = "prior"
+) -> DecomposedPortrait:
     """``path`` is a folder of mkdata run, or an image that is run into ``workdir`` first."""
     path = Path(path)
     if path.is_dir():
@@ -105,5 +121,10 @@ def ensure_decomposed(path: str | Path, workdir: Path, *, pipeline: str = "previ
     from mkdata.pipeline import run_portrait, write_run
 
     config = load_pipeline(pipeline)
-    write_run(run_portrait(path, config=config, extractor=extractor), workdir, config=config, extractor=extractor)
+    write_run(
+        run_portrait(path, config=config, extractor=extractor),
+        workdir,
+        config=config,
+        extractor=extractor,
+    )
     return load_portrait(workdir)

@@ -95,8 +95,15 @@ class TransferResult:
     composite: str = "delta"
 
 
-def transfer_makeup(source: DecomposedPortrait, reference: DecomposedPortrait, *, regions: list[str] | None = None,
-                    amount: float = 1.0, model=None, composite: str = "delta") -> TransferResult:
+def transfer_makeup(
+    source: DecomposedPortrait,
+    reference: DecomposedPortrait,
+    *,
+    regions: list[str] | None = None,
+    amount: float = 1.0,
+    model=None,
+    composite: str = "delta",
+) -> TransferResult:
     """Put the reference's makeup on the source (see the module docstring); ``composite`` as in
     :func:`mkdata.apps.edit.edit_makeup`."""
     if source.attributes.get("mkdata:uv_layout") != reference.attributes.get("mkdata:uv_layout"):
@@ -106,15 +113,21 @@ def transfer_makeup(source: DecomposedPortrait, reference: DecomposedPortrait, *
     if ref.alpha.shape[-1] != size:
         from mkdata.model.makeup_model import resize_chw
 
-        ref = MakeupLayers(torch.from_numpy(resize_chw(ref.makeup.numpy(), size)),
-                           torch.from_numpy(resize_chw(ref.alpha.numpy(), size)))
+        ref = MakeupLayers(
+            torch.from_numpy(resize_chw(ref.makeup.numpy(), size)),
+            torch.from_numpy(resize_chw(ref.alpha.numpy(), size)),
+        )
     weight = region_weight(source.raster, regions) * float(amount)
     alpha = 1 - (1 - ref.alpha) * weight
-    albedo = (alpha * source.layer("bare") + (1 - alpha) * ref.makeup) * source.raster.covered.float()
+    albedo = (
+        alpha * source.layer("bare") + (1 - alpha) * ref.makeup
+    ) * source.raster.covered.float()
     shading, specular = source.layer("diffuse_shading"), source.layer("specular")
     texture = albedo * shading + specular
     own_alpha = source.layer("alpha")
-    own = (own_alpha * source.layer("bare") + (1 - own_alpha) * source.layer("makeup")) * source.raster.covered.float()
+    own = (
+        own_alpha * source.layer("bare") + (1 - own_alpha) * source.layer("makeup")
+    ) * source.raster.covered.float()
     original = own * shading + specular
     image, changed = source.composite(texture, original, composite)
     return TransferResult(albedo, alpha, ref.makeup, texture, image, changed, composite)

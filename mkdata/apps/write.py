@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from PIL import Image
 
 from mkdata.apps.portrait import DecomposedPortrait
@@ -18,7 +17,9 @@ def _hwc(t) -> np.ndarray:
     return t.detach().cpu().permute(1, 2, 0).numpy()
 
 
-def save_edited_png(path: Path, portrait: DecomposedPortrait, image: np.ndarray, changed: np.ndarray | None) -> Path:
+def save_edited_png(
+    path: Path, portrait: DecomposedPortrait, image: np.ndarray, changed: np.ndarray | None
+) -> Path:
     """Write an edited photo as sRGB PNG; the pixels the edit did not change keep the source's
     own 8-bit values (no decode-encode round trip)."""
     encoded = to_uint8_srgb(image)
@@ -28,24 +29,45 @@ def save_edited_png(path: Path, portrait: DecomposedPortrait, image: np.ndarray,
     return path
 
 
-def write_edit(portrait: DecomposedPortrait, result, output: str | Path, *, name: str,
-               reference: DecomposedPortrait | None = None) -> dict[str, Path]:
+def write_edit(
+    portrait: DecomposedPortrait,
+    result,
+    output: str | Path,
+    *,
+    name: str,
+    reference: DecomposedPortrait | None = None,
+) -> dict[str, Path]:
     """``output/<name>.png`` (the photo with the edit), ``<name>.exr`` and ``<name>_sheet.png``."""
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
     face = _hwc(portrait.raster.covered.float()[None])[..., 0]
     shading = getattr(result, "diffuse_shading", portrait.layer("diffuse_shading"))
     layers = {
-        "albedo": _hwc(result.albedo), "bare": _hwc(portrait.layer("bare")), "makeup": _hwc(result.makeup),
-        "alpha": _hwc(result.alpha), "makeup_blend": _hwc((1 - result.alpha) * result.makeup),
-        "diffuse_shading": _hwc(shading), "specular": _hwc(portrait.layer("specular")),
-        "normal": _hwc(portrait.layer("normal")), "reconstruction": _hwc(result.texture),
+        "albedo": _hwc(result.albedo),
+        "bare": _hwc(portrait.layer("bare")),
+        "makeup": _hwc(result.makeup),
+        "alpha": _hwc(result.alpha),
+        "makeup_blend": _hwc((1 - result.alpha) * result.makeup),
+        "diffuse_shading": _hwc(shading),
+        "specular": _hwc(portrait.layer("specular")),
+        "normal": _hwc(portrait.layer("normal")),
+        "reconstruction": _hwc(result.texture),
     }
     paths = {
-        f"{name}.exr": write_exr(output / f"{name}.exr", layers, kind="materials", attributes={
-            "mkdata:uv_layout": portrait.attributes.get("mkdata:uv_layout", ""), "mkdata:source": str(portrait.folder),
-            "mkdata:application": name})}
-    save_edited_png(output / f"{name}.png", portrait, result.image, getattr(result, "changed", None))
+        f"{name}.exr": write_exr(
+            output / f"{name}.exr",
+            layers,
+            kind="materials",
+            attributes={
+                "mkdata:uv_layout": portrait.attributes.get("mkdata:uv_layout", ""),
+                "mkdata:source": str(portrait.folder),
+                "mkdata:application": name,
+            },
+        )
+    }
+    save_edited_png(
+        output / f"{name}.png", portrait, result.image, getattr(result, "changed", None)
+    )
     paths[f"{name}.png"] = output / f"{name}.png"
     panels = [Panel(portrait.image.linear, "source")]
     if reference is not None:
@@ -61,6 +83,7 @@ def write_edit(portrait: DecomposedPortrait, result, output: str | Path, *, name
     return paths
 
 
-def write_sequence(portrait: DecomposedPortrait, frames: list[tuple[float, np.ndarray]], path: str | Path) -> Path:
+def write_sequence(
+    portrait: DecomposedPortrait, frames: list[tuple[float, np.ndarray]], path: str | Path
+) -> Path:
     return save_sheet(path, [Panel(image, f"sigma = {sigma:.2f}") for sigma, image in frames])
-

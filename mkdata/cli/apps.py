@@ -7,18 +7,18 @@ from typing import Optional
 
 import typer
 
+from mkdata.cli.common import (
+    COMPOSITE,
+    EXTRACTOR_HELP,
+    OUTPUT,
+    app,
+    check_composite,
+    console,
+    fail,
+    out,
+)
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file, check_output_folder
-from mkdata.cli.common import (
-    EXTRACTOR_HELP,
-    app,
-    OUTPUT,
-    COMPOSITE,
-    console,
-    out,
-    check_composite,
-    fail,
-)
 
 
 def _regions(value: Optional[str]) -> Optional[list]:
@@ -28,12 +28,20 @@ def _regions(value: Optional[str]) -> Optional[list]:
 @app.command()
 def transfer(
     source: Path = typer.Argument(..., help="portrait to make up (image, or folder of mkdata run)"),
-    reference: Path = typer.Argument(..., help="portrait whose makeup to take (image, or folder of mkdata run)"),
+    reference: Path = typer.Argument(
+        ..., help="portrait whose makeup to take (image, or folder of mkdata run)"
+    ),
     output: Path = OUTPUT,
-    regions: Optional[str] = typer.Option(None, "--regions", help="comma-separated: lips, eyes, cheeks, skin (default all)"),
+    regions: Optional[str] = typer.Option(
+        None, "--regions", help="comma-separated: lips, eyes, cheeks, skin (default all)"
+    ),
     amount: float = typer.Option(1.0, "--amount", help="makeup opacity scale"),
-    model: Optional[Path] = typer.Option(None, "--model", help="alpha makeup model: fills what the reference did not show"),
-    pipeline: str = typer.Option("preview", "--pipeline", help="preset used when an image is given"),
+    model: Optional[Path] = typer.Option(
+        None, "--model", help="alpha makeup model: fills what the reference did not show"
+    ),
+    pipeline: str = typer.Option(
+        "preview", "--pipeline", help="preset used when an image is given"
+    ),
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
     composite: str = COMPOSITE,
 ) -> None:
@@ -46,14 +54,25 @@ def transfer(
 
         check_composite(composite)
         with console.status("decomposing"):
-            src = ensure_decomposed(source, output / "source", pipeline=pipeline, extractor=extractor)
-            ref = ensure_decomposed(reference, output / "reference", pipeline=pipeline, extractor=extractor)
+            src = ensure_decomposed(
+                source, output / "source", pipeline=pipeline, extractor=extractor
+            )
+            ref = ensure_decomposed(
+                reference, output / "reference", pipeline=pipeline, extractor=extractor
+            )
         makeup_model = None
         if model is not None:
             from mkdata.model.makeup_model import MakeupModel
 
             makeup_model = MakeupModel.load(model)
-        result = transfer_makeup(src, ref, regions=_regions(regions), amount=amount, model=makeup_model, composite=composite)
+        result = transfer_makeup(
+            src,
+            ref,
+            regions=_regions(regions),
+            amount=amount,
+            model=makeup_model,
+            composite=composite,
+        )
         paths = write_edit(src, result, output, name="transfer", reference=ref)
     except MkdataError as error:
         fail(error)
@@ -66,16 +85,29 @@ def transfer(
 def edit(
     target: Path = typer.Argument(..., help="image, or folder of mkdata run"),
     output: Path = OUTPUT,
-    sigma: float = typer.Option(0.0, "--sigma", help="A_sigma = clamp(A + sigma, 0, 1): 1 removes the makeup"),
+    sigma: float = typer.Option(
+        0.0, "--sigma", help="A_sigma = clamp(A + sigma, 0, 1): 1 removes the makeup"
+    ),
     scale: float = typer.Option(1.0, "--scale", help="makeup opacity scale"),
-    lerp: Optional[Path] = typer.Option(None, "--lerp", help="another portrait (image or run folder) to blend towards"),
+    lerp: Optional[Path] = typer.Option(
+        None, "--lerp", help="another portrait (image or run folder) to blend towards"
+    ),
     t: float = typer.Option(0.5, "--t", help="blend amount of --lerp"),
-    relight: Optional[str] = typer.Option(None, "--relight", help="SH.json (a lighting.json) or a preset: front, left, right, top, ambient"),
-    sequence: int = typer.Option(0, "--sequence", help="also write a removal sequence of N steps (sigma 0..1)"),
-    pipeline: str = typer.Option("preview", "--pipeline", help="preset used when an image is given"),
+    relight: Optional[str] = typer.Option(
+        None,
+        "--relight",
+        help="SH.json (a lighting.json) or a preset: front, left, right, top, ambient",
+    ),
+    sequence: int = typer.Option(
+        0, "--sequence", help="also write a removal sequence of N steps (sigma 0..1)"
+    ),
+    pipeline: str = typer.Option(
+        "preview", "--pipeline", help="preset used when an image is given"
+    ),
     composite: str = COMPOSITE,
 ) -> None:
-    """Interpolate, remove, scale or blend makeup and relight, keeping the illumination otherwise."""
+    """Interpolate, remove, scale or blend makeup and relight, keeping the illumination
+    otherwise."""
     try:
         check_output_folder(output)
         from mkdata.apps.edit import edit_makeup, load_lighting, removal_sequence
@@ -87,7 +119,9 @@ def edit(
             portrait = ensure_decomposed(target, output / "input", pipeline=pipeline)
             other = ensure_decomposed(lerp, output / "lerp", pipeline=pipeline) if lerp else None
         light = load_lighting(relight) if relight else None
-        result = edit_makeup(portrait, sigma=sigma, scale=scale, lerp=other, t=t, relight=light, composite=composite)
+        result = edit_makeup(
+            portrait, sigma=sigma, scale=scale, lerp=other, t=t, relight=light, composite=composite
+        )
         paths = write_edit(portrait, result, output, name="edited")
         if sequence:
             frames = removal_sequence(portrait, sequence, composite=composite)
@@ -103,7 +137,9 @@ def edit(
 def export(
     folder: Path = typer.Argument(..., help="folder of mkdata run"),
     output: Path = OUTPUT,
-    file_format: Optional[str] = typer.Option(None, "--format", help="obj or glb (default: from the file name)"),
+    file_format: Optional[str] = typer.Option(
+        None, "--format", help="obj or glb (default: from the file name)"
+    ),
     variant: str = typer.Option("albedo", "--variant", help="albedo (with makeup), bare or makeup"),
 ) -> None:
     """Export the textured face mesh (OBJ + MTL + PNG, or GLB) for DCC tools."""

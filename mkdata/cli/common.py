@@ -12,16 +12,24 @@ from rich.console import Console
 
 from mkdata.errors import MkdataError
 
-EXTRACTOR_HELP = ("'prior' (the default, no checkpoint), 'prior:BARE.npz' (the default with a bare-skin model of "
-                  "mkdata model fit --kind albedo --where \"label == 'non-makeup'\"), 'prior:DATASET' (the bare-skin "
-                  "subspace mkdata build fitted on a dataset's non-makeup faces), 'prior:NATURAL.json' (the default with the natural "
-                  "colours of mkdata train prior) or a checkpoint of mkdata train extractor")
-BUILD_EXTRACTOR_HELP = ("'prior:dataset' (the default: the prior extractor with bare-skin subspaces fitted on the dataset's own "
-                        "non-makeup faces, each of those held out of the subspace it gets; the plain prior below "
-                        "--bare-min-faces), or any --extractor of mkdata extract; a changed extractor only re-extracts")
+EXTRACTOR_HELP = (
+    "'prior' (the default, no checkpoint), 'prior:BARE.npz' (the default with a bare-skin model of "
+    "mkdata model fit --kind albedo --where \"label == 'non-makeup'\"), 'prior:DATASET' (the "
+    "bare-skin "
+    "subspace mkdata build fitted on a dataset's non-makeup faces), 'prior:NATURAL.json' (the "
+    "default with the natural "
+    "colours of mkdata train prior) or a checkpoint of mkdata train extractor"
+)
+BUILD_EXTRACTOR_HELP = (
+    "'prior:dataset' (the default: the prior extractor with bare-skin subspaces fitted on the "
+    "dataset's own "
+    "non-makeup faces, each of those held out of the subspace it gets; the plain prior below "
+    "--bare-min-faces), or any --extractor of mkdata extract; a changed extractor only re-extracts"
+)
 app = typer.Typer(
     name="mkdata",
-    help="UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG 2023).",
+    help="UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG "
+    "2023).",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -30,44 +38,77 @@ layout_app = typer.Typer(help="Inspect and export the UV layout.", no_args_is_he
 app.add_typer(layout_app, name="layout")
 train_app = typer.Typer(help="Train the learned parts.", no_args_is_help=True)
 app.add_typer(train_app, name="train")
-model_app = typer.Typer(help="PCA makeup models of a dataset (paper Sec. 6.1).", no_args_is_help=True)
+model_app = typer.Typer(
+    help="PCA makeup models of a dataset (paper Sec. 6.1).", no_args_is_help=True
+)
 app.add_typer(model_app, name="model")
-eval_app = typer.Typer(help="Evaluations: synthetic ground truth, Table 1 on real portraits, relighting, false makeup, "
-                       "removal of makeup painted on bare portraits.", no_args_is_help=True)
+eval_app = typer.Typer(
+    help="Evaluations: synthetic ground truth, Table 1 on real portraits, relighting, false "
+    "makeup, "
+    "removal of makeup painted on bare portraits.",
+    no_args_is_help=True,
+)
 app.add_typer(eval_app, name="eval")
 
 # Options shared by the per-image commands (typer allows one Option object in several commands).
 OUTPUT = typer.Option(..., "-o", "--output", help="output folder")
 MASK = typer.Option(None, "--mask", help="segmentation label map of the image")
-LABELS = typer.Option("celebamask19", "--labels", help="label order of --mask (celebamask19, mt14, or a TOML file)")
+LABELS = typer.Option(
+    "celebamask19", "--labels", help="label order of --mask (celebamask19, mt14, or a TOML file)"
+)
 UV_SIZE = typer.Option(None, "--uv-size", help="texture size (128, 256, 512, 1024)")
-UV_LAYOUT = typer.Option(None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology")
+UV_LAYOUT = typer.Option(
+    None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology"
+)
 PIPELINE = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file")
 MAX_PIXELS = typer.Option(50_000_000, "--max-pixels", help="refuse larger images")
 DEVICE = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto")
 IMAGE = typer.Argument(..., help="portrait image file")
-FACE_MODEL = typer.Option("mediapipe", "--face-model", help="mediapipe (default) or flame (needs --flame-dir)")
-COMPOSITE = typer.Option("delta", "--composite", help="how the edit goes into the photo: delta (the photo plus the change "
-                         "the edit makes to the render; pixels it does not change keep their values), ratio, or render "
-                         "(the full re-render pasted over the face)")
-FLAME_DIR = typer.Option(None, "--flame-dir", help="folder of the FLAME 2020 files (generic_model.pkl, FLAME_texture.npz, ...)")
+FACE_MODEL = typer.Option(
+    "mediapipe", "--face-model", help="mediapipe (default) or flame (needs --flame-dir)"
+)
+COMPOSITE = typer.Option(
+    "delta",
+    "--composite",
+    help="how the edit goes into the photo: delta (the photo plus the change "
+    "the edit makes to the render; pixels it does not change keep their values), ratio, or render "
+    "(the full re-render pasted over the face)",
+)
+FLAME_DIR = typer.Option(
+    None,
+    "--flame-dir",
+    help="folder of the FLAME 2020 files (generic_model.pkl, FLAME_texture.npz, ...)",
+)
 
 
-def face_setup(pipeline, *, uv_size=None, uv_layout=None, face_model: str = "mediapipe", flame_dir: Optional[Path] = None):
+def face_setup(
+    pipeline,
+    *,
+    uv_size=None,
+    uv_layout=None,
+    face_model: str = "mediapipe",
+    flame_dir: Optional[Path] = None,
+):
     """The :class:`~mkdata.face_setup.FaceSetup` of a command's options (resolved once, before any
     portrait is read)."""
     from mkdata.face_setup import resolve_face_setup
 
     if face_model == "flame" and flame_dir is None:
-        raise MkdataError("--face-model flame needs --flame-dir DIR (the FLAME files are licensed; mkdata ships none)")
+        raise MkdataError(
+            "--face-model flame needs --flame-dir DIR (the FLAME files are licensed; mkdata ships "
+            "none)"
+        )
     if face_model == "mediapipe" and flame_dir is not None:
         raise MkdataError("--flame-dir needs --face-model flame")
-    return resolve_face_setup(pipeline, uv_size=uv_size, uv_layout=uv_layout, face_model=face_model, flame_dir=flame_dir)
+    return resolve_face_setup(
+        pipeline, uv_size=uv_size, uv_layout=uv_layout, face_model=face_model, flame_dir=flame_dir
+    )
 
 
 def register_flame_from_environment() -> None:
     """``MKDATA_FLAME_DIR``: the user's FLAME folder for commands that read results in FLAME's UV
-    space (``edit``, ``export``, ``model fit``, ...): its layout is registered, loaded on first use."""
+    space (``edit``, ``export``, ``model fit``, ...): its layout is registered, loaded on first
+    use."""
     import os
 
     folder = os.environ.get("MKDATA_FLAME_DIR")
@@ -115,14 +156,23 @@ def _write_report(report: dict, output: Path, root: Optional[Path] = None) -> No
     page = write_eval_html(report, output.with_suffix(".html"), root=root)
     out.print(f"[green]{output}[/] and {page}")
     for name, s in report.get("summary", {}).items():
-        out.print(f"  {name:28s} median {s['median']:.4f}  p90 {s['p90']:.4f}  max {s['max']:.4f}  (n={s['n']})")
+        out.print(
+            f"  {name:28s} median {s['median']:.4f}  p90 {s['p90']:.4f}  max {s['max']:.4f}  "
+            f"(n={s['n']})"
+        )
 
 
 def _progress_bar(label: str):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
-                    TimeElapsedColumn(), console=console)
+    return Progress(
+        TextColumn(label),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[last]}"),
+        TimeElapsedColumn(),
+        console=console,
+    )
 
 
 def geometry_sources(bases: Optional[Path]):
@@ -137,5 +187,6 @@ def geometry_sources(bases: Optional[Path]):
 
 @app.callback()
 def _root() -> None:
-    """UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG 2023)."""
+    """UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG
+    2023)."""
     register_flame_from_environment()

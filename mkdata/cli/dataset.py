@@ -8,49 +8,88 @@ from typing import Optional
 
 import typer
 
-from mkdata.errors import MkdataError
-from mkdata.io.files import check_output_file, check_output_folder
 from mkdata.cli.common import (
     BUILD_EXTRACTOR_HELP,
-    app,
     DEVICE,
     FACE_MODEL,
     FLAME_DIR,
+    app,
     console,
     face_setup,
-    out,
     fail,
+    out,
     resolve_device,
 )
+from mkdata.errors import MkdataError
+from mkdata.io.files import check_output_file, check_output_folder
 
 
 @app.command()
 def build(
-    source: Path = typer.Argument(..., help="folder of portraits (MT, LADN, CelebAMask-HQ layout, or any tree)"),
-    output: Path = typer.Option(..., "-o", "--output", help="dataset folder (created, or completed when it exists)"),
-    layout: str = typer.Option("auto", "--layout", help="auto, mt, ladn, celebamask-hq, folder, or a recipe FILE.toml"),
-    pipeline: str = typer.Option("preview", "--pipeline", help="preset name (preview, eg2023) or TOML file"),
+    source: Path = typer.Argument(
+        ..., help="folder of portraits (MT, LADN, CelebAMask-HQ layout, or any tree)"
+    ),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="dataset folder (created, or completed when it exists)"
+    ),
+    layout: str = typer.Option(
+        "auto", "--layout", help="auto, mt, ladn, celebamask-hq, folder, or a recipe FILE.toml"
+    ),
+    pipeline: str = typer.Option(
+        "preview", "--pipeline", help="preset name (preview, eg2023) or TOML file"
+    ),
     extractor: str = typer.Option("prior:dataset", "--extractor", help=BUILD_EXTRACTOR_HELP),
-    bare_min_faces: int = typer.Option(10, "--bare-min-faces", help="prior:dataset: fewest non-makeup faces for the subspaces"),
-    bare_components: int = typer.Option(20, "--bare-components", help="prior:dataset: most components of a subspace (and at most half its faces)"),
-    bare_folds: int = typer.Option(5, "--bare-folds", help="prior:dataset: folds of the non-makeup faces (each held out of its subspace)"),
-    bare_flip: bool = typer.Option(True, "--bare-flip/--no-bare-flip", help="prior:dataset: also fit the mirrored faces"),
-    workers: Optional[int] = typer.Option(None, "--workers", help="worker processes / Ray tasks at once (default: CPU cores)"),
+    bare_min_faces: int = typer.Option(
+        10, "--bare-min-faces", help="prior:dataset: fewest non-makeup faces for the subspaces"
+    ),
+    bare_components: int = typer.Option(
+        20,
+        "--bare-components",
+        help="prior:dataset: most components of a subspace (and at most half its faces)",
+    ),
+    bare_folds: int = typer.Option(
+        5,
+        "--bare-folds",
+        help="prior:dataset: folds of the non-makeup faces (each held out of its subspace)",
+    ),
+    bare_flip: bool = typer.Option(
+        True, "--bare-flip/--no-bare-flip", help="prior:dataset: also fit the mirrored faces"
+    ),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", help="worker processes / Ray tasks at once (default: CPU cores)"
+    ),
     executor: str = typer.Option("local", "--executor", help="local (processes) or ray"),
-    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="connect to this Ray cluster instead of starting one"),
+    ray_address: Optional[str] = typer.Option(
+        None, "--ray-address", help="connect to this Ray cluster instead of starting one"
+    ),
     gpus_per_task: float = typer.Option(0.0, "--gpus-per-task", help="GPUs each Ray task declares"),
     limit: Optional[int] = typer.Option(None, "--limit", help="build at most N new samples"),
     device: str = DEVICE,
     force: bool = typer.Option(False, "--force", help="rebuild every sample"),
-    retry_failed: bool = typer.Option(False, "--retry-failed", help="rebuild the failed samples (failures of the machine "
-                                      "-- a full disk, memory, a worker that died -- are retried without it)"),
-    verify: bool = typer.Option(False, "--verify", help="check the sha256 of every reused sample's files (sizes are always checked)"),
+    retry_failed: bool = typer.Option(
+        False,
+        "--retry-failed",
+        help="rebuild the failed samples (failures of the machine "
+        "-- a full disk, memory, a worker that died -- are retried without it)",
+    ),
+    verify: bool = typer.Option(
+        False,
+        "--verify",
+        help="check the sha256 of every reused sample's files (sizes are always checked)",
+    ),
     strict: bool = typer.Option(False, "--strict", help="exit 1 when any sample failed"),
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
 ) -> None:
     """Build a UV makeup dataset: EXR materials, thumbnails and a Parquet catalog per sample."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     try:
         check_output_folder(output)
@@ -58,19 +97,43 @@ def build(
 
         dev = resolve_device(device)
         setup = face_setup(pipeline, face_model=face_model, flame_dir=flame_dir)
-        options = BuildOptions(layout=layout, pipeline=pipeline, extractor=extractor, workers=workers, executor=executor,
-                               ray_address=ray_address, gpus_per_task=gpus_per_task, limit=limit, device=dev,
-                               force=force, retry_failed=retry_failed, verify=verify, setup=setup,
-                               bare_min_faces=bare_min_faces, bare_components=bare_components, bare_folds=bare_folds,
-                               bare_flip=bare_flip)
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
-                      TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
+        options = BuildOptions(
+            layout=layout,
+            pipeline=pipeline,
+            extractor=extractor,
+            workers=workers,
+            executor=executor,
+            ray_address=ray_address,
+            gpus_per_task=gpus_per_task,
+            limit=limit,
+            device=dev,
+            force=force,
+            retry_failed=retry_failed,
+            verify=verify,
+            setup=setup,
+            bare_min_faces=bare_min_faces,
+            bare_components=bare_components,
+            bare_folds=bare_folds,
+            bare_flip=bare_flip,
+        )
+        with Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[last]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=console,
+            transient=False,
+        ) as bar:
             state = {}
 
             def on_ingest(ingest, todo: int) -> None:
                 counts = ingest.counts()
-                console.print(f"{source}: layout [bold]{ingest.recipe.name}[/], {counts['samples']} samples "
-                              f"({counts['labels']}), {counts['with_mask']} with masks; {todo} to build")
+                console.print(
+                    f"{source}: layout [bold]{ingest.recipe.name}[/], {counts['samples']} samples "
+                    f"({counts['labels']}), {counts['with_mask']} with masks; {todo} to build"
+                )
                 for kind, n in counts["problems"].items():
                     console.print(f"  [yellow]{n} {kind.replace('_', ' ')}[/]")
                 state["task"] = bar.add_task("build", total=todo, last="")
@@ -84,36 +147,66 @@ def build(
                 task = bar.add_task("extract", total=todo, last="")
                 return lambda row: bar.update(task, advance=1, last=row["source_path"])
 
-            summary = build_dataset(source, output, options, on_ingest=on_ingest, on_row=on_row, on_reextract=on_reextract)
+            summary = build_dataset(
+                source,
+                output,
+                options,
+                on_ingest=on_ingest,
+                on_row=on_row,
+                on_reextract=on_reextract,
+            )
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{output}[/]: {summary.ok} ok, {summary.failed} failed, {summary.skipped} skipped "
-              f"({summary.built} built, {summary.reused} reused, {summary.reextracted} re-extracted) in {summary.seconds:.1f} s")
+    out.print(
+        f"[green]{output}[/]: {summary.ok} ok, {summary.failed} failed, {summary.skipped} skipped "
+        f"({summary.built} built, {summary.reused} reused, {summary.reextracted} re-extracted) in "
+        f"{summary.seconds:.1f} s"
+    )
     bare = summary.bare_subspace
     if bare is not None:
         if bare["used"]:
             held = [v for k, v in bare["parts"].items() if k != "full"]
             span = lambda key: f"{min(v[key] for v in held)}-{max(v[key] for v in held)}"  # noqa: E731
-            out.print(f"bare-skin subspaces of {bare['faces']} non-makeup faces: full (K={bare['parts']['full']['components']}) "
-                      f"and {bare['folds']} with one fold held out ({span('faces')} faces, K={span('components')}): {output}/models")
+            out.print(
+                f"bare-skin subspaces of {bare['faces']} non-makeup faces: full "
+                f"(K={bare['parts']['full']['components']}) "
+                f"and {bare['folds']} with one fold held out ({span('faces')} faces, "
+                f"K={span('components')}): {output}/models"
+            )
         else:
-            out.print(f"[yellow]no bare-skin subspace[/] ({bare['reason']}): the plain prior, a smooth skin model")
+            out.print(
+                f"[yellow]no bare-skin subspace[/] ({bare['reason']}): the plain prior, a smooth "
+                "skin model"
+            )
     for failure in summary.reextract_failures[:20]:
         out.print(f"  [red]not re-extracted[/] {failure['source_path']}: {failure['error']}")
     for failure in summary.failures[:20]:
         out.print(f"  [red]failed[/] {failure['source_path']}: {failure['error']}")
     if len(summary.failures) > 20:
-        out.print(f"  ... and {len(summary.failures) - 20} more (mkdata catalog {output} --where \"status == 'failed'\")")
-    out.print(f"catalog: pandas.read_parquet('{output}/catalog'); report: mkdata report {output} -o report.html")
-    if (strict and summary.failed) or (summary.ok == 0 and summary.total > 0 and summary.skipped < summary.total):
+        out.print(
+            f"  ... and {len(summary.failures) - 20} more (mkdata catalog {output} --where "
+            "\"status == 'failed'\")"
+        )
+    out.print(
+        f"catalog: pandas.read_parquet('{output}/catalog'); report: mkdata report {output} -o "
+        "report.html"
+    )
+    if (strict and summary.failed) or (
+        summary.ok == 0 and summary.total > 0 and summary.skipped < summary.total
+    ):
         raise typer.Exit(1)
 
 
 @app.command()
 def catalog(
     dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
-    where: Optional[str] = typer.Option(None, "--where", help="filter (mkdata's own grammar, docs/datasets.md), e.g. \"label == 'makeup' and recon_rmse < 0.05\""),
+    where: Optional[str] = typer.Option(
+        None,
+        "--where",
+        help="filter (mkdata's own grammar, docs/datasets.md), e.g. \"label == 'makeup' and "
+        'recon_rmse < 0.05"',
+    ),
     columns: Optional[str] = typer.Option(None, "--columns", help="comma-separated columns"),
     output_format: str = typer.Option("table", "--format", help="table, csv or json"),
     limit: Optional[int] = typer.Option(None, "--limit", help="at most N rows"),
@@ -124,7 +217,17 @@ def catalog(
 
         if output_format not in ("table", "csv", "json"):
             raise MkdataError(f"--format must be table, csv or json, got {output_format!r}")
-        default = ["id", "source_path", "label", "split", "status", "recon_rmse", "recon_ssim", "mean_makeup", "error"]
+        default = [
+            "id",
+            "source_path",
+            "label",
+            "split",
+            "status",
+            "recon_rmse",
+            "recon_ssim",
+            "mean_makeup",
+            "error",
+        ]
         cols = [c.strip() for c in columns.split(",")] if columns else None
         frame = read_catalog(dataset, where, cols)
         if limit is not None:
@@ -144,7 +247,16 @@ def catalog(
         for name in shown.columns:
             table.add_column(name)
         for row in shown.itertuples(index=False):
-            table.add_row(*["" if v is None or (isinstance(v, float) and v != v) else f"{v:.4f}" if isinstance(v, float) else str(v) for v in row])
+            table.add_row(
+                *[
+                    ""
+                    if v is None or (isinstance(v, float) and v != v)
+                    else f"{v:.4f}"
+                    if isinstance(v, float)
+                    else str(v)
+                    for v in row
+                ]
+            )
         out.print(table)
 
 
@@ -152,10 +264,18 @@ def catalog(
 def report(
     dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
     output: Path = typer.Option(..., "-o", "--output", help="HTML file to write"),
-    where: Optional[str] = typer.Option(None, "--where", help="filter over the catalog (docs/datasets.md: the --where grammar)"),
+    where: Optional[str] = typer.Option(
+        None, "--where", help="filter over the catalog (docs/datasets.md: the --where grammar)"
+    ),
     max_samples: int = typer.Option(200, "--max-samples", help="samples shown with thumbnails"),
-    sort: str = typer.Option("id", "--sort", help="catalog column, '-' prefix for descending (e.g. -recon_rmse)"),
-    inline: bool = typer.Option(False, "--inline", help="one self-contained file (thumbnails inlined) instead of the page and REPORT_files/"),
+    sort: str = typer.Option(
+        "id", "--sort", help="catalog column, '-' prefix for descending (e.g. -recon_rmse)"
+    ),
+    inline: bool = typer.Option(
+        False,
+        "--inline",
+        help="one self-contained file (thumbnails inlined) instead of the page and REPORT_files/",
+    ),
 ) -> None:
     """Write the dataset's HTML page: histograms of the quality metrics, the samples with their
     thumbnails (in REPORT_files/ beside the page), failures and source problems by kind."""
@@ -163,7 +283,9 @@ def report(
         check_output_file(output)
         from mkdata.dataset.report import write_report
 
-        path = write_report(dataset, output, where=where, max_samples=max_samples, sort=sort, inline=inline)
+        path = write_report(
+            dataset, output, where=where, max_samples=max_samples, sort=sort, inline=inline
+        )
     except MkdataError as error:
         fail(error)
         return

@@ -8,28 +8,35 @@ from typing import Optional
 
 import typer
 
+from mkdata.cli.common import (
+    COMPOSITE,
+    DEVICE,
+    EXTRACTOR_HELP,
+    PIPELINE,
+    _progress_bar,
+    _write_report,
+    check_composite,
+    eval_app,
+    fail,
+    geometry_sources,
+    out,
+    resolve_device,
+)
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file
-from mkdata.cli.common import (
-    EXTRACTOR_HELP,
-    eval_app,
-    PIPELINE,
-    DEVICE,
-    COMPOSITE,
-    out,
-    check_composite,
-    fail,
-    resolve_device,
-    _write_report,
-    _progress_bar,
-    geometry_sources,
-)
 
 
 @eval_app.command("synthetic")
 def eval_synthetic(
-    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json (an .html page is written beside it)"),
-    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used after the two public-domain ones (6 in all)"),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="REPORT.json (an .html page is written beside it)"
+    ),
+    bases: Optional[Path] = typer.Option(
+        None,
+        "--bases",
+        help="folder of portraits whose geometries are used after the two public-domain ones (6 "
+        "in all)",
+    ),
     n: int = typer.Option(12, "--n", help="synthetic portraits"),
     seed: int = typer.Option(0, "--seed"),
     pipeline: str = typer.Option("preview", "--pipeline"),
@@ -44,9 +51,17 @@ def eval_synthetic(
         config = load_pipeline(pipeline)
         with _progress_bar("eval synthetic") as bar:
             task = bar.add_task("eval", total=n, last="")
-            report = evaluate_synthetic(config, geometry_sources(bases), n=n, seed=seed, extractor=extractor,
-                                        sheets=output.with_suffix("").with_name(output.stem + "-sheets"),
-                                        progress=lambda i, t, row: bar.update(task, completed=i, last=f"albedo {row['albedo_rmse']:.3f}"))
+            report = evaluate_synthetic(
+                config,
+                geometry_sources(bases),
+                n=n,
+                seed=seed,
+                extractor=extractor,
+                sheets=output.with_suffix("").with_name(output.stem + "-sheets"),
+                progress=lambda i, t, row: bar.update(
+                    task, completed=i, last=f"albedo {row['albedo_rmse']:.3f}"
+                ),
+            )
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
         _write_report(report, output)
     except MkdataError as error:
@@ -56,7 +71,12 @@ def eval_synthetic(
 @eval_app.command("relight")
 def eval_relight(
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
-    bases: Optional[Path] = typer.Option(None, "--bases", help="folder of portraits whose geometries are used after the two public-domain ones (6 in all)"),
+    bases: Optional[Path] = typer.Option(
+        None,
+        "--bases",
+        help="folder of portraits whose geometries are used after the two public-domain ones (6 "
+        "in all)",
+    ),
     faces: int = typer.Option(3, "--faces"),
     lightings: int = typer.Option(3, "--lightings"),
     seed: int = typer.Option(0, "--seed"),
@@ -72,15 +92,24 @@ def eval_relight(
         config = load_pipeline(pipeline)
         with _progress_bar("eval relight") as bar:
             task = bar.add_task("eval", total=faces, last="")
-            report = evaluate_relight(config, geometry_sources(bases), faces=faces, lightings=lightings, seed=seed,
-                                      extractor=extractor, progress=lambda i, t, row: bar.update(task, completed=i))
+            report = evaluate_relight(
+                config,
+                geometry_sources(bases),
+                faces=faces,
+                lightings=lightings,
+                seed=seed,
+                extractor=extractor,
+                progress=lambda i, t, row: bar.update(task, completed=i),
+            )
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
         _write_report(report, output)
     except MkdataError as error:
         fail(error)
 
 
-def _real_dataset(path: Path, output: Path, pipeline: str, workers: Optional[int], limit: Optional[int]) -> Path:
+def _real_dataset(
+    path: Path, output: Path, pipeline: str, workers: Optional[int], limit: Optional[int]
+) -> Path:
     from mkdata.evaluation.real import as_dataset
 
     if not path.is_dir():
@@ -90,19 +119,28 @@ def _real_dataset(path: Path, output: Path, pipeline: str, workers: Optional[int
     work = output.with_name(output.stem + "-dataset")
     with _progress_bar("build") as bar:
         task = bar.add_task("build", total=None, last="")
-        return as_dataset(path, work, pipeline=pipeline, workers=workers, limit=limit,
-                          on_row=lambda row: bar.update(task, advance=1, last=row["source_path"]))
+        return as_dataset(
+            path,
+            work,
+            pipeline=pipeline,
+            workers=workers,
+            limit=limit,
+            on_row=lambda row: bar.update(task, advance=1, last=row["source_path"]),
+        )
 
 
 @eval_app.command("real")
 def eval_real(
-    source: Path = typer.Argument(..., help="dataset of mkdata build, or a folder of portraits (built first)"),
+    source: Path = typer.Argument(
+        ..., help="dataset of mkdata build, or a folder of portraits (built first)"
+    ),
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
     pipeline: str = typer.Option("preview", "--pipeline", help="preset when a folder is built"),
     workers: Optional[int] = typer.Option(None, "--workers"),
     limit: Optional[int] = typer.Option(None, "--limit"),
 ) -> None:
-    """The paper's Table 1 protocol: portrait vs render in the image skin (coarse, +specular, final)."""
+    """The paper's Table 1 protocol: portrait vs render in the image skin (coarse, +specular,
+    final)."""
     try:
         check_output_file(output)
         from mkdata.evaluation.real import evaluate_real
@@ -117,12 +155,16 @@ def eval_real(
 
 @eval_app.command("false-makeup")
 def eval_false_makeup(
-    source: Path = typer.Argument(..., help="dataset, or a folder of non-makeup portraits (built first)"),
+    source: Path = typer.Argument(
+        ..., help="dataset, or a folder of non-makeup portraits (built first)"
+    ),
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
     pipeline: str = typer.Option("preview", "--pipeline"),
     workers: Optional[int] = typer.Option(None, "--workers"),
     limit: Optional[int] = typer.Option(None, "--limit"),
-    threshold: float = typer.Option(0.02, "--threshold", help="mean 1 - A over skin counted as false makeup"),
+    threshold: float = typer.Option(
+        0.02, "--threshold", help="mean 1 - A over skin counted as false makeup"
+    ),
 ) -> None:
     """Makeup coverage the extractor reports on non-makeup faces."""
     try:
@@ -140,15 +182,21 @@ def eval_false_makeup(
 
 @eval_app.command("removal")
 def eval_removal(
-    folder: Path = typer.Argument(..., help="folder of bare portraits (its images/non-makeup/ when it has an MT-style layout)"),
-    output: Path = typer.Option(..., "-o", "--output", help="REPORT.json (the cases go beside it, in REPORT-cases/)"),
+    folder: Path = typer.Argument(
+        ..., help="folder of bare portraits (its images/non-makeup/ when it has an MT-style layout)"
+    ),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="REPORT.json (the cases go beside it, in REPORT-cases/)"
+    ),
     pipeline: str = PIPELINE,
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
     composite: str = COMPOSITE,
     looks: int = typer.Option(1, "--looks", help="painted looks per portrait"),
     seed: int = typer.Option(0, "--seed"),
     limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
-    false_makeup: bool = typer.Option(True, "--false-makeup/--no-false-makeup", help="also run each unpainted portrait"),
+    false_makeup: bool = typer.Option(
+        True, "--false-makeup/--no-false-makeup", help="also run each unpainted portrait"
+    ),
     device: str = DEVICE,
 ) -> None:
     """Makeup painted in image space on bare portraits, then mkdata run + edit --sigma 1: removal
@@ -156,8 +204,8 @@ def eval_removal(
     try:
         check_output_file(output)
         from mkdata.config import load_pipeline
-        from mkdata.evaluation.removal import bare_portraits, evaluate_removal
         from mkdata.dataset.bare_subspaces import resolve_extractor_spec
+        from mkdata.evaluation.removal import bare_portraits, evaluate_removal
 
         check_composite(composite)
         if not folder.is_dir():
@@ -173,12 +221,24 @@ def eval_removal(
         n = len(bare_portraits(folder)[:limit]) * looks
         with _progress_bar("eval removal") as bar:
             task = bar.add_task("eval", total=n, last="")
-            report = evaluate_removal(folder, work, config=config, extractor=extractor, composite=composite, looks=looks,
-                                      seed=seed, limit=limit, false_makeup=false_makeup, device=dev,
-                                      progress=lambda i, t, row: bar.update(task, completed=i, last=row["case"]))
+            report = evaluate_removal(
+                folder,
+                work,
+                config=config,
+                extractor=extractor,
+                composite=composite,
+                looks=looks,
+                seed=seed,
+                limit=limit,
+                false_makeup=false_makeup,
+                device=dev,
+                progress=lambda i, t, row: bar.update(task, completed=i, last=row["case"]),
+            )
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
         _write_report(report, output)
         for key, ok in report["targets_met"].items():
-            out.print(f"  target {key:22s} {report['targets'][key]:10s} {'met' if ok else 'MISSED'}")
+            out.print(
+                f"  target {key:22s} {report['targets'][key]:10s} {'met' if ok else 'MISSED'}"
+            )
     except MkdataError as error:
         fail(error)

@@ -8,9 +8,9 @@ from typing import Optional
 
 import typer
 
+from mkdata.cli.common import fail, layout_app, out
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file
-from mkdata.cli.common import layout_app, out, fail
 
 
 @layout_app.command("info")
@@ -44,7 +44,6 @@ def layout_export(
     try:
         check_output_file(output)
         from mkdata.uv.export import export_layout
-
         from mkdata.uv.layout import load_layout
 
         paths = export_layout(load_layout(uv_layout), output, size=size)

@@ -8,33 +8,51 @@ from typing import Optional
 
 import typer
 
-from mkdata.errors import MkdataError
-from mkdata.io.files import check_output_file, check_output_folder
 from mkdata.cli.common import (
-    app,
-    model_app,
-    OUTPUT,
     DEVICE,
     IMAGE,
+    OUTPUT,
+    app,
     console,
-    out,
     fail,
+    model_app,
+    out,
     resolve_device,
 )
+from mkdata.errors import MkdataError
+from mkdata.io.files import check_output_file, check_output_folder
 
 
 @model_app.command("fit")
 def model_fit(
     dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
     output: Path = typer.Option(..., "-o", "--output", help="model file (.npz)"),
-    kind: str = typer.Option("residual", "--kind", help="residual (paper), alpha (follow-up) or albedo (bare skin)"),
+    kind: str = typer.Option(
+        "residual", "--kind", help="residual (paper), alpha (follow-up) or albedo (bare skin)"
+    ),
     components: int = typer.Option(20, "--components", help="K"),
-    where: Optional[str] = typer.Option(None, "--where", help="filter selecting catalog rows (docs/datasets.md: the --where grammar)"),
-    uv_size: Optional[int] = typer.Option(None, "--uv-size", help="fit at this texture size (default: the dataset's)"),
-    holdout: float = typer.Option(0.1, "--holdout", help="fraction of samples held out for the error curve"),
-    batch_size: int = typer.Option(64, "--batch-size", help="samples per incremental step (memory bound)"),
-    augment_flip: bool = typer.Option(False, "--augment-flip", help="also fit the mirrored textures"),
-    strict: bool = typer.Option(False, "--strict", help="stop at a sample whose files cannot be read (default: skip it with a warning)"),
+    where: Optional[str] = typer.Option(
+        None,
+        "--where",
+        help="filter selecting catalog rows (docs/datasets.md: the --where grammar)",
+    ),
+    uv_size: Optional[int] = typer.Option(
+        None, "--uv-size", help="fit at this texture size (default: the dataset's)"
+    ),
+    holdout: float = typer.Option(
+        0.1, "--holdout", help="fraction of samples held out for the error curve"
+    ),
+    batch_size: int = typer.Option(
+        64, "--batch-size", help="samples per incremental step (memory bound)"
+    ),
+    augment_flip: bool = typer.Option(
+        False, "--augment-flip", help="also fit the mirrored textures"
+    ),
+    strict: bool = typer.Option(
+        False,
+        "--strict",
+        help="stop at a sample whose files cannot be read (default: skip it with a warning)",
+    ),
 ) -> None:
     """Fit a PCA model out of core on the ok samples of a dataset."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -44,13 +62,32 @@ def model_fit(
         from mkdata.dataset.model_fit import fit_dataset
         from mkdata.model.sheets import save_components_sheet, save_curve_png
 
-        with Progress(TextColumn(f"fit {kind}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console) as bar:
+        with Progress(
+            TextColumn(f"fit {kind}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+        ) as bar:
             task = bar.add_task("fit", total=None)
-            model = fit_dataset(dataset, kind=kind, n_components=components, where=where, uv_size=uv_size,
-                                holdout=holdout, batch_size=batch_size, augment_flip=augment_flip, strict=strict,
-                                progress=lambda done, total: bar.update(task, completed=done, total=total))
+            model = fit_dataset(
+                dataset,
+                kind=kind,
+                n_components=components,
+                where=where,
+                uv_size=uv_size,
+                holdout=holdout,
+                batch_size=batch_size,
+                augment_flip=augment_flip,
+                strict=strict,
+                progress=lambda done, total: bar.update(task, completed=done, total=total),
+            )
         for sample_id, reason in model.meta.get("skipped", {}).items():
-            console.print(f"[yellow]mkdata: warning:[/] sample {sample_id} skipped: {reason}", highlight=False, soft_wrap=True)
+            console.print(
+                f"[yellow]mkdata: warning:[/] sample {sample_id} skipped: {reason}",
+                highlight=False,
+                soft_wrap=True,
+            )
         path = model.save(output)
         sheet = save_components_sheet(model, output.with_suffix(".components.png"))
         curve = model.meta.get("holdout_rmse_by_k")
@@ -59,8 +96,12 @@ def model_fit(
         fail(error)
         return
     info = model.info()
-    out.print(f"[green]{path}[/]: {kind}, {info['n_components']} components from {info['samples']} samples "
-              f"({info['holdout']} held out), {info['cumulative'][-1]:.3f} of the variance, {model.meta['fit_seconds']:.1f} s")
+    out.print(
+        f"[green]{path}[/]: {kind}, {info['n_components']} components from {info['samples']} "
+        "samples "
+        f"({info['holdout']} held out), {info['cumulative'][-1]:.3f} of the variance, "
+        f"{model.meta['fit_seconds']:.1f} s"
+    )
     out.print(f"  {sheet}" + (f"\n  {plot}" if plot else ""))
 
 
@@ -83,7 +124,9 @@ def model_sample(
     n: int = typer.Option(16, "-n", help="number of samples"),
     output: Path = typer.Option(..., "-o", "--output", help="folder"),
     seed: int = typer.Option(0, "--seed"),
-    scale: float = typer.Option(1.0, "--scale", help="standard deviations of the code distribution"),
+    scale: float = typer.Option(
+        1.0, "--scale", help="standard deviations of the code distribution"
+    ),
 ) -> None:
     """Draw random textures: an EXR each (the model texture and the made-up albedo) and a sheet."""
     try:
@@ -91,7 +134,9 @@ def model_sample(
         from mkdata.model.makeup_model import MakeupModel
         from mkdata.model.write import write_samples
 
-        paths = write_samples(MakeupModel.load(model), output, n=n, seed=seed, scale=scale, model_name=model.name)
+        paths = write_samples(
+            MakeupModel.load(model), output, n=n, seed=seed, scale=scale, model_name=model.name
+        )
     except MkdataError as error:
         fail(error)
         return
@@ -101,8 +146,14 @@ def model_sample(
 @app.command()
 def reconstruct(
     image: Path = IMAGE,
-    model: Path = typer.Option(..., "--model", help="residual or alpha makeup model (mkdata model fit)"),
-    albedo_model: Optional[Path] = typer.Option(None, "--albedo-model", help="bare-skin albedo model (--kind albedo); built-in prior when absent"),
+    model: Path = typer.Option(
+        ..., "--model", help="residual or alpha makeup model (mkdata model fit)"
+    ),
+    albedo_model: Optional[Path] = typer.Option(
+        None,
+        "--albedo-model",
+        help="bare-skin albedo model (--kind albedo); built-in prior when absent",
+    ),
     output: Path = OUTPUT,
     pipeline: str = typer.Option("preview", "--pipeline", help="preset of the unwrap"),
     iterations: int = typer.Option(300, "--iterations"),
@@ -123,11 +174,19 @@ def reconstruct(
         makeup = MakeupModel.load(model)
         with console.status(f"fitting {image.name}"):
             unwrapped = unwrap_portrait(image, config=config, device=dev)
-            prior = load_albedo_prior(albedo_model, unwrapped.raster) if albedo_model else builtin_prior(unwrapped.raster)
+            prior = (
+                load_albedo_prior(albedo_model, unwrapped.raster)
+                if albedo_model
+                else builtin_prior(unwrapped.raster)
+            )
             settings = ReconstructSettings(iterations=iterations)
-            with_model = fit_with_makeup(unwrapped.texture, unwrapped.raster, prior, makeup, settings)
+            with_model = fit_with_makeup(
+                unwrapped.texture, unwrapped.raster, prior, makeup, settings
+            )
             without = fit_with_makeup(unwrapped.texture, unwrapped.raster, prior, None, settings)
-            paths, comparison = write_reconstruction(unwrapped, with_model, without, output, model=makeup, model_path=model)
+            paths, comparison = write_reconstruction(
+                unwrapped, with_model, without, output, model=makeup, model_path=model
+            )
     except MkdataError as error:
         fail(error)
         return

@@ -8,29 +8,29 @@ from typing import Optional
 
 import typer
 
-from mkdata.errors import MkdataError
 from mkdata import __version__
-from mkdata.io.files import check_output_folder
 from mkdata.cli.common import (
-    EXTRACTOR_HELP,
-    app,
-    OUTPUT,
-    MASK,
-    LABELS,
-    UV_SIZE,
-    UV_LAYOUT,
-    PIPELINE,
-    MAX_PIXELS,
     DEVICE,
-    IMAGE,
+    EXTRACTOR_HELP,
     FACE_MODEL,
     FLAME_DIR,
-    face_setup,
+    IMAGE,
+    LABELS,
+    MASK,
+    MAX_PIXELS,
+    OUTPUT,
+    PIPELINE,
+    UV_LAYOUT,
+    UV_SIZE,
+    app,
     console,
-    out,
+    face_setup,
     fail,
+    out,
     resolve_device,
 )
+from mkdata.errors import MkdataError
+from mkdata.io.files import check_output_folder
 
 
 @app.command()
@@ -53,17 +53,26 @@ def unwrap(
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
 ) -> None:
-    """Detect the face and unwrap the portrait into UV space: uv.exr, uv.png, sheet.png, geometry.json."""
+    """Detect the face and unwrap the portrait into UV space: uv.exr, uv.png, sheet.png,
+    geometry.json."""
     try:
         check_output_folder(output)
         from mkdata.steps.unwrap import unwrap_portrait, write_unwrap
 
         dev = resolve_device(device)
-        setup = face_setup(pipeline, uv_size=uv_size, uv_layout=uv_layout, face_model=face_model, flame_dir=flame_dir)
+        setup = face_setup(
+            pipeline,
+            uv_size=uv_size,
+            uv_layout=uv_layout,
+            face_model=face_model,
+            flame_dir=flame_dir,
+        )
         config = setup.config
         start = time.perf_counter()
         with console.status(f"unwrapping {image.name}"):
-            result = unwrap_portrait(image, setup=setup, mask_path=mask, labels=labels, max_pixels=max_pixels, device=dev)
+            result = unwrap_portrait(
+                image, setup=setup, mask_path=mask, labels=labels, max_pixels=max_pixels, device=dev
+            )
             paths = write_unwrap(result, output)
         seconds = time.perf_counter() - start
     except MkdataError as error:
@@ -73,8 +82,10 @@ def unwrap(
     covered = result.raster.covered
     observed = float((vis[covered] > 0).float().mean())
     out.print(
-        f"[green]{image}[/]: face {result.geometry.face_width:.0f} px, {result.geometry.faces_found} found, "
-        f"yaw {result.geometry.pose.yaw_pitch_roll[0]:+.1f} deg; {observed:.0%} of the UV face observed "
+        f"[green]{image}[/]: face {result.geometry.face_width:.0f} px, "
+        f"{result.geometry.faces_found} found, "
+        f"yaw {result.geometry.pose.yaw_pitch_roll[0]:+.1f} deg; {observed:.0%} of the UV face "
+        "observed "
         f"({config.uv_size}x{config.uv_size}, {seconds:.2f} s)"
     )
     for name, path in paths.items():
@@ -90,14 +101,19 @@ def decompose(
     labels: str = LABELS,
     uv_size: Optional[int] = UV_SIZE,
     uv_layout: Optional[str] = UV_LAYOUT,
-    albedo_prior: Optional[Path] = typer.Option(None, "--albedo-prior", help="albedo PCA model (.npz); built-in regional prior when absent"),
-    vgg_weights: Optional[Path] = typer.Option(None, "--vgg-weights", help="torchvision VGG16/VGG19 state dict for the perceptual loss"),
+    albedo_prior: Optional[Path] = typer.Option(
+        None, "--albedo-prior", help="albedo PCA model (.npz); built-in regional prior when absent"
+    ),
+    vgg_weights: Optional[Path] = typer.Option(
+        None, "--vgg-weights", help="torchvision VGG16/VGG19 state dict for the perceptual loss"
+    ),
     max_pixels: int = MAX_PIXELS,
     device: str = DEVICE,
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
 ) -> None:
-    """Decompose a portrait (paper Sec. 3.1-3.2): materials.exr, lighting.json, metrics.json, previews."""
+    """Decompose a portrait (paper Sec. 3.1-3.2): materials.exr, lighting.json, metrics.json,
+    previews."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     try:
@@ -109,21 +125,39 @@ def decompose(
         from mkdata.steps.unwrap import unwrap_portrait
 
         dev = resolve_device(device)
-        setup = face_setup(pipeline, uv_size=uv_size, uv_layout=uv_layout, face_model=face_model, flame_dir=flame_dir)
+        setup = face_setup(
+            pipeline,
+            uv_size=uv_size,
+            uv_layout=uv_layout,
+            face_model=face_model,
+            flame_dir=flame_dir,
+        )
         config = setup.config
         perceptual = VGGPerceptual.from_file(vgg_weights).to(dev) if vgg_weights else None
         start = time.perf_counter()
-        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                      TimeElapsedColumn(), console=console, transient=True) as bar:
+        with Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total}"),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+        ) as bar:
             task = bar.add_task(f"unwrap {image.name}", total=1)
-            unwrapped = unwrap_portrait(image, setup=setup, mask_path=mask, labels=labels, max_pixels=max_pixels, device=dev)
-            prior = load_albedo_prior(albedo_prior, unwrapped.raster) if albedo_prior else setup.prior
+            unwrapped = unwrap_portrait(
+                image, setup=setup, mask_path=mask, labels=labels, max_pixels=max_pixels, device=dev
+            )
+            prior = (
+                load_albedo_prior(albedo_prior, unwrapped.raster) if albedo_prior else setup.prior
+            )
             bar.update(task, completed=1)
 
             def progress(stage: str, done: int, total: int) -> None:
                 bar.update(task, description=f"{stage} {image.name}", completed=done, total=total)
 
-            result = run_decompose(unwrapped, config, prior=prior, perceptual=perceptual, progress=progress)
+            result = run_decompose(
+                unwrapped, config, prior=prior, perceptual=perceptual, progress=progress
+            )
         paths = write_decomposition(result, output, config=config)
         seconds = time.perf_counter() - start
     except MkdataError as error:
@@ -134,7 +168,8 @@ def decompose(
         f"[green]{image}[/]: {config.name} {config.uv_size}x{config.uv_size}, {seconds:.1f} s "
         f"(coarse {result.seconds['coarse']:.1f}, refine {result.seconds['refine']:.1f}); "
         f"image RMSE/SSIM coarse {table['coarse']['rmse']:.3f}/{table['coarse']['ssim']:.3f}, "
-        f"refined {table['refined']['rmse']:.3f}/{table['refined']['ssim']:.3f}; perceptual: {result.refined.perceptual}"
+        f"refined {table['refined']['rmse']:.3f}/{table['refined']['ssim']:.3f}; perceptual: "
+        f"{result.refined.perceptual}"
     )
     for name, path in paths.items():
         out.print(f"  {name:14s} {path}")
@@ -144,9 +179,12 @@ def decompose(
 def extract(
     outdir: Path = typer.Argument(..., help="a mkdata decompose output folder"),
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
-    uv_layout: Optional[str] = typer.Option(None, "--uv-layout", help="the OBJ layout, when the folder used one"),
+    uv_layout: Optional[str] = typer.Option(
+        None, "--uv-layout", help="the OBJ layout, when the folder used one"
+    ),
 ) -> None:
-    """Extract bare skin, makeup and alpha from the refined albedo (adds layers to materials.exr)."""
+    """Extract bare skin, makeup and alpha from the refined albedo (adds layers to
+    materials.exr)."""
     try:
         check_output_folder(outdir)
         from mkdata.dataset.bare_subspaces import resolve_extractor_spec
@@ -158,7 +196,10 @@ def extract(
         fail(error)
         return
     coverage = float((1 - made.alpha).mean())
-    out.print(f"[green]{outdir}[/]: makeup layers added ({extractor}); mean coverage 1 - A = {coverage:.3f}")
+    out.print(
+        f"[green]{outdir}[/]: makeup layers added ({extractor}); mean coverage 1 - A = "
+        f"{coverage:.3f}"
+    )
     for name, path in paths.items():
         out.print(f"  {name:24s} {path}")
 
@@ -175,23 +216,31 @@ def run(
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
 ) -> None:
-    """Unwrap, decompose and extract makeup from one portrait; writes teaser.png with every layer."""
+    """Unwrap, decompose and extract makeup from one portrait; writes teaser.png with every
+    layer."""
     try:
         check_output_folder(output)
-        from mkdata.pipeline import run_portrait, write_run
         from mkdata.dataset.bare_subspaces import resolve_extractor_spec
+        from mkdata.pipeline import run_portrait, write_run
 
         dev = resolve_device(device)
         setup = face_setup(pipeline, face_model=face_model, flame_dir=flame_dir)
         config = setup.config
-        extractor = resolve_extractor_spec(extractor)  # prior:DATASET -> the subspace file it stands for
+        extractor = resolve_extractor_spec(
+            extractor
+        )  # prior:DATASET -> the subspace file it stands for
         start = time.perf_counter()
         with console.status(f"running {image.name} ({config.name})"):
-            result = run_portrait(image, setup=setup, extractor=extractor, mask_path=mask, labels=labels, device=dev)
+            result = run_portrait(
+                image, setup=setup, extractor=extractor, mask_path=mask, labels=labels, device=dev
+            )
             paths = write_run(result, output, config=config, extractor=extractor)
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{image}[/]: {config.name}, extractor {extractor}, {time.perf_counter() - start:.1f} s")
+    out.print(
+        f"[green]{image}[/]: {config.name}, extractor {extractor}, "
+        f"{time.perf_counter() - start:.1f} s"
+    )
     for name, path in paths.items():
         out.print(f"  {name:14s} {path}")

@@ -7,25 +7,34 @@ from typing import Optional
 
 import typer
 
-from mkdata.errors import MkdataError
-from mkdata.io.files import check_output_file
 from mkdata.cli.common import (
-    train_app,
     DEVICE,
     console,
-    out,
     fail,
+    out,
     resolve_device,
+    train_app,
 )
+from mkdata.errors import MkdataError
+from mkdata.io.files import check_output_file
 
 
 @train_app.command("prior")
 def train_prior_command(
-    sources: list[Path] = typer.Argument(..., help="datasets of mkdata build (their non-makeup faces), or folders of "
-                                                   "mkdata run / decompose outputs of bare faces"),
-    output: Path = typer.Option(..., "-o", "--output", help="natural-colours JSON (use it as --extractor prior:FILE.json)"),
-    where: str = typer.Option("label == 'non-makeup'", "--where", help="which rows of a dataset are bare faces"),
-    name: Optional[str] = typer.Option(None, "--name", help="what the faces are, recorded in the file (default: the paths)"),
+    sources: list[Path] = typer.Argument(
+        ...,
+        help="datasets of mkdata build (their non-makeup faces), or folders of "
+        "mkdata run / decompose outputs of bare faces",
+    ),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="natural-colours JSON (use it as --extractor prior:FILE.json)"
+    ),
+    where: str = typer.Option(
+        "label == 'non-makeup'", "--where", help="which rows of a dataset are bare faces"
+    ),
+    name: Optional[str] = typer.Option(
+        None, "--name", help="what the faces are, recorded in the file (default: the paths)"
+    ),
 ) -> None:
     """Measure the natural colours of bare faces (lips, eye sockets, cheeks) that the default
     extractor compares a face against."""
@@ -50,7 +59,9 @@ def train_prior_command(
                 yield torch.from_numpy(albedo.transpose(2, 0, 1).copy()), rasters[key], vis
 
         with console.status("measuring bare faces"):
-            natural = measure_natural_colours(faces(), source=name or ", ".join(str(s) for s in sources))
+            natural = measure_natural_colours(
+                faces(), source=name or ", ".join(str(s) for s in sources)
+            )
         output.parent.mkdir(parents=True, exist_ok=True)
         natural.save(output)
     except MkdataError as error:
@@ -61,18 +72,31 @@ def train_prior_command(
 
 @train_app.command("extractor")
 def train_extractor_command(
-    sources: list[Path] = typer.Argument(None, help="datasets of mkdata build, or mkdata decompose outputs (folders with materials.exr; makeup / non-makeup in the path labels them)"),
+    sources: list[Path] = typer.Argument(
+        None,
+        help="datasets of mkdata build, or mkdata decompose outputs (folders with materials.exr; "
+        "makeup / non-makeup in the path labels them)",
+    ),
     output: Path = typer.Option(..., "-o", "--output", help="checkpoint file"),
-    epochs: int = typer.Option(1, "--epochs", help="passes over the makeup albedos (100 steps per epoch without data)"),
+    epochs: int = typer.Option(
+        1, "--epochs", help="passes over the makeup albedos (100 steps per epoch without data)"
+    ),
     steps: Optional[int] = typer.Option(None, "--steps", help="total steps (overrides --epochs)"),
-    synthetic_ratio: float = typer.Option(0.5, "--synthetic-ratio", help="share of steps on synthetic makeup with ground truth"),
+    synthetic_ratio: float = typer.Option(
+        0.5, "--synthetic-ratio", help="share of steps on synthetic makeup with ground truth"
+    ),
     uv_size: int = typer.Option(128, "--uv-size"),
     batch_size: int = typer.Option(2, "--batch-size"),
     seed: int = typer.Option(0, "--seed"),
     checkpoint_every: int = typer.Option(50, "--checkpoint-every"),
-    augment_bare: bool = typer.Option(False, "--augment-bare/--no-augment-bare",
-                                      help="also show E the bare faces mirrored and in other skin tones"),
-    resume: bool = typer.Option(True, "--resume/--no-resume", help="continue from the checkpoint when it exists"),
+    augment_bare: bool = typer.Option(
+        False,
+        "--augment-bare/--no-augment-bare",
+        help="also show E the bare faces mirrored and in other skin tones",
+    ),
+    resume: bool = typer.Option(
+        True, "--resume/--no-resume", help="continue from the checkpoint when it exists"
+    ),
     device: str = DEVICE,
 ) -> None:
     """Train the makeup extractor E (paper Sec. 3.3) on albedos and synthetic makeup."""
@@ -91,17 +115,38 @@ def train_extractor_command(
         data = load_albedo_folders(list(sources or []), raster)
         per_epoch = max(1, -(-len(data.makeup) // batch_size)) if data.makeup else 100
         total = steps if steps is not None else epochs * per_epoch
-        settings = TrainSettings(uv_size=uv_size, steps=total, batch_size=batch_size, synthetic_ratio=synthetic_ratio,
-                                 seed=seed, checkpoint_every=checkpoint_every, augment_bare=augment_bare)
-        console.print(f"{len(data.makeup)} makeup and {len(data.bare)} bare albedos; {total} steps at {uv_size}x{uv_size}")
-        with Progress(TextColumn("train E"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[loss]}"),
-                      TimeElapsedColumn(), console=console) as bar:
+        settings = TrainSettings(
+            uv_size=uv_size,
+            steps=total,
+            batch_size=batch_size,
+            synthetic_ratio=synthetic_ratio,
+            seed=seed,
+            checkpoint_every=checkpoint_every,
+            augment_bare=augment_bare,
+        )
+        console.print(
+            f"{len(data.makeup)} makeup and {len(data.bare)} bare albedos; {total} steps at "
+            f"{uv_size}x{uv_size}"
+        )
+        with Progress(
+            TextColumn("train E"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} {task.fields[loss]}"),
+            TimeElapsedColumn(),
+            console=console,
+        ) as bar:
             task = bar.add_task("train", total=total, loss="")
 
             def progress(step: int, total_steps: int, losses: dict) -> None:
-                bar.update(task, completed=step, loss=f"G {losses['generator']:.3f} D {losses['discriminators']:.3f}")
+                bar.update(
+                    task,
+                    completed=step,
+                    loss=f"G {losses['generator']:.3f} D {losses['discriminators']:.3f}",
+                )
 
-            last = train_extractor(data, raster, settings, output, device=dev, resume=resume, progress=progress)
+            last = train_extractor(
+                data, raster, settings, output, device=dev, resume=resume, progress=progress
+            )
     except MkdataError as error:
         fail(error)
         return

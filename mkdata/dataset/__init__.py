@@ -6,5 +6,16 @@ from mkdata.dataset.ingest import Sample, scan_source
 from mkdata.dataset.model_fit import fit_dataset
 from mkdata.dataset.recipes import detect_layout, load_recipe
 
-__all__ = ["BuildOptions", "BuildSummary", "Sample", "TextureDataset", "build_dataset", "detect_layout", "fit_dataset", "load_recipe",
-           "load_textures", "read_catalog", "scan_source"]
+__all__ = [
+    "BuildOptions",
+    "BuildSummary",
+    "Sample",
+    "TextureDataset",
+    "build_dataset",
+    "detect_layout",
+    "fit_dataset",
+    "load_recipe",
+    "load_textures",
+    "read_catalog",
+    "scan_source",
+]

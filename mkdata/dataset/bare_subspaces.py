@@ -13,7 +13,8 @@ the faces.
 
 Each subspace is an ``albedo`` :class:`~mkdata.model.makeup_model.MakeupModel` (the format of
 ``mkdata model fit``) in ``DATASET/models/bare-<part>-<digest>.npz``; the digest is that of the
-ids, input hashes and decomposition hashes of the faces it was fitted on, its number of components and UV space, so a rerun on
+ids, input hashes and decomposition hashes of the faces it was fitted on, its number of components
+and UV space, so a rerun on
 unchanged data fits nothing and re-extracts nothing.
 """
 
@@ -47,9 +48,9 @@ class Assignment:
 @dataclass(frozen=True)
 class SubspacePlan:
     """Attributes:
-        assignments: sample id -> :class:`Assignment`.
-        record: what the manifest records (faces, components, files, or why there is none).
-        files: the model files in use (relative to the dataset).
+    assignments: sample id -> :class:`Assignment`.
+    record: what the manifest records (faces, components, files, or why there is none).
+    files: the model files in use (relative to the dataset).
     """
 
     assignments: dict
@@ -64,14 +65,28 @@ def bare_folds(ids, folds: int = FOLDS) -> dict[str, int]:
 
 
 def _digest(rows: list[dict], components: int, uv_size: int, uv_layout: str, flip: bool) -> str:
-    payload = json.dumps({"version": VERSION, "components": components, "uv_size": uv_size, "uv_layout": uv_layout,
-                          "flip": flip,
-                          "faces": sorted((r["id"], r["input_sha256"], r["build_hash"]) for r in rows)})
+    payload = json.dumps(
+        {
+            "version": VERSION,
+            "components": components,
+            "uv_size": uv_size,
+            "uv_layout": uv_layout,
+            "flip": flip,
+            "faces": sorted((r["id"], r["input_sha256"], r["build_hash"]) for r in rows),
+        }
+    )
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
-def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = COMPONENTS,
-                   min_faces: int = MIN_FACES, folds: int = FOLDS, flip: bool = FLIP) -> SubspacePlan:
+def plan_subspaces(
+    dataset: str | Path,
+    rows: list[dict],
+    *,
+    components: int = COMPONENTS,
+    min_faces: int = MIN_FACES,
+    folds: int = FOLDS,
+    flip: bool = FLIP,
+) -> SubspacePlan:
     """Fit (or reuse) the subspaces for the ok ``rows`` of a dataset and assign one to each row.
 
     Fewer than ``min_faces`` (at least 4) ok non-makeup rows: every row gets the plain prior, and
@@ -89,13 +104,21 @@ def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = C
     bare = [r for r in ok if r.get("label") == "non-makeup"]
     if len(bare) < min_faces:
         plain = Assignment("prior", "prior")
-        return SubspacePlan({r["id"]: plain for r in ok}, {
-            "faces": len(bare), "used": False,
-            "reason": f"{len(bare)} ok non-makeup faces, fewer than {min_faces}"})
+        return SubspacePlan(
+            {r["id"]: plain for r in ok},
+            {
+                "faces": len(bare),
+                "used": False,
+                "reason": f"{len(bare)} ok non-makeup faces, fewer than {min_faces}",
+            },
+        )
     layouts = {r["uv_layout"] for r in ok}
     sizes = {int(r["uv_size"]) for r in ok}
     if len(layouts) != 1 or len(sizes) != 1:
-        raise ConfigError(f"ok samples are in several UV spaces or sizes ({sorted(layouts)}, {sorted(sizes)})", dataset)
+        raise ConfigError(
+            f"ok samples are in several UV spaces or sizes ({sorted(layouts)}, {sorted(sizes)})",
+            dataset,
+        )
     uv_layout, uv_size = layouts.pop(), sizes.pop()
     fold_of = bare_folds((r["id"] for r in bare), min(folds, len(bare) // 2))
     parts = {"full": bare}
@@ -112,19 +135,40 @@ def plan_subspaces(dataset: str | Path, rows: list[dict], *, components: int = C
         file = model_file(identity)
         path = dataset / file
         if not path.is_file():
-            model = fit_dataset(dataset, kind="albedo", where="label == 'non-makeup'", ids=[r["id"] for r in members],
-                                holdout=0, n_components=k, augment_flip=flip, with_base=False, cache=cache)
+            model = fit_dataset(
+                dataset,
+                kind="albedo",
+                where="label == 'non-makeup'",
+                ids=[r["id"] for r in members],
+                holdout=0,
+                n_components=k,
+                augment_flip=flip,
+                with_base=False,
+                cache=cache,
+            )
             model.meta["bare_subspace"] = {"part": part, "identity": identity}
             model.save(path)  # atomic
         assign_part[part] = Assignment(f"prior:{path}", identity)
-        record_parts[part] = {"file": file, "identity": identity, "faces": len(members), "components": k}
+        record_parts[part] = {
+            "file": file,
+            "identity": identity,
+            "faces": len(members),
+            "components": k,
+        }
     assignments = {}
     for r in ok:
         fold = fold_of.get(r["id"])
         # a non-makeup face gets the subspace fitted without its fold
         assignments[r["id"]] = assign_part["full" if fold is None else f"heldout{fold}"]
-    record = {"faces": len(bare), "used": True, "folds": len(parts) - 1, "flip": flip, "parts": record_parts,
-              "rule": "non-makeup faces of fold j: heldout<j>, fitted on the other folds; every other face: full"}
+    record = {
+        "faces": len(bare),
+        "used": True,
+        "folds": len(parts) - 1,
+        "flip": flip,
+        "parts": record_parts,
+        "rule": "non-makeup faces of fold j: heldout<j>, fitted on the other folds; every other "
+        "face: full",
+    }
     return SubspacePlan(assignments, record, tuple(p["file"] for p in record_parts.values()))
 
 
@@ -160,7 +204,10 @@ def dataset_subspace(dataset: str | Path) -> Path:
         why = record.get("reason") or "it was built without --extractor prior:dataset"
         raise ConfigError(f"dataset has no bare-skin subspace ({why})", dataset)
     if not (dataset / part["file"]).is_file():
-        raise ConfigError(f"the dataset's bare-skin subspace {part['file']} is gone (run mkdata build again)", dataset)
+        raise ConfigError(
+            f"the dataset's bare-skin subspace {part['file']} is gone (run mkdata build again)",
+            dataset,
+        )
     return dataset / part["file"]
 
 
@@ -184,15 +231,21 @@ def recorded_spec(dataset: str | Path, identity: str) -> str:
         return "prior"
     file = model_file(identity)
     if file is None:
-        raise ConfigError(f"extractor {identity!r} is not the prior or one of the dataset's subspaces: give it by path")
+        raise ConfigError(
+            f"extractor {identity!r} is not the prior or one of the dataset's subspaces: give it "
+            "by path"
+        )
     path = Path(dataset) / file
     if not path.is_file():
-        raise ConfigError(f"the subspace of extractor {identity!r} is gone (rebuild the dataset)", path)
+        raise ConfigError(
+            f"the subspace of extractor {identity!r} is gone (rebuild the dataset)", path
+        )
     return f"prior:{path}"
 
 
 def remove_unused_models(dataset: str | Path, keep) -> None:
-    """Delete ``DATASET/models/bare-*.npz`` files not in ``keep`` (paths relative to the dataset)."""
+    """Delete ``DATASET/models/bare-*.npz`` files not in ``keep`` (paths relative to the
+    dataset)."""
     dataset = Path(dataset)
     keep = {str(k) for k in keep}
     for path in (dataset / MODELS_DIR).glob("bare-*.npz"):
@@ -203,6 +256,10 @@ def remove_unused_models(dataset: str | Path, keep) -> None:
 def resolve_extractor_spec(spec: str) -> str:
     """``prior:DATASET`` (a folder) -> ``prior:FILE`` of that dataset's ``full`` bare-skin
     subspace; every other spec as it is."""
-    if spec.startswith("prior:") and spec != "prior:dataset" and Path(spec.removeprefix("prior:")).is_dir():
+    if (
+        spec.startswith("prior:")
+        and spec != "prior:dataset"
+        and Path(spec.removeprefix("prior:")).is_dir()
+    ):
         return f"prior:{dataset_subspace(spec.removeprefix('prior:'))}"
     return spec

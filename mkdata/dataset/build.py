@@ -26,20 +26,48 @@ from pathlib import Path
 
 from mkdata import __version__
 from mkdata.color import LINEAR_COLORSPACE
+from mkdata.dataset.bare_subspaces import COMPONENTS as BARE_COMPONENTS
 from mkdata.dataset.bare_subspaces import (
-    COMPONENTS as BARE_COMPONENTS, DATASET_SPEC, FLIP as BARE_FLIP, FOLDS as BARE_FOLDS, MIN_FACES as BARE_MIN_FACES,
-    Assignment, current_full, model_file, plan_subspaces, remove_unused_models,
+    DATASET_SPEC,
+    Assignment,
+    current_full,
+    model_file,
+    plan_subspaces,
+    remove_unused_models,
 )
+from mkdata.dataset.bare_subspaces import FLIP as BARE_FLIP
+from mkdata.dataset.bare_subspaces import FOLDS as BARE_FOLDS
+from mkdata.dataset.bare_subspaces import MIN_FACES as BARE_MIN_FACES
 from mkdata.dataset.catalog import CATALOG_SCHEMA_FILE, commit_catalog, write_json_atomic
 from mkdata.dataset.executors import MAX_WORKER_DEATHS, execute, run_local, run_ray
 from mkdata.dataset.ingest import Ingest, scan_source
 from mkdata.dataset.journal import (
-    JOURNAL_ONLY, DatasetLock, DatasetLockedError, DatasetMismatchError, clean_leftovers, collect_garbage,
-    file_records, now_utc, read_journal, read_manifest, verify_row,
+    JOURNAL_ONLY,
+    DatasetLock,
+    DatasetLockedError,
+    DatasetMismatchError,
+    clean_leftovers,
+    collect_garbage,
+    file_records,
+    now_utc,
+    read_journal,
+    read_manifest,
+    verify_row,
 )
-from mkdata.dataset.provenance import build_hash, dependency_versions, extractor_identity, git_commit
+from mkdata.dataset.provenance import (
+    build_hash,
+    dependency_versions,
+    extractor_identity,
+    git_commit,
+)
 from mkdata.dataset.worker import (
-    THUMBNAILS, build_sample, final_texture, reextract_sample, sample_row_base, worker_init, write_thumbnails,
+    THUMBNAILS,
+    build_sample,
+    final_texture,
+    reextract_sample,
+    sample_row_base,
+    worker_init,
+    write_thumbnails,
 )
 from mkdata.errors import ConfigError
 from mkdata.face_setup import FaceSetup, resolve_face_setup
@@ -47,14 +75,34 @@ from mkdata.face_setup import FaceSetup, resolve_face_setup
 #: what ``from mkdata.dataset.build import ...`` has always given (the parts now live in provenance,
 #: journal, worker and executors)
 __all__ = [
-    "BuildOptions", "BuildSummary", "DATASET_SCHEMA", "DatasetLock", "DatasetLockedError", "DatasetMismatchError",
-    "JOURNAL_ONLY", "MAX_WORKER_DEATHS", "THUMBNAILS", "build_dataset", "build_hash", "build_sample",
-    "dependency_versions", "extractor_identity", "file_records", "final_texture", "git_commit", "read_journal",
-    "reextract_sample", "run_local", "run_ray", "sample_row_base", "verify_row", "worker_init", "write_thumbnails",
+    "BuildOptions",
+    "BuildSummary",
+    "DATASET_SCHEMA",
+    "DatasetLock",
+    "DatasetLockedError",
+    "DatasetMismatchError",
+    "JOURNAL_ONLY",
+    "MAX_WORKER_DEATHS",
+    "THUMBNAILS",
+    "build_dataset",
+    "build_hash",
+    "build_sample",
+    "dependency_versions",
+    "extractor_identity",
+    "file_records",
+    "final_texture",
+    "git_commit",
+    "read_journal",
+    "reextract_sample",
+    "run_local",
+    "run_ray",
+    "sample_row_base",
+    "verify_row",
+    "worker_init",
+    "write_thumbnails",
 ]
 
 DATASET_SCHEMA = "mkdata-dataset-v1"
-
 
 
 @dataclass
@@ -131,8 +179,12 @@ class BuildOptions:
         layout or FLAME folder)."""
         if self.setup is not None:
             return self.setup
-        return resolve_face_setup(str(self.pipeline), uv_layout=None if self.flame_dir else self.uv_layout,
-                                  face_model="flame" if self.flame_dir else "mediapipe", flame_dir=self.flame_dir)
+        return resolve_face_setup(
+            str(self.pipeline),
+            uv_layout=None if self.flame_dir else self.uv_layout,
+            face_model="flame" if self.flame_dir else "mediapipe",
+            flame_dir=self.flame_dir,
+        )
 
 
 def build_dataset(
@@ -178,7 +230,13 @@ def build_dataset(
     setup = options.face_setup()
     o = options
     layout, pipeline, extractor, executor = o.layout, str(o.pipeline), o.extractor, o.executor
-    ray_address, gpus_per_task, limit, device, force = o.ray_address, o.gpus_per_task, o.limit, o.device, o.force
+    ray_address, gpus_per_task, limit, device, force = (
+        o.ray_address,
+        o.gpus_per_task,
+        o.limit,
+        o.device,
+        o.force,
+    )
     retry_failed, verify, commit_every_s = o.retry_failed, o.verify, o.commit_every_s
     config, uv_layout = setup.config, setup.uv_layout
     started = time.perf_counter()
@@ -187,25 +245,47 @@ def build_dataset(
     workers = os.cpu_count() or 1 if o.workers is None else o.workers
     from mkdata.dataset.bare_subspaces import resolve_extractor_spec
 
-    if extractor.startswith("prior:") and extractor != DATASET_SPEC and Path(extractor.removeprefix("prior:")).resolve() == dataset.resolve():
-        raise ConfigError("--extractor prior:DATASET names the dataset being built: use prior:dataset", dataset)
-    extractor = resolve_extractor_spec(extractor)  # prior:OTHER_DATASET -> its subspace file, fixed for this build
+    if (
+        extractor.startswith("prior:")
+        and extractor != DATASET_SPEC
+        and Path(extractor.removeprefix("prior:")).resolve() == dataset.resolve()
+    ):
+        raise ConfigError(
+            "--extractor prior:DATASET names the dataset being built: use prior:dataset", dataset
+        )
+    extractor = resolve_extractor_spec(
+        extractor
+    )  # prior:OTHER_DATASET -> its subspace file, fixed for this build
     extractor_id = extractor_identity(extractor)
     # the first pass of prior:dataset runs the plain prior: the subspaces need the decompositions
     first_pass = "prior" if extractor == DATASET_SPEC else extractor
     digest = build_hash(config, uv_layout)
     if dataset.exists() and not dataset.is_dir():
         raise ConfigError("dataset path exists and is not a folder", dataset)
-    if dataset.is_dir() and any(dataset.iterdir()) and not (dataset / "dataset.json").exists() and not (dataset / ".lock").exists():
-        raise DatasetMismatchError("folder is not empty and is not an mkdata dataset: refusing to write into it", dataset)
+    if (
+        dataset.is_dir()
+        and any(dataset.iterdir())
+        and not (dataset / "dataset.json").exists()
+        and not (dataset / ".lock").exists()
+    ):
+        raise DatasetMismatchError(
+            "folder is not empty and is not an mkdata dataset: refusing to write into it", dataset
+        )
 
     with DatasetLock(dataset):
         manifest = read_manifest(dataset)
         if manifest is not None:
             if manifest.get("source") and Path(manifest["source"]).resolve() != source.resolve():
-                raise DatasetMismatchError(f"dataset was built from {manifest['source']}, not {source}: use another -o", dataset)
+                raise DatasetMismatchError(
+                    f"dataset was built from {manifest['source']}, not {source}: use another -o",
+                    dataset,
+                )
             if manifest.get("uv_layout") and manifest["uv_layout"] != uv_layout:
-                raise DatasetMismatchError(f"dataset is in UV space {manifest['uv_layout']}, this build is in {uv_layout}: mixing UV spaces is refused", dataset)
+                raise DatasetMismatchError(
+                    f"dataset is in UV space {manifest['uv_layout']}, this build is in "
+                    f"{uv_layout}: mixing UV spaces is refused",
+                    dataset,
+                )
         ingest = scan_source(source, layout)
         clean_leftovers(dataset)
         (dataset / "rows").mkdir(exist_ok=True)
@@ -213,18 +293,36 @@ def build_dataset(
         journal = read_journal(dataset, verify=verify)
 
         common = {
-            "dataset": str(dataset.resolve()), "source": str(source.resolve()), "pipeline": pipeline,
-            "pipeline_name": config.name, "config_hash": config.config_hash, "build_hash": digest,
-            "extractor": first_pass, "extractor_id": extractor_identity(first_pass), "device": device, "uv_layout": uv_layout,
-            "uv_size": config.uv_size, "git_commit": git_commit(), "dependencies": dependency_versions(),
-            "parent_pid": os.getpid(), "executor": executor, "setup": setup,
+            "dataset": str(dataset.resolve()),
+            "source": str(source.resolve()),
+            "pipeline": pipeline,
+            "pipeline_name": config.name,
+            "config_hash": config.config_hash,
+            "build_hash": digest,
+            "extractor": first_pass,
+            "extractor_id": extractor_identity(first_pass),
+            "device": device,
+            "uv_layout": uv_layout,
+            "uv_size": config.uv_size,
+            "git_commit": git_commit(),
+            "dependencies": dependency_versions(),
+            "parent_pid": os.getpid(),
+            "executor": executor,
+            "setup": setup,
         }
         todo, reuse = [], {}
         for sample in ingest.samples:
             old = journal.get(sample.id)
-            fresh = (old is not None and old.get("input_sha256") == sample.input_sha256
-                     and old.get("build_hash") == digest and old.get("status") in ("ok", "failed")
-                     and not (old.get("status") == "failed" and (retry_failed or old.get("failure") == "environment")))
+            fresh = (
+                old is not None
+                and old.get("input_sha256") == sample.input_sha256
+                and old.get("build_hash") == digest
+                and old.get("status") in ("ok", "failed")
+                and not (
+                    old.get("status") == "failed"
+                    and (retry_failed or old.get("failure") == "environment")
+                )
+            )
             if fresh and not force:
                 reuse[sample.id] = old
             else:
@@ -232,7 +330,11 @@ def build_dataset(
         if limit is not None:
             todo = todo[: max(0, limit)]
         tasks = [{**common, "sample": asdict(sample)} for sample in todo]
-        full = current_full(dataset, (manifest or {}).get("bare_subspace")) if extractor == DATASET_SPEC else None
+        full = (
+            current_full(dataset, (manifest or {}).get("bare_subspace"))
+            if extractor == DATASET_SPEC
+            else None
+        )
         if full is not None:
             # new makeup faces get the current full subspace now: no second extraction unless the
             # non-makeup faces change
@@ -243,14 +345,25 @@ def build_dataset(
             on_ingest(ingest, len(tasks))
 
         # rows of an older config stay in the catalog (with their provenance) until rebuilt
-        rows = {s.id: journal[s.id] for s in ingest.samples
-                if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256}
+        rows = {
+            s.id: journal[s.id]
+            for s in ingest.samples
+            if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256
+        }
         summary = BuildSummary(dataset=str(dataset), total=len(ingest.samples), reused=len(reuse))
 
         def commit() -> list[dict]:
             committed = _catalog_rows(ingest, rows, common)
             commit_catalog(dataset, committed)
-            _write_manifest(dataset, ingest, config, {**common, "extractor_id": extractor_id}, committed, summary, started)
+            _write_manifest(
+                dataset,
+                ingest,
+                config,
+                {**common, "extractor_id": extractor_id},
+                committed,
+                summary,
+                started,
+            )
             return committed
 
         def built(row: dict) -> None:
@@ -261,7 +374,12 @@ def build_dataset(
 
         commit()
         try:
-            _consume(execute(tasks, executor, workers, ray_address, gpus_per_task), built, commit, commit_every_s)
+            _consume(
+                execute(tasks, executor, workers, ray_address, gpus_per_task),
+                built,
+                commit,
+                commit_every_s,
+            )
         finally:
             # also on Ctrl-C: what was built is committed
             journal = read_journal(dataset)
@@ -271,8 +389,11 @@ def build_dataset(
             summary.ok = sum(r["status"] == "ok" for r in committed)
             summary.failed = sum(r["status"] == "failed" for r in committed)
             summary.skipped = sum(r["status"] == "skipped" for r in committed)
-            summary.failures = [{"id": r["id"], "source_path": r["source_path"], "error": r["error"]}
-                                for r in committed if r["status"] == "failed"]
+            summary.failures = [
+                {"id": r["id"], "source_path": r["source_path"], "error": r["error"]}
+                for r in committed
+                if r["status"] == "failed"
+            ]
             summary.problems = ingest.counts()["problems"]
             summary.seconds = time.perf_counter() - started
             commit()
@@ -280,23 +401,46 @@ def build_dataset(
 
         # second pass: the extractor asked for, on every ok sample that has another one
         ids = {s.id: s for s in ingest.samples}
-        ok_rows = [rows[i] for i in ids if i in rows and rows[i].get("status") == "ok" and rows[i].get("build_hash") == digest]
+        ok_rows = [
+            rows[i]
+            for i in ids
+            if i in rows and rows[i].get("status") == "ok" and rows[i].get("build_hash") == digest
+        ]
         if extractor == DATASET_SPEC:
-            plan = plan_subspaces(dataset, ok_rows, components=o.bare_components, min_faces=o.bare_min_faces,
-                                  folds=o.bare_folds, flip=o.bare_flip)
+            plan = plan_subspaces(
+                dataset,
+                ok_rows,
+                components=o.bare_components,
+                min_faces=o.bare_min_faces,
+                folds=o.bare_folds,
+                flip=o.bare_flip,
+            )
             summary.bare_subspace = plan.record
             wanted = plan.assignments
         else:
             plan, wanted = None, {r["id"]: Assignment(extractor, extractor_id) for r in ok_rows}
         redo = [r for r in ok_rows if r.get("extractor") != wanted[r["id"]].identity]
-        tasks = [{**common, "sample": asdict(ids[r["id"]]), "row": r, "extractor": wanted[r["id"]].spec,
-                  "extractor_id": wanted[r["id"]].identity} for r in redo]
+        tasks = [
+            {
+                **common,
+                "sample": asdict(ids[r["id"]]),
+                "row": r,
+                "extractor": wanted[r["id"]].spec,
+                "extractor_id": wanted[r["id"]].identity,
+            }
+            for r in redo
+        ]
         on_done = on_reextract(len(tasks)) if on_reextract is not None and tasks else None
 
         def reextracted(row: dict) -> None:
             if "reextract_error" in row:
-                summary.reextract_failures.append({"id": row["id"], "source_path": row["source_path"],
-                                                   "error": row.pop("reextract_error")})
+                summary.reextract_failures.append(
+                    {
+                        "id": row["id"],
+                        "source_path": row["source_path"],
+                        "error": row.pop("reextract_error"),
+                    }
+                )
             else:
                 rows[row["id"]] = row
                 summary.reextracted += 1
@@ -305,8 +449,12 @@ def build_dataset(
 
         try:
             if tasks:
-                _consume(execute(tasks, executor, workers, ray_address, gpus_per_task, reextract_sample),
-                         reextracted, commit, commit_every_s)
+                _consume(
+                    execute(tasks, executor, workers, ray_address, gpus_per_task, reextract_sample),
+                    reextracted,
+                    commit,
+                    commit_every_s,
+                )
         finally:
             journal = read_journal(dataset)
             rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
@@ -318,7 +466,12 @@ def build_dataset(
     return summary
 
 
-def _consume(results: Iterator[dict], handle: Callable[[dict], None], commit: Callable[[], None], every_s: float) -> None:
+def _consume(
+    results: Iterator[dict],
+    handle: Callable[[dict], None],
+    commit: Callable[[], None],
+    every_s: float,
+) -> None:
     """Hand each row to ``handle`` as it comes, committing the catalog every ``every_s`` seconds."""
     last = time.monotonic()
     for row in results:
@@ -346,7 +499,15 @@ def _catalog_rows(ingest: Ingest, rows: dict[str, dict], common: dict) -> list[d
     return out
 
 
-def _write_manifest(dataset: Path, ingest: Ingest, config, common: dict, rows: list[dict], summary: BuildSummary, started: float) -> None:
+def _write_manifest(
+    dataset: Path,
+    ingest: Ingest,
+    config,
+    common: dict,
+    rows: list[dict],
+    summary: BuildSummary,
+    started: float,
+) -> None:
     old = read_manifest(dataset) or {}
     status = {s: sum(r["status"] == s for r in rows) for s in ("ok", "failed", "skipped")}
     manifest = {
@@ -364,7 +525,9 @@ def _write_manifest(dataset: Path, ingest: Ingest, config, common: dict, rows: l
         "config_hash": common["config_hash"],
         "build_hash": common["build_hash"],
         "extractor": common["extractor_id"],
-        "bare_subspace": summary.bare_subspace if summary.bare_subspace is not None else old.get("bare_subspace"),
+        "bare_subspace": summary.bare_subspace
+        if summary.bare_subspace is not None
+        else old.get("bare_subspace"),
         "uv_layout": common["uv_layout"],
         "uv_size": common["uv_size"],
         "colorspace": LINEAR_COLORSPACE,
@@ -372,8 +535,12 @@ def _write_manifest(dataset: Path, ingest: Ingest, config, common: dict, rows: l
         "git_commit": common["git_commit"],
         "counts": {**ingest.counts(), "status": status},
         "problems": [p.to_dict() for p in ingest.problems],
-        "last_build": {"executor": common["executor"], "device": common["device"], "built": summary.built,
-                       "reused": summary.reused, "seconds": time.perf_counter() - started},
+        "last_build": {
+            "executor": common["executor"],
+            "device": common["device"],
+            "built": summary.built,
+            "reused": summary.reused,
+            "seconds": time.perf_counter() - started,
+        },
     }
     write_json_atomic(dataset / "dataset.json", manifest)
-

@@ -48,7 +48,10 @@ def catalog_schema_spec() -> dict:
 def arrow_schema() -> pa.Schema:
     """The Arrow schema of a catalog row, from ``schemas/catalog-v1.json``."""
     spec = catalog_schema_spec()
-    fields = [pa.field(c["name"], _TYPES[c["type"]], nullable=c.get("nullable", False) or True) for c in spec["columns"]]
+    fields = [
+        pa.field(c["name"], _TYPES[c["type"]], nullable=c.get("nullable", False) or True)
+        for c in spec["columns"]
+    ]
     metadata = {"mkdata:schema": f"catalog-v{spec['version']}", "mkdata:colorspace": "lin_srgb"}
     return pa.schema(fields, metadata=metadata)
 
@@ -68,7 +71,9 @@ def rows_to_table(rows: list[dict]) -> pa.Table:
     for row in rows:
         extra = set(row) - names
         if extra:
-            raise SchemaError(f"catalog row has columns not in {CATALOG_SCHEMA_FILE}: {sorted(extra)}")
+            raise SchemaError(
+                f"catalog row has columns not in {CATALOG_SCHEMA_FILE}: {sorted(extra)}"
+            )
     columns = {}
     for f in schema:
         values = [row.get(f.name) for row in rows]
@@ -131,7 +136,9 @@ def commit_catalog(dataset: str | Path, rows: list[dict]) -> Path:
         staging.mkdir()
         if table.num_rows:
             groups = {}
-            for i, (label, split) in enumerate(zip(table.column("label").to_pylist(), table.column("split").to_pylist())):
+            for i, (label, split) in enumerate(
+                zip(table.column("label").to_pylist(), table.column("split").to_pylist())
+            ):
                 groups.setdefault((label, split), []).append(i)
             body = table.drop(["label", "split"])
             for (label, split), index in sorted(groups.items()):
@@ -147,8 +154,12 @@ def commit_catalog(dataset: str | Path, rows: list[dict]) -> Path:
         _fsync_dir(staging)
     except (OSError, pa.ArrowException) as exc:
         shutil.rmtree(staging, ignore_errors=True)
-        reason = getattr(exc, "strerror", None) or (str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-        raise SchemaError(f"cannot write the catalog ({reason}); the previous catalog is kept", dataset) from None
+        reason = getattr(exc, "strerror", None) or (
+            str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        )
+        raise SchemaError(
+            f"cannot write the catalog ({reason}); the previous catalog is kept", dataset
+        ) from None
     os.replace(staging, snapshot)
     link = dataset / "catalog"
     tmp_link = dataset / f".catalog-link-{os.getpid()}"
@@ -156,7 +167,9 @@ def commit_catalog(dataset: str | Path, rows: list[dict]) -> Path:
         tmp_link.unlink()
     os.symlink(os.path.relpath(snapshot, dataset), tmp_link)
     if link.exists() and not link.is_symlink():
-        raise SchemaError("catalog is a real folder, not a snapshot link: not a dataset of this mkdata", link)
+        raise SchemaError(
+            "catalog is a real folder, not a snapshot link: not a dataset of this mkdata", link
+        )
     os.replace(tmp_link, link)
     _fsync_dir(dataset)
     for old in store.iterdir():
@@ -165,7 +178,9 @@ def commit_catalog(dataset: str | Path, rows: list[dict]) -> Path:
     return snapshot
 
 
-def read_catalog(dataset: str | Path, where: str | None = None, columns: list[str] | None = None) -> pd.DataFrame:
+def read_catalog(
+    dataset: str | Path, where: str | None = None, columns: list[str] | None = None
+) -> pd.DataFrame:
     """The catalog of a dataset as a DataFrame, optionally filtered (``"label == 'makeup' and
     recon_rmse < 0.05"``, the grammar of :mod:`mkdata.dataset.where`, never pandas' query) and
     reduced to ``columns``.
@@ -193,12 +208,16 @@ def read_catalog(dataset: str | Path, where: str | None = None, columns: list[st
     if columns:
         unknown = [c for c in columns if c not in frame.columns]
         if unknown:
-            raise SchemaError(f"unknown columns {unknown}; known: {', '.join(frame.columns)}", dataset)
+            raise SchemaError(
+                f"unknown columns {unknown}; known: {', '.join(frame.columns)}", dataset
+            )
         frame = frame[columns]
     return frame
 
 
-def load_textures(dataset: str | Path, row, layers: list[str] | None = None) -> dict[str, np.ndarray]:
+def load_textures(
+    dataset: str | Path, row, layers: list[str] | None = None
+) -> dict[str, np.ndarray]:
     """The UV layers (H, W, C) float32 of one catalog row (a Series or dict with ``exr_path``)."""
     from mkdata.io.exr import read_exr
 
@@ -237,7 +256,10 @@ class TextureDataset:
 
         row = self.frame.iloc[index]
         textures = load_textures(self.dataset, row, self.layers)
-        item = {k: torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1))) for k, v in textures.items()}
+        item = {
+            k: torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1)))
+            for k, v in textures.items()
+        }
         item["id"] = row["id"]
         return item
 
@@ -255,7 +277,12 @@ def bare_face_textures(paths, *, where: str = "label == 'non-makeup'"):
             for _, row in frame.iterrows():
                 exr = read_exr(root / row["exr_path"])
                 vis = exr.layers.get("visibility")
-                yield str(row["source_path"]), exr.layer("albedo"), None if vis is None else vis[..., 0], row["uv_layout"]
+                yield (
+                    str(row["source_path"]),
+                    exr.layer("albedo"),
+                    None if vis is None else vis[..., 0],
+                    row["uv_layout"],
+                )
             continue
         files = [root] if root.suffix == ".exr" else sorted(root.rglob("materials.exr"))
         if not files:
@@ -265,4 +292,9 @@ def bare_face_textures(paths, *, where: str = "label == 'non-makeup'"):
             if "albedo" not in exr.layers:
                 raise SchemaError("materials.exr has no 'albedo' layer", file)
             vis = exr.layers.get("visibility")
-            yield str(file.parent), exr.layer("albedo"), None if vis is None else vis[..., 0], exr.attributes.get("mkdata:uv_layout", "mp468-v1")
+            yield (
+                str(file.parent),
+                exr.layer("albedo"),
+                None if vis is None else vis[..., 0],
+                exr.attributes.get("mkdata:uv_layout", "mp468-v1"),
+            )

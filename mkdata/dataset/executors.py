@@ -15,17 +15,24 @@ from mkdata.errors import ConfigError
 MAX_WORKER_DEATHS = 3
 
 
-
 def died_row(task: dict, deaths: int) -> dict:
     row = sample_row_base(task["sample"], task)
-    row.update(status="failed", failure="environment", built_at=now_utc(),
-               error=f"the worker building it died {deaths} times (killed, or out of memory)")
+    row.update(
+        status="failed",
+        failure="environment",
+        built_at=now_utc(),
+        error=f"the worker building it died {deaths} times (killed, or out of memory)",
+    )
     write_journal_row(Path(task["dataset"]), row)
     return row
 
 
-def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] | None = None,
-              max_deaths: int = MAX_WORKER_DEATHS) -> Iterator[dict]:
+def run_local(
+    tasks: list[dict],
+    workers: int,
+    function: Callable[[dict], dict] | None = None,
+    max_deaths: int = MAX_WORKER_DEATHS,
+) -> Iterator[dict]:
     """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) in ``workers``
     processes (0: in this process), as they finish.
 
@@ -47,8 +54,12 @@ def run_local(tasks: list[dict], workers: int, function: Callable[[dict], dict] 
     queue = deque(tasks)
     deaths: dict[int, int] = {}
     while queue:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                   initializer=worker_init, initargs=(1, os.getpid()))
+        pool = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=worker_init,
+            initargs=(1, os.getpid()),
+        )
         running: dict = {}
         try:
             broken = False
@@ -94,15 +105,22 @@ def _ray_call(function, task: dict) -> dict:
     return function(task)
 
 
-def run_ray(tasks: list[dict], workers: int, address: str | None, gpus_per_task: float = 0.0,
-            function: Callable[[dict], dict] | None = None) -> Iterator[dict]:
+def run_ray(
+    tasks: list[dict],
+    workers: int,
+    address: str | None,
+    gpus_per_task: float = 0.0,
+    function: Callable[[dict], dict] | None = None,
+) -> Iterator[dict]:
     """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) as Ray core tasks
     (a local Ray instance when ``address`` is None)."""
     function = function or build_sample
     try:
         import ray
     except ImportError as exc:
-        raise ConfigError("--executor ray needs the 'ray' package (pip install 'mkdata[ray]')") from exc
+        raise ConfigError(
+            "--executor ray needs the 'ray' package (pip install 'mkdata[ray]')"
+        ) from exc
     started = False
     if not ray.is_initialized():
         options = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
@@ -122,9 +140,14 @@ def run_ray(tasks: list[dict], workers: int, address: str | None, gpus_per_task:
             ray.shutdown()
 
 
-def execute(tasks: list[dict], executor: str, workers: int, ray_address: str | None, gpus_per_task: float,
-             function: Callable[[dict], dict] | None = None) -> Iterator[dict]:
+def execute(
+    tasks: list[dict],
+    executor: str,
+    workers: int,
+    ray_address: str | None,
+    gpus_per_task: float,
+    function: Callable[[dict], dict] | None = None,
+) -> Iterator[dict]:
     if executor == "ray":
         return run_ray(tasks, workers, ray_address, gpus_per_task, function=function)
     return run_local(tasks, workers, function=function)
-

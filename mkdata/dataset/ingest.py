@@ -77,8 +77,12 @@ class Ingest:
         kinds: dict[str, int] = {}
         for p in self.problems:
             kinds[p.kind] = kinds.get(p.kind, 0) + 1
-        return {"samples": len(self.samples), "labels": by_label,
-                "with_mask": sum(s.mask_path is not None for s in self.samples), "problems": kinds}
+        return {
+            "samples": len(self.samples),
+            "labels": by_label,
+            "with_mask": sum(s.mask_path is not None for s in self.samples),
+            "problems": kinds,
+        }
 
 
 def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
@@ -97,7 +101,9 @@ def _inside(path: Path, root: Path) -> bool:
         return False
 
 
-def _walk(root: Path, real_root: Path, problems: list[Problem], relative_to: Path, extensions) -> list[Path]:
+def _walk(
+    root: Path, real_root: Path, problems: list[Problem], relative_to: Path, extensions
+) -> list[Path]:
     """Files under ``root`` with one of ``extensions``, following only symlinks that stay inside
     ``real_root``; hidden entries are skipped."""
     found: list[Path] = []
@@ -112,7 +118,13 @@ def _walk(root: Path, real_root: Path, problems: list[Problem], relative_to: Pat
         try:
             entries = sorted(os.scandir(folder), key=lambda e: e.name)
         except OSError as exc:
-            problems.append(Problem("unreadable", str(folder.relative_to(relative_to)), f"cannot list folder ({exc.strerror})"))
+            problems.append(
+                Problem(
+                    "unreadable",
+                    str(folder.relative_to(relative_to)),
+                    f"cannot list folder ({exc.strerror})",
+                )
+            )
             continue
         for entry in entries:
             if entry.name.startswith("."):
@@ -122,7 +134,13 @@ def _walk(root: Path, real_root: Path, problems: list[Problem], relative_to: Pat
             if entry.is_symlink():
                 target = path.resolve()
                 if not _inside(target, real_root):
-                    problems.append(Problem("symlink_outside", rel, f"symlink to {target} points outside the source root: refused"))
+                    problems.append(
+                        Problem(
+                            "symlink_outside",
+                            rel,
+                            f"symlink to {target} points outside the source root: refused",
+                        )
+                    )
                     continue
                 if not target.exists():
                     problems.append(Problem("unreadable", rel, "broken symlink"))
@@ -135,7 +153,11 @@ def _walk(root: Path, real_root: Path, problems: list[Problem], relative_to: Pat
 
 
 def _read_split_list(path: Path) -> list[str]:
-    return [line.strip().replace("\\", "/") for line in path.read_text(errors="replace").splitlines() if line.strip()]
+    return [
+        line.strip().replace("\\", "/")
+        for line in path.read_text(errors="replace").splitlines()
+        if line.strip()
+    ]
 
 
 def _split_lookup(source: Path, recipe: LayoutRecipe, problems: list[Problem]) -> dict[str, str]:
@@ -152,7 +174,9 @@ def _split_lookup(source: Path, recipe: LayoutRecipe, problems: list[Problem]) -
     return table
 
 
-def _csv_labels(source: Path, recipe: LayoutRecipe, problems: list[Problem]) -> dict[str, tuple[str, str | None]]:
+def _csv_labels(
+    source: Path, recipe: LayoutRecipe, problems: list[Problem]
+) -> dict[str, tuple[str, str | None]]:
     if not recipe.labels_csv:
         return {}
     path = source / recipe.labels_csv
@@ -161,14 +185,27 @@ def _csv_labels(source: Path, recipe: LayoutRecipe, problems: list[Problem]) -> 
     out = {}
     with open(path, newline="") as handle:
         reader = csv.DictReader(handle)
-        if not reader.fieldnames or "path" not in reader.fieldnames or "label" not in reader.fieldnames:
+        if (
+            not reader.fieldnames
+            or "path" not in reader.fieldnames
+            or "label" not in reader.fieldnames
+        ):
             raise ConfigError("labels CSV needs the columns path,label[,split]", path)
         for line, row in enumerate(reader, start=2):
             label = (row.get("label") or "unknown").strip()
             if label not in LABELS:
-                problems.append(Problem("bad_label", f"{recipe.labels_csv}:{line}", f"unknown label {label!r}; use {', '.join(LABELS)}"))
+                problems.append(
+                    Problem(
+                        "bad_label",
+                        f"{recipe.labels_csv}:{line}",
+                        f"unknown label {label!r}; use {', '.join(LABELS)}",
+                    )
+                )
                 label = "unknown"
-            out[row["path"].strip().replace("\\", "/")] = (label, (row.get("split") or "").strip() or None)
+            out[row["path"].strip().replace("\\", "/")] = (
+                label,
+                (row.get("split") or "").strip() or None,
+            )
     return out
 
 
@@ -192,7 +229,10 @@ def _resolve_label_order(recipe: LayoutRecipe, masks: list[Path]) -> str | None:
     for name in recipe.label_candidates:
         if len(load_label_order(name).classes) > top:
             return name
-    raise ConfigError(f"masks have label index {top}, beyond every candidate order {list(recipe.label_candidates)}")
+    raise ConfigError(
+        f"masks have label index {top}, beyond every candidate order "
+        f"{list(recipe.label_candidates)}"
+    )
 
 
 def scan_source(source: str | Path, layout: str | Path = "auto") -> Ingest:
@@ -208,19 +248,34 @@ def scan_source(source: str | Path, layout: str | Path = "auto") -> Ingest:
     real_root = source.resolve()
     images_root = source / recipe.images
     if not images_root.is_dir():
-        raise ConfigError(f"layout {recipe.name!r} expects an images folder {recipe.images!r}", source)
+        raise ConfigError(
+            f"layout {recipe.name!r} expects an images folder {recipe.images!r}", source
+        )
     relative = images_root.relative_to(source)
     for folder in (relative, *relative.parents):
         target = (source / folder).resolve()
         if not _inside(target, real_root):
-            raise ConfigError(f"the images folder leads outside the source root ({source / folder} -> {target}): refused", source)
+            raise ConfigError(
+                f"the images folder leads outside the source root ({source / folder} -> "
+                f"{target}): refused",
+                source,
+            )
     problems: list[Problem] = []
     images = _walk(images_root, real_root, problems, source, IMAGE_EXTENSIONS)
     masks_root = source / recipe.masks if recipe.masks else None
     masks: list[Path] = []
-    if masks_root is not None and masks_root.is_dir() and not _inside(masks_root.resolve(), real_root):
-        problems.append(Problem("symlink_outside", str(recipe.masks),
-                                f"masks folder leads to {masks_root.resolve()}, outside the source root: refused"))
+    if (
+        masks_root is not None
+        and masks_root.is_dir()
+        and not _inside(masks_root.resolve(), real_root)
+    ):
+        problems.append(
+            Problem(
+                "symlink_outside",
+                str(recipe.masks),
+                f"masks folder leads to {masks_root.resolve()}, outside the source root: refused",
+            )
+        )
         masks_root = None
     if masks_root is not None and masks_root.is_dir():
         masks = _walk(masks_root, real_root, problems, source, tuple(recipe.mask_suffixes))
@@ -254,7 +309,9 @@ def scan_source(source: str | Path, layout: str | Path = "auto") -> Ingest:
                     used_masks.add(candidate.resolve())
                     break
             if mask_rel is None:
-                problems.append(Problem("image_without_mask", rel, "no label map: the mesh mask is used"))
+                problems.append(
+                    Problem("image_without_mask", rel, "no label map: the mesh mask is used")
+                )
         try:
             digest = sha256_file(image)
         except OSError as exc:
@@ -271,13 +328,27 @@ def scan_source(source: str | Path, layout: str | Path = "auto") -> Ingest:
             problems.append(Problem("duplicate", other, f"same content as {rel}: built once"))
         if mask_rel is None:
             mask_rel = next((e[3] for e in entries[1:] if e[3] is not None), None)
-        samples.append(Sample(
-            id=digest[:16], source_path=rel, input_sha256=digest, file_bytes=image.stat().st_size,
-            label=label, split=split, mask_path=mask_rel, mask_labels=label_order if mask_rel else None,
-            duplicate_paths=others,
-        ))
+        samples.append(
+            Sample(
+                id=digest[:16],
+                source_path=rel,
+                input_sha256=digest,
+                file_bytes=image.stat().st_size,
+                label=label,
+                split=split,
+                mask_path=mask_rel,
+                mask_labels=label_order if mask_rel else None,
+                duplicate_paths=others,
+            )
+        )
     for mask in masks:
         if mask.resolve() not in used_masks:
-            problems.append(Problem("mask_without_image", mask.relative_to(source).as_posix(), "label map without an image"))
+            problems.append(
+                Problem(
+                    "mask_without_image",
+                    mask.relative_to(source).as_posix(),
+                    "label map without an image",
+                )
+            )
     samples.sort(key=lambda s: s.source_path)
     return Ingest(source=source, recipe=recipe, samples=samples, problems=problems)

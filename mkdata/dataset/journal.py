@@ -22,7 +22,6 @@ from mkdata.errors import MkdataError
 JOURNAL_ONLY = ("files", "failure")
 
 
-
 class DatasetLockedError(MkdataError):
     """Another build holds the dataset."""
 
@@ -42,14 +41,19 @@ def write_journal_row(dataset: Path, row: dict) -> None:
         write_json_atomic(dataset / "rows" / f"{row['id']}.json", row)
     except OSError as error:
         if row.get("status") == "ok":
-            row.update(status="failed", error=f"cannot write the journal row ({error.strerror or error})",
-                       failure="environment")
+            row.update(
+                status="failed",
+                error=f"cannot write the journal row ({error.strerror or error})",
+                failure="environment",
+            )
 
 
 def file_records(dataset: Path, folder: Path) -> dict:
     """``{path relative to the dataset: [size, sha256]}`` of every file of a published version."""
-    return {path.relative_to(dataset).as_posix(): [path.stat().st_size, sha256_file(path)]
-            for path in sorted(p for p in folder.rglob("*") if p.is_file())}
+    return {
+        path.relative_to(dataset).as_posix(): [path.stat().st_size, sha256_file(path)]
+        for path in sorted(p for p in folder.rglob("*") if p.is_file())
+    }
 
 
 def verify_row(dataset: Path, row: dict, *, hashes: bool = False) -> str | None:
@@ -57,7 +61,9 @@ def verify_row(dataset: Path, row: dict, *, hashes: bool = False) -> str | None:
     always; sha256 too with ``hashes``. Rows written before records existed check existence."""
     records = row.get("files")
     if not records:
-        return None if (dataset / str(row.get("exr_path"))).is_file() else "materials.exr is missing"
+        return (
+            None if (dataset / str(row.get("exr_path"))).is_file() else "materials.exr is missing"
+        )
     for rel, (size, sha) in records.items():
         path = dataset / rel
         try:
@@ -104,15 +110,20 @@ class DatasetLock:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             handle = open(self.path, "a+")
         except OSError as exc:
-            raise MkdataError(f"cannot create the dataset lock ({exc.strerror or exc})", self.path) from None
+            raise MkdataError(
+                f"cannot create the dataset lock ({exc.strerror or exc})", self.path
+            ) from None
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             handle.seek(0)
             holder = handle.read().strip() or "unknown"
             handle.close()
-            raise DatasetLockedError(f"another mkdata build is running on this dataset ({holder}); wait for it or stop it",
-                                     self.path.parent) from None
+            raise DatasetLockedError(
+                f"another mkdata build is running on this dataset ({holder}); wait for it or stop "
+                "it",
+                self.path.parent,
+            ) from None
         try:
             handle.seek(0)
             handle.truncate()
@@ -121,7 +132,10 @@ class DatasetLock:
         except OSError as exc:
             fcntl.flock(handle, fcntl.LOCK_UN)
             handle.close()
-            raise MkdataError(f"cannot write the dataset lock ({exc.strerror or exc}); nothing was changed", self.path) from None
+            raise MkdataError(
+                f"cannot write the dataset lock ({exc.strerror or exc}); nothing was changed",
+                self.path,
+            ) from None
         self.handle = handle
         return self
 
@@ -166,4 +180,3 @@ def read_manifest(dataset: Path) -> dict | None:
         return json.loads(path.read_text())
     except ValueError as exc:
         raise DatasetMismatchError(f"dataset.json is not valid JSON ({exc})", path) from exc
-

@@ -14,7 +14,14 @@ import numpy as np
 from mkdata.dataset.catalog import load_textures, read_catalog
 from mkdata.errors import ConfigError, MkdataError, SchemaError
 from mkdata.model.makeup_model import (
-    CHANNELS, KINDS, MakeupModel, features, is_holdout, layers_needed, peak_memory_bound_mib, resize_chw,
+    CHANNELS,
+    KINDS,
+    MakeupModel,
+    features,
+    is_holdout,
+    layers_needed,
+    peak_memory_bound_mib,
+    resize_chw,
 )
 from mkdata.model.pca import TexturePCA
 from mkdata.uv.layout import load_layout, rasterize_layout
@@ -27,8 +34,15 @@ def _select(frame, kind: str):
     return ok
 
 
-def _batches(dataset: Path, rows, kind: str, size: int, batch: int, cache: dict | None = None,
-             skipped: dict | None = None) -> Iterator[np.ndarray]:
+def _batches(
+    dataset: Path,
+    rows,
+    kind: str,
+    size: int,
+    batch: int,
+    cache: dict | None = None,
+    skipped: dict | None = None,
+) -> Iterator[np.ndarray]:
     """Feature blocks of ``rows``; a sample whose files cannot be read is left out and recorded in
     ``skipped`` (id -> reason), or stops the fit when ``skipped`` is None."""
     chunk = []
@@ -41,8 +55,11 @@ def _batches(dataset: Path, rows, kind: str, size: int, batch: int, cache: dict 
                 layers = load_textures(dataset, row, layers_needed(kind))
             except (MkdataError, OSError) as exc:
                 if skipped is None:
-                    raise SchemaError(f"sample {row['id']} cannot be read ({exc}); without --strict it is skipped",
-                                      Path(dataset) / str(row["exr_path"])) from None
+                    raise SchemaError(
+                        f"sample {row['id']} cannot be read ({exc}); "
+                        "without --strict it is skipped",
+                        Path(dataset) / str(row["exr_path"]),
+                    ) from None
                 skipped[row["id"]] = str(exc)
                 continue
             chunk.append(resize_chw(features(kind, layers, row["label"]), size))
@@ -90,10 +107,14 @@ def fit_dataset(
     if ids is not None:
         frame = frame[frame["id"].isin(set(ids))]
     if len(frame) == 0:
-        raise ConfigError(f"no ok samples for a {kind} model{' matching ' + where if where else ''}", dataset)
+        raise ConfigError(
+            f"no ok samples for a {kind} model{' matching ' + where if where else ''}", dataset
+        )
     layouts = set(frame["uv_layout"])
     if len(layouts) != 1:
-        raise ConfigError(f"samples are in several UV spaces {sorted(layouts)}: refusing to mix them", dataset)
+        raise ConfigError(
+            f"samples are in several UV spaces {sorted(layouts)}: refusing to mix them", dataset
+        )
     layout_name = layouts.pop()
     size = int(uv_size or frame["uv_size"].iloc[0])
     held = frame[[is_holdout(i, holdout) for i in frame["id"]]]
@@ -131,25 +152,53 @@ def fit_dataset(
     curve = None
     if len(held):
         blocks = list(_batches(dataset, held, kind, size, batch_size, skipped=skipped))
-        curve = {int(n): v for n, v in pca.reconstruction_rmse(np.concatenate(blocks)).items()} if blocks else None
+        curve = (
+            {int(n): v for n, v in pca.reconstruction_rmse(np.concatenate(blocks)).items()}
+            if blocks
+            else None
+        )
     base = np.zeros((3, size, size), np.float32)
     bare_rows = frame.head(64) if with_base else frame.head(0)
     bare_rows = bare_rows[~bare_rows["id"].isin(set(skipped or {}))]
     if len(bare_rows):
-        base = np.mean([resize_chw(features("albedo", load_textures(dataset, r, ["bare"]), "makeup"), size)
-                        for _, r in bare_rows.iterrows()], axis=0) * mask
-    manifest = json.loads((dataset / "dataset.json").read_text()) if (dataset / "dataset.json").is_file() else {}
+        base = (
+            np.mean(
+                [
+                    resize_chw(
+                        features("albedo", load_textures(dataset, r, ["bare"]), "makeup"), size
+                    )
+                    for _, r in bare_rows.iterrows()
+                ],
+                axis=0,
+            )
+            * mask
+        )
+    manifest = (
+        json.loads((dataset / "dataset.json").read_text())
+        if (dataset / "dataset.json").is_file()
+        else {}
+    )
     channels = CHANNELS[kind]
     meta = {
-        "uv_layout": layout_name, "dataset": {"path": str(dataset.resolve()), "id": manifest.get("id"),
-                                              "build_hash": manifest.get("build_hash"), "pipeline": manifest.get("pipeline")},
-        "where": where, "config_hashes": sorted(set(frame["config_hash"])),
+        "uv_layout": layout_name,
+        "dataset": {
+            "path": str(dataset.resolve()),
+            "id": manifest.get("id"),
+            "build_hash": manifest.get("build_hash"),
+            "pipeline": manifest.get("pipeline"),
+        },
+        "where": where,
+        "config_hashes": sorted(set(frame["config_hash"])),
         "sample_ids": [i for i in train["id"] if i not in (skipped or {})],
-        "holdout_ids": [i for i in held["id"] if i not in (skipped or {})], "augment_flip": augment_flip,
+        "holdout_ids": [i for i in held["id"] if i not in (skipped or {})],
+        "augment_flip": augment_flip,
         "skipped": dict(skipped or {}),
-        "holdout_rmse_by_k": curve, "fit_seconds": seconds, "colorspace": "lin_srgb",
+        "holdout_rmse_by_k": curve,
+        "fit_seconds": seconds,
+        "colorspace": "lin_srgb",
         "channels": ["R", "G", "B"] if channels == 3 else ["R", "G", "B", "A"],
-        "peak_memory_bound_mib": peak_memory_bound_mib(channels * int(mask.sum()), max(batch_size, k), k),
+        "peak_memory_bound_mib": peak_memory_bound_mib(
+            channels * int(mask.sum()), max(batch_size, k), k
+        ),
     }
     return MakeupModel(kind, pca, base.astype(np.float32), meta)
-

@@ -20,11 +20,20 @@ def git_commit() -> str | None:
     if not (root / ".git").exists():
         return None
     try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         if head.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
@@ -48,10 +57,14 @@ def extractor_identity(spec: str) -> str:
     (the dataset's own subspaces) stays as it is, its rows record which subspace they got."""
     if spec in ("prior", DATASET_SPEC):
         return spec
-    prefix, file = ("prior:", spec.removeprefix("prior:")) if spec.startswith("prior:") else ("", spec)
+    prefix, file = (
+        ("prior:", spec.removeprefix("prior:")) if spec.startswith("prior:") else ("", spec)
+    )
     path = Path(file)
     if not path.is_file():
-        raise ConfigError("no such bare-skin model" if prefix else "no such extractor checkpoint", path)
+        raise ConfigError(
+            "no such bare-skin model" if prefix else "no such extractor checkpoint", path
+        )
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
     return f"{prefix}{path.name}:{digest}"
 
@@ -60,7 +73,15 @@ def build_hash(config, uv_layout: str) -> str:
     """What a sample's decomposition depends on besides its input: the resolved config, the UV
     layout and the versions of the file schemas. The extractor is not in it: a sample whose
     extractor changed is only re-extracted (:func:`reextract_sample`), not decomposed again."""
-    payload = json.dumps({"config": config.resolved(), "uv_layout": uv_layout, "stage": "decomposition",
-                          "exr": "exr-v1", "catalog": CATALOG_SCHEMA_FILE}, sort_keys=True, default=str)
+    payload = json.dumps(
+        {
+            "config": config.resolved(),
+            "uv_layout": uv_layout,
+            "stage": "decomposition",
+            "exr": "exr-v1",
+            "catalog": CATALOG_SCHEMA_FILE,
+        },
+        sort_keys=True,
+        default=str,
+    )
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
-

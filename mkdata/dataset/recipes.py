@@ -1,4 +1,5 @@
-"""Layout recipes of image collections (``catalog/*.toml``): where images, masks, labels and splits are.
+"""Layout recipes of image collections (``catalog/*.toml``): where images, masks, labels and splits
+are.
 
 A recipe is data, not code: a user describes a new layout in a TOML file of the same keys and
 passes its path as ``--layout FILE.toml``.
@@ -47,12 +48,20 @@ class LayoutRecipe:
 
     def to_dict(self) -> dict:
         return {
-            "name": self.name, "description": self.description, "citation": self.citation,
-            "images": self.images, "masks": self.masks, "labels": self.labels,
-            "label_candidates": list(self.label_candidates), "mask_suffixes": list(self.mask_suffixes),
-            "labels_csv": self.labels_csv, "classes": dict(self.classes),
-            "splits": {k: list(v) for k, v in self.splits.items()}, "require": list(self.require),
-            "extensions": list(self.extensions), "source": self.source,
+            "name": self.name,
+            "description": self.description,
+            "citation": self.citation,
+            "images": self.images,
+            "masks": self.masks,
+            "labels": self.labels,
+            "label_candidates": list(self.label_candidates),
+            "mask_suffixes": list(self.mask_suffixes),
+            "labels_csv": self.labels_csv,
+            "classes": dict(self.classes),
+            "splits": {k: list(v) for k, v in self.splits.items()},
+            "require": list(self.require),
+            "extensions": list(self.extensions),
+            "source": self.source,
         }
 
 
@@ -66,7 +75,10 @@ def load_recipe(name_or_path: str | Path) -> LayoutRecipe:
     if path.suffix != ".toml":
         path = resource_dir("catalog") / f"{name_or_path}.toml"
         if not path.is_file():
-            raise ConfigError(f"unknown layout {str(name_or_path)!r}; known: auto, {', '.join(recipe_names())}, or a FILE.toml")
+            raise ConfigError(
+                f"unknown layout {str(name_or_path)!r}; known: auto, {', '.join(recipe_names())}, "
+                "or a FILE.toml"
+            )
     elif not path.is_file():
         raise ConfigError("no such layout recipe", path)
     data = read_toml(path)
@@ -109,8 +121,12 @@ def detect_layout(source: str | Path) -> LayoutRecipe:
             continue
         score = float(len(recipe.require))
         if recipe.extensions:
-            images = [p for r in recipe.require for p in (source / r).iterdir()
-                      if p.suffix.lower() in IMAGE_EXTENSIONS][:200]
+            images = [
+                p
+                for r in recipe.require
+                for p in (source / r).iterdir()
+                if p.suffix.lower() in IMAGE_EXTENSIONS
+            ][:200]
             if images:
                 score += sum(p.suffix.lower() in recipe.extensions for p in images) / len(images)
         if score > best_score:

@@ -33,7 +33,8 @@ body{font-family:system-ui,sans-serif;margin:24px;background:#fafafa;color:#222}
 h1{margin:0 0 4px}h2{margin-top:28px;border-bottom:1px solid #ccc}
 .meta{color:#555;font-size:14px}.hists{display:flex;flex-wrap:wrap;gap:16px}
 .hist{background:#fff;border:1px solid #ddd;padding:8px}.hist div{font-size:13px}
-table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ddd;padding:3px 8px;text-align:left}
+table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ddd;padding:3px 8px;
+text-align:left}
 .sample{background:#fff;border:1px solid #ddd;margin:8px 0;padding:6px}
 .sample .cap{font-size:13px;margin-bottom:4px}.thumbs{display:flex;gap:4px;flex-wrap:wrap}
 .thumbs figure{margin:0;text-align:center;font-size:11px;color:#555}
@@ -43,7 +44,10 @@ table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ddd;paddin
 
 
 def _kinds_table(counts: Counter, title: str) -> str:
-    rows = "".join(f"<tr><td>{html.escape(str(kind))}</td><td>{n}</td></tr>" for kind, n in counts.most_common())
+    rows = "".join(
+        f"<tr><td>{html.escape(str(kind))}</td><td>{n}</td></tr>"
+        for kind, n in counts.most_common()
+    )
     return f"<table><tr><th>{html.escape(title)}</th><th>count</th></tr>{rows}</table>"
 
 
@@ -61,7 +65,9 @@ def _data_uri(path: Path) -> str:
     return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
 
 
-def histogram_svg(values: np.ndarray, title: str, bins: int = 20, width: int = 260, height: int = 120) -> str:
+def histogram_svg(
+    values: np.ndarray, title: str, bins: int = 20, width: int = 260, height: int = 120
+) -> str:
     """An inline SVG histogram of finite ``values`` with its median marked."""
     values = np.asarray(values, dtype=np.float64)
     values = values[np.isfinite(values)]
@@ -74,16 +80,23 @@ def histogram_svg(values: np.ndarray, title: str, bins: int = 20, width: int = 2
     top = max(1, int(counts.max()))
     bar_w = width / bins
     bars = "".join(
-        f'<rect x="{i * bar_w:.1f}" y="{height - 20 - (c / top) * (height - 30):.1f}" width="{bar_w - 1:.1f}" '
-        f'height="{(c / top) * (height - 30):.1f}" fill="#4a78b5"><title>{edges[i]:.4g}-{edges[i + 1]:.4g}: {c}</title></rect>'
-        for i, c in enumerate(counts))
+        f'<rect x="{i * bar_w:.1f}" y="{height - 20 - (c / top) * (height - 30):.1f}" '
+        f'width="{bar_w - 1:.1f}" '
+        f'height="{(c / top) * (height - 30):.1f}" '
+        f'fill="#4a78b5"><title>{edges[i]:.4g}-{edges[i + 1]:.4g}: {c}</title></rect>'
+        for i, c in enumerate(counts)
+    )
     median = float(np.median(values))
     mx = (median - lo) / (hi - lo) * width
-    return (f'<div class="hist"><div>{html.escape(title)} (n={values.size}, median {median:.4g})</div>'
-            f'<svg width="{width}" height="{height}" xmlns="http://www.w3.org/2000/svg">{bars}'
-            f'<line x1="{mx:.1f}" x2="{mx:.1f}" y1="0" y2="{height - 20}" stroke="#d33" stroke-width="2"/>'
-            f'<text x="0" y="{height - 5}" font-size="11">{lo:.4g}</text>'
-            f'<text x="{width}" y="{height - 5}" font-size="11" text-anchor="end">{hi:.4g}</text></svg></div>')
+    return (
+        f'<div class="hist"><div>{html.escape(title)} (n={values.size}, median {median:.4g})</div>'
+        f'<svg width="{width}" height="{height}" xmlns="http://www.w3.org/2000/svg">{bars}'
+        f'<line x1="{mx:.1f}" x2="{mx:.1f}" y1="0" y2="{height - 20}" stroke="#d33" '
+        'stroke-width="2"/>'
+        f'<text x="0" y="{height - 5}" font-size="11">{lo:.4g}</text>'
+        f'<text x="{width}" y="{height - 5}" font-size="11" '
+        f'text-anchor="end">{hi:.4g}</text></svg></div>'
+    )
 
 
 def _fmt(value, digits: int = 4) -> str:
@@ -92,8 +105,15 @@ def _fmt(value, digits: int = 4) -> str:
     return f"{value:.{digits}f}" if isinstance(value, float) else html.escape(str(value))
 
 
-def write_report(dataset: str | Path, output: str | Path, *, where: str | None = None, max_samples: int = 200,
-                 sort: str = "id", inline: bool = False) -> Path:
+def write_report(
+    dataset: str | Path,
+    output: str | Path,
+    *,
+    where: str | None = None,
+    max_samples: int = 200,
+    sort: str = "id",
+    inline: bool = False,
+) -> Path:
     """Write the report page of ``dataset`` to ``output``; returns its path.
 
     ``sort``: a catalog column (prefix ``-`` for descending), e.g. ``-recon_rmse`` to see the worst
@@ -103,7 +123,11 @@ def write_report(dataset: str | Path, output: str | Path, *, where: str | None =
     dataset = Path(dataset)
     output = Path(output)
     frame = read_catalog(dataset, where)
-    manifest = json.loads((dataset / "dataset.json").read_text()) if (dataset / "dataset.json").is_file() else {}
+    manifest = (
+        json.loads((dataset / "dataset.json").read_text())
+        if (dataset / "dataset.json").is_file()
+        else {}
+    )
     ok = frame[frame["status"] == "ok"]
     failed = frame[frame["status"] == "failed"]
     files = output.with_name(f"{output.stem}_files")
@@ -120,25 +144,38 @@ def write_report(dataset: str | Path, output: str | Path, *, where: str | None =
         shutil.copyfile(path, files / name)
         return f"{files.name}/{name}"
 
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>mkdata report: {html.escape(dataset.name)}</title>",
-             f"<style>{_STYLE}</style></head><body>",
-             f"<h1>mkdata dataset {html.escape(dataset.name)}</h1>",
-             "<div class='meta'>"
-             f"source {html.escape(str(manifest.get('source', '?')))} &middot; layout {html.escape(str(manifest.get('recipe', {}).get('name', '?')))}"
-             f" &middot; pipeline {html.escape(str(manifest.get('pipeline', '?')))} (config {html.escape(str(manifest.get('config_hash', '?')))})"
-             f" &middot; UV {html.escape(str(manifest.get('uv_layout', '?')))} {manifest.get('uv_size', '?')}px &middot; mkdata {html.escape(str(manifest.get('mkdata_version', '?')))}"
-             f" &middot; updated {html.escape(str(manifest.get('updated', '?')))}<br>"
-             f"{len(frame)} samples{' matching ' + html.escape(where) if where else ''}: {len(ok)} ok, {len(failed)} failed, "
-             f"{int((frame['status'] == 'skipped').sum())} skipped</div>"]
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>mkdata report: "
+        f"{html.escape(dataset.name)}</title>",
+        f"<style>{_STYLE}</style></head><body>",
+        f"<h1>mkdata dataset {html.escape(dataset.name)}</h1>",
+        "<div class='meta'>"
+        f"source {html.escape(str(manifest.get('source', '?')))} &middot; layout "
+        f"{html.escape(str(manifest.get('recipe', {}).get('name', '?')))}"
+        f" &middot; pipeline {html.escape(str(manifest.get('pipeline', '?')))} (config "
+        f"{html.escape(str(manifest.get('config_hash', '?')))})"
+        f" &middot; UV {html.escape(str(manifest.get('uv_layout', '?')))} "
+        f"{manifest.get('uv_size', '?')}px &middot; mkdata "
+        f"{html.escape(str(manifest.get('mkdata_version', '?')))}"
+        f" &middot; updated {html.escape(str(manifest.get('updated', '?')))}<br>"
+        f"{len(frame)} samples{' matching ' + html.escape(where) if where else ''}: {len(ok)} ok, "
+        f"{len(failed)} failed, "
+        f"{int((frame['status'] == 'skipped').sum())} skipped</div>",
+    ]
     parts.append("<h2>Quality</h2><div class='hists'>")
     for column, title in HISTOGRAMS:
         parts.append(histogram_svg(ok[column].to_numpy(dtype=np.float64), title))
     parts.append("</div>")
     if len(ok):
         by_label = ok.groupby("label")[["recon_rmse", "recon_ssim", "mean_makeup"]].median()
-        parts.append("<h3>Medians by label</h3><table><tr><th>label</th><th>RMSE</th><th>SSIM</th><th>mean 1-A</th></tr>")
+        parts.append(
+            "<h3>Medians by label</h3><table><tr><th>label</th><th>RMSE</th><th>SSIM</th><th>mean "
+            "1-A</th></tr>"
+        )
         for label, r in by_label.iterrows():
-            parts.append(f"<tr><td>{html.escape(str(label))}</td><td>{_fmt(r['recon_rmse'])}</td><td>{_fmt(r['recon_ssim'])}</td><td>{_fmt(r['mean_makeup'])}</td></tr>")
+            parts.append(
+                f"<tr><td>{html.escape(str(label))}</td><td>{_fmt(r['recon_rmse'])}</td><td>{_fmt(r['recon_ssim'])}</td><td>{_fmt(r['mean_makeup'])}</td></tr>"
+            )
         parts.append("</table>")
     descending = sort.startswith("-")
     key = sort.lstrip("-")
@@ -149,29 +186,46 @@ def write_report(dataset: str | Path, output: str | Path, *, where: str | None =
     for _, r in shown.iterrows():
         thumbs = list(r["thumbnails"]) if r["thumbnails"] is not None else []
         figures = "".join(
-            f"<figure><img alt='{name}' loading='lazy' src='{source(dataset / path, f'{r.id}_{name}.png')}'>"
+            f"<figure><img alt='{name}' loading='lazy' "
+            f"src='{source(dataset / path, f'{r.id}_{name}.png')}'>"
             f"<figcaption>{name}</figcaption></figure>"
-            for name, path in zip(THUMBNAILS, thumbs))
+            for name, path in zip(THUMBNAILS, thumbs)
+        )
         parts.append(
-            f"<div class='sample'><div class='cap'><b>{r['id']}</b> {html.escape(r['source_path'])} &middot; {html.escape(r['label'])}/{html.escape(r['split'])}"
-            f" &middot; RMSE {_fmt(r['recon_rmse'])} SSIM {_fmt(r['recon_ssim'])} &middot; mean 1-A {_fmt(r['mean_makeup'])}"
-            f" &middot; yaw {_fmt(r['pose_yaw_deg'], 1)}&deg;</div><div class='thumbs'>{figures}</div></div>")
+            f"<div class='sample'><div class='cap'><b>{r['id']}</b> "
+            f"{html.escape(r['source_path'])} &middot; "
+            f"{html.escape(r['label'])}/{html.escape(r['split'])}"
+            f" &middot; RMSE {_fmt(r['recon_rmse'])} SSIM {_fmt(r['recon_ssim'])} &middot; mean "
+            f"1-A {_fmt(r['mean_makeup'])}"
+            f" &middot; yaw {_fmt(r['pose_yaw_deg'], 1)}&deg;</div><div "
+            f"class='thumbs'>{figures}</div></div>"
+        )
     parts.append(f"<h2>Failures ({len(failed)})</h2>")
     if len(failed):
         parts.append(_kinds_table(Counter(_failure_kind(e) for e in failed["error"]), "reason"))
-        parts.append(f"<details><summary>the {len(failed)} failed samples</summary>"
-                     "<table><tr><th>id</th><th>source</th><th>reason</th></tr>")
+        parts.append(
+            f"<details><summary>the {len(failed)} failed samples</summary>"
+            "<table><tr><th>id</th><th>source</th><th>reason</th></tr>"
+        )
         for _, r in failed.iterrows():
-            parts.append(f"<tr class='failed'><td>{r['id']}</td><td>{html.escape(r['source_path'])}</td><td>{html.escape(str(r['error']))}</td></tr>")
+            parts.append(
+                f"<tr class='failed'><td>{r['id']}</td><td>{html.escape(r['source_path'])}</td>"
+                f"<td>{html.escape(str(r['error']))}</td></tr>"
+            )
         parts.append("</table></details>")
     problems = manifest.get("problems", [])
     parts.append(f"<h2>Source problems ({len(problems)})</h2>")
     if problems:
         parts.append(_kinds_table(Counter(p["kind"] for p in problems), "kind"))
-        parts.append(f"<details><summary>the {len(problems)} problems{' (first 500)' if len(problems) > 500 else ''}</summary>"
-                     "<table><tr><th>kind</th><th>path</th><th>reason</th></tr>")
+        parts.append(
+            f"<details><summary>the {len(problems)} "
+            f"problems{' (first 500)' if len(problems) > 500 else ''}</summary>"
+            "<table><tr><th>kind</th><th>path</th><th>reason</th></tr>"
+        )
         for p in problems[:500]:
-            parts.append(f"<tr><td>{html.escape(p['kind'])}</td><td>{html.escape(p['path'])}</td><td>{html.escape(p['reason'])}</td></tr>")
+            parts.append(
+                f"<tr><td>{html.escape(p['kind'])}</td><td>{html.escape(p['path'])}</td><td>{html.escape(p['reason'])}</td></tr>"
+            )
         parts.append("</table></details>")
     parts.append("</body></html>")
     output.parent.mkdir(parents=True, exist_ok=True)

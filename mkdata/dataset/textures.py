@@ -11,8 +11,9 @@ import torch
 import torch.nn.functional as F
 
 
-def write_texture_dataset(root: str | Path, items: list[dict], *, uv_layout: str = "mp468-v1",
-                          name: str = "synthetic") -> Path:
+def write_texture_dataset(
+    root: str | Path, items: list[dict], *, uv_layout: str = "mp468-v1", name: str = "synthetic"
+) -> Path:
     """Write ``items`` as a dataset at ``root``.
 
     Each item: ``key`` (unique string, hashed into the id), ``label`` (makeup / non-makeup),
@@ -30,26 +31,59 @@ def write_texture_dataset(root: str | Path, items: list[dict], *, uv_layout: str
         sample_id = hashlib.sha256(f"{name}:{item['key']}".encode()).hexdigest()[:16]
         rel = Path("samples") / sample_id / "v1" / "materials.exr"
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
-        write_exr(root / rel, {k: np.asarray(v, np.float32) for k, v in layers.items()}, kind="materials",
-                  attributes={"mkdata:uv_layout": uv_layout, "mkdata:source": str(item["key"])})
-        common = {"uv_layout": uv_layout, "uv_size": size, "pipeline_name": name, "config_hash": name,
-                  "build_hash": name, "extractor_id": "truth", "git_commit": None, "dependencies": {}, "device": "cpu"}
-        sample = {"id": sample_id, "source_path": str(item["key"]), "duplicate_paths": [], "label": item["label"],
-                  "split": item.get("split", "all"), "mask_path": None, "mask_labels": None, "file_bytes": 0,
-                  "input_sha256": hashlib.sha256(str(item["key"]).encode()).hexdigest()}
+        write_exr(
+            root / rel,
+            {k: np.asarray(v, np.float32) for k, v in layers.items()},
+            kind="materials",
+            attributes={"mkdata:uv_layout": uv_layout, "mkdata:source": str(item["key"])},
+        )
+        common = {
+            "uv_layout": uv_layout,
+            "uv_size": size,
+            "pipeline_name": name,
+            "config_hash": name,
+            "build_hash": name,
+            "extractor_id": "truth",
+            "git_commit": None,
+            "dependencies": {},
+            "device": "cpu",
+        }
+        sample = {
+            "id": sample_id,
+            "source_path": str(item["key"]),
+            "duplicate_paths": [],
+            "label": item["label"],
+            "split": item.get("split", "all"),
+            "mask_path": None,
+            "mask_labels": None,
+            "file_bytes": 0,
+            "input_sha256": hashlib.sha256(str(item["key"]).encode()).hexdigest(),
+        }
         row = sample_row_base(sample, common)
         alpha = np.asarray(layers["alpha"]) if "alpha" in layers else None
-        row.update(status="ok", exr_path=rel.as_posix(),
-                   mean_makeup=None if alpha is None else float(1 - alpha.mean()))
+        row.update(
+            status="ok",
+            exr_path=rel.as_posix(),
+            mean_makeup=None if alpha is None else float(1 - alpha.mean()),
+        )
         rows.append(row)
     commit_catalog(root, rows)
-    write_json_atomic(root / "dataset.json", {"schema": "mkdata-dataset-v1", "id": hashlib.sha256(name.encode()).hexdigest()[:16],
-                                              "source": f"synthetic:{name}", "uv_layout": uv_layout, "pipeline": name})
+    write_json_atomic(
+        root / "dataset.json",
+        {
+            "schema": "mkdata-dataset-v1",
+            "id": hashlib.sha256(name.encode()).hexdigest()[:16],
+            "source": f"synthetic:{name}",
+            "uv_layout": uv_layout,
+            "pipeline": name,
+        },
+    )
     return root
 
 
-def synthetic_makeup_items(bases: dict, raster, looks_per_base: int, seed: int = 0,
-                           bare_copies: int = 1) -> list[dict]:
+def synthetic_makeup_items(
+    bases: dict, raster, looks_per_base: int, seed: int = 0, bare_copies: int = 1
+) -> list[dict]:
     """Items of random looks (``mkdata.makeup.synthetic.sample_spec``) over each bare albedo."""
     from mkdata.makeup.synthetic import MakeupSpec, apply_makeup, sample_spec
 
@@ -57,15 +91,43 @@ def synthetic_makeup_items(bases: dict, raster, looks_per_base: int, seed: int =
     items = []
     for name, bare in bases.items():
         for k in range(looks_per_base):
-            made = apply_makeup(bare, sample_spec(np.random.default_rng(seed + 7919 * k + int(hashlib.sha256(name.encode()).hexdigest()[:6], 16))), raster)
-            items.append({"key": f"{name}/look{k}", "label": "makeup",
-                          "layers": {"albedo": hwc(made.albedo), "bare": hwc(made.bare), "makeup": hwc(made.makeup),
-                                     "alpha": hwc(made.alpha), "makeup_blend": hwc(made.makeup_blend)}})
+            made = apply_makeup(
+                bare,
+                sample_spec(
+                    np.random.default_rng(
+                        seed + 7919 * k + int(hashlib.sha256(name.encode()).hexdigest()[:6], 16)
+                    )
+                ),
+                raster,
+            )
+            items.append(
+                {
+                    "key": f"{name}/look{k}",
+                    "label": "makeup",
+                    "layers": {
+                        "albedo": hwc(made.albedo),
+                        "bare": hwc(made.bare),
+                        "makeup": hwc(made.makeup),
+                        "alpha": hwc(made.alpha),
+                        "makeup_blend": hwc(made.makeup_blend),
+                    },
+                }
+            )
         for k in range(bare_copies):
             made = apply_makeup(bare, MakeupSpec(), raster)
-            items.append({"key": f"{name}/bare{k}", "label": "non-makeup",
-                          "layers": {"albedo": hwc(made.albedo), "bare": hwc(made.bare), "makeup": hwc(made.makeup),
-                                     "alpha": hwc(made.alpha), "makeup_blend": hwc(made.makeup_blend)}})
+            items.append(
+                {
+                    "key": f"{name}/bare{k}",
+                    "label": "non-makeup",
+                    "layers": {
+                        "albedo": hwc(made.albedo),
+                        "bare": hwc(made.bare),
+                        "makeup": hwc(made.makeup),
+                        "alpha": hwc(made.alpha),
+                        "makeup_blend": hwc(made.makeup_blend),
+                    },
+                }
+            )
     return items
 
 
@@ -83,7 +145,11 @@ def load_albedo_folders(paths: list[str | Path], raster):
         root = Path(root)
         if (root / "catalog").exists():
             for _, row in read_catalog(root, "status == 'ok' and label != 'unknown'").iterrows():
-                albedo = torch.from_numpy(load_textures(root, row, ["albedo"])["albedo"]).permute(2, 0, 1).contiguous()
+                albedo = (
+                    torch.from_numpy(load_textures(root, row, ["albedo"])["albedo"])
+                    .permute(2, 0, 1)
+                    .contiguous()
+                )
                 if albedo.shape[-1] != raster.size:
                     albedo = F.interpolate(albedo[None], size=(raster.size,) * 2, mode="area")[0]
                 (makeup if row["label"] == "makeup" else bare).append(albedo)
@@ -99,4 +165,3 @@ def load_albedo_folders(paths: list[str | Path], raster):
             elif "makeup" in parts:
                 makeup.append(albedo)
     return AlbedoSet(makeup=makeup, bare=bare)
-

@@ -44,15 +44,30 @@ def _text(x, name):
 
 
 def _contains(x, text):
-    return _text(x, "contains").str.contains(_literal_text(text, "contains"), regex=False).fillna(False).astype(bool)
+    return (
+        _text(x, "contains")
+        .str.contains(_literal_text(text, "contains"), regex=False)
+        .fillna(False)
+        .astype(bool)
+    )
 
 
 def _startswith(x, text):
-    return _text(x, "startswith").str.startswith(_literal_text(text, "startswith")).fillna(False).astype(bool)
+    return (
+        _text(x, "startswith")
+        .str.startswith(_literal_text(text, "startswith"))
+        .fillna(False)
+        .astype(bool)
+    )
 
 
 def _endswith(x, text):
-    return _text(x, "endswith").str.endswith(_literal_text(text, "endswith")).fillna(False).astype(bool)
+    return (
+        _text(x, "endswith")
+        .str.endswith(_literal_text(text, "endswith"))
+        .fillna(False)
+        .astype(bool)
+    )
 
 
 def _lower(x):
@@ -67,12 +82,28 @@ def _literal_text(text, name):
 
 #: The functions a filter may call: name -> (number of arguments, implementation).
 FUNCTIONS = {
-    "isnull": (1, _isnull), "notnull": (1, _notnull), "contains": (2, _contains), "startswith": (2, _startswith),
-    "endswith": (2, _endswith), "lower": (1, _lower), "abs": (1, abs),
+    "isnull": (1, _isnull),
+    "notnull": (1, _notnull),
+    "contains": (2, _contains),
+    "startswith": (2, _startswith),
+    "endswith": (2, _endswith),
+    "lower": (1, _lower),
+    "abs": (1, abs),
 }
-_COMPARE = {ast.Eq: operator.eq, ast.NotEq: operator.ne, ast.Lt: operator.lt, ast.LtE: operator.le,
-            ast.Gt: operator.gt, ast.GtE: operator.ge}
-_ARITH = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
+_COMPARE = {
+    ast.Eq: operator.eq,
+    ast.NotEq: operator.ne,
+    ast.Lt: operator.lt,
+    ast.LtE: operator.le,
+    ast.Gt: operator.gt,
+    ast.GtE: operator.ge,
+}
+_ARITH = {
+    ast.Add: operator.add,
+    ast.Sub: operator.sub,
+    ast.Mult: operator.mul,
+    ast.Div: operator.truediv,
+}
 
 
 def parse_where(expression: str, columns) -> ast.Expression:
@@ -85,7 +116,9 @@ def parse_where(expression: str, columns) -> ast.Expression:
     try:
         tree = ast.parse(expression.strip(), mode="eval")
     except (SyntaxError, ValueError, RecursionError, MemoryError) as exc:
-        raise SchemaError(f"--where {expression!r} is not an expression ({getattr(exc, 'msg', exc)})") from None
+        raise SchemaError(
+            f"--where {expression!r} is not an expression ({getattr(exc, 'msg', exc)})"
+        ) from None
     nodes = list(ast.walk(tree))
     if len(nodes) > MAX_NODES:
         raise SchemaError(f"--where has more than {MAX_NODES} parts")
@@ -94,24 +127,64 @@ def parse_where(expression: str, columns) -> ast.Expression:
     for node in nodes:
         if isinstance(node, ast.Name):
             if node.id not in known and node.id not in FUNCTIONS:
-                raise SchemaError(f"--where: unknown column {node.id!r}; known: {', '.join(sorted(known))}")
+                raise SchemaError(
+                    f"--where: unknown column {node.id!r}; known: {', '.join(sorted(known))}"
+                )
         elif isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
-                raise SchemaError(f"--where: only the functions {', '.join(FUNCTIONS)} may be called")
+                raise SchemaError(
+                    f"--where: only the functions {', '.join(FUNCTIONS)} may be called"
+                )
             if node.keywords:
                 raise SchemaError("--where: functions take no keyword arguments")
             arity = FUNCTIONS[node.func.id][0]
             if len(node.args) != arity:
-                raise SchemaError(f"--where: {node.func.id}() takes {arity} argument{'s' if arity > 1 else ''}")
+                raise SchemaError(
+                    f"--where: {node.func.id}() takes {arity} argument{'s' if arity > 1 else ''}"
+                )
         elif isinstance(node, ast.Constant):
             if not isinstance(node.value, (str, int, float, bool, type(None))):
                 raise SchemaError(f"--where: literal {node.value!r} is not allowed")
-        elif not isinstance(node, (ast.Expression, ast.BoolOp, ast.And, ast.Or, ast.UnaryOp, ast.Not, ast.Invert,
-                                   ast.USub, ast.UAdd, ast.BinOp, ast.BitAnd, ast.BitOr, ast.Compare, ast.List,
-                                   ast.Tuple, ast.Load, ast.In, ast.NotIn, ast.Is, ast.IsNot, *_COMPARE, *_ARITH)):
-            raise SchemaError(f"--where: {type(node).__name__.lower()} is not allowed (see the grammar in docs/datasets.md)")
-        if isinstance(node, ast.Name) and node.id in FUNCTIONS and node.id not in known and id(node) not in callees:
-            raise SchemaError(f"--where: {node.id} is a function, call it as {node.id}(column)")  # a value, not a call
+        elif not isinstance(
+            node,
+            (
+                ast.Expression,
+                ast.BoolOp,
+                ast.And,
+                ast.Or,
+                ast.UnaryOp,
+                ast.Not,
+                ast.Invert,
+                ast.USub,
+                ast.UAdd,
+                ast.BinOp,
+                ast.BitAnd,
+                ast.BitOr,
+                ast.Compare,
+                ast.List,
+                ast.Tuple,
+                ast.Load,
+                ast.In,
+                ast.NotIn,
+                ast.Is,
+                ast.IsNot,
+                *_COMPARE,
+                *_ARITH,
+            ),
+        ):
+            raise SchemaError(
+                f"--where: {type(node).__name__.lower()} is not allowed (see the grammar in "
+                "docs/datasets.md)"
+            )
+        if (
+            isinstance(node, ast.Name)
+            and node.id in FUNCTIONS
+            and node.id not in known
+            and id(node) not in callees
+        ):
+            raise SchemaError(
+                f"--where: {node.id} is a function, call it as {node.id}(column)"
+            )  # a value, not a call
     return tree
 
 
@@ -125,8 +198,12 @@ def filter_frame(frame: pd.DataFrame, expression: str) -> pd.DataFrame:
     except Exception as exc:  # noqa: BLE001 - only checked nodes run; pandas and pyarrow raise many kinds
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise SchemaError(f"--where {expression!r} cannot be evaluated ({reason})") from None
-    if not isinstance(mask, pd.Series) or not (pd.api.types.is_bool_dtype(mask) or mask.dtype == object):
-        raise SchemaError(f"--where {expression!r} is not a condition on the columns (e.g. \"label == 'makeup'\")")
+    if not isinstance(mask, pd.Series) or not (
+        pd.api.types.is_bool_dtype(mask) or mask.dtype == object
+    ):
+        raise SchemaError(
+            f"--where {expression!r} is not a condition on the columns (e.g. \"label == 'makeup'\")"
+        )
     return frame[mask.fillna(False).astype(bool)]
 
 
@@ -189,4 +266,6 @@ def _eval(node, frame: pd.DataFrame):
     if isinstance(node, ast.Call):
         _, function = FUNCTIONS[node.func.id]
         return function(*[_eval(a, frame) for a in node.args])
-    raise SchemaError(f"--where: {type(node).__name__.lower()} is not allowed")  # parse_where refused it already
+    raise SchemaError(
+        f"--where: {type(node).__name__.lower()} is not allowed"
+    )  # parse_where refused it already

@@ -20,11 +20,20 @@ from mkdata.dataset.catalog import write_json_atomic
 from mkdata.dataset.journal import file_records, now_utc, write_journal_row
 from mkdata.errors import MkdataError
 
-THUMBNAILS = ("input", "uv", "albedo", "bare", "makeup_blend", "alpha", "shading", "specular", "render")
+THUMBNAILS = (
+    "input",
+    "uv",
+    "albedo",
+    "bare",
+    "makeup_blend",
+    "alpha",
+    "shading",
+    "specular",
+    "render",
+)
 
 
 THUMB_SIZE = 128
-
 
 
 _CACHE: dict = {}
@@ -39,8 +48,14 @@ def _worker_state(setup, device: str) -> dict:
         for old in _CACHE.values():
             old["detector"].close()
         _CACHE.clear()
-        _CACHE[key] = {"setup": setup, "config": setup.config, "layout": setup.layout, "detector": setup.detector(),
-                       "extractors": {}, "raster": None}
+        _CACHE[key] = {
+            "setup": setup,
+            "config": setup.config,
+            "layout": setup.layout,
+            "detector": setup.detector(),
+            "extractors": {},
+            "raster": None,
+        }
     return _CACHE[key]
 
 
@@ -58,10 +73,16 @@ def _unwrap(task: dict, state: dict):
 
     sample = task["sample"]
     mask = Path(task["source"]) / sample["mask_path"] if sample["mask_path"] else None
-    unwrapped = unwrap_portrait(Path(task["source"]) / sample["source_path"], config=state["config"],
-                                detector=state["detector"], layout=state["layout"], raster=state["raster"],
-                                mask_path=mask, labels=sample["mask_labels"] or "celebamask19",
-                                device=task["device"])
+    unwrapped = unwrap_portrait(
+        Path(task["source"]) / sample["source_path"],
+        config=state["config"],
+        detector=state["detector"],
+        layout=state["layout"],
+        raster=state["raster"],
+        mask_path=mask,
+        labels=sample["mask_labels"] or "celebamask19",
+        device=task["device"],
+    )
     state["raster"] = unwrapped.raster
     return unwrapped
 
@@ -76,7 +97,9 @@ def _thumb(array: np.ndarray, size: int = THUMB_SIZE) -> np.ndarray:
         return a
     out = []
     for c in range(a.shape[2]):
-        img = Image.fromarray(a[..., c], mode="F").resize((max(1, round(w * scale)), max(1, round(h * scale))), Image.Resampling.BOX)
+        img = Image.fromarray(a[..., c], mode="F").resize(
+            (max(1, round(w * scale)), max(1, round(h * scale))), Image.Resampling.BOX
+        )
         out.append(np.asarray(img))
     return np.stack(out, axis=2)
 
@@ -92,10 +115,12 @@ def write_thumbnails(folder: Path, unwrapped, albedo, diffuse_shading, specular,
     from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
     from mkdata.io.sheets import over_checker
     from mkdata.render.render_back import render_back
-    
+
     u, m = unwrapped, made
     face = to_hwc(u.raster.covered.float())
-    render = render_back(final_texture(m, diffuse_shading, specular), u.view, u.image_tensor()).image
+    render = render_back(
+        final_texture(m, diffuse_shading, specular), u.view, u.image_tensor()
+    ).image
     maps = {
         "input": u.image.linear,
         "uv": over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0),
@@ -158,22 +183,35 @@ def worker_init(threads: int = 1, driver_pid: int | None = None) -> None:
 def _makeup_columns(made, raster) -> dict:
     """The catalog's summary of a sample's extraction: 1 - A over the UV skin."""
     one_minus_a = (1 - made.alpha[0])[raster.masks["skin"]]
-    return {"makeup_coverage": float((one_minus_a > 0.1).float().mean()),
-            "mean_alpha": float(1 - one_minus_a.mean()), "mean_makeup": float(one_minus_a.mean())}
+    return {
+        "makeup_coverage": float((one_minus_a > 0.1).float().mean()),
+        "mean_alpha": float(1 - one_minus_a.mean()),
+        "mean_makeup": float(one_minus_a.mean()),
+    }
 
 
 def _exr_attributes(task: dict, unwrapped, config) -> dict:
     sample = task["sample"]
-    return {"mkdata:uv_layout": unwrapped.layout.name, "mkdata:source": sample["source_path"],
-            "mkdata:pipeline": config.name, "mkdata:config_hash": config.config_hash,
-            "mkdata:extractor": task["extractor_id"], "mkdata:sample_id": sample["id"],
-            "mkdata:build_hash": task["build_hash"]}
+    return {
+        "mkdata:uv_layout": unwrapped.layout.name,
+        "mkdata:source": sample["source_path"],
+        "mkdata:pipeline": config.name,
+        "mkdata:config_hash": config.config_hash,
+        "mkdata:extractor": task["extractor_id"],
+        "mkdata:sample_id": sample["id"],
+        "mkdata:build_hash": task["build_hash"],
+    }
 
 
 def _publish(staging: Path, sample_dir: Path, version: str, task: dict) -> Path:
     """Rename a whole staging folder to its version (the driver must still be there)."""
     parent = task.get("parent_pid")
-    if parent is not None and task.get("executor") == "local" and os.getpid() != parent and os.getppid() != parent:
+    if (
+        parent is not None
+        and task.get("executor") == "local"
+        and os.getpid() != parent
+        and os.getppid() != parent
+    ):
         raise SystemExit("driver is gone")
     os.replace(staging, sample_dir / version)
     return Path("samples") / sample_dir.name / version
@@ -184,12 +222,18 @@ def build_sample(task: dict) -> dict:
 
     Never raises for a bad sample: failures become rows with ``status = 'failed'``.
     """
-    from mkdata.io.exr import write_exr
-    from mkdata.steps.decompose import json_safe, decompose, decomposition_metrics, lighting_record, material_layers
-    from mkdata.steps.unwrap import geometry_record
-    from mkdata.steps.extract import extract_albedo, made_up_layers
-
     import torch
+
+    from mkdata.io.exr import write_exr
+    from mkdata.steps.decompose import (
+        decompose,
+        decomposition_metrics,
+        json_safe,
+        lighting_record,
+        material_layers,
+    )
+    from mkdata.steps.extract import extract_albedo, made_up_layers
+    from mkdata.steps.unwrap import geometry_record
 
     start = time.perf_counter()
     sample = task["sample"]
@@ -210,20 +254,41 @@ def build_sample(task: dict) -> dict:
             row[f"seconds_{stage}"] = float(decomposition.seconds.get(stage, 0.0))
         t0 = time.perf_counter()
         refined = decomposition.refined
-        made = extract_albedo(refined.albedo, unwrapped.raster, _extractor(state, task["extractor"], task["device"]),
-                              visibility=unwrapped.texture.visibility)
+        made = extract_albedo(
+            refined.albedo,
+            unwrapped.raster,
+            _extractor(state, task["extractor"], task["device"]),
+            visibility=unwrapped.texture.visibility,
+        )
         row["seconds_extract"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
         layers = {**material_layers(decomposition), **made_up_layers(made)}
         staging.mkdir(parents=True, exist_ok=True)
-        write_exr(staging / "materials.exr", layers, kind="materials", attributes=_exr_attributes(task, unwrapped, config))
-        thumbs = write_thumbnails(staging / "thumbs", unwrapped, refined.albedo, refined.diffuse_shading, refined.specular, made)
+        write_exr(
+            staging / "materials.exr",
+            layers,
+            kind="materials",
+            attributes=_exr_attributes(task, unwrapped, config),
+        )
+        thumbs = write_thumbnails(
+            staging / "thumbs",
+            unwrapped,
+            refined.albedo,
+            refined.diffuse_shading,
+            refined.specular,
+            made,
+        )
         lighting = lighting_record(decomposition)
         write_json_atomic(staging / "lighting.json", lighting)
-        metrics = decomposition_metrics(decomposition, {"final": final_texture(made, refined.diffuse_shading, refined.specular)})
+        metrics = decomposition_metrics(
+            decomposition, {"final": final_texture(made, refined.diffuse_shading, refined.specular)}
+        )
         write_json_atomic(staging / "metrics.json", json_safe(metrics))
-        write_json_atomic(staging / "geometry.json", {**geometry_record(unwrapped), "subdivision": config.subdivision})
+        write_json_atomic(
+            staging / "geometry.json",
+            {**geometry_record(unwrapped), "subdivision": config.subdivision},
+        )
         row["seconds_write"] = time.perf_counter() - t0
         rel = _publish(staging, sample_dir, version, task)
         row["files"] = file_records(dataset, dataset / rel)
@@ -234,37 +299,57 @@ def build_sample(task: dict) -> dict:
         table1 = metrics["image_table1_srgb"]
         geometry = unwrapped.geometry
         pose = geometry.pose.to_dict()
-        row.update({
-            "status": "ok", "error": None,
-            "image_width": unwrapped.image.width, "image_height": unwrapped.image.height,
-            "image_bit_depth": unwrapped.image.bit_depth,
-            "face_box": [float(v) for v in geometry.box],
-            "detection_score": None if np.isnan(geometry.score) else float(geometry.score),
-            "faces_found": int(geometry.faces_found),
-            "pose_yaw_deg": float(pose["yaw_deg"]), "pose_pitch_deg": float(pose["pitch_deg"]),
-            "pose_roll_deg": float(pose["roll_deg"]),
-            "observed_fraction": metrics["uv"]["observed_fraction"],
-            "observed_skin_fraction": float((observed & skin).float().sum() / skin.float().sum()),
-            "sh": [float(v) for v in np.asarray(lighting["sh_refined"]).reshape(-1)],
-            "light_direction": [float(v) for v in lighting["light_direction_refined"]],
-            "recon_rmse": table1["refined"]["rmse"], "recon_ssim": table1["refined"]["ssim"],
-            "coarse_rmse": table1["coarse"]["rmse"],
-            "uv_rmse_skin": metrics["uv"]["refined_vs_observed_rmse_skin"],
-            **_makeup_columns(made, raster),
-            "uv_layout": unwrapped.layout.name, "uv_size": int(raster.size),
-            "exr_path": (rel / "materials.exr").as_posix(),
-            "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
-        })
+        row.update(
+            {
+                "status": "ok",
+                "error": None,
+                "image_width": unwrapped.image.width,
+                "image_height": unwrapped.image.height,
+                "image_bit_depth": unwrapped.image.bit_depth,
+                "face_box": [float(v) for v in geometry.box],
+                "detection_score": None if np.isnan(geometry.score) else float(geometry.score),
+                "faces_found": int(geometry.faces_found),
+                "pose_yaw_deg": float(pose["yaw_deg"]),
+                "pose_pitch_deg": float(pose["pitch_deg"]),
+                "pose_roll_deg": float(pose["roll_deg"]),
+                "observed_fraction": metrics["uv"]["observed_fraction"],
+                "observed_skin_fraction": float(
+                    (observed & skin).float().sum() / skin.float().sum()
+                ),
+                "sh": [float(v) for v in np.asarray(lighting["sh_refined"]).reshape(-1)],
+                "light_direction": [float(v) for v in lighting["light_direction_refined"]],
+                "recon_rmse": table1["refined"]["rmse"],
+                "recon_ssim": table1["refined"]["ssim"],
+                "coarse_rmse": table1["coarse"]["rmse"],
+                "uv_rmse_skin": metrics["uv"]["refined_vs_observed_rmse_skin"],
+                **_makeup_columns(made, raster),
+                "uv_layout": unwrapped.layout.name,
+                "uv_size": int(raster.size),
+                "exr_path": (rel / "materials.exr").as_posix(),
+                "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
+            }
+        )
     except MkdataError as error:
-        row.update(status="failed", error=error.reason if error.path else str(error), failure="input")
+        row.update(
+            status="failed", error=error.reason if error.path else str(error), failure="input"
+        )
     except (SystemExit, KeyboardInterrupt):
         shutil.rmtree(staging, ignore_errors=True)
         raise
-    except (OSError, MemoryError) as error:  # disk full, out of memory, I/O: the machine, not the portrait
+    except (
+        OSError,
+        MemoryError,
+    ) as error:  # disk full, out of memory, I/O: the machine, not the portrait
         reason = getattr(error, "strerror", None) or str(error) or type(error).__name__
-        row.update(status="failed", error=f"{type(error).__name__}: {reason}", failure="environment")
+        row.update(
+            status="failed", error=f"{type(error).__name__}: {reason}", failure="environment"
+        )
     except Exception as error:  # noqa: BLE001 - one bad sample must not stop a build
-        row.update(status="failed", error=f"internal error: {type(error).__name__}: {error}", failure="internal")
+        row.update(
+            status="failed",
+            error=f"internal error: {type(error).__name__}: {error}",
+            failure="internal",
+        )
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         if torch.cuda.is_available() and str(task["device"]).startswith("cuda"):
@@ -279,7 +364,8 @@ def reextract_sample(task: dict) -> dict:
     """Run another extractor on a built sample (runs in a worker); return its new row.
 
     The decomposition is not redone: the refined albedo, shading and specular come from the
-    sample's EXR; only step 0 is redone (deterministic, about 0.1 s at 256) to render the result over
+    sample's EXR; only step 0 is redone (deterministic, about 0.1 s at 256) to render the result
+    over
     the portrait. The sample gets a new version (EXR with the makeup layers replaced, thumbnails,
     the ``final`` Table 1 row of metrics.json) and its row the new extractor. Never raises for a bad
     sample: on failure the sample keeps its old version and row, and the returned row carries
@@ -305,36 +391,62 @@ def reextract_sample(task: dict) -> dict:
         albedo, shading, specular = chw("albedo"), chw("diffuse_shading"), chw("specular")
         unwrapped = _unwrap(task, state)
         if unwrapped.raster.size != albedo.shape[-1]:
-            raise MkdataError(f"the EXR is {albedo.shape[-1]} texels wide, the pipeline {unwrapped.raster.size}", current)
+            raise MkdataError(
+                f"the EXR is {albedo.shape[-1]} texels wide, the pipeline {unwrapped.raster.size}",
+                current,
+            )
         t0 = time.perf_counter()
-        made = extract_albedo(albedo, unwrapped.raster, _extractor(state, task["extractor"], task["device"]),
-                              visibility=unwrapped.texture.visibility)
+        made = extract_albedo(
+            albedo,
+            unwrapped.raster,
+            _extractor(state, task["extractor"], task["device"]),
+            visibility=unwrapped.texture.visibility,
+        )
         seconds_extract = time.perf_counter() - t0
 
         staging.mkdir(parents=True, exist_ok=True)
         attributes = {**exr.provenance(), "mkdata:extractor": task["extractor_id"]}
-        write_exr(staging / "materials.exr", {**exr.layers, **made_up_layers(made)}, kind="materials", attributes=attributes)
+        write_exr(
+            staging / "materials.exr",
+            {**exr.layers, **made_up_layers(made)},
+            kind="materials",
+            attributes=attributes,
+        )
         thumbs = write_thumbnails(staging / "thumbs", unwrapped, albedo, shading, specular, made)
         for name in ("lighting.json", "geometry.json"):
             shutil.copyfile(current.parent / name, staging / name)
         metrics = json.loads((current.parent / "metrics.json").read_text())
-        metrics["image_table1_srgb"]["final"] = table1_row(final_texture(made, shading, specular), unwrapped)
+        metrics["image_table1_srgb"]["final"] = table1_row(
+            final_texture(made, shading, specular), unwrapped
+        )
         write_json_atomic(staging / "metrics.json", json_safe(metrics))
         rel = _publish(staging, sample_dir, version, task)
-        row = {**old, **_makeup_columns(made, unwrapped.raster), "extractor": task["extractor_id"],
-               "files": file_records(dataset, dataset / rel),
-               "seconds_extract": seconds_extract, "exr_path": (rel / "materials.exr").as_posix(),
-               "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
-               "mkdata_version": __version__, "git_commit": task["git_commit"],
-               "worker": f"{socket.gethostname()}:{os.getpid()}", "built_at": now_utc()}
+        row = {
+            **old,
+            **_makeup_columns(made, unwrapped.raster),
+            "extractor": task["extractor_id"],
+            "files": file_records(dataset, dataset / rel),
+            "seconds_extract": seconds_extract,
+            "exr_path": (rel / "materials.exr").as_posix(),
+            "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
+            "mkdata_version": __version__,
+            "git_commit": task["git_commit"],
+            "worker": f"{socket.gethostname()}:{os.getpid()}",
+            "built_at": now_utc(),
+        }
         write_json_atomic(dataset / "rows" / f"{sample['id']}.json", row)
         return row
     except (SystemExit, KeyboardInterrupt):
         raise
     except Exception as error:  # noqa: BLE001 - one bad sample must not stop a build
-        reason = str(error) if isinstance(error, MkdataError) else f"{type(error).__name__}: {error}"
-        return {**old, "reextract_error": f"re-extraction with {task['extractor_id']} failed ({reason}); "
-                                          f"the sample keeps {old['extractor']}"}
+        reason = (
+            str(error) if isinstance(error, MkdataError) else f"{type(error).__name__}: {error}"
+        )
+        return {
+            **old,
+            "reextract_error": f"re-extraction with {task['extractor_id']} failed ({reason}); "
+            f"the sample keeps {old['extractor']}",
+        }
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         if torch.cuda.is_available() and str(task["device"]).startswith("cuda"):
@@ -344,14 +456,27 @@ def reextract_sample(task: dict) -> dict:
 def sample_row_base(sample: dict, task: dict) -> dict:
     """The columns of a row that come from the ingest and the build settings."""
     return {
-        "id": sample["id"], "source_path": sample["source_path"],
-        "duplicate_paths": list(sample["duplicate_paths"]), "label": sample["label"], "split": sample["split"],
-        "status": "skipped", "error": None, "mask_path": sample["mask_path"], "mask_labels": sample["mask_labels"],
-        "file_bytes": int(sample["file_bytes"]), "input_sha256": sample["input_sha256"],
-        "uv_layout": task["uv_layout"], "uv_size": int(task["uv_size"]), "colorspace": LINEAR_COLORSPACE,
-        "pipeline": task["pipeline_name"], "config_hash": task["config_hash"], "build_hash": task["build_hash"],
-        "extractor": task["extractor_id"], "mkdata_version": __version__, "git_commit": task["git_commit"],
-        "dependencies": json.dumps(task["dependencies"], sort_keys=True), "device": str(task["device"]),
+        "id": sample["id"],
+        "source_path": sample["source_path"],
+        "duplicate_paths": list(sample["duplicate_paths"]),
+        "label": sample["label"],
+        "split": sample["split"],
+        "status": "skipped",
+        "error": None,
+        "mask_path": sample["mask_path"],
+        "mask_labels": sample["mask_labels"],
+        "file_bytes": int(sample["file_bytes"]),
+        "input_sha256": sample["input_sha256"],
+        "uv_layout": task["uv_layout"],
+        "uv_size": int(task["uv_size"]),
+        "colorspace": LINEAR_COLORSPACE,
+        "pipeline": task["pipeline_name"],
+        "config_hash": task["config_hash"],
+        "build_hash": task["build_hash"],
+        "extractor": task["extractor_id"],
+        "mkdata_version": __version__,
+        "git_commit": task["git_commit"],
+        "dependencies": json.dumps(task["dependencies"], sort_keys=True),
+        "device": str(task["device"]),
         "worker": "",
     }
-

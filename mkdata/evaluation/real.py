@@ -13,8 +13,15 @@ PAPER_TABLE1 = {"rmse": [0.053, 0.063], "ssim": [0.951, 0.968], "lpips": [0.062,
 TABLE1_ROWS = ("coarse_no_specular", "coarse", "refined", "final")
 
 
-def as_dataset(path: Path, work: Path, *, pipeline: str = "preview", workers: int | None = None,
-               limit: int | None = None, on_row=None) -> Path:
+def as_dataset(
+    path: Path,
+    work: Path,
+    *,
+    pipeline: str = "preview",
+    workers: int | None = None,
+    limit: int | None = None,
+    on_row=None,
+) -> Path:
     """``path`` if it is a dataset, else the dataset built from it into ``work``."""
     if (path / "catalog").exists():
         return path
@@ -33,8 +40,12 @@ def evaluate_real(dataset: Path) -> dict:
     rows = []
     for _, r in frame.iterrows():
         metrics_path = dataset / Path(r["exr_path"]).parent / "metrics.json"
-        row = {"id": r["id"], "source_path": r["source_path"], "label": r["label"],
-               "thumbnails": list(r["thumbnails"]) if r["thumbnails"] is not None else []}
+        row = {
+            "id": r["id"],
+            "source_path": r["source_path"],
+            "label": r["label"],
+            "thumbnails": list(r["thumbnails"]) if r["thumbnails"] is not None else [],
+        }
         if metrics_path.is_file():
             table = json.loads(metrics_path.read_text())["image_table1_srgb"]
             for name in TABLE1_ROWS:
@@ -42,26 +53,56 @@ def evaluate_real(dataset: Path) -> dict:
                     row[f"{name}_rmse"] = table[name]["rmse"]
                     row[f"{name}_ssim"] = table[name]["ssim"]
         else:  # built before metrics.json existed: the catalog's columns
-            row.update(refined_rmse=r["recon_rmse"], refined_ssim=r["recon_ssim"], coarse_rmse=r["coarse_rmse"])
+            row.update(
+                refined_rmse=r["recon_rmse"],
+                refined_ssim=r["recon_ssim"],
+                coarse_rmse=r["coarse_rmse"],
+            )
         rows.append(row)
     keys = [f"{n}_{m}" for n in TABLE1_ROWS for m in ("rmse", "ssim")]
-    by_label = {label: summarise([x for x in rows if x["label"] == label], keys) for label in sorted({x["label"] for x in rows})}
-    return {"kind": "real", "dataset": str(dataset), "n": len(rows), "summary": summarise(rows, keys),
-            "by_label": by_label, "paper_table1": PAPER_TABLE1, "lpips": "not computed (no LPIPS weights)",
-            "cases": rows, "rank_by": "final_rmse" if any("final_rmse" in x for x in rows) else "refined_rmse"}
+    by_label = {
+        label: summarise([x for x in rows if x["label"] == label], keys)
+        for label in sorted({x["label"] for x in rows})
+    }
+    return {
+        "kind": "real",
+        "dataset": str(dataset),
+        "n": len(rows),
+        "summary": summarise(rows, keys),
+        "by_label": by_label,
+        "paper_table1": PAPER_TABLE1,
+        "lpips": "not computed (no LPIPS weights)",
+        "cases": rows,
+        "rank_by": "final_rmse" if any("final_rmse" in x for x in rows) else "refined_rmse",
+    }
 
 
 def evaluate_false_makeup(dataset: Path, threshold: float = 0.02) -> dict:
-    """Mean 1 - A over the UV skin on the non-makeup samples (every sample when none is labelled)."""
+    """Mean 1 - A over the UV skin on the non-makeup samples (every sample when none is
+    labelled)."""
     from mkdata.dataset.catalog import read_catalog
 
     frame = read_catalog(dataset, "status == 'ok'")
     labelled = frame[frame["label"] == "non-makeup"]
     faces = labelled if len(labelled) else frame[frame["label"] == "unknown"]
-    rows = [{"id": r["id"], "source_path": r["source_path"], "false_makeup": float(r["mean_makeup"]),
-             "coverage": float(r["makeup_coverage"]), "thumbnails": list(r["thumbnails"]) if r["thumbnails"] is not None else []}
-            for _, r in faces.iterrows()]
-    return {"kind": "false-makeup", "dataset": str(dataset), "n": len(rows), "threshold": threshold,
-            "faces_over_threshold": sum(r["false_makeup"] > threshold for r in rows),
-            "labels_used": "non-makeup" if len(labelled) else "unknown (unlabelled folder: every face)",
-            "summary": summarise(rows, ("false_makeup", "coverage")), "cases": rows, "rank_by": "false_makeup"}
+    rows = [
+        {
+            "id": r["id"],
+            "source_path": r["source_path"],
+            "false_makeup": float(r["mean_makeup"]),
+            "coverage": float(r["makeup_coverage"]),
+            "thumbnails": list(r["thumbnails"]) if r["thumbnails"] is not None else [],
+        }
+        for _, r in faces.iterrows()
+    ]
+    return {
+        "kind": "false-makeup",
+        "dataset": str(dataset),
+        "n": len(rows),
+        "threshold": threshold,
+        "faces_over_threshold": sum(r["false_makeup"] > threshold for r in rows),
+        "labels_used": "non-makeup" if len(labelled) else "unknown (unlabelled folder: every face)",
+        "summary": summarise(rows, ("false_makeup", "coverage")),
+        "cases": rows,
+        "rank_by": "false_makeup",
+    }

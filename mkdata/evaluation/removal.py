@@ -31,17 +31,101 @@ from scipy.ndimage import gaussian_filter
 from mkdata.color import srgb_to_linear
 
 # MediaPipe FaceMesh landmark contours (468-point topology), ordered along each contour.
-LIPS_OUTER = (61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291, 409, 270, 269, 267, 0, 37, 39, 40, 185)
-LIPS_INNER = (78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308, 415, 310, 311, 312, 13, 82, 81, 80, 191)
-FACE_OVAL = (10, 338, 297, 332, 284, 251, 389, 356, 454, 323, 361, 288, 397, 365, 379, 378, 400, 377, 152,
-             148, 176, 149, 150, 136, 172, 58, 132, 93, 234, 127, 162, 21, 54, 103, 67, 109)
+LIPS_OUTER = (
+    61,
+    146,
+    91,
+    181,
+    84,
+    17,
+    314,
+    405,
+    321,
+    375,
+    291,
+    409,
+    270,
+    269,
+    267,
+    0,
+    37,
+    39,
+    40,
+    185,
+)
+LIPS_INNER = (
+    78,
+    95,
+    88,
+    178,
+    87,
+    14,
+    317,
+    402,
+    318,
+    324,
+    308,
+    415,
+    310,
+    311,
+    312,
+    13,
+    82,
+    81,
+    80,
+    191,
+)
+FACE_OVAL = (
+    10,
+    338,
+    297,
+    332,
+    284,
+    251,
+    389,
+    356,
+    454,
+    323,
+    361,
+    288,
+    397,
+    365,
+    379,
+    378,
+    400,
+    377,
+    152,
+    148,
+    176,
+    149,
+    150,
+    136,
+    172,
+    58,
+    132,
+    93,
+    234,
+    127,
+    162,
+    21,
+    54,
+    103,
+    67,
+    109,
+)
 #: per eye: the full eye opening, its upper lid (outer corner -> inner corner) and the brow's
 #: lower edge (outer -> inner); "right" is the subject's right (the image's left)
 EYES = {
-    "right": {"opening": (33, 7, 163, 144, 145, 153, 154, 155, 133, 173, 157, 158, 159, 160, 161, 246),
-              "lid": (33, 246, 161, 160, 159, 158, 157, 173, 133), "brow": (46, 53, 52, 65, 55)},
-    "left": {"opening": (263, 249, 390, 373, 374, 380, 381, 382, 362, 398, 384, 385, 386, 387, 388, 466),
-             "lid": (263, 466, 388, 387, 386, 385, 384, 398, 362), "brow": (276, 283, 282, 295, 285)},
+    "right": {
+        "opening": (33, 7, 163, 144, 145, 153, 154, 155, 133, 173, 157, 158, 159, 160, 161, 246),
+        "lid": (33, 246, 161, 160, 159, 158, 157, 173, 133),
+        "brow": (46, 53, 52, 65, 55),
+    },
+    "left": {
+        "opening": (263, 249, 390, 373, 374, 380, 381, 382, 362, 398, 384, 385, 386, 387, 388, 466),
+        "lid": (263, 466, 388, 387, 386, 385, 384, 398, 362),
+        "brow": (276, 283, 282, 295, 285),
+    },
 }
 #: cheek apples: the mean of these landmarks is the blush's centre
 CHEEKS = {"right": (50, 101, 118, 123, 187, 205), "left": (280, 330, 347, 352, 411, 425)}
@@ -67,11 +151,37 @@ class ProductRange:
 #: The looks: lipsticks (reds, berries, pinks, corals, nudes, plums), eyeshadows (browns, bronze,
 #: plum, navy, smoky grey, gold, green, pink) and blushes (pinks, peach, rose, coral).
 PRODUCTS = {
-    "lipstick": ProductRange((0.55, 0.9), ((180, 30, 40), (150, 20, 45), (210, 80, 120), (120, 30, 70), (230, 100, 80),
-                                           (180, 100, 95), (100, 30, 60), (200, 60, 40)), edge=0.004),
-    "eyeshadow": ProductRange((0.35, 0.7), ((120, 80, 55), (150, 100, 60), (110, 60, 100), (60, 80, 140), (80, 75, 80),
-                                            (190, 150, 80), (80, 110, 70), (190, 110, 130)), edge=0.015),
-    "blush": ProductRange((0.15, 0.35), ((230, 120, 140), (240, 150, 120), (200, 100, 110), (235, 120, 100)), edge=0.0),
+    "lipstick": ProductRange(
+        (0.55, 0.9),
+        (
+            (180, 30, 40),
+            (150, 20, 45),
+            (210, 80, 120),
+            (120, 30, 70),
+            (230, 100, 80),
+            (180, 100, 95),
+            (100, 30, 60),
+            (200, 60, 40),
+        ),
+        edge=0.004,
+    ),
+    "eyeshadow": ProductRange(
+        (0.35, 0.7),
+        (
+            (120, 80, 55),
+            (150, 100, 60),
+            (110, 60, 100),
+            (60, 80, 140),
+            (80, 75, 80),
+            (190, 150, 80),
+            (80, 110, 70),
+            (190, 110, 130),
+        ),
+        edge=0.015,
+    ),
+    "blush": ProductRange(
+        (0.15, 0.35), ((230, 120, 140), (240, 150, 120), (200, 100, 110), (235, 120, 100)), edge=0.0
+    ),
 }
 #: the regions the per-product scores are reported under
 PRODUCT_REGION = {"lipstick": "lips", "eyeshadow": "eyes", "blush": "cheeks"}
@@ -88,8 +198,13 @@ class PaintedLook:
     seed: int = 0
 
     def to_dict(self) -> dict:
-        return {p: {"colour_linear": [round(float(c), 4) for c in self.colours[p]], "opacity": round(self.opacities[p], 3)}
-                for p in self.colours} | {"seed": self.seed}
+        return {
+            p: {
+                "colour_linear": [round(float(c), 4) for c in self.colours[p]],
+                "opacity": round(self.opacities[p], 3),
+            }
+            for p in self.colours
+        } | {"seed": self.seed}
 
 
 def sample_look(rng: np.random.Generator, products=tuple(PRODUCTS), seed: int = 0) -> PaintedLook:
@@ -149,8 +264,12 @@ def face_regions(landmarks: np.ndarray, size: tuple[int, int]) -> FaceRegions:
         top = lid + 0.6 * (brow - lid)  # the shadow covers the lid and fades out below the brow
         opening = _polygon(p[list(eye["opening"])], size)
         openings = np.maximum(openings, opening)
-        shadow = np.maximum(shadow, np.clip(_polygon(np.concatenate([lid, top[::-1]]), size) - opening, 0, 1))
-        brows = np.maximum(brows, _polygon(np.concatenate([brow, brow[::-1] + [0, -0.04 * width]]), size))
+        shadow = np.maximum(
+            shadow, np.clip(_polygon(np.concatenate([lid, top[::-1]]), size) - opening, 0, 1)
+        )
+        brows = np.maximum(
+            brows, _polygon(np.concatenate([brow, brow[::-1] + [0, -0.04 * width]]), size)
+        )
     yy, xx = np.mgrid[: size[0], : size[1]].astype(np.float32)
     blush = np.zeros(size, np.float32)
     for cheek in CHEEKS.values():
@@ -164,7 +283,9 @@ def face_regions(landmarks: np.ndarray, size: tuple[int, int]) -> FaceRegions:
         if name == "eyeshadow":  # keep the eye opening clean after blurring the edge
             soft = soft * (1 - openings)
         if name == "blush":
-            soft = soft * (1 - gaussian_filter(np.maximum(lips, openings), 0.01 * width).clip(0, 1) * 2).clip(0, 1)
+            soft = soft * (
+                1 - gaussian_filter(np.maximum(lips, openings), 0.01 * width).clip(0, 1) * 2
+            ).clip(0, 1)
         products[name] = np.clip(soft, 0, 1).astype(np.float32)
     features = np.clip(_polygon(p[list(LIPS_OUTER)], size) + openings + brows, 0, 1)
     return FaceRegions(face, products, features, width)
@@ -184,14 +305,18 @@ def photo_shading(linear: np.ndarray, regions: FaceRegions) -> np.ndarray:
     return (smooth / max(median, 1e-4)).astype(np.float32)
 
 
-def paint_look(linear: np.ndarray, look: PaintedLook, regions: FaceRegions, shading: np.ndarray) -> tuple[np.ndarray, dict]:
+def paint_look(
+    linear: np.ndarray, look: PaintedLook, regions: FaceRegions, shading: np.ndarray
+) -> tuple[np.ndarray, dict]:
     """I' = (1 - o) I + o S M, product over product; returns the image and each opacity map."""
     out = linear.astype(np.float32).copy()
     opacities = {}
     for name, colour in look.colours.items():
         o = regions.products[name] * look.opacities[name]
         opacities[name] = o.astype(np.float32)
-        out = (1 - o[..., None]) * out + o[..., None] * shading[..., None] * np.asarray(colour, np.float32)
+        out = (1 - o[..., None]) * out + o[..., None] * shading[..., None] * np.asarray(
+            colour, np.float32
+        )
     return np.clip(out, 0, 1), opacities
 
 
@@ -207,8 +332,14 @@ def _read_linear(path: Path) -> np.ndarray:
     return load_image(path).linear
 
 
-def score_removal(bare: np.ndarray, painted: np.ndarray, edited: np.ndarray, opacities: dict,
-                  found: np.ndarray, face: np.ndarray) -> dict:
+def score_removal(
+    bare: np.ndarray,
+    painted: np.ndarray,
+    edited: np.ndarray,
+    opacities: dict,
+    found: np.ndarray,
+    face: np.ndarray,
+) -> dict:
     """The scores of one case (see the module docstring); ``found`` is 1 - A in the image."""
     total = np.zeros_like(face)
     for o in opacities.values():
@@ -232,18 +363,44 @@ def score_removal(bare: np.ndarray, painted: np.ndarray, edited: np.ndarray, opa
         row[f"{region}_opacity_mae"] = float(np.abs(found[sel] - o[sel]).mean())
         row[f"{region}_recall"] = float(np.minimum(found[sel], o[sel]).sum() / o[sel].sum())
     sel = total > PAINTED
-    row["opacity_mae"] = float(np.abs(found[sel] - total[sel]).mean()) if sel.any() else float("nan")
+    row["opacity_mae"] = (
+        float(np.abs(found[sel] - total[sel]).mean()) if sel.any() else float("nan")
+    )
     return row
 
 
-SUMMARY_KEYS = ("painted_rmse_ratio", "face_rmse_ratio", "painted_rmse", "painted_rmse_nothing", "face_rmse",
-                "face_rmse_nothing", "lips_rmse", "lips_rmse_nothing", "eyes_rmse", "eyes_rmse_nothing", "cheeks_rmse",
-                "cheeks_rmse_nothing", "lips_recall", "eyes_recall", "cheeks_recall", "lips_opacity_mae",
-                "eyes_opacity_mae", "cheeks_opacity_mae", "opacity_mae", "false_makeup")
+SUMMARY_KEYS = (
+    "painted_rmse_ratio",
+    "face_rmse_ratio",
+    "painted_rmse",
+    "painted_rmse_nothing",
+    "face_rmse",
+    "face_rmse_nothing",
+    "lips_rmse",
+    "lips_rmse_nothing",
+    "eyes_rmse",
+    "eyes_rmse_nothing",
+    "cheeks_rmse",
+    "cheeks_rmse_nothing",
+    "lips_recall",
+    "eyes_recall",
+    "cheeks_recall",
+    "lips_opacity_mae",
+    "eyes_opacity_mae",
+    "cheeks_opacity_mae",
+    "opacity_mae",
+    "false_makeup",
+)
 #: issue H's targets (medians; false makeup on every face)
-TARGETS = {"painted_rmse_ratio": ("<=", 0.4), "face_rmse_ratio": ("<=", 0.6), "lips_recall": (">=", 0.7),
-           "eyes_recall": (">=", 0.5), "cheeks_recall": (">=", 0.5), "opacity_mae": ("<=", 0.10),
-           "false_makeup": ("max <=", 0.02)}
+TARGETS = {
+    "painted_rmse_ratio": ("<=", 0.4),
+    "face_rmse_ratio": ("<=", 0.6),
+    "lips_recall": (">=", 0.7),
+    "eyes_recall": (">=", 0.5),
+    "cheeks_recall": (">=", 0.5),
+    "opacity_mae": ("<=", 0.10),
+    "false_makeup": ("max <=", 0.02),
+}
 
 
 def bare_portraits(folder: Path) -> list[Path]:
@@ -254,9 +411,20 @@ def bare_portraits(folder: Path) -> list[Path]:
     return sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prior", composite: str = "delta",
-                     looks: int = 1, seed: int = 0, limit: int | None = None, false_makeup: bool = True,
-                     device: str = "cpu", progress=None) -> dict:
+def evaluate_removal(
+    folder: Path,
+    work: Path,
+    *,
+    config,
+    extractor: str = "prior",
+    composite: str = "delta",
+    looks: int = 1,
+    seed: int = 0,
+    limit: int | None = None,
+    false_makeup: bool = True,
+    device: str = "cpu",
+    progress=None,
+) -> dict:
     """Run the protocol on the bare portraits of ``folder``; every intermediate file is kept in
     ``work`` (painted photos, the run folders, the edits, a sheet per case). A second evaluation
     into the same ``work`` with the same preset reuses the decompositions and re-extracts only."""
@@ -276,8 +444,13 @@ def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prio
     done = 0
     layout = load_layout()
     settings = config.detect
-    with MediaPipeFaceMesh(canonical_vertices=layout.vertices, triangles=layout.triangles, min_face_px=settings.min_face_px,
-                           max_faces=settings.max_faces, max_outside=settings.max_outside) as detector:
+    with MediaPipeFaceMesh(
+        canonical_vertices=layout.vertices,
+        triangles=layout.triangles,
+        min_face_px=settings.min_face_px,
+        max_faces=settings.max_faces,
+        max_outside=settings.max_outside,
+    ) as detector:
         for path in paths:
             try:
                 image = load_image(path)
@@ -294,12 +467,18 @@ def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prio
             false = None
             if false_makeup:
                 try:
-                    bare_run = _run(bare_png, work / f"{path.stem}-bare", config, extractor, device, detector)
-                    false = float((1 - bare_run.layer("alpha")[0])[bare_run.raster.masks["skin"]].mean())
+                    bare_run = _run(
+                        bare_png, work / f"{path.stem}-bare", config, extractor, device, detector
+                    )
+                    false = float(
+                        (1 - bare_run.layer("alpha")[0])[bare_run.raster.masks["skin"]].mean()
+                    )
                 except MkdataError as exc:
                     skipped.append({"source_path": str(path), "reason": f"bare run: {exc}"})
             for k in range(looks):
-                look = sample_look(np.random.default_rng([seed, hash_name(path.name), k]), seed=seed)
+                look = sample_look(
+                    np.random.default_rng([seed, hash_name(path.name), k]), seed=seed
+                )
                 painted, opacities = paint_look(bare, look, regions, shading)
                 name = f"{path.stem}-look{k}"
                 painted_png = work / f"{name}.png"
@@ -308,7 +487,12 @@ def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prio
                 run_dir = work / name
                 try:  # mkdata run PAINTED -o RUN; mkdata edit RUN --sigma 1 -o RUN/removed
                     portrait = _run(painted_png, run_dir, config, extractor, device, detector)
-                    write_edit(portrait, edit_makeup(portrait, sigma=1.0, composite=composite), run_dir / "removed", name="edited")
+                    write_edit(
+                        portrait,
+                        edit_makeup(portrait, sigma=1.0, composite=composite),
+                        run_dir / "removed",
+                        name="edited",
+                    )
                 except MkdataError as exc:
                     skipped.append({"source_path": str(path), "case": name, "reason": str(exc)})
                     done += 1
@@ -316,23 +500,51 @@ def evaluate_removal(folder: Path, work: Path, *, config, extractor: str = "prio
                 edited = _read_linear(run_dir / "removed" / "edited.png")
                 window, _ = texture_at_pixels(1 - portrait.layer("alpha"), portrait.view)
                 found = portrait.view.full_size(window)[0].numpy()
-                row = {"case": name, "source_path": str(path), "look": look.to_dict(),
-                       **score_removal(bare, painted, edited, opacities, found, regions.face)}
+                row = {
+                    "case": name,
+                    "source_path": str(path),
+                    "look": look.to_dict(),
+                    **score_removal(bare, painted, edited, opacities, found, regions.face),
+                }
                 if false is not None:
                     row["false_makeup"] = false
-                row["sheet"] = str(_case_sheet(work / "sheets" / f"{name}.png", bare, painted, edited, opacities,
-                                               found, regions, row))
+                row["sheet"] = str(
+                    _case_sheet(
+                        work / "sheets" / f"{name}.png",
+                        bare,
+                        painted,
+                        edited,
+                        opacities,
+                        found,
+                        regions,
+                        row,
+                    )
+                )
                 rows.append(row)
                 done += 1
                 if progress is not None:
                     progress(done, total, row)
     summary = summarise(rows, SUMMARY_KEYS)
-    return {"kind": "removal", "folder": str(folder), "pipeline": config.name, "extractor": extractor,
-            "composite": composite, "seed": seed, "looks_per_face": looks, "n": len(rows),
-            "products": {k: {"opacity": v.opacity, "palette_srgb8": v.palette, "jitter_srgb8": v.jitter}
-                         for k, v in PRODUCTS.items()},
-            "targets": {k: f"{op} {v}" for k, (op, v) in TARGETS.items()}, "summary": summary,
-            "targets_met": _targets_met(summary, rows), "skipped": skipped, "cases": rows, "rank_by": "painted_rmse_ratio"}
+    return {
+        "kind": "removal",
+        "folder": str(folder),
+        "pipeline": config.name,
+        "extractor": extractor,
+        "composite": composite,
+        "seed": seed,
+        "looks_per_face": looks,
+        "n": len(rows),
+        "products": {
+            k: {"opacity": v.opacity, "palette_srgb8": v.palette, "jitter_srgb8": v.jitter}
+            for k, v in PRODUCTS.items()
+        },
+        "targets": {k: f"{op} {v}" for k, (op, v) in TARGETS.items()},
+        "summary": summary,
+        "targets_met": _targets_met(summary, rows),
+        "skipped": skipped,
+        "cases": rows,
+        "rank_by": "painted_rmse_ratio",
+    }
 
 
 def _run(image: Path, run_dir: Path, config, extractor: str, device: str, detector=None):
@@ -348,11 +560,21 @@ def _run(image: Path, run_dir: Path, config, extractor: str, device: str, detect
 
     key = {"image_sha256": sha256_file(image), "pipeline": config.config_hash}
     key_path = run_dir / "eval-key.json"
-    if key_path.is_file() and (run_dir / "materials.exr").is_file() and json.loads(key_path.read_text()) == key:
+    if (
+        key_path.is_file()
+        and (run_dir / "materials.exr").is_file()
+        and json.loads(key_path.read_text()) == key
+    ):
         extract_materials(run_dir, extractor=extractor)
     else:
-        write_run(run_portrait(image, config=config, extractor=extractor, device=device, detector=detector), run_dir,
-                  config=config, extractor=extractor)
+        write_run(
+            run_portrait(
+                image, config=config, extractor=extractor, device=device, detector=detector
+            ),
+            run_dir,
+            config=config,
+            extractor=extractor,
+        )
         key_path.write_text(json.dumps(key))
     return load_portrait(run_dir)
 
@@ -370,7 +592,13 @@ def _targets_met(summary: dict, rows: list[dict]) -> dict:
         if key not in summary:
             continue
         s = summary[key]
-        met[key] = bool(s["max"] <= value if op == "max <=" else s["median"] <= value if op == "<=" else s["median"] >= value)
+        met[key] = bool(
+            s["max"] <= value
+            if op == "max <="
+            else s["median"] <= value
+            if op == "<="
+            else s["median"] >= value
+        )
     return met
 
 
@@ -384,11 +612,14 @@ def _case_sheet(path: Path, bare, painted, edited, opacities, found, regions, ro
     crop = lambda a: a[y0:y1, x0:x1]  # noqa: E731
     total = np.maximum.reduce(list(opacities.values()))
     path.parent.mkdir(parents=True, exist_ok=True)
-    return save_sheet(path, [
-        Panel(crop(bare), "bare photo (truth)"),
-        Panel(crop(painted), f"painted: RMSE {row['painted_rmse_nothing']:.3f}"),
-        Panel(crop(edited), f"removed: RMSE {row['painted_rmse']:.3f}"),
-        Panel(crop(np.abs(edited - bare) * 4), "|removed - truth| x4"),
-        Panel(crop(total), "painted opacity", data=True),
-        Panel(crop(np.clip(found, 0, 1)), "found 1 - A", data=True),
-    ])
+    return save_sheet(
+        path,
+        [
+            Panel(crop(bare), "bare photo (truth)"),
+            Panel(crop(painted), f"painted: RMSE {row['painted_rmse_nothing']:.3f}"),
+            Panel(crop(edited), f"removed: RMSE {row['painted_rmse']:.3f}"),
+            Panel(crop(np.abs(edited - bare) * 4), "|removed - truth| x4"),
+            Panel(crop(total), "painted opacity", data=True),
+            Panel(crop(np.clip(found, 0, 1)), "found 1 - A", data=True),
+        ],
+    )

@@ -31,11 +31,21 @@ def mediapipe_edges() -> set[tuple[int, int]]:
 
 
 def mediapipe_contours() -> dict[str, set[tuple[int, int]]]:
-    """Named landmark contours that the wheel carries (lips, eyes, brows, face oval, nose, irises)."""
+    """Named landmark contours that the wheel carries (lips, eyes, brows, face oval, nose,
+    irises)."""
     from mediapipe.python.solutions import face_mesh_connections as conn
 
-    names = ("LIPS", "LEFT_EYE", "RIGHT_EYE", "LEFT_EYEBROW", "RIGHT_EYEBROW", "FACE_OVAL", "NOSE",
-             "LEFT_IRIS", "RIGHT_IRIS")
+    names = (
+        "LIPS",
+        "LEFT_EYE",
+        "RIGHT_EYE",
+        "LEFT_EYEBROW",
+        "RIGHT_EYEBROW",
+        "FACE_OVAL",
+        "NOSE",
+        "LEFT_IRIS",
+        "RIGHT_IRIS",
+    )
     return {name.lower(): {tuple(e) for e in getattr(conn, f"FACEMESH_{name}")} for name in names}
 
 
@@ -70,7 +80,9 @@ class _Graphs:
             max_num_faces=max_faces,
             min_detection_confidence=min_confidence,
         )
-        self.detection = face_detection.FaceDetection(model_selection=1, min_detection_confidence=0.2)
+        self.detection = face_detection.FaceDetection(
+            model_selection=1, min_detection_confidence=0.2
+        )
 
     def close(self) -> None:
         self.mesh.close()
@@ -86,8 +98,12 @@ def _landmarks_px(result, height: int, width: int) -> list[np.ndarray]:
 
 
 def _box(points: np.ndarray) -> tuple[float, float, float, float]:
-    return (float(points[:, 0].min()), float(points[:, 1].min()),
-            float(points[:, 0].max()), float(points[:, 1].max()))
+    return (
+        float(points[:, 0].min()),
+        float(points[:, 1].min()),
+        float(points[:, 0].max()),
+        float(points[:, 1].max()),
+    )
 
 
 def _iou(a: tuple, b: tuple) -> float:
@@ -130,7 +146,9 @@ class MediaPipeFaceMesh:
             from mkdata.uv.layout import load_layout
 
             layout = load_layout()
-            canonical_vertices = layout.vertices if canonical_vertices is None else canonical_vertices
+            canonical_vertices = (
+                layout.vertices if canonical_vertices is None else canonical_vertices
+            )
             triangles = layout.triangles if triangles is None else triangles
         self.canonical_vertices = np.asarray(canonical_vertices, dtype=np.float64)
         self.triangles = np.asarray(triangles, dtype=np.int64)
@@ -140,7 +158,9 @@ class MediaPipeFaceMesh:
         self.min_confidence = min_confidence
         self._graphs: _Graphs | None = None
         contours = mediapipe_contours()
-        self._core = sorted({v for k in ("lips", "left_eye", "right_eye") for e in contours[k] for v in e})
+        self._core = sorted(
+            {v for k in ("lips", "left_eye", "right_eye") for e in contours[k] for v in e}
+        )
 
     def __enter__(self) -> MediaPipeFaceMesh:
         return self
@@ -183,7 +203,8 @@ class MediaPipeFaceMesh:
         h, w = srgb8.shape[:2]
         if min(h, w) < self.min_face_px:
             raise FaceTooSmallError(
-                f"image is {w}x{h} pixels, too small to hold a face of {self.min_face_px} px", source
+                f"image is {w}x{h} pixels, too small to hold a face of {self.min_face_px} px",
+                source,
             )
         faces = self.landmarks(srgb8)
         if not faces:
@@ -218,7 +239,9 @@ class MediaPipeFaceMesh:
             box=box,
             faces_found=len(faces),
             image_size=(h, w),
-            iris=points[N_MESH_VERTICES:].astype(np.float32) if len(points) > N_MESH_VERTICES else None,
+            iris=points[N_MESH_VERTICES:].astype(np.float32)
+            if len(points) > N_MESH_VERTICES
+            else None,
             backend=self.name,
             extra={"outside_fraction": fraction},
         )

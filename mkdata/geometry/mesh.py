@@ -144,19 +144,28 @@ class Subdivision:
 def subdivision_topology(triangles: np.ndarray, n_vertices: int) -> Subdivision:
     """Connectivity of a 1-to-4 split (shared by Loop and midpoint subdivision)."""
     triangles = np.asarray(triangles, dtype=np.int64)
-    pairs = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    pairs = np.sort(
+        np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1
+    )
     edges, inverse, counts = np.unique(pairs, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(3, -1).T + n_vertices  # (F, 3): ids of the edge vertices 01, 12, 20
     a, b, c = triangles.T
     ab, bc, ca = inverse.T
     fine = np.stack(
-        [np.stack([a, ab, ca], 1), np.stack([ab, b, bc], 1), np.stack([ca, bc, c], 1), np.stack([ab, bc, ca], 1)],
+        [
+            np.stack([a, ab, ca], 1),
+            np.stack([ab, b, bc], 1),
+            np.stack([ca, bc, c], 1),
+            np.stack([ab, bc, ca], 1),
+        ],
         axis=1,
     ).reshape(-1, 3)
     return Subdivision(triangles=fine, edges=edges, boundary_edge=counts == 1)
 
 
-def loop_subdivide(vertices: np.ndarray, triangles: np.ndarray, levels: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def loop_subdivide(
+    vertices: np.ndarray, triangles: np.ndarray, levels: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
     """Loop subdivision (Loop 1987) with the standard boundary rules.
 
     Vertex order: after each level, the old vertices keep their ids and the edge vertices follow
@@ -190,7 +199,9 @@ def _loop_positions(verts: np.ndarray, tris: np.ndarray, topo: Subdivision) -> n
             a, b, c = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
             opposite_sum[edge_index[tuple(sorted((int(a), int(b))))]] += verts[c]
     ends = verts[topo.edges[:, 0]] + verts[topo.edges[:, 1]]
-    edge_pts = np.where(topo.boundary_edge[:, None], 0.5 * ends, 0.375 * ends + 0.125 * opposite_sum)
+    edge_pts = np.where(
+        topo.boundary_edge[:, None], 0.5 * ends, 0.375 * ends + 0.125 * opposite_sum
+    )
     # vertex rule
     neighbour_sum = np.zeros((n, 3))
     valence = np.zeros(n)

@@ -38,7 +38,9 @@ class ExrImage:
         """The ``mkdata:`` attributes a rewrite of this file carries over: all but those
         :func:`write_exr` sets itself (schema, file kind, colour space, version)."""
         own = ("mkdata:schema", "mkdata:file", "mkdata:version", "mkdata:colorspace")
-        return {k: v for k, v in self.attributes.items() if k.startswith("mkdata:") and k not in own}
+        return {
+            k: v for k, v in self.attributes.items() if k.startswith("mkdata:") and k not in own
+        }
 
     def layer(self, name: str) -> np.ndarray:
         if name not in self.layers:
@@ -136,7 +138,9 @@ def _write_error(what: str, reason: str, path: Path) -> OSError:
         except OSError:
             free = None
         if free is not None and free < 64 * 1024 * 1024:
-            return OSError(errno.ENOSPC, f"{what}: no space left on device ({free // 1024} KiB free)")
+            return OSError(
+                errno.ENOSPC, f"{what}: no space left on device ({free // 1024} KiB free)"
+            )
         reason = "OpenImageIO gave no reason"
     return OSError(errno.EIO, f"{what}: {reason}")
 
@@ -156,7 +160,9 @@ def read_exr(path: str | Path) -> ExrImage:
     finally:
         source.close()
     if data is None:
-        raise SchemaError(f"cannot read pixels ({oiio.geterror() or 'truncated or corrupt file'})", path)
+        raise SchemaError(
+            f"cannot read pixels ({oiio.geterror() or 'truncated or corrupt file'})", path
+        )
     data = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     kind = attributes.get("mkdata:file")
     layout = exr_schema()["files"].get(kind, {}).get("layers", {})

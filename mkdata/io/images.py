@@ -2,7 +2,8 @@
 
 Portraits are decoded to linear RGB float32 in [0, 1] (sRGB transfer removed), with the EXIF
 orientation applied, grayscale expanded to RGB, an alpha channel kept as a validity mask, and
-16-bit PNG/TIFF read at full precision. Every failure raises a typed :class:`~mkdata.errors.MkdataError`
+16-bit PNG/TIFF read at full precision. Every failure raises a typed
+:class:`~mkdata.errors.MkdataError`
 naming the file.
 """
 
@@ -90,7 +91,8 @@ def _open(path: Path, max_pixels: int) -> Image.Image:
         found = re.search(r"\((\d+) pixels\)", str(exc))
         count = found.group(1) if found else "too many"
         raise ImageTooLargeError(
-            f"image has {count} pixels, above the limit of {max_pixels} pixels (raise it with --max-pixels)",
+            f"image has {count} pixels, above the limit of {max_pixels} pixels (raise it with "
+            "--max-pixels)",
             path,
         ) from exc
     except UnidentifiedImageError as exc:
@@ -221,7 +223,10 @@ def load_label_map(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) ->
             values = np.asarray(image)
         elif image.mode in ("RGB", "RGBA"):
             rgb = np.asarray(image)[..., :3]
-            if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2])):
+            if not (
+                np.array_equal(rgb[..., 0], rgb[..., 1])
+                and np.array_equal(rgb[..., 0], rgb[..., 2])
+            ):
                 raise LabelMapError(
                     "label map is colour-coded RGB; expected one class index per pixel", path
                 )

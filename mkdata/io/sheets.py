@@ -13,7 +13,8 @@ from mkdata.color import linear_to_srgb
 
 @dataclass(frozen=True)
 class Panel:
-    """One tile: (H, W, 3) linear RGB (or (H, W) grey) and a caption; ``data`` skips sRGB encoding."""
+    """One tile: (H, W, 3) linear RGB (or (H, W) grey) and a caption; ``data`` skips sRGB
+    encoding."""
 
     image: np.ndarray
     title: str
@@ -32,7 +33,7 @@ def _to_rgb8(panel: Panel, height: int) -> Image.Image:
 
 def checker(size: int, squares: int = 16) -> np.ndarray:
     """(size, size, 3) light/dark grey checkerboard in linear RGB, the backdrop of textures."""
-    idx = (np.arange(size) * squares // size)
+    idx = np.arange(size) * squares // size
     board = ((idx[:, None] + idx[None, :]) % 2).astype(np.float32)
     return np.repeat((0.18 + 0.12 * board)[..., None], 3, axis=2)
 
@@ -44,7 +45,9 @@ def over_checker(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     return rgb * a + back * (1 - a)
 
 
-def save_sheet(path: str | Path, panels: list[Panel], *, height: int = 256, columns: int | None = None) -> Path:
+def save_sheet(
+    path: str | Path, panels: list[Panel], *, height: int = 256, columns: int | None = None
+) -> Path:
     """Write panels side by side (``columns`` per row), each captioned, as one PNG."""
     tiles = [_to_rgb8(p, height) for p in panels]
     columns = columns or len(tiles)
@@ -68,7 +71,9 @@ def save_sheet(path: str | Path, panels: list[Panel], *, height: int = 256, colu
     return path
 
 
-def draw_wireframe(image: np.ndarray, points: np.ndarray, triangles: np.ndarray, colour=(0.0, 1.0, 0.4)) -> np.ndarray:
+def draw_wireframe(
+    image: np.ndarray, points: np.ndarray, triangles: np.ndarray, colour=(0.0, 1.0, 0.4)
+) -> np.ndarray:
     """Draw triangle edges (pixel coordinates) over a linear (H, W, 3) image; returns a copy."""
     srgb = Image.fromarray(np.round(linear_to_srgb(image) * 255).astype(np.uint8))
     draw = ImageDraw.Draw(srgb)

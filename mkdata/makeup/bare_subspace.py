@@ -23,11 +23,11 @@ from mkdata.errors import ConfigError
 @dataclass(frozen=True)
 class BareSubspace:
     """Attributes:
-        name: where it came from (file name).
-        uv_layout: the layout its textures are in.
-        mean: (3, N, N) mean bare albedo, linear RGB.
-        basis: (K, 3, N, N) principal directions scaled by their standard deviations, so that
-            coefficients are N(0, 1) a priori.
+    name: where it came from (file name).
+    uv_layout: the layout its textures are in.
+    mean: (3, N, N) mean bare albedo, linear RGB.
+    basis: (K, 3, N, N) principal directions scaled by their standard deviations, so that
+        coefficients are N(0, 1) a priori.
     """
 
     name: str
@@ -43,12 +43,20 @@ class BareSubspace:
     def from_model(cls, model, name: str = "model") -> "BareSubspace":
         """From an ``albedo``-kind :class:`~mkdata.model.makeup_model.MakeupModel`."""
         if model.kind != "albedo":
-            raise ConfigError(f"a bare-skin subspace needs an 'albedo' model, this one is {model.kind!r}", name)
+            raise ConfigError(
+                f"a bare-skin subspace needs an 'albedo' model, this one is {model.kind!r}", name
+            )
         pca = model.pca
         mask = torch.from_numpy(np.asarray(pca.mask, bool))
         mean = torch.from_numpy(np.asarray(pca.mean_, np.float32)) * mask
-        std = torch.from_numpy(np.sqrt(np.clip(pca.explained_variance_, 0, None)).astype(np.float32))
-        basis = torch.from_numpy(np.asarray(pca.components_, np.float32)) * std[:, None, None, None] * mask
+        std = torch.from_numpy(
+            np.sqrt(np.clip(pca.explained_variance_, 0, None)).astype(np.float32)
+        )
+        basis = (
+            torch.from_numpy(np.asarray(pca.components_, np.float32))
+            * std[:, None, None, None]
+            * mask
+        )
         return cls(name, str(model.meta.get("uv_layout", "mp468-v1")), mean, basis)
 
     @classmethod
@@ -57,13 +65,17 @@ class BareSubspace:
 
         path = Path(path)
         if not path.is_file():
-            raise ConfigError("no such bare-skin model (make one with mkdata model fit --kind albedo)", path)
+            raise ConfigError(
+                "no such bare-skin model (make one with mkdata model fit --kind albedo)", path
+            )
         return cls.from_model(MakeupModel.load(path), path.name)
 
     def resized(self, size: int) -> "BareSubspace":
         if size == self.size:
             return self
-        r = lambda x: F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False, antialias=True)  # noqa: E731
+        r = lambda x: F.interpolate(
+            x, size=(size, size), mode="bilinear", align_corners=False, antialias=True
+        )  # noqa: E731
         return BareSubspace(self.name, self.uv_layout, r(self.mean[None])[0], r(self.basis))
 
     def project(self, albedo: torch.Tensor, weight: torch.Tensor, noise: float) -> torch.Tensor:
@@ -74,10 +86,15 @@ class BareSubspace:
         spread of bare skin around the subspace (linear albedo units).
         """
         if self.size != albedo.shape[-1]:
-            raise ValueError(f"subspace is {self.size}x{self.size}, the albedo {tuple(albedo.shape[-2:])}: use resized()")
+            raise ValueError(
+                f"subspace is {self.size}x{self.size}, the albedo {tuple(albedo.shape[-2:])}: use "
+                "resized()"
+            )
         basis = self.basis.to(albedo).flatten(1)  # (K, 3N^2)
         mean = self.mean.to(albedo).flatten()
         w = weight.expand_as(albedo).flatten()
-        gram = (basis * w) @ basis.T / noise**2 + torch.eye(len(basis), device=albedo.device, dtype=albedo.dtype)
+        gram = (basis * w) @ basis.T / noise**2 + torch.eye(
+            len(basis), device=albedo.device, dtype=albedo.dtype
+        )
         coeff = torch.linalg.solve(gram, (basis * w) @ (albedo.flatten() - mean) / noise**2)
         return (mean + coeff @ basis).view_as(albedo)

@@ -8,7 +8,11 @@ from mkdata.render.filters import smoothstep
 
 
 def exact_blend(
-    albedo: torch.Tensor, alpha: torch.Tensor, makeup: torch.Tensor, bare_guess: torch.Tensor, face: torch.Tensor
+    albedo: torch.Tensor,
+    alpha: torch.Tensor,
+    makeup: torch.Tensor,
+    bare_guess: torch.Tensor,
+    face: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Adjust B and M so that the blend reproduces ``albedo`` exactly on the face.
 
@@ -28,6 +32,11 @@ def exact_blend(
     trust = smoothstep(0.35, 0.75, alpha)
     bare = (trust * solved + (1 - trust) * bare_guess).clamp(0, 1) * face
     covered = (1 - alpha).clamp(min=1e-6)
-    makeup = torch.where(alpha < 1, ((albedo - alpha * bare) / covered).clamp(0, 1), torch.zeros_like(makeup))
-    bare = torch.where(alpha > 1e-3, (albedo - (1 - alpha) * makeup) / alpha.clamp(min=1e-3), bare) * face
+    makeup = torch.where(
+        alpha < 1, ((albedo - alpha * bare) / covered).clamp(0, 1), torch.zeros_like(makeup)
+    )
+    bare = (
+        torch.where(alpha > 1e-3, (albedo - (1 - alpha) * makeup) / alpha.clamp(min=1e-3), bare)
+        * face
+    )
     return bare, makeup

@@ -88,7 +88,12 @@ class NaturalColours:
             raise ConfigError(f"not a natural-colours file (format {FORMAT!r} expected)", path)
         data.pop("format")
         try:
-            made = cls(**{k: _tuples(v) if k not in ("faces", "source", "extra") else v for k, v in data.items()})
+            made = cls(
+                **{
+                    k: _tuples(v) if k not in ("faces", "source", "extra") else v
+                    for k, v in data.items()
+                }
+            )
             for name in ("lip_test_cov", "cheek_test_cov"):
                 if np.asarray(getattr(made, name), dtype=np.float64).shape != (3, 3):
                     raise ValueError(f"{name} is not 3 x 3")
@@ -107,10 +112,14 @@ def default_natural_colours() -> NaturalColours:
     return NaturalColours.load(Path(__file__).with_name("data") / "natural-colours.json")
 
 
-def region_log_ratio(albedo: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def region_log_ratio(
+    albedo: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
     """Median over the texels of ``mask`` of log(D / reference) per channel, (3,): the median
     keeps teeth, tongue and specks of the inner mouth in the lip region from moving it."""
-    ratio = torch.log(albedo[:, mask].clamp(min=1e-3)) - torch.log(reference[:, mask].clamp(min=1e-3))
+    ratio = torch.log(albedo[:, mask].clamp(min=1e-3)) - torch.log(
+        reference[:, mask].clamp(min=1e-3)
+    )
     return ratio.median(1).values
 
 

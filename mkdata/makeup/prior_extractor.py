@@ -7,7 +7,8 @@ D = A (.) B + (1 - A) (.) M:
    regions (normalised Gaussian convolution with Cauchy re-weighting, so blush and foundation
    patches do not pull it), extended over the whole face; over the lips and the eye sockets their
    natural colour over the skin tone (:class:`~mkdata.makeup.natural_colours.NaturalColours`,
-   measured on bare faces by ``mkdata train prior``). When a bare-skin subspace is given (PCA of non-makeup albedos,
+   measured on bare faces by ``mkdata train prior``). When a bare-skin subspace is given (PCA of
+   non-makeup albedos,
    :class:`~mkdata.makeup.bare_subspace.BareSubspace`), B_p is the robust MAP projection of D onto
    it instead, which knows the natural colour of lips and eye sockets.
 2. **Where makeup is**: the residual D - B_p against the natural variation of bare skin
@@ -36,33 +37,65 @@ import torch
 from mkdata.errors import ConfigError
 from mkdata.makeup.bare_subspace import BareSubspace
 from mkdata.makeup.blend import exact_blend
-from mkdata.makeup.natural_colours import NaturalColours, default_natural_colours, mahalanobis, region_log_ratio
+from mkdata.makeup.natural_colours import (
+    NaturalColours,
+    default_natural_colours,
+    mahalanobis,
+    region_log_ratio,
+)
 from mkdata.makeup.synthetic import MadeUp, MakeupSpec
 from mkdata.render.filters import gaussian_blur2d, smoothstep
 from mkdata.uv.layout import UVRaster
 
-#: The lip test with a dataset's bare-skin subspace (``prior:dataset`` of ``mkdata build``): mean and
+#: The lip test with a dataset's bare-skin subspace (``prior:dataset`` of ``mkdata build``): mean
+# and
 #: covariance across bare faces of the lips' median log(albedo / B_p) over all lip texels (the
 #: extractor takes those the photo showed), B_p the subspace's projection held out of the face;
 #: the 66 non-makeup faces of the MT and LADN samples, preview (``python
 #: benchmarks/measure_natural_colours.py MT_DATASET LADN_DATASET``, its "subspace" part).
-SUBSPACE_LIP_TEST_STATS = ((-0.0078, -0.0254, -0.0063),
-                           ((0.00489, 0.00283, 0.00275), (0.00283, 0.04162, 0.02677), (0.00275, 0.02677, 0.02499)))
+SUBSPACE_LIP_TEST_STATS = (
+    (-0.0078, -0.0254, -0.0063),
+    ((0.00489, 0.00283, 0.00275), (0.00283, 0.04162, 0.02677), (0.00275, 0.02677, 0.02499)),
+)
 #: Prior probability of makeup per region.
 REGION_PRIOR = {
-    "lips": 1.0, "eye_surrounds": 1.0, "cheeks": 0.8, "brows": 0.5,
-    "forehead": 0.25, "nose": 0.25, "chin": 0.25, "other_skin": 0.25,
+    "lips": 1.0,
+    "eye_surrounds": 1.0,
+    "cheeks": 0.8,
+    "brows": 0.5,
+    "forehead": 0.25,
+    "nose": 0.25,
+    "chin": 0.25,
+    "other_skin": 0.25,
 }
 #: Typical opacity of the product worn on each colour region (the middle of the documented
 #: opacity ranges of mkdata.makeup.synthetic.SAMPLING): lipstick on the lips, eyeshadow around the
 #: eyes, blush on the cheeks, brow tint, a light foundation elsewhere.
 REGION_COVERAGE = {
-    "lips": 0.675, "left_eye_surround": 0.55, "right_eye_surround": 0.55, "left_cheek": 0.30, "right_cheek": 0.30,
-    "brows": 0.40, "forehead": 0.15, "nose": 0.15, "chin": 0.15, "other_skin": 0.15,
+    "lips": 0.675,
+    "left_eye_surround": 0.55,
+    "right_eye_surround": 0.55,
+    "left_cheek": 0.30,
+    "right_cheek": 0.30,
+    "brows": 0.40,
+    "forehead": 0.15,
+    "nose": 0.15,
+    "chin": 0.15,
+    "other_skin": 0.15,
 }
 #: Regions that get one makeup colour each.
-COLOUR_REGIONS = ("lips", "left_eye_surround", "right_eye_surround", "left_cheek", "right_cheek",
-                  "brows", "forehead", "nose", "chin", "other_skin")
+COLOUR_REGIONS = (
+    "lips",
+    "left_eye_surround",
+    "right_eye_surround",
+    "left_cheek",
+    "right_cheek",
+    "brows",
+    "forehead",
+    "nose",
+    "chin",
+    "other_skin",
+)
 
 
 @dataclass(frozen=True)
@@ -88,7 +121,8 @@ class PriorExtractorSettings:
             median log(D / B_p) over the lip texels the photo showed from that of bare lips
             (:attr:`NaturalColours.lip_test_mean` / ``lip_test_cov``), between ``lip_test_low``
             and ``lip_test_high`` (3 and 4: the largest distance of the 31 bare faces of
-            mt-sample the statistics were measured on is 3.0), instead of texel by texel (``lip_low``,
+            mt-sample the statistics were measured on is 3.0), instead of texel by texel
+            (``lip_low``,
             ``lip_high``). A lipstick covers the whole lips, so their mean colour is a far less
             noisy witness than any texel, and the test keeps the lips' coverage whole instead of
             scaling it by a per-texel doubt.
@@ -137,7 +171,9 @@ def lip_log_ratio(albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster) -
     return region_log_ratio(albedo, prior, raster.masks["lips"])
 
 
-def seen_part(mask: torch.Tensor, visibility: torch.Tensor | None, min_texels: int = 16) -> torch.Tensor:
+def seen_part(
+    mask: torch.Tensor, visibility: torch.Tensor | None, min_texels: int = 16
+) -> torch.Tensor:
     """The texels of ``mask`` the photo showed (visibility > 0.5); all of ``mask`` when the
     visibility is unknown or shows fewer than ``min_texels`` of them."""
     if visibility is None:
@@ -157,8 +193,12 @@ class PriorExtractor:
 
     name = "prior"
 
-    def __init__(self, settings: PriorExtractorSettings = PriorExtractorSettings(), bare_subspace: BareSubspace | None = None,
-                 natural: NaturalColours | None | str = "default") -> None:
+    def __init__(
+        self,
+        settings: PriorExtractorSettings = PriorExtractorSettings(),
+        bare_subspace: BareSubspace | None = None,
+        natural: NaturalColours | None | str = "default",
+    ) -> None:
         self.settings = settings
         self.bare_subspace = bare_subspace
         self._subspaces: dict = {}  # (size, device) -> the subspace resampled there, made once
@@ -168,17 +208,24 @@ class PriorExtractor:
         self.natural = default_natural_colours() if natural == "default" else natural
         if self.natural is not None:
             #: (mean, covariance) of the lip test for bare lips under this prior
-            self.lip_stats = ((self.natural.lip_test_mean, self.natural.lip_test_cov) if bare_subspace is None
-                              else SUBSPACE_LIP_TEST_STATS)
+            self.lip_stats = (
+                (self.natural.lip_test_mean, self.natural.lip_test_cov)
+                if bare_subspace is None
+                else SUBSPACE_LIP_TEST_STATS
+            )
 
     def _bare_regions(self, raster: UVRaster) -> torch.Tensor:
         masks = raster.masks
         regions = masks["skin_only"]
-        if self.settings.cheek_test and self.bare_subspace is None:  # a subspace knows natural cheeks
+        if (
+            self.settings.cheek_test and self.bare_subspace is None
+        ):  # a subspace knows natural cheeks
             regions = regions & ~masks["cheeks"]
         return regions.float()[None]
 
-    def _field(self, albedo: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _field(
+        self, albedo: torch.Tensor, raster: UVRaster
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         s = self.settings
         bare_regions = self._bare_regions(raster)
         weight = bare_regions.clone()
@@ -188,7 +235,9 @@ class PriorExtractor:
         for _ in range(s.iterations):
             resid = (albedo - field).abs().mean(0, keepdim=True)
             scale = resid[bare_regions > 0].median().clamp(min=1e-3) * 1.4826
-            weight = bare_regions / (1 + (resid / (2.5 * scale)) ** 2)  # Cauchy: blush, foundation edges count little
+            weight = bare_regions / (
+                1 + (resid / (2.5 * scale)) ** 2
+            )  # Cauchy: blush, foundation edges count little
             field = _normalised_blur(albedo, weight, sigma)
         return field, weight, scale
 
@@ -197,7 +246,9 @@ class PriorExtractor:
         left out under ``cheek_test``) and extended over the whole face."""
         return self._field(albedo, raster)[0]
 
-    def bare_prior(self, albedo: torch.Tensor, raster: UVRaster) -> tuple[torch.Tensor, torch.Tensor]:
+    def bare_prior(
+        self, albedo: torch.Tensor, raster: UVRaster
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Smooth bare-skin estimate B_p (3, N, N) and the robust skin noise scale (3,)."""
         masks = raster.masks
         n = raster.size
@@ -205,24 +256,34 @@ class PriorExtractor:
         lips = masks["lips"]
         if self.bare_subspace is not None:
             if self.bare_subspace.uv_layout != raster.layout.name:
-                raise ConfigError(f"bare-skin model {self.bare_subspace.name} is in UV layout "
-                                  f"{self.bare_subspace.uv_layout!r}, the albedo in {raster.layout.name!r}")
+                raise ConfigError(
+                    f"bare-skin model {self.bare_subspace.name} is in UV layout "
+                    f"{self.bare_subspace.uv_layout!r}, the albedo in {raster.layout.name!r}"
+                )
             # the subspace knows the natural colour of lips and eye sockets
             key = (n, str(albedo.device))
             if key not in self._subspaces:
                 space = self.bare_subspace.resized(n)
-                self._subspaces[key] = replace(space, mean=space.mean.to(albedo.device), basis=space.basis.to(albedo.device))
+                self._subspaces[key] = replace(
+                    space, mean=space.mean.to(albedo.device), basis=space.basis.to(albedo.device)
+                )
             field = self._subspaces[key].project(albedo, weight, float(scale))
         else:
-            ratio = torch.tensor(self.natural.lip_ratio, device=albedo.device, dtype=albedo.dtype)[:, None]
+            ratio = torch.tensor(self.natural.lip_ratio, device=albedo.device, dtype=albedo.dtype)[
+                :, None
+            ]
             field[:, lips] = field[:, lips] * ratio
             if self.settings.eye_ratio:
                 eyes = masks["eye_surrounds"]
-                ratio = torch.tensor(self.natural.eye_ratio, device=albedo.device, dtype=albedo.dtype)[:, None]
+                ratio = torch.tensor(
+                    self.natural.eye_ratio, device=albedo.device, dtype=albedo.dtype
+                )[:, None]
                 field[:, eyes] = field[:, eyes] * ratio
             if self.settings.cheek_test:
                 cheeks = masks["cheeks"]
-                ratio = torch.tensor(self.natural.cheek_ratio, device=albedo.device, dtype=albedo.dtype)[:, None]
+                ratio = torch.tensor(
+                    self.natural.cheek_ratio, device=albedo.device, dtype=albedo.dtype
+                )[:, None]
                 field[:, cheeks] = field[:, cheeks] * ratio
         brows = masks["brows"]
         field[:, brows] = albedo[:, brows]  # brow hair is bare; brow tint is not separated
@@ -230,22 +291,44 @@ class PriorExtractor:
         noise = (albedo - field)[:, masks["skin_only"]].abs().median(1).values * 1.4826
         return (field + detail * weight.clamp(0, 1)) * raster.covered, noise.clamp(min=2e-3)
 
-    def lip_distance(self, albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster,
-                     visibility: torch.Tensor | None = None) -> torch.Tensor:
+    def lip_distance(
+        self,
+        albedo: torch.Tensor,
+        prior: torch.Tensor,
+        raster: UVRaster,
+        visibility: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Mahalanobis distance (scalar tensor) of the lips' :func:`lip_log_ratio` from that of
         bare lips under this prior (:attr:`lip_stats`), over the lip texels the photo showed."""
         lips = seen_part(raster.masks["lips"], visibility)
-        return torch.tensor(mahalanobis(region_log_ratio(albedo, prior, lips), *self.lip_stats), dtype=torch.float64)
+        return torch.tensor(
+            mahalanobis(region_log_ratio(albedo, prior, lips), *self.lip_stats), dtype=torch.float64
+        )
 
-    def cheek_distances(self, albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster,
-                        visibility: torch.Tensor | None = None) -> dict[str, float]:
+    def cheek_distances(
+        self,
+        albedo: torch.Tensor,
+        prior: torch.Tensor,
+        raster: UVRaster,
+        visibility: torch.Tensor | None = None,
+    ) -> dict[str, float]:
         """Mahalanobis distance of each cheek's median log(D / B_p) from that of bare cheeks."""
         stats = (self.natural.cheek_test_mean, self.natural.cheek_test_cov)
-        return {side: mahalanobis(region_log_ratio(albedo, prior, seen_part(raster.masks[side], visibility)), *stats)
-                for side in ("left_cheek", "right_cheek")}
+        return {
+            side: mahalanobis(
+                region_log_ratio(albedo, prior, seen_part(raster.masks[side], visibility)), *stats
+            )
+            for side in ("left_cheek", "right_cheek")
+        }
 
-    def evidence(self, albedo: torch.Tensor, prior: torch.Tensor, noise: torch.Tensor, raster: UVRaster,
-                 visibility: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def evidence(
+        self,
+        albedo: torch.Tensor,
+        prior: torch.Tensor,
+        noise: torch.Tensor,
+        raster: UVRaster,
+        visibility: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-texel makeup evidence in [0, 1] and the residual strength (robust sigmas).
 
         Two cues: the residual D - B_p against the bare-skin noise (luminance and colour alike),
@@ -264,14 +347,18 @@ class PriorExtractor:
         region_prior = torch.zeros_like(strength)
         for region, p in REGION_PRIOR.items():
             region_prior[masks[region]] = p
-        cue = torch.maximum(smoothstep(s.noise_low, s.noise_high, strength),
-                            smoothstep(s.chroma_low, s.chroma_high, chroma_strength))
+        cue = torch.maximum(
+            smoothstep(s.noise_low, s.noise_high, strength),
+            smoothstep(s.chroma_low, s.chroma_high, chroma_strength),
+        )
         # lips: against the natural spread of lip colours, not the skin's
         lips = masks["lips"]
         mean = torch.tensor(self.natural.lip_log_mean, device=albedo.device)[:, None]
         sd = torch.tensor(self.natural.lip_log_sd, device=albedo.device)[:, None]
         smooth = gaussian_blur2d(albedo[None], max(raster.size / 256, 0.5))[0]
-        lip_log = torch.log(smooth[:, lips].clamp(min=1e-3)) - torch.log((prior[:, lips] / torch.exp(mean)).clamp(min=1e-3))
+        lip_log = torch.log(smooth[:, lips].clamp(min=1e-3)) - torch.log(
+            (prior[:, lips] / torch.exp(mean)).clamp(min=1e-3)
+        )
         lip_z = ((lip_log - mean) / sd).abs().amax(0)
         if s.lip_test:
             distance = self.lip_distance(albedo, prior, raster, visibility)
@@ -280,17 +367,34 @@ class PriorExtractor:
             cue[lips] = smoothstep(s.lip_low, s.lip_high, lip_z)
         # eye surrounds: against the natural colour of eye sockets
         eyes = masks["eye_surrounds"]
-        eye_log = torch.log(smooth[:, eyes].clamp(min=1e-3)) - torch.log(prior[:, eyes].clamp(min=1e-3))
+        eye_log = torch.log(smooth[:, eyes].clamp(min=1e-3)) - torch.log(
+            prior[:, eyes].clamp(min=1e-3)
+        )
         if s.eye_ratio and self.bare_subspace is None:  # judged against the skin tone, as measured
-            eye_log = eye_log + torch.tensor(self.natural.eye_log_mean, device=albedo.device)[:, None]
+            eye_log = (
+                eye_log + torch.tensor(self.natural.eye_log_mean, device=albedo.device)[:, None]
+            )
         eye_chroma = eye_log - eye_log.mean(0, keepdim=True)
-        eye_z = ((eye_chroma - torch.tensor(self.natural.eye_chroma_mean, device=albedo.device)[:, None])
-                 / torch.tensor(self.natural.eye_chroma_sd, device=albedo.device)[:, None]).abs().amax(0)
+        eye_z = (
+            (
+                (
+                    eye_chroma
+                    - torch.tensor(self.natural.eye_chroma_mean, device=albedo.device)[:, None]
+                )
+                / torch.tensor(self.natural.eye_chroma_sd, device=albedo.device)[:, None]
+            )
+            .abs()
+            .amax(0)
+        )
         eye_lum = (eye_log.mean(0) - math.log(0.7)).abs() / 0.6
-        cue[eyes] = torch.maximum(smoothstep(s.eye_low, s.eye_high, eye_z), smoothstep(s.eye_low, s.eye_high, eye_lum))
+        cue[eyes] = torch.maximum(
+            smoothstep(s.eye_low, s.eye_high, eye_z), smoothstep(s.eye_low, s.eye_high, eye_lum)
+        )
         if s.cheek_test and self.bare_subspace is None:
             for side, distance in self.cheek_distances(albedo, prior, raster, visibility).items():
-                cue[masks[side]] = float(smoothstep(s.cheek_test_low, s.cheek_test_high, torch.tensor(distance)))
+                cue[masks[side]] = float(
+                    smoothstep(s.cheek_test_low, s.cheek_test_high, torch.tensor(distance))
+                )
                 region_prior[masks[side]] = 1.0  # the test is the judge
         strength = strength.clone()
         strength[lips] = lip_z * s.noise_low / s.lip_low
@@ -298,9 +402,13 @@ class PriorExtractor:
         chroma_strength = chroma_strength.clone()
         chroma_strength[lips] = 0
         chroma_strength[eyes] = 0
-        return cue * region_prior, torch.maximum(strength, chroma_strength * s.noise_low / s.chroma_low)
+        return cue * region_prior, torch.maximum(
+            strength, chroma_strength * s.noise_low / s.chroma_low
+        )
 
-    def extract(self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None) -> MadeUp:
+    def extract(
+        self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None
+    ) -> MadeUp:
         """Decompose a refined albedo (3, N, N) into bare skin, makeup colour and alpha.
 
         ``visibility`` (N, N) in [0, 1], where known: the region tests judge the texels the photo
@@ -325,8 +433,12 @@ class PriorExtractor:
             if s.product_coverage:
                 # the opacity of the densest texels: the product's typical opacity, at least what
                 # keeps the makeup colour B + r / a inside [0, 1]
-                gamut = torch.where(r < 0, -r / b.clamp(min=1e-3), r / (1 - b).clamp(min=1e-3)).max()
-                cover = torch.clamp(torch.maximum(torch.tensor(REGION_COVERAGE[region]), gamut), 0.05, 1.0)
+                gamut = torch.where(
+                    r < 0, -r / b.clamp(min=1e-3), r / (1 - b).clamp(min=1e-3)
+                ).max()
+                cover = torch.clamp(
+                    torch.maximum(torch.tensor(REGION_COVERAGE[region]), gamut), 0.05, 1.0
+                )
             else:
                 cover = torch.tensor(s.peak_coverage)
             region_cov = torch.zeros_like(strength)
@@ -337,11 +449,17 @@ class PriorExtractor:
             else:
                 colour = (prior[:, dense] + resid[:, dense] / cover).mean(1).clamp(0, 1)
                 direction = colour[:, None] - prior[:, masks[region]]
-                along = (resid[:, masks[region]] * direction).sum(0) / (direction * direction).sum(0).clamp(min=1e-6)
+                along = (resid[:, masks[region]] * direction).sum(0) / (direction * direction).sum(
+                    0
+                ).clamp(min=1e-6)
                 region_cov[masks[region]] = along.clamp(0, 1)
             coverage = torch.where(masks[region], region_cov * evidence, coverage)
             makeup[:, masks[region]] = colour[:, None]
-        coverage = gaussian_blur2d(coverage[None, None], max(s.alpha_blur * raster.size, 0.5))[0, 0] * face
+        coverage = (
+            gaussian_blur2d(coverage[None, None], max(s.alpha_blur * raster.size, 0.5))[0, 0] * face
+        )
         alpha = (1 - coverage).clamp(0, 1)[None]
         bare, makeup = exact_blend(albedo, alpha, makeup, prior, face)
-        return MadeUp(albedo=albedo, bare=bare, makeup=makeup, alpha=alpha, spec=MakeupSpec(), layers={})
+        return MadeUp(
+            albedo=albedo, bare=bare, makeup=makeup, alpha=alpha, spec=MakeupSpec(), layers={}
+        )

@@ -27,7 +27,8 @@ from mkdata.uv.layout import UVRaster
 
 @dataclass(frozen=True)
 class Lipstick:
-    """colour: sRGB in [0, 1]; opacity in [0, 1]; softness: edge blur, fraction of the texture size."""
+    """colour: sRGB in [0, 1]; opacity in [0, 1]; softness: edge blur, fraction of the texture
+    size."""
 
     colour: tuple = (0.70, 0.10, 0.18)
     opacity: float = 0.8
@@ -36,7 +37,8 @@ class Lipstick:
 
 @dataclass(frozen=True)
 class Eyeshadow:
-    """extent: how far up towards the brow (0-1); gradient: opacity fall-off towards the brow (0-1)."""
+    """extent: how far up towards the brow (0-1); gradient: opacity fall-off towards the brow
+    (0-1)."""
 
     colour: tuple = (0.45, 0.25, 0.40)
     opacity: float = 0.6
@@ -90,11 +92,20 @@ class MakeupSpec:
     lipstick: Lipstick | None = None
 
     def to_dict(self) -> dict:
-        return {k: (None if v is None else asdict(v)) for k, v in ((f.name, getattr(self, f.name)) for f in fields(self))}
+        return {
+            k: (None if v is None else asdict(v))
+            for k, v in ((f.name, getattr(self, f.name)) for f in fields(self))
+        }
 
 
-_LAYERS = {"foundation": Foundation, "blush": Blush, "eyeshadow": Eyeshadow, "eyeliner": Eyeliner,
-           "brow_tint": BrowTint, "lipstick": Lipstick}
+_LAYERS = {
+    "foundation": Foundation,
+    "blush": Blush,
+    "eyeshadow": Eyeshadow,
+    "eyeliner": Eyeliner,
+    "brow_tint": BrowTint,
+    "lipstick": Lipstick,
+}
 
 #: Sampling ranges of :func:`sample_spec` (probability a layer is present, opacity range).
 SAMPLING = {
@@ -113,7 +124,12 @@ def sample_spec(rng: np.random.Generator) -> MakeupSpec:
     import colorsys
 
     def colour(hues, sat, val) -> tuple:
-        return tuple(float(c) for c in colorsys.hsv_to_rgb(rng.uniform(*hues) % 1.0, rng.uniform(*sat), rng.uniform(*val)))
+        return tuple(
+            float(c)
+            for c in colorsys.hsv_to_rgb(
+                rng.uniform(*hues) % 1.0, rng.uniform(*sat), rng.uniform(*val)
+            )
+        )
 
     def present(name) -> float | None:
         p, (lo, hi) = SAMPLING[name]
@@ -121,18 +137,31 @@ def sample_spec(rng: np.random.Generator) -> MakeupSpec:
 
     layers = {}
     if (o := present("foundation")) is not None:
-        layers["foundation"] = Foundation(colour(( 0.03, 0.08), (0.25, 0.45), (0.6, 0.9)), o)
+        layers["foundation"] = Foundation(colour((0.03, 0.08), (0.25, 0.45), (0.6, 0.9)), o)
     if (o := present("blush")) is not None:
-        layers["blush"] = Blush(colour((-0.03, 0.03), (0.35, 0.6), (0.7, 0.95)), o,
-                                (float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.01, 0.05))), float(rng.uniform(0.04, 0.08)))
+        layers["blush"] = Blush(
+            colour((-0.03, 0.03), (0.35, 0.6), (0.7, 0.95)),
+            o,
+            (float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.01, 0.05))),
+            float(rng.uniform(0.04, 0.08)),
+        )
     if (o := present("eyeshadow")) is not None:
-        layers["eyeshadow"] = Eyeshadow(colour((0.0, 1.0), (0.2, 0.8), (0.2, 0.8)), o, float(rng.uniform(0.4, 1.0)), float(rng.uniform(0.2, 0.9)))
+        layers["eyeshadow"] = Eyeshadow(
+            colour((0.0, 1.0), (0.2, 0.8), (0.2, 0.8)),
+            o,
+            float(rng.uniform(0.4, 1.0)),
+            float(rng.uniform(0.2, 0.9)),
+        )
     if (o := present("eyeliner")) is not None:
-        layers["eyeliner"] = Eyeliner(colour((0.0, 1.0), (0.0, 0.4), (0.02, 0.15)), o, float(rng.uniform(0.003, 0.01)))
+        layers["eyeliner"] = Eyeliner(
+            colour((0.0, 1.0), (0.0, 0.4), (0.02, 0.15)), o, float(rng.uniform(0.003, 0.01))
+        )
     if (o := present("brow_tint")) is not None:
         layers["brow_tint"] = BrowTint(colour((0.03, 0.1), (0.3, 0.6), (0.1, 0.35)), o)
     if (o := present("lipstick")) is not None:
-        layers["lipstick"] = Lipstick(colour((-0.08, 0.05), (0.5, 0.95), (0.3, 0.9)), o, float(rng.uniform(0.002, 0.008)))
+        layers["lipstick"] = Lipstick(
+            colour((-0.08, 0.05), (0.5, 0.95), (0.3, 0.9)), o, float(rng.uniform(0.002, 0.008))
+        )
     return MakeupSpec(**layers)
 
 
@@ -145,14 +174,18 @@ def spec_from_toml(path: str | Path) -> MakeupSpec:
         raise ConfigError(f"cannot read makeup spec ({exc})", path) from exc
     unknown = set(data) - set(_LAYERS)
     if unknown:
-        raise ConfigError(f"unknown makeup layers {sorted(unknown)} (known: {sorted(_LAYERS)})", path)
+        raise ConfigError(
+            f"unknown makeup layers {sorted(unknown)} (known: {sorted(_LAYERS)})", path
+        )
     layers = {}
     for name, table in data.items():
         cls = _LAYERS[name]
         known = {f.name for f in fields(cls)}
         bad = set(table) - known
         if bad:
-            raise ConfigError(f"[{name}] has unknown keys {sorted(bad)} (known: {sorted(known)})", path)
+            raise ConfigError(
+                f"[{name}] has unknown keys {sorted(bad)} (known: {sorted(known)})", path
+            )
         values = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
         layers[name] = cls(**values)
     return MakeupSpec(**layers)
@@ -193,7 +226,9 @@ def _opacity_maps(spec: MakeupSpec, raster: UVRaster) -> dict[str, torch.Tensor]
     cols = torch.arange(n, dtype=torch.float32, device=raster.device)[None, :].expand(n, n)
     maps = {}
     if spec.foundation is not None:
-        maps["foundation"] = min(spec.foundation.opacity, 0.3) * _soft(masks["skin"], n / 128) * face
+        maps["foundation"] = (
+            min(spec.foundation.opacity, 0.3) * _soft(masks["skin"], n / 128) * face
+        )
     if spec.blush is not None:
         blob = torch.zeros(n, n, device=raster.device)
         for side in ("left_cheek", "right_cheek"):
@@ -202,8 +237,15 @@ def _opacity_maps(spec: MakeupSpec, raster: UVRaster) -> dict[str, torch.Tensor]
             cy = float(ys.float().mean()) - spec.blush.position[1] * n
             cx = float(xs.float().mean()) + sign * spec.blush.position[0] * n
             sigma = spec.blush.spread * n
-            blob = torch.maximum(blob, torch.exp(-((rows - cy) ** 2 + (cols - cx) ** 2) / (2 * sigma**2)))
-        maps["blush"] = spec.blush.opacity * blob[None] * _soft(masks["skin_only"] | masks["eye_surrounds"], n / 256) * face
+            blob = torch.maximum(
+                blob, torch.exp(-((rows - cy) ** 2 + (cols - cx) ** 2) / (2 * sigma**2))
+            )
+        maps["blush"] = (
+            spec.blush.opacity
+            * blob[None]
+            * _soft(masks["skin_only"] | masks["eye_surrounds"], n / 256)
+            * face
+        )
     eye_holes = masks["left_eye"] | masks["right_eye"]
     if spec.eyeshadow is not None:
         region = masks["eye_surrounds"]
@@ -211,13 +253,20 @@ def _opacity_maps(spec: MakeupSpec, raster: UVRaster) -> dict[str, torch.Tensor]
         for side in ("left", "right"):
             hole = masks[f"{side}_eye"]
             ys = torch.nonzero(hole, as_tuple=True)[0].float()
-            lid, top = float(ys.min()), float(torch.nonzero(masks[f"{side}_eye_surround"], as_tuple=True)[0].float().min())
+            lid, top = (
+                float(ys.min()),
+                float(torch.nonzero(masks[f"{side}_eye_surround"], as_tuple=True)[0].float().min()),
+            )
             reach = lid - spec.eyeshadow.extent * (lid - top)
-            height = ((lid - rows) / max(lid - reach, 1.0)).clamp(0, 1)  # 0 at the lid, 1 at the extent
+            height = ((lid - rows) / max(lid - reach, 1.0)).clamp(
+                0, 1
+            )  # 0 at the lid, 1 at the extent
             fade = 1 - spec.eyeshadow.gradient * height
             upper = (rows <= lid + 0.25 * (float(ys.max()) - lid)) & (rows >= reach)
             shadow = torch.where(masks[f"{side}_eye_surround"] & upper, fade, shadow)
-        maps["eyeshadow"] = spec.eyeshadow.opacity * _soft(region & (shadow > 0), n / 256) * shadow[None] * face
+        maps["eyeshadow"] = (
+            spec.eyeshadow.opacity * _soft(region & (shadow > 0), n / 256) * shadow[None] * face
+        )
     if spec.eyeliner is not None:
         radius = max(1, round(spec.eyeliner.width * n))
         band = dilate(eye_holes, radius) & ~eye_holes & raster.covered
@@ -230,7 +279,12 @@ def _opacity_maps(spec: MakeupSpec, raster: UVRaster) -> dict[str, torch.Tensor]
     if spec.brow_tint is not None:
         maps["brow_tint"] = spec.brow_tint.opacity * _soft(masks["brows"], n / 512) * face
     if spec.lipstick is not None:
-        maps["lipstick"] = spec.lipstick.opacity * _soft(masks["lips"], spec.lipstick.softness * n) * _soft(masks["lips"], 0.0).clamp(0, 1) * face
+        maps["lipstick"] = (
+            spec.lipstick.opacity
+            * _soft(masks["lips"], spec.lipstick.softness * n)
+            * _soft(masks["lips"], 0.0).clamp(0, 1)
+            * face
+        )
     return maps
 
 
@@ -243,10 +297,14 @@ def apply_makeup(bare: torch.Tensor, spec: MakeupSpec, raster: UVRaster) -> Made
         if name not in maps:
             continue
         layer = getattr(spec, name)
-        colour = srgb_to_linear(torch.tensor(layer.colour, dtype=bare.dtype, device=bare.device))[:, None, None]
+        colour = srgb_to_linear(torch.tensor(layer.colour, dtype=bare.dtype, device=bare.device))[
+            :, None, None
+        ]
         a = maps[name].clamp(0, 1)
         albedo = (1 - a) * albedo + a * colour
         alpha = alpha * (1 - a)
     covered = 1 - alpha
-    makeup = torch.where(covered > 1e-6, (albedo - alpha * bare) / covered.clamp(min=1e-6), torch.zeros_like(albedo))
+    makeup = torch.where(
+        covered > 1e-6, (albedo - alpha * bare) / covered.clamp(min=1e-6), torch.zeros_like(albedo)
+    )
     return MadeUp(albedo=albedo, bare=bare, makeup=makeup, alpha=alpha, spec=spec, layers=maps)

@@ -69,7 +69,9 @@ class AlbedoSet:
     bare: list
 
 
-def histogram_loss(output: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def histogram_loss(
+    output: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
     """BeautyGAN's makeup loss for one region: L1 between ``output`` and its histogram-matched
     version (each channel's values replaced by the reference's values of the same rank).
 
@@ -87,12 +89,21 @@ def lsgan(scores: torch.Tensor, real: bool) -> torch.Tensor:
     return (scores - (1.0 if real else 0.0)).pow(2).mean()
 
 
-def _checkpoint_state(settings, generator, disc_m, disc_b, opt_g, opt_d, step, layout_name, rng) -> dict:
+def _checkpoint_state(
+    settings, generator, disc_m, disc_b, opt_g, opt_d, step, layout_name, rng
+) -> dict:
     return {
-        "format": CHECKPOINT_FORMAT, "settings": asdict(settings), "uv_layout": layout_name, "step": step,
-        "generator": generator.state_dict(), "disc_makeup": disc_m.state_dict(), "disc_bare": disc_b.state_dict(),
-        "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
-        "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
+        "format": CHECKPOINT_FORMAT,
+        "settings": asdict(settings),
+        "uv_layout": layout_name,
+        "step": step,
+        "generator": generator.state_dict(),
+        "disc_makeup": disc_m.state_dict(),
+        "disc_bare": disc_b.state_dict(),
+        "opt_g": opt_g.state_dict(),
+        "opt_d": opt_d.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "numpy_rng": rng.bit_generator.state,
     }
 
 
@@ -104,8 +115,11 @@ def _load_checkpoint(path: Path, device: str) -> dict:
     try:
         state = torch.load(path, map_location=device, weights_only=True)
     except pickle.UnpicklingError:
-        raise ConfigError("cannot load extractor checkpoint: it holds objects other than tensors and plain data "
-                          "(refused unread: mkdata loads checkpoints with weights_only=True)", path) from None
+        raise ConfigError(
+            "cannot load extractor checkpoint: it holds objects other than tensors and plain data "
+            "(refused unread: mkdata loads checkpoints with weights_only=True)",
+            path,
+        ) from None
     except Exception as exc:  # noqa: BLE001 - any unreadable file is an input error
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ConfigError(f"cannot load extractor checkpoint ({reason[:200]})", path) from None
@@ -134,7 +148,9 @@ def _batch(items: list, rng: np.random.Generator, size: int, make) -> torch.Tens
     return torch.stack([make() for _ in range(size)])
 
 
-def augment_bare(albedos: torch.Tensor, raster: UVRaster, rng: np.random.Generator, tone_jitter: float) -> torch.Tensor:
+def augment_bare(
+    albedos: torch.Tensor, raster: UVRaster, rng: np.random.Generator, tone_jitter: float
+) -> torch.Tensor:
     """Other bare faces from (B, 3, N, N) bare albedos: each mirrored across the layout's symmetry
     with probability 1/2, and its skin tone changed by a gain per channel, exp(N(0, tone_jitter)).
     A bare face mirrored or in another tone is still bare, so the identity term sees more bare
@@ -146,7 +162,9 @@ def augment_bare(albedos: torch.Tensor, raster: UVRaster, rng: np.random.Generat
         if rng.random() < 0.5:
             mirrored, valid = raster.mirror(albedo)
             albedo = torch.where(valid.to(albedo.device), mirrored, albedo)
-        gain = torch.from_numpy(np.exp(rng.normal(0.0, tone_jitter, 3)).astype(np.float32)).to(albedo)
+        gain = torch.from_numpy(np.exp(rng.normal(0.0, tone_jitter, 3)).astype(np.float32)).to(
+            albedo
+        )
         out.append((albedo * gain[:, None, None]).clamp(0, 1))
     return torch.stack(out)
 
@@ -172,7 +190,9 @@ def train_extractor(
     generator = ExtractorNet(settings.width, settings.blocks).to(device)
     disc_m, disc_b = PatchDiscriminator().to(device), PatchDiscriminator().to(device)
     opt_g = torch.optim.Adam(generator.parameters(), lr=settings.lr, betas=(0.5, 0.999))
-    opt_d = torch.optim.Adam(list(disc_m.parameters()) + list(disc_b.parameters()), lr=settings.lr, betas=(0.5, 0.999))
+    opt_d = torch.optim.Adam(
+        list(disc_m.parameters()) + list(disc_b.parameters()), lr=settings.lr, betas=(0.5, 0.999)
+    )
     step = 0
     if resume and checkpoint.is_file():
         state = _load_checkpoint(checkpoint, device)
@@ -180,7 +200,10 @@ def train_extractor(
             raise ConfigError("not an mkdata extractor checkpoint", checkpoint)
         saved = {k: v for k, v in state["settings"].items() if k != "steps"}
         if saved != {k: v for k, v in asdict(settings).items() if k != "steps"}:
-            raise ConfigError("checkpoint was trained with other settings; use a new -o or --no-resume", checkpoint)
+            raise ConfigError(
+                "checkpoint was trained with other settings; use a new -o or --no-resume",
+                checkpoint,
+            )
         generator.load_state_dict(state["generator"])
         disc_m.load_state_dict(state["disc_makeup"])
         disc_b.load_state_dict(state["disc_bare"])
@@ -201,7 +224,11 @@ def train_extractor(
 
     def bare_batch() -> torch.Tensor:
         batch = _batch(data.bare, rng, n, procedural).to(device)
-        return augment_bare(batch, raster, rng, settings.tone_jitter) if settings.augment_bare and data.bare else batch
+        return (
+            augment_bare(batch, raster, rng, settings.tone_jitter)
+            if settings.augment_bare and data.bare
+            else batch
+        )
 
     while step < settings.steps:
         bare_n = bare_batch()
@@ -222,32 +249,58 @@ def train_extractor(
         perceptual = structural_loss(rec_m, d_m, w) + structural_loss(rec_n, bare_n, w)
         adversarial = lsgan(disc_m(transfer * w), True) + lsgan(disc_b(b_m * w), True)
         tv = total_variation(b_m, w) + total_variation(m_m * (1 - a_m), w)
-        makeup = sum(histogram_loss(transfer, d_m, r) + histogram_loss(b_m, bare_n, r) for r in regions)
+        makeup = sum(
+            histogram_loss(transfer, d_m, r) + histogram_loss(b_m, bare_n, r) for r in regions
+        )
         identity = ((1 - a_n) * w).mean()
         supervised = torch.zeros((), device=device)
         if synthetic:
             truth_b = torch.stack([m.bare for m in made])
             truth_a = torch.stack([m.alpha for m in made])
             truth_blend = torch.stack([m.makeup_blend for m in made])
-            supervised = (((b_m - truth_b).abs() + ((1 - a_m) * m_m - truth_blend).abs()) * w).mean() + ((a_m - truth_a).abs() * w).mean()
+            supervised = (
+                ((b_m - truth_b).abs() + ((1 - a_m) * m_m - truth_blend).abs()) * w
+            ).mean() + ((a_m - truth_a).abs() * w).mean()
         s = settings
-        loss_g = (s.w_cycle * cycle + s.w_perceptual * perceptual + s.w_adversarial * adversarial + s.w_tv * tv
-                  + s.w_makeup * makeup + s.w_supervised * supervised + s.w_identity * identity)
+        loss_g = (
+            s.w_cycle * cycle
+            + s.w_perceptual * perceptual
+            + s.w_adversarial * adversarial
+            + s.w_tv * tv
+            + s.w_makeup * makeup
+            + s.w_supervised * supervised
+            + s.w_identity * identity
+        )
         opt_g.zero_grad(set_to_none=True)
         loss_g.backward()
         opt_g.step()
-        loss_d = (lsgan(disc_m(d_m * w), True) + lsgan(disc_m(transfer.detach() * w), False)
-                  + lsgan(disc_b(bare_n * w), True) + lsgan(disc_b(b_m.detach() * w), False))
+        loss_d = (
+            lsgan(disc_m(d_m * w), True)
+            + lsgan(disc_m(transfer.detach() * w), False)
+            + lsgan(disc_b(bare_n * w), True)
+            + lsgan(disc_b(b_m.detach() * w), False)
+        )
         opt_d.zero_grad(set_to_none=True)
         loss_d.backward()
         opt_d.step()
         step += 1
-        last = {"step": step, "generator": float(loss_g.detach()), "discriminators": float(loss_d.detach()),
-                "cycle": float(cycle.detach()), "supervised": float(supervised.detach()), "identity": float(identity.detach())}
+        last = {
+            "step": step,
+            "generator": float(loss_g.detach()),
+            "discriminators": float(loss_d.detach()),
+            "cycle": float(cycle.detach()),
+            "supervised": float(supervised.detach()),
+            "identity": float(identity.detach()),
+        }
         if progress is not None:
             progress(step, settings.steps, last)
         if step % settings.checkpoint_every == 0 or step == settings.steps:
-            save_checkpoint(checkpoint, _checkpoint_state(settings, generator, disc_m, disc_b, opt_g, opt_d, step, raster.layout.name, rng))
+            save_checkpoint(
+                checkpoint,
+                _checkpoint_state(
+                    settings, generator, disc_m, disc_b, opt_g, opt_d, step, raster.layout.name, rng
+                ),
+            )
     return last
 
 
@@ -266,9 +319,14 @@ class LearnedExtractor:
         self.device = device
 
     @torch.no_grad()
-    def extract(self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None) -> MadeUp:
+    def extract(
+        self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None
+    ) -> MadeUp:
         if raster.layout.name != self.uv_layout:
-            raise ConfigError(f"extractor was trained in UV layout {self.uv_layout!r}, the albedo is in {raster.layout.name!r}")
+            raise ConfigError(
+                f"extractor was trained in UV layout {self.uv_layout!r}, the albedo is in "
+                f"{raster.layout.name!r}"
+            )
         size = albedo.shape[-1]
         x = albedo[None].to(self.device)
         if size != self.settings.uv_size:
@@ -282,7 +340,14 @@ class LearnedExtractor:
         makeup = makeup[0] * face
         albedo_d = albedo.to(self.device)
         bare, makeup = exact_blend(albedo_d, alpha, makeup, bare[0], face)
-        return MadeUp(albedo=albedo, bare=bare.cpu(), makeup=makeup.cpu(), alpha=alpha.cpu(), spec=MakeupSpec(), layers={})
+        return MadeUp(
+            albedo=albedo,
+            bare=bare.cpu(),
+            makeup=makeup.cpu(),
+            alpha=alpha.cpu(),
+            spec=MakeupSpec(),
+            layers={},
+        )
 
 
 def measure_natural_colours(albedos, *, source: str = "", progress=None) -> NaturalColours:
@@ -303,11 +368,20 @@ def measure_natural_colours(albedos, *, source: str = "", progress=None) -> Natu
         skin_field = raw.skin_field(albedo, raster)
         smooth = gaussian_blur2d(albedo[None], max(raster.size / 256, 0.5))[0]
         lips = seen_part(masks["lips"], visibility)
-        lips_texel.append((torch.log(albedo[:, lips].clamp(min=1e-3)) - torch.log(skin_field[:, lips].clamp(min=1e-3))).median(1).values)
+        lips_texel.append(
+            (
+                torch.log(albedo[:, lips].clamp(min=1e-3))
+                - torch.log(skin_field[:, lips].clamp(min=1e-3))
+            )
+            .median(1)
+            .values
+        )
         lip_means.append(region_log_ratio(albedo, skin_field, lips))
         for side in ("left_cheek", "right_cheek"):
             cheeks.append(region_log_ratio(albedo, skin_field, seen_part(masks[side], visibility)))
-        eye = torch.log(smooth[:, masks["eye_surrounds"]].clamp(min=1e-3)) - torch.log(skin_field[:, masks["eye_surrounds"]].clamp(min=1e-3))
+        eye = torch.log(smooth[:, masks["eye_surrounds"]].clamp(min=1e-3)) - torch.log(
+            skin_field[:, masks["eye_surrounds"]].clamp(min=1e-3)
+        )
         chroma = eye - eye.mean(0, keepdim=True)
         median = chroma.median(1).values
         eyes.append(median)
@@ -316,9 +390,16 @@ def measure_natural_colours(albedos, *, source: str = "", progress=None) -> Natu
         if progress is not None:
             progress(i + 1)
     if len(lip_means) < 5:
-        raise ConfigError(f"measuring natural colours needs at least 5 bare faces, got {len(lip_means)}")
-    lips_texel, lip_means, cheeks = (torch.stack(v).double().numpy() for v in (lips_texel, lip_means, cheeks))
-    eyes, eyes_within = torch.stack(eyes).double().numpy(), torch.stack(eyes_within).double().numpy()
+        raise ConfigError(
+            f"measuring natural colours needs at least 5 bare faces, got {len(lip_means)}"
+        )
+    lips_texel, lip_means, cheeks = (
+        torch.stack(v).double().numpy() for v in (lips_texel, lip_means, cheeks)
+    )
+    eyes, eyes_within = (
+        torch.stack(eyes).double().numpy(),
+        torch.stack(eyes_within).double().numpy(),
+    )
     lip_log_mean = lips_texel.mean(0)
     # the lip test runs on log(D / B_p), B_p = field x the natural lip ratio: the same
     # differences, shifted by the ratio
@@ -332,8 +413,16 @@ def measure_natural_colours(albedos, *, source: str = "", progress=None) -> Natu
         return tuple(vec(r) for r in np.cov(a.T))
 
     return NaturalColours(
-        lip_log_mean=vec(lip_log_mean), lip_log_sd=vec(lips_texel.std(0)),
-        lip_test_mean=vec(lip_test.mean(0)), lip_test_cov=cov(lip_test),
-        cheek_log_mean=vec(cheek_log_mean), cheek_test_mean=(0.0, 0.0, 0.0), cheek_test_cov=cov(cheeks - cheek_log_mean),
-        eye_log_mean=vec(torch.stack(eye_logs).double().numpy().mean(0)), eye_chroma_mean=vec(eyes.mean(0)), eye_chroma_sd=vec(np.sqrt(eyes.std(0) ** 2 + eyes_within.mean(0) ** 2)),
-        faces=len(lip_means), source=source)
+        lip_log_mean=vec(lip_log_mean),
+        lip_log_sd=vec(lips_texel.std(0)),
+        lip_test_mean=vec(lip_test.mean(0)),
+        lip_test_cov=cov(lip_test),
+        cheek_log_mean=vec(cheek_log_mean),
+        cheek_test_mean=(0.0, 0.0, 0.0),
+        cheek_test_cov=cov(cheeks - cheek_log_mean),
+        eye_log_mean=vec(torch.stack(eye_logs).double().numpy().mean(0)),
+        eye_chroma_mean=vec(eyes.mean(0)),
+        eye_chroma_sd=vec(np.sqrt(eyes.std(0) ** 2 + eyes_within.mean(0) ** 2)),
+        faces=len(lip_means),
+        source=source,
+    )

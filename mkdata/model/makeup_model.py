@@ -45,7 +45,11 @@ def features(kind: str, layers: dict[str, np.ndarray], label: str = "makeup") ->
 
 
 def layers_needed(kind: str) -> list[str]:
-    return {"residual": ["makeup_blend"], "alpha": ["makeup_blend", "alpha"], "albedo": ["bare", "albedo"]}[kind]
+    return {
+        "residual": ["makeup_blend"],
+        "alpha": ["makeup_blend", "alpha"],
+        "albedo": ["bare", "albedo"],
+    }[kind]
 
 
 def resize_chw(x: np.ndarray, size: int) -> np.ndarray:
@@ -56,7 +60,9 @@ def resize_chw(x: np.ndarray, size: int) -> np.ndarray:
     squeeze = t.ndim == 3
     t = t[None] if squeeze else t
     mode = "area" if size < t.shape[-1] else "bilinear"
-    out = F.interpolate(t, size=(size, size), mode=mode, **({} if mode == "area" else {"align_corners": False}))
+    out = F.interpolate(
+        t, size=(size, size), mode=mode, **({} if mode == "area" else {"align_corners": False})
+    )
     return (out[0] if squeeze else out).numpy()
 
 
@@ -100,22 +106,45 @@ class MakeupModel:
         return self.pca.score(X)
 
     def made_up(self, textures: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
-        """Albedos (n, 3, N, N) of model textures over ``base`` (default: the model's mean bare skin)."""
+        """Albedos (n, 3, N, N) of model textures over ``base`` (default: the model's mean bare
+        skin)."""
         base = self.base_albedo if base is None else base
         if self.kind == "albedo":
             return np.clip(textures, 0, 1)
         return np.stack([np.clip(compose(self.kind, base, t), 0, 1) for t in textures])
 
     def save(self, path: str | Path) -> Path:
-        return save_npz(path, {**self.pca.arrays(), "base_albedo": self.base_albedo},
-                        {**self.meta, "kind": self.kind, "uv_size": self.uv_size, "n_components": self.n_components})
+        return save_npz(
+            path,
+            {**self.pca.arrays(), "base_albedo": self.base_albedo},
+            {
+                **self.meta,
+                "kind": self.kind,
+                "uv_size": self.uv_size,
+                "n_components": self.n_components,
+            },
+        )
 
     @classmethod
     def load(cls, path: str | Path) -> "MakeupModel":
         arrays, meta = load_npz(path)
         if meta.get("schema") != MODEL_SCHEMA or meta.get("kind") not in KINDS:
-            raise ConfigError(f"not an mkdata makeup model (schema {meta.get('schema')!r}, kind {meta.get('kind')!r})", path)
-        missing = [k for k in ("mean", "components", "explained_variance", "explained_variance_ratio", "mask") if k not in arrays]
+            raise ConfigError(
+                f"not an mkdata makeup model (schema {meta.get('schema')!r}, kind "
+                f"{meta.get('kind')!r})",
+                path,
+            )
+        missing = [
+            k
+            for k in (
+                "mean",
+                "components",
+                "explained_variance",
+                "explained_variance_ratio",
+                "mask",
+            )
+            if k not in arrays
+        ]
         if missing:
             raise ConfigError(f"model file lacks arrays {missing}", path)
         pca = TexturePCA.from_arrays(arrays)
@@ -124,13 +153,20 @@ class MakeupModel:
 
     def info(self) -> dict:
         ratio = self.pca.explained_variance_ratio_
-        return {"kind": self.kind, "uv_size": self.uv_size, "n_components": self.n_components,
-                "uv_layout": self.meta.get("uv_layout"), "dataset": self.meta.get("dataset"),
-                "samples": len(self.meta.get("sample_ids", [])), "holdout": len(self.meta.get("holdout_ids", [])),
-                "explained_variance_ratio": [round(float(r), 5) for r in ratio],
-                "cumulative": [round(float(c), 5) for c in np.cumsum(ratio)],
-                "holdout_rmse_by_k": self.meta.get("holdout_rmse_by_k"), "fit_seconds": self.meta.get("fit_seconds"),
-                "peak_memory_bound_mib": self.meta.get("peak_memory_bound_mib")}
+        return {
+            "kind": self.kind,
+            "uv_size": self.uv_size,
+            "n_components": self.n_components,
+            "uv_layout": self.meta.get("uv_layout"),
+            "dataset": self.meta.get("dataset"),
+            "samples": len(self.meta.get("sample_ids", [])),
+            "holdout": len(self.meta.get("holdout_ids", [])),
+            "explained_variance_ratio": [round(float(r), 5) for r in ratio],
+            "cumulative": [round(float(c), 5) for c in np.cumsum(ratio)],
+            "holdout_rmse_by_k": self.meta.get("holdout_rmse_by_k"),
+            "fit_seconds": self.meta.get("fit_seconds"),
+            "peak_memory_bound_mib": self.meta.get("peak_memory_bound_mib"),
+        }
 
 
 def peak_memory_bound_mib(dims: int, batch_size: int, n_components: int) -> float:
@@ -142,6 +178,7 @@ def peak_memory_bound_mib(dims: int, batch_size: int, n_components: int) -> floa
 
 
 def is_holdout(sample_id: str, fraction: float) -> bool:
-    return fraction > 0 and int(hashlib.sha256(sample_id.encode()).hexdigest()[:8], 16) / 0xFFFFFFFF < fraction
-
-
+    return (
+        fraction > 0
+        and int(hashlib.sha256(sample_id.encode()).hexdigest()[:8], 16) / 0xFFFFFFFF < fraction
+    )

@@ -7,7 +7,8 @@ is a vector of D = C x mask.sum() values. :class:`TexturePCA` fits with
 Peak memory of ``fit`` does not grow with the number of samples: scikit-learn stacks the
 components, one batch and a float64 mean-correction row into a float64 (K + B + 1) x D matrix and
 takes its SVD, about 56 bytes per entry in all. At 256x256 with the face mask (46,788 texels,
-D = 140k for RGB), 64-sample batches and 40 components that bound is 787 MiB; benchmarks/bench_model.py
+D = 140k for RGB), 64-sample batches and 40 components that bound is 787 MiB;
+benchmarks/bench_model.py
 measures 688 MiB for 400 textures
 (:func:`mkdata.model.makeup_model.peak_memory_bound_mib`); halve the batch or K to halve it.
 """
@@ -42,7 +43,9 @@ class TexturePCA:
         n_samples_seen_: samples fitted.
     """
 
-    def __init__(self, n_components: int = 20, mask: np.ndarray | None = None, batch_size: int = 64) -> None:
+    def __init__(
+        self, n_components: int = 20, mask: np.ndarray | None = None, batch_size: int = 64
+    ) -> None:
         self.n_components = int(n_components)
         self.mask = None if mask is None else np.asarray(mask, dtype=bool)
         self.batch_size = int(batch_size)
@@ -55,9 +58,13 @@ class TexturePCA:
         if self.mask is None:
             self.mask = np.ones(textures.shape[-2:], dtype=bool)
         if textures.shape[-2:] != self.mask.shape:
-            raise ConfigError(f"textures are {textures.shape[-2:]}, the model's mask is {self.mask.shape}")
+            raise ConfigError(
+                f"textures are {textures.shape[-2:]}, the model's mask is {self.mask.shape}"
+            )
         if hasattr(self, "channels_") and textures.shape[1] != self.channels_:
-            raise ConfigError(f"textures have {textures.shape[1]} channels, the model {self.channels_}")
+            raise ConfigError(
+                f"textures have {textures.shape[1]} channels, the model {self.channels_}"
+            )
         return textures[:, :, self.mask].reshape(len(textures), -1)
 
     def _texture(self, vectors: np.ndarray) -> np.ndarray:
@@ -91,7 +98,9 @@ class TexturePCA:
                 buffer = buffer[step:]
         if buffer is None or total + len(buffer) < self.n_components:
             seen = 0 if buffer is None else len(buffer)
-            raise ConfigError(f"{seen} samples cannot give {self.n_components} components: ask for at most {seen}")
+            raise ConfigError(
+                f"{seen} samples cannot give {self.n_components} components: ask for at most {seen}"
+            )
         ipca.partial_fit(buffer)
         total += len(buffer)
         self.channels_ = int(channels)
@@ -114,7 +123,9 @@ class TexturePCA:
         k = n_components or len(self._comp_v)
         return (self._vectors(X) - self._mean_v) @ self._comp_v[:k].T
 
-    def transform_observed(self, texture: np.ndarray, observed: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
+    def transform_observed(
+        self, texture: np.ndarray, observed: np.ndarray, ridge: float = 1e-3
+    ) -> np.ndarray:
         """Codes (K,) of one (C, N, N) texture seen only where ``observed`` (N, N) is true:
         weighted least squares over the observed texels with a Gaussian prior on the codes
         (``ridge`` / explained variance, scaled by the observed share)."""
@@ -138,10 +149,16 @@ class TexturePCA:
     def sample(self, n_samples: int = 1, random_state=None, scale: float = 1.0) -> np.ndarray:
         """Textures with codes drawn from N(0, explained_variance_) (``scale`` widens it)."""
         rng = np.random.default_rng(random_state)
-        codes = rng.standard_normal((n_samples, len(self._comp_v))) * np.sqrt(self.explained_variance_) * scale
+        codes = (
+            rng.standard_normal((n_samples, len(self._comp_v)))
+            * np.sqrt(self.explained_variance_)
+            * scale
+        )
         return self.inverse_transform(codes)
 
-    def reconstruction_rmse(self, X: np.ndarray, ks: Iterable[int] | None = None) -> dict[int, float]:
+    def reconstruction_rmse(
+        self, X: np.ndarray, ks: Iterable[int] | None = None
+    ) -> dict[int, float]:
         """RMSE over the mask of X against its reconstruction with k components, for each k."""
         vectors = self._vectors(X)
         codes = (vectors - self._mean_v) @ self._comp_v.T
@@ -152,7 +169,8 @@ class TexturePCA:
         return out
 
     def score(self, X: np.ndarray) -> float:
-        """Coefficient of determination of the reconstruction (1 = exact, 0 = as good as the mean)."""
+        """Coefficient of determination of the reconstruction (1 = exact, 0 = as good as the
+        mean)."""
         vectors = self._vectors(X)
         recon = self._mean_v + ((vectors - self._mean_v) @ self._comp_v.T) @ self._comp_v
         total = float(((vectors - self._mean_v) ** 2).sum())
@@ -160,8 +178,13 @@ class TexturePCA:
 
     # ----------------------------------------------------------------------------- save / load
     def arrays(self) -> dict[str, np.ndarray]:
-        return {"mean": self.mean_, "components": self.components_, "explained_variance": self.explained_variance_,
-                "explained_variance_ratio": self.explained_variance_ratio_, "mask": self.mask}
+        return {
+            "mean": self.mean_,
+            "components": self.components_,
+            "explained_variance": self.explained_variance_,
+            "explained_variance_ratio": self.explained_variance_ratio_,
+            "mask": self.mask,
+        }
 
     @classmethod
     def from_arrays(cls, data) -> "TexturePCA":
@@ -181,7 +204,9 @@ def save_npz(path: str | Path, arrays: dict[str, np.ndarray], meta: dict) -> Pat
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.npz")
-    np.savez_compressed(tmp, **arrays, meta=np.array(json.dumps({"schema": MODEL_SCHEMA, **meta}, default=str)))
+    np.savez_compressed(
+        tmp, **arrays, meta=np.array(json.dumps({"schema": MODEL_SCHEMA, **meta}, default=str))
+    )
     tmp.replace(path)
     return path
 
@@ -195,5 +220,7 @@ def load_npz(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
             arrays = {k: data[k] for k in data.files if k != "meta"}
             meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
-        raise ConfigError(f"not an mkdata model file, or a truncated one ({str(exc) or type(exc).__name__})", path) from None
+        raise ConfigError(
+            f"not an mkdata model file, or a truncated one ({str(exc) or type(exc).__name__})", path
+        ) from None
     return arrays, meta

@@ -42,10 +42,10 @@ class ReconstructSettings:
 @dataclass(frozen=True, eq=False)
 class Reconstruction:
     """Attributes (maps (C, N, N) at the raster's size):
-        albedo: D'_c, bare: D_c, makeup_texture: the model's texture (residual or c, a),
-        diffuse_shading, specular, reconstruction: R; sh: (3, 9); codes: makeup code (K,);
-        albedo_coefficients; region_errors: mean |R - T_u| over the visible texels per region;
-        loss; history.
+    albedo: D'_c, bare: D_c, makeup_texture: the model's texture (residual or c, a),
+    diffuse_shading, specular, reconstruction: R; sh: (3, 9); codes: makeup code (K,);
+    albedo_coefficients; region_errors: mean |R - T_u| over the visible texels per region;
+    loss; history.
     """
 
     albedo: torch.Tensor
@@ -97,8 +97,14 @@ def _model_tensors(model, size: int, device):
     return mean, comps, variance
 
 
-def fit_with_makeup(texture, raster: UVRaster, prior: AlbedoPrior, makeup_model=None,
-                    settings: ReconstructSettings = ReconstructSettings(), progress=None) -> Reconstruction:
+def fit_with_makeup(
+    texture,
+    raster: UVRaster,
+    prior: AlbedoPrior,
+    makeup_model=None,
+    settings: ReconstructSettings = ReconstructSettings(),
+    progress=None,
+) -> Reconstruction:
     """Fit the portrait's unwrapped ``texture`` (T_u) with or without a makeup model."""
     device = texture.observed.device
     size = raster.size
@@ -116,13 +122,34 @@ def fit_with_makeup(texture, raster: UVRaster, prior: AlbedoPrior, makeup_model=
         if not raster.layout.name.startswith(model_layout):
             from mkdata.errors import ConfigError
 
-            raise ConfigError(f"the makeup model is in UV space {model_layout}, the portrait in {raster.layout.name}")
+            raise ConfigError(
+                f"the makeup model is in UV space {model_layout}, the portrait in "
+                f"{raster.layout.name}"
+            )
         mean, comps, variance = _model_tensors(makeup_model, fit, device)
-        model = _MakeupFit(small, coarse_settings, sh_init, mean, comps, variance, makeup_model.kind, settings.w_code)
+        model = _MakeupFit(
+            small,
+            coarse_settings,
+            sh_init,
+            mean,
+            comps,
+            variance,
+            makeup_model.kind,
+            settings.w_code,
+        )
     else:
         model = _CoarseModel(small, coarse_settings, sh_init)
-    history = optimise(model, small, target, weight, skin_w, normal, coarse_settings,
-                       made_up=model.made_up if makeup_model is not None else None, progress=progress)
+    history = optimise(
+        model,
+        small,
+        target,
+        weight,
+        skin_w,
+        normal,
+        coarse_settings,
+        made_up=model.made_up if makeup_model is not None else None,
+        progress=progress,
+    )
 
     with torch.no_grad():
         cover = raster.covered.float()
@@ -138,11 +165,22 @@ def fit_with_makeup(texture, raster: UVRaster, prior: AlbedoPrior, makeup_model=
         seen = texture.visibility > 0.5
         for region in REPORT_REGIONS:
             sel = seen & masks[region]
-            errors[region] = float((recon - texture.observed).abs().mean(0)[sel].mean()) if sel.any() else float("nan")
+            errors[region] = (
+                float((recon - texture.observed).abs().mean(0)[sel].mean())
+                if sel.any()
+                else float("nan")
+            )
         return Reconstruction(
-            albedo=albedo, bare=bare.clamp(0, 1) * cover,
+            albedo=albedo,
+            bare=bare.clamp(0, 1) * cover,
             makeup_texture=model.makeup_texture() * cover if makeup_model is not None else None,
-            diffuse_shading=shading * cover, specular=specular, reconstruction=recon, sh=model.sh.detach().clone(),
+            diffuse_shading=shading * cover,
+            specular=specular,
+            reconstruction=recon,
+            sh=model.sh.detach().clone(),
             codes=model.codes.detach().clone() if makeup_model is not None else None,
-            albedo_coefficients=model.gamma.detach().clone(), region_errors=errors,
-            loss=history[-1] if history else float("nan"), history=history)
+            albedo_coefficients=model.gamma.detach().clone(),
+            region_errors=errors,
+            loss=history[-1] if history else float("nan"),
+            history=history,
+        )

@@ -23,10 +23,14 @@ def sample_panels(model: MakeupModel, textures: np.ndarray) -> list[Panel]:
 
 
 def save_samples_sheet(model: MakeupModel, textures: np.ndarray, path: str | Path) -> Path:
-    return save_sheet(path, sample_panels(model, textures), columns=min(8, len(textures)), height=160)
+    return save_sheet(
+        path, sample_panels(model, textures), columns=min(8, len(textures)), height=160
+    )
 
 
-def save_components_sheet(model: MakeupModel, path: str | Path, n: int = 5, sigmas=(-2, -1, 0, 1, 2)) -> Path:
+def save_components_sheet(
+    model: MakeupModel, path: str | Path, n: int = 5, sigmas=(-2, -1, 0, 1, 2)
+) -> Path:
     """Row i: the mean plus sigma standard deviations of component i, shown as made-up faces."""
     mask = model.pca.mask.astype(np.float32)
     panels = []
@@ -39,7 +43,9 @@ def save_components_sheet(model: MakeupModel, path: str | Path, n: int = 5, sigm
     return save_sheet(path, panels, columns=len(sigmas), height=160)
 
 
-def save_curve_png(curves: dict[str, dict], path: str | Path, width: int = 520, height: int = 320) -> Path:
+def save_curve_png(
+    curves: dict[str, dict], path: str | Path, width: int = 520, height: int = 320
+) -> Path:
     """Line plot of RMSE against the number of components, one line per model kind."""
     image = Image.new("RGB", (width, height), (255, 255, 255))
     draw = ImageDraw.Draw(image)
@@ -52,7 +58,9 @@ def save_curve_png(curves: dict[str, dict], path: str | Path, width: int = 520, 
     kmax, vmax = max(all_k) or 1, max(all_v) * 1.05 or 1.0
     x = lambda k: left + (width - left - right) * k / kmax  # noqa: E731
     y = lambda v: height - bottom - (height - top - bottom) * v / vmax  # noqa: E731
-    draw.line([(left, top), (left, height - bottom), (width - right, height - bottom)], fill=(0, 0, 0))
+    draw.line(
+        [(left, top), (left, height - bottom), (width - right, height - bottom)], fill=(0, 0, 0)
+    )
     for t in range(5):
         v = vmax * t / 4
         draw.text((4, y(v) - 6), f"{v:.3f}", fill=(0, 0, 0))

@@ -36,16 +36,23 @@ RATIO_MAX = 4.0
 @dataclass(frozen=True, eq=False)
 class Composite:
     """Attributes:
-        image: (C, H, W) the edited photo (linear RGB).
-        changed: (H, W) bool, the pixels whose value differs from the photo's.
+    image: (C, H, W) the edited photo (linear RGB).
+    changed: (H, W) bool, the pixels whose value differs from the photo's.
     """
 
     image: torch.Tensor
     changed: torch.Tensor
 
 
-def composite_edit(photo: torch.Tensor, edited: torch.Tensor, original: torch.Tensor, view: FaceView,
-                   *, mode: str = "delta", feather: float = 0.01) -> Composite:
+def composite_edit(
+    photo: torch.Tensor,
+    edited: torch.Tensor,
+    original: torch.Tensor,
+    view: FaceView,
+    *,
+    mode: str = "delta",
+    feather: float = 0.01,
+) -> Composite:
     """Apply the change from ``original`` to ``edited`` (two (C, N, N) textures in the UV space
     of ``view.layout``) to the (C, H, W) linear ``photo`` (see the module docstring)."""
     if mode not in COMPOSITE_MODES:
@@ -63,7 +70,9 @@ def composite_edit(photo: torch.Tensor, edited: torch.Tensor, original: torch.Te
         change = view.full_size(bleed((new - old) * cover, cover, radius=radius))
         image = photo + view.full_size(alpha) * change
     else:
-        ratio = torch.where(old > RATIO_FLOOR, new / old.clamp(min=RATIO_FLOOR), torch.ones_like(new))
+        ratio = torch.where(
+            old > RATIO_FLOOR, new / old.clamp(min=RATIO_FLOOR), torch.ones_like(new)
+        )
         ratio = torch.where(new == old, torch.ones_like(new), ratio).clamp(0, RATIO_MAX)
         gain = view.full_size(bleed((ratio - 1) * cover, cover, radius=radius))
         image = photo * (1 + view.full_size(alpha) * gain)

@@ -15,7 +15,9 @@ def _kernel_cached(sigma: float, radius: int, device: str, dtype: torch.dtype) -
     return (k / k.sum()).to(device=device, dtype=dtype)
 
 
-def gaussian_kernel1d(sigma: float, radius: int | None = None, *, device=None, dtype=torch.float32) -> torch.Tensor:
+def gaussian_kernel1d(
+    sigma: float, radius: int | None = None, *, device=None, dtype=torch.float32
+) -> torch.Tensor:
     """Normalised 1D Gaussian of standard deviation ``sigma`` (pixels), length 2 * radius + 1.
 
     Kernels are cached (they are immutable: never modify the returned tensor in place).
@@ -26,7 +28,9 @@ def gaussian_kernel1d(sigma: float, radius: int | None = None, *, device=None, d
     return _kernel_cached(float(sigma), int(radius), str(torch.device(device or "cpu")), dtype)
 
 
-def gaussian_blur2d(image: torch.Tensor, sigma: float, kernel_size: int | None = None, padding: str = "reflect") -> torch.Tensor:
+def gaussian_blur2d(
+    image: torch.Tensor, sigma: float, kernel_size: int | None = None, padding: str = "reflect"
+) -> torch.Tensor:
     """Separable Gaussian blur.
 
     Args:

@@ -55,7 +55,9 @@ class FaceView:
         return out
 
 
-def face_view(geometry: FaceGeometry, layout: UVLayout, *, subdivision: int = 0, device="cpu") -> FaceView:
+def face_view(
+    geometry: FaceGeometry, layout: UVLayout, *, subdivision: int = 0, device="cpu"
+) -> FaceView:
     """Build the image-space view of a detected face.
 
     Args:
@@ -88,5 +90,9 @@ def face_view(geometry: FaceGeometry, layout: UVLayout, *, subdivision: int = 0,
     y0 = int(np.clip(np.floor(verts[:, 1].min()) - 2, 0, h))
     x1 = int(np.clip(np.ceil(verts[:, 0].max()) + 2, 0, w))
     y1 = int(np.clip(np.ceil(verts[:, 1].max()) + 2, 0, h))
-    frags = rasterize(v[:, :2], t.to(device), max(y1 - y0, 1), max(x1 - x0, 1), depth=v[:, 2], offset=(x0, y0))
-    return FaceView(layout=layout, vertices=v, normals=normals.to(device), fragments=frags, image_size=(h, w))
+    frags = rasterize(
+        v[:, :2], t.to(device), max(y1 - y0, 1), max(x1 - x0, 1), depth=v[:, 2], offset=(x0, y0)
+    )
+    return FaceView(
+        layout=layout, vertices=v, normals=normals.to(device), fragments=frags, image_size=(h, w)
+    )

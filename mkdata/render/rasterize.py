@@ -44,7 +44,8 @@ class Fragments:
         return self.triangle_id >= 0
 
     def interpolate(self, values: torch.Tensor, triangles: torch.Tensor) -> torch.Tensor:
-        """Interpolate per-vertex ``values`` (V, C) at every pixel -> (H, W, C), 0 where uncovered."""
+        """Interpolate per-vertex ``values`` (V, C) at every pixel -> (H, W, C), 0 where
+        uncovered."""
         tid = self.triangle_id.clamp(min=0)
         corner = values[triangles[tid]]  # (H, W, 3, C)
         out = (corner * self.barycentric[..., None].to(values.dtype)).sum(-2)
@@ -57,9 +58,13 @@ def _barycentric_setup(tri: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     m = torch.stack([tri[:, 1] - a, tri[:, 2] - a], dim=2)  # (F, 2, 2): columns e1, e2
     det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
     safe = torch.where(det.abs() > 1e-12, det, torch.ones_like(det))
-    inv = torch.stack(
-        [torch.stack([m[:, 1, 1], -m[:, 0, 1]], 1), torch.stack([-m[:, 1, 0], m[:, 0, 0]], 1)], 1
-    ) / safe[:, None, None]
+    inv = (
+        torch.stack(
+            [torch.stack([m[:, 1, 1], -m[:, 0, 1]], 1), torch.stack([-m[:, 1, 0], m[:, 0, 0]], 1)],
+            1,
+        )
+        / safe[:, None, None]
+    )
     inv = torch.where((det.abs() > 1e-12)[:, None, None], inv, torch.full_like(inv, float("nan")))
     return inv, a
 
@@ -94,7 +99,11 @@ def rasterize(
     device = vertices.device
     verts = vertices.to(torch.float64) - torch.tensor(offset, dtype=torch.float64, device=device)
     tris = triangles.to(device=device, dtype=torch.int64)
-    z = torch.zeros(len(verts), dtype=torch.float64, device=device) if depth is None else depth.to(device, torch.float64)
+    z = (
+        torch.zeros(len(verts), dtype=torch.float64, device=device)
+        if depth is None
+        else depth.to(device, torch.float64)
+    )
     tri_xy = verts[tris]  # (F, 3, 2)
     tri_z = z[tris]
     z_lo, z_hi = z.min(), z.max()
@@ -107,7 +116,9 @@ def rasterize(
     count = span[:, 0] * span[:, 1]
     inv, origin = _barycentric_setup(tri_xy)
 
-    key = torch.full((height * width,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=device)
+    key = torch.full(
+        (height * width,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=device
+    )
     order = torch.nonzero(count > 0).flatten()
     cum = torch.cumsum(count[order], 0)
     start = 0
@@ -121,7 +132,9 @@ def rasterize(
         start = stop
 
     empty = key == torch.iinfo(torch.int64).max
-    tid = torch.where(empty, torch.full_like(key, -1), key & ((1 << _ID_BITS) - 1)).view(height, width)
+    tid = torch.where(empty, torch.full_like(key, -1), key & ((1 << _ID_BITS) - 1)).view(
+        height, width
+    )
     bary, pix_depth = _pixel_barycentrics(tid, inv, origin, tri_z)
     return Fragments(triangle_id=tid, barycentric=bary, depth=pix_depth, offset=offset)
 
@@ -169,7 +182,11 @@ def _pixel_barycentrics(tid, inv, origin, tri_z):
 
 
 def rasterize_reference(
-    vertices: torch.Tensor, triangles: torch.Tensor, height: int, width: int, depth: torch.Tensor | None = None
+    vertices: torch.Tensor,
+    triangles: torch.Tensor,
+    height: int,
+    width: int,
+    depth: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Slow, obviously correct per-pixel loop; returns the (H, W) triangle-id map. For tests."""
     import numpy as np

@@ -26,7 +26,9 @@ class Rendered:
     alpha: torch.Tensor
 
 
-def texture_at_pixels(texture: torch.Tensor, view: FaceView, mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
+def texture_at_pixels(
+    texture: torch.Tensor, view: FaceView, mode: str = "bilinear"
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Look up a (C, N, N) texture at every covered pixel of the face window.
 
     Returns the (C, h, w) window of values and its (h, w) coverage mask.
@@ -57,7 +59,9 @@ def bleed(values: torch.Tensor, cover: torch.Tensor, radius: int = 2) -> torch.T
     return out
 
 
-def soft_face_alpha(cover: torch.Tensor, view: FaceView, feather: float = 0.01) -> tuple[torch.Tensor, int]:
+def soft_face_alpha(
+    cover: torch.Tensor, view: FaceView, feather: float = 0.01
+) -> tuple[torch.Tensor, int]:
     """The soft compositing mask of the face.
 
     Args:

@@ -19,8 +19,8 @@ import torch.nn.functional as F
 
 from mkdata.render.filters import erode, smoothstep
 from mkdata.render.mesh_view import FaceView
-from mkdata.uv.layout import UVRaster
 from mkdata.settings import UnwrapSettings
+from mkdata.uv.layout import UVRaster
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,9 @@ def unwrap(
     if image.ndim != 3 or image.shape[0] != 3:
         raise ValueError(f"image must be (3, H, W), got {tuple(image.shape)}")
     if tuple(image.shape[1:]) != tuple(view.image_size):
-        raise ValueError(f"image is {tuple(image.shape[1:])}, the face view was made for {view.image_size}")
+        raise ValueError(
+            f"image is {tuple(image.shape[1:])}, the face view was made for {view.image_size}"
+        )
     if raster.layout.n_vertices != view.layout.n_vertices:
         raise ValueError("raster and face view use different layouts (subdivision levels differ?)")
     device = image.device
@@ -107,7 +109,9 @@ def unwrap(
     sampled = visible & (cosine > 0)
     if mask is not None:
         on_mask = mask.to(device) > 0.5
-        sampled = sampled & (sample_image(on_mask[None].to(image.dtype), xy, mode="nearest")[0] > 0.5)
+        sampled = sampled & (
+            sample_image(on_mask[None].to(image.dtype), xy, mode="nearest")[0] > 0.5
+        )
         radius = int(round(settings.mask_erode_px * view.face_width / 256.0))
         clean = erode(on_mask, radius).to(image.dtype)
         visible = visible & (sample_image(clean[None], xy, mode="nearest")[0] > 0.5)

@@ -1,4 +1,5 @@
-"""Shading models of the paper (Sec. 3.1): SH Lambertian diffuse shading and the virtual light stage.
+"""Shading models of the paper (Sec. 3.1): SH Lambertian diffuse shading and the virtual light
+stage.
 
 All functions are pure, batched and device-agnostic. Normals and light directions live in the image
 frame (x right, y down, z away from the camera); the camera looks along +z, so the direction from

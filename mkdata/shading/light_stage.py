@@ -18,7 +18,8 @@ VIEW_DIRECTION = (0.0, 0.0, -1.0)
 
 
 def icosahedron_directions(*, device=None, dtype=torch.float32) -> torch.Tensor:
-    """(20, 3) unit directions to the face centres of a regular icosahedron (deterministic order)."""
+    """(20, 3) unit directions to the face centres of a regular icosahedron (deterministic
+    order)."""
     phi = (1 + math.sqrt(5)) / 2
     verts = []
     for a in (-1.0, 1.0):
@@ -36,7 +37,13 @@ def icosahedron_directions(*, device=None, dtype=torch.float32) -> torch.Tensor:
                     faces.append((i, j, k))
     centres = F.normalize(v[torch.tensor(faces)].mean(1), dim=1)
     # order: towards the camera first (most negative z), then by angle, for readable parameters
-    order = sorted(range(len(centres)), key=lambda i: (round(float(centres[i, 2]), 6), float(torch.atan2(centres[i, 1], centres[i, 0]))))
+    order = sorted(
+        range(len(centres)),
+        key=lambda i: (
+            round(float(centres[i, 2]), 6),
+            float(torch.atan2(centres[i, 1], centres[i, 0])),
+        ),
+    )
     return centres[order].to(device=device, dtype=dtype)
 
 
@@ -61,7 +68,9 @@ def blinn_phong(
     half = F.normalize(directions + view, dim=-1)  # (B, L, 3)
     n_dot_h = torch.einsum("bchw,blc->blhw", normals, half).clamp(min=0.0, max=1.0)
     n_dot_l = torch.einsum("bchw,blc->blhw", normals, directions)
-    lobe = torch.exp(shininess[..., None, None] * torch.log(n_dot_h.clamp(min=1e-6))) * (n_dot_l > 0)
+    lobe = torch.exp(shininess[..., None, None] * torch.log(n_dot_h.clamp(min=1e-6))) * (
+        n_dot_l > 0
+    )
     return (intensities[..., None, None] * lobe).sum(1, keepdim=True)
 
 
@@ -85,7 +94,10 @@ class LightStage:
         """(B, 3, H, W) normals -> (B, 1, H, W) specular shading."""
         b = normals.shape[0]
         return blinn_phong(
-            normals, self.directions.expand(b, -1, -1), self.intensities.expand(b, -1), self.shininess.expand(b, -1)
+            normals,
+            self.directions.expand(b, -1, -1),
+            self.intensities.expand(b, -1),
+            self.shininess.expand(b, -1),
         )
 
     def to_dict(self) -> dict:

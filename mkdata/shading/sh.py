@@ -8,7 +8,8 @@ shading is simply ``D^S(n) = sum_k L_k Y_k(n)``. The order of the 9 functions is
     Y4 = a2 c2 x y,  Y5 = a2 c2 y z,  Y6 = a2 c2 / (2 sqrt 3) (3 z^2 - 1),
     Y7 = a2 c2 x z,  Y8 = a2 c2 / 2 (x^2 - y^2)
 
-with c0 = 1 / sqrt(4 pi), c1 = sqrt(3 / (4 pi)), c2 = sqrt(15 / (4 pi)), and (x, y, z) the unit normal
+with c0 = 1 / sqrt(4 pi), c1 = sqrt(3 / (4 pi)), c2 = sqrt(15 / (4 pi)), and (x, y, z) the unit
+normal
 in the image frame. Coefficients are stored as (B, 3, 9): channel-major, R G B.
 """
 
@@ -112,7 +113,13 @@ class _SHShading(torch.autograd.Function):
         flat = grad.reshape(b, 3, h * w)
         grad_normals = grad_coefficients = None
         if ctx.needs_input_grad[1]:
-            grad_coefficients = torch.cat([DC * flat.sum(-1, keepdim=True), torch.bmm(flat, basis.view(b, 8, h * w).transpose(1, 2))], -1)
+            grad_coefficients = torch.cat(
+                [
+                    DC * flat.sum(-1, keepdim=True),
+                    torch.bmm(flat, basis.view(b, 8, h * w).transpose(1, 2)),
+                ],
+                -1,
+            )
         if ctx.needs_input_grad[0]:
             g = torch.bmm(coefficients[..., 1:].transpose(1, 2), flat).view(b, 8, h, w)
             x, y, z = normals.unbind(1)
@@ -121,13 +128,21 @@ class _SHShading(torch.autograd.Function):
             gx, gy, gz = grad_normals.unbind(1)
             # dY/dx: K1 (Y1), K4 y (Y4), K4 z (Y7), 2 K8 x (Y8); dY/dy: K1, K4 x, K4 z (Y5),
             # -2 K8 y; dY/dz: K1, K4 y (Y5), 6 K6 z (Y6), K4 x (Y7)
-            torch.mul(g4, y, out=gx).add_(g7 * z).mul_(_K4).add_(g1, alpha=_K1).add_(g8 * x, alpha=2 * _K8)
-            torch.mul(g4, x, out=gy).add_(g5 * z).mul_(_K4).add_(g2, alpha=_K1).sub_(g8 * y, alpha=2 * _K8)
-            torch.mul(g5, y, out=gz).add_(g7 * x).mul_(_K4).add_(g3, alpha=_K1).add_(g6 * z, alpha=6 * _K6)
+            torch.mul(g4, y, out=gx).add_(g7 * z).mul_(_K4).add_(g1, alpha=_K1).add_(
+                g8 * x, alpha=2 * _K8
+            )
+            torch.mul(g4, x, out=gy).add_(g5 * z).mul_(_K4).add_(g2, alpha=_K1).sub_(
+                g8 * y, alpha=2 * _K8
+            )
+            torch.mul(g5, y, out=gz).add_(g7 * x).mul_(_K4).add_(g3, alpha=_K1).add_(
+                g6 * z, alpha=6 * _K6
+            )
         return grad_normals, grad_coefficients
 
 
-def sh_uniform(batch: int = 1, level: float = 1.0, *, device=None, dtype=torch.float32) -> torch.Tensor:
+def sh_uniform(
+    batch: int = 1, level: float = 1.0, *, device=None, dtype=torch.float32
+) -> torch.Tensor:
     """(B, 3, 9) coefficients of a uniform white environment giving shading ``level``."""
     c = torch.zeros(batch, 3, 9, device=device, dtype=dtype)
     c[..., 0] = level / DC
@@ -140,7 +155,9 @@ def dominant_direction(coefficients: torch.Tensor) -> torch.Tensor:
     The luminance-weighted l = 1 coefficients are proportional to the direction of a dominant
     distant light. Input (B, 3, 9), output (B, 3).
     """
-    weights = torch.tensor([0.2126, 0.7152, 0.0722], device=coefficients.device, dtype=coefficients.dtype)
+    weights = torch.tensor(
+        [0.2126, 0.7152, 0.0722], device=coefficients.device, dtype=coefficients.dtype
+    )
     first = torch.einsum("c,bck->bk", weights, coefficients[..., 1:4])
     return torch.nn.functional.normalize(first, dim=-1)
 
@@ -155,7 +172,11 @@ def fibonacci_sphere(n: int, *, device=None, dtype=torch.float32) -> torch.Tenso
 
 
 def fit_directional_light(
-    coefficients: torch.Tensor, normals: torch.Tensor, *, candidates: int = 600, weights: torch.Tensor | None = None
+    coefficients: torch.Tensor,
+    normals: torch.Tensor,
+    *,
+    candidates: int = 600,
+    weights: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, float, float]:
     """The distant light (plus ambient) that best explains SH shading on a set of normals.
 
@@ -172,10 +193,16 @@ def fit_directional_light(
     Returns:
         (d, I, a): unit direction towards the light, intensity and ambient.
     """
-    weights_rgb = torch.tensor([0.2126, 0.7152, 0.0722], dtype=torch.float64, device=coefficients.device)
+    weights_rgb = torch.tensor(
+        [0.2126, 0.7152, 0.0722], dtype=torch.float64, device=coefficients.device
+    )
     n = normals.to(torch.float64)
     target = sh_basis(n) @ (weights_rgb @ coefficients.to(torch.float64))  # (M,)
-    w = torch.ones(len(n), dtype=torch.float64, device=n.device) if weights is None else weights.to(torch.float64)
+    w = (
+        torch.ones(len(n), dtype=torch.float64, device=n.device)
+        if weights is None
+        else weights.to(torch.float64)
+    )
 
     def solve(dirs: torch.Tensor):
         lobe = (n @ dirs.T).clamp(min=0)  # (M, D)
@@ -189,10 +216,14 @@ def fit_directional_light(
         k = int(torch.argmin(resid))
         return dirs[k], float(intensity[k]), float(ambient[k])
 
-    best, intensity, ambient = solve(fibonacci_sphere(candidates, device=n.device, dtype=torch.float64))
+    best, intensity, ambient = solve(
+        fibonacci_sphere(candidates, device=n.device, dtype=torch.float64)
+    )
     step = 2.0 / math.sqrt(candidates)
     for _ in range(5):
-        local = torch.nn.functional.normalize(best + step * fibonacci_sphere(200, device=n.device, dtype=torch.float64), dim=-1)
+        local = torch.nn.functional.normalize(
+            best + step * fibonacci_sphere(200, device=n.device, dtype=torch.float64), dim=-1
+        )
         best, intensity, ambient = solve(torch.cat([best[None], local]))
         step /= 3
     return best.to(coefficients.dtype), intensity, ambient

@@ -28,10 +28,10 @@ from mkdata.geometry.vectors import normalize
 from mkdata.losses import masked_l1
 from mkdata.priors import AlbedoPrior
 from mkdata.render.unwrap import UVTexture
+from mkdata.settings import CoarseSettings
 from mkdata.shading.light_stage import LightStage, blinn_phong, icosahedron_directions
 from mkdata.shading.sh import DC, sh_shading
 from mkdata.uv.layout import UVRaster
-from mkdata.settings import CoarseSettings
 
 
 @dataclass(frozen=True)
@@ -97,25 +97,36 @@ class _CoarseModel(torch.nn.Module):
         self.delta = torch.nn.Parameter(torch.zeros(prior.specular_basis.shape[0], device=device))
         self.intensity_raw = torch.nn.Parameter(torch.full((20,), -4.0, device=device))
         self.offset = torch.nn.Parameter(torch.zeros(20, 3, device=device))
-        self.log_shininess = torch.nn.Parameter(torch.full((20,), math.log(settings.shininess_init), device=device))
+        self.log_shininess = torch.nn.Parameter(
+            torch.full((20,), math.log(settings.shininess_init), device=device)
+        )
         self.register_buffer("base", icosahedron_directions(device=device))
 
     def light_stage(self) -> LightStage:
         offset = self.settings.max_direction_offset * torch.tanh(self.offset)
         directions = F.normalize(self.base + offset, dim=-1)
-        return LightStage(directions, F.softplus(self.intensity_raw), self.log_shininess.exp().clamp(self.settings.min_shininess, 2000), self.base)
+        return LightStage(
+            directions,
+            F.softplus(self.intensity_raw),
+            self.log_shininess.exp().clamp(self.settings.min_shininess, 2000),
+            self.base,
+        )
 
     def materials(self, prior: AlbedoPrior) -> tuple[torch.Tensor, torch.Tensor]:
         albedo = prior.mean + torch.einsum("k,kchw->chw", self.gamma, prior.basis)
         albedo = albedo * self.gain[:, None, None] + self.bias[:, None, None]
-        specular = prior.specular_mean + torch.einsum("k,kchw->chw", self.delta, prior.specular_basis)
+        specular = prior.specular_mean + torch.einsum(
+            "k,kchw->chw", self.delta, prior.specular_basis
+        )
         return albedo, specular.clamp(min=0)
 
     def forward(self, prior: AlbedoPrior, normal: torch.Tensor):
         albedo, spec_albedo = self.materials(prior)
         stage = self.light_stage()
         shading = sh_shading(normal[None], self.sh[None])[0]
-        spec_shading = blinn_phong(normal[None], stage.directions[None], stage.intensities[None], stage.shininess[None])[0]
+        spec_shading = blinn_phong(
+            normal[None], stage.directions[None], stage.intensities[None], stage.shininess[None]
+        )[0]
         return albedo, spec_albedo, shading, spec_shading, stage
 
     def regulariser(self) -> torch.Tensor:
@@ -131,7 +142,8 @@ class _CoarseModel(torch.nn.Module):
 
 def fit_targets(texture: UVTexture, raster: UVRaster, fit: int):
     """T_u at the fit size, normalised by its visibility, with its weights, the skin weights and
-    the texel normals: (target (3, n, n), weight (1, n, n), skin weight (1, n, n), normal (3, n, n))."""
+    the texel normals: (target (3, n, n), weight (1, n, n), skin weight (1, n, n), normal (3, n,
+    n))."""
     masks = raster.masks
     vis = texture.visibility * masks["skin"].float()
     target = downsample(texture.observed * vis, fit) / downsample(vis[None], fit).clamp(min=1e-6)
@@ -141,12 +153,23 @@ def fit_targets(texture: UVTexture, raster: UVRaster, fit: int):
     return target, weight, skin_w, normal
 
 
-def optimise(model: _CoarseModel, prior: AlbedoPrior, target, weight, skin_w, normal, settings: CoarseSettings,
-             *, made_up=None, progress=None) -> list[float]:
+def optimise(
+    model: _CoarseModel,
+    prior: AlbedoPrior,
+    target,
+    weight,
+    skin_w,
+    normal,
+    settings: CoarseSettings,
+    *,
+    made_up=None,
+    progress=None,
+) -> list[float]:
     """The coarse step's optimisation (Eq. 6-7) of ``model`` against the fit-size ``target``.
 
     The skin-tone gain starts at the observed skin tone over the prior's. ``made_up`` maps the
-    model's albedo to the one that is rendered (the makeup model of :mod:`mkdata.model.reconstruct`);
+    model's albedo to the one that is rendered (the makeup model of
+    :mod:`mkdata.model.reconstruct`);
     the skin-tone term compares the rendered albedo. Returns the loss per iteration.
     """
     observed_mean = (target * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
@@ -164,7 +187,9 @@ def optimise(model: _CoarseModel, prior: AlbedoPrior, target, weight, skin_w, no
         photo = masked_l1(recon[None], target[None], weight[None])
         albedo_mean = (albedo * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
         skin = (albedo_mean - observed_mean).abs().mean()
-        loss = settings.w_photo * photo + settings.w_skin * skin + settings.w_reg * model.regulariser()
+        loss = (
+            settings.w_photo * photo + settings.w_skin * skin + settings.w_reg * model.regulariser()
+        )
         loss.backward()
         optimiser.step()
         history.append(float(loss.detach()))
@@ -213,7 +238,17 @@ def fit_coarse(
             specular_shading=spec_shading * cover,
             specular=spec_albedo * spec_shading * cover,
             sh=model.sh.detach().clone(),
-            light_stage=LightStage(*(t.detach().clone() for t in (stage.directions, stage.intensities, stage.shininess, stage.base_directions))),
+            light_stage=LightStage(
+                *(
+                    t.detach().clone()
+                    for t in (
+                        stage.directions,
+                        stage.intensities,
+                        stage.shininess,
+                        stage.base_directions,
+                    )
+                )
+            ),
             skin_gain=model.gain.detach().clone(),
             skin_bias=model.bias.detach().clone(),
             albedo_coefficients=model.gamma.detach().clone(),

@@ -8,7 +8,8 @@ the other side), then
    image's label-map mask) keep their observed value, however grazing the angle; only hidden,
    occluded, off-image or masked-out texels are completed. Without a label map ``sampled`` is
    None and texels seen badly are completed as below;
-1. mirror: those of them seen badly (visibility < ``good``) take the mirror texel's value, weighted by
+1. mirror: those of them seen badly (visibility < ``good``) take the mirror texel's value, weighted
+by
    both visibilities, where the mirror side was seen better;
 2. fill: what is still unseen is filled smoothly from its surroundings (push-pull pyramid, then
    Jacobi relaxation of the Laplace equation on the filled texels), so the seam is continuous;
@@ -56,11 +57,19 @@ class Completer(Protocol):
 
     name: str
 
-    def complete(self, observed: torch.Tensor, visibility: torch.Tensor, raster: UVRaster, coarse: CoarseMaterials,
-                 sampled: torch.Tensor | None = None) -> Completion: ...
+    def complete(
+        self,
+        observed: torch.Tensor,
+        visibility: torch.Tensor,
+        raster: UVRaster,
+        coarse: CoarseMaterials,
+        sampled: torch.Tensor | None = None,
+    ) -> Completion: ...
 
 
-def push_pull_fill(values: torch.Tensor, known: torch.Tensor, domain: torch.Tensor, relax: int = 30) -> torch.Tensor:
+def push_pull_fill(
+    values: torch.Tensor, known: torch.Tensor, domain: torch.Tensor, relax: int = 30
+) -> torch.Tensor:
     """Fill (C, N, N) ``values`` outside ``known`` (N, N) inside ``domain`` smoothly.
 
     Push-pull: known values are averaged down a pyramid and pulled back up into the unknown
@@ -81,7 +90,11 @@ def push_pull_fill(values: torch.Tensor, known: torch.Tensor, domain: torch.Tens
         filled = torch.where(w > 0.999, own, w * own + (1 - w) * up)
     out = torch.where(known[None, None], values[None], filled)
     free = (domain & ~known)[None, None]
-    kernel = torch.tensor([[0.0, 0.25, 0.0], [0.25, 0.0, 0.25], [0.0, 0.25, 0.0]], dtype=values.dtype, device=values.device)
+    kernel = torch.tensor(
+        [[0.0, 0.25, 0.0], [0.25, 0.0, 0.25], [0.0, 0.25, 0.0]],
+        dtype=values.dtype,
+        device=values.device,
+    )
     kernel = kernel.view(1, 1, 3, 3).expand(values.shape[0], 1, 3, 3)
     for _ in range(relax):
         avg = F.conv2d(F.pad(out, (1, 1, 1, 1), mode="replicate"), kernel, groups=values.shape[0])
@@ -109,8 +122,14 @@ class MirrorCompleter:
     keep_sampled: bool = True
     name: str = "mirror"
 
-    def complete(self, observed: torch.Tensor, visibility: torch.Tensor, raster: UVRaster, coarse: CoarseMaterials,
-                 sampled: torch.Tensor | None = None) -> Completion:
+    def complete(
+        self,
+        observed: torch.Tensor,
+        visibility: torch.Tensor,
+        raster: UVRaster,
+        coarse: CoarseMaterials,
+        sampled: torch.Tensor | None = None,
+    ) -> Completion:
         face = raster.covered
         shading = coarse.diffuse_shading.clamp(min=0.05)
         albedo = ((observed - coarse.specular) / shading).clamp(0, 2)
@@ -123,7 +142,9 @@ class MirrorCompleter:
             keep, seen = keep | sampled, seen | sampled
         keep, seen = keep & face, seen & face
         own_w = visibility * (visibility >= self.seen)
-        own_w = torch.where(keep, own_w.clamp(min=self.seen), own_w)  # kept texels are known to the fill
+        own_w = torch.where(
+            keep, own_w.clamp(min=self.seen), own_w
+        )  # kept texels are known to the fill
         blend = ~keep & (mirrored_vis > own_w) & face
         mirror_w = torch.where(blend, mirrored_vis, torch.zeros_like(mirrored_vis))
         total = own_w + mirror_w

@@ -72,18 +72,34 @@ def decompose(
     seconds = {}
     start = time.perf_counter()
     coarse = fit_coarse(
-        unwrapped.texture, raster, prior.resized(raster.size).to(raster.device), config.coarse,
-        progress=None if progress is None else (lambda i, loss: progress("coarse", i + 1, config.coarse.iterations)),
+        unwrapped.texture,
+        raster,
+        prior.resized(raster.size).to(raster.device),
+        config.coarse,
+        progress=None
+        if progress is None
+        else (lambda i, loss: progress("coarse", i + 1, config.coarse.iterations)),
     )
     seconds["coarse"] = time.perf_counter() - start
     start = time.perf_counter()
-    completion = completer.complete(unwrapped.texture.observed, unwrapped.texture.visibility, raster, coarse,
-                                    sampled=unwrapped.texture.sampled)
+    completion = completer.complete(
+        unwrapped.texture.observed,
+        unwrapped.texture.visibility,
+        raster,
+        coarse,
+        sampled=unwrapped.texture.sampled,
+    )
     seconds["completion"] = time.perf_counter() - start
     start = time.perf_counter()
     refined = refine(
-        completion.texture, raster.covered, coarse, config.refine, perceptual=perceptual,
-        progress=None if progress is None else (lambda done, total, loss: progress("refine", done, total)),
+        completion.texture,
+        raster.covered,
+        coarse,
+        config.refine,
+        perceptual=perceptual,
+        progress=None
+        if progress is None
+        else (lambda done, total, loss: progress("refine", done, total)),
     )
     seconds["refine"] = time.perf_counter() - start
     return Decomposition(unwrapped, coarse, completion, refined, seconds)
@@ -128,12 +144,16 @@ def decomposition_metrics(result: Decomposition, extra_renders: dict | None = No
     skin = observed & u.raster.masks["skin_only"]
     return {
         "uv": {
-            "refined_vs_completed_rmse_face": rmse(r.reconstruction, result.completion.texture, u.raster.covered),
+            "refined_vs_completed_rmse_face": rmse(
+                r.reconstruction, result.completion.texture, u.raster.covered
+            ),
             "refined_vs_observed_rmse": rmse(r.reconstruction, u.texture.observed, observed),
             "refined_vs_observed_rmse_skin": rmse(r.reconstruction, u.texture.observed, skin),
             "coarse_vs_observed_rmse": rmse(c.reconstruction, u.texture.observed, observed),
             "observed_fraction": float(observed.float().sum() / u.raster.covered.float().sum()),
-            "filled_fraction": float(result.completion.filled.float().sum() / u.raster.covered.float().sum()),
+            "filled_fraction": float(
+                result.completion.filled.float().sum() / u.raster.covered.float().sum()
+            ),
         },
         "image_table1_srgb": table1_metrics(result, extra_renders),
         "losses": {"coarse": c.loss, "refine": r.loss, "refine_terms": r.terms},
@@ -159,7 +179,8 @@ def lighting_record(result: Decomposition) -> dict:
     return {
         "schema": "lighting-v1",
         "frame": "image: x right, y down, z away from the camera",
-        "sh_basis": "mkdata.shading.sh (Lambertian-convolved real SH, l <= 2, order 1, x, y, z, xy, yz, 3z^2-1, xz, x^2-y^2)",
+        "sh_basis": "mkdata.shading.sh (Lambertian-convolved real SH, l <= 2, order 1, x, y, z, "
+        "xy, yz, 3z^2-1, xz, x^2-y^2)",
         "sh_coarse": c.sh.tolist(),
         "sh_refined": r.sh.tolist(),
         # the distant light that best explains the shading on the observed normals (the l = 1
@@ -229,18 +250,34 @@ def write_decomposition(
     metrics.json, previews/ and sheet.png."""
     outdir = Path(outdir)
     layers = {**material_layers(result), **(extra_layers or {})}
-    paths = {"materials.exr": write_exr(
-        outdir / "materials.exr", layers, kind="materials",
-        attributes={"mkdata:uv_layout": result.unwrapped.layout.name, "mkdata:source": result.unwrapped.image.path,
-                    "mkdata:pipeline": config.name, "mkdata:config_hash": config.config_hash, **(attributes or {})},
-    )}
+    paths = {
+        "materials.exr": write_exr(
+            outdir / "materials.exr",
+            layers,
+            kind="materials",
+            attributes={
+                "mkdata:uv_layout": result.unwrapped.layout.name,
+                "mkdata:source": result.unwrapped.image.path,
+                "mkdata:pipeline": config.name,
+                "mkdata:config_hash": config.config_hash,
+                **(attributes or {}),
+            },
+        )
+    }
     write_previews(outdir / "previews", layers)
-    metrics = {"pipeline": config.name, "config_hash": config.config_hash, **decomposition_metrics(result)}
+    metrics = {
+        "pipeline": config.name,
+        "config_hash": config.config_hash,
+        **decomposition_metrics(result),
+    }
     from mkdata.steps.unwrap import geometry_record
 
     geometry = {**geometry_record(result.unwrapped), "subdivision": config.subdivision}
-    for name, record in (("lighting.json", lighting_record(result)), ("metrics.json", json_safe(metrics)),
-                         ("geometry.json", geometry)):
+    for name, record in (
+        ("lighting.json", lighting_record(result)),
+        ("metrics.json", json_safe(metrics)),
+        ("geometry.json", geometry),
+    ):
         tmp = outdir / f".{name}.tmp"
         tmp.write_text(json.dumps(record, indent=1))
         tmp.replace(outdir / name)
@@ -257,13 +294,18 @@ def decomposition_panels(result: Decomposition) -> list[Panel]:
     render = render_back(r.reconstruction, u.view, photo).image
     return [
         Panel(u.image.linear, "input"),
-        Panel(over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0), "T_u observed"),
+        Panel(
+            over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0),
+            "T_u observed",
+        ),
         Panel(over_checker(to_hwc(comp.texture), face), "T_f completed"),
         Panel(to_hwc(comp.filled.float()), "filled", data=True),
         Panel(over_checker(to_hwc(c.albedo), face), "D_c coarse albedo"),
         Panel(over_checker(to_hwc(r.albedo), face), "D_f albedo"),
         Panel(to_hwc(r.normal) * 0.5 + 0.5, "N_f normal", data=True),
         Panel(over_checker(to_hwc(r.diffuse_shading) * 0.5, face), "D^S shading (x0.5)"),
-        Panel(over_checker(np.repeat(to_hwc(r.specular), 3, axis=2) * 4, face), "R_f^s specular (x4)"),
+        Panel(
+            over_checker(np.repeat(to_hwc(r.specular), 3, axis=2) * 4, face), "R_f^s specular (x4)"
+        ),
         Panel(to_hwc(render), "R_f over the photo"),
     ]

@@ -16,8 +16,8 @@ from mkdata.errors import ConfigError, SchemaError
 from mkdata.io.exr import read_exr, write_exr
 from mkdata.makeup.bare_subspace import BareSubspace
 from mkdata.makeup.prior_extractor import PriorExtractor
-from mkdata.steps.decompose import write_previews
 from mkdata.makeup.synthetic import MadeUp
+from mkdata.steps.decompose import write_previews
 from mkdata.uv.layout import UVRaster, load_layout, rasterize_layout
 
 
@@ -27,8 +27,10 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     - ``prior``: the default, no checkpoint and no data;
     - ``prior:MODEL.npz``: the default with a bare-skin subspace, an ``albedo`` model of
       ``mkdata model fit DATASET --kind albedo --where "label == 'non-makeup'"`` (``mkdata build``
-      fits its own into ``DATASET/models/``: ``prior:dataset``, :mod:`mkdata.dataset.bare_subspaces`);
-    - ``prior:DATASET``, resolved first by :func:`mkdata.dataset.bare_subspaces.resolve_extractor_spec`
+      fits its own into ``DATASET/models/``: ``prior:dataset``,
+      :mod:`mkdata.dataset.bare_subspaces`);
+    - ``prior:DATASET``, resolved first by
+    :func:`mkdata.dataset.bare_subspaces.resolve_extractor_spec`
       into the file of the dataset's own subspace, fitted on all its non-makeup faces;
     - ``prior:NATURAL.json``: the default with the natural colours of other bare faces
       (``mkdata train prior``) instead of the shipped ones;
@@ -37,11 +39,18 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     if spec == "prior":
         return PriorExtractor()
     if spec == "prior:dataset":
-        raise ConfigError("'prior:dataset' (the subspaces of a dataset's own non-makeup faces) is for mkdata build; "
-                          "here give 'prior', 'prior:MODEL.npz' (e.g. DATASET/models/bare-full-*.npz) or a checkpoint")
+        raise ConfigError(
+            "'prior:dataset' (the subspaces of a dataset's own non-makeup faces) is for mkdata "
+            "build; "
+            "here give 'prior', 'prior:MODEL.npz' (e.g. DATASET/models/bare-full-*.npz) or a "
+            "checkpoint"
+        )
     if spec.startswith("prior:") and Path(spec.removeprefix("prior:")).is_dir():
-        raise ConfigError("prior:DATASET names a dataset folder: resolve it to its subspace file first "
-                          "(mkdata.dataset.bare_subspaces.resolve_extractor_spec; the CLI does)", spec.removeprefix("prior:"))
+        raise ConfigError(
+            "prior:DATASET names a dataset folder: resolve it to its subspace file first "
+            "(mkdata.dataset.bare_subspaces.resolve_extractor_spec; the CLI does)",
+            spec.removeprefix("prior:"),
+        )
     if spec.startswith("prior:") and spec.endswith(".json"):
         from mkdata.makeup.natural_colours import NaturalColours
 
@@ -50,7 +59,10 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
         return PriorExtractor(bare_subspace=BareSubspace.load(spec.removeprefix("prior:")))
     path = Path(spec)
     if not path.is_file():
-        raise ConfigError("no such extractor checkpoint (give 'prior' or a file from mkdata train extractor)", path)
+        raise ConfigError(
+            "no such extractor checkpoint (give 'prior' or a file from mkdata train extractor)",
+            path,
+        )
     from mkdata.makeup.training import LearnedExtractor
 
     return LearnedExtractor(path, device=device)
@@ -66,13 +78,21 @@ def made_up_layers(made: MadeUp) -> dict[str, np.ndarray]:
     }
 
 
-def extract_albedo(albedo: torch.Tensor, raster: UVRaster, extractor=None, *, visibility: torch.Tensor | None = None) -> MadeUp:
+def extract_albedo(
+    albedo: torch.Tensor,
+    raster: UVRaster,
+    extractor=None,
+    *,
+    visibility: torch.Tensor | None = None,
+) -> MadeUp:
     """Run an extractor on a (3, N, N) albedo in the UV space of ``raster``; ``visibility``
     (N, N), where known, tells which texels the photo showed (the rest was completed)."""
     return (extractor or load_extractor()).extract(albedo, raster, visibility=visibility)
 
 
-def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout: str | None = None) -> tuple[MadeUp, dict]:
+def extract_materials(
+    outdir: str | Path, *, extractor: str = "prior", uv_layout: str | None = None
+) -> tuple[MadeUp, dict]:
     """Add the makeup layers to ``outdir/materials.exr``; returns the result and the written paths.
     The EXR records the extractor's spec (``prior:DATASET`` resolved beforehand to its file)."""
     outdir = Path(outdir)
@@ -85,11 +105,17 @@ def extract_materials(outdir: str | Path, *, extractor: str = "prior", uv_layout
         raise SchemaError("materials.exr has no 'albedo' layer", path)
     layout_name = exr.attributes.get("mkdata:uv_layout", "mp468-v1")
     if uv_layout is None and str(layout_name).startswith("obj:"):
-        raise ConfigError(f"materials.exr is in layout {layout_name!r}: pass --uv-layout FILE.obj", path)
+        raise ConfigError(
+            f"materials.exr is in layout {layout_name!r}: pass --uv-layout FILE.obj", path
+        )
     layout = load_layout(uv_layout or layout_name)
     albedo = torch.from_numpy(exr.layer("albedo")).permute(2, 0, 1).contiguous()
     raster = rasterize_layout(layout, albedo.shape[-1])
-    visibility = torch.from_numpy(exr.layer("visibility")[..., 0].copy()) if "visibility" in exr.layers else None
+    visibility = (
+        torch.from_numpy(exr.layer("visibility")[..., 0].copy())
+        if "visibility" in exr.layers
+        else None
+    )
     made = extract_albedo(albedo, raster, model, visibility=visibility)
     layers = {**exr.layers, **made_up_layers(made)}
     attributes = {**exr.provenance(), "mkdata:extractor": extractor}

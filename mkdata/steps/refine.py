@@ -38,9 +38,9 @@ from mkdata.losses import (
     total_variation,
 )
 from mkdata.render.filters import gaussian_blur2d
+from mkdata.settings import RefineSettings
 from mkdata.shading.sh import sh_shading
 from mkdata.steps.coarse import CoarseMaterials
-from mkdata.settings import RefineSettings
 
 
 @dataclass(frozen=True)
@@ -102,7 +102,8 @@ class _Targets:
 
 
 def _margin(weight: torch.Tensor) -> int:
-    """Smallest distance in texels from a texel with weight > 0 to the border of (n, n) ``weight``."""
+    """Smallest distance in texels from a texel with weight > 0 to the border of (n, n)
+    ``weight``."""
     ys, xs = torch.nonzero(weight > 0, as_tuple=True)
     if len(ys) == 0:
         return 0
@@ -110,7 +111,9 @@ def _margin(weight: torch.Tensor) -> int:
     return int(min(ys.min(), xs.min(), n_rows - 1 - ys.max(), n_cols - 1 - xs.max()))
 
 
-def _masked_resize(x: torch.Tensor, weight: torch.Tensor, size: int, where: torch.Tensor | None = None) -> torch.Tensor:
+def _masked_resize(
+    x: torch.Tensor, weight: torch.Tensor, size: int, where: torch.Tensor | None = None
+) -> torch.Tensor:
     """Resize (C, n, n) maps using only the texels with weight (1, n, n) > 0: the resampled value
     of a texel near the mask's edge is the average of the face texels it covers, not a mix with
     the background. Texels with no face texel nearby, and those outside ``where`` (a (1, size,
@@ -120,7 +123,14 @@ def _masked_resize(x: torch.Tensor, weight: torch.Tensor, size: int, where: torc
     return torch.where(use, num / den.clamp(min=1e-6), _resize(x, size))
 
 
-def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = False, settings: RefineSettings | None = None) -> _Targets:
+def _targets(
+    target,
+    face,
+    coarse: CoarseMaterials,
+    size: int,
+    masked: bool = False,
+    settings: RefineSettings | None = None,
+) -> _Targets:
     full = face.float()[None]
     if masked and size < face.shape[-1]:
         # a coarser level weights each texel by the face area it covers and averages only face
@@ -135,17 +145,25 @@ def _targets(target, face, coarse: CoarseMaterials, size: int, masked: bool = Fa
 
         def down(x):
             return _resize(x, size)
+
     small_target = down(target)[None]
     albedo = down(coarse.albedo)[None]
     normal = normalize(down(coarse.normal), dim=0, eps=1e-6)[None]
     specular = down(coarse.specular.mean(0, keepdim=True))[None]
     prior_target = prior_weight = None
     if settings is not None:
-        per_channel = torch.tensor([settings.w_albedo / 3] * 3 + [settings.w_normal / 3] * 3 + [settings.w_specular],
-                                   dtype=w.dtype, device=w.device).view(1, 7, 1, 1)
+        per_channel = torch.tensor(
+            [settings.w_albedo / 3] * 3 + [settings.w_normal / 3] * 3 + [settings.w_specular],
+            dtype=w.dtype,
+            device=w.device,
+        ).view(1, 7, 1, 1)
         channels_last = torch.channels_last
-        prior_target = torch.cat([albedo, normal, specular], 1).contiguous(memory_format=channels_last)
-        prior_weight = (w[None] * per_channel / w.sum().clamp(min=1e-8)).contiguous(memory_format=channels_last)
+        prior_target = torch.cat([albedo, normal, specular], 1).contiguous(
+            memory_format=channels_last
+        )
+        prior_weight = (w[None] * per_channel / w.sum().clamp(min=1e-8)).contiguous(
+            memory_format=channels_last
+        )
     return _Targets(
         target=small_target,
         weight=w[None],
@@ -166,7 +184,9 @@ def _adam(params: list, lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, fused=params[0].device.type in ("cpu", "cuda"))
 
 
-def refine_loss(maps, sh, t: _Targets, settings: RefineSettings, sigma: float, perceptual=None) -> tuple[torch.Tensor, dict]:
+def refine_loss(
+    maps, sh, t: _Targets, settings: RefineSettings, sigma: float, perceptual=None
+) -> tuple[torch.Tensor, dict]:
     """The refinement objective at one resolution; returns (total, terms).
 
     Args:
@@ -188,7 +208,8 @@ def refine_loss(maps, sh, t: _Targets, settings: RefineSettings, sigma: float, p
     normal_scale = sigma / settings.blur_sigma if settings.scale_tv_normal else 1.0
     tv = tv_channels[:3].mean() + normal_scale * tv_channels[3:6].mean() + tv_channels[6]
     k = settings.blur_kernel if sigma >= settings.blur_sigma else max(3, 2 * round(3 * sigma) + 1)
-    # one call; zero padding (the fast one) is exact when no face texel is within the radius of the border
+    # one call; zero padding (the fast one) is exact when no face texel is within the radius of the
+    # border
     if t.margin >= k // 2 and t.prior_weight is not None:
         # the three map priors in one fused pass (same value and gradient)
         prior = blurred_l1(maps, t.prior_target, t.prior_weight, sigma, k)
@@ -196,13 +217,21 @@ def refine_loss(maps, sh, t: _Targets, settings: RefineSettings, sigma: float, p
         padding = "zeros" if t.margin >= k // 2 else "reflect"
         blurred = gaussian_blur2d(maps, sigma, kernel_size=k, padding=padding)
         b_albedo, b_normal, b_specular = blurred.split([3, 3, 1], dim=1)
-        prior = (settings.w_albedo * masked_l1(b_albedo, t.albedo, w) + settings.w_normal * masked_l1(b_normal, t.normal, w)
-                 + settings.w_specular * masked_l1(b_specular, t.specular, w))
+        prior = (
+            settings.w_albedo * masked_l1(b_albedo, t.albedo, w)
+            + settings.w_normal * masked_l1(b_normal, t.normal, w)
+            + settings.w_specular * masked_l1(b_specular, t.specular, w)
+        )
     prior = prior + settings.w_sh * (sh - t.sh).pow(2).mean()
     # TV is a mean of neighbour differences: on a smooth map it grows as 1 / texel size, so at a
     # coarser stage it is scaled by size / output size to keep the objective the same
     tv_scale = sigma / settings.blur_sigma if settings.scale_tv else 1.0
-    total = settings.w_recons * recons + settings.w_perceptual * perc + settings.w_tv * tv_scale * tv + settings.w_prior * prior
+    total = (
+        settings.w_recons * recons
+        + settings.w_perceptual * perc
+        + settings.w_tv * tv_scale * tv
+        + settings.w_prior * prior
+    )
     terms = {"recons": recons, "perceptual": perc, "tv": tv, "prior": prior}
     return total, terms
 
@@ -254,7 +283,10 @@ def refine(
                 # face texels from face texels only; the background as before (the structural
                 # loss's SSIM windows see it at the edge)
                 inside = t.weight[0] > 0
-                carried = [_masked_resize(p[0], previous_weight[0], size, where=inside)[None] for p in params[:3]]
+                carried = [
+                    _masked_resize(p[0], previous_weight[0], size, where=inside)[None]
+                    for p in params[:3]
+                ]
             else:
                 carried = [_resize(p[0], size)[None] for p in params[:3]]
             params = carried + [params[3]]
@@ -296,7 +328,14 @@ def refine(
     t = _targets(target, face, coarse, full, settings=settings)
     with torch.no_grad():
         albedo, normal, specular, sh = params
-        loss, terms = refine_loss(torch.cat([albedo, normal, specular], 1), sh, t, settings, settings.blur_sigma, perceptual)
+        loss, terms = refine_loss(
+            torch.cat([albedo, normal, specular], 1),
+            sh,
+            t,
+            settings,
+            settings.blur_sigma,
+            perceptual,
+        )
         shading = sh_shading(normal, sh)
         recon = albedo * shading + specular
         cover = t.weight[0]

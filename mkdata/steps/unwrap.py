@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +15,14 @@ from mkdata.config import PipelineConfig, load_pipeline
 from mkdata.geometry.face import FaceGeometry, GeometryBackend
 from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
 from mkdata.io.exr import write_exr
-from mkdata.io.images import DEFAULT_MAX_PIXELS, LoadedImage, load_image, load_label_map, save_png_srgb, to_hwc
+from mkdata.io.images import (
+    DEFAULT_MAX_PIXELS,
+    LoadedImage,
+    load_image,
+    load_label_map,
+    save_png_srgb,
+    to_hwc,
+)
 from mkdata.io.sheets import Panel, draw_wireframe, over_checker, save_sheet
 from mkdata.masks import load_label_order, mask_from_labels, mask_from_mesh
 from mkdata.render.mesh_view import FaceView, face_view
@@ -80,7 +86,9 @@ def image_mask(
     if mask_path is not None:
         order = load_label_order(labels)
         label_map = load_label_map(mask_path)
-        mask = torch.from_numpy(mask_from_labels(label_map, (image.height, image.width), order, source=str(mask_path)))
+        mask = torch.from_numpy(
+            mask_from_labels(label_map, (image.height, image.width), order, source=str(mask_path))
+        )
         source = MaskSource("labels", str(mask_path), order.name)
     else:
         mask = mask_from_mesh(tensor, view, config.mask)
@@ -135,8 +143,16 @@ def unwrap_portrait(
     finally:
         if own_detector:
             detector.close()  # type: ignore[union-attr]
-    return unwrap_loaded(image, geometry, config=config, layout=layout, raster=raster,
-                         mask_path=mask_path, labels=labels, device=device)
+    return unwrap_loaded(
+        image,
+        geometry,
+        config=config,
+        layout=layout,
+        raster=raster,
+        mask_path=mask_path,
+        labels=labels,
+        device=device,
+    )
 
 
 def unwrap_loaded(
@@ -152,9 +168,15 @@ def unwrap_loaded(
 ) -> UnwrapResult:
     """Unwrap a decoded image whose face geometry is known (detected, or given by a scene)."""
     view = face_view(geometry, layout, subdivision=config.subdivision, device=device)
-    if raster is None or raster.size != config.uv_size or raster.layout.n_vertices != view.layout.n_vertices:
+    if (
+        raster is None
+        or raster.size != config.uv_size
+        or raster.layout.n_vertices != view.layout.n_vertices
+    ):
         raster = rasterize_layout(view.layout, config.uv_size, device=device)
-    mask, source = image_mask(image, view, config, mask_path=mask_path, labels=labels, device=device)
+    mask, source = image_mask(
+        image, view, config, mask_path=mask_path, labels=labels, device=device
+    )
     tensor = torch.from_numpy(image.linear).permute(2, 0, 1).to(device)
     texture = unwrap(tensor, view, raster, mask=mask, settings=config.unwrap)
     if source.kind != "labels":
@@ -162,7 +184,13 @@ def unwrap_loaded(
         # wide mesh samples the background there): they are completed, not kept
         texture = dataclasses.replace(texture, sampled=None)
     return UnwrapResult(
-        image=image, geometry=geometry, view=view, raster=raster, mask=mask, mask_source=source, texture=texture
+        image=image,
+        geometry=geometry,
+        view=view,
+        raster=raster,
+        mask=mask,
+        mask_source=source,
+        texture=texture,
     )
 
 
@@ -175,8 +203,15 @@ def loaded_from_linear(linear: torch.Tensor | np.ndarray, name: str = "<syntheti
         a = np.transpose(a, (1, 2, 0))
     a = np.clip(a.astype(np.float32), 0, 1)
     srgb8 = np.round(linear_to_srgb(a) * 255).astype(np.uint8)
-    return LoadedImage(path=name, linear=np.ascontiguousarray(a), srgb8=srgb8, alpha=None,
-                       bit_depth=32, source_mode="linear", exif_orientation=1)
+    return LoadedImage(
+        path=name,
+        linear=np.ascontiguousarray(a),
+        srgb8=srgb8,
+        alpha=None,
+        bit_depth=32,
+        source_mode="linear",
+        exif_orientation=1,
+    )
 
 
 def geometry_record(result: UnwrapResult) -> dict:
@@ -193,7 +228,8 @@ def geometry_record(result: UnwrapResult) -> dict:
 
 
 def write_unwrap(result: UnwrapResult, outdir: str | Path) -> dict[str, Path]:
-    """Write ``uv.exr``, ``uv.png`` (sRGB, alpha = visibility), ``sheet.png`` and ``geometry.json``."""
+    """Write ``uv.exr``, ``uv.png`` (sRGB, alpha = visibility), ``sheet.png`` and
+    ``geometry.json``."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     observed = to_hwc(result.texture.observed)

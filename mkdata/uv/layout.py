@@ -11,10 +11,10 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
-from collections.abc import Callable
 from pathlib import Path
 from types import MappingProxyType
 
@@ -60,8 +60,16 @@ class UVLayout:
 
     def __reduce__(self):
         # a layout travels to build workers inside their task; mappingproxy does not pickle
-        return _rebuild_layout, (self.name, self.vertices, self.triangles, self.uv, self.mirror,
-                                 self.triangle_region, dict(self.holes), dict(self.meta))
+        return _rebuild_layout, (
+            self.name,
+            self.vertices,
+            self.triangles,
+            self.uv,
+            self.mirror,
+            self.triangle_region,
+            dict(self.holes),
+            dict(self.meta),
+        )
 
     def texel_positions(self, size: int) -> np.ndarray:
         """(V, 2) vertex positions in texel units of a size x size texture (x right, y down)."""
@@ -89,8 +97,19 @@ class UVLayout:
         return layout
 
 
-def _rebuild_layout(name, vertices, triangles, uv, mirror, triangle_region, holes, meta) -> UVLayout:
-    return UVLayout(name, vertices, triangles, uv, mirror, triangle_region, MappingProxyType(holes), MappingProxyType(meta))
+def _rebuild_layout(
+    name, vertices, triangles, uv, mirror, triangle_region, holes, meta
+) -> UVLayout:
+    return UVLayout(
+        name,
+        vertices,
+        triangles,
+        uv,
+        mirror,
+        triangle_region,
+        MappingProxyType(holes),
+        MappingProxyType(meta),
+    )
 
 
 def _load_npz(path: Path | None = None) -> UVLayout:
@@ -98,7 +117,9 @@ def _load_npz(path: Path | None = None) -> UVLayout:
     with resources.as_file(source) if path is None else contextlib.nullcontext(path) as file:
         data = np.load(file)
         meta = json.loads(str(data["meta"]))
-        holes = {k[len("hole_"):]: data[k].astype(np.int64) for k in data.files if k.startswith("hole_")}
+        holes = {
+            k[len("hole_") :]: data[k].astype(np.int64) for k in data.files if k.startswith("hole_")
+        }
         return UVLayout(
             name=meta["name"],
             vertices=data["vertices"].astype(np.float32),
@@ -129,10 +150,15 @@ def load_layout(name_or_path: str | Path | None = None) -> UVLayout:
         return _load_npz(path)
     if path.suffix == "" and not path.exists():
         # the name of a layout that a geometry backend owns (flame2020) and nobody registered
-        raise LayoutError(f"unknown UV layout (built in: {DEFAULT_LAYOUT}; registered in this process: "
-                          f"{', '.join(sorted(_PROVIDERS)) or 'none'}; flame2020 needs --flame-dir DIR or "
-                          "MKDATA_FLAME_DIR; or give an .obj file)", name_or_path)
-    raise LayoutError(f"unknown UV layout (expected {DEFAULT_LAYOUT!r} or an .obj file)", name_or_path)
+        raise LayoutError(
+            f"unknown UV layout (built in: {DEFAULT_LAYOUT}; registered in this process: "
+            f"{', '.join(sorted(_PROVIDERS)) or 'none'}; flame2020 needs --flame-dir DIR or "
+            "MKDATA_FLAME_DIR; or give an .obj file)",
+            name_or_path,
+        )
+    raise LayoutError(
+        f"unknown UV layout (expected {DEFAULT_LAYOUT!r} or an .obj file)", name_or_path
+    )
 
 
 #: layouts registered by the geometry backends that own them (name -> a function that makes it)
@@ -207,7 +233,8 @@ def layout_from_obj(path: str | Path, reference: UVLayout | None = None) -> UVLa
     pos, uv, tris = read_obj(path)
     if len(pos) != reference.n_vertices:
         raise LayoutError(
-            f"OBJ has {len(pos)} vertices; the MediaPipe topology needs {reference.n_vertices}", path
+            f"OBJ has {len(pos)} vertices; the MediaPipe topology needs {reference.n_vertices}",
+            path,
         )
     if np.isnan(uv).any():
         raise LayoutError(f"{int(np.isnan(uv[:, 0]).sum())} vertices have no UV", path)
@@ -223,7 +250,9 @@ def layout_from_obj(path: str | Path, reference: UVLayout | None = None) -> UVLa
     tris = tris[~in_hole]
     # orient counter-clockwise in UV (v up)
     q = uv[tris]
-    signed = (q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1]) - (q[:, 1, 1] - q[:, 0, 1]) * (q[:, 2, 0] - q[:, 0, 0])
+    signed = (q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1]) - (q[:, 1, 1] - q[:, 0, 1]) * (
+        q[:, 2, 0] - q[:, 0, 0]
+    )
     tris = np.where((signed < 0)[:, None], tris[:, ::-1], tris)
     region = _region_lookup(reference, centroid_ref[~in_hole])
     holes = {k: v for k, v in reference.holes.items() if k != "outline"}
@@ -235,7 +264,9 @@ def layout_from_obj(path: str | Path, reference: UVLayout | None = None) -> UVLa
         mirror=reference.mirror.copy(),
         triangle_region=region,
         holes=MappingProxyType(holes),
-        meta=MappingProxyType({"name": f"obj:{path.name}", "source": str(path), "topology": "mp468"}),
+        meta=MappingProxyType(
+            {"name": f"obj:{path.name}", "source": str(path), "topology": "mp468"}
+        ),
     )
 
 
@@ -267,7 +298,8 @@ class UVRaster:
     Attributes:
         layout: the layout.
         size: texture size N.
-        fragments: texel -> triangle and barycentrics (see :class:`~mkdata.render.rasterize.Fragments`).
+        fragments: texel -> triangle and barycentrics (see
+        :class:`~mkdata.render.rasterize.Fragments`).
         mirror_texel: (N, N) int64 flat index of the mirror-symmetric texel, -1 where that texel
             is not on the face.
     """
@@ -296,14 +328,18 @@ class UVRaster:
         for name, members in UNION_REGIONS.items():
             stacked = torch.stack([out[m] for m in members])
             out[name] = stacked.any(0)
-        centres = (np.stack(np.meshgrid(np.arange(self.size), np.arange(self.size)), -1) + 0.5).reshape(-1, 2)
+        centres = (
+            np.stack(np.meshgrid(np.arange(self.size), np.arange(self.size)), -1) + 0.5
+        ).reshape(-1, 2)
         pixels = self.layout.texel_positions(self.size)
         for name in HOLES:
             loop = self.layout.holes.get(name)
             mask = np.zeros(self.size * self.size, dtype=bool)
             if loop is not None and len(loop) >= 3:
                 mask = points_in_polygon(centres, pixels[loop])
-            out[name] = torch.from_numpy(mask.reshape(self.size, self.size)).to(tid.device) & (tid < 0)
+            out[name] = torch.from_numpy(mask.reshape(self.size, self.size)).to(tid.device) & (
+                tid < 0
+            )
         return MappingProxyType(out)
 
     def mirror(self, texture: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -326,7 +362,9 @@ def rasterize_layout(layout: UVLayout, size: int, device: str | torch.device = "
     tex = torch.as_tensor(layout.texel_positions(size), dtype=torch.float64, device=device)
     tris = torch.as_tensor(layout.triangles, dtype=torch.int64, device=device)
     frags = rasterize(tex, tris, size, size)
-    mirror_uv = frags.interpolate(tex[torch.as_tensor(layout.mirror, device=device)], tris)  # (N, N, 2)
+    mirror_uv = frags.interpolate(
+        tex[torch.as_tensor(layout.mirror, device=device)], tris
+    )  # (N, N, 2)
     col = torch.floor(mirror_uv[..., 0]).long().clamp(0, size - 1)
     row = torch.floor(mirror_uv[..., 1]).long().clamp(0, size - 1)
     target = row * size + col

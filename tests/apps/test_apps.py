@@ -44,9 +44,13 @@ def test_transfer_keeps_the_source_illumination(runs):
     source, reference = load_portrait(runs["hopper"]), load_portrait(runs["astronaut"])
     result = transfer_makeup(source, reference)
     bare = source.layer("bare")
-    expected = (result.alpha * bare + (1 - result.alpha) * reference.layer("makeup")) * source.raster.covered
+    expected = (
+        result.alpha * bare + (1 - result.alpha) * reference.layer("makeup")
+    ) * source.raster.covered
     torch.testing.assert_close(result.albedo, expected)
-    torch.testing.assert_close(result.texture, result.albedo * source.layer("diffuse_shading") + source.layer("specular"))
+    torch.testing.assert_close(
+        result.texture, result.albedo * source.layer("diffuse_shading") + source.layer("specular")
+    )
     assert torch.equal(result.alpha, reference.layer("alpha"))
     assert result.image.shape == source.image.linear.shape
     # only the lips: no makeup far from them
@@ -64,7 +68,12 @@ def test_sigma_one_removes_the_makeup_exactly_and_zero_keeps_it(runs):
     assert torch.equal(removed.albedo, portrait.layer("bare"))
     assert torch.equal(removed.diffuse_shading, portrait.layer("diffuse_shading"))
     kept = edit_makeup(portrait)
-    torch.testing.assert_close(kept.albedo * portrait.raster.covered, portrait.layer("albedo") * portrait.raster.covered, atol=4e-3, rtol=0)
+    torch.testing.assert_close(
+        kept.albedo * portrait.raster.covered,
+        portrait.layer("albedo") * portrait.raster.covered,
+        atol=4e-3,
+        rtol=0,
+    )
     stronger = edit_makeup(portrait, sigma=-0.3)
     assert (stronger.alpha <= kept.alpha).all() and (stronger.alpha < kept.alpha).any()
 
@@ -74,7 +83,9 @@ def test_relight_with_its_own_lighting_reproduces_the_shading(runs, tmp_path):
     own = load_lighting(str(runs["hopper"] / "lighting.json"))
     same = edit_makeup(portrait, relight=own)
     face = portrait.raster.covered
-    torch.testing.assert_close(same.diffuse_shading[:, face], portrait.layer("diffuse_shading")[:, face], atol=5e-3, rtol=0)
+    torch.testing.assert_close(
+        same.diffuse_shading[:, face], portrait.layer("diffuse_shading")[:, face], atol=5e-3, rtol=0
+    )
     left = edit_makeup(portrait, relight=load_lighting("left"))
     assert torch.equal(left.albedo, same.albedo)
     assert (left.diffuse_shading - same.diffuse_shading)[:, face].abs().mean() > 0.02
@@ -113,13 +124,40 @@ def test_export_obj_and_glb_reload_with_uvs(runs, tmp_path):
 
 
 def test_cli_transfer_edit_export_and_errors(runs, tmp_path):
-    result = runner.invoke(app, ["transfer", str(runs["hopper"]), str(runs["astronaut"]), "-o", str(tmp_path / "t"), "--regions", "lips,eyes"])
+    result = runner.invoke(
+        app,
+        [
+            "transfer",
+            str(runs["hopper"]),
+            str(runs["astronaut"]),
+            "-o",
+            str(tmp_path / "t"),
+            "--regions",
+            "lips,eyes",
+        ],
+    )
     assert result.exit_code == 0, result.output
-    assert (tmp_path / "t" / "transfer.png").is_file() and (tmp_path / "t" / "transfer.exr").is_file()
-    result = runner.invoke(app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "e"), "--sigma", "0.5", "--sequence", "3"])
+    assert (tmp_path / "t" / "transfer.png").is_file() and (
+        tmp_path / "t" / "transfer.exr"
+    ).is_file()
+    result = runner.invoke(
+        app,
+        [
+            "edit",
+            str(runs["astronaut"]),
+            "-o",
+            str(tmp_path / "e"),
+            "--sigma",
+            "0.5",
+            "--sequence",
+            "3",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert (tmp_path / "e" / "removal.png").is_file()
-    result = runner.invoke(app, ["export", str(runs["astronaut"]), "-o", str(tmp_path / "x" / "face.glb")])
+    result = runner.invoke(
+        app, ["export", str(runs["astronaut"]), "-o", str(tmp_path / "x" / "face.glb")]
+    )
     assert result.exit_code == 0, result.output
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -137,7 +175,9 @@ def test_an_edit_that_changes_nothing_returns_the_photo_to_the_last_bit(runs, tm
         same = edit_makeup(portrait, sigma=0.0, composite=mode)
         assert not same.changed.any()
         assert np.array_equal(same.image, portrait.image.linear)
-    result = runner.invoke(app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "e"), "--sigma", "0"])
+    result = runner.invoke(
+        app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "e"), "--sigma", "0"]
+    )
     assert result.exit_code == 0, result.output
     written = np.asarray(Image.open(tmp_path / "e" / "edited.png").convert("RGB"))
     assert np.array_equal(written, portrait.image.srgb8)
@@ -158,16 +198,27 @@ def test_removal_changes_only_the_pixels_of_made_up_texels(runs, tmp_path):
     # soft edge: the change is bled outwards by the feather radius at the silhouette only
     assert removed.changed.any()
     assert not (removed.changed & ~_dilate(made_up, 8)).any()
-    inside = portrait.view.full_size(texture_at_pixels(torch.ones(1, 128, 128), portrait.view)[1].float()[None])[0].numpy() > 0
+    inside = (
+        portrait.view.full_size(
+            texture_at_pixels(torch.ones(1, 128, 128), portrait.view)[1].float()[None]
+        )[0].numpy()
+        > 0
+    )
     assert not (removed.changed & ~made_up & _erode(inside, 8)).any()
     # the photo outside the change is untouched in the written PNG too
-    result = runner.invoke(app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "r"), "--sigma", "1"])
+    result = runner.invoke(
+        app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "r"), "--sigma", "1"]
+    )
     assert result.exit_code == 0, result.output
     written = np.asarray(Image.open(tmp_path / "r" / "edited.png").convert("RGB"))
     assert np.array_equal(written[~removed.changed], portrait.image.srgb8[~removed.changed])
     assert (written[removed.changed] != portrait.image.srgb8[removed.changed]).any()
-    result = runner.invoke(app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "bad"), "--composite", "paste"])
-    assert result.exit_code == 2 and "--composite" in result.output and not (tmp_path / "bad").exists()
+    result = runner.invoke(
+        app, ["edit", str(runs["astronaut"]), "-o", str(tmp_path / "bad"), "--composite", "paste"]
+    )
+    assert (
+        result.exit_code == 2 and "--composite" in result.output and not (tmp_path / "bad").exists()
+    )
 
 
 def test_delta_composite_applies_the_render_change(runs):

@@ -22,12 +22,17 @@ def make_source(root: Path, portraits: dict[str, Path], *, extras: bool = True) 
     for name, path in portraits.items():
         image = Image.open(path).convert("RGB")
         image.save(root / "images" / "non-makeup" / f"{name}.png")
-        image.transpose(Image.Transpose.FLIP_LEFT_RIGHT).save(root / "images" / "makeup" / f"{name}_flip.png")
+        image.transpose(Image.Transpose.FLIP_LEFT_RIGHT).save(
+            root / "images" / "makeup" / f"{name}_flip.png"
+        )
     if extras:
         (root / "images" / "non-makeup" / "copy_of_hopper.png").write_bytes(
-            (root / "images" / "non-makeup" / "grace_hopper.png").read_bytes())
+            (root / "images" / "non-makeup" / "grace_hopper.png").read_bytes()
+        )
         Image.fromarray(np.zeros((32, 32), np.uint8)).save(root / "segs" / "makeup" / "orphan.png")
-        (root / "images" / "makeup" / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really a png")
+        (root / "images" / "makeup" / "broken.png").write_bytes(
+            b"\x89PNG\r\n\x1a\nnot really a png"
+        )
         outside = root.parent / "outside.png"
         outside.write_bytes((root / "images" / "non-makeup" / "astronaut.png").read_bytes())
         os.symlink(outside, root / "images" / "makeup" / "link_out.png")

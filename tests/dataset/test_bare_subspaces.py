@@ -1,5 +1,6 @@
 """mkdata build's default extractor, prior:dataset: bare-skin subspaces of the dataset's own
-non-makeup faces, each face held out of the subspace it gets; a changed extractor only re-extracts."""
+non-makeup faces, each face held out of the subspace it gets; a changed extractor only
+re-extracts."""
 
 from __future__ import annotations
 
@@ -23,18 +24,31 @@ from mkdata.uv.layout import load_layout, rasterize_layout
 
 from .conftest import TINY
 
-DECOMPOSITION_LAYERS = ("observed", "completed", "albedo_coarse", "albedo", "normal", "diffuse_shading", "specular")
+DECOMPOSITION_LAYERS = (
+    "observed",
+    "completed",
+    "albedo_coarse",
+    "albedo",
+    "normal",
+    "diffuse_shading",
+    "specular",
+)
 
 
 def _source(root, portraits):
-    """Six non-makeup faces (the two portraits, mirrored, brighter) and two makeup ones (more saturated)."""
+    """Six non-makeup faces (the two portraits, mirrored, brighter) and two makeup ones (more
+    saturated)."""
     (root / "images" / "makeup").mkdir(parents=True)
     (root / "images" / "non-makeup").mkdir(parents=True)
     for name, path in portraits.items():
         image = Image.open(path).convert("RGB")
         image.save(root / "images" / "non-makeup" / f"{name}.png")
-        image.transpose(Image.Transpose.FLIP_LEFT_RIGHT).save(root / "images" / "non-makeup" / f"{name}_flip.png")
-        ImageEnhance.Brightness(image).enhance(1.1).save(root / "images" / "non-makeup" / f"{name}_bright.png")
+        image.transpose(Image.Transpose.FLIP_LEFT_RIGHT).save(
+            root / "images" / "non-makeup" / f"{name}_flip.png"
+        )
+        ImageEnhance.Brightness(image).enhance(1.1).save(
+            root / "images" / "non-makeup" / f"{name}_bright.png"
+        )
         ImageEnhance.Color(image).enhance(1.3).save(root / "images" / "makeup" / f"{name}_sat.png")
     return root
 
@@ -67,7 +81,9 @@ def test_every_bare_face_gets_a_subspace_that_never_saw_it(own):
     assert summary.built == 8 and summary.reextracted == 8 and not summary.reextract_failures
     record = json.loads((dataset / "dataset.json").read_text())["bare_subspace"]
     assert record["used"] and record["faces"] == 6
-    assert record == summary.bare_subspace and all("identity" in p for p in record["parts"].values())
+    assert record == summary.bare_subspace and all(
+        "identity" in p for p in record["parts"].values()
+    )
     frame = read_catalog(dataset)
     bare_ids = set(frame.loc[frame["label"] == "non-makeup", "id"])
     assert record["folds"] == 3  # 6 faces: at most len // 2 folds
@@ -76,13 +92,18 @@ def test_every_bare_face_gets_a_subspace_that_never_saw_it(own):
         model = MakeupModel.load(recorded_spec(dataset, row["extractor"]).removeprefix("prior:"))
         fitted_on = set(model.meta["sample_ids"])
         # at most half as many components as faces; the mirrored faces are fitted too
-        assert model.kind == "albedo" and 1 <= model.n_components <= len(fitted_on) // 2 and model.meta["augment_flip"]
+        assert (
+            model.kind == "albedo"
+            and 1 <= model.n_components <= len(fitted_on) // 2
+            and model.meta["augment_flip"]
+        )
         if row["label"] == "non-makeup":
             assert row["id"] not in fitted_on
             assert fitted_on == {i for i in bare_ids if folds[i] != folds[row["id"]]}
         else:
             assert fitted_on == bare_ids and row["extractor"].startswith("prior:dataset/full:")
-        # the EXR says which extractor made its makeup layers, and they are what that extractor gives
+        # the EXR says which extractor made its makeup layers, and they are what that extractor
+        # gives
         exr = read_exr(dataset / row["exr_path"])
         assert exr.attributes["mkdata:extractor"] == row["extractor"]
     files = sorted(v["file"] for v in record["parts"].values())
@@ -98,7 +119,9 @@ def test_rerun_fits_and_extracts_nothing(own, tmp_path):
     again = build_dataset(src, copy, pipeline=TINY, workers=0, bare_min_faces=4)
     assert (again.built, again.reused, again.reextracted) == (0, 8, 0)
     after = read_catalog(copy)
-    assert list(after["exr_path"]) == list(before["exr_path"]) and list(after["extractor"]) == list(before["extractor"])
+    assert list(after["exr_path"]) == list(before["exr_path"]) and list(after["extractor"]) == list(
+        before["extractor"]
+    )
     assert sorted((copy / "models").iterdir()) == models
 
 
@@ -117,14 +140,21 @@ def test_another_extractor_only_reextracts(own, tmp_path):
     prior = PriorExtractor()
     for sample_id, row in after.iterrows():
         assert row["exr_path"] != before.loc[sample_id, "exr_path"]
-        new, old = read_exr(copy / row["exr_path"]), read_exr(dataset / before.loc[sample_id, "exr_path"])
+        new, old = (
+            read_exr(copy / row["exr_path"]),
+            read_exr(dataset / before.loc[sample_id, "exr_path"]),
+        )
         for name in DECOMPOSITION_LAYERS:
             np.testing.assert_array_equal(new.layer(name), old.layer(name))
         albedo = torch.from_numpy(new.layer("albedo")).permute(2, 0, 1).contiguous()
         made = prior.extract(albedo, raster)
         # alpha is stored as half (schemas/exr-v1.json): equal to the half rounding
-        np.testing.assert_array_equal(new.layer("alpha")[..., 0], made.alpha[0].numpy().astype(np.float16).astype(np.float32))
-        assert row["mean_makeup"] == pytest.approx(float((1 - made.alpha[0])[raster.masks["skin"]].mean()), abs=1e-6)
+        np.testing.assert_array_equal(
+            new.layer("alpha")[..., 0], made.alpha[0].numpy().astype(np.float16).astype(np.float32)
+        )
+        assert row["mean_makeup"] == pytest.approx(
+            float((1 - made.alpha[0])[raster.masks["skin"]].mean()), abs=1e-6
+        )
         metrics = json.loads((copy / row["exr_path"]).with_name("metrics.json").read_text())
         assert 0 < metrics["image_table1_srgb"]["final"]["rmse"] < 0.5
         assert all((copy / t).is_file() for t in row["thumbnails"])
@@ -136,7 +166,10 @@ def test_too_few_bare_faces_is_the_plain_prior_and_says_why(own, tmp_path):
     src, dataset, _ = own
     copy = _copy(dataset, tmp_path)
     summary = build_dataset(src, copy, pipeline=TINY, workers=0, bare_min_faces=7)
-    assert summary.bare_subspace["used"] is False and "6 ok non-makeup faces, fewer than 7" in summary.bare_subspace["reason"]
+    assert (
+        summary.bare_subspace["used"] is False
+        and "6 ok non-makeup faces, fewer than 7" in summary.bare_subspace["reason"]
+    )
     assert set(read_catalog(copy)["extractor"]) == {"prior"} and summary.reextracted == 8
 
 
@@ -165,7 +198,10 @@ def test_a_failed_reextraction_keeps_the_sample_as_it_was(own, tmp_path, monkeyp
     assert "No space left" in summary.reextract_failures[0]["error"]
     after = read_catalog(copy).set_index("id")
     assert after.loc[broken, "extractor"] == before.loc[broken, "extractor"]
-    assert after.loc[broken, "exr_path"] == before.loc[broken, "exr_path"] and (copy / after.loc[broken, "exr_path"]).is_file()
+    assert (
+        after.loc[broken, "exr_path"] == before.loc[broken, "exr_path"]
+        and (copy / after.loc[broken, "exr_path"]).is_file()
+    )
     # its subspace stays while a row uses it
     assert (copy / model_file(after.loc[broken, "extractor"])).is_file()
 
@@ -185,12 +221,27 @@ def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
 
     src = _source(tmp_path / "src", portraits)
     dataset = tmp_path / "ds"
-    command = [sys.executable, "-m", "mkdata", "build", str(src), "-o", str(dataset), "--pipeline", TINY,
-               "--workers", "2", "--bare-min-faces", "4"]
+    command = [
+        sys.executable,
+        "-m",
+        "mkdata",
+        "build",
+        str(src),
+        "-o",
+        str(dataset),
+        "--pipeline",
+        TINY,
+        "--workers",
+        "2",
+        "--bare-min-faces",
+        "4",
+    ]
     rng = random.Random(11)
     seen = set()
     for _ in range(4):
-        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        process = subprocess.Popen(
+            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
         time.sleep(rng.uniform(4.0, 24.0))
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
@@ -198,8 +249,13 @@ def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
         _assert_no_survivors(process.pid)
         frame = _check_consistent(dataset)
         if frame is not None:
-            seen |= {"first pass" if (frame["status"] != "ok").any() else
-                     "second pass" if (frame["extractor"] == "prior").any() else "done"}
+            seen |= {
+                "first pass"
+                if (frame["status"] != "ok").any()
+                else "second pass"
+                if (frame["extractor"] == "prior").any()
+                else "done"
+            }
     done = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     frame = _check_consistent(dataset)
@@ -207,7 +263,9 @@ def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
     assert all(e.startswith("prior:dataset/") for e in frame["extractor"])
     assert all((dataset / model_file(e)).is_file() for e in frame["extractor"])
     assert len(list((dataset / "samples").glob("*/*"))) == 8 and not list(dataset.rglob(".tmp*"))
-    assert {f"models/{p.name}" for p in (dataset / "models").iterdir()} == {model_file(e) for e in frame["extractor"]}
+    assert {f"models/{p.name}" for p in (dataset / "models").iterdir()} == {
+        model_file(e) for e in frame["extractor"]
+    }
     assert "first pass" in seen or "second pass" in seen, f"no kill landed mid-build ({seen})"
 
 
@@ -219,17 +277,53 @@ def test_cli_build_reports_the_subspaces_and_reextracts(own, tmp_path):
     src, dataset, _ = own
     copy = _copy(dataset, tmp_path)
     runner = CliRunner()
-    result = runner.invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0",
-                                 "--bare-min-faces", "4", "--bare-folds", "2"])
+    result = runner.invoke(
+        app,
+        [
+            "build",
+            str(src),
+            "-o",
+            str(copy),
+            "--pipeline",
+            TINY,
+            "--workers",
+            "0",
+            "--bare-min-faces",
+            "4",
+            "--bare-folds",
+            "2",
+        ],
+    )
     text = " ".join(result.output.split())
     assert result.exit_code == 0, result.output
-    # two folds instead of three: new held-out subspaces; the full one (the makeup faces') is the same
+    # two folds instead of three: new held-out subspaces; the full one (the makeup faces') is the
+    # same
     assert "(0 built, 8 reused, 6 re-extracted)" in text
-    assert "bare-skin subspaces of 6 non-makeup faces: full (K=3) and 2 with one fold held out (3-3 faces, K=1-1)" in text
+    assert (
+        "bare-skin subspaces of 6 non-makeup faces: full (K=3) and 2 with one fold held out (3-3 "
+        "faces, K=1-1)" in text
+    )
     assert json.loads((copy / "dataset.json").read_text())["bare_subspace"]["folds"] == 2
-    result = runner.invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0", "--bare-min-faces", "100"])
+    result = runner.invoke(
+        app,
+        [
+            "build",
+            str(src),
+            "-o",
+            str(copy),
+            "--pipeline",
+            TINY,
+            "--workers",
+            "0",
+            "--bare-min-faces",
+            "100",
+        ],
+    )
     text = " ".join(result.output.split())
-    assert result.exit_code == 0 and "no bare-skin subspace (6 ok non-makeup faces, fewer than 100): the plain prior" in text
+    assert (
+        result.exit_code == 0
+        and "no bare-skin subspace (6 ok non-makeup faces, fewer than 100): the plain prior" in text
+    )
     assert set(read_catalog(copy)["extractor"]) == {"prior"}
 
 
@@ -243,30 +337,42 @@ def test_a_new_makeup_face_is_extracted_once(own, tmp_path, portraits):
     manifest = json.loads((copy / "dataset.json").read_text())
     (copy / "dataset.json").write_text(json.dumps({**manifest, "source": str(source.resolve())}))
     image = Image.open(portraits["astronaut"]).convert("RGB")
-    ImageEnhance.Contrast(image).enhance(1.2).save(source / "images" / "makeup" / "astronaut_contrast.png")
+    ImageEnhance.Contrast(image).enhance(1.2).save(
+        source / "images" / "makeup" / "astronaut_contrast.png"
+    )
     summary = build_dataset(source, copy, pipeline=TINY, workers=0, bare_min_faces=4)
     assert (summary.built, summary.reused, summary.reextracted) == (1, 8, 0)
     frame = read_catalog(copy)
     new = frame[frame["source_path"].str.endswith("astronaut_contrast.png")].iloc[0]
     assert new["extractor"] == manifest["bare_subspace"]["parts"]["full"]["identity"]
-    ImageEnhance.Contrast(image).enhance(0.9).save(source / "images" / "non-makeup" / "astronaut_soft.png")
+    ImageEnhance.Contrast(image).enhance(0.9).save(
+        source / "images" / "non-makeup" / "astronaut_soft.png"
+    )
     summary = build_dataset(source, copy, pipeline=TINY, workers=0, bare_min_faces=4)
     assert (summary.built, summary.reextracted) == (1, 10) and summary.bare_subspace["faces"] == 7
 
 
 def test_prior_dataset_folder_is_its_full_subspace(own, tmp_path):
-    """``--extractor prior:DATASET`` (a folder) runs the prior with the subspace that dataset fitted on
+    """``--extractor prior:DATASET`` (a folder) runs the prior with the subspace that dataset
+    fitted on
     all its non-makeup faces: for single portraits, and for building another collection."""
     from typer.testing import CliRunner
 
     from mkdata.cli import app
-    from mkdata.dataset.bare_subspaces import dataset_subspace
+    from mkdata.dataset.bare_subspaces import dataset_subspace, resolve_extractor_spec
     from mkdata.makeup.bare_subspace import BareSubspace
-    from mkdata.dataset.bare_subspaces import resolve_extractor_spec
 
     src, dataset, _ = own
-    full = dataset / json.loads((dataset / "dataset.json").read_text())["bare_subspace"]["parts"]["full"]["file"]
-    assert dataset_subspace(dataset) == full and resolve_extractor_spec(f"prior:{dataset}") == f"prior:{full}"
+    full = (
+        dataset
+        / json.loads((dataset / "dataset.json").read_text())["bare_subspace"]["parts"]["full"][
+            "file"
+        ]
+    )
+    assert (
+        dataset_subspace(dataset) == full
+        and resolve_extractor_spec(f"prior:{dataset}") == f"prior:{full}"
+    )
     extractor = load_extractor(resolve_extractor_spec(f"prior:{dataset}"))
     expected = BareSubspace.load(full)
     assert extractor.bare_subspace.name == full.name
@@ -277,12 +383,28 @@ def test_prior_dataset_folder_is_its_full_subspace(own, tmp_path):
     shutil.copytree((dataset / row["exr_path"]).parent, outdir)
     result = CliRunner().invoke(app, ["extract", str(outdir), "--extractor", f"prior:{dataset}"])
     assert result.exit_code == 0, result.output
-    assert f"prior:{full}" in "".join(result.output.split())  # the output names the file (rich wraps long lines)
+    assert f"prior:{full}" in "".join(
+        result.output.split()
+    )  # the output names the file (rich wraps long lines)
     assert read_exr(outdir / "materials.exr").attributes["mkdata:extractor"] == f"prior:{full}"
-    # another dataset built with it: every face re-extracted with that one file, recorded by name and hash
+    # another dataset built with it: every face re-extracted with that one file, recorded by name
+    # and hash
     copy = _copy(dataset, tmp_path)
-    result = CliRunner().invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0",
-                                      "--extractor", f"prior:{dataset}"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "build",
+            str(src),
+            "-o",
+            str(copy),
+            "--pipeline",
+            TINY,
+            "--workers",
+            "0",
+            "--extractor",
+            f"prior:{dataset}",
+        ],
+    )
     assert result.exit_code == 0, result.output
     identities = set(read_catalog(copy)["extractor"])
     assert len(identities) == 1 and identities.pop().startswith(f"prior:{full.name}:")

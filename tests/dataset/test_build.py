@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from mkdata.dataset import build_dataset, read_catalog
-from mkdata.dataset.build import DatasetLock, DatasetLockedError, DatasetMismatchError, THUMBNAILS
+from mkdata.dataset.build import THUMBNAILS, DatasetLock, DatasetLockedError, DatasetMismatchError
 from mkdata.dataset.catalog import arrow_schema, catalog_schema_spec, load_textures, validate_table
 from mkdata.io.exr import read_exr, validate_exr
 
@@ -29,8 +29,14 @@ def test_catalog_is_plain_parquet_with_the_schema(built):
     spec_columns = [c["name"] for c in catalog_schema_spec()["columns"]]
     assert set(spec_columns) <= set(frame.columns)
     assert arrow_schema().metadata[b"mkdata:schema"] == b"catalog-v1"
-    partitions = {p.relative_to(dataset / "catalog").parts[:2] for p in (dataset / "catalog").rglob("*.parquet")}
-    assert ("label=makeup", "split=test") in partitions and ("label=non-makeup", "split=all") in partitions
+    partitions = {
+        p.relative_to(dataset / "catalog").parts[:2]
+        for p in (dataset / "catalog").rglob("*.parquet")
+    }
+    assert ("label=makeup", "split=test") in partitions and (
+        "label=non-makeup",
+        "split=all",
+    ) in partitions
 
 
 def test_ok_rows_have_whole_files_and_provenance(built):
@@ -42,15 +48,29 @@ def test_ok_rows_have_whole_files_and_provenance(built):
         assert validate_exr(exr) == []
         assert read_exr(exr).attributes["mkdata:file"] == "materials"
         layers = read_exr(exr).layers
-        assert {"albedo", "bare", "makeup", "alpha", "makeup_blend", "normal", "diffuse_shading"} <= set(layers)
+        assert {
+            "albedo",
+            "bare",
+            "makeup",
+            "alpha",
+            "makeup_blend",
+            "normal",
+            "diffuse_shading",
+        } <= set(layers)
         assert [p.split("/")[-1] for p in row["thumbnails"]] == [f"{n}.png" for n in THUMBNAILS]
         assert all((dataset / p).is_file() for p in row["thumbnails"])
         assert len(row["input_sha256"]) == 64 and row["id"] == row["input_sha256"][:16]
-        assert row["uv_size"] == 128 and row["uv_layout"] == "mp468-v1" and row["colorspace"] == "lin_srgb"
+        assert (
+            row["uv_size"] == 128
+            and row["uv_layout"] == "mp468-v1"
+            and row["colorspace"] == "lin_srgb"
+        )
         assert json.loads(row["dependencies"])["torch"].startswith("2.")
         assert len(row["sh"]) == 27 and len(row["face_box"]) == 4
         assert 0 < row["recon_rmse"] < 0.1 and 0.5 < row["recon_ssim"] <= 1
-        assert 0 <= row["mean_makeup"] <= 1 and abs(row["mean_alpha"] + row["mean_makeup"] - 1) < 1e-6
+        assert (
+            0 <= row["mean_makeup"] <= 1 and abs(row["mean_alpha"] + row["mean_makeup"] - 1) < 1e-6
+        )
         assert 0.2 < row["observed_skin_fraction"] <= 1
         assert row["seconds_total"] >= row["seconds_refine"] > 0
         assert isinstance(row["built_at"], pd.Timestamp)
@@ -68,7 +88,11 @@ def test_failures_are_rows_with_the_reason(built):
     assert failed["exr_path"].isna().all()
     manifest = json.loads((dataset / "dataset.json").read_text())
     assert manifest["counts"]["status"] == {"ok": 4, "failed": 1, "skipped": 0}
-    assert {p["kind"] for p in manifest["problems"]} >= {"duplicate", "symlink_outside", "mask_without_image"}
+    assert {p["kind"] for p in manifest["problems"]} >= {
+        "duplicate",
+        "symlink_outside",
+        "mask_without_image",
+    }
     assert manifest["recipe"]["name"] == "mt" and manifest["uv_layout"] == "mp468-v1"
 
 

@@ -22,7 +22,20 @@ KILLS = 5
 
 
 def _command(src, dataset, *extra):
-    return [sys.executable, "-m", "mkdata", "build", str(src), "-o", str(dataset), "--pipeline", TINY, "--workers", "2", *extra]
+    return [
+        sys.executable,
+        "-m",
+        "mkdata",
+        "build",
+        str(src),
+        "-o",
+        str(dataset),
+        "--pipeline",
+        TINY,
+        "--workers",
+        "2",
+        *extra,
+    ]
 
 
 def _workers(driver: int) -> list[int]:
@@ -51,7 +64,9 @@ def _assert_same_as_uninterrupted(dataset, reference) -> None:
     assert list(got["id"]) == list(want["id"]) and list(got["status"]) == list(want["status"])
     pd.testing.assert_frame_equal(got, want, check_exact=False, atol=1e-4, rtol=0)
     rows = read_journal(dataset)
-    assert all(verify_row(dataset, r, hashes=True) is None for r in rows.values() if r["status"] == "ok")
+    assert all(
+        verify_row(dataset, r, hashes=True) is None for r in rows.values() if r["status"] == "ok"
+    )
     assert not list(dataset.rglob(".tmp-*"))
     assert len(list((dataset / "samples").glob("*/*"))) == (got["status"] == "ok").sum()
 
@@ -71,8 +86,13 @@ def test_workers_killed_at_random_points_lose_nothing(reference, tmp_path):
     src, uninterrupted = reference
     dataset = tmp_path / "ds"
     rng = random.Random(11)
-    process = subprocess.Popen(_command(src, dataset), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True)
+    process = subprocess.Popen(
+        _command(src, dataset),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     kills = 0
     deadline = time.monotonic() + 300
     while process.poll() is None and kills < KILLS and time.monotonic() < deadline:
@@ -82,7 +102,9 @@ def test_workers_killed_at_random_points_lose_nothing(reference, tmp_path):
             os.kill(rng.choice(workers), signal.SIGKILL)
             kills += 1
     out, err = process.communicate(timeout=600)
-    assert kills >= KILLS, f"only {kills} workers were killed before the build ended: the test did not test enough"
+    assert kills >= KILLS, (
+        f"only {kills} workers were killed before the build ended: the test did not test enough"
+    )
     assert process.returncode == 0, err  # the build carried on
     assert "Traceback" not in err and "BrokenProcessPool" not in err
     _check_consistent(dataset)
@@ -102,8 +124,12 @@ def test_the_driver_killed_at_random_points_then_rerun(reference, tmp_path):
     dataset = tmp_path / "ds"
     rng = random.Random(5)
     for _ in range(KILLS):
-        process = subprocess.Popen(_command(src, dataset), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                   start_new_session=True)
+        process = subprocess.Popen(
+            _command(src, dataset),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         time.sleep(rng.uniform(1.0, 9.0))
         if process.poll() is None:
             process.kill()  # the driver only: its workers must go with it

@@ -58,10 +58,20 @@ def _assert_no_survivors(session: int, within: float = 30.0) -> None:
 def test_worker_of_a_dead_driver_exits(tmp_path):
     """A build worker that finds its parent is no longer the driver it was started for exits before
     doing anything (the driver was killed while the worker was still importing)."""
-    probe = "import sys; from mkdata.dataset.build import worker_init; worker_init(1, int(sys.argv[1])); print('ready')"
-    ours = subprocess.run([sys.executable, "-c", probe, str(os.getpid())], capture_output=True, text=True, timeout=120)
+    probe = (
+        "import sys; from mkdata.dataset.build import worker_init; "
+        "worker_init(1, int(sys.argv[1])); print('ready')"
+    )
+    ours = subprocess.run(
+        [sys.executable, "-c", probe, str(os.getpid())], capture_output=True, text=True, timeout=120
+    )
     assert ours.returncode == 0 and ours.stdout.strip() == "ready", ours.stderr
-    orphan = subprocess.run([sys.executable, "-c", probe, str(os.getpid() + 1)], capture_output=True, text=True, timeout=120)
+    orphan = subprocess.run(
+        [sys.executable, "-c", probe, str(os.getpid() + 1)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert orphan.returncode == 1 and orphan.stdout == ""
 
 
@@ -69,14 +79,30 @@ def test_worker_of_a_dead_driver_exits(tmp_path):
 def test_kill_9_at_random_points_then_resume(tmp_path, portraits):
     src = make_source(tmp_path / "src", portraits, extras=False)
     dataset = tmp_path / "ds"
-    command = [sys.executable, "-m", "mkdata", "build", str(src), "-o", str(dataset), "--pipeline", TINY, "--workers", "2"]
+    command = [
+        sys.executable,
+        "-m",
+        "mkdata",
+        "build",
+        str(src),
+        "-o",
+        str(dataset),
+        "--pipeline",
+        TINY,
+        "--workers",
+        "2",
+    ]
     rng = random.Random(7)
     seen_partial = False
     for _ in range(4):
-        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        process = subprocess.Popen(
+            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
         time.sleep(rng.uniform(2.0, 14.0))
         if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)  # the driver and its workers, as an OOM killer would
+            os.killpg(
+                process.pid, signal.SIGKILL
+            )  # the driver and its workers, as an OOM killer would
         process.wait()
         _assert_no_survivors(process.pid)
         frame = _check_consistent(dataset)
@@ -91,8 +117,12 @@ def test_kill_9_at_random_points_then_resume(tmp_path, portraits):
     assert not list(dataset.rglob(".tmp-*")) and not list((dataset / ".catalog").glob(".staging*"))
     assert seen_partial, "no kill landed mid-build: the test did not test anything"
     # kill only the driver: its workers die with it (no writes after the kill)
-    process = subprocess.Popen(command + ["--force"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                               start_new_session=True)
+    process = subprocess.Popen(
+        command + ["--force"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     time.sleep(8.0)
     process.kill()
     process.wait()

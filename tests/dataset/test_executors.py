@@ -9,14 +9,23 @@ from mkdata.dataset import build_dataset, read_catalog
 
 from .conftest import TINY, make_source
 
-COMPARED = ["recon_rmse", "recon_ssim", "coarse_rmse", "mean_makeup", "observed_fraction", "detection_score"]
+COMPARED = [
+    "recon_rmse",
+    "recon_ssim",
+    "coarse_rmse",
+    "mean_makeup",
+    "observed_fraction",
+    "detection_score",
+]
 
 
 def _compare(a, b):
     assert list(a["id"]) == list(b["id"])
     assert list(a["status"]) == list(b["status"])
     for column in COMPARED:
-        np.testing.assert_allclose(a[column].to_numpy(float), b[column].to_numpy(float), atol=1e-5, err_msg=column)
+        np.testing.assert_allclose(
+            a[column].to_numpy(float), b[column].to_numpy(float), atol=1e-5, err_msg=column
+        )
     ok = (a["status"] == "ok").to_numpy()
     np.testing.assert_allclose(np.stack(a["sh"][ok]), np.stack(b["sh"][ok]), atol=1e-5)
 

@@ -20,15 +20,21 @@ def test_scan_reports_every_problem_and_builds_duplicates_once(source):
     assert ingest.recipe.name == "mt"
     paths = {s.source_path: s for s in ingest.samples}
     # 2 originals + 2 flips + the broken file; the copy is a duplicate, the symlink is refused
-    assert set(paths) == {"images/non-makeup/astronaut.png", "images/non-makeup/copy_of_hopper.png",
-                          "images/makeup/astronaut_flip.png", "images/makeup/grace_hopper_flip.png",
-                          "images/makeup/broken.png"}
+    assert set(paths) == {
+        "images/non-makeup/astronaut.png",
+        "images/non-makeup/copy_of_hopper.png",
+        "images/makeup/astronaut_flip.png",
+        "images/makeup/grace_hopper_flip.png",
+        "images/makeup/broken.png",
+    }
     kinds = {p.kind for p in ingest.problems}
     assert {"duplicate", "mask_without_image", "symlink_outside", "image_without_mask"} <= kinds
     hopper = [s for s in ingest.samples if "hopper" in s.source_path and s.label == "non-makeup"]
     assert len(hopper) == 1 and len(hopper[0].duplicate_paths) == 1
-    assert {hopper[0].source_path, *hopper[0].duplicate_paths} == {"images/non-makeup/copy_of_hopper.png",
-                                                                   "images/non-makeup/grace_hopper.png"}
+    assert {hopper[0].source_path, *hopper[0].duplicate_paths} == {
+        "images/non-makeup/copy_of_hopper.png",
+        "images/non-makeup/grace_hopper.png",
+    }
     assert not any("link_out" in s.source_path for s in ingest.samples)
     assert paths["images/makeup/astronaut_flip.png"].split == "test"
     assert paths["images/non-makeup/astronaut.png"].split == "all"
@@ -39,7 +45,9 @@ def test_scan_reports_every_problem_and_builds_duplicates_once(source):
 
 def test_ids_are_content_hashes_stable_under_renames(source, tmp_path):
     before = {s.source_path.split("/")[-1]: s.id for s in scan_source(source).samples}
-    (source / "images" / "makeup" / "astronaut_flip.png").rename(source / "images" / "makeup" / "renamed.png")
+    (source / "images" / "makeup" / "astronaut_flip.png").rename(
+        source / "images" / "makeup" / "renamed.png"
+    )
     after = {s.source_path.split("/")[-1]: s.id for s in scan_source(source).samples}
     assert after["renamed.png"] == before["astronaut_flip.png"]
     assert len(set(before.values())) == len(before)
@@ -64,7 +72,9 @@ def test_a_user_recipe_and_a_labels_csv(tmp_path, portraits):
     (root / "pics" / "two.png").write_bytes(portraits["astronaut"].read_bytes())
     (root / "labels.csv").write_text("path,label,split\npics/two.png,makeup,test\n")
     recipe = tmp_path / "mine.toml"
-    recipe.write_text('name = "mine"\nimages = "pics"\nlabels_csv = "labels.csv"\n[classes]\na = "non-makeup"\n')
+    recipe.write_text(
+        'name = "mine"\nimages = "pics"\nlabels_csv = "labels.csv"\n[classes]\na = "non-makeup"\n'
+    )
     ingest = scan_source(root, recipe)
     got = {s.source_path: (s.label, s.split) for s in ingest.samples}
     assert got == {"pics/a/one.jpg": ("non-makeup", "all"), "pics/two.png": ("makeup", "test")}

@@ -34,7 +34,9 @@ def _copy(dataset, tmp_path):
     return copy
 
 
-def test_disk_full_fails_samples_with_a_reason_and_a_plain_rerun_retries_them(clean, tmp_path, monkeypatch):
+def test_disk_full_fails_samples_with_a_reason_and_a_plain_rerun_retries_them(
+    clean, tmp_path, monkeypatch
+):
     import mkdata.io.exr
 
     src, dataset = clean
@@ -44,11 +46,15 @@ def test_disk_full_fails_samples_with_a_reason_and_a_plain_rerun_retries_them(cl
     def full(path, *args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(mkdata.io.exr, "write_exr", full)  # the build worker imports it when it runs
+    monkeypatch.setattr(
+        mkdata.io.exr, "write_exr", full
+    )  # the build worker imports it when it runs
     summary = build_dataset(src, copy, pipeline=TINY, workers=0)
     frame = read_catalog(copy)
     assert summary.failed == 4 and set(frame["status"]) == {"failed"}
-    assert all("No space left on device" in e for e in frame["error"])  # landed: "cannot write ...exr: "
+    assert all(
+        "No space left on device" in e for e in frame["error"]
+    )  # landed: "cannot write ...exr: "
     assert {r["failure"] for r in read_journal(copy).values()} == {"environment"}
     monkeypatch.setattr(mkdata.io.exr, "write_exr", real)
     summary = build_dataset(src, copy, pipeline=TINY, workers=0)  # no --retry-failed
@@ -67,7 +73,9 @@ def test_failures_of_the_input_are_not_retried_without_asking(source, tmp_path):
     assert retried.built == len(failed)
 
 
-def test_a_full_disk_at_the_lock_or_the_catalog_is_one_line_and_keeps_the_catalog(clean, tmp_path, monkeypatch):
+def test_a_full_disk_at_the_lock_or_the_catalog_is_one_line_and_keeps_the_catalog(
+    clean, tmp_path, monkeypatch
+):
     import builtins
 
     import pyarrow.parquet as pq
@@ -83,15 +91,23 @@ def test_a_full_disk_at_the_lock_or_the_catalog_is_one_line_and_keeps_the_catalo
         return real_open(path, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "open", lock_full)
-    result = runner.invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0"])
+    result = runner.invoke(
+        app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0"]
+    )
     monkeypatch.setattr(builtins, "open", real_open)
-    assert result.exit_code == 2 and "No space left" in result.output and "Traceback" not in result.output
+    assert (
+        result.exit_code == 2
+        and "No space left" in result.output
+        and "Traceback" not in result.output
+    )
 
     def table_full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(pq, "write_table", table_full)
-    result = runner.invoke(app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0", "--force"])
+    result = runner.invoke(
+        app, ["build", str(src), "-o", str(copy), "--pipeline", TINY, "--workers", "0", "--force"]
+    )
     monkeypatch.undo()
     assert result.exit_code == 2 and "previous catalog is kept" in result.output, result.output
     assert read_catalog(copy).equals(before)
@@ -111,13 +127,44 @@ def test_a_truncated_exr_is_rebuilt_and_model_fit_skips_unreadable_samples(clean
     assert "bytes, the journal recorded" in verify_row(copy, journal_row)
     # model fit: skipped with a warning naming it, or stopped under --strict
     model = tmp_path / "m.npz"
-    result = runner.invoke(app, ["model", "fit", str(copy), "-o", str(model), "--kind", "albedo", "--components", "2",
-                                 "--holdout", "0"])
+    result = runner.invoke(
+        app,
+        [
+            "model",
+            "fit",
+            str(copy),
+            "-o",
+            str(model),
+            "--kind",
+            "albedo",
+            "--components",
+            "2",
+            "--holdout",
+            "0",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert f"sample {victim['id']} skipped" in result.output
-    result = runner.invoke(app, ["model", "fit", str(copy), "-o", str(model), "--kind", "albedo", "--components", "2",
-                                 "--holdout", "0", "--strict"])
-    assert result.exit_code == 2 and victim["id"] in result.output and "Traceback" not in result.output
+    result = runner.invoke(
+        app,
+        [
+            "model",
+            "fit",
+            str(copy),
+            "-o",
+            str(model),
+            "--kind",
+            "albedo",
+            "--components",
+            "2",
+            "--holdout",
+            "0",
+            "--strict",
+        ],
+    )
+    assert (
+        result.exit_code == 2 and victim["id"] in result.output and "Traceback" not in result.output
+    )
     # a rebuild notices (sizes are always checked) and builds that sample again
     summary = build_dataset(src, copy, pipeline=TINY, workers=0)
     assert summary.built == 1 and summary.reused == 3

@@ -26,15 +26,42 @@ def flat(result) -> str:
 def test_cli_build_catalog_and_errors(tmp_path, portraits):
     src = make_source(tmp_path / "src", portraits, extras=False)
     dataset = tmp_path / "ds"
-    result = runner.invoke(app, ["build", str(src), "-o", str(dataset), "--pipeline", TINY, "--workers", "0", "--limit", "1"])
+    result = runner.invoke(
+        app,
+        [
+            "build",
+            str(src),
+            "-o",
+            str(dataset),
+            "--pipeline",
+            TINY,
+            "--workers",
+            "0",
+            "--limit",
+            "1",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert "1 ok, 0 failed, 3 skipped" in flat(result)
-    result = runner.invoke(app, ["catalog", str(dataset), "--where", "status == 'ok'", "--format", "json",
-                                 "--columns", "id,status,recon_rmse"])
+    result = runner.invoke(
+        app,
+        [
+            "catalog",
+            str(dataset),
+            "--where",
+            "status == 'ok'",
+            "--format",
+            "json",
+            "--columns",
+            "id,status,recon_rmse",
+        ],
+    )
     assert result.exit_code == 0
     rows = json.loads(result.output)
     assert len(rows) == 1 and rows[0]["status"] == "ok" and rows[0]["recon_rmse"] > 0
-    result = runner.invoke(app, ["catalog", str(dataset), "--format", "csv", "--columns", "id,label"])
+    result = runner.invoke(
+        app, ["catalog", str(dataset), "--format", "csv", "--columns", "id,label"]
+    )
     assert result.output.splitlines()[0] == "id,label" and len(result.output.splitlines()) == 5
     result = runner.invoke(app, ["catalog", str(dataset), "--columns", "nope"])
     assert result.exit_code == 2 and "unknown columns" in flat(result)
@@ -44,7 +71,22 @@ def test_cli_build_catalog_and_errors(tmp_path, portraits):
     assert result.exit_code == 2 and "source is not a folder" in flat(result)
     # --strict: exit 1 when a sample failed
     (src / "images" / "makeup" / "broken.png").write_bytes(b"garbage")
-    result = runner.invoke(app, ["build", str(src), "-o", str(dataset), "--pipeline", TINY, "--workers", "0", "--limit", "1", "--strict"])
+    result = runner.invoke(
+        app,
+        [
+            "build",
+            str(src),
+            "-o",
+            str(dataset),
+            "--pipeline",
+            TINY,
+            "--workers",
+            "0",
+            "--limit",
+            "1",
+            "--strict",
+        ],
+    )
     assert result.exit_code == 1 and "broken.png" in flat(result)
 
 
@@ -64,21 +106,44 @@ def test_report_page_and_a_browser_screenshot(built, tmp_path):
     files = sorted((tmp_path / "report_files").iterdir())
     assert len(files) == 4 * 9 and text.count("loading='lazy' src='report_files/") == 4 * 9
     assert all(f.name in text for f in files)
-    assert text.index("<h2>Samples") < text.index("<h2>Failures") < text.index("<h2>Source problems")
+    assert (
+        text.index("<h2>Samples") < text.index("<h2>Failures") < text.index("<h2>Source problems")
+    )
     assert "broken.png" in text and "symlink_outside" in text and "<svg" in text
     assert text.count("<details>") == 2 and "<th>kind</th><th>count</th>" in text
     inline = tmp_path / "inline.html"
     result = runner.invoke(app, ["report", str(dataset), "-o", str(inline), "--inline"])
     assert result.exit_code == 0, result.output
-    assert inline.read_text().count("data:image/png;base64,") == 4 * 9 and not (tmp_path / "inline_files").exists()
+    assert (
+        inline.read_text().count("data:image/png;base64,") == 4 * 9
+        and not (tmp_path / "inline_files").exists()
+    )
     browser = _chromium()
     if browser is None:
-        pytest.skip("Chromium not installed (apt-get install chromium): the page itself was checked")
+        pytest.skip(
+            "Chromium not installed (apt-get install chromium): the page itself was checked"
+        )
     shot = tmp_path / "shot.png"
-    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                    f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,2400", f"--screenshot={shot}",
-                    page.as_uri()], capture_output=True, timeout=120, check=True)
+    subprocess.run(
+        [
+            browser,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={tmp_path / 'profile'}",
+            "--window-size=1200,2400",
+            f"--screenshot={shot}",
+            page.as_uri(),
+        ],
+        capture_output=True,
+        timeout=120,
+        check=True,
+    )
     pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int32)
     # the page background is near-white; the thumbnails are faces over dark backdrops
     dark = (pixels.sum(axis=2) < 200).mean()

@@ -16,32 +16,44 @@ from mkdata.errors import SchemaError
 
 @pytest.fixture
 def frame():
-    return pd.DataFrame({
-        "id": ["a", "b", "c", "d"], "label": ["makeup", "non-makeup", "makeup", "unknown"],
-        "recon_rmse": [0.02, 0.05, np.nan, 0.08], "mean_makeup": [0.1, 0.0, 0.3, 0.01],
-        "source_path": ["images/makeup/x1.png", "images/non-makeup/y.png", "images/makeup/x2.png", "z.jpg"],
-        "error": [None, None, "no face", None],
-    })
+    return pd.DataFrame(
+        {
+            "id": ["a", "b", "c", "d"],
+            "label": ["makeup", "non-makeup", "makeup", "unknown"],
+            "recon_rmse": [0.02, 0.05, np.nan, 0.08],
+            "mean_makeup": [0.1, 0.0, 0.3, 0.01],
+            "source_path": [
+                "images/makeup/x1.png",
+                "images/non-makeup/y.png",
+                "images/makeup/x2.png",
+                "z.jpg",
+            ],
+            "error": [None, None, "no face", None],
+        }
+    )
 
 
-@pytest.mark.parametrize("expression, ids", [
-    ("label == 'makeup'", "ac"),
-    ("label == 'makeup' and recon_rmse < 0.05", "a"),
-    ("(label == 'makeup') & (mean_makeup > 0.2)", "c"),
-    ("label != 'makeup' or recon_rmse > 0.07", "bd"),
-    ("not label == 'makeup'", "bd"),
-    ("~(label == 'makeup')", "bd"),
-    ("0.01 < recon_rmse < 0.06", "ab"),
-    ("label in ['makeup', 'unknown']", "acd"),
-    ("label not in ('makeup',)", "bd"),
-    ("isnull(recon_rmse)", "c"),
-    ("error is not None", "c"),
-    ("contains(source_path, 'non-makeup')", "b"),
-    ("startswith(source_path, 'images/makeup')", "ac"),
-    ("endswith(lower(source_path), '.JPG'.lower() if False else '.jpg')", None),
-    ("recon_rmse * 2 - 0.01 < 0.05", "a"),
-    ("abs(-mean_makeup) >= 0.1", "ac"),
-])
+@pytest.mark.parametrize(
+    "expression, ids",
+    [
+        ("label == 'makeup'", "ac"),
+        ("label == 'makeup' and recon_rmse < 0.05", "a"),
+        ("(label == 'makeup') & (mean_makeup > 0.2)", "c"),
+        ("label != 'makeup' or recon_rmse > 0.07", "bd"),
+        ("not label == 'makeup'", "bd"),
+        ("~(label == 'makeup')", "bd"),
+        ("0.01 < recon_rmse < 0.06", "ab"),
+        ("label in ['makeup', 'unknown']", "acd"),
+        ("label not in ('makeup',)", "bd"),
+        ("isnull(recon_rmse)", "c"),
+        ("error is not None", "c"),
+        ("contains(source_path, 'non-makeup')", "b"),
+        ("startswith(source_path, 'images/makeup')", "ac"),
+        ("endswith(lower(source_path), '.JPG'.lower() if False else '.jpg')", None),
+        ("recon_rmse * 2 - 0.01 < 0.05", "a"),
+        ("abs(-mean_makeup) >= 0.1", "ac"),
+    ],
+)
 def test_the_grammar_filters_like_the_same_pandas_expression(frame, expression, ids):
     if ids is None:  # outside the grammar: refused, not evaluated
         with pytest.raises(SchemaError):
@@ -93,16 +105,40 @@ def test_hostile_filters_are_refused_in_one_line_and_run_nothing(frame, tmp_path
         assert not marker.exists(), expression
 
 
-COLUMNS = {"label": ["'makeup'", "'unknown'", "['makeup', 'x']"], "recon_rmse": ["0.05", "1", "-0.1"],
-           "mean_makeup": ["0.1", "0", "2 * 0.05"], "source_path": ["'z.jpg'"], "error": ["None"], "id": ["'a'"]}
-OUTSIDERS = ["os", "pd", "np", "__import__", "open", "self", "frame", "__builtins__", "sys", "getattr", "eval"]
+COLUMNS = {
+    "label": ["'makeup'", "'unknown'", "['makeup', 'x']"],
+    "recon_rmse": ["0.05", "1", "-0.1"],
+    "mean_makeup": ["0.1", "0", "2 * 0.05"],
+    "source_path": ["'z.jpg'"],
+    "error": ["None"],
+    "id": ["'a'"],
+}
+OUTSIDERS = [
+    "os",
+    "pd",
+    "np",
+    "__import__",
+    "open",
+    "self",
+    "frame",
+    "__builtins__",
+    "sys",
+    "getattr",
+    "eval",
+]
 
 
 def _random_condition(rng: random.Random, depth: int = 0) -> str:
     """A condition of the grammar; about one in five carries something from outside it."""
     if rng.random() < 0.05:
-        return rng.choice([f"{rng.choice(OUTSIDERS)}", f"{rng.choice(list(COLUMNS))}.{rng.choice(['__class__', 'str', 'values'])}",
-                           f"{rng.choice(OUTSIDERS)}('x')", f"{rng.choice(list(COLUMNS))}[0]"])
+        return rng.choice(
+            [
+                f"{rng.choice(OUTSIDERS)}",
+                f"{rng.choice(list(COLUMNS))}.{rng.choice(['__class__', 'str', 'values'])}",
+                f"{rng.choice(OUTSIDERS)}('x')",
+                f"{rng.choice(list(COLUMNS))}[0]",
+            ]
+        )
     choice = rng.random()
     if depth > 2 or choice < 0.45:
         column = rng.choice(list(COLUMNS))
@@ -111,7 +147,11 @@ def _random_condition(rng: random.Random, depth: int = 0) -> str:
             return f"{column} {rng.choice(['in', 'not in'])} {literal}"
         if literal == "None":
             return f"{column} {rng.choice(['is', 'is not'])} None"
-        op = rng.choice(["==", "!=", "<", "<=", ">", ">="] if column in ("recon_rmse", "mean_makeup") else ["==", "!="])
+        op = rng.choice(
+            ["==", "!=", "<", "<=", ">", ">="]
+            if column in ("recon_rmse", "mean_makeup")
+            else ["==", "!="]
+        )
         return f"{column} {op} {literal}"
     if choice < 0.7:
         op = rng.choice(["and", "or", "&", "|"])
@@ -147,13 +187,20 @@ def test_fuzz_no_name_outside_the_columns_and_functions_is_reachable(frame, tmp_
         except SchemaError:
             continue
         accepted += 1
-        names = {n.id for n in ast.walk(ast.parse(expression, mode="eval")) if isinstance(n, ast.Name)}
+        names = {
+            n.id for n in ast.walk(ast.parse(expression, mode="eval")) if isinstance(n, ast.Name)
+        }
         assert names <= allowed, expression
-        assert not any(isinstance(n, (ast.Attribute, ast.Subscript)) for n in ast.walk(ast.parse(expression, mode="eval")))
+        assert not any(
+            isinstance(n, (ast.Attribute, ast.Subscript))
+            for n in ast.walk(ast.parse(expression, mode="eval"))
+        )
     monkeypatch.setattr(builtins, "__import__", real_import)
     assert accepted > 500  # the fuzz reaches the evaluator, not only the parser's refusals
     assert accepted < len(expressions)  # and the outsiders were refused
-    assert not [name for name in reached if name.split(".")[0] in ("os", "subprocess", "sys", "shutil")]
+    assert not [
+        name for name in reached if name.split(".")[0] in ("os", "subprocess", "sys", "shutil")
+    ]
     assert list(tmp_path.iterdir()) == []
 
 
@@ -177,13 +224,22 @@ def test_cli_where_runs_no_code_through_catalog_report_and_model_fit(tmp_path, m
     dataset = write_synthetic_dataset(tmp_path / "ds", n=6)
     monkeypatch.chdir(tmp_path)
     runner = CliRunner()
-    for where in ("@os.system('touch pwned')", "@pd.io.common.os.system('touch pwned')", "0",
-                  "__import__('os').system('touch pwned')"):
-        for args in (["catalog", str(dataset)], ["report", str(dataset), "-o", str(tmp_path / "r.html")],
-                     ["model", "fit", str(dataset), "-o", str(tmp_path / "m.npz"), "--components", "2"]):
+    for where in (
+        "@os.system('touch pwned')",
+        "@pd.io.common.os.system('touch pwned')",
+        "0",
+        "__import__('os').system('touch pwned')",
+    ):
+        for args in (
+            ["catalog", str(dataset)],
+            ["report", str(dataset), "-o", str(tmp_path / "r.html")],
+            ["model", "fit", str(dataset), "-o", str(tmp_path / "m.npz"), "--components", "2"],
+        ):
             result = runner.invoke(app, [*args, "--where", where])
             assert result.exit_code == 2, (args, where, result.output)
             assert "--where" in result.output and "Traceback" not in result.output
             assert not (tmp_path / "pwned").exists()
-    result = runner.invoke(app, ["catalog", str(dataset), "--where", "label == 'makeup' and contains(id, '')"])
+    result = runner.invoke(
+        app, ["catalog", str(dataset), "--where", "label == 'makeup' and contains(id, '')"]
+    )
     assert result.exit_code == 0, result.output

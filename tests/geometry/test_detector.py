@@ -45,5 +45,7 @@ def test_face_cut_by_the_border(hopper, detector):
     cut = int(geometry.box[0] + 0.2 * geometry.face_width)  # through the outer corner of an eye
     with pytest.raises(FaceCutError, match="cut by the image border"):
         detector.detect(np.ascontiguousarray(image.srgb8[:, cut:]), source="cut.png")
-    slight = int(geometry.box[0] + 0.02 * geometry.face_width)  # a sliver of cheek off the image: fine
+    slight = int(
+        geometry.box[0] + 0.02 * geometry.face_width
+    )  # a sliver of cheek off the image: fine
     assert detector.detect(np.ascontiguousarray(image.srgb8[:, slight:])).faces_found == 1

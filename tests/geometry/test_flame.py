@@ -12,8 +12,8 @@ import torch
 from mkdata.errors import ConfigError
 from mkdata.geometry.flame.fit import FlameFitSettings, fit_landmarks, project
 from mkdata.geometry.flame.model import FlameLayer, landmarks_3d, load_flame, rodrigues
-from tests.flame_files import write_fake_flame
 from mkdata.geometry.flame.unpickle import load_pickle
+from tests.flame_files import write_fake_flame
 
 
 @pytest.fixture(scope="module")
@@ -51,15 +51,25 @@ def test_generated_files_load_like_flame(flame_dir, model):
     raw = (flame_dir / "generic_model.pkl").read_bytes()
     assert b"chumpy.ch" in raw and b"csc_matrix" in raw  # the real file's pickled types
     assert model.v_template.shape == (468, 3) and model.faces.shape[1] == 3
-    assert (model.n_shape, model.n_expression) == (300, 100) and model.shapedirs.shape == (468, 3, 400)
+    assert (model.n_shape, model.n_expression) == (300, 100) and model.shapedirs.shape == (
+        468,
+        3,
+        400,
+    )
     assert model.j_regressor.shape == (5, 468) and np.allclose(model.j_regressor.sum(1), 1)
     assert list(model.parents) == [-1, 0, 1, 1, 1]
-    assert len(model.landmarks["faces"]) == 68 and model.albedo is not None and model.texture is not None
+    assert (
+        len(model.landmarks["faces"]) == 68
+        and model.albedo is not None
+        and model.texture is not None
+    )
     assert {"face", "lips", "nose", "forehead", "eye_region"} <= set(model.masks)
 
 
 def test_missing_keys_and_folders_are_clear_errors(tmp_path):
-    (tmp_path / "generic_model.pkl").write_bytes(pickle.dumps({"v_template": np.zeros((3, 3))}, protocol=2))
+    (tmp_path / "generic_model.pkl").write_bytes(
+        pickle.dumps({"v_template": np.zeros((3, 3))}, protocol=2)
+    )
     with pytest.raises(ConfigError, match="lacks"):
         load_flame(tmp_path)
     with pytest.raises(ConfigError, match="not a folder"):
@@ -71,7 +81,9 @@ def test_lbs_rest_pose_global_rotation_and_jaw(model):
     shape = torch.randn(1, 300, generator=torch.Generator().manual_seed(1))
     zeros = torch.zeros(1, 100)
     rest, joints = layer(shape, zeros, torch.zeros(1, 5, 3))
-    shaped = torch.as_tensor(model.v_template) + torch.einsum("k,vck->vc", shape[0], torch.as_tensor(model.shapedirs[:, :, :300]))
+    shaped = torch.as_tensor(model.v_template) + torch.einsum(
+        "k,vck->vc", shape[0], torch.as_tensor(model.shapedirs[:, :, :300])
+    )
     torch.testing.assert_close(rest[0], shaped, atol=1e-6, rtol=0)
     pose = torch.zeros(1, 5, 3)
     pose[0, 0] = torch.tensor([0.2, -0.4, 0.1])
@@ -87,7 +99,9 @@ def test_lbs_rest_pose_global_rotation_and_jaw(model):
     feature = (rodrigues(jaw[0, 1:]) - torch.eye(3)).reshape(-1)
     corrective = (feature @ layer.posedirs).view(-1, 3)
     still = jaw_weight == 0
-    torch.testing.assert_close(opened[0][still], rest[0][still] + corrective[still], atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        opened[0][still], rest[0][still] + corrective[still], atol=1e-6, rtol=0
+    )
     moved = (opened[0] - rest[0] - corrective).norm(dim=1)
     assert moved[jaw_weight > 0.5].min() > 1e-3
 
@@ -121,8 +135,11 @@ def test_pipeline_and_dataset_in_flame_uv_space(flame_dir, portraits, tmp_path, 
     from mkdata.uv.layout import load_layout
 
     tiny = str(Path(__file__).resolve().parents[1] / "data" / "tiny-pipeline.toml")
-    backend = FlameBackend(flame_dir, settings=FlameFitSettings(iterations=120),
-                           photometric=PhotometricSettings(uv_size=128, iterations=20))
+    backend = FlameBackend(
+        flame_dir,
+        settings=FlameFitSettings(iterations=120),
+        photometric=PhotometricSettings(uv_size=128, iterations=20),
+    )
     config = load_pipeline(tiny)
     setup = resolve_face_setup(config, face_model="flame", flame_dir=flame_dir)
     assert setup.uv_layout == "flame2020" and setup.prior is not None  # AlbedoMM's, as in the paper
@@ -154,7 +171,14 @@ def test_photometric_refinement_improves_a_noisy_landmark_fit(model):
     scene = photometric_scene(model)
     noisy = scene["landmarks"] + np.random.default_rng(1).normal(0, 4, scene["landmarks"].shape)
     first = fit_landmarks(model, noisy, FlameFitSettings(iterations=200))
-    refined = refine_photometric(model, scene["layout"], first, scene["photo"], noisy, settings=PhotometricSettings(uv_size=256, iterations=80))
+    refined = refine_photometric(
+        model,
+        scene["layout"],
+        first,
+        scene["photo"],
+        noisy,
+        settings=PhotometricSettings(uv_size=256, iterations=80),
+    )
     error = lambda fit: np.abs(fit.vertices[:, :2] - scene["truth"][:, :2]).mean()  # noqa: E731
     assert error(refined) < 0.9 * error(first), (error(first), error(refined))
 
@@ -170,13 +194,44 @@ def test_cli_face_model_flame(flame_dir, portraits, tmp_path, monkeypatch):
     monkeypatch.delenv("MKDATA_FLAME_DIR", raising=False)
     tiny = str(Path(__file__).resolve().parents[1] / "data" / "tiny-pipeline.toml")
     runner = CliRunner()
-    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path / "u"), "--pipeline", tiny,
-                                 "--face-model", "flame", "--flame-dir", str(flame_dir)])
+    result = runner.invoke(
+        app,
+        [
+            "unwrap",
+            str(portraits["astronaut"]),
+            "-o",
+            str(tmp_path / "u"),
+            "--pipeline",
+            tiny,
+            "--face-model",
+            "flame",
+            "--flame-dir",
+            str(flame_dir),
+        ],
+    )
     assert result.exit_code == 0, result.output
     record = json.loads((tmp_path / "u" / "geometry.json").read_text())
-    assert record["topology"] == "flame2020" and record["uv_layout"] == "flame2020" and record["backend"] == "flame"
-    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path / "v"), "--face-model", "flame"])
+    assert (
+        record["topology"] == "flame2020"
+        and record["uv_layout"] == "flame2020"
+        and record["backend"] == "flame"
+    )
+    result = runner.invoke(
+        app,
+        ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path / "v"), "--face-model", "flame"],
+    )
     assert result.exit_code == 2 and "--flame-dir" in result.output
-    result = runner.invoke(app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path / "w"), "--face-model", "flame",
-                                 "--flame-dir", str(tmp_path / "nothing")])
+    result = runner.invoke(
+        app,
+        [
+            "unwrap",
+            str(portraits["astronaut"]),
+            "-o",
+            str(tmp_path / "w"),
+            "--face-model",
+            "flame",
+            "--flame-dir",
+            str(tmp_path / "nothing"),
+        ],
+    )
     assert result.exit_code == 2 and "not a folder" in " ".join(result.output.split())

@@ -24,7 +24,12 @@ def grid_mesh(n=4):
     tris = []
     for i in range(n):
         for j in range(n):
-            a, b, c, d = i * (n + 1) + j, i * (n + 1) + j + 1, (i + 1) * (n + 1) + j + 1, (i + 1) * (n + 1) + j
+            a, b, c, d = (
+                i * (n + 1) + j,
+                i * (n + 1) + j + 1,
+                (i + 1) * (n + 1) + j + 1,
+                (i + 1) * (n + 1) + j,
+            )
             tris += [[a, b, c], [a, c, d]]
     return verts, np.array(tris)
 
@@ -46,7 +51,9 @@ def test_separating_triangle_is_dropped():
     closed = np.concatenate([tris, outer[:, ::-1]])  # a tetrahedron: all four are faces
     assert len(triangles_from_edges(edges_of(closed))) == 4
     # octahedron plus nothing: 8 faces, and its equator 3-cycles do not exist
-    octa = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    octa = np.array(
+        [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    )
     assert len(triangles_from_edges(edges_of(octa))) == 8
 
 
@@ -70,7 +77,9 @@ def test_orientation_and_normals_of_a_flipped_grid():
 
 def test_vertex_normals_of_an_octahedron_point_outwards():
     verts = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
-    octa = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    octa = np.array(
+        [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    )
     n = vertex_normals(torch.from_numpy(verts), torch.from_numpy(octa))
     assert torch.allclose(n, torch.from_numpy(verts), atol=1e-9)
 
@@ -84,7 +93,9 @@ def test_loop_subdivision_counts_planarity_and_smoothing():
     assert np.allclose(fine_v[:, 2], 0)  # a plane stays a plane
     # on an octahedron the vertices move towards the centre (Loop's smoothing)
     octa_v = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
-    octa = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    octa = np.array(
+        [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    )
     sub_v, _ = loop_subdivide(octa_v, octa, 1)
     radii = np.linalg.norm(sub_v, axis=1)
     assert radii[:6].max() < 1 and np.ptp(radii[:6]) < 1e-12
@@ -97,7 +108,9 @@ def test_midpoints_align_with_loop_vertex_order():
     loop_v, loop_t = loop_subdivide(verts, tris, 1)
     assert np.array_equal(loop_t, topo.triangles) and len(mids) == len(loop_v)
     boundary_mid = np.where(topo.boundary_edge)[0] + len(verts)
-    assert np.allclose(mids[boundary_mid], loop_v[boundary_mid])  # boundary edge points are midpoints
+    assert np.allclose(
+        mids[boundary_mid], loop_v[boundary_mid]
+    )  # boundary edge points are midpoints
 
 
 def test_similarity_transform_known_answer(rng):

@@ -1,4 +1,5 @@
-"""normalize: the value and gradient of torch's F.normalize, along any axis, zero vectors included."""
+"""normalize: the value and gradient of torch's F.normalize, along any axis, zero vectors
+included."""
 
 from __future__ import annotations
 
@@ -19,7 +20,10 @@ def test_normalize_matches_torch_along_every_axis():
         y = x0.clone().requires_grad_(True)
         ours, theirs = normalize(x, dim=dim, eps=1e-6), F.normalize(y, dim=dim, eps=1e-6)
         assert torch.allclose(ours, theirs, rtol=1e-12, atol=1e-15)
-        (g_ours,), (g_theirs,) = torch.autograd.grad(ours, x, upstream), torch.autograd.grad(theirs, y, upstream)
+        (g_ours,), (g_theirs,) = (
+            torch.autograd.grad(ours, x, upstream),
+            torch.autograd.grad(theirs, y, upstream),
+        )
         assert torch.isfinite(g_ours).all()
         assert torch.allclose(g_ours, g_theirs, rtol=1e-9, atol=1e-12)
     unit = normalize(torch.randn(3, 6, 6, generator=g), dim=0)

@@ -12,8 +12,12 @@ from mkdata.io.exr import exr_schema, read_exr, validate_exr, write_exr
 def test_round_trip_half(tmp_path, rng):
     observed = rng.random((16, 16, 3)).astype(np.float32)
     visibility = rng.random((16, 16)).astype(np.float32)
-    path = write_exr(tmp_path / "uv.exr", {"observed": observed, "visibility": visibility}, kind="uv",
-                     attributes={"mkdata:uv_layout": "mp468-v1"})
+    path = write_exr(
+        tmp_path / "uv.exr",
+        {"observed": observed, "visibility": visibility},
+        kind="uv",
+        attributes={"mkdata:uv_layout": "mp468-v1"},
+    )
     image = read_exr(path)
     np.testing.assert_allclose(image.layer("observed"), observed, rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(image.layer("visibility")[..., 0], visibility, rtol=1e-3, atol=1e-4)
@@ -26,10 +30,22 @@ def test_round_trip_half(tmp_path, rng):
 def test_channel_names_follow_the_schema(tmp_path):
     import OpenImageIO as oiio
 
-    path = write_exr(tmp_path / "uv.exr", {"observed": np.zeros((4, 4, 3)), "visibility": np.zeros((4, 4))}, kind="uv")
+    path = write_exr(
+        tmp_path / "uv.exr",
+        {"observed": np.zeros((4, 4, 3)), "visibility": np.zeros((4, 4))},
+        kind="uv",
+    )
     spec = oiio.ImageInput.open(str(path)).spec()
-    expected = {f"{layer}.{c}" for layer, s in exr_schema()["files"]["uv"]["layers"].items() for c in s["channels"]}
-    assert set(spec.channelnames) == expected == {"observed.R", "observed.G", "observed.B", "visibility.Y"}
+    expected = {
+        f"{layer}.{c}"
+        for layer, s in exr_schema()["files"]["uv"]["layers"].items()
+        for c in s["channels"]
+    }
+    assert (
+        set(spec.channelnames)
+        == expected
+        == {"observed.R", "observed.G", "observed.B", "visibility.Y"}
+    )
     formats = spec.channelformats or [spec.format] * spec.nchannels  # empty when all channels agree
     assert {str(f) for f in formats} == {"half"}
 
@@ -40,14 +56,24 @@ def test_schema_violations(tmp_path):
     with pytest.raises(SchemaError, match="2 channels"):
         write_exr(tmp_path / "a.exr", {"observed": np.zeros((4, 4, 2))}, kind="uv")
     with pytest.raises(SchemaError, match="other layers"):
-        write_exr(tmp_path / "a.exr", {"observed": np.zeros((4, 4, 3)), "visibility": np.zeros((5, 5))}, kind="uv")
+        write_exr(
+            tmp_path / "a.exr",
+            {"observed": np.zeros((4, 4, 3)), "visibility": np.zeros((5, 5))},
+            kind="uv",
+        )
     assert not (tmp_path / "a.exr").exists()
 
 
 def test_failed_write_keeps_the_previous_file(tmp_path):
-    path = write_exr(tmp_path / "uv.exr", {"observed": np.ones((4, 4, 3)), "visibility": np.ones((4, 4))}, kind="uv")
+    path = write_exr(
+        tmp_path / "uv.exr",
+        {"observed": np.ones((4, 4, 3)), "visibility": np.ones((4, 4))},
+        kind="uv",
+    )
     with pytest.raises(SchemaError):
-        write_exr(path, {"observed": np.zeros((4, 4, 3)), "visibility": np.zeros((8, 8))}, kind="uv")
+        write_exr(
+            path, {"observed": np.zeros((4, 4, 3)), "visibility": np.zeros((8, 8))}, kind="uv"
+        )
     assert read_exr(path).layer("observed").min() == 1.0
 
 
@@ -58,7 +84,11 @@ def test_exr_files_follow_the_umask_like_every_other_output(tmp_path, umask):
 
     old = os.umask(umask)
     try:
-        path = write_exr(tmp_path / f"m{umask:o}.exr", {"albedo": np.zeros((8, 8, 3), np.float32)}, kind="materials")
+        path = write_exr(
+            tmp_path / f"m{umask:o}.exr",
+            {"albedo": np.zeros((8, 8, 3), np.float32)},
+            kind="materials",
+        )
         png = tmp_path / f"p{umask:o}.txt"
         png.write_text("x")
     finally:
@@ -81,4 +111,6 @@ def test_a_failed_write_always_says_why(tmp_path, monkeypatch):
     monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**12, 0, 10**12))
     other = _write_error("cannot write materials.exr", "", tmp_path / "materials.exr")
     assert str(other).endswith("OpenImageIO gave no reason")
-    assert str(_write_error("cannot write m.exr", "disk quota exceeded", tmp_path / "m.exr")).endswith(": disk quota exceeded")
+    assert str(
+        _write_error("cannot write m.exr", "disk quota exceeded", tmp_path / "m.exr")
+    ).endswith(": disk quota exceeded")

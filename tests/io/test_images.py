@@ -11,7 +11,13 @@ import pytest
 from PIL import Image
 
 from mkdata.color import linear_to_srgb, srgb_to_linear
-from mkdata.errors import FaceNotFoundError, FaceTooSmallError, ImageReadError, ImageTooLargeError, LabelMapError
+from mkdata.errors import (
+    FaceNotFoundError,
+    FaceTooSmallError,
+    ImageReadError,
+    ImageTooLargeError,
+    LabelMapError,
+)
 from mkdata.io.images import apply_orientation, load_image, load_label_map
 
 
@@ -60,7 +66,8 @@ def corpus(tmp_path_factory, portraits) -> dict[str, Path]:
     out.write_image(rgb16)
     out.close()
     files["png16"] = root / "deep.png"
-    # EXIF orientation 6: the stored pixels are rotated 90 deg counter-clockwise; viewers turn them back
+    # EXIF orientation 6: the stored pixels are rotated 90 deg counter-clockwise; viewers turn them
+    # back
     rotated = src.transpose(Image.Transpose.ROTATE_90)
     exif = Image.Exif()
     exif[0x0112] = 6
@@ -125,9 +132,15 @@ def test_exif_rotation_is_honoured(corpus, portraits):
 def test_orientation_ops_are_inverted_by_pillow_convention(orientation):
     a = np.arange(12).reshape(3, 4)
     img = Image.fromarray(a.astype(np.uint8))
-    ops = {2: [Image.Transpose.FLIP_LEFT_RIGHT], 3: [Image.Transpose.ROTATE_180], 4: [Image.Transpose.FLIP_TOP_BOTTOM],
-           5: [Image.Transpose.TRANSPOSE], 6: [Image.Transpose.ROTATE_270], 7: [Image.Transpose.TRANSVERSE],
-           8: [Image.Transpose.ROTATE_90]}
+    ops = {
+        2: [Image.Transpose.FLIP_LEFT_RIGHT],
+        3: [Image.Transpose.ROTATE_180],
+        4: [Image.Transpose.FLIP_TOP_BOTTOM],
+        5: [Image.Transpose.TRANSPOSE],
+        6: [Image.Transpose.ROTATE_270],
+        7: [Image.Transpose.TRANSVERSE],
+        8: [Image.Transpose.ROTATE_90],
+    }
     expected = img
     for op in ops.get(orientation, []):
         expected = expected.transpose(op)
@@ -189,7 +202,9 @@ def test_cli_reports_bad_input_in_one_line(corpus, tmp_path, name):
 
     from mkdata.cli import app
 
-    result = CliRunner().invoke(app, ["unwrap", str(corpus[name]), "-o", str(tmp_path / "out"), "--pipeline", "preview"])
+    result = CliRunner().invoke(
+        app, ["unwrap", str(corpus[name]), "-o", str(tmp_path / "out"), "--pipeline", "preview"]
+    )
     assert result.exit_code == 2, result.output
     text = result.output.strip()
     assert "Traceback" not in text
@@ -204,7 +219,9 @@ def test_cli_handles_odd_but_valid_images(corpus, tmp_path, name):
 
     from mkdata.cli import app
 
-    result = CliRunner().invoke(app, ["unwrap", str(corpus[name]), "-o", str(tmp_path), "--pipeline", "preview"])
+    result = CliRunner().invoke(
+        app, ["unwrap", str(corpus[name]), "-o", str(tmp_path), "--pipeline", "preview"]
+    )
     assert result.exit_code == 0, result.output
     assert (tmp_path / "uv.exr").is_file()
 
@@ -214,7 +231,21 @@ def test_cli_label_map_mismatch(corpus, portraits, tmp_path):
 
     from mkdata.cli import app
 
-    result = CliRunner().invoke(app, ["unwrap", str(portraits["grace_hopper"]), "-o", str(tmp_path),
-                                      "--mask", str(corpus["label_wrong_aspect"]), "--pipeline", "preview"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "unwrap",
+            str(portraits["grace_hopper"]),
+            "-o",
+            str(tmp_path),
+            "--mask",
+            str(corpus["label_wrong_aspect"]),
+            "--pipeline",
+            "preview",
+        ],
+    )
     assert result.exit_code == 2
-    assert "aspect ratios differ" in result.output and "label_wrong_aspect.png" in result.output.replace("\n", "")
+    assert (
+        "aspect ratios differ" in result.output
+        and "label_wrong_aspect.png" in result.output.replace("\n", "")
+    )

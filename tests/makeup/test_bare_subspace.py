@@ -41,15 +41,45 @@ def bare_model_file(raster, tmp_path_factory):
     items = []
     for i in range(30):
         bare = purple_lipped(raster, 100 + i)
-        made = apply_makeup(bare, MakeupSpec(lipstick=Lipstick((0.9, 0.1, 0.1), 0.9)) if i < 6 else MakeupSpec(), raster)
-        items.append({"key": f"f{i}", "label": "makeup" if i < 6 else "non-makeup",
-                      "layers": {"albedo": hwc(made.albedo), "bare": hwc(made.bare), "makeup": hwc(made.makeup),
-                                 "alpha": hwc(made.alpha), "makeup_blend": hwc(made.makeup_blend)}})
+        made = apply_makeup(
+            bare,
+            MakeupSpec(lipstick=Lipstick((0.9, 0.1, 0.1), 0.9)) if i < 6 else MakeupSpec(),
+            raster,
+        )
+        items.append(
+            {
+                "key": f"f{i}",
+                "label": "makeup" if i < 6 else "non-makeup",
+                "layers": {
+                    "albedo": hwc(made.albedo),
+                    "bare": hwc(made.bare),
+                    "makeup": hwc(made.makeup),
+                    "alpha": hwc(made.alpha),
+                    "makeup_blend": hwc(made.makeup_blend),
+                },
+            }
+        )
     root = tmp_path_factory.mktemp("bare-ds")
     dataset = write_texture_dataset(root / "ds", items, name="purple-lips")
     out = root / "bare.npz"
-    result = CliRunner().invoke(app, ["model", "fit", str(dataset), "-o", str(out), "--kind", "albedo",
-                                      "--where", "label == 'non-makeup'", "--components", "8", "--holdout", "0"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "model",
+            "fit",
+            str(dataset),
+            "-o",
+            str(out),
+            "--kind",
+            "albedo",
+            "--where",
+            "label == 'non-makeup'",
+            "--components",
+            "8",
+            "--holdout",
+            "0",
+        ],
+    )
     assert result.exit_code == 0, result.output
     return out
 
@@ -74,7 +104,9 @@ def test_subspace_removes_false_makeup_on_unusual_natural_lips(raster, bare_mode
     skin, lips = raster.masks["skin"], raster.masks["lips"]
     held_out = purple_lipped(raster, 7)  # not in the dataset
     plain = PriorExtractor().extract(held_out, raster)
-    with_space = PriorExtractor(bare_subspace=BareSubspace.load(bare_model_file)).extract(held_out, raster)
+    with_space = PriorExtractor(bare_subspace=BareSubspace.load(bare_model_file)).extract(
+        held_out, raster
+    )
     # the built-in lip/skin ratio calls purple lips lipstick, the subspace knows them
     assert float((1 - plain.alpha[0])[lips].mean()) > 0.3
     assert float((1 - with_space.alpha[0])[lips].mean()) < 0.05
@@ -83,9 +115,13 @@ def test_subspace_removes_false_makeup_on_unusual_natural_lips(raster, bare_mode
 
 def test_subspace_recovers_the_bare_lips_under_lipstick(raster, bare_model_file):
     lips = raster.masks["lips"]
-    made = apply_makeup(purple_lipped(raster, 8), MakeupSpec(lipstick=Lipstick((0.85, 0.15, 0.2), 0.8)), raster)
+    made = apply_makeup(
+        purple_lipped(raster, 8), MakeupSpec(lipstick=Lipstick((0.85, 0.15, 0.2), 0.8)), raster
+    )
     plain = PriorExtractor().extract(made.albedo, raster)
-    with_space = PriorExtractor(bare_subspace=BareSubspace.load(bare_model_file)).extract(made.albedo, raster)
+    with_space = PriorExtractor(bare_subspace=BareSubspace.load(bare_model_file)).extract(
+        made.albedo, raster
+    )
     err = lambda out: float((out.bare - made.bare)[:, lips].pow(2).mean().sqrt())  # noqa: E731
     assert float((1 - with_space.alpha[0])[lips].mean()) > 0.5  # the lipstick is found
     assert err(with_space) < 0.5 * err(plain)
@@ -108,8 +144,15 @@ def test_cli_extract_with_a_bare_model(portraits, bare_model_file, tmp_path):
 
     runner = CliRunner()
     out = tmp_path / "d"
-    assert runner.invoke(app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]).exit_code == 0
-    result = runner.invoke(app, ["extract", str(out), "--extractor", f"prior:{tmp_path / 'nope.npz'}"])
+    assert (
+        runner.invoke(
+            app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]
+        ).exit_code
+        == 0
+    )
+    result = runner.invoke(
+        app, ["extract", str(out), "--extractor", f"prior:{tmp_path / 'nope.npz'}"]
+    )
     assert result.exit_code == 2 and "no such bare-skin model" in result.output
     assert "bare" not in read_exr(out / "materials.exr").layers  # nothing was changed
     result = runner.invoke(app, ["extract", str(out), "--extractor", f"prior:{bare_model_file}"])

@@ -54,14 +54,22 @@ def test_region_lip_test_finds_lipsticks_near_the_natural_colour(raster):
     region = PriorExtractor()
     per_texel = PriorExtractor(replace(PriorExtractorSettings(), lip_test=False))
     assert region.settings.lip_test
-    lip_rmse = lambda out, made: float((out.makeup_blend - made.makeup_blend)[:, lips].pow(2).mean().sqrt())  # noqa: E731
+    lip_rmse = lambda out, made: float(
+        (out.makeup_blend - made.makeup_blend)[:, lips].pow(2).mean().sqrt()
+    )  # noqa: E731
     for seed in (0, 1, 2):
         bare = average_lipped(raster, seed)
         assert float(region.lip_distance(bare, region.bare_prior(bare, raster)[0], raster)) < 1e-3
-        assert float((1 - region.extract(bare, raster).alpha[0])[lips].mean()) < 0.01  # natural lips stay bare
-        made = apply_makeup(bare, MakeupSpec(lipstick=Lipstick(colour=(0.75, 0.3, 0.3), opacity=0.8)), raster)
+        assert (
+            float((1 - region.extract(bare, raster).alpha[0])[lips].mean()) < 0.01
+        )  # natural lips stay bare
+        made = apply_makeup(
+            bare, MakeupSpec(lipstick=Lipstick(colour=(0.75, 0.3, 0.3), opacity=0.8)), raster
+        )
         found, missed = region.extract(made.albedo, raster), per_texel.extract(made.albedo, raster)
-        found_cover, missed_cover = (float((1 - out.alpha[0])[lips].mean()) for out in (found, missed))
+        found_cover, missed_cover = (
+            float((1 - out.alpha[0])[lips].mean()) for out in (found, missed)
+        )
         assert found_cover > 0.55 and missed_cover < 0.6 * found_cover
         assert lip_rmse(found, made) < 0.5 * lip_rmse(missed, made)
 
@@ -69,16 +77,29 @@ def test_region_lip_test_finds_lipsticks_near_the_natural_colour(raster):
 def test_a_lipstick_found_covers_the_lips_with_one_opacity(raster):
     lips = raster.masks["lips"]
     bare = average_lipped(raster, 4)
-    made = apply_makeup(bare, MakeupSpec(lipstick=Lipstick(colour=(0.8, 0.1, 0.3), opacity=0.7)), raster)
+    made = apply_makeup(
+        bare, MakeupSpec(lipstick=Lipstick(colour=(0.8, 0.1, 0.3), opacity=0.7)), raster
+    )
     uniform = PriorExtractor().extract(made.albedo, raster)
-    per_texel = PriorExtractor(replace(PriorExtractorSettings(), lip_uniform=False)).extract(made.albedo, raster)
-    inner = lips & (torch.nn.functional.max_pool2d((~lips).float()[None, None], 5, 1, 2)[0, 0] == 0)  # away from the alpha blur
+    per_texel = PriorExtractor(replace(PriorExtractorSettings(), lip_uniform=False)).extract(
+        made.albedo, raster
+    )
+    inner = lips & (
+        torch.nn.functional.max_pool2d((~lips).float()[None, None], 5, 1, 2)[0, 0] == 0
+    )  # away from the alpha blur
     cov = (1 - uniform.alpha[0])[inner]
     assert float(cov.min()) > 0.6 and float(cov.max() - cov.min()) < 1e-3
     assert float((1 - per_texel.alpha[0])[inner].std()) > 10 * float(cov.std())
     # the blend still holds exactly, and the bare lips come back near the natural lips
-    torch.testing.assert_close(uniform.alpha * uniform.bare + (1 - uniform.alpha) * uniform.makeup, made.albedo, atol=2e-3, rtol=0)
-    assert float((uniform.bare - bare)[:, lips].abs().mean()) < 0.6 * float((made.albedo - bare)[:, lips].abs().mean())
+    torch.testing.assert_close(
+        uniform.alpha * uniform.bare + (1 - uniform.alpha) * uniform.makeup,
+        made.albedo,
+        atol=2e-3,
+        rtol=0,
+    )
+    assert float((uniform.bare - bare)[:, lips].abs().mean()) < 0.6 * float(
+        (made.albedo - bare)[:, lips].abs().mean()
+    )
 
 
 def test_eye_sockets_keep_their_natural_colour_in_the_prior(raster):
@@ -99,13 +120,20 @@ def test_the_lip_test_judges_the_texels_the_photo_showed(raster):
     bare = average_lipped(raster, 6)
     prior, _ = extractor.bare_prior(bare, raster)
     lips = raster.masks["lips"]
-    left = lips & (torch.arange(raster.size)[None, :] < int(0.56 * raster.size))  # more than half: past the median
+    left = lips & (
+        torch.arange(raster.size)[None, :] < int(0.56 * raster.size)
+    )  # more than half: past the median
     guessed = bare.clone()
-    guessed[:, left] = torch.tensor([0.9, 0.9, 0.9])[:, None]  # the completion's guess where the photo showed nothing
+    guessed[:, left] = torch.tensor([0.9, 0.9, 0.9])[
+        :, None
+    ]  # the completion's guess where the photo showed nothing
     visibility = (~left).float()
     assert float(extractor.lip_distance(guessed, prior, raster)) > 5
     assert float(extractor.lip_distance(guessed, prior, raster, visibility)) < 1e-3
-    assert float((1 - extractor.extract(guessed, raster, visibility=visibility).alpha[0])[lips].mean()) < 0.01
+    assert (
+        float((1 - extractor.extract(guessed, raster, visibility=visibility).alpha[0])[lips].mean())
+        < 0.01
+    )
 
 
 def test_natural_colours_measured_on_faces_of_known_colour(raster, tmp_path):
@@ -130,7 +158,9 @@ def test_natural_colours_measured_on_faces_of_known_colour(raster, tmp_path):
     assert natural.faces == 8 and np.asarray(natural.lip_test_cov).shape == (3, 3)
     path = natural.save(tmp_path / "natural.json")
     assert NaturalColours.load(path) == natural
-    (tmp_path / "bad.json").write_text('{"format": "mkdata-natural-colours-v1", "lip_log_mean": [1, 2]}')
+    (tmp_path / "bad.json").write_text(
+        '{"format": "mkdata-natural-colours-v1", "lip_log_mean": [1, 2]}'
+    )
     with pytest.raises(ConfigError, match="bad.json"):
         NaturalColours.load(tmp_path / "bad.json")
     with pytest.raises(ConfigError, match="at least 5"):

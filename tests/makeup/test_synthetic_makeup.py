@@ -39,13 +39,19 @@ def test_lipstick_only_touches_the_lips(raster):
 
 def test_spec_from_toml(tmp_path):
     path = tmp_path / "look.toml"
-    path.write_text('[lipstick]\ncolour = [0.6, 0.05, 0.1]\nopacity = 0.9\n[blush]\nspread = 0.05\n')
+    path.write_text(
+        "[lipstick]\ncolour = [0.6, 0.05, 0.1]\nopacity = 0.9\n[blush]\nspread = 0.05\n"
+    )
     spec = spec_from_toml(path)
-    assert spec.lipstick.colour == (0.6, 0.05, 0.1) and spec.blush.spread == 0.05 and spec.eyeshadow is None
-    path.write_text('[lipstik]\nopacity = 1\n')
+    assert (
+        spec.lipstick.colour == (0.6, 0.05, 0.1)
+        and spec.blush.spread == 0.05
+        and spec.eyeshadow is None
+    )
+    path.write_text("[lipstik]\nopacity = 1\n")
     with pytest.raises(ConfigError, match="unknown makeup layers"):
         spec_from_toml(path)
-    path.write_text('[lipstick]\nshine = 1\n')
+    path.write_text("[lipstick]\nshine = 1\n")
     with pytest.raises(ConfigError, match="unknown keys"):
         spec_from_toml(path)
 
@@ -54,7 +60,9 @@ def test_prior_extractor_is_exact_and_finds_lipstick(raster):
     from mkdata.makeup.prior_extractor import PriorExtractor
 
     bare = skin_albedo(raster, np.random.default_rng(7))
-    made = apply_makeup(bare, MakeupSpec(lipstick=Lipstick(colour=(0.75, 0.05, 0.15), opacity=0.9)), raster)
+    made = apply_makeup(
+        bare, MakeupSpec(lipstick=Lipstick(colour=(0.75, 0.05, 0.15), opacity=0.9)), raster
+    )
     out = PriorExtractor().extract(made.albedo, raster)
     face = raster.covered
     recon = out.alpha * out.bare + (1 - out.alpha) * out.makeup

@@ -8,7 +8,14 @@ import torch
 from typer.testing import CliRunner
 
 from mkdata.errors import ConfigError
-from mkdata.makeup.training import AlbedoSet, LearnedExtractor, TrainSettings, augment_bare, histogram_loss, train_extractor
+from mkdata.makeup.training import (
+    AlbedoSet,
+    LearnedExtractor,
+    TrainSettings,
+    augment_bare,
+    histogram_loss,
+    train_extractor,
+)
 from mkdata.uv.layout import rasterize_layout
 
 
@@ -18,7 +25,9 @@ def raster(layout):
 
 
 def settings(steps: int) -> TrainSettings:
-    return TrainSettings(uv_size=64, steps=steps, checkpoint_every=2, synthetic_ratio=1.0, width=8, blocks=1)
+    return TrainSettings(
+        uv_size=64, steps=steps, checkpoint_every=2, synthetic_ratio=1.0, width=8, blocks=1
+    )
 
 
 def test_histogram_loss_is_zero_for_matching_histograms():
@@ -33,7 +42,9 @@ def test_bare_augmentation_mirrors_half_and_changes_the_tone_only(raster):
     """Each augmented bare face is the face or its mirror image, times one gain per channel."""
     n = raster.size
     face = raster.covered
-    albedo = (torch.linspace(0.2, 0.6, n)[None, None, :] * torch.tensor([1.0, 0.8, 0.6])[:, None, None]).expand(3, n, n)
+    albedo = (
+        torch.linspace(0.2, 0.6, n)[None, None, :] * torch.tensor([1.0, 0.8, 0.6])[:, None, None]
+    ).expand(3, n, n)
     albedo = (albedo * face).contiguous()  # left-right ramp: its mirror image differs
     mirrored, valid = raster.mirror(albedo)
     mirrored = torch.where(valid, mirrored, albedo)
@@ -45,8 +56,12 @@ def test_bare_augmentation_mirrors_half_and_changes_the_tone_only(raster):
         gain = x[:, inside].sum(1) / albedo[:, inside].sum(1)
         as_is = torch.allclose(x[:, inside], (albedo * gain[:, None, None])[:, inside], atol=1e-5)
         gain_m = x[:, inside].sum(1) / mirrored[:, inside].sum(1)
-        as_mirror = torch.allclose(x[:, inside], (mirrored * gain_m[:, None, None])[:, inside], atol=1e-5)
-        assert as_is != as_mirror, "each output is the face or its mirror image, not both or neither"
+        as_mirror = torch.allclose(
+            x[:, inside], (mirrored * gain_m[:, None, None])[:, inside], atol=1e-5
+        )
+        assert as_is != as_mirror, (
+            "each output is the face or its mirror image, not both or neither"
+        )
         assert ((gain > 0.8) & (gain < 1.25)).all()
         flips += as_mirror
     assert 70 < flips < 130
@@ -63,7 +78,12 @@ def test_resume_continues_exactly(raster, tmp_path):
     b = torch.load(resumed, weights_only=False)["generator"]
     assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
     with pytest.raises(ConfigError, match="other settings"):
-        train_extractor(AlbedoSet([], []), raster, TrainSettings(uv_size=64, steps=6, width=16, blocks=1), resumed)
+        train_extractor(
+            AlbedoSet([], []),
+            raster,
+            TrainSettings(uv_size=64, steps=6, width=16, blocks=1),
+            resumed,
+        )
 
 
 def test_trained_extractor_keeps_the_blend_exact(raster, tmp_path):
@@ -85,10 +105,29 @@ def test_cli_train_and_extract(portraits, tmp_path):
 
     runner = CliRunner()
     ckpt = tmp_path / "e.ckpt"
-    result = runner.invoke(app, ["train", "extractor", "-o", str(ckpt), "--steps", "2", "--uv-size", "128", "--checkpoint-every", "1"])
+    result = runner.invoke(
+        app,
+        [
+            "train",
+            "extractor",
+            "-o",
+            str(ckpt),
+            "--steps",
+            "2",
+            "--uv-size",
+            "128",
+            "--checkpoint-every",
+            "1",
+        ],
+    )
     assert result.exit_code == 0, result.output
     out = tmp_path / "d"
-    assert runner.invoke(app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]).exit_code == 0
+    assert (
+        runner.invoke(
+            app, ["decompose", str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]
+        ).exit_code
+        == 0
+    )
     result = runner.invoke(app, ["extract", str(out), "--extractor", str(ckpt)])
     assert result.exit_code == 0, result.output
 

@@ -36,9 +36,19 @@ def write_synthetic_dataset(root: Path, n: int = 24, seed: int = 0) -> Path:
             made = apply_makeup(bare, lipstick_look(raster, colour, rng.uniform(0.5, 0.9)), raster)
         else:
             made = apply_makeup(bare, MakeupSpec(), raster)
-        items.append({"key": f"img{i}", "label": "makeup" if i < n else "non-makeup",
-                      "layers": {"albedo": hwc(made.albedo), "bare": hwc(made.bare), "makeup": hwc(made.makeup),
-                                 "alpha": hwc(made.alpha), "makeup_blend": hwc(made.makeup_blend)}})
+        items.append(
+            {
+                "key": f"img{i}",
+                "label": "makeup" if i < n else "non-makeup",
+                "layers": {
+                    "albedo": hwc(made.albedo),
+                    "bare": hwc(made.bare),
+                    "makeup": hwc(made.makeup),
+                    "alpha": hwc(made.alpha),
+                    "makeup_blend": hwc(made.makeup_blend),
+                },
+            }
+        )
     return write_texture_dataset(root, items, name=f"lipstick-family-{seed}")
 
 

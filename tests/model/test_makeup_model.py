@@ -10,8 +10,8 @@ import torch
 from typer.testing import CliRunner
 
 from mkdata.cli import app
-from mkdata.errors import ConfigError
 from mkdata.dataset.model_fit import fit_dataset
+from mkdata.errors import ConfigError
 from mkdata.model.makeup_model import MakeupModel, compose
 
 runner = CliRunner()
@@ -67,7 +67,20 @@ def test_save_load_info_and_uv_size(synthetic_dataset, tmp_path):
 
 def test_cli_fit_info_sample(synthetic_dataset, tmp_path):
     out = tmp_path / "m.npz"
-    result = runner.invoke(app, ["model", "fit", str(synthetic_dataset), "-o", str(out), "--kind", "alpha", "--components", "4"])
+    result = runner.invoke(
+        app,
+        [
+            "model",
+            "fit",
+            str(synthetic_dataset),
+            "-o",
+            str(out),
+            "--kind",
+            "alpha",
+            "--components",
+            "4",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert out.with_suffix(".components.png").is_file() and out.with_suffix(".curve.png").is_file()
     result = runner.invoke(app, ["model", "info", str(out)])
@@ -96,11 +109,17 @@ def test_reconstruction_with_the_makeup_model_fits_lips_better(synthetic_dataset
     config = load_pipeline("preview").with_overrides(uv_size=128)
     unwrapped = unwrap_loaded(image, geometry, config=config, layout=layout)
     texture = unwrapped.texture
-    look = apply_makeup(torch.ones(3, 128, 128) * 0.5, lipstick_look(None, (0.6, 0.08, 0.25), 0.85), unwrapped.raster)
+    look = apply_makeup(
+        torch.ones(3, 128, 128) * 0.5,
+        lipstick_look(None, (0.6, 0.08, 0.25), 0.85),
+        unwrapped.raster,
+    )
     a = 1 - look.alpha
     shading = texture.observed.mean(0, keepdim=True) / 0.45
     made = texture.observed * (1 - a) + a * look.makeup * shading
-    painted = UVTexture(**{**{f: getattr(texture, f) for f in texture.__dataclass_fields__}, "observed": made})
+    painted = UVTexture(
+        **{**{f: getattr(texture, f) for f in texture.__dataclass_fields__}, "observed": made}
+    )
     model = fit_dataset(synthetic_dataset, kind="residual", n_components=4, holdout=0)
     settings = ReconstructSettings(fit_size=64, iterations=400)
     prior = builtin_prior(unwrapped.raster)
@@ -114,10 +133,25 @@ def test_cli_reconstruct_writes_the_comparison(synthetic_dataset, portraits, tmp
     from pathlib import Path
 
     tiny = str(Path(__file__).resolve().parents[1] / "data" / "tiny-pipeline.toml")
-    model = fit_dataset(synthetic_dataset, kind="alpha", n_components=3, holdout=0).save(tmp_path / "a.npz")
+    model = fit_dataset(synthetic_dataset, kind="alpha", n_components=3, holdout=0).save(
+        tmp_path / "a.npz"
+    )
     out = tmp_path / "rec"
-    result = runner.invoke(app, ["reconstruct", str(portraits["grace_hopper"]), "--model", str(model), "-o", str(out),
-                                 "--pipeline", tiny, "--iterations", "40"])
+    result = runner.invoke(
+        app,
+        [
+            "reconstruct",
+            str(portraits["grace_hopper"]),
+            "--model",
+            str(model),
+            "-o",
+            str(out),
+            "--pipeline",
+            tiny,
+            "--iterations",
+            "40",
+        ],
+    )
     assert result.exit_code == 0, result.output
     record = json.loads((out / "code.json").read_text())
     assert len(record["makeup_code"]) == 3 and record["kind"] == "alpha"
@@ -127,13 +161,18 @@ def test_cli_reconstruct_writes_the_comparison(synthetic_dataset, portraits, tmp
 
 def test_a_truncated_model_file_is_one_line_everywhere(synthetic_dataset, tmp_path):
     """The landed hole: a truncated .npz gave a zipfile.BadZipFile traceback."""
-    model = fit_dataset(synthetic_dataset, kind="albedo", n_components=2, holdout=0).save(tmp_path / "bare.npz")
+    model = fit_dataset(synthetic_dataset, kind="albedo", n_components=2, holdout=0).save(
+        tmp_path / "bare.npz"
+    )
     data = model.read_bytes()
     for name, size in (("trunc.npz", len(data) // 2), ("head.npz", 30), ("empty.npz", 0)):
         bad = tmp_path / name
         bad.write_bytes(data[:size])
-        for args in (["model", "info", str(bad)], ["model", "sample", str(bad), "-o", str(tmp_path / "s")],
-                     ["extract", str(tmp_path), "--extractor", f"prior:{bad}"]):
+        for args in (
+            ["model", "info", str(bad)],
+            ["model", "sample", str(bad), "-o", str(tmp_path / "s")],
+            ["extract", str(tmp_path), "--extractor", f"prior:{bad}"],
+        ):
             result = runner.invoke(app, args)
             assert result.exit_code == 2, (args, result.output)
             assert name in result.output and "Traceback" not in result.output, result.output

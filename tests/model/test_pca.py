@@ -27,7 +27,11 @@ def test_recovers_a_low_rank_family_exactly(mask):
     X = low_rank()
     pca = TexturePCA(5, mask).fit(X)
     assert pca.explained_variance_ratio_[:3].sum() == pytest.approx(1.0, abs=1e-5)
-    assert pca.explained_variance_ratio_[0] > pca.explained_variance_ratio_[1] > pca.explained_variance_ratio_[2]
+    assert (
+        pca.explained_variance_ratio_[0]
+        > pca.explained_variance_ratio_[1]
+        > pca.explained_variance_ratio_[2]
+    )
     errors = pca.reconstruction_rmse(X)
     assert errors[0] > errors[1] > errors[2] > 1e-3 and errors[3] < 1e-5
     assert pca.score(X) == pytest.approx(1.0, abs=1e-6)
@@ -40,9 +44,13 @@ def test_out_of_core_batches_match_the_in_memory_fit(mask):
     X = low_rank(n=150)
     whole = TexturePCA(4, mask, batch_size=200).fit(X)
     streamed = TexturePCA(4, mask, batch_size=16).fit(iter([X[:37], X[37:90], X[90:]]))
-    np.testing.assert_allclose(streamed.explained_variance_[:3], whole.explained_variance_[:3], rtol=1e-3)
+    np.testing.assert_allclose(
+        streamed.explained_variance_[:3], whole.explained_variance_[:3], rtol=1e-3
+    )
     for k in range(3):  # the same subspace (components up to sign)
-        assert abs(float((streamed.components_[k] * whole.components_[k]).sum())) == pytest.approx(1.0, abs=1e-3)
+        assert abs(float((streamed.components_[k] * whole.components_[k]).sum())) == pytest.approx(
+            1.0, abs=1e-3
+        )
 
 
 def test_save_load_round_trip_and_sampling_statistics(tmp_path, mask):
@@ -79,4 +87,6 @@ def test_codes_from_a_partly_observed_texture(mask):
     seen[:, :9] = True  # the left part of the face only
     codes = pca.transform_observed(X[0], seen, ridge=1e-9)
     np.testing.assert_allclose(codes, truth, rtol=1e-3, atol=1e-4)
-    np.testing.assert_allclose(pca.inverse_transform(codes[None])[0][:, mask], X[0][:, mask], atol=1e-3)
+    np.testing.assert_allclose(
+        pca.inverse_transform(codes[None])[0][:, mask], X[0][:, mask], atol=1e-3
+    )

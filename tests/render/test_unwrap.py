@@ -17,7 +17,9 @@ def smooth_texture(size: int, seed: int = 0) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     noise = torch.rand(1, 3, size, size, generator=g)
     tex = gaussian_blur2d(noise, sigma=size / 64)[0]
-    tex = (tex - tex.amin((1, 2), keepdim=True)) / (tex.amax((1, 2), keepdim=True) - tex.amin((1, 2), keepdim=True))
+    tex = (tex - tex.amin((1, 2), keepdim=True)) / (
+        tex.amax((1, 2), keepdim=True) - tex.amin((1, 2), keepdim=True)
+    )
     return 0.1 + 0.6 * tex
 
 
@@ -29,7 +31,10 @@ def test_render_then_unwrap_round_trip(hopper, layout, size, subdivision, device
     photo = torch.from_numpy(image.linear).permute(2, 0, 1).to(device)
     texture = smooth_texture(size).to(device)
     rendered = render_back(texture, view, photo)
-    for name, picture, tolerance in (("render", rendered.render, 0.02), ("composite", rendered.image, 0.02)):
+    for name, picture, tolerance in (
+        ("render", rendered.render, 0.02),
+        ("composite", rendered.image, 0.02),
+    ):
         back = unwrap(picture, view, raster)
         sel = back.visibility > 0.5
         assert float(sel.float().sum() / raster.covered.float().sum()) > 0.5
@@ -61,7 +66,9 @@ def test_image_mask_zeroes_visibility(hopper, layout):
     raster = rasterize_layout(layout, 256)
     photo = torch.from_numpy(image.linear).permute(2, 0, 1)
     mask = torch.ones(photo.shape[1:])
-    mask[:, : int(geometry.box[0] + geometry.face_width / 2)] = 0  # hide the image's left half of the face
+    mask[:, : int(geometry.box[0] + geometry.face_width / 2)] = (
+        0  # hide the image's left half of the face
+    )
     tex = unwrap(photo, view, raster, mask=mask)
     left_of_photo = tex.image_xy[..., 0] < geometry.box[0] + geometry.face_width / 2 - 2
     assert not bool((tex.visibility[left_of_photo & raster.covered] > 0).any())

@@ -7,7 +7,14 @@ import math
 import pytest
 import torch
 
-from mkdata.shading import blinn_phong, dominant_direction, icosahedron_directions, sh_basis, sh_shading, sh_uniform
+from mkdata.shading import (
+    blinn_phong,
+    dominant_direction,
+    icosahedron_directions,
+    sh_basis,
+    sh_shading,
+    sh_uniform,
+)
 from mkdata.shading.sh import fibonacci_sphere, fit_directional_light
 from mkdata.synthetic import directional_sh
 
@@ -27,7 +34,7 @@ def test_directional_light_approximates_clamped_cosine():
     d = torch.nn.functional.normalize(torch.tensor([0.3, -0.2, -1.0]), dim=0)
     coeffs = directional_sh(d, 1.0, 0.0, torch.ones(3))
     normals = fibonacci_sphere(2000)
-    shading = (sh_basis(normals) @ coeffs[0])
+    shading = sh_basis(normals) @ coeffs[0]
     exact = (normals @ d).clamp(min=0)
     # order-2 SH reproduces Lambertian irradiance to within a few per cent of its peak
     assert float((shading - exact).abs().max()) < 0.1
@@ -39,18 +46,29 @@ def test_directional_light_approximates_clamped_cosine():
 def test_shading_is_linear_in_the_coefficients():
     n = normal_map()
     a, b = torch.randn(1, 3, 9), torch.randn(1, 3, 9)
-    assert torch.allclose(sh_shading(n, a + 2 * b), sh_shading(n, a) + 2 * sh_shading(n, b), atol=1e-5)
+    assert torch.allclose(
+        sh_shading(n, a + 2 * b), sh_shading(n, a) + 2 * sh_shading(n, b), atol=1e-5
+    )
 
 
 def test_shading_is_the_basis_weighted_by_the_coefficients():
     # sh_shading evaluates the basis channel-first; it must equal sum_k L_ck Y_k(n) per texel
     n = normal_map(6, seed=3, dtype=torch.float64)
     c = torch.randn(2, 3, 9, dtype=torch.float64)
-    expected = torch.einsum("bhwk,bck->bchw", sh_basis(n.expand(2, -1, -1, -1).permute(0, 2, 3, 1)), c)
+    expected = torch.einsum(
+        "bhwk,bck->bchw", sh_basis(n.expand(2, -1, -1, -1).permute(0, 2, 3, 1)), c
+    )
     assert torch.allclose(sh_shading(n.expand(2, -1, -1, -1), c), expected, rtol=1e-12, atol=1e-14)
-    assert torch.allclose(sh_shading(n, c), expected, rtol=1e-12, atol=1e-14)  # one normal map, two lights
+    assert torch.allclose(
+        sh_shading(n, c), expected, rtol=1e-12, atol=1e-14
+    )  # one normal map, two lights
     # the hand-written gradient, with one light shared by a batch of normal maps
-    normals = normal_map(4, seed=4, dtype=torch.float64).expand(3, -1, -1, -1).clone().requires_grad_(True)
+    normals = (
+        normal_map(4, seed=4, dtype=torch.float64)
+        .expand(3, -1, -1, -1)
+        .clone()
+        .requires_grad_(True)
+    )
     assert torch.autograd.gradcheck(sh_shading, (normals, c[:1].clone().requires_grad_(True)))
 
 
@@ -60,8 +78,13 @@ def test_gradients_float64():
     assert torch.autograd.gradcheck(sh_shading, (n, c))
     i = torch.rand(1, 3, dtype=torch.float64, requires_grad=True)
     rho = torch.full((1, 3), 20.0, dtype=torch.float64, requires_grad=True)
-    front = torch.nn.functional.normalize(torch.tensor([[[0.1, 0.1, -1.0], [0.3, 0.0, -1.0], [0.0, 0.2, -1.0]]], dtype=torch.float64), dim=-1)
-    assert torch.autograd.gradcheck(lambda d_, i_, r_: blinn_phong(n, d_, i_, r_), (front.requires_grad_(True), i, rho))
+    front = torch.nn.functional.normalize(
+        torch.tensor([[[0.1, 0.1, -1.0], [0.3, 0.0, -1.0], [0.0, 0.2, -1.0]]], dtype=torch.float64),
+        dim=-1,
+    )
+    assert torch.autograd.gradcheck(
+        lambda d_, i_, r_: blinn_phong(n, d_, i_, r_), (front.requires_grad_(True), i, rho)
+    )
 
 
 def test_icosahedron_directions():
@@ -76,11 +99,16 @@ def test_icosahedron_directions():
 
 def test_blinn_phong_peak_and_back_lights():
     light = torch.tensor([[[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]])  # in front of the face, behind it
-    n = torch.tensor([0.0, 0.0, -1.0]).view(1, 3, 1, 1)  # facing the camera: h = n for the front light
+    n = torch.tensor([0.0, 0.0, -1.0]).view(
+        1, 3, 1, 1
+    )  # facing the camera: h = n for the front light
     s = blinn_phong(n, light, torch.tensor([[0.4, 5.0]]), torch.tensor([[200.0, 200.0]]))
     assert float(s) == pytest.approx(0.4, abs=1e-5)
     away = torch.nn.functional.normalize(torch.tensor([1.0, 0.0, -0.2]), dim=0).view(1, 3, 1, 1)
-    assert float(blinn_phong(away, light[:, :1], torch.tensor([[1.0]]), torch.tensor([[200.0]]))) < 1e-6
+    assert (
+        float(blinn_phong(away, light[:, :1], torch.tensor([[1.0]]), torch.tensor([[200.0]])))
+        < 1e-6
+    )
 
 
 def test_light_direction_fit_recovers_the_light():
@@ -92,7 +120,9 @@ def test_light_direction_fit_recovers_the_light():
         fitted, intensity, ambient = fit_directional_light(coeffs, normals)
         angle = math.degrees(math.acos(float((fitted * d).sum().clamp(-1, 1))))
         assert angle < 3.0 and intensity > 0
-        assert float((dominant_direction(coeffs[None])[0] * d).sum()) > 0.99  # exact SH: band 1 is fine too
+        assert (
+            float((dominant_direction(coeffs[None])[0] * d).sum()) > 0.99
+        )  # exact SH: band 1 is fine too
 
 
 def test_bad_shapes():

@@ -26,7 +26,9 @@ def test_mirror_recovers_a_hidden_half_under_shading(layout):
     raster = rasterize_layout(layout, 128)
     half = smooth_texture(128, seed=3)
     albedo = 0.5 * (half + half.flip(-1)) * raster.covered  # a mirror-symmetric albedo
-    shading = (0.4 + 0.6 * torch.linspace(0, 1, 128)).expand(3, 128, 128) * raster.covered  # lit from the right
+    shading = (0.4 + 0.6 * torch.linspace(0, 1, 128)).expand(
+        3, 128, 128
+    ) * raster.covered  # lit from the right
     observed = albedo * shading
     visibility = raster.covered.float()
     visibility[:, :50] = 0.0  # the left part was not seen
@@ -62,11 +64,17 @@ def test_texels_the_photo_shows_keep_their_value(layout):
     kept = MirrorCompleter().complete(observed, visibility, raster, Coarse(), sampled=sampled)
     assert torch.equal(kept.texture[:, band], observed[:, band])
     assert bool(kept.observed[band].all()) and not bool(kept.filled[band].any())
-    hidden = MirrorCompleter().complete(observed, visibility, raster, Coarse(), sampled=sampled & ~band)
-    old = MirrorCompleter(keep_sampled=False).complete(observed, visibility, raster, Coarse(), sampled=sampled)
+    hidden = MirrorCompleter().complete(
+        observed, visibility, raster, Coarse(), sampled=sampled & ~band
+    )
+    old = MirrorCompleter(keep_sampled=False).complete(
+        observed, visibility, raster, Coarse(), sampled=sampled
+    )
     mirrored = band & (raster.mirror_texel >= 0)
     for out in (hidden, old):
-        assert float((out.texture - observed)[:, mirrored].abs().mean()) > 0.1  # random values: the mirror differs
+        assert (
+            float((out.texture - observed)[:, mirrored].abs().mean()) > 0.1
+        )  # random values: the mirror differs
         assert bool(out.mirrored[mirrored].float().mean() > 0.9)
 
 

@@ -15,8 +15,6 @@ from mkdata.steps.unwrap import loaded_from_linear, unwrap_loaded
 from mkdata.synthetic import make_scene
 
 
-
-
 @pytest.fixture(scope="module")
 def scenes(hopper, layout):
     image, geometry = hopper
@@ -25,7 +23,9 @@ def scenes(hopper, layout):
     out = []
     for seed in (0, 1):
         scene = make_scene(photo, geometry, layout, uv_size=config.uv_size, seed=seed)
-        unwrapped = unwrap_loaded(loaded_from_linear(scene.image), geometry, config=config, layout=layout)
+        unwrapped = unwrap_loaded(
+            loaded_from_linear(scene.image), geometry, config=config, layout=layout
+        )
         out.append((scene, unwrapped, decompose(unwrapped, config)))
     return out
 
@@ -41,7 +41,9 @@ def test_light_direction_within_ten_degrees(scenes):
         seen = (unwrapped.texture.visibility > 0.5) & unwrapped.raster.covered
         normals = unwrapped.texture.normal.permute(1, 2, 0)[seen][::8]
         fitted, _, _ = fit_directional_light(result.refined.sh, normals)
-        angle = math.degrees(math.acos(float((fitted * scene.truth.light_direction).sum().clamp(-1, 1))))
+        angle = math.degrees(
+            math.acos(float((fitted * scene.truth.light_direction).sum().clamp(-1, 1)))
+        )
         assert angle <= 10.0, angle
 
 
@@ -49,7 +51,9 @@ def test_rerender_matches_the_completed_texture(scenes):
     for _, unwrapped, result in scenes:
         skin = (unwrapped.texture.visibility > 0.5) & unwrapped.raster.masks["skin_only"]
         assert rmse(result.refined.reconstruction, result.completion.texture, skin) <= 0.02
-        assert torch.allclose(result.refined.normal.norm(dim=0)[unwrapped.raster.covered], torch.ones(1), atol=1e-4)
+        assert torch.allclose(
+            result.refined.normal.norm(dim=0)[unwrapped.raster.covered], torch.ones(1), atol=1e-4
+        )
 
 
 def test_same_face_under_three_lightings(hopper, layout):
@@ -60,12 +64,18 @@ def test_same_face_under_three_lightings(hopper, layout):
     base = make_scene(photo, geometry, layout, uv_size=config.uv_size, seed=5)
     albedos, masks = [], []
     for seed in (11, 12, 13):
-        scene = make_scene(photo, geometry, layout, uv_size=config.uv_size, seed=seed, albedo=base.truth.albedo)
-        unwrapped = unwrap_loaded(loaded_from_linear(scene.image), geometry, config=config, layout=layout)
+        scene = make_scene(
+            photo, geometry, layout, uv_size=config.uv_size, seed=seed, albedo=base.truth.albedo
+        )
+        unwrapped = unwrap_loaded(
+            loaded_from_linear(scene.image), geometry, config=config, layout=layout
+        )
         albedos.append(decompose(unwrapped, config).refined.albedo)
         masks.append((unwrapped.texture.visibility > 0.5) & unwrapped.raster.covered)
     common = masks[0] & masks[1] & masks[2]
-    mutual = [rmse_after_gain(albedos[i], albedos[j], common) for i in range(3) for j in range(i + 1, 3)]
+    mutual = [
+        rmse_after_gain(albedos[i], albedos[j], common) for i in range(3) for j in range(i + 1, 3)
+    ]
     assert max(mutual) <= 0.03, mutual
 
 
@@ -84,16 +94,25 @@ def test_a_pca_albedo_prior_file_plugs_in(hopper, layout, tmp_path):
     mean[0] *= 1.3  # a redder mean than the built-in one
     components = np.zeros((2, 3, 128, 128), np.float32)
     components[0, 1] = raster.covered.numpy() * 0.01
-    np.savez(tmp_path / "albedo.npz", mean=mean, components=components, explained_variance=np.array([1.0, 0.5], np.float32),
-             meta=np.array(json.dumps({"uv_layout": "mp468-v1", "kind": "albedo"})))
+    np.savez(
+        tmp_path / "albedo.npz",
+        mean=mean,
+        components=components,
+        explained_variance=np.array([1.0, 0.5], np.float32),
+        meta=np.array(json.dumps({"uv_layout": "mp468-v1", "kind": "albedo"})),
+    )
     prior = load_albedo_prior(tmp_path / "albedo.npz", raster)
     assert prior.basis.shape == (2, 3, 128, 128) and prior.name == "albedo.npz"
     image, geometry = hopper
     from mkdata.config import load_pipeline
     from mkdata.steps.unwrap import unwrap_loaded
 
-    unwrapped = unwrap_loaded(image, geometry, config=load_pipeline("preview").with_overrides(uv_size=128), layout=layout)
-    coarse = fit_coarse(unwrapped.texture, unwrapped.raster, prior, CoarseSettings(iterations=30, fit_size=64))
+    unwrapped = unwrap_loaded(
+        image, geometry, config=load_pipeline("preview").with_overrides(uv_size=128), layout=layout
+    )
+    coarse = fit_coarse(
+        unwrapped.texture, unwrapped.raster, prior, CoarseSettings(iterations=30, fit_size=64)
+    )
     assert coarse.albedo_coefficients.shape == (2,)
     bad = tmp_path / "bad.npz"
     np.savez(bad, mean=mean[:2], components=components, explained_variance=np.ones(2, np.float32))

@@ -20,19 +20,34 @@ from mkdata.steps.refine import _margin, _targets, refine_loss
 def _scene(n: int, face: torch.Tensor, settings=None):
     g = torch.Generator().manual_seed(5)
     target = torch.rand(3, n, n, generator=g) * 0.8
-    normal = F.normalize(torch.randn(3, n, n, generator=g) * 0.2 + torch.tensor([0.0, 0.0, 1.0])[:, None, None], dim=0)
-    coarse = SimpleNamespace(albedo=torch.rand(3, n, n, generator=g), normal=normal,
-                             specular=torch.rand(3, n, n, generator=g) * 0.1, sh=torch.randn(3, 9, generator=g) * 0.2)
+    normal = F.normalize(
+        torch.randn(3, n, n, generator=g) * 0.2 + torch.tensor([0.0, 0.0, 1.0])[:, None, None],
+        dim=0,
+    )
+    coarse = SimpleNamespace(
+        albedo=torch.rand(3, n, n, generator=g),
+        normal=normal,
+        specular=torch.rand(3, n, n, generator=g) * 0.1,
+        sh=torch.randn(3, 9, generator=g) * 0.2,
+    )
     return _targets(target, face, coarse, n, settings=settings)
 
 
 def _reference_terms(albedo, normal, specular, sh, t, settings):
     """The prior and structural terms written out plainly: reflect-padded blur, T_f unprepared."""
     recon = albedo * sh_shading(normal, sh) + specular
-    blurred = gaussian_blur2d(torch.cat([albedo, normal, specular], 1), settings.blur_sigma, kernel_size=settings.blur_kernel)
+    blurred = gaussian_blur2d(
+        torch.cat([albedo, normal, specular], 1),
+        settings.blur_sigma,
+        kernel_size=settings.blur_kernel,
+    )
     b_albedo, b_normal, b_specular = blurred.split([3, 3, 1], dim=1)
-    prior = (settings.w_albedo * masked_l1(b_albedo, t.albedo, t.weight) + settings.w_normal * masked_l1(b_normal, t.normal, t.weight)
-             + settings.w_specular * masked_l1(b_specular, t.specular, t.weight) + settings.w_sh * (sh - t.sh).pow(2).mean())
+    prior = (
+        settings.w_albedo * masked_l1(b_albedo, t.albedo, t.weight)
+        + settings.w_normal * masked_l1(b_normal, t.normal, t.weight)
+        + settings.w_specular * masked_l1(b_specular, t.specular, t.weight)
+        + settings.w_sh * (sh - t.sh).pow(2).mean()
+    )
     return {"prior": prior, "perceptual": structural_loss(recon, t.target, t.weight)}
 
 
@@ -43,7 +58,7 @@ def test_prepared_stage_targets_leave_loss_and_gradients_unchanged(start):
     settings = load_pipeline("eg2023").refine
     n = 48
     face = torch.zeros(n, n, dtype=torch.bool)
-    face[start + 1:41, start:40] = True
+    face[start + 1 : 41, start:40] = True
     t = _scene(n, face, settings)
     assert t.margin == start and t.structural is not None and t.prior_weight is not None
     maps = torch.cat([t.target * 0.9, t.normal, t.specular + 0.01], 1).requires_grad_(True)

@@ -24,8 +24,17 @@ def test_without_a_label_map_nothing_is_vouched_for(portraits, detector):
 
 def test_with_a_label_map_grazing_and_border_texels_are_sampled(shared_data, detector):
     root = shared_data / "mt-sample"
-    image = next(p for p in sorted((root / "images" / "makeup").glob("*.png")) if (root / "segs" / "makeup" / p.name).exists())
-    u = unwrap_portrait(image, config=load_pipeline("preview"), detector=detector, mask_path=root / "segs" / "makeup" / image.name)
+    image = next(
+        p
+        for p in sorted((root / "images" / "makeup").glob("*.png"))
+        if (root / "segs" / "makeup" / p.name).exists()
+    )
+    u = unwrap_portrait(
+        image,
+        config=load_pipeline("preview"),
+        detector=detector,
+        mask_path=root / "segs" / "makeup" / image.name,
+    )
     sampled, vis, covered = u.texture.sampled, u.texture.visibility, u.raster.covered
     assert sampled is not None and not bool((sampled & ~covered).any())
     assert bool(sampled[vis > 0].all())  # every texel with any visibility is one the photo shows

@@ -35,7 +35,9 @@ def test_layout_is_mirror_symmetric(layout):
 
 def test_texel_density_is_even(layout):
     p, tris = layout.vertices.astype(float), layout.triangles
-    area3 = 0.5 * np.linalg.norm(np.cross(p[tris[:, 1]] - p[tris[:, 0]], p[tris[:, 2]] - p[tris[:, 0]]), axis=1)
+    area3 = 0.5 * np.linalg.norm(
+        np.cross(p[tris[:, 1]] - p[tris[:, 0]], p[tris[:, 2]] - p[tris[:, 0]]), axis=1
+    )
     density = signed_areas(layout.uv, tris) / area3
     density /= np.median(density)
     assert np.percentile(density, 5) > 0.6 and np.percentile(density, 95) < 1.5
@@ -87,7 +89,9 @@ def test_subdivided_layout_covers_the_same_texels(layout):
     fine = rasterize_layout(layout.subdivided(1), 256)
     assert (coarse.covered ^ fine.covered).float().mean() < 1e-3
     for name in ("lips", "nose", "left_brow"):
-        assert (coarse.masks[name] ^ fine.masks[name]).float().sum() < 0.02 * coarse.masks[name].float().sum() + 5
+        assert (coarse.masks[name] ^ fine.masks[name]).float().sum() < 0.02 * coarse.masks[
+            name
+        ].float().sum() + 5
 
 
 def test_canonical_obj_layout(shared_data):
@@ -128,7 +132,9 @@ def test_committed_layout_is_what_the_generator_writes(tmp_path):
 
     script = Path(__file__).resolve().parents[2] / "scripts" / "make_uv_layout.py"
     out = tmp_path / "layout.npz"
-    subprocess.run([sys.executable, str(script), "--out", str(out)], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, str(script), "--out", str(out)], check=True, capture_output=True
+    )
     fresh, committed = load_layout(out), load_layout()
     assert np.array_equal(fresh.triangles, committed.triangles)
     assert np.array_equal(fresh.mirror, committed.mirror)

@@ -17,6 +17,7 @@ from mkdata.geometry.flame.model import FlameLayer, FlameModel, load_flame, rodr
 from mkdata.geometry.flame.photometric import PhotometricSettings, refine_photometric
 from mkdata.geometry.mesh import vertex_normals
 
+
 @lru_cache(maxsize=2)
 def cached_flame(folder: str) -> tuple[FlameModel, object]:
     model = load_flame(folder)
@@ -25,12 +26,15 @@ def cached_flame(folder: str) -> tuple[FlameModel, object]:
 
 def flame_dir(folder: str | Path | None) -> str:
     if not folder:
-        raise ConfigError(f"the {LAYOUT_NAME} UV layout needs the FLAME files: pass --flame-dir DIR")
+        raise ConfigError(
+            f"the {LAYOUT_NAME} UV layout needs the FLAME files: pass --flame-dir DIR"
+        )
     return str(Path(folder).resolve())
 
 
 def register_flame_layout(folder: str | Path, *, load: bool = True):
-    """Register FLAME's UV layout (``flame2020``) of ``folder`` with :func:`mkdata.uv.layout.load_layout`
+    """Register FLAME's UV layout (``flame2020``) of ``folder`` with
+    :func:`mkdata.uv.layout.load_layout`
     for this process and return it (``load=False``: register only, loaded on first use)."""
     from mkdata.uv.layout import register_layout
 
@@ -46,16 +50,24 @@ class FlameBackend:
     name = "flame"
     topology = LAYOUT_NAME
 
-    def __init__(self, folder: str | Path | None = None, *, settings: FlameFitSettings = FlameFitSettings(),
-                 photometric: PhotometricSettings | None = PhotometricSettings(uv_size=256, iterations=60),
-                 mediapipe=None, **mediapipe_options) -> None:
+    def __init__(
+        self,
+        folder: str | Path | None = None,
+        *,
+        settings: FlameFitSettings = FlameFitSettings(),
+        photometric: PhotometricSettings | None = PhotometricSettings(uv_size=256, iterations=60),
+        mediapipe=None,
+        **mediapipe_options,
+    ) -> None:
         from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
 
         self.folder = flame_dir(folder)
         self.model, self.layout = cached_flame(self.folder)
         register_flame_layout(self.folder, load=False)
         if self.model.landmarks is None:
-            raise ConfigError("fitting FLAME needs its landmark embedding (landmark_embedding.npy)", self.folder)
+            raise ConfigError(
+                "fitting FLAME needs its landmark embedding (landmark_embedding.npy)", self.folder
+            )
         self.settings = settings
         self.photometric = photometric
         self.mediapipe = mediapipe or MediaPipeFaceMesh(**mediapipe_options)
@@ -73,22 +85,63 @@ class FlameBackend:
         if self.photometric is not None and self.photometric.iterations > 0:
             from mkdata.color import srgb_to_linear
 
-            photo = torch.from_numpy(srgb_to_linear(srgb8.astype(np.float32) / 255.0)).permute(2, 0, 1).contiguous()
+            photo = (
+                torch.from_numpy(srgb_to_linear(srgb8.astype(np.float32) / 255.0))
+                .permute(2, 0, 1)
+                .contiguous()
+            )
             if self._prior is None:
-                self._prior = flame_albedo_prior_for(self.model, self.layout, self.photometric.uv_size)
-            fit = refine_photometric(self.model, self.layout, fit, photo, target[:, :2], prior=self._prior,
-                                     settings=self.photometric, layer=self._layer)
+                self._prior = flame_albedo_prior_for(
+                    self.model, self.layout, self.photometric.uv_size
+                )
+            fit = refine_photometric(
+                self.model,
+                self.layout,
+                fit,
+                photo,
+                target[:, :2],
+                prior=self._prior,
+                settings=self.photometric,
+                layer=self._layer,
+            )
         vertices = fit.vertices[self._vt2v].astype(np.float32)
-        normals = vertex_normals(torch.from_numpy(vertices).double(), torch.from_numpy(self.layout.triangles)).float().numpy()
+        normals = (
+            vertex_normals(
+                torch.from_numpy(vertices).double(), torch.from_numpy(self.layout.triangles)
+            )
+            .float()
+            .numpy()
+        )
         rotation = rodrigues(torch.as_tensor(fit.pose[0])).numpy()
         flip = np.diag([1.0, -1.0, -1.0])
-        pose = HeadPose(rotation=flip @ rotation, translation=np.array([*fit.translation, float(vertices[:, 2].mean())]),
-                        scale=fit.scale / 100.0)
-        box = (float(vertices[:, 0].min()), float(vertices[:, 1].min()), float(vertices[:, 0].max()), float(vertices[:, 1].max()))
-        return FaceGeometry(vertices=vertices, normals=normals, topology=LAYOUT_NAME, pose=pose, score=found.score,
-                            box=box, faces_found=found.faces_found, image_size=found.image_size, iris=None, backend=self.name,
-                            extra={"landmark_error_px": fit.landmark_error, "flame_shape": fit.shape.tolist()[:10],
-                                   "mediapipe_box": list(found.box)})
+        pose = HeadPose(
+            rotation=flip @ rotation,
+            translation=np.array([*fit.translation, float(vertices[:, 2].mean())]),
+            scale=fit.scale / 100.0,
+        )
+        box = (
+            float(vertices[:, 0].min()),
+            float(vertices[:, 1].min()),
+            float(vertices[:, 0].max()),
+            float(vertices[:, 1].max()),
+        )
+        return FaceGeometry(
+            vertices=vertices,
+            normals=normals,
+            topology=LAYOUT_NAME,
+            pose=pose,
+            score=found.score,
+            box=box,
+            faces_found=found.faces_found,
+            image_size=found.image_size,
+            iris=None,
+            backend=self.name,
+            extra={
+                "landmark_error_px": fit.landmark_error,
+                "flame_shape": fit.shape.tolist()[:10],
+                "mediapipe_box": list(found.box),
+            },
+        )
 
 
 def flame_albedo_prior_for(model: FlameModel, layout, size: int):
@@ -121,7 +174,9 @@ def _albedo_prior(model: FlameModel, raster):
         t = torch.as_tensor(np.asarray(image, np.float32))
         t = t[..., None] if t.ndim == 3 else t
         t = t.permute(3, 2, 0, 1)
-        return F.interpolate(t, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
+        return F.interpolate(
+            t, size=(size, size), mode="bilinear", align_corners=False, antialias=True
+        )
 
     cover = raster.covered.float().cpu()
     a = model.albedo

@@ -15,11 +15,74 @@ from mkdata.geometry.flame.model import FlameLayer, FlameModel, landmarks_3d
 #: MediaPipe FaceMesh vertex for each of the 68 iBUG landmarks (contour 0-16, brows 17-26, nose
 #: 27-35, eyes 36-47, mouth 48-67), the correspondence commonly used between the two.
 MEDIAPIPE_TO_IBUG68 = (
-    162, 234, 93, 58, 172, 136, 149, 148, 152, 377, 378, 365, 397, 288, 323, 454, 389,
-    71, 63, 105, 66, 107, 336, 296, 334, 293, 301,
-    168, 197, 5, 4, 75, 97, 2, 326, 305,
-    33, 160, 158, 133, 153, 144, 362, 385, 387, 263, 373, 380,
-    61, 39, 37, 0, 267, 269, 291, 405, 314, 17, 84, 181, 78, 82, 13, 312, 308, 317, 14, 87,
+    162,
+    234,
+    93,
+    58,
+    172,
+    136,
+    149,
+    148,
+    152,
+    377,
+    378,
+    365,
+    397,
+    288,
+    323,
+    454,
+    389,
+    71,
+    63,
+    105,
+    66,
+    107,
+    336,
+    296,
+    334,
+    293,
+    301,
+    168,
+    197,
+    5,
+    4,
+    75,
+    97,
+    2,
+    326,
+    305,
+    33,
+    160,
+    158,
+    133,
+    153,
+    144,
+    362,
+    385,
+    387,
+    263,
+    373,
+    380,
+    61,
+    39,
+    37,
+    0,
+    267,
+    269,
+    291,
+    405,
+    314,
+    17,
+    84,
+    181,
+    78,
+    82,
+    13,
+    312,
+    308,
+    317,
+    14,
+    87,
 )
 
 
@@ -62,7 +125,8 @@ class FlameFit:
 
 
 def project(vertices: torch.Tensor, scale: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
-    """FLAME frame (y up, z to the viewer) -> image frame (x right, y down, z away), weak perspective."""
+    """FLAME frame (y up, z to the viewer) -> image frame (x right, y down, z away), weak
+    perspective."""
     flip = torch.tensor([1.0, -1.0, -1.0], dtype=vertices.dtype, device=vertices.device)
     out = vertices * flip * scale
     return torch.cat([out[..., :2] + translation, out[..., 2:]], dim=-1)
@@ -74,11 +138,18 @@ def posed(layer: FlameLayer, model: FlameModel, shape, expression, pose, log_sca
     pad = lambda c, n: torch.cat([c, c.new_zeros(1, n - c.shape[1])], 1)  # noqa: E731
     vertices, _ = layer(pad(shape, model.n_shape), pad(expression, model.n_expression), pose)
     scale = log_scale.exp()
-    return project(vertices[0], scale, translation), project(landmarks_3d(model, vertices)[0], scale, translation)[:, :2]
+    return project(vertices[0], scale, translation), project(
+        landmarks_3d(model, vertices)[0], scale, translation
+    )[:, :2]
 
 
-def fit_landmarks(model: FlameModel, target: np.ndarray, settings: FlameFitSettings = FlameFitSettings(),
-                  device="cpu", layer: FlameLayer | None = None) -> FlameFit:
+def fit_landmarks(
+    model: FlameModel,
+    target: np.ndarray,
+    settings: FlameFitSettings = FlameFitSettings(),
+    device="cpu",
+    layer: FlameLayer | None = None,
+) -> FlameFit:
     """Fit to (L, 2) image landmarks (pixels) of the model's embedding (``layer``: a FlameLayer of
     ``model`` to reuse across images)."""
     layer = layer or FlameLayer(model, device=device)
@@ -91,12 +162,19 @@ def fit_landmarks(model: FlameModel, target: np.ndarray, settings: FlameFitSetti
     pose = torch.zeros(1, joints, 3, device=device, requires_grad=True)
     # initial camera from the extents of the landmarks and of the mean face's
     with torch.no_grad():
-        v0, _ = layer(torch.zeros(1, model.n_shape, device=device), torch.zeros(1, model.n_expression, device=device),
-                      torch.zeros(1, joints, 3, device=device))
+        v0, _ = layer(
+            torch.zeros(1, model.n_shape, device=device),
+            torch.zeros(1, model.n_expression, device=device),
+            torch.zeros(1, joints, 3, device=device),
+        )
         l0 = landmarks_3d(model, v0)[0]
         s0 = (target_t.std(0).norm() / l0[:, :2].std(0).norm()).clamp(min=1e-3)
     log_scale = torch.log(s0).clone().requires_grad_(True)
-    translation = (target_t.mean(0) - project(l0, s0, torch.zeros(2, device=device))[:, :2].mean(0)).clone().requires_grad_(True)
+    translation = (
+        (target_t.mean(0) - project(l0, s0, torch.zeros(2, device=device))[:, :2].mean(0))
+        .clone()
+        .requires_grad_(True)
+    )
     optimiser = torch.optim.Adam([shape, expression, pose, log_scale, translation], lr=settings.lr)
     size = float(target_t.std(0).norm())
 
@@ -104,7 +182,11 @@ def fit_landmarks(model: FlameModel, target: np.ndarray, settings: FlameFitSetti
         optimiser.zero_grad()
         _, points = posed(layer, model, shape, expression, pose, log_scale, translation)
         landmark = ((points - target_t).norm(dim=-1) / size).mean()
-        reg = settings.alpha * shape.pow(2).sum() + settings.beta * expression.pow(2).sum() + pose[:, 1:].pow(2).sum()
+        reg = (
+            settings.alpha * shape.pow(2).sum()
+            + settings.beta * expression.pow(2).sum()
+            + pose[:, 1:].pow(2).sum()
+        )
         loss = settings.w_landmark * landmark + settings.w_reg * reg
         loss.backward()
         optimiser.step()
@@ -114,6 +196,12 @@ def fit_landmarks(model: FlameModel, target: np.ndarray, settings: FlameFitSetti
     with torch.no_grad():
         image_vertices, lm = posed(layer, model, shape, expression, pose, log_scale, translation)
         error = float((lm - target_t).norm(dim=-1).mean())
-    return FlameFit(shape.detach()[0].cpu().numpy(), expression.detach()[0].cpu().numpy(), pose.detach()[0].cpu().numpy(),
-                    float(log_scale.detach().exp()), translation.detach().cpu().numpy(), image_vertices.cpu().numpy(), error)
-
+    return FlameFit(
+        shape.detach()[0].cpu().numpy(),
+        expression.detach()[0].cpu().numpy(),
+        pose.detach()[0].cpu().numpy(),
+        float(log_scale.detach().exp()),
+        translation.detach().cpu().numpy(),
+        image_vertices.cpu().numpy(),
+        error,
+    )

@@ -41,10 +41,16 @@ def flame_layout(model: FlameModel) -> UVLayout:
     if (vt2v < 0).any():
         used = vt2v >= 0
         vt2v[~used] = 0
-    template = model.v_template * 100.0  # metres -> centimetres, FLAME's frame is our canonical frame
+    template = (
+        model.v_template * 100.0
+    )  # metres -> centimetres, FLAME's frame is our canonical frame
     masks = model.masks
     face_vertices = set(masks["face"].tolist()) if "face" in masks else None
-    keep = np.ones(len(model.faces), bool) if face_vertices is None else np.isin(model.faces, list(face_vertices)).all(1)
+    keep = (
+        np.ones(len(model.faces), bool)
+        if face_vertices is None
+        else np.isin(model.faces, list(face_vertices)).all(1)
+    )
     for name in ("left_eyeball", "right_eyeball"):
         if name in masks:
             keep &= ~np.isin(model.faces, masks[name]).any(1)
@@ -59,13 +65,23 @@ def flame_layout(model: FlameModel) -> UVLayout:
         first_vt[v] = t
     mirror = first_vt[mirror_mesh[vt2v]]
     mirror = np.where(mirror >= 0, mirror, np.arange(len(vt)))
-    return UVLayout(name=LAYOUT_NAME, vertices=positions.astype(np.float32), triangles=triangles.astype(np.int64),
-                    uv=np.asarray(vt, np.float64), mirror=mirror.astype(np.int64), triangle_region=region,
-                    holes=MappingProxyType({}), meta=MappingProxyType({"name": LAYOUT_NAME, "source": model.source,
-                                                                       "triangles": int(len(triangles))}))
+    return UVLayout(
+        name=LAYOUT_NAME,
+        vertices=positions.astype(np.float32),
+        triangles=triangles.astype(np.int64),
+        uv=np.asarray(vt, np.float64),
+        mirror=mirror.astype(np.int64),
+        triangle_region=region,
+        holes=MappingProxyType({}),
+        meta=MappingProxyType(
+            {"name": LAYOUT_NAME, "source": model.source, "triangles": int(len(triangles))}
+        ),
+    )
 
 
-def _regions(model: FlameModel, keep: np.ndarray, centroid: np.ndarray, template: np.ndarray) -> np.ndarray:
+def _regions(
+    model: FlameModel, keep: np.ndarray, centroid: np.ndarray, template: np.ndarray
+) -> np.ndarray:
     masks = model.masks
     faces = model.faces[keep]
 
@@ -76,12 +92,22 @@ def _regions(model: FlameModel, keep: np.ndarray, centroid: np.ndarray, template
 
     region = np.full(len(faces), REGION_CODES["other_skin"], np.int64)
     x, y = centroid[:, 0], centroid[:, 1]
-    lips, eyes, nose, forehead = in_mask("lips"), in_mask("eye_region"), in_mask("nose"), in_mask("forehead")
+    lips, eyes, nose, forehead = (
+        in_mask("lips"),
+        in_mask("eye_region"),
+        in_mask("nose"),
+        in_mask("forehead"),
+    )
     mouth_y = float(np.median(y[lips])) if lips.any() else float(np.percentile(y, 25))
     eye_y = float(np.median(y[eyes])) if eyes.any() else float(np.percentile(y, 70))
     nose_bottom = float(np.percentile(y[nose], 5)) if nose.any() else (mouth_y + eye_y) / 2
     face_half = float(np.percentile(np.abs(x), 95)) or 1.0
-    cheeks = (~lips & ~eyes & ~nose & ~forehead) & (y < eye_y) & (y > mouth_y - 0.15 * (eye_y - mouth_y)) & (np.abs(x) > 0.3 * face_half)
+    cheeks = (
+        (~lips & ~eyes & ~nose & ~forehead)
+        & (y < eye_y)
+        & (y > mouth_y - 0.15 * (eye_y - mouth_y))
+        & (np.abs(x) > 0.3 * face_half)
+    )
     chin = (~lips & ~eyes & ~nose) & (y < mouth_y - 0.25 * (eye_y - mouth_y))
     region[chin] = REGION_CODES["chin"]
     region[cheeks & (x > 0)] = REGION_CODES["left_cheek"]

@@ -5,7 +5,8 @@ Files read from ``--flame-dir`` (names as distributed; each may be absent except
 - ``generic_model.pkl``: ``v_template`` (5023, 3), ``f`` (9976, 3), ``shapedirs`` (5023, 3, 400:
   300 identity + 100 expression), ``posedirs`` (5023, 3, 36), ``J_regressor`` (5, 5023, sparse),
   ``weights`` (5023, 5), ``kintree_table`` (2, 5), read by :mod:`.unpickle` (no chumpy);
-- ``FLAME_texture.npz``: ``mean`` (N, N, 3), ``tex_dir`` (N, N, 3, K), ``vt`` (Vt, 2), ``ft`` (F, 3);
+- ``FLAME_texture.npz``: ``mean`` (N, N, 3), ``tex_dir`` (N, N, 3, K), ``vt`` (Vt, 2), ``ft`` (F,
+3);
 - AlbedoMM's FLAME albedo (``albedoModel2020_FLAME_albedoPart.npz``): ``MU``, ``PC``, ``specMU``,
   ``specPC`` (images (N, N, 3) / (N, N, 3, K), or flattened);
 - the landmark embedding (``landmark_embedding.npy`` as DECA saves it, or
@@ -98,32 +99,51 @@ def load_flame(folder: str | Path, *, n_shape: int = 300, n_expression: int = 10
     v = np.asarray(data["v_template"], np.float32)
     shapedirs = np.asarray(data["shapedirs"], np.float32)
     if v.ndim != 2 or v.shape[1] != 3 or shapedirs.shape[:2] != v.shape:
-        raise ConfigError(f"v_template {v.shape} / shapedirs {shapedirs.shape} are not FLAME-shaped", model_path)
+        raise ConfigError(
+            f"v_template {v.shape} / shapedirs {shapedirs.shape} are not FLAME-shaped", model_path
+        )
     total = shapedirs.shape[2]
     if total <= 100:
-        raise ConfigError(f"shapedirs has {total} components; FLAME has identity components then 100 expression ones", model_path)
+        raise ConfigError(
+            f"shapedirs has {total} components; FLAME has identity components then 100 expression "
+            "ones",
+            model_path,
+        )
     shape_total = total - 100  # FLAME 2020: 300 identity, then 100 expression components
     n_shape, n_expression = min(n_shape, shape_total), min(n_expression, 100)
     identity = shapedirs[:, :, :n_shape]
-    expression = shapedirs[:, :, shape_total:shape_total + n_expression]
+    expression = shapedirs[:, :, shape_total : shape_total + n_expression]
     kintree = np.asarray(data["kintree_table"], np.int64)
     parents = kintree[0].copy()
     parents[0] = -1
     j_regressor = np.asarray(data["J_regressor"], np.float32)
     if j_regressor.shape != (len(parents), len(v)):
-        raise ConfigError(f"J_regressor is {j_regressor.shape}, expected {(len(parents), len(v))}", model_path)
+        raise ConfigError(
+            f"J_regressor is {j_regressor.shape}, expected {(len(parents), len(v))}", model_path
+        )
     texture = None
     if (folder / TEXTURE_FILE).is_file():
         with np.load(folder / TEXTURE_FILE, allow_pickle=False) as t:
             mean, basis = _image_basis(t["mean"], t["tex_dir"], TEXTURE_FILE, folder / TEXTURE_FILE)
-            texture = {"mean": mean, "basis": basis, "vt": np.asarray(t["vt"], np.float64), "ft": np.asarray(t["ft"], np.int64)}
+            texture = {
+                "mean": mean,
+                "basis": basis,
+                "vt": np.asarray(t["vt"], np.float64),
+                "ft": np.asarray(t["ft"], np.int64),
+            }
     albedo = None
     for name in ALBEDO_FILES:
         if (folder / name).is_file():
             with np.load(folder / name, allow_pickle=False) as a:
                 mean, basis = _image_basis(a["MU"], a["PC"], name, folder / name)
                 spec_mean, spec_basis = _image_basis(a["specMU"], a["specPC"], name, folder / name)
-                albedo = {"mean": mean, "basis": basis, "spec_mean": spec_mean, "spec_basis": spec_basis, "file": name}
+                albedo = {
+                    "mean": mean,
+                    "basis": basis,
+                    "spec_mean": spec_mean,
+                    "spec_basis": spec_basis,
+                    "file": name,
+                }
             break
     landmarks = None
     for name in LANDMARK_FILES:
@@ -136,9 +156,22 @@ def load_flame(folder: str | Path, *, n_shape: int = 300, n_expression: int = 10
     if (folder / MASKS_FILE).is_file():
         raw = load_pickle(folder / MASKS_FILE)
         masks = {str(k): np.asarray(v, np.int64) for k, v in dict(raw).items()}
-    return FlameModel(v, np.asarray(data["f"], np.int64), np.concatenate([identity, expression], axis=2),
-                      np.asarray(data["posedirs"], np.float32), j_regressor, np.asarray(data["weights"], np.float32),
-                      parents, n_shape, n_expression, texture, albedo, landmarks, masks, str(folder))
+    return FlameModel(
+        v,
+        np.asarray(data["f"], np.int64),
+        np.concatenate([identity, expression], axis=2),
+        np.asarray(data["posedirs"], np.float32),
+        j_regressor,
+        np.asarray(data["weights"], np.float32),
+        parents,
+        n_shape,
+        n_expression,
+        texture,
+        albedo,
+        landmarks,
+        masks,
+        str(folder),
+    )
 
 
 def _landmark_embedding(raw, path) -> dict:
@@ -146,8 +179,11 @@ def _landmark_embedding(raw, path) -> dict:
         raw = raw.item()
     if not isinstance(raw, dict):
         raise ConfigError("the landmark embedding is not a dict", path)
-    for faces_key, bary_key in (("full_lmk_faces_idx", "full_lmk_bary_coords"), ("static_lmk_faces_idx", "static_lmk_bary_coords"),
-                                ("lmk_face_idx", "lmk_b_coords")):
+    for faces_key, bary_key in (
+        ("full_lmk_faces_idx", "full_lmk_bary_coords"),
+        ("static_lmk_faces_idx", "static_lmk_bary_coords"),
+        ("lmk_face_idx", "lmk_b_coords"),
+    ):
         if faces_key in raw and bary_key in raw:
             faces = np.asarray(raw[faces_key], np.int64).reshape(-1)
             bary = np.asarray(raw[bary_key], np.float32).reshape(-1, 3)
@@ -158,6 +194,7 @@ def _landmark_embedding(raw, path) -> dict:
 
 
 # ----------------------------------------------------------------------------------- geometry
+
 
 def rodrigues(axis_angle: torch.Tensor) -> torch.Tensor:
     """(..., 3) axis-angle vectors -> (..., 3, 3) rotation matrices."""
@@ -183,7 +220,9 @@ class FlameLayer(torch.nn.Module):
         t = lambda a: torch.as_tensor(np.asarray(a, np.float32), device=device)  # noqa: E731
         self.register_buffer("v_template", t(model.v_template))
         self.register_buffer("shapedirs", t(model.shapedirs))
-        self.register_buffer("posedirs", t(model.posedirs).reshape(model.n_vertices * 3, -1).T.contiguous())
+        self.register_buffer(
+            "posedirs", t(model.posedirs).reshape(model.n_vertices * 3, -1).T.contiguous()
+        )
         self.register_buffer("j_regressor", t(model.j_regressor))
         self.register_buffer("weights", t(model.weights))
         self.parents = [int(p) for p in model.parents]
@@ -220,13 +259,17 @@ class FlameLayer(torch.nn.Module):
 def landmarks_3d(model: FlameModel, vertices: torch.Tensor) -> torch.Tensor:
     """(B, L, 3) landmark positions from the landmark embedding (barycentric on triangles)."""
     if model.landmarks is None:
-        raise ConfigError("this FLAME folder has no landmark embedding (landmark_embedding.npy)", model.source)
+        raise ConfigError(
+            "this FLAME folder has no landmark embedding (landmark_embedding.npy)", model.source
+        )
     tri = torch.as_tensor(model.faces[model.landmarks["faces"]], device=vertices.device)
     bary = torch.as_tensor(model.landmarks["bary"], device=vertices.device, dtype=vertices.dtype)
     return (vertices[:, tri] * bary[None, :, :, None]).sum(2)
 
 
-def albedo_texture(model: FlameModel, gamma: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def albedo_texture(
+    model: FlameModel, gamma: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """D = D_mean + B_d gamma and S = S_mean + B_s (zero) as (N, N, 3) arrays (AlbedoMM, or
     FLAME_texture scaled to [0, 1] when AlbedoMM is absent)."""
     if model.albedo is not None:
@@ -236,6 +279,8 @@ def albedo_texture(model: FlameModel, gamma: np.ndarray | None = None) -> tuple[
         mean, basis = model.texture["mean"] / 255.0, model.texture["basis"] / 255.0
         spec = np.full_like(mean, 0.3)
     else:
-        raise ConfigError("no albedo model (AlbedoMM) or FLAME_texture.npz in the FLAME folder", model.source)
+        raise ConfigError(
+            "no albedo model (AlbedoMM) or FLAME_texture.npz in the FLAME folder", model.source
+        )
     d = mean if gamma is None else mean + basis[..., : len(gamma)] @ np.asarray(gamma, np.float32)
     return np.clip(d, 0, 1), np.clip(spec, 0, 1)

@@ -6,7 +6,8 @@ T_u(theta) sampled from the photo where the *current* geometry projects each tex
 differentiable unwrap: the texels keep their triangle and barycentrics, the photo is sampled
 bilinearly at their moving image positions). Loss, with the paper's weights:
 
-    19.2 L_photo + 5 L_lan + 3 L_skin + 3e-4 (1.0 |alpha|^2 + 0.8 |beta|^2 + 1.7e-2 |gamma|^2 + 1.0 |L|^2)
+    19.2 L_photo + 5 L_lan + 3 L_skin + 3e-4 (1.0 |alpha|^2 + 0.8 |beta|^2 + 1.7e-2 |gamma|^2 + 1.0
+    |L|^2)
 
 Visibility weights come from the starting geometry and stay fixed.
 """
@@ -41,9 +42,16 @@ class PhotometricSettings:
     light: float = 1.0
 
 
-def refine_photometric(model: FlameModel, layout, fit: FlameFit, photo: torch.Tensor, landmarks: np.ndarray,
-                       prior=None, settings: PhotometricSettings = PhotometricSettings(),
-                       layer: FlameLayer | None = None) -> FlameFit:
+def refine_photometric(
+    model: FlameModel,
+    layout,
+    fit: FlameFit,
+    photo: torch.Tensor,
+    landmarks: np.ndarray,
+    prior=None,
+    settings: PhotometricSettings = PhotometricSettings(),
+    layer: FlameLayer | None = None,
+) -> FlameFit:
     """Refine ``fit`` against the (3, H, W) linear ``photo``; ``landmarks`` as in the landmark fit
     (``layer``: a FlameLayer of ``model`` to reuse across images)."""
     from mkdata.priors import builtin_prior
@@ -78,8 +86,12 @@ def refine_photometric(model: FlameModel, layout, fit: FlameFit, photo: torch.Te
     def sample(split):
         pos = raster.fragments.interpolate(split[:, :2], tri)  # (N, N, 2) image pixels
         grid = torch.stack([pos[..., 0] / w * 2 - 1, pos[..., 1] / h * 2 - 1], -1)
-        texture = F.grid_sample(photo[None], grid[None], mode="bilinear", padding_mode="border", align_corners=False)[0]
-        normals = F.normalize(raster.fragments.interpolate(vertex_normals(split, tri), tri), dim=-1).permute(2, 0, 1)
+        texture = F.grid_sample(
+            photo[None], grid[None], mode="bilinear", padding_mode="border", align_corners=False
+        )[0]
+        normals = F.normalize(
+            raster.fragments.interpolate(vertex_normals(split, tri), tri), dim=-1
+        ).permute(2, 0, 1)
         return texture, normals
 
     with torch.no_grad():
@@ -93,19 +105,43 @@ def refine_photometric(model: FlameModel, layout, fit: FlameFit, photo: torch.Te
         optimiser.zero_grad()
         split, lm = geometry()
         texture, normals = sample(split)
-        albedo = (prior.mean + torch.einsum("k,kchw->chw", gamma, prior.basis)) * gain[:, None, None] + bias[:, None, None]
+        albedo = (prior.mean + torch.einsum("k,kchw->chw", gamma, prior.basis)) * gain[
+            :, None, None
+        ] + bias[:, None, None]
         render = albedo * sh_shading(normals[None], sh[None])[0]
-        photo_loss = ((render - texture).abs().mean(0) * visibility).sum() / visibility.sum().clamp(min=1)
+        photo_loss = ((render - texture).abs().mean(0) * visibility).sum() / visibility.sum().clamp(
+            min=1
+        )
         sw = skin * visibility
-        skin_loss = ((albedo * sw).sum((1, 2)) / sw.sum() - (texture * sw).sum((1, 2)) / sw.sum()).abs().mean()
+        skin_loss = (
+            ((albedo * sw).sum((1, 2)) / sw.sum() - (texture * sw).sum((1, 2)) / sw.sum())
+            .abs()
+            .mean()
+        )
         landmark = ((lm - target).norm(dim=-1) / size).mean()
-        reg = (settings.alpha * shape.pow(2).sum() + settings.beta * expression.pow(2).sum()
-               + settings.gamma * gamma.pow(2).sum() + settings.light * sh[:, 1:].pow(2).sum())
-        loss = settings.w_photo * photo_loss + settings.w_landmark * landmark + settings.w_skin * skin_loss + settings.w_reg * reg
+        reg = (
+            settings.alpha * shape.pow(2).sum()
+            + settings.beta * expression.pow(2).sum()
+            + settings.gamma * gamma.pow(2).sum()
+            + settings.light * sh[:, 1:].pow(2).sum()
+        )
+        loss = (
+            settings.w_photo * photo_loss
+            + settings.w_landmark * landmark
+            + settings.w_skin * skin_loss
+            + settings.w_reg * reg
+        )
         loss.backward()
         optimiser.step()
     with torch.no_grad():
         image, lm = posed(layer, model, shape, expression, pose, log_scale, translation)
         error = float((lm - target).norm(dim=-1).mean())
-    return FlameFit(shape.detach()[0].numpy(), expression.detach()[0].numpy(), pose.detach()[0].numpy(),
-                    float(log_scale.detach().exp()), translation.detach().numpy(), image.numpy(), error)
+    return FlameFit(
+        shape.detach()[0].numpy(),
+        expression.detach()[0].numpy(),
+        pose.detach()[0].numpy(),
+        float(log_scale.detach().exp()),
+        translation.detach().numpy(),
+        image.numpy(),
+        error,
+    )

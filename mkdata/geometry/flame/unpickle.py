@@ -57,27 +57,57 @@ class SparseStandIn:
         fmt = s.get("format", self.format)
         if fmt in ("csc", "csr"):
             cls = sp.csc_matrix if fmt == "csc" else sp.csr_matrix
-            return cls((np.asarray(s["data"]), np.asarray(s["indices"]), np.asarray(s["indptr"])), shape=shape).toarray()
+            return cls(
+                (np.asarray(s["data"]), np.asarray(s["indices"]), np.asarray(s["indptr"])),
+                shape=shape,
+            ).toarray()
         if fmt == "coo":
-            return sp.coo_matrix((np.asarray(s["data"]), (np.asarray(s["row"]), np.asarray(s["col"]))), shape=shape).toarray()
+            return sp.coo_matrix(
+                (np.asarray(s["data"]), (np.asarray(s["row"]), np.asarray(s["col"]))), shape=shape
+            ).toarray()
         raise ConfigError(f"unsupported sparse format {fmt!r} in the pickle")
 
 
 def _sparse(fmt: str):
-    return type(f"{fmt}_matrix", (SparseStandIn,), {"format": fmt, "__init__": lambda self, *a, **k: SparseStandIn.__init__(self, format=fmt)})
+    return type(
+        f"{fmt}_matrix",
+        (SparseStandIn,),
+        {"format": fmt, "__init__": lambda self, *a, **k: SparseStandIn.__init__(self, format=fmt)},
+    )
 
 
 _NUMPY = {
-    ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy", "ndarray"), ("numpy", "dtype"), ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy", "ndarray"),
+    ("numpy", "dtype"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "scalar"),
 }
 _SPARSE = {}
-for module in ("scipy.sparse.csc", "scipy.sparse._csc", "scipy.sparse.csr", "scipy.sparse._csr", "scipy.sparse.coo", "scipy.sparse._coo"):
+for module in (
+    "scipy.sparse.csc",
+    "scipy.sparse._csc",
+    "scipy.sparse.csr",
+    "scipy.sparse._csr",
+    "scipy.sparse.coo",
+    "scipy.sparse._coo",
+):
     fmt = module.rsplit(".", 1)[-1].lstrip("_")
     _SPARSE[(module, f"{fmt}_matrix")] = _sparse(fmt)
-_SAFE_BUILTINS = {("copy_reg", "_reconstructor"), ("copyreg", "_reconstructor"), ("builtins", "object"),
-                  ("__builtin__", "object"), ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "slice"),
-                  ("collections", "OrderedDict"), ("_codecs", "encode"), ("builtins", "bytes"), ("builtins", "bytearray")}
+_SAFE_BUILTINS = {
+    ("copy_reg", "_reconstructor"),
+    ("copyreg", "_reconstructor"),
+    ("builtins", "object"),
+    ("__builtin__", "object"),
+    ("builtins", "set"),
+    ("builtins", "frozenset"),
+    ("builtins", "slice"),
+    ("collections", "OrderedDict"),
+    ("_codecs", "encode"),
+    ("builtins", "bytes"),
+    ("builtins", "bytearray"),
+}
 
 
 class FlameUnpickler(pickle.Unpickler):
@@ -106,10 +136,20 @@ class FlameUnpickler(pickle.Unpickler):
             import collections
             import copyreg
 
-            return {"_reconstructor": copyreg._reconstructor, "object": object, "set": set, "frozenset": frozenset,
-                    "slice": slice, "OrderedDict": collections.OrderedDict, "encode": codecs.encode,
-                    "bytes": bytes, "bytearray": bytearray}[name]
-        raise ConfigError(f"refused to unpickle the global {module}.{name} (not a FLAME data type)", self.source)
+            return {
+                "_reconstructor": copyreg._reconstructor,
+                "object": object,
+                "set": set,
+                "frozenset": frozenset,
+                "slice": slice,
+                "OrderedDict": collections.OrderedDict,
+                "encode": codecs.encode,
+                "bytes": bytes,
+                "bytearray": bytearray,
+            }[name]
+        raise ConfigError(
+            f"refused to unpickle the global {module}.{name} (not a FLAME data type)", self.source
+        )
 
 
 def plain(value):
@@ -140,7 +180,9 @@ def load_pickle(path: str | Path):
     except ConfigError:
         raise
     except Exception as exc:  # noqa: BLE001 - any malformed pickle is a bad input file
-        raise ConfigError(f"not a readable FLAME pickle ({type(exc).__name__}: {exc})", path) from exc
+        raise ConfigError(
+            f"not a readable FLAME pickle ({type(exc).__name__}: {exc})", path
+        ) from exc
 
 
 def load_npy_object(path: str | Path):
