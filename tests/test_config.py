@@ -38,3 +38,21 @@ def test_bad_presets(tmp_path):
     bad.write_text("[unwrap\n")
     with pytest.raises(ConfigError, match="invalid TOML"):
         load_pipeline(bad)
+
+
+@pytest.mark.parametrize(
+    "preset, config_hash, build",
+    [
+        ("preview", "5652d36d49311731", "d109dc3cf18202c5"),
+        ("eg2023", "4265d2ba115b5d8b", "d1fae86bc0d26f0f"),
+    ],
+)
+def test_hashes_of_the_shipped_presets_stay_what_datasets_recorded(preset, config_hash, build):
+    """The config and build hashes of the shipped presets, as datasets built since 2026-12-16
+    recorded them: a code change that moves them rebuilds every sample of every dataset. Change
+    these values only with a change of what a sample's decomposition depends on."""
+    from mkdata.dataset.provenance import build_hash
+
+    config = load_pipeline(preset)
+    assert config.config_hash == config_hash
+    assert build_hash(config, "mp468-v1") == build

@@ -14,6 +14,7 @@ from mkdata.cli.common import (
     OUTPUT,
     app,
     console,
+    face_setup,
     fail,
     model_app,
     out,
@@ -162,28 +163,22 @@ def reconstruct(
     """Fit a portrait with the makeup model (D' = D + D^m), and without it for comparison."""
     try:
         check_output_folder(output)
-        from mkdata.config import load_pipeline
         from mkdata.model.makeup_model import MakeupModel
-        from mkdata.model.reconstruct import ReconstructSettings, fit_with_makeup
+        from mkdata.model.reconstruct import reconstruct_portrait
         from mkdata.model.write import write_reconstruction
-        from mkdata.priors import builtin_prior, load_albedo_prior
-        from mkdata.steps.unwrap import unwrap_portrait
 
         dev = resolve_device(device)
-        config = load_pipeline(pipeline)
+        setup = face_setup(pipeline)
         makeup = MakeupModel.load(model)
         with console.status(f"fitting {image.name}"):
-            unwrapped = unwrap_portrait(image, config=config, device=dev)
-            prior = (
-                load_albedo_prior(albedo_model, unwrapped.raster)
-                if albedo_model
-                else builtin_prior(unwrapped.raster)
+            unwrapped, with_model, without = reconstruct_portrait(
+                image,
+                makeup,
+                setup=setup,
+                albedo_model=albedo_model,
+                iterations=iterations,
+                device=dev,
             )
-            settings = ReconstructSettings(iterations=iterations)
-            with_model = fit_with_makeup(
-                unwrapped.texture, unwrapped.raster, prior, makeup, settings
-            )
-            without = fit_with_makeup(unwrapped.texture, unwrapped.raster, prior, None, settings)
             paths, comparison = write_reconstruction(
                 unwrapped, with_model, without, output, model=makeup, model_path=model
             )

@@ -40,27 +40,15 @@ def train_prior_command(
     extractor compares a face against."""
     try:
         check_output_file(output)
-        import torch
-
-        from mkdata.dataset.catalog import bare_face_textures
+        from mkdata.dataset.textures import bare_face_albedos
         from mkdata.makeup.training import measure_natural_colours
-        from mkdata.uv.layout import load_layout, rasterize_layout
 
         if output.exists() and output.is_dir():
             raise MkdataError("is a folder, give a file name", output)
-        rasters = {}
-
-        def faces():
-            for name, albedo, visibility, layout in bare_face_textures(sources, where=where):
-                key = (layout, albedo.shape[0])
-                if key not in rasters:
-                    rasters[key] = rasterize_layout(load_layout(layout), albedo.shape[0])
-                vis = None if visibility is None else torch.from_numpy(visibility.copy())
-                yield torch.from_numpy(albedo.transpose(2, 0, 1).copy()), rasters[key], vis
-
         with console.status("measuring bare faces"):
             natural = measure_natural_colours(
-                faces(), source=name or ", ".join(str(s) for s in sources)
+                bare_face_albedos(sources, where=where),
+                source=name or ", ".join(str(s) for s in sources),
             )
         output.parent.mkdir(parents=True, exist_ok=True)
         natural.save(output)

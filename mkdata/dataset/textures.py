@@ -165,3 +165,19 @@ def load_albedo_folders(paths: list[str | Path], raster):
             elif "makeup" in parts:
                 makeup.append(albedo)
     return AlbedoSet(makeup=makeup, bare=bare)
+
+
+def bare_face_albedos(paths, *, where: str = "label == 'non-makeup'"):
+    """What :func:`mkdata.makeup.training.measure_natural_colours` takes, from the sources of
+    ``mkdata train prior``: ``(albedo (3, N, N), raster, visibility (N, N) or None)`` of each bare
+    face of :func:`mkdata.dataset.catalog.bare_face_textures` (one raster per layout and size)."""
+    from mkdata.dataset.catalog import bare_face_textures
+    from mkdata.uv.layout import load_layout, rasterize_layout
+
+    rasters = {}
+    for _, albedo, visibility, layout in bare_face_textures(paths, where=where):
+        key = (layout, albedo.shape[0])
+        if key not in rasters:
+            rasters[key] = rasterize_layout(load_layout(layout), albedo.shape[0])
+        vis = None if visibility is None else torch.from_numpy(visibility.copy())
+        yield torch.from_numpy(albedo.transpose(2, 0, 1).copy()), rasters[key], vis

@@ -184,3 +184,28 @@ def fit_with_makeup(
             loss=history[-1] if history else float("nan"),
             history=history,
         )
+
+
+def reconstruct_portrait(
+    image, makeup_model, *, setup=None, albedo_model=None, iterations: int = 300, device="cpu"
+):
+    """``mkdata reconstruct``: unwrap ``image`` with ``setup`` (default: the preview preset's) and
+    fit it twice, with ``makeup_model`` (D' = D + D^m) and without it (the paper's Fig. 11).
+
+    ``albedo_model``: a bare-skin ``albedo`` model file for the prior (default: the built-in
+    regional prior). Returns ``(unwrapped, with_model, without)``.
+    """
+    from mkdata.priors import builtin_prior, load_albedo_prior
+    from mkdata.steps.unwrap import unwrap_portrait
+
+    if setup is None:
+        from mkdata.face_setup import resolve_face_setup
+
+        setup = resolve_face_setup("preview")
+    unwrapped = unwrap_portrait(image, setup=setup, device=device)
+    raster = unwrapped.raster
+    prior = load_albedo_prior(albedo_model, raster) if albedo_model else builtin_prior(raster)
+    settings = ReconstructSettings(iterations=iterations)
+    with_model = fit_with_makeup(unwrapped.texture, raster, prior, makeup_model, settings)
+    without = fit_with_makeup(unwrapped.texture, raster, prior, None, settings)
+    return unwrapped, with_model, without
