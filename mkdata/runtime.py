@@ -54,3 +54,44 @@ def keep_freed_memory() -> bool:
 def allocator_setting() -> str:
     """How the allocator runs in this process, for provenance: "keep-freed" or "default"."""
     return "keep-freed" if _applied else "default"
+
+
+#: what the OpenMP runtime of torch does with a thread that waits: sleep at once (``PASSIVE``)
+#: instead of spinning for a while. Spinning is fast for one process alone on a machine and ruinous
+#: for two: each process's threads burn the cores the other one's need (two ``mkdata run`` at once
+#: took 5x the time of one, not 2x). Set before torch is imported, unless the user set it.
+OPENMP_WAIT_POLICY = "PASSIVE"
+
+
+def prefer_sharing_cpus() -> bool:
+    """Make torch's OpenMP threads sleep while they wait (:data:`OPENMP_WAIT_POLICY`), so that
+    processes running at once share the cores fairly. Effective only before torch is imported
+    (the ``mkdata`` command calls it first thing); returns whether it was."""
+    import os
+
+    if "torch" in sys.modules:
+        return os.environ.get("OMP_WAIT_POLICY", "").upper() == OPENMP_WAIT_POLICY
+    os.environ.setdefault("OMP_WAIT_POLICY", OPENMP_WAIT_POLICY)
+    return True
+
+
+def default_threads(workers: int = 1) -> int:
+    """The compute threads of each of ``workers`` processes of one job: its share of the cores
+    this process may use (at least 1)."""
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, cores // max(1, workers))
+
+
+def set_threads(threads: int | None = None, *, workers: int = 1) -> int:
+    """Limit torch's intra-op threads to ``threads`` (None: :func:`default_threads`); returns the
+    number set."""
+    import torch
+
+    n = max(1, int(threads)) if threads else default_threads(workers)
+    torch.set_num_threads(n)
+    return n

@@ -11,6 +11,7 @@ from mkdata.cli.common import (
     COMPOSITE,
     EXTRACTOR_HELP,
     OUTPUT,
+    THREADS,
     app,
     check_composite,
     console,
@@ -19,6 +20,7 @@ from mkdata.cli.common import (
 )
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file, check_output_folder
+from mkdata.runtime import set_threads
 
 
 def _regions(value: Optional[str]) -> Optional[list]:
@@ -44,10 +46,12 @@ def transfer(
     ),
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
     composite: str = COMPOSITE,
+    threads: Optional[int] = THREADS,
 ) -> None:
     """Illumination-aware makeup transfer: the reference's makeup under the source's lighting."""
     try:
         check_output_folder(output)
+        set_threads(threads)
         from mkdata.apps.portrait import ensure_decomposed
         from mkdata.apps.transfer import transfer_makeup
         from mkdata.apps.write import write_edit
@@ -105,11 +109,13 @@ def edit(
         "preview", "--pipeline", help="preset used when an image is given"
     ),
     composite: str = COMPOSITE,
+    threads: Optional[int] = THREADS,
 ) -> None:
     """Interpolate, remove, scale or blend makeup and relight, keeping the illumination
     otherwise."""
     try:
         check_output_folder(output)
+        set_threads(threads)
         from mkdata.apps.edit import edit_makeup, load_lighting, removal_sequence
         from mkdata.apps.portrait import ensure_decomposed
         from mkdata.apps.write import write_edit, write_sequence

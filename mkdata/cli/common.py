@@ -51,6 +51,12 @@ eval_app = typer.Typer(
 app.add_typer(eval_app, name="eval")
 
 # Options shared by the per-image commands (typer allows one Option object in several commands).
+THREADS = typer.Option(
+    None,
+    "--threads",
+    help="compute threads (default: the cores this process may use; mkdata build divides them "
+    "among its --workers)",
+)
 OUTPUT = typer.Option(..., "-o", "--output", help="output folder")
 MASK = typer.Option(None, "--mask", help="segmentation label map of the image")
 LABELS = typer.Option(

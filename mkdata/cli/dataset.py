@@ -13,6 +13,7 @@ from mkdata.cli.common import (
     DEVICE,
     FACE_MODEL,
     FLAME_DIR,
+    THREADS,
     app,
     console,
     face_setup,
@@ -80,6 +81,7 @@ def build(
     strict: bool = typer.Option(False, "--strict", help="exit 1 when any sample failed"),
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
+    threads: Optional[int] = THREADS,
 ) -> None:
     """Build a UV makeup dataset: EXR materials, thumbnails and a Parquet catalog per sample."""
     from rich.progress import (
@@ -115,6 +117,7 @@ def build(
             bare_components=bare_components,
             bare_folds=bare_folds,
             bare_flip=bare_flip,
+            threads=threads,
         )
         with Progress(
             TextColumn("{task.description}"),

@@ -13,6 +13,7 @@ from mkdata.cli.common import (
     DEVICE,
     EXTRACTOR_HELP,
     PIPELINE,
+    THREADS,
     _progress_bar,
     _write_report,
     check_composite,
@@ -24,6 +25,7 @@ from mkdata.cli.common import (
 )
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file
+from mkdata.runtime import set_threads
 
 
 @eval_app.command("synthetic")
@@ -198,11 +200,13 @@ def eval_removal(
         True, "--false-makeup/--no-false-makeup", help="also run each unpainted portrait"
     ),
     device: str = DEVICE,
+    threads: Optional[int] = THREADS,
 ) -> None:
     """Makeup painted in image space on bare portraits, then mkdata run + edit --sigma 1: removal
     error against doing nothing, and the opacity found per product (lips, eyes, cheeks)."""
     try:
         check_output_file(output)
+        set_threads(threads)
         from mkdata.config import load_pipeline
         from mkdata.dataset.bare_subspaces import resolve_extractor_spec
         from mkdata.evaluation.removal import bare_portraits, evaluate_removal

@@ -12,6 +12,7 @@ from mkdata.cli.common import (
     DEVICE,
     IMAGE,
     OUTPUT,
+    THREADS,
     app,
     console,
     face_setup,
@@ -22,6 +23,7 @@ from mkdata.cli.common import (
 )
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file, check_output_folder
+from mkdata.runtime import set_threads
 
 
 @model_app.command("fit")
@@ -159,10 +161,12 @@ def reconstruct(
     pipeline: str = typer.Option("preview", "--pipeline", help="preset of the unwrap"),
     iterations: int = typer.Option(300, "--iterations"),
     device: str = DEVICE,
+    threads: Optional[int] = THREADS,
 ) -> None:
     """Fit a portrait with the makeup model (D' = D + D^m), and without it for comparison."""
     try:
         check_output_folder(output)
+        set_threads(threads)
         from mkdata.model.makeup_model import MakeupModel
         from mkdata.model.reconstruct import reconstruct_portrait
         from mkdata.model.write import write_reconstruction

@@ -20,6 +20,7 @@ from mkdata.cli.common import (
     MAX_PIXELS,
     OUTPUT,
     PIPELINE,
+    THREADS,
     UV_LAYOUT,
     UV_SIZE,
     app,
@@ -31,6 +32,7 @@ from mkdata.cli.common import (
 )
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_folder
+from mkdata.runtime import set_threads
 
 
 @app.command()
@@ -52,11 +54,13 @@ def unwrap(
     device: str = DEVICE,
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
+    threads: Optional[int] = THREADS,
 ) -> None:
     """Detect the face and unwrap the portrait into UV space: uv.exr, uv.png, sheet.png,
     geometry.json."""
     try:
         check_output_folder(output)
+        set_threads(threads)
         from mkdata.steps.unwrap import unwrap_portrait, write_unwrap
 
         dev = resolve_device(device)
@@ -111,6 +115,7 @@ def decompose(
     device: str = DEVICE,
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
+    threads: Optional[int] = THREADS,
 ) -> None:
     """Decompose a portrait (paper Sec. 3.1-3.2): materials.exr, lighting.json, metrics.json,
     previews."""
@@ -118,6 +123,7 @@ def decompose(
 
     try:
         check_output_folder(output)
+        set_threads(threads)
         from mkdata.losses import VGGPerceptual
         from mkdata.priors import load_albedo_prior
         from mkdata.steps.decompose import decompose as run_decompose
@@ -215,11 +221,13 @@ def run(
     device: str = DEVICE,
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
+    threads: Optional[int] = THREADS,
 ) -> None:
     """Unwrap, decompose and extract makeup from one portrait; writes teaser.png with every
     layer."""
     try:
         check_output_folder(output)
+        set_threads(threads)
         from mkdata.dataset.bare_subspaces import resolve_extractor_spec
         from mkdata.pipeline import run_portrait, write_run
 

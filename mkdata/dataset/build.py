@@ -71,6 +71,7 @@ from mkdata.dataset.worker import (
 )
 from mkdata.errors import ConfigError
 from mkdata.face_setup import FaceSetup, resolve_face_setup
+from mkdata.runtime import default_threads, set_threads
 
 #: what ``from mkdata.dataset.build import ...`` has always given (the parts now live in provenance,
 #: journal, worker and executors)
@@ -144,6 +145,8 @@ class BuildOptions:
         uv_layout, flame_dir: the UV layout and the FLAME folder (``face_model`` flame).
         setup: a resolved :class:`~mkdata.face_setup.FaceSetup`; when given it replaces
             ``pipeline``, ``uv_layout`` and ``flame_dir``.
+        threads: torch threads of each worker (None: the cores divided by the workers, at least
+            1; with ``workers=0`` the build computes in this process with that many).
         commit_every_s: seconds between catalog commits while building.
         bare_min_faces, bare_components, bare_folds, bare_flip: the ``prior:dataset`` subspaces
             (:mod:`mkdata.dataset.bare_subspaces`).
@@ -164,6 +167,7 @@ class BuildOptions:
     uv_layout: str = "mp468-v1"
     flame_dir: str | Path | None = None
     setup: FaceSetup | None = None
+    threads: int | None = None
     commit_every_s: float = 10.0
     bare_min_faces: int = BARE_MIN_FACES
     bare_components: int = BARE_COMPONENTS
@@ -243,6 +247,9 @@ def build_dataset(
     source = Path(source)
     dataset = Path(dataset)
     workers = os.cpu_count() or 1 if o.workers is None else o.workers
+    threads = o.threads or default_threads(max(1, workers))
+    if workers == 0:
+        set_threads(threads)
     from mkdata.dataset.bare_subspaces import resolve_extractor_spec
 
     if (
@@ -375,7 +382,7 @@ def build_dataset(
         commit()
         try:
             _consume(
-                execute(tasks, executor, workers, ray_address, gpus_per_task),
+                execute(tasks, executor, workers, ray_address, gpus_per_task, threads=threads),
                 built,
                 commit,
                 commit_every_s,
@@ -450,7 +457,15 @@ def build_dataset(
         try:
             if tasks:
                 _consume(
-                    execute(tasks, executor, workers, ray_address, gpus_per_task, reextract_sample),
+                    execute(
+                        tasks,
+                        executor,
+                        workers,
+                        ray_address,
+                        gpus_per_task,
+                        reextract_sample,
+                        threads=threads,
+                    ),
                     reextracted,
                     commit,
                     commit_every_s,

@@ -32,9 +32,11 @@ def run_local(
     workers: int,
     function: Callable[[dict], dict] | None = None,
     max_deaths: int = MAX_WORKER_DEATHS,
+    threads: int = 1,
 ) -> Iterator[dict]:
     """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) in ``workers``
-    processes (0: in this process), as they finish.
+    processes (0: in this process), as they finish; each worker computes with ``threads`` torch
+    threads.
 
     A worker that dies (``kill -9``, the kernel's OOM killer) breaks the process pool: the pool is
     started again and the samples that were running are submitted again; one that was running at
@@ -58,7 +60,7 @@ def run_local(
             max_workers=workers,
             mp_context=mp.get_context("spawn"),
             initializer=worker_init,
-            initargs=(1, os.getpid()),
+            initargs=(threads, os.getpid()),
         )
         running: dict = {}
         try:
@@ -100,9 +102,9 @@ def run_local(
             pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _ray_call(function, task: dict) -> dict:
-    _worker_setup(1)
-    return function(task)
+def _ray_call(function, task: dict, setup, threads: int) -> dict:
+    _worker_setup(threads)
+    return function({**task, "setup": setup})
 
 
 def run_ray(
@@ -111,9 +113,12 @@ def run_ray(
     address: str | None,
     gpus_per_task: float = 0.0,
     function: Callable[[dict], dict] | None = None,
+    threads: int = 1,
 ) -> Iterator[dict]:
     """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) as Ray core tasks
-    (a local Ray instance when ``address`` is None)."""
+    (a local Ray instance when ``address`` is None; ``auto``: the cluster this machine is part
+    of). Each task declares ``threads`` CPUs and computes with as many torch threads; the tasks'
+    face setup goes into the object store once, not into every task."""
     function = function or build_sample
     try:
         import ray
@@ -127,11 +132,20 @@ def run_ray(
         if address:
             ray.init(address=address, **options)
         else:
-            ray.init(num_cpus=max(1, workers), object_store_memory=256 * 1024 * 1024, **options)
+            ray.init(
+                num_cpus=max(1, workers) * threads, object_store_memory=256 * 1024 * 1024, **options
+            )
         started = True
     try:
-        remote = ray.remote(num_cpus=1, num_gpus=gpus_per_task, max_retries=1)(_ray_call)
-        pending = [remote.remote(function, task) for task in tasks]
+        remote = ray.remote(num_cpus=threads, num_gpus=gpus_per_task, max_retries=1)(_ray_call)
+        setups: dict = {}  # id(setup) -> ObjectRef
+        pending = []
+        for task in tasks:
+            setup = task.get("setup")
+            if id(setup) not in setups:
+                setups[id(setup)] = ray.put(setup)
+            rest = {k: v for k, v in task.items() if k != "setup"}
+            pending.append(remote.remote(function, rest, setups[id(setup)], threads))
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             yield ray.get(done[0])
@@ -147,7 +161,10 @@ def execute(
     ray_address: str | None,
     gpus_per_task: float,
     function: Callable[[dict], dict] | None = None,
+    threads: int = 1,
 ) -> Iterator[dict]:
     if executor == "ray":
-        return run_ray(tasks, workers, ray_address, gpus_per_task, function=function)
-    return run_local(tasks, workers, function=function)
+        return run_ray(
+            tasks, workers, ray_address, gpus_per_task, function=function, threads=threads
+        )
+    return run_local(tasks, workers, function=function, threads=threads)
