@@ -12,7 +12,7 @@ DEVICE ?= $(shell $(BIN)/python -c "import torch; print('cuda' if torch.cuda.is_
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev,ray]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,ray,cloud]"
 	@touch $(STAMP)
 
 demo: $(STAMP)

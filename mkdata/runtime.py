@@ -56,42 +56,134 @@ def allocator_setting() -> str:
     return "keep-freed" if _applied else "default"
 
 
-#: what the OpenMP runtime of torch does with a thread that waits: sleep at once (``PASSIVE``)
-#: instead of spinning for a while. Spinning is fast for one process alone on a machine and ruinous
-#: for two: each process's threads burn the cores the other one's need (two ``mkdata run`` at once
-#: took 5x the time of one, not 2x). Set before torch is imported, unless the user set it.
-OPENMP_WAIT_POLICY = "PASSIVE"
-
-
-def prefer_sharing_cpus() -> bool:
-    """Make torch's OpenMP threads sleep while they wait (:data:`OPENMP_WAIT_POLICY`), so that
-    processes running at once share the cores fairly. Effective only before torch is imported
-    (the ``mkdata`` command calls it first thing); returns whether it was."""
+def _cores() -> int:
     import os
 
-    if "torch" in sys.modules:
-        return os.environ.get("OMP_WAIT_POLICY", "").upper() == OPENMP_WAIT_POLICY
-    os.environ.setdefault("OMP_WAIT_POLICY", OPENMP_WAIT_POLICY)
-    return True
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def default_threads(workers: int = 1) -> int:
     """The compute threads of each of ``workers`` processes of one job: its share of the cores
     this process may use (at least 1)."""
-    import os
+    return max(1, _cores() // max(1, workers))
 
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    return max(1, cores // max(1, workers))
+
+class _CpuShare:
+    """This process's seat among the mkdata processes computing on this machine at once.
+
+    Each computing process holds an exclusive ``flock`` on a file of its own in a folder of the
+    machine's temporary directory (the kernel releases it when the process dies, so a killed
+    process stops counting at once). The share is the cores divided by the seats taken, at
+    least one thread: two ``mkdata run`` started together compute with one thread each on a
+    2-core machine instead of four threads fighting over two cores, and one alone uses both.
+    :func:`rebalance` re-reads the seats (at most twice a second) from the optimisation loops.
+    """
+
+    def __init__(self) -> None:
+        self.handle = None
+        self.fixed: int | None = None
+        self.current = 0
+        self.checked = 0.0
+
+    def folder(self):
+        import os
+        import tempfile
+        from pathlib import Path
+
+        return Path(tempfile.gettempdir()) / f"mkdata-cpu-share-{os.getuid()}"
+
+    def take(self) -> None:
+        import fcntl
+        import os
+
+        if self.handle is not None:
+            return
+        try:
+            folder = self.folder()
+            folder.mkdir(mode=0o700, exist_ok=True)
+            seat = folder / f"seat-{os.getpid()}"
+            handle = open(seat, "w")
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            self.handle = handle
+            import atexit
+
+            atexit.register(lambda: seat.unlink(missing_ok=True))
+        except OSError:
+            self.handle = None  # no shared temporary folder: compute as if alone
+
+    def seats(self) -> int:
+        import fcntl
+        import os
+
+        if self.handle is None:
+            return 1
+        taken = 0
+        try:
+            entries = list(os.scandir(self.folder()))
+        except OSError:
+            return 1
+        for entry in entries:
+            if not entry.name.startswith("seat-"):
+                continue
+            if entry.name == f"seat-{os.getpid()}":
+                taken += 1
+                continue
+            try:
+                with open(entry.path) as other:
+                    try:
+                        fcntl.flock(other, fcntl.LOCK_SH | fcntl.LOCK_NB)
+                    except BlockingIOError:
+                        taken += 1  # held: a live process
+                        continue
+                    os.unlink(entry.path)  # its process is gone
+            except OSError:
+                continue
+        return max(1, taken)
+
+
+_SHARE = _CpuShare()
+
+
+def share_cpus(threads: int | None = None) -> int:
+    """Take this process's seat among the computing mkdata processes and set torch's threads:
+    ``threads`` when given, else the cores divided by the seats taken (see :class:`_CpuShare`).
+    Returns the number set. The ``mkdata`` commands and build workers call it; a program using
+    the library may."""
+    import time
+
+    import torch
+
+    _SHARE.take()
+    _SHARE.fixed = max(1, int(threads)) if threads else None
+    n = _SHARE.fixed or max(1, _cores() // _SHARE.seats())
+    torch.set_num_threads(n)
+    _SHARE.current, _SHARE.checked = n, time.monotonic()
+    return n
+
+
+def rebalance(every_s: float = 0.5) -> None:
+    """Follow the machine's share while computing (called from the optimisation loops; costs a
+    clock read unless ``every_s`` passed): more processes computing, fewer threads each."""
+    import time
+
+    if _SHARE.handle is None or _SHARE.fixed is not None:
+        return
+    now = time.monotonic()
+    if now - _SHARE.checked < every_s:
+        return
+    _SHARE.checked = now
+    n = max(1, _cores() // _SHARE.seats())
+    if n != _SHARE.current:
+        import torch
+
+        torch.set_num_threads(n)
+        _SHARE.current = n
 
 
 def set_threads(threads: int | None = None, *, workers: int = 1) -> int:
-    """Limit torch's intra-op threads to ``threads`` (None: :func:`default_threads`); returns the
-    number set."""
-    import torch
-
-    n = max(1, int(threads)) if threads else default_threads(workers)
-    torch.set_num_threads(n)
-    return n
+    """:func:`share_cpus` (kept for callers of an earlier version; ``workers`` is ignored: the
+    share follows the processes computing)."""
+    return share_cpus(threads)

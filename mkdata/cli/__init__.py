@@ -10,11 +10,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-from mkdata.runtime import prefer_sharing_cpus
-
-prefer_sharing_cpus()  # before anything imports torch: threads that wait sleep, not spin
-
-from mkdata.cli.common import app, console  # noqa: E402
+from mkdata.cli.common import app, console
 
 #: the command groups, in the order of ``mkdata --help``; importing a module registers its commands
 GROUPS = ("portrait", "dataset", "model", "apps", "train", "eval", "layout")

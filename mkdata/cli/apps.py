@@ -20,7 +20,7 @@ from mkdata.cli.common import (
 )
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file, check_output_folder
-from mkdata.runtime import set_threads
+from mkdata.runtime import share_cpus
 
 
 def _regions(value: Optional[str]) -> Optional[list]:
@@ -51,7 +51,7 @@ def transfer(
     """Illumination-aware makeup transfer: the reference's makeup under the source's lighting."""
     try:
         check_output_folder(output)
-        set_threads(threads)
+        share_cpus(threads)
         from mkdata.apps.portrait import ensure_decomposed
         from mkdata.apps.transfer import transfer_makeup
         from mkdata.apps.write import write_edit
@@ -115,7 +115,7 @@ def edit(
     otherwise."""
     try:
         check_output_folder(output)
-        set_threads(threads)
+        share_cpus(threads)
         from mkdata.apps.edit import edit_makeup, load_lighting, removal_sequence
         from mkdata.apps.portrait import ensure_decomposed
         from mkdata.apps.write import write_edit, write_sequence

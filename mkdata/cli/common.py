@@ -196,3 +196,23 @@ def _root() -> None:
     """UV-space makeup datasets and makeup models from portrait collections (Yang et al., EG
     2023)."""
     register_flame_from_environment()
+
+
+def check_dataset_output(location: str) -> None:
+    """The checks before a build: a folder as :func:`mkdata.io.files.check_output_folder`; an
+    object-store URL must be reachable (bucket, credentials), in one line."""
+    from mkdata.dataset.store import is_url, open_store
+    from mkdata.io.files import check_output_folder
+
+    if not is_url(location):
+        check_output_folder(location)
+        return
+    store = open_store(location)
+    try:
+        store.fs.ls(store.root.split("/", 1)[0])
+    except FileNotFoundError:
+        raise MkdataError("no such bucket", location) from None
+    except Exception as exc:  # noqa: BLE001 - whatever the client raises, in one line
+        raise MkdataError(
+            f"cannot reach the store ({type(exc).__name__}: {exc})", location
+        ) from None

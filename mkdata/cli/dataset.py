@@ -15,6 +15,7 @@ from mkdata.cli.common import (
     FLAME_DIR,
     THREADS,
     app,
+    check_dataset_output,
     console,
     face_setup,
     fail,
@@ -22,7 +23,7 @@ from mkdata.cli.common import (
     resolve_device,
 )
 from mkdata.errors import MkdataError
-from mkdata.io.files import check_output_file, check_output_folder
+from mkdata.io.files import check_output_file
 
 
 @app.command()
@@ -30,8 +31,11 @@ def build(
     source: Path = typer.Argument(
         ..., help="folder of portraits (MT, LADN, CelebAMask-HQ layout, or any tree)"
     ),
-    output: Path = typer.Option(
-        ..., "-o", "--output", help="dataset folder (created, or completed when it exists)"
+    output: str = typer.Option(
+        ...,
+        "-o",
+        "--output",
+        help="dataset folder, or s3://bucket/prefix (created, or completed when it exists)",
     ),
     layout: str = typer.Option(
         "auto", "--layout", help="auto, mt, ladn, celebamask-hq, folder, or a recipe FILE.toml"
@@ -94,7 +98,7 @@ def build(
     )
 
     try:
-        check_output_folder(output)
+        check_dataset_output(output)
         from mkdata.dataset.build import BuildOptions, build_dataset
 
         dev = resolve_device(device)
@@ -203,7 +207,9 @@ def build(
 
 @app.command()
 def catalog(
-    dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
+    dataset: str = typer.Argument(
+        ..., help="dataset of mkdata build: a folder or s3://bucket/prefix"
+    ),
     where: Optional[str] = typer.Option(
         None,
         "--where",
@@ -265,7 +271,9 @@ def catalog(
 
 @app.command()
 def report(
-    dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
+    dataset: str = typer.Argument(
+        ..., help="dataset of mkdata build: a folder or s3://bucket/prefix"
+    ),
     output: Path = typer.Option(..., "-o", "--output", help="HTML file to write"),
     where: Optional[str] = typer.Option(
         None, "--where", help="filter over the catalog (docs/datasets.md: the --where grammar)"

@@ -25,7 +25,7 @@ from mkdata.cli.common import (
 )
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file
-from mkdata.runtime import set_threads
+from mkdata.runtime import share_cpus
 
 
 @eval_app.command("synthetic")
@@ -157,8 +157,10 @@ def eval_real(
 
 @eval_app.command("false-makeup")
 def eval_false_makeup(
-    source: Path = typer.Argument(
-        ..., help="dataset, or a folder of non-makeup portraits (built first)"
+    source: str = typer.Argument(
+        ...,
+        help="dataset (a folder or s3://bucket/prefix), or a folder of non-makeup portraits "
+        "(built first)",
     ),
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
     pipeline: str = typer.Option("preview", "--pipeline"),
@@ -171,12 +173,16 @@ def eval_false_makeup(
     """Makeup coverage the extractor reports on non-makeup faces."""
     try:
         check_output_file(output)
+        from mkdata.dataset.store import is_url
         from mkdata.evaluation.real import evaluate_false_makeup
 
-        dataset = _real_dataset(source, output, pipeline, workers, limit)
+        remote = is_url(source)
+        dataset = (
+            source if remote else _real_dataset(Path(source), output, pipeline, workers, limit)
+        )
         report = evaluate_false_makeup(dataset, threshold)
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
-        _write_report(report, output, root=dataset)
+        _write_report(report, output, root=None if remote else dataset)
         out.print(f"  faces over {threshold}: {report['faces_over_threshold']} of {report['n']}")
     except MkdataError as error:
         fail(error)
@@ -206,7 +212,7 @@ def eval_removal(
     error against doing nothing, and the opacity found per product (lips, eyes, cheeks)."""
     try:
         check_output_file(output)
-        set_threads(threads)
+        share_cpus(threads)
         from mkdata.config import load_pipeline
         from mkdata.dataset.bare_subspaces import resolve_extractor_spec
         from mkdata.evaluation.removal import bare_portraits, evaluate_removal

@@ -23,12 +23,14 @@ from mkdata.cli.common import (
 )
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file, check_output_folder
-from mkdata.runtime import set_threads
+from mkdata.runtime import share_cpus
 
 
 @model_app.command("fit")
 def model_fit(
-    dataset: Path = typer.Argument(..., help="dataset folder of mkdata build"),
+    dataset: str = typer.Argument(
+        ..., help="dataset of mkdata build: a folder or s3://bucket/prefix"
+    ),
     output: Path = typer.Option(..., "-o", "--output", help="model file (.npz)"),
     kind: str = typer.Option(
         "residual", "--kind", help="residual (paper), alpha (follow-up) or albedo (bare skin)"
@@ -166,7 +168,7 @@ def reconstruct(
     """Fit a portrait with the makeup model (D' = D + D^m), and without it for comparison."""
     try:
         check_output_folder(output)
-        set_threads(threads)
+        share_cpus(threads)
         from mkdata.model.makeup_model import MakeupModel
         from mkdata.model.reconstruct import reconstruct_portrait
         from mkdata.model.write import write_reconstruction

@@ -32,7 +32,7 @@ from mkdata.cli.common import (
 )
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_folder
-from mkdata.runtime import set_threads
+from mkdata.runtime import share_cpus
 
 
 @app.command()
@@ -60,7 +60,7 @@ def unwrap(
     geometry.json."""
     try:
         check_output_folder(output)
-        set_threads(threads)
+        share_cpus(threads)
         from mkdata.steps.unwrap import unwrap_portrait, write_unwrap
 
         dev = resolve_device(device)
@@ -123,7 +123,7 @@ def decompose(
 
     try:
         check_output_folder(output)
-        set_threads(threads)
+        share_cpus(threads)
         from mkdata.losses import VGGPerceptual
         from mkdata.priors import load_albedo_prior
         from mkdata.steps.decompose import decompose as run_decompose
@@ -227,7 +227,7 @@ def run(
     layer."""
     try:
         check_output_folder(output)
-        set_threads(threads)
+        share_cpus(threads)
         from mkdata.dataset.bare_subspaces import resolve_extractor_spec
         from mkdata.pipeline import run_portrait, write_run
 

@@ -1,21 +1,35 @@
-"""Datasets: ingest a collection (recipes), build UV materials for every sample, and the catalog."""
+"""Datasets: ingest a collection (recipes), build UV materials for every sample, and the catalog.
 
-from mkdata.dataset.build import BuildOptions, BuildSummary, build_dataset
-from mkdata.dataset.catalog import TextureDataset, load_textures, read_catalog
-from mkdata.dataset.ingest import Sample, scan_source
-from mkdata.dataset.model_fit import fit_dataset
-from mkdata.dataset.recipes import detect_layout, load_recipe
+The names below load their modules on first use, so that ``mkdata run`` (which needs one helper
+of this package) does not import the builder, pandas and pyarrow.
+"""
 
-__all__ = [
-    "BuildOptions",
-    "BuildSummary",
-    "Sample",
-    "TextureDataset",
-    "build_dataset",
-    "detect_layout",
-    "fit_dataset",
-    "load_recipe",
-    "load_textures",
-    "read_catalog",
-    "scan_source",
-]
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "BuildOptions": "mkdata.dataset.build",
+    "BuildSummary": "mkdata.dataset.build",
+    "build_dataset": "mkdata.dataset.build",
+    "TextureDataset": "mkdata.dataset.catalog",
+    "load_textures": "mkdata.dataset.catalog",
+    "read_catalog": "mkdata.dataset.catalog",
+    "Sample": "mkdata.dataset.ingest",
+    "scan_source": "mkdata.dataset.ingest",
+    "fit_dataset": "mkdata.dataset.model_fit",
+    "detect_layout": "mkdata.dataset.recipes",
+    "load_recipe": "mkdata.dataset.recipes",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'mkdata.dataset' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return __all__

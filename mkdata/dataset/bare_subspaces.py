@@ -86,8 +86,14 @@ def plan_subspaces(
     min_faces: int = MIN_FACES,
     folds: int = FOLDS,
     flip: bool = FLIP,
+    models_root: str | Path | None = None,
+    spec_root: str | None = None,
 ) -> SubspacePlan:
     """Fit (or reuse) the subspaces for the ok ``rows`` of a dataset and assign one to each row.
+
+    The model files live in ``models_root/models/`` (default: the dataset folder); the specs the
+    rows get name them under ``spec_root`` (default: ``models_root``; a URL for a dataset on an
+    object store, whose workers download them).
 
     Fewer than ``min_faces`` (at least 4) ok non-makeup rows: every row gets the plain prior, and
     the record says why. ``flip``: also fit the mirrored faces (the layout is symmetric). Each
@@ -99,7 +105,8 @@ def plan_subspaces(
     if folds < 2:
         raise ConfigError(f"the bare-skin subspaces need at least 2 folds, got {folds}")
     min_faces = max(4, min_faces)
-    dataset = Path(dataset)
+    models_root = Path(dataset if models_root is None else models_root)
+    spec_root = str(models_root) if spec_root is None else str(spec_root).rstrip("/")
     ok = [r for r in rows if r.get("status") == "ok"]
     bare = [r for r in ok if r.get("label") == "non-makeup"]
     if len(bare) < min_faces:
@@ -124,8 +131,8 @@ def plan_subspaces(
     parts = {"full": bare}
     for j in sorted(set(fold_of.values())):
         parts[f"heldout{j}"] = [r for r in bare if fold_of[r["id"]] != j]
-    folder = dataset / MODELS_DIR
-    folder.mkdir(exist_ok=True)
+    folder = models_root / MODELS_DIR
+    folder.mkdir(parents=True, exist_ok=True)
     # the folds overlap: read each face once when they all fit in memory (1 GiB), else stream
     cache = {} if len(bare) * 3 * uv_size**2 * 4 <= 2**30 else None
     assign_part, record_parts = {}, {}
@@ -133,7 +140,7 @@ def plan_subspaces(
         k = max(1, min(components, len(members) // 2))
         identity = f"{DATASET_SPEC}/{part}:{_digest(members, k, uv_size, uv_layout, flip)}"
         file = model_file(identity)
-        path = dataset / file
+        path = models_root / file
         if not path.is_file():
             model = fit_dataset(
                 dataset,
@@ -148,7 +155,7 @@ def plan_subspaces(
             )
             model.meta["bare_subspace"] = {"part": part, "identity": identity}
             model.save(path)  # atomic
-        assign_part[part] = Assignment(f"prior:{path}", identity)
+        assign_part[part] = Assignment(f"prior:{spec_root}/{file}", identity)
         record_parts[part] = {
             "file": file,
             "identity": identity,
@@ -172,14 +179,18 @@ def plan_subspaces(
     return SubspacePlan(assignments, record, tuple(p["file"] for p in record_parts.values()))
 
 
-def current_full(dataset: str | Path, record: dict | None) -> Assignment | None:
+def current_full(
+    dataset: str | Path, record: dict | None, spec_root: str | None = None
+) -> Assignment | None:
     """The ``full`` subspace of a dataset's last plan (its manifest's ``bare_subspace``), when its
-    file is still there: a new makeup face can be extracted with it at once (it is what the next
-    plan gives it unless the non-makeup faces changed)."""
+    file is still there (in the folder ``dataset``, or the local copy of a remote dataset's
+    models, named under ``spec_root``): a new makeup face can be extracted with it at once (it is
+    what the next plan gives it unless the non-makeup faces changed)."""
     part = ((record or {}).get("parts") or {}).get("full") if (record or {}).get("used") else None
     if not part or "identity" not in part or not (Path(dataset) / part["file"]).is_file():
         return None
-    return Assignment(f"prior:{Path(dataset) / part['file']}", part["identity"])
+    root = str(dataset) if spec_root is None else spec_root.rstrip("/")
+    return Assignment(f"prior:{root}/{part['file']}", part["identity"])
 
 
 def dataset_subspace(dataset: str | Path) -> Path:

@@ -33,12 +33,11 @@ from mkdata.dataset.bare_subspaces import (
     current_full,
     model_file,
     plan_subspaces,
-    remove_unused_models,
 )
 from mkdata.dataset.bare_subspaces import FLIP as BARE_FLIP
 from mkdata.dataset.bare_subspaces import FOLDS as BARE_FOLDS
 from mkdata.dataset.bare_subspaces import MIN_FACES as BARE_MIN_FACES
-from mkdata.dataset.catalog import CATALOG_SCHEMA_FILE, commit_catalog, write_json_atomic
+from mkdata.dataset.catalog import CATALOG_SCHEMA_FILE
 from mkdata.dataset.executors import MAX_WORKER_DEATHS, execute, run_local, run_ray
 from mkdata.dataset.ingest import Ingest, scan_source
 from mkdata.dataset.journal import (
@@ -46,14 +45,12 @@ from mkdata.dataset.journal import (
     DatasetLock,
     DatasetLockedError,
     DatasetMismatchError,
-    clean_leftovers,
-    collect_garbage,
     file_records,
     now_utc,
     read_journal,
-    read_manifest,
     verify_row,
 )
+from mkdata.dataset.locations import dataset_location
 from mkdata.dataset.provenance import (
     build_hash,
     dependency_versions,
@@ -71,7 +68,7 @@ from mkdata.dataset.worker import (
 )
 from mkdata.errors import ConfigError
 from mkdata.face_setup import FaceSetup, resolve_face_setup
-from mkdata.runtime import default_threads, set_threads
+from mkdata.runtime import share_cpus
 
 #: what ``from mkdata.dataset.build import ...`` has always given (the parts now live in provenance,
 #: journal, worker and executors)
@@ -145,8 +142,8 @@ class BuildOptions:
         uv_layout, flame_dir: the UV layout and the FLAME folder (``face_model`` flame).
         setup: a resolved :class:`~mkdata.face_setup.FaceSetup`; when given it replaces
             ``pipeline``, ``uv_layout`` and ``flame_dir``.
-        threads: torch threads of each worker (None: the cores divided by the workers, at least
-            1; with ``workers=0`` the build computes in this process with that many).
+        threads: torch threads of each worker (None: its share of its machine's cores, the cores
+            divided by the mkdata processes computing there, at least 1).
         commit_every_s: seconds between catalog commits while building.
         bare_min_faces, bare_components, bare_folds, bare_flip: the ``prior:dataset`` subspaces
             (:mod:`mkdata.dataset.bare_subspaces`).
@@ -233,29 +230,23 @@ def build_dataset(
         raise TypeError("build_dataset() takes either a BuildOptions or keyword settings, not both")
     setup = options.face_setup()
     o = options
-    layout, pipeline, extractor, executor = o.layout, str(o.pipeline), o.extractor, o.executor
-    ray_address, gpus_per_task, limit, device, force = (
-        o.ray_address,
-        o.gpus_per_task,
-        o.limit,
-        o.device,
-        o.force,
-    )
-    retry_failed, verify, commit_every_s = o.retry_failed, o.verify, o.commit_every_s
+    extractor = o.extractor
     config, uv_layout = setup.config, setup.uv_layout
     started = time.perf_counter()
     source = Path(source)
-    dataset = Path(dataset)
+    loc = dataset_location(dataset)
+    dataset = loc.path if not loc.remote else loc.location
     workers = os.cpu_count() or 1 if o.workers is None else o.workers
-    threads = o.threads or default_threads(max(1, workers))
+    threads = o.threads  # None: each worker's share of its machine (mkdata.runtime.share_cpus)
     if workers == 0:
-        set_threads(threads)
+        share_cpus(threads)
     from mkdata.dataset.bare_subspaces import resolve_extractor_spec
 
     if (
         extractor.startswith("prior:")
         and extractor != DATASET_SPEC
-        and Path(extractor.removeprefix("prior:")).resolve() == dataset.resolve()
+        and not loc.remote
+        and Path(extractor.removeprefix("prior:")).resolve() == loc.path.resolve()
     ):
         raise ConfigError(
             "--extractor prior:DATASET names the dataset being built: use prior:dataset", dataset
@@ -267,217 +258,259 @@ def build_dataset(
     # the first pass of prior:dataset runs the plain prior: the subspaces need the decompositions
     first_pass = "prior" if extractor == DATASET_SPEC else extractor
     digest = build_hash(config, uv_layout)
-    if dataset.exists() and not dataset.is_dir():
-        raise ConfigError("dataset path exists and is not a folder", dataset)
-    if (
-        dataset.is_dir()
-        and any(dataset.iterdir())
-        and not (dataset / "dataset.json").exists()
-        and not (dataset / ".lock").exists()
-    ):
-        raise DatasetMismatchError(
-            "folder is not empty and is not an mkdata dataset: refusing to write into it", dataset
-        )
+    loc.check_writable()
 
-    with DatasetLock(dataset):
-        manifest = read_manifest(dataset)
-        if manifest is not None:
-            if manifest.get("source") and Path(manifest["source"]).resolve() != source.resolve():
-                raise DatasetMismatchError(
-                    f"dataset was built from {manifest['source']}, not {source}: use another -o",
-                    dataset,
-                )
-            if manifest.get("uv_layout") and manifest["uv_layout"] != uv_layout:
-                raise DatasetMismatchError(
-                    f"dataset is in UV space {manifest['uv_layout']}, this build is in "
-                    f"{uv_layout}: mixing UV spaces is refused",
-                    dataset,
-                )
-        ingest = scan_source(source, layout)
-        clean_leftovers(dataset)
-        (dataset / "rows").mkdir(exist_ok=True)
-        (dataset / "samples").mkdir(exist_ok=True)
-        journal = read_journal(dataset, verify=verify)
-
-        common = {
-            "dataset": str(dataset.resolve()),
-            "source": str(source.resolve()),
-            "pipeline": pipeline,
-            "pipeline_name": config.name,
-            "config_hash": config.config_hash,
-            "build_hash": digest,
-            "extractor": first_pass,
-            "extractor_id": extractor_identity(first_pass),
-            "device": device,
-            "uv_layout": uv_layout,
-            "uv_size": config.uv_size,
-            "git_commit": git_commit(),
-            "dependencies": dependency_versions(),
-            "parent_pid": os.getpid(),
-            "executor": executor,
-            "setup": setup,
-        }
-        todo, reuse = [], {}
-        for sample in ingest.samples:
-            old = journal.get(sample.id)
-            fresh = (
-                old is not None
-                and old.get("input_sha256") == sample.input_sha256
-                and old.get("build_hash") == digest
-                and old.get("status") in ("ok", "failed")
-                and not (
-                    old.get("status") == "failed"
-                    and (retry_failed or old.get("failure") == "environment")
-                )
-            )
-            if fresh and not force:
-                reuse[sample.id] = old
-            else:
-                todo.append(sample)
-        if limit is not None:
-            todo = todo[: max(0, limit)]
-        tasks = [{**common, "sample": asdict(sample)} for sample in todo]
-        full = (
-            current_full(dataset, (manifest or {}).get("bare_subspace"))
-            if extractor == DATASET_SPEC
-            else None
-        )
-        if full is not None:
-            # new makeup faces get the current full subspace now: no second extraction unless the
-            # non-makeup faces change
-            for task in tasks:
-                if task["sample"]["label"] != "non-makeup":
-                    task.update(extractor=full.spec, extractor_id=full.identity)
-        if on_ingest is not None:
-            on_ingest(ingest, len(tasks))
-
-        # rows of an older config stay in the catalog (with their provenance) until rebuilt
-        rows = {
-            s.id: journal[s.id]
-            for s in ingest.samples
-            if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256
-        }
-        summary = BuildSummary(dataset=str(dataset), total=len(ingest.samples), reused=len(reuse))
-
-        def commit() -> list[dict]:
-            committed = _catalog_rows(ingest, rows, common)
-            commit_catalog(dataset, committed)
-            _write_manifest(
-                dataset,
-                ingest,
-                config,
-                {**common, "extractor_id": extractor_id},
-                committed,
-                summary,
+    try:
+        with loc.lock():
+            return _build(
+                loc,
+                source,
+                setup,
+                o,
+                extractor,
+                extractor_id,
+                first_pass,
+                digest,
+                workers,
+                threads,
                 started,
+                on_ingest,
+                on_row,
+                on_reextract,
             )
-            return committed
+    finally:
+        loc.close()
 
-        def built(row: dict) -> None:
-            rows[row["id"]] = row
-            summary.built += 1
-            if on_row is not None:
-                on_row(row)
 
+def _build(
+    loc,
+    source,
+    setup,
+    o,
+    extractor,
+    extractor_id,
+    first_pass,
+    digest,
+    workers,
+    threads,
+    started,
+    on_ingest,
+    on_row,
+    on_reextract,
+) -> BuildSummary:
+    """The two passes of :func:`build_dataset`, under the dataset's lock."""
+    layout, pipeline, executor = o.layout, str(o.pipeline), o.executor
+    ray_address, gpus_per_task, limit, device, force = (
+        o.ray_address,
+        o.gpus_per_task,
+        o.limit,
+        o.device,
+        o.force,
+    )
+    retry_failed, verify, commit_every_s = o.retry_failed, o.verify, o.commit_every_s
+    config, uv_layout = setup.config, setup.uv_layout
+    dataset = str(loc)
+    manifest = loc.read_manifest()
+    if manifest is not None:
+        if manifest.get("source") and Path(manifest["source"]).resolve() != source.resolve():
+            raise DatasetMismatchError(
+                f"dataset was built from {manifest['source']}, not {source}: use another -o",
+                dataset,
+            )
+        if manifest.get("uv_layout") and manifest["uv_layout"] != uv_layout:
+            raise DatasetMismatchError(
+                f"dataset is in UV space {manifest['uv_layout']}, this build is in "
+                f"{uv_layout}: mixing UV spaces is refused",
+                dataset,
+            )
+    ingest = scan_source(source, layout)
+    loc.prepare()
+    journal = loc.read_journal(verify=verify)
+
+    common = {
+        "dataset": loc.location,
+        "source": str(source.resolve()),
+        "pipeline": pipeline,
+        "pipeline_name": config.name,
+        "config_hash": config.config_hash,
+        "build_hash": digest,
+        "extractor": first_pass,
+        "extractor_id": extractor_identity(first_pass),
+        "device": device,
+        "uv_layout": uv_layout,
+        "uv_size": config.uv_size,
+        "git_commit": git_commit(),
+        "dependencies": dependency_versions(),
+        "parent_pid": os.getpid(),
+        "executor": executor,
+        "setup": setup,
+    }
+    todo, reuse = [], {}
+    for sample in ingest.samples:
+        old = journal.get(sample.id)
+        fresh = (
+            old is not None
+            and old.get("input_sha256") == sample.input_sha256
+            and old.get("build_hash") == digest
+            and old.get("status") in ("ok", "failed")
+            and not (
+                old.get("status") == "failed"
+                and (retry_failed or old.get("failure") == "environment")
+            )
+        )
+        if fresh and not force:
+            reuse[sample.id] = old
+        else:
+            todo.append(sample)
+    if limit is not None:
+        todo = todo[: max(0, limit)]
+    tasks = [{**common, "sample": asdict(sample)} for sample in todo]
+    if extractor == DATASET_SPEC:
+        loc.models_ready()
+    full = (
+        current_full(loc.models_root, (manifest or {}).get("bare_subspace"), loc.model_spec_root())
+        if extractor == DATASET_SPEC
+        else None
+    )
+    if full is not None:
+        # new makeup faces get the current full subspace now: no second extraction unless the
+        # non-makeup faces change
+        for task in tasks:
+            if task["sample"]["label"] != "non-makeup":
+                task.update(extractor=full.spec, extractor_id=full.identity)
+    if on_ingest is not None:
+        on_ingest(ingest, len(tasks))
+
+    # rows of an older config stay in the catalog (with their provenance) until rebuilt
+    rows = {
+        s.id: journal[s.id]
+        for s in ingest.samples
+        if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256
+    }
+    summary = BuildSummary(dataset=str(dataset), total=len(ingest.samples), reused=len(reuse))
+
+    def commit() -> list[dict]:
+        committed = _catalog_rows(ingest, rows, common)
+        loc.commit_catalog(committed)
+        _write_manifest(
+            loc,
+            ingest,
+            config,
+            {**common, "extractor_id": extractor_id},
+            committed,
+            summary,
+            started,
+        )
+        return committed
+
+    def built(row: dict) -> None:
+        rows[row["id"]] = row
+        summary.built += 1
+        if on_row is not None:
+            on_row(row)
+
+    commit()
+    try:
+        _consume(
+            execute(tasks, executor, workers, ray_address, gpus_per_task, threads=threads),
+            built,
+            commit,
+            commit_every_s,
+        )
+    finally:
+        # also on Ctrl-C: what was built is committed
+        journal = loc.read_journal()
+        todo_ids = {s.id for s in todo}
+        rows.update({k: v for k, v in journal.items() if k in todo_ids})
+        committed = _catalog_rows(ingest, rows, common)
+        summary.ok = sum(r["status"] == "ok" for r in committed)
+        summary.failed = sum(r["status"] == "failed" for r in committed)
+        summary.skipped = sum(r["status"] == "skipped" for r in committed)
+        summary.failures = [
+            {"id": r["id"], "source_path": r["source_path"], "error": r["error"]}
+            for r in committed
+            if r["status"] == "failed"
+        ]
+        summary.problems = ingest.counts()["problems"]
+        summary.seconds = time.perf_counter() - started
         commit()
-        try:
+        loc.collect_garbage({r["id"]: r for r in committed})
+
+    # second pass: the extractor asked for, on every ok sample that has another one
+    ids = {s.id: s for s in ingest.samples}
+    ok_rows = [
+        rows[i]
+        for i in ids
+        if i in rows and rows[i].get("status") == "ok" and rows[i].get("build_hash") == digest
+    ]
+    if extractor == DATASET_SPEC:
+        plan = plan_subspaces(
+            loc.location,
+            ok_rows,
+            components=o.bare_components,
+            min_faces=o.bare_min_faces,
+            folds=o.bare_folds,
+            flip=o.bare_flip,
+            models_root=loc.models_root,
+            spec_root=loc.model_spec_root(),
+        )
+        loc.publish_models(plan.files)
+        summary.bare_subspace = plan.record
+        wanted = plan.assignments
+    else:
+        plan, wanted = None, {r["id"]: Assignment(extractor, extractor_id) for r in ok_rows}
+    redo = [r for r in ok_rows if r.get("extractor") != wanted[r["id"]].identity]
+    tasks = [
+        {
+            **common,
+            "sample": asdict(ids[r["id"]]),
+            "row": r,
+            "extractor": wanted[r["id"]].spec,
+            "extractor_id": wanted[r["id"]].identity,
+        }
+        for r in redo
+    ]
+    on_done = on_reextract(len(tasks)) if on_reextract is not None and tasks else None
+
+    def reextracted(row: dict) -> None:
+        if "reextract_error" in row:
+            summary.reextract_failures.append(
+                {
+                    "id": row["id"],
+                    "source_path": row["source_path"],
+                    "error": row.pop("reextract_error"),
+                }
+            )
+        else:
+            rows[row["id"]] = row
+            summary.reextracted += 1
+        if on_done is not None:
+            on_done(row)
+
+    try:
+        if tasks:
             _consume(
-                execute(tasks, executor, workers, ray_address, gpus_per_task, threads=threads),
-                built,
+                execute(
+                    tasks,
+                    executor,
+                    workers,
+                    ray_address,
+                    gpus_per_task,
+                    reextract_sample,
+                    threads=threads,
+                ),
+                reextracted,
                 commit,
                 commit_every_s,
             )
-        finally:
-            # also on Ctrl-C: what was built is committed
-            journal = read_journal(dataset)
-            todo_ids = {s.id for s in todo}
-            rows.update({k: v for k, v in journal.items() if k in todo_ids})
-            committed = _catalog_rows(ingest, rows, common)
-            summary.ok = sum(r["status"] == "ok" for r in committed)
-            summary.failed = sum(r["status"] == "failed" for r in committed)
-            summary.skipped = sum(r["status"] == "skipped" for r in committed)
-            summary.failures = [
-                {"id": r["id"], "source_path": r["source_path"], "error": r["error"]}
-                for r in committed
-                if r["status"] == "failed"
-            ]
-            summary.problems = ingest.counts()["problems"]
-            summary.seconds = time.perf_counter() - started
-            commit()
-            collect_garbage(dataset, {r["id"]: r for r in committed})
-
-        # second pass: the extractor asked for, on every ok sample that has another one
-        ids = {s.id: s for s in ingest.samples}
-        ok_rows = [
-            rows[i]
-            for i in ids
-            if i in rows and rows[i].get("status") == "ok" and rows[i].get("build_hash") == digest
-        ]
-        if extractor == DATASET_SPEC:
-            plan = plan_subspaces(
-                dataset,
-                ok_rows,
-                components=o.bare_components,
-                min_faces=o.bare_min_faces,
-                folds=o.bare_folds,
-                flip=o.bare_flip,
-            )
-            summary.bare_subspace = plan.record
-            wanted = plan.assignments
-        else:
-            plan, wanted = None, {r["id"]: Assignment(extractor, extractor_id) for r in ok_rows}
-        redo = [r for r in ok_rows if r.get("extractor") != wanted[r["id"]].identity]
-        tasks = [
-            {
-                **common,
-                "sample": asdict(ids[r["id"]]),
-                "row": r,
-                "extractor": wanted[r["id"]].spec,
-                "extractor_id": wanted[r["id"]].identity,
-            }
-            for r in redo
-        ]
-        on_done = on_reextract(len(tasks)) if on_reextract is not None and tasks else None
-
-        def reextracted(row: dict) -> None:
-            if "reextract_error" in row:
-                summary.reextract_failures.append(
-                    {
-                        "id": row["id"],
-                        "source_path": row["source_path"],
-                        "error": row.pop("reextract_error"),
-                    }
-                )
-            else:
-                rows[row["id"]] = row
-                summary.reextracted += 1
-            if on_done is not None:
-                on_done(row)
-
-        try:
-            if tasks:
-                _consume(
-                    execute(
-                        tasks,
-                        executor,
-                        workers,
-                        ray_address,
-                        gpus_per_task,
-                        reextract_sample,
-                        threads=threads,
-                    ),
-                    reextracted,
-                    commit,
-                    commit_every_s,
-                )
-        finally:
-            journal = read_journal(dataset)
-            rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
-            summary.seconds = time.perf_counter() - started
-            committed = commit()
-            collect_garbage(dataset, {r["id"]: r for r in committed})
-            in_use = {model_file(r.get("extractor", "")) for r in committed} - {None}
-            remove_unused_models(dataset, in_use | set(plan.files if plan is not None else ()))
+    finally:
+        journal = loc.read_journal()
+        rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
+        summary.seconds = time.perf_counter() - started
+        committed = commit()
+        loc.collect_garbage({r["id"]: r for r in committed})
+        in_use = {model_file(r.get("extractor", "")) for r in committed} - {None}
+        loc.remove_unused_models(in_use | set(plan.files if plan is not None else ()))
     return summary
 
 
@@ -515,7 +548,7 @@ def _catalog_rows(ingest: Ingest, rows: dict[str, dict], common: dict) -> list[d
 
 
 def _write_manifest(
-    dataset: Path,
+    loc,
     ingest: Ingest,
     config,
     common: dict,
@@ -523,7 +556,7 @@ def _write_manifest(
     summary: BuildSummary,
     started: float,
 ) -> None:
-    old = read_manifest(dataset) or {}
+    old = loc.read_manifest() or {}
     status = {s: sum(r["status"] == s for r in rows) for s in ("ok", "failed", "skipped")}
     manifest = {
         "schema": DATASET_SCHEMA,
@@ -558,4 +591,4 @@ def _write_manifest(
             "seconds": time.perf_counter() - started,
         },
     }
-    write_json_atomic(dataset / "dataset.json", manifest)
+    loc.write_manifest(manifest)

@@ -16,7 +16,6 @@ reads it with no mkdata installed.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 from pathlib import Path
@@ -27,6 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from mkdata.errors import SchemaError
+from mkdata.io.files import write_json_atomic  # noqa: F401 (the dataset modules import it from here)
 from mkdata.resources import load_schema
 
 CATALOG_SCHEMA_FILE = "catalog-v1.json"
@@ -107,16 +107,6 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def write_json_atomic(path: Path, data) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w") as handle:
-        json.dump(data, handle, indent=1, default=str)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
-
-
 def commit_catalog(dataset: str | Path, rows: list[dict]) -> Path:
     """Write ``rows`` as a new catalog snapshot and point ``DATASET/catalog`` at it atomically.
 
@@ -188,11 +178,19 @@ def read_catalog(
     Raises:
         SchemaError: not a dataset (no catalog), an unknown column, or a bad query.
     """
-    dataset = Path(dataset)
-    link = dataset / "catalog"
-    if not link.exists():
-        raise SchemaError("no catalog here (build one with mkdata build)", dataset)
-    frame = pd.read_parquet(link)
+    from mkdata.dataset.store import CATALOG_OBJECT, open_store
+
+    store = open_store(dataset)
+    if store is not None:  # one Parquet object (mkdata.dataset.store)
+        if not store.exists(CATALOG_OBJECT):
+            raise SchemaError("no catalog here (build one with mkdata build)", dataset)
+        frame = pd.read_parquet(store.url_of("catalog"), storage_options=store.storage_options)
+    else:
+        dataset = Path(dataset)
+        link = dataset / "catalog"
+        if not link.exists():
+            raise SchemaError("no catalog here (build one with mkdata build)", dataset)
+        frame = pd.read_parquet(link)
     for name in ("label", "split"):
         if name in frame:
             frame[name] = frame[name].astype(str)
@@ -218,13 +216,22 @@ def read_catalog(
 def load_textures(
     dataset: str | Path, row, layers: list[str] | None = None
 ) -> dict[str, np.ndarray]:
-    """The UV layers (H, W, C) float32 of one catalog row (a Series or dict with ``exr_path``)."""
+    """The UV layers (H, W, C) float32 of one catalog row (a Series or dict with ``exr_path``), of
+    a dataset folder or of a dataset on an object store (the EXR is downloaded first)."""
+    from mkdata.dataset.store import open_store
     from mkdata.io.exr import read_exr
 
     exr_path = row["exr_path"]
     if exr_path is None or (isinstance(exr_path, float) and np.isnan(exr_path)):
         raise SchemaError(f"sample {row['id']} has no textures (status {row['status']})")
-    exr = read_exr(Path(dataset) / exr_path)
+    store = open_store(dataset)
+    if store is not None:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="mkdata-exr-") as scratch:
+            exr = read_exr(store.download(exr_path, Path(scratch) / "materials.exr"))
+    else:
+        exr = read_exr(Path(dataset) / exr_path)
     names = layers or list(exr.layers)
     missing = [n for n in names if n not in exr.layers]
     if missing:
@@ -243,7 +250,7 @@ class TextureDataset:
     """
 
     def __init__(self, dataset: str | Path, layers: list[str], where: str | None = None) -> None:
-        self.dataset = Path(dataset)
+        self.dataset = dataset if "://" in str(dataset) else Path(dataset)
         frame = read_catalog(dataset, where)
         self.frame = frame[frame["status"] == "ok"].reset_index(drop=True)
         self.layers = list(layers)

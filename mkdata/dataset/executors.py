@@ -32,11 +32,11 @@ def run_local(
     workers: int,
     function: Callable[[dict], dict] | None = None,
     max_deaths: int = MAX_WORKER_DEATHS,
-    threads: int = 1,
+    threads: int | None = None,
 ) -> Iterator[dict]:
     """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) in ``workers``
     processes (0: in this process), as they finish; each worker computes with ``threads`` torch
-    threads.
+    threads (None: its share of the machine, :func:`mkdata.runtime.share_cpus`).
 
     A worker that dies (``kill -9``, the kernel's OOM killer) breaks the process pool: the pool is
     started again and the samples that were running are submitted again; one that was running at
@@ -102,7 +102,7 @@ def run_local(
             pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _ray_call(function, task: dict, setup, threads: int) -> dict:
+def _ray_call(function, task: dict, setup, threads: int | None) -> dict:
     _worker_setup(threads)
     return function({**task, "setup": setup})
 
@@ -113,12 +113,13 @@ def run_ray(
     address: str | None,
     gpus_per_task: float = 0.0,
     function: Callable[[dict], dict] | None = None,
-    threads: int = 1,
+    threads: int | None = None,
 ) -> Iterator[dict]:
     """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) as Ray core tasks
     (a local Ray instance when ``address`` is None; ``auto``: the cluster this machine is part
-    of). Each task declares ``threads`` CPUs and computes with as many torch threads; the tasks'
-    face setup goes into the object store once, not into every task."""
+    of). Each task declares ``threads`` CPUs (default 1) and computes with as many torch threads
+    (None: its share of its node); the tasks' face setup goes into the object store once, not into
+    every task."""
     function = function or build_sample
     try:
         import ray
@@ -133,11 +134,15 @@ def run_ray(
             ray.init(address=address, **options)
         else:
             ray.init(
-                num_cpus=max(1, workers) * threads, object_store_memory=256 * 1024 * 1024, **options
+                num_cpus=max(1, workers) * (threads or 1),
+                object_store_memory=256 * 1024 * 1024,
+                **options,
             )
         started = True
     try:
-        remote = ray.remote(num_cpus=threads, num_gpus=gpus_per_task, max_retries=1)(_ray_call)
+        # a task whose node or worker died is run again elsewhere (its sample is published under a
+        # new version; the old one, if any, is collected once the catalog no longer names it)
+        remote = ray.remote(num_cpus=threads or 1, num_gpus=gpus_per_task, max_retries=3)(_ray_call)
         setups: dict = {}  # id(setup) -> ObjectRef
         pending = []
         for task in tasks:
@@ -161,7 +166,7 @@ def execute(
     ray_address: str | None,
     gpus_per_task: float,
     function: Callable[[dict], dict] | None = None,
-    threads: int = 1,
+    threads: int | None = None,
 ) -> Iterator[dict]:
     if executor == "ray":
         return run_ray(

@@ -13,7 +13,6 @@ import socket
 from pathlib import Path
 
 from mkdata.dataset.bare_subspaces import MODELS_DIR
-from mkdata.dataset.catalog import write_json_atomic
 from mkdata.dataset.ingest import sha256_file
 from mkdata.errors import MkdataError
 
@@ -34,12 +33,17 @@ def now_utc() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat()
 
 
-def write_journal_row(dataset: Path, row: dict) -> None:
-    """Write a sample's journal row; a full disk loses the row (the driver still gets it, and the
+def write_journal_row(dataset, row: dict) -> None:
+    """Write a sample's journal row into ``dataset`` (a folder, a URL or a worker's dataset view
+    of :mod:`mkdata.dataset.store`); a full disk loses the row (the driver still gets it, and the
     next build retries the sample), never the build."""
+    from mkdata.dataset.store import dataset_io
+
+    io = dataset if hasattr(dataset, "write_row") else dataset_io(dataset)
     try:
-        write_json_atomic(dataset / "rows" / f"{row['id']}.json", row)
-    except OSError as error:
+        io.write_row(row)
+    except (OSError, MkdataError) as error:
+        error = getattr(error, "__cause__", None) or error
         if row.get("status") == "ok":
             row.update(
                 status="failed",

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from mkdata.dataset.catalog import load_textures, read_catalog
+from mkdata.dataset.store import open_store
 from mkdata.errors import ConfigError, MkdataError, SchemaError
 from mkdata.model.makeup_model import (
     CHANNELS,
@@ -58,7 +59,7 @@ def _batches(
                     raise SchemaError(
                         f"sample {row['id']} cannot be read ({exc}); "
                         "without --strict it is skipped",
-                        Path(dataset) / str(row["exr_path"]),
+                        f"{dataset}/{row['exr_path']}",
                     ) from None
                 skipped[row["id"]] = str(exc)
                 continue
@@ -102,7 +103,8 @@ def fit_dataset(
     """
     if kind not in KINDS:
         raise ConfigError(f"unknown model kind {kind!r}; use one of {', '.join(KINDS)}")
-    dataset = Path(dataset)
+    store = open_store(dataset)
+    dataset = dataset if store is not None else Path(dataset)
     frame = _select(read_catalog(dataset, where), kind)
     if ids is not None:
         frame = frame[frame["id"].isin(set(ids))]
@@ -173,16 +175,17 @@ def fit_dataset(
             )
             * mask
         )
-    manifest = (
-        json.loads((dataset / "dataset.json").read_text())
-        if (dataset / "dataset.json").is_file()
-        else {}
-    )
+    if store is not None:
+        manifest = store.get_json("dataset.json") if store.exists("dataset.json") else {}
+    elif (dataset / "dataset.json").is_file():
+        manifest = json.loads((dataset / "dataset.json").read_text())
+    else:
+        manifest = {}
     channels = CHANNELS[kind]
     meta = {
         "uv_layout": layout_name,
         "dataset": {
-            "path": str(dataset.resolve()),
+            "path": store.url if store is not None else str(dataset.resolve()),
             "id": manifest.get("id"),
             "build_hash": manifest.get("build_hash"),
             "pipeline": manifest.get("pipeline"),

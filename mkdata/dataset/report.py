@@ -18,6 +18,7 @@ import numpy as np
 
 from mkdata.dataset.build import THUMBNAILS
 from mkdata.dataset.catalog import read_catalog
+from mkdata.dataset.store import is_url, read_dataset_file
 
 HISTOGRAMS = (
     ("recon_rmse", "Table 1 RMSE (sRGB, skin)"),
@@ -59,10 +60,10 @@ def _failure_kind(reason) -> str:
     return text[:80]
 
 
-def _data_uri(path: Path) -> str:
-    if not path.is_file():
+def _data_uri(data: bytes | None) -> str:
+    if not data:
         return ""
-    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
+    return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
 
 
 def histogram_svg(
@@ -120,14 +121,13 @@ def write_report(
     reconstructions first. At most ``max_samples`` samples get thumbnails. ``inline``: one
     self-contained file (thumbnails as data URIs) instead of the page plus ``OUTPUT_files/``.
     """
-    dataset = Path(dataset)
+    remote = is_url(dataset)
+    dataset = str(dataset).rstrip("/") if remote else Path(dataset)
+    name = dataset.rsplit("/", 1)[-1] if remote else dataset.name
     output = Path(output)
     frame = read_catalog(dataset, where)
-    manifest = (
-        json.loads((dataset / "dataset.json").read_text())
-        if (dataset / "dataset.json").is_file()
-        else {}
-    )
+    manifest_bytes = read_dataset_file(dataset, "dataset.json")
+    manifest = json.loads(manifest_bytes) if manifest_bytes else {}
     ok = frame[frame["status"] == "ok"]
     failed = frame[frame["status"] == "failed"]
     files = output.with_name(f"{output.stem}_files")
@@ -135,20 +135,19 @@ def write_report(
         shutil.rmtree(files, ignore_errors=True)
         files.mkdir(parents=True, exist_ok=True)
 
-    def source(path: Path, name: str) -> str:
+    def source(rel: str, copy: str) -> str:
         """The img src of a thumbnail: a data URI, or a copy beside the page."""
-        if inline:
-            return _data_uri(path)
-        if not path.is_file():
-            return ""
-        shutil.copyfile(path, files / name)
-        return f"{files.name}/{name}"
+        data = read_dataset_file(dataset, rel)
+        if inline or not data:
+            return _data_uri(data)
+        (files / copy).write_bytes(data)
+        return f"{files.name}/{copy}"
 
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>mkdata report: "
-        f"{html.escape(dataset.name)}</title>",
+        f"{html.escape(name)}</title>",
         f"<style>{_STYLE}</style></head><body>",
-        f"<h1>mkdata dataset {html.escape(dataset.name)}</h1>",
+        f"<h1>mkdata dataset {html.escape(name)}</h1>",
         "<div class='meta'>"
         f"source {html.escape(str(manifest.get('source', '?')))} &middot; layout "
         f"{html.escape(str(manifest.get('recipe', {}).get('name', '?')))}"
@@ -187,7 +186,7 @@ def write_report(
         thumbs = list(r["thumbnails"]) if r["thumbnails"] is not None else []
         figures = "".join(
             f"<figure><img alt='{name}' loading='lazy' "
-            f"src='{source(dataset / path, f'{r.id}_{name}.png')}'>"
+            f"src='{source(path, f'{r.id}_{name}.png')}'>"
             f"<figcaption>{name}</figcaption></figure>"
             for name, path in zip(THUMBNAILS, thumbs)
         )

@@ -17,7 +17,8 @@ import numpy as np
 from mkdata import __version__
 from mkdata.color import LINEAR_COLORSPACE
 from mkdata.dataset.catalog import write_json_atomic
-from mkdata.dataset.journal import file_records, now_utc, write_journal_row
+from mkdata.dataset.journal import now_utc, write_journal_row
+from mkdata.dataset.store import ObjectStore, dataset_io, is_url, open_store, staged_records
 from mkdata.errors import MkdataError
 
 THUMBNAILS = (
@@ -60,10 +61,24 @@ def _worker_state(setup, device: str) -> dict:
 
 
 def _extractor(state: dict, spec: str, device: str):
+    """The extractor of a spec, loaded once per worker. A model file on an object store
+    (``prior:s3://.../models/bare-....npz``, a remote dataset's subspace) is downloaded first."""
     from mkdata.steps.extract import load_extractor
 
     if spec not in state["extractors"]:
-        state["extractors"][spec] = load_extractor(spec, device=device)
+        local = spec
+        prefix, file = ("prior:", spec[6:]) if spec.startswith("prior:") else ("", spec)
+        store = open_store(file) if is_url(file) else None
+        if store is not None:
+            import tempfile
+
+            name = file.rsplit("/", 1)[-1]
+            path = Path(tempfile.gettempdir()) / f"mkdata-models-{os.getuid()}" / name
+            if not path.is_file():
+                parent, _, key = file.rpartition("/")
+                ObjectStore(parent, store.storage_options).download(key, path)
+            local = f"{prefix}{path}"
+        state["extractors"][spec] = load_extractor(local, device=device)
     return state["extractors"][spec]
 
 
@@ -155,18 +170,17 @@ def _set_parent_death_signal() -> None:
         pass
 
 
-def _worker_setup(threads: int) -> None:
-    """What every build worker, local or Ray, does before its first task: a fixed number of torch
-    threads and freed memory kept for reuse (:mod:`mkdata.runtime`)."""
-    import torch
+def _worker_setup(threads: int | None) -> None:
+    """What every build worker, local or Ray, does before its first task: its seat among the
+    processes computing on its machine (``threads`` fixed, or None: its share of the cores, which
+    follows how many compute; :func:`mkdata.runtime.share_cpus`) and freed memory kept for reuse."""
+    from mkdata.runtime import keep_freed_memory, share_cpus
 
-    from mkdata.runtime import keep_freed_memory
-
-    torch.set_num_threads(max(1, threads))
+    share_cpus(threads)
     keep_freed_memory()
 
 
-def worker_init(threads: int = 1, driver_pid: int | None = None) -> None:
+def worker_init(threads: int | None = None, driver_pid: int | None = None) -> None:
     """Initializer of a local build worker process: die with the driver, then :func:`_worker_setup`.
 
     The death signal only covers a driver that dies after it is set. A spawned worker spends
@@ -203,8 +217,9 @@ def _exr_attributes(task: dict, unwrapped, config) -> dict:
     }
 
 
-def _publish(staging: Path, sample_dir: Path, version: str, task: dict) -> Path:
-    """Rename a whole staging folder to its version (the driver must still be there)."""
+def _publish(io, staging: Path, sample_id: str, version: str, task: dict) -> str:
+    """Publish a whole staged version (the driver must still be there): one rename into a local
+    dataset, an upload to an object store."""
     parent = task.get("parent_pid")
     if (
         parent is not None
@@ -213,8 +228,7 @@ def _publish(staging: Path, sample_dir: Path, version: str, task: dict) -> Path:
         and os.getppid() != parent
     ):
         raise SystemExit("driver is gone")
-    os.replace(staging, sample_dir / version)
-    return Path("samples") / sample_dir.name / version
+    return io.publish(staging, sample_id, version)
 
 
 def build_sample(task: dict) -> dict:
@@ -237,12 +251,11 @@ def build_sample(task: dict) -> dict:
 
     start = time.perf_counter()
     sample = task["sample"]
-    dataset = Path(task["dataset"])
+    io = dataset_io(task["dataset"])
     row = sample_row_base(sample, task)
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
-    sample_dir = dataset / "samples" / sample["id"]
     version = f"{task['build_hash'][:10]}-{time.time_ns():x}"
-    staging = sample_dir / f".tmp-{version}"
+    staging = io.staging(sample["id"], version)
     try:
         state = _worker_state(task["setup"], task["device"])
         config = state["config"]
@@ -290,8 +303,9 @@ def build_sample(task: dict) -> dict:
             {**geometry_record(unwrapped), "subdivision": config.subdivision},
         )
         row["seconds_write"] = time.perf_counter() - t0
-        rel = _publish(staging, sample_dir, version, task)
-        row["files"] = file_records(dataset, dataset / rel)
+        records = staged_records(staging, f"samples/{sample['id']}/{version}")
+        rel = Path(_publish(io, staging, sample["id"], version, task))
+        row["files"] = records
 
         raster = unwrapped.raster
         skin = raster.masks["skin"]
@@ -334,7 +348,7 @@ def build_sample(task: dict) -> dict:
             status="failed", error=error.reason if error.path else str(error), failure="input"
         )
     except (SystemExit, KeyboardInterrupt):
-        shutil.rmtree(staging, ignore_errors=True)
+        io.discard(staging)
         raise
     except (
         OSError,
@@ -351,12 +365,12 @@ def build_sample(task: dict) -> dict:
             failure="internal",
         )
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        io.discard(staging)
         if torch.cuda.is_available() and str(task["device"]).startswith("cuda"):
             torch.cuda.empty_cache()
     row["seconds_total"] = time.perf_counter() - start
     row["built_at"] = now_utc()
-    write_journal_row(dataset, row)
+    write_journal_row(io, row)
     return row
 
 
@@ -371,6 +385,8 @@ def reextract_sample(task: dict) -> dict:
     sample: on failure the sample keeps its old version and row, and the returned row carries
     ``reextract_error``.
     """
+    import tempfile
+
     import torch
 
     from mkdata.io.exr import read_exr, write_exr
@@ -379,13 +395,14 @@ def reextract_sample(task: dict) -> dict:
 
     old = task["row"]
     sample = task["sample"]
-    dataset = Path(task["dataset"])
-    sample_dir = dataset / "samples" / sample["id"]
+    io = dataset_io(task["dataset"])
     version = f"{task['build_hash'][:10]}-{time.time_ns():x}"
-    staging = sample_dir / f".tmp-{version}"
-    current = dataset / old["exr_path"]
+    staging = io.staging(sample["id"], version)
+    scratch = Path(tempfile.mkdtemp(prefix="mkdata-reextract-"))
+    old_folder = str(Path(old["exr_path"]).parent.as_posix())
     try:
         state = _worker_state(task["setup"], task["device"])
+        current = io.fetch(old["exr_path"], scratch)
         exr = read_exr(current)
         chw = lambda name: torch.from_numpy(exr.layer(name)).permute(2, 0, 1).contiguous()  # noqa: E731
         albedo, shading, specular = chw("albedo"), chw("diffuse_shading"), chw("specular")
@@ -414,18 +431,19 @@ def reextract_sample(task: dict) -> dict:
         )
         thumbs = write_thumbnails(staging / "thumbs", unwrapped, albedo, shading, specular, made)
         for name in ("lighting.json", "geometry.json"):
-            shutil.copyfile(current.parent / name, staging / name)
-        metrics = json.loads((current.parent / "metrics.json").read_text())
+            shutil.copyfile(io.fetch(f"{old_folder}/{name}", scratch), staging / name)
+        metrics = json.loads(io.fetch(f"{old_folder}/metrics.json", scratch).read_text())
         metrics["image_table1_srgb"]["final"] = table1_row(
             final_texture(made, shading, specular), unwrapped
         )
         write_json_atomic(staging / "metrics.json", json_safe(metrics))
-        rel = _publish(staging, sample_dir, version, task)
+        records = staged_records(staging, f"samples/{sample['id']}/{version}")
+        rel = Path(_publish(io, staging, sample["id"], version, task))
         row = {
             **old,
             **_makeup_columns(made, unwrapped.raster),
             "extractor": task["extractor_id"],
-            "files": file_records(dataset, dataset / rel),
+            "files": records,
             "seconds_extract": seconds_extract,
             "exr_path": (rel / "materials.exr").as_posix(),
             "thumbnails": [(rel / "thumbs" / f"{n}.png").as_posix() for n in thumbs],
@@ -434,7 +452,7 @@ def reextract_sample(task: dict) -> dict:
             "worker": f"{socket.gethostname()}:{os.getpid()}",
             "built_at": now_utc(),
         }
-        write_json_atomic(dataset / "rows" / f"{sample['id']}.json", row)
+        io.write_row(row)
         return row
     except (SystemExit, KeyboardInterrupt):
         raise
@@ -448,7 +466,8 @@ def reextract_sample(task: dict) -> dict:
             f"the sample keeps {old['extractor']}",
         }
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        io.discard(staging)
+        shutil.rmtree(scratch, ignore_errors=True)
         if torch.cuda.is_available() and str(task["device"]).startswith("cuda"):
             torch.cuda.empty_cache()
 

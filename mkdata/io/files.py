@@ -62,3 +62,17 @@ def check_output_file(path: str | Path) -> Path:
         raise MkdataError(f"cannot create the file: {parent} is a file", path)
     _probe(parent, path)
     return path
+
+
+def write_json_atomic(path: Path, data) -> None:
+    """Write ``data`` as JSON to ``path`` through a temporary file, fsynced, then one rename."""
+    import json
+    import os
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w") as handle:
+        json.dump(data, handle, indent=1, default=str)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)

@@ -31,6 +31,7 @@ from mkdata.makeup.networks import ExtractorNet, PatchDiscriminator
 from mkdata.makeup.prior_extractor import PriorExtractor, seen_part
 from mkdata.makeup.synthetic import MadeUp, MakeupSpec, apply_makeup, sample_spec
 from mkdata.render.filters import gaussian_blur2d
+from mkdata.runtime import rebalance
 from mkdata.synthetic import skin_albedo
 from mkdata.uv.layout import UVRaster
 
@@ -231,6 +232,7 @@ def train_extractor(
         )
 
     while step < settings.steps:
+        rebalance()
         bare_n = bare_batch()
         synthetic = rng.random() < settings.synthetic_ratio or not data.makeup
         if synthetic:

@@ -28,6 +28,7 @@ from mkdata.geometry.vectors import normalize
 from mkdata.losses import masked_l1
 from mkdata.priors import AlbedoPrior
 from mkdata.render.unwrap import UVTexture
+from mkdata.runtime import rebalance
 from mkdata.settings import CoarseSettings
 from mkdata.shading.light_stage import LightStage, blinn_phong, icosahedron_directions
 from mkdata.shading.sh import DC, sh_shading
@@ -179,6 +180,7 @@ def optimise(
     optimiser = torch.optim.Adam(model.parameters(), lr=settings.lr)
     history = []
     for step in range(settings.iterations):
+        rebalance()
         optimiser.zero_grad()
         albedo, spec_albedo, shading, spec_shading, _ = model(prior, normal)
         if made_up is not None:

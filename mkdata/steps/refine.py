@@ -38,6 +38,7 @@ from mkdata.losses import (
     total_variation,
 )
 from mkdata.render.filters import gaussian_blur2d
+from mkdata.runtime import rebalance
 from mkdata.settings import RefineSettings
 from mkdata.shading.sh import sh_shading
 from mkdata.steps.coarse import CoarseMaterials
@@ -309,6 +310,7 @@ def refine(
         else:
             optimiser = _adam([maps, sh], settings.lr * gamma**done)
         for _ in range(its):
+            rebalance()
             optimiser.zero_grad(set_to_none=True)
             loss, _ = refine_loss(maps, sh, t, settings, sigma, perceptual)
             loss.backward()

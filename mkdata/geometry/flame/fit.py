@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from mkdata.geometry.flame.model import FlameLayer, FlameModel, landmarks_3d
+from mkdata.runtime import rebalance
 
 #: MediaPipe FaceMesh vertex for each of the 68 iBUG landmarks (contour 0-16, brows 17-26, nose
 #: 27-35, eyes 36-47, mouth 48-67), the correspondence commonly used between the two.
@@ -179,6 +180,7 @@ def fit_landmarks(
     size = float(target_t.std(0).norm())
 
     for step in range(settings.iterations):
+        rebalance()
         optimiser.zero_grad()
         _, points = posed(layer, model, shape, expression, pose, log_scale, translation)
         landmark = ((points - target_t).norm(dim=-1) / size).mean()

@@ -24,6 +24,7 @@ from mkdata.geometry.flame.fit import FlameFit, posed
 from mkdata.geometry.flame.layout import corner_vertices
 from mkdata.geometry.flame.model import FlameLayer, FlameModel
 from mkdata.geometry.mesh import vertex_normals
+from mkdata.runtime import rebalance
 from mkdata.shading.sh import DC, sh_shading
 
 
@@ -102,6 +103,7 @@ def refine_photometric(
     params = [shape, expression, pose, log_scale, translation, gamma, gain, bias, sh]
     optimiser = torch.optim.Adam(params, lr=settings.lr)
     for _ in range(settings.iterations):
+        rebalance()
         optimiser.zero_grad()
         split, lm = geometry()
         texture, normals = sample(split)

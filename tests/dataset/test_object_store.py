@@ -1,0 +1,210 @@
+"""Datasets on an S3-compatible store: a real S3 server (moto's server mode) started on
+127.0.0.1 by the tests, the real client (s3fs / botocore) talking HTTP to it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+TINY = str(Path(__file__).resolve().parents[1] / "data" / "tiny-pipeline.toml")
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def s3_server():
+    """``http://127.0.0.1:PORT``, an S3 server for this module, with the environment a user of
+    an S3-compatible store sets (credentials and ``AWS_ENDPOINT_URL``)."""
+    server_mod = pytest.importorskip("moto.server", reason="moto[server] is a dev dependency")
+    pytest.importorskip("s3fs", reason="s3fs is a dev dependency")
+    port = _free_port()
+    server = server_mod.ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
+    server.start()
+    endpoint = f"http://127.0.0.1:{port}"
+    patch = pytest.MonkeyPatch()
+    for key, value in {
+        "AWS_ACCESS_KEY_ID": "testing",
+        "AWS_SECRET_ACCESS_KEY": "testing",
+        "AWS_DEFAULT_REGION": "us-east-1",
+        "AWS_ENDPOINT_URL": endpoint,
+    }.items():
+        patch.setenv(key, value)
+    import s3fs
+
+    s3fs.S3FileSystem.clear_instance_cache()
+    fs = s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint})
+    fs.mkdir("mkdata-test")
+    yield endpoint
+    patch.undo()
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory, portraits):
+    folder = tmp_path_factory.mktemp("s3-source")
+    for name, path in portraits.items():
+        shutil.copyfile(path, folder / f"{name}{path.suffix}")
+    return folder
+
+
+def _options(endpoint: str) -> dict:
+    return {"client_kwargs": {"endpoint_url": endpoint}}
+
+
+def test_build_into_s3_equals_a_local_build_and_reruns_as_a_no_op(s3_server, source, tmp_path):
+    from typer.testing import CliRunner
+
+    from mkdata.cli import app
+    from mkdata.dataset import build_dataset, read_catalog
+
+    url = "s3://mkdata-test/datasets/one"
+    runner = CliRunner()
+    result = runner.invoke(
+        app, ["build", str(source), "-o", url, "--pipeline", TINY, "--workers", "0"]
+    )
+    assert result.exit_code == 0, result.output
+    # pandas reads the catalog with no mkdata, as a user would
+    frame = pd.read_parquet(f"{url}/catalog", storage_options=_options(s3_server))
+    assert len(frame) == 2 and set(frame["status"]) == {"ok"}
+    # every file a row names is on the store, and nothing was written locally
+    import s3fs
+
+    fs = s3fs.S3FileSystem(client_kwargs={"endpoint_url": s3_server})
+    for _, row in frame.iterrows():
+        assert fs.exists(f"mkdata-test/datasets/one/{row['exr_path']}")
+        assert all(fs.exists(f"mkdata-test/datasets/one/{t}") for t in row["thumbnails"])
+    assert not Path("s3:").exists()
+    local = build_dataset(source, tmp_path / "local", pipeline=TINY, workers=0)
+    assert local.ok == 2
+    theirs = read_catalog(url).set_index("id")
+    ours = read_catalog(tmp_path / "local").set_index("id")
+    assert sorted(theirs.index) == sorted(ours.index)
+    for column in ("status", "label", "uv_layout", "build_hash", "extractor"):
+        assert theirs[column].to_dict() == ours[column].to_dict()
+    for column in ("recon_rmse", "recon_ssim", "mean_makeup"):
+        pd.testing.assert_series_equal(theirs[column], ours[column], atol=1e-4, check_names=False)
+    again = build_dataset(source, url, pipeline=TINY, workers=0)
+    assert (again.built, again.reused, again.reextracted) == (0, 2, 0)
+    # the catalog command and the textures read from the store
+    listed = runner.invoke(app, ["catalog", url, "--format", "json"])
+    assert listed.exit_code == 0, listed.output
+    assert len(json.loads(listed.output)) == 2
+    from mkdata.dataset import load_textures
+
+    layers = load_textures(url, theirs.reset_index().iloc[0], ["albedo", "alpha"])
+    assert layers["albedo"].shape[-1] == 3 and layers["alpha"].shape[-1] == 1
+    # report (thumbnails fetched from the store), false makeup and a model fit read it too
+    page = tmp_path / "report.html"
+    assert runner.invoke(app, ["report", url, "-o", str(page)]).exit_code == 0
+    copies = sorted((tmp_path / "report_files").glob("*.png"))
+    assert len(copies) == 2 * 9 and all(p.stat().st_size > 100 for p in copies)
+    result = runner.invoke(app, ["eval", "false-makeup", url, "-o", str(tmp_path / "fm.json")])
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "fm.json").read_text())["n"] == 2
+    result = runner.invoke(
+        app,
+        ["model", "fit", url, "-o", str(tmp_path / "m.npz"), "--kind", "albedo", "--holdout", "0"],
+    )
+    assert result.exit_code == 0, result.output
+
+
+def test_a_lease_keeps_a_second_build_out_and_a_dead_ones_lease_is_taken_over(s3_server, source):
+    import time
+
+    from mkdata.dataset import build_dataset
+    from mkdata.dataset.journal import DatasetLockedError
+    from mkdata.dataset.store import ObjectStore
+
+    url = "s3://mkdata-test/datasets/leased"
+    store = ObjectStore(url)
+    holder = {"holder": "pid 1 on elsewhere", "renewed": time.time()}
+    assert store.create_exclusive(".lock", json.dumps(holder).encode())
+    assert not store.create_exclusive(".lock", b"{}")  # the conditional PUT refuses a second
+    with pytest.raises(DatasetLockedError, match="pid 1 on elsewhere"):
+        build_dataset(source, url, pipeline=TINY, workers=0)
+    assert not store.exists("dataset.json")  # nothing was written
+    store.put_json(".lock", {**holder, "renewed": time.time() - 3600})  # its holder died
+    summary = build_dataset(source, url, pipeline=TINY, workers=0)
+    assert summary.ok == 2 and not store.exists(".lock")
+
+
+def test_damaged_and_orphaned_objects_are_found_and_rebuilt(s3_server, source):
+    from mkdata.dataset import build_dataset, read_catalog
+    from mkdata.dataset.store import ObjectStore
+
+    url = "s3://mkdata-test/datasets/damaged"
+    build_dataset(source, url, pipeline=TINY, workers=0)
+    store = ObjectStore(url)
+    rows = read_catalog(url)
+    first = rows.iloc[0]
+    # a same-size corruption is found by --verify only; a truncation by the size check
+    data = bytearray(store.get_bytes(first["exr_path"]))
+    data[-10:] = b"\0" * 10
+    store.put_bytes(first["exr_path"], bytes(data))
+    assert build_dataset(source, url, pipeline=TINY, workers=0).built == 0
+    assert build_dataset(source, url, pipeline=TINY, workers=0, verify=True).built == 1
+    second = read_catalog(url).set_index("id").loc[rows.iloc[1]["id"]]
+    store.put_bytes(second["exr_path"], b"truncated")
+    summary = build_dataset(source, url, pipeline=TINY, workers=0)
+    assert (summary.built, summary.reused) == (1, 1)
+    # an upload whose build died before its row is collected by the next build
+    store.put_bytes(f"samples/{first['id']}/deadbeef-1/materials.exr", b"partial")
+    build_dataset(source, url, pipeline=TINY, workers=0)
+    assert not store.exists(f"samples/{first['id']}/deadbeef-1/materials.exr")
+    versions = {rel.split("/")[2] for rel in store.list_files(f"samples/{first['id']}")}
+    assert len(versions) == 1  # one version per sample, the catalog's
+
+
+def test_unreachable_store_is_a_one_line_error(s3_server, source):
+    from typer.testing import CliRunner
+
+    from mkdata.cli import app
+
+    result = CliRunner().invoke(
+        app, ["build", str(source), "-o", "s3://no-such-bucket/x", "--pipeline", TINY]
+    )
+    assert result.exit_code == 2
+    assert "no such bucket" in " ".join(result.output.split())
+
+
+def test_the_datasets_own_bare_skin_subspaces_live_on_the_store(s3_server, portraits, tmp_path):
+    """``prior:dataset`` on an object store: the driver fits the subspaces, uploads them under
+    ``models/``, and the workers download the one their task names."""
+    from PIL import Image, ImageOps
+
+    from mkdata.dataset import build_dataset, read_catalog
+    from mkdata.dataset.store import ObjectStore
+
+    bare = tmp_path / "src" / "images" / "non-makeup"
+    bare.mkdir(parents=True)
+    (tmp_path / "src" / "images" / "makeup").mkdir()
+    for name, path in portraits.items():
+        image = Image.open(path).convert("RGB")
+        image.save(bare / f"{name}.png")
+        ImageOps.mirror(image).save(bare / f"{name}-mirrored.png")
+    shutil.copyfile(portraits["grace_hopper"], tmp_path / "src" / "images" / "makeup" / "a.jpg")
+    url = "s3://mkdata-test/datasets/subspaces"
+    summary = build_dataset(
+        tmp_path / "src", url, pipeline=TINY, workers=0, layout="mt", bare_min_faces=4, bare_folds=2
+    )
+    assert summary.ok == 5 and summary.bare_subspace["used"], summary.bare_subspace
+    store = ObjectStore(url)
+    models = sorted(rel for rel in store.list_files("models"))
+    assert len(models) == 3  # full and one per fold
+    extractors = set(read_catalog(url)["extractor"])
+    assert {e.split(":")[0] for e in extractors} == {"prior"} and all(
+        "dataset/" in e for e in extractors
+    )
+    again = build_dataset(
+        tmp_path / "src", url, pipeline=TINY, workers=0, layout="mt", bare_min_faces=4, bare_folds=2
+    )
+    assert (again.built, again.reextracted) == (0, 0)
