@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 
 def compare(a, b) -> dict:
@@ -96,8 +97,14 @@ def main() -> int:
             catalogs[(source.name, executor)] = frame
             ok = frame[frame["status"] == "ok"]
             rerun_start = time.perf_counter()
+            # a rerun that finds nothing to do (with --limit, 0 new samples: not the rest)
             rerun = build_dataset(
-                source, dataset, pipeline=args.pipeline, workers=args.workers, executor="local"
+                source,
+                dataset,
+                pipeline=args.pipeline,
+                workers=args.workers,
+                executor="local",
+                limit=0 if args.limit is not None else None,
             )
             rerun_s = time.perf_counter() - rerun_start
             rows = list(read_journal(dataset).values())
@@ -211,7 +218,7 @@ def catalog_rows(frame):
         for key, value in record.items():
             if isinstance(value, np.ndarray):
                 record[key] = value.tolist()
-            elif isinstance(value, float) and np.isnan(value):
+            elif value is pd.NaT or (isinstance(value, float) and np.isnan(value)):
                 record[key] = None
         yield record
 

@@ -5,7 +5,7 @@ on this machine), so the scaling from one worker node to two is measured side by
 The S3 server is moto's server mode on 127.0.0.1. Each run builds the same images into a fresh
 prefix; the time is the build's (Ray's task workers start inside it, as on a real cluster).
 
-Usage: python benchmarks/bench_cluster.py [--source DIR] [--limit 8] [--pipeline preview]
+Usage: python benchmarks/bench_cluster.py [--source DIR] [--limit 16] [--pipeline preview]
        [--nodes 1 2] [--out FILE.json]
 """
 
@@ -34,7 +34,7 @@ def _free_port() -> int:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--source", type=Path, default=SHARED / "mt-sample" / "images" / "makeup")
-    parser.add_argument("--limit", type=int, default=8)
+    parser.add_argument("--limit", type=int, default=16)
     parser.add_argument("--pipeline", default="preview")
     parser.add_argument("--nodes", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--out", type=Path, default=None)
@@ -83,6 +83,7 @@ def main() -> int:
                 ray_address=cluster.address,
                 workers=nodes,
                 extractor="prior",
+                threads=1,  # each simulated node has one CPU (they share this machine's cores)
             )
             wall = time.perf_counter() - start
             ray.shutdown()

@@ -1,6 +1,6 @@
 """The build speed of this checkout against another (``--baseline SRC``, e.g. a ``git worktree``
-of an older commit), measured side by side in one run: ``benchmarks/bench_build.py`` of each
-tree, run from that tree with this interpreter, the two interleaved.
+of an older commit), measured side by side in one run: this checkout's
+``benchmarks/bench_build.py`` with each tree's mkdata (``PYTHONPATH``), the two interleaved.
 
 Two cases (both medians over the samples):
 - ``eg2023``: seconds per sample in one build worker (``--workers 1``), with its stages;
@@ -29,7 +29,7 @@ def run_build(tree: Path, pipeline: str, workers: int, limit: int, out: Path) ->
     env = dict(os.environ, PYTHONPATH=str(tree))
     command = [
         sys.executable,
-        str(tree / "benchmarks" / "bench_build.py"),
+        str(REPO / "benchmarks" / "bench_build.py"),
         "--sources",
         str(SHARED / "mt-sample"),
         "--pipeline",

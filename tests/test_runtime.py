@@ -50,3 +50,47 @@ def test_keep_freed_memory_stops_the_page_faults_of_a_refinement():
     # 125,000 measured here), kept: about 8,000 in all
     assert default > 30_000
     assert kept < default / 4
+
+
+def test_processes_computing_at_once_share_the_cores(tmp_path, monkeypatch):
+    """Each computing mkdata process takes a seat (a flock'd file); the threads are the cores
+    divided by the seats taken, follow another process coming and going, and a dead one's seat
+    stops counting at once."""
+    import os
+
+    import torch
+
+    import mkdata.runtime as runtime
+
+    share = runtime._CpuShare()
+    monkeypatch.setattr(share, "folder", lambda: tmp_path)
+    monkeypatch.setattr(runtime, "_SHARE", share)
+    monkeypatch.setattr(runtime, "_cores", lambda: 4)
+    threads = torch.get_num_threads()
+    try:
+        assert runtime.share_cpus() == 4 and torch.get_num_threads() == 4
+        holder = (
+            "import fcntl, sys, time; h = open(sys.argv[1], 'w'); fcntl.flock(h, fcntl.LOCK_EX);"
+            " print('seated', flush=True); time.sleep(60)"
+        )
+        other = subprocess.Popen(
+            [sys.executable, "-c", holder, str(tmp_path / "seat-999999")],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert other.stdout.readline().strip() == "seated"
+        runtime.rebalance(every_s=0)
+        assert torch.get_num_threads() == 2  # two processes computing: two threads each
+        (tmp_path / "seat-999998").write_text("")  # a seat nobody holds: a process that died
+        runtime.rebalance(every_s=0)
+        assert torch.get_num_threads() == 2 and not (tmp_path / "seat-999998").exists()
+        other.kill()
+        other.wait()
+        runtime.rebalance(every_s=0)
+        assert torch.get_num_threads() == 4  # alone again
+        assert runtime.share_cpus(3) == 3  # --threads fixes it
+        runtime.rebalance(every_s=0)
+        assert torch.get_num_threads() == 3
+        assert os.path.exists(tmp_path / f"seat-{os.getpid()}")
+    finally:
+        torch.set_num_threads(threads)

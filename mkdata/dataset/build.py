@@ -419,8 +419,8 @@ def _build(
         )
     finally:
         # also on Ctrl-C: what was built is committed
-        journal = loc.read_journal()
         todo_ids = {s.id for s in todo}
+        journal = loc.read_journal(ids=todo_ids)
         rows.update({k: v for k, v in journal.items() if k in todo_ids})
         committed = _catalog_rows(ingest, rows, common)
         summary.ok = sum(r["status"] == "ok" for r in committed)
@@ -504,7 +504,7 @@ def _build(
                 commit_every_s,
             )
     finally:
-        journal = loc.read_journal()
+        journal = loc.read_journal(ids={r["id"] for r in redo})
         rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
         summary.seconds = time.perf_counter() - started
         committed = commit()

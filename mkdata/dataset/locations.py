@@ -56,8 +56,9 @@ class LocalLocation:
         (self.path / "rows").mkdir(exist_ok=True)
         (self.path / "samples").mkdir(exist_ok=True)
 
-    def read_journal(self, *, verify: bool = False) -> dict[str, dict]:
-        return journal.read_journal(self.path, verify=verify)
+    def read_journal(self, *, verify: bool = False, ids=None) -> dict[str, dict]:
+        rows = journal.read_journal(self.path, verify=verify)
+        return rows if ids is None else {k: v for k, v in rows.items() if k in ids}
 
     def commit_catalog(self, rows: list[dict]) -> None:
         commit_catalog(self.path, rows)
@@ -122,8 +123,8 @@ class StoreLocation:
     def prepare(self) -> None:
         pass  # nothing is staged on the store: uploads without a row are collected as garbage
 
-    def read_journal(self, *, verify: bool = False) -> dict[str, dict]:
-        return remote.read_journal_store(self.store, verify=verify)
+    def read_journal(self, *, verify: bool = False, ids=None) -> dict[str, dict]:
+        return remote.read_journal_store(self.store, verify=verify, ids=ids)
 
     def commit_catalog(self, rows: list[dict]) -> None:
         remote.commit_catalog_store(self.store, rows)

@@ -101,13 +101,16 @@ def verify_row_store(
     return None
 
 
-def read_journal_store(store: ObjectStore, *, verify: bool = False) -> dict[str, dict]:
+def read_journal_store(store: ObjectStore, *, verify: bool = False, ids=None) -> dict[str, dict]:
     """The journal rows whose files are whole (see :func:`mkdata.dataset.journal.read_journal`);
-    one listing of ``samples/`` checks every row's sizes."""
+    one listing of ``samples/`` checks every row's sizes. ``ids``: read only those rows (one GET
+    each; the driver re-reads the rows of the samples it built, not the whole journal)."""
     sizes = store.list_files("samples")
     rows = {}
     for rel in sorted(store.list_files("rows")):
         if not rel.endswith(".json"):
+            continue
+        if ids is not None and rel[len("rows/") : -len(".json")] not in ids:
             continue
         try:
             row = json.loads(store.get_bytes(rel))
