@@ -7,7 +7,7 @@ DEMO_OUT ?= demo-output
 # make bench DEVICE=cuda runs the benchmarks on the GPU
 DEVICE ?= $(shell $(BIN)/python -c "import torch; print('cuda' if torch.cuda.is_available() else 'cpu')" 2>/dev/null || echo cpu)
 
-.PHONY: demo test docs bench eval layout clean-venv
+.PHONY: demo test docs bench bench-compare eval layout clean-venv
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,16 @@ docs: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --out bench-results --device $(DEVICE)
+	$(BIN)/python benchmarks/bench_concurrency.py --out bench-results/concurrency.json
+	$(BIN)/python benchmarks/bench_cluster.py --out bench-results/cluster.json
+
+# The speed against another checkout, side by side: make bench-compare BASELINE=/tmp/base
+# (git worktree add /tmp/base 2c7c278 gives the tree the targets of issue J are set against).
+BASELINE ?=
+bench-compare: $(STAMP)
+	@test -n "$(BASELINE)" || (echo "give BASELINE=/path/to/another/mkdata/tree" && exit 2)
+	$(BIN)/python benchmarks/bench_speed.py --baseline $(BASELINE) --out bench-results/speed.json
+	$(BIN)/python benchmarks/bench_concurrency.py --baseline $(BASELINE) --repeats 3 --out bench-results/concurrency.json
 
 # Quality figures of the README and docs/: mkdata eval (synthetic ground truth needs no data; the
 # real-data evaluations build ../shared/data samples into bench-results/ first; eval removal

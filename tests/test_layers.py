@@ -90,10 +90,17 @@ def layer_of(module: str) -> int:
     return level
 
 
+#: arrows upwards kept on purpose, each a deprecated alias of something that moved up (imported
+#: lazily, only when the old name is used)
+COMPATIBILITY = {("mkdata.model", "mkdata.dataset.model_fit")}
+
+
 def upward_arrows() -> list[str]:
     arrows = []
     for source, targets in imports().items():
         for target in sorted(targets):
+            if (source, target) in COMPATIBILITY:
+                continue
             if layer_of(target) > layer_of(source):
                 arrows.append(
                     f"{source} ({LAYERS[layer_of(source)][0]}) -> {target} "

@@ -133,8 +133,10 @@ def _real_dataset(
 
 @eval_app.command("real")
 def eval_real(
-    source: Path = typer.Argument(
-        ..., help="dataset of mkdata build, or a folder of portraits (built first)"
+    source: str = typer.Argument(
+        ...,
+        help="dataset of mkdata build (a folder or s3://bucket/prefix), or a folder of portraits "
+        "(built first)",
     ),
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
     pipeline: str = typer.Option("preview", "--pipeline", help="preset when a folder is built"),
@@ -145,12 +147,16 @@ def eval_real(
     final)."""
     try:
         check_output_file(output)
+        from mkdata.dataset.store import is_url
         from mkdata.evaluation.real import evaluate_real
 
-        dataset = _real_dataset(source, output, pipeline, workers, limit)
+        remote = is_url(source)
+        dataset = (
+            source if remote else _real_dataset(Path(source), output, pipeline, workers, limit)
+        )
         report = evaluate_real(dataset)
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
-        _write_report(report, output, root=dataset)
+        _write_report(report, output, root=None if remote else dataset)
     except MkdataError as error:
         fail(error)
 

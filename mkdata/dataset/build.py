@@ -68,7 +68,7 @@ from mkdata.dataset.worker import (
 )
 from mkdata.errors import ConfigError
 from mkdata.face_setup import FaceSetup, resolve_face_setup
-from mkdata.runtime import share_cpus
+from mkdata.runtime import default_threads, share_cpus
 
 #: what ``from mkdata.dataset.build import ...`` has always given (the parts now live in provenance,
 #: journal, worker and executors)
@@ -142,8 +142,8 @@ class BuildOptions:
         uv_layout, flame_dir: the UV layout and the FLAME folder (``face_model`` flame).
         setup: a resolved :class:`~mkdata.face_setup.FaceSetup`; when given it replaces
             ``pipeline``, ``uv_layout`` and ``flame_dir``.
-        threads: torch threads of each worker (None: its share of its machine's cores, the cores
-            divided by the mkdata processes computing there, at least 1).
+        threads: torch threads of each worker, fixed for the build (None: the cores divided by
+            the workers, at least 1; a Ray task: 1, the CPU it declares).
         commit_every_s: seconds between catalog commits while building.
         bare_min_faces, bare_components, bare_folds, bare_flip: the ``prior:dataset`` subspaces
             (:mod:`mkdata.dataset.bare_subspaces`).
@@ -237,7 +237,13 @@ def build_dataset(
     loc = dataset_location(dataset)
     dataset = loc.path if not loc.remote else loc.location
     workers = os.cpu_count() or 1 if o.workers is None else o.workers
-    threads = o.threads  # None: each worker's share of its machine (mkdata.runtime.share_cpus)
+    # a fixed number of threads per worker for the whole build: results depend (in their last
+    # digits, amplified by the optimisation) on how many threads computed them, so a dataset must
+    # not depend on what else ran on the machine. Ray tasks use the CPUs they declare.
+    if o.executor == "ray":
+        threads = o.threads or 1
+    else:
+        threads = o.threads or default_threads(max(1, workers))
     if workers == 0:
         share_cpus(threads)
     from mkdata.dataset.bare_subspaces import resolve_extractor_spec

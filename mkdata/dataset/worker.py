@@ -172,8 +172,8 @@ def _set_parent_death_signal() -> None:
 
 def _worker_setup(threads: int | None) -> None:
     """What every build worker, local or Ray, does before its first task: its seat among the
-    processes computing on its machine (``threads`` fixed, or None: its share of the cores, which
-    follows how many compute; :func:`mkdata.runtime.share_cpus`) and freed memory kept for reuse."""
+    processes computing on its machine with ``threads`` threads, fixed for the build (None: its
+    share of the cores; :func:`mkdata.runtime.share_cpus`), and freed memory kept for reuse."""
     from mkdata.runtime import keep_freed_memory, share_cpus
 
     share_cpus(threads)

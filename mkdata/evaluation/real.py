@@ -35,19 +35,22 @@ def evaluate_real(dataset: Path) -> dict:
     """Table 1 rows (RMSE and SSIM in the image skin, sRGB) of every ok sample; LPIPS needs
     weights that are not available here and is not reported."""
     from mkdata.dataset.catalog import read_catalog
+    from mkdata.dataset.store import read_dataset_file
 
     frame = read_catalog(dataset, "status == 'ok'")
     rows = []
     for _, r in frame.iterrows():
-        metrics_path = dataset / Path(r["exr_path"]).parent / "metrics.json"
+        metrics = read_dataset_file(
+            dataset, f"{Path(r['exr_path']).parent.as_posix()}/metrics.json"
+        )
         row = {
             "id": r["id"],
             "source_path": r["source_path"],
             "label": r["label"],
             "thumbnails": list(r["thumbnails"]) if r["thumbnails"] is not None else [],
         }
-        if metrics_path.is_file():
-            table = json.loads(metrics_path.read_text())["image_table1_srgb"]
+        if metrics is not None:
+            table = json.loads(metrics)["image_table1_srgb"]
             for name in TABLE1_ROWS:
                 if name in table:
                     row[f"{name}_rmse"] = table[name]["rmse"]

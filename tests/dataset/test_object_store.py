@@ -42,7 +42,8 @@ def s3_server():
 
     s3fs.S3FileSystem.clear_instance_cache()
     fs = s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint})
-    fs.mkdir("mkdata-test")
+    if not fs.exists("mkdata-test"):  # moto keeps its buckets for the whole test process
+        fs.mkdir("mkdata-test")
     yield endpoint
     patch.undo()
     server.stop()
@@ -110,6 +111,10 @@ def test_build_into_s3_equals_a_local_build_and_reruns_as_a_no_op(s3_server, sou
     result = runner.invoke(app, ["eval", "false-makeup", url, "-o", str(tmp_path / "fm.json")])
     assert result.exit_code == 0, result.output
     assert json.loads((tmp_path / "fm.json").read_text())["n"] == 2
+    result = runner.invoke(app, ["eval", "real", url, "-o", str(tmp_path / "real.json")])
+    assert result.exit_code == 0, result.output
+    real = json.loads((tmp_path / "real.json").read_text())
+    assert real["n"] == 2 and real["summary"]["final_rmse"]["n"] == 2  # metrics.json were read
     result = runner.invoke(
         app,
         ["model", "fit", url, "-o", str(tmp_path / "m.npz"), "--kind", "albedo", "--holdout", "0"],

@@ -84,7 +84,8 @@ def test_cluster_build_into_s3_survives_losing_a_node(s3_server, sources, cluste
     assert set(versions) == set(frame["id"])
     assert all(len(v) == 1 for v in versions.values())  # no duplicate, no orphan
     assert len(store.list_files("rows")) == 6
-    local = build_dataset(sources, tmp_path / "local", pipeline=TINY, workers=0)
+    # the same threads as the cluster's tasks (one each): the results are then the same to 1e-4
+    local = build_dataset(sources, tmp_path / "local", pipeline=TINY, workers=0, threads=1)
     assert local.ok == 6
     ours = read_catalog(tmp_path / "local").set_index("id").sort_index()
     theirs = frame.set_index("id").sort_index()

@@ -176,3 +176,14 @@ def test_a_truncated_model_file_is_one_line_everywhere(synthetic_dataset, tmp_pa
             result = runner.invoke(app, args)
             assert result.exit_code == 2, (args, result.output)
             assert name in result.output and "Traceback" not in result.output, result.output
+
+
+def test_fit_dataset_is_still_importable_from_where_the_docs_used_to_say():
+    import mkdata.model
+    from mkdata.dataset.model_fit import fit_dataset as moved
+
+    with pytest.warns(DeprecationWarning, match="moved to mkdata.dataset.fit_dataset"):
+        from mkdata.model import fit_dataset
+    assert fit_dataset is moved
+    with pytest.raises(AttributeError):
+        mkdata.model.no_such_name  # noqa: B018
