@@ -268,256 +268,230 @@ def build_dataset(
 
     try:
         with loc.lock():
-            return _build(
-                loc,
-                source,
-                setup,
-                o,
-                extractor,
-                extractor_id,
-                first_pass,
-                digest,
-                workers,
-                threads,
-                started,
-                on_ingest,
-                on_row,
-                on_reextract,
+            layout, pipeline, executor = o.layout, str(o.pipeline), o.executor
+            ray_address, gpus_per_task, limit, device, force = (
+                o.ray_address,
+                o.gpus_per_task,
+                o.limit,
+                o.device,
+                o.force,
             )
+            retry_failed, verify, commit_every_s = o.retry_failed, o.verify, o.commit_every_s
+            dataset = str(loc)
+            manifest = loc.read_manifest()
+            if manifest is not None:
+                if (
+                    manifest.get("source")
+                    and Path(manifest["source"]).resolve() != source.resolve()
+                ):
+                    raise DatasetMismatchError(
+                        f"dataset was built from {manifest['source']}, not {source}: "
+                        "use another -o",
+                        dataset,
+                    )
+                if manifest.get("uv_layout") and manifest["uv_layout"] != uv_layout:
+                    raise DatasetMismatchError(
+                        f"dataset is in UV space {manifest['uv_layout']}, this build is in "
+                        f"{uv_layout}: mixing UV spaces is refused",
+                        dataset,
+                    )
+            ingest = scan_source(source, layout)
+            loc.prepare()
+            journal = loc.read_journal(verify=verify)
+
+            common = {
+                "dataset": loc.location,
+                "source": str(source.resolve()),
+                "pipeline": pipeline,
+                "pipeline_name": config.name,
+                "config_hash": config.config_hash,
+                "build_hash": digest,
+                "extractor": first_pass,
+                "extractor_id": extractor_identity(first_pass),
+                "device": device,
+                "uv_layout": uv_layout,
+                "uv_size": config.uv_size,
+                "git_commit": git_commit(),
+                "dependencies": dependency_versions(),
+                "parent_pid": os.getpid(),
+                "executor": executor,
+                "setup": setup,
+            }
+            todo, reuse = [], {}
+            for sample in ingest.samples:
+                old = journal.get(sample.id)
+                fresh = (
+                    old is not None
+                    and old.get("input_sha256") == sample.input_sha256
+                    and old.get("build_hash") == digest
+                    and old.get("status") in ("ok", "failed")
+                    and not (
+                        old.get("status") == "failed"
+                        and (retry_failed or old.get("failure") == "environment")
+                    )
+                )
+                if fresh and not force:
+                    reuse[sample.id] = old
+                else:
+                    todo.append(sample)
+            if limit is not None:
+                todo = todo[: max(0, limit)]
+            tasks = [{**common, "sample": asdict(sample)} for sample in todo]
+            if extractor == DATASET_SPEC:
+                loc.models_ready()
+            full = (
+                current_full(
+                    loc.models_root, (manifest or {}).get("bare_subspace"), loc.model_spec_root()
+                )
+                if extractor == DATASET_SPEC
+                else None
+            )
+            if full is not None:
+                # new makeup faces get the current full subspace now: no second extraction
+                # unless the non-makeup faces change
+                for task in tasks:
+                    if task["sample"]["label"] != "non-makeup":
+                        task.update(extractor=full.spec, extractor_id=full.identity)
+            if on_ingest is not None:
+                on_ingest(ingest, len(tasks))
+
+            # rows of an older config stay in the catalog (with their provenance) until rebuilt
+            rows = {
+                s.id: journal[s.id]
+                for s in ingest.samples
+                if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256
+            }
+            summary = BuildSummary(
+                dataset=str(dataset), total=len(ingest.samples), reused=len(reuse)
+            )
+
+            def commit() -> list[dict]:
+                committed = _catalog_rows(ingest, rows, common)
+                loc.commit_catalog(committed)
+                _write_manifest(
+                    loc,
+                    ingest,
+                    config,
+                    {**common, "extractor_id": extractor_id},
+                    committed,
+                    summary,
+                    started,
+                )
+                return committed
+
+            def built(row: dict) -> None:
+                rows[row["id"]] = row
+                summary.built += 1
+                if on_row is not None:
+                    on_row(row)
+
+            commit()
+            try:
+                _consume(
+                    execute(tasks, executor, workers, ray_address, gpus_per_task, threads=threads),
+                    built,
+                    commit,
+                    commit_every_s,
+                )
+            finally:
+                # also on Ctrl-C: what was built is committed
+                todo_ids = {s.id for s in todo}
+                journal = loc.read_journal(ids=todo_ids)
+                rows.update({k: v for k, v in journal.items() if k in todo_ids})
+                committed = _catalog_rows(ingest, rows, common)
+                summary.ok = sum(r["status"] == "ok" for r in committed)
+                summary.failed = sum(r["status"] == "failed" for r in committed)
+                summary.skipped = sum(r["status"] == "skipped" for r in committed)
+                summary.failures = [
+                    {"id": r["id"], "source_path": r["source_path"], "error": r["error"]}
+                    for r in committed
+                    if r["status"] == "failed"
+                ]
+                summary.problems = ingest.counts()["problems"]
+                summary.seconds = time.perf_counter() - started
+                commit()
+                loc.collect_garbage({r["id"]: r for r in committed})
+
+            # second pass: the extractor asked for, on every ok sample that has another one
+            ids = {s.id: s for s in ingest.samples}
+            ok_rows = [
+                rows[i]
+                for i in ids
+                if i in rows
+                and rows[i].get("status") == "ok"
+                and rows[i].get("build_hash") == digest
+            ]
+            if extractor == DATASET_SPEC:
+                plan = plan_subspaces(
+                    loc.location,
+                    ok_rows,
+                    components=o.bare_components,
+                    min_faces=o.bare_min_faces,
+                    folds=o.bare_folds,
+                    flip=o.bare_flip,
+                    models_root=loc.models_root,
+                    spec_root=loc.model_spec_root(),
+                )
+                loc.publish_models(plan.files)
+                summary.bare_subspace = plan.record
+                wanted = plan.assignments
+            else:
+                plan, wanted = None, {r["id"]: Assignment(extractor, extractor_id) for r in ok_rows}
+            redo = [r for r in ok_rows if r.get("extractor") != wanted[r["id"]].identity]
+            tasks = [
+                {
+                    **common,
+                    "sample": asdict(ids[r["id"]]),
+                    "row": r,
+                    "extractor": wanted[r["id"]].spec,
+                    "extractor_id": wanted[r["id"]].identity,
+                }
+                for r in redo
+            ]
+            on_done = on_reextract(len(tasks)) if on_reextract is not None and tasks else None
+
+            def reextracted(row: dict) -> None:
+                if "reextract_error" in row:
+                    summary.reextract_failures.append(
+                        {
+                            "id": row["id"],
+                            "source_path": row["source_path"],
+                            "error": row.pop("reextract_error"),
+                        }
+                    )
+                else:
+                    rows[row["id"]] = row
+                    summary.reextracted += 1
+                if on_done is not None:
+                    on_done(row)
+
+            try:
+                if tasks:
+                    _consume(
+                        execute(
+                            tasks,
+                            executor,
+                            workers,
+                            ray_address,
+                            gpus_per_task,
+                            reextract_sample,
+                            threads=threads,
+                        ),
+                        reextracted,
+                        commit,
+                        commit_every_s,
+                    )
+            finally:
+                journal = loc.read_journal(ids={r["id"] for r in redo})
+                rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
+                summary.seconds = time.perf_counter() - started
+                committed = commit()
+                loc.collect_garbage({r["id"]: r for r in committed})
+                in_use = {model_file(r.get("extractor", "")) for r in committed} - {None}
+                loc.remove_unused_models(in_use | set(plan.files if plan is not None else ()))
+            return summary
     finally:
         loc.close()
-
-
-def _build(
-    loc,
-    source,
-    setup,
-    o,
-    extractor,
-    extractor_id,
-    first_pass,
-    digest,
-    workers,
-    threads,
-    started,
-    on_ingest,
-    on_row,
-    on_reextract,
-) -> BuildSummary:
-    """The two passes of :func:`build_dataset`, under the dataset's lock."""
-    layout, pipeline, executor = o.layout, str(o.pipeline), o.executor
-    ray_address, gpus_per_task, limit, device, force = (
-        o.ray_address,
-        o.gpus_per_task,
-        o.limit,
-        o.device,
-        o.force,
-    )
-    retry_failed, verify, commit_every_s = o.retry_failed, o.verify, o.commit_every_s
-    config, uv_layout = setup.config, setup.uv_layout
-    dataset = str(loc)
-    manifest = loc.read_manifest()
-    if manifest is not None:
-        if manifest.get("source") and Path(manifest["source"]).resolve() != source.resolve():
-            raise DatasetMismatchError(
-                f"dataset was built from {manifest['source']}, not {source}: use another -o",
-                dataset,
-            )
-        if manifest.get("uv_layout") and manifest["uv_layout"] != uv_layout:
-            raise DatasetMismatchError(
-                f"dataset is in UV space {manifest['uv_layout']}, this build is in "
-                f"{uv_layout}: mixing UV spaces is refused",
-                dataset,
-            )
-    ingest = scan_source(source, layout)
-    loc.prepare()
-    journal = loc.read_journal(verify=verify)
-
-    common = {
-        "dataset": loc.location,
-        "source": str(source.resolve()),
-        "pipeline": pipeline,
-        "pipeline_name": config.name,
-        "config_hash": config.config_hash,
-        "build_hash": digest,
-        "extractor": first_pass,
-        "extractor_id": extractor_identity(first_pass),
-        "device": device,
-        "uv_layout": uv_layout,
-        "uv_size": config.uv_size,
-        "git_commit": git_commit(),
-        "dependencies": dependency_versions(),
-        "parent_pid": os.getpid(),
-        "executor": executor,
-        "setup": setup,
-    }
-    todo, reuse = [], {}
-    for sample in ingest.samples:
-        old = journal.get(sample.id)
-        fresh = (
-            old is not None
-            and old.get("input_sha256") == sample.input_sha256
-            and old.get("build_hash") == digest
-            and old.get("status") in ("ok", "failed")
-            and not (
-                old.get("status") == "failed"
-                and (retry_failed or old.get("failure") == "environment")
-            )
-        )
-        if fresh and not force:
-            reuse[sample.id] = old
-        else:
-            todo.append(sample)
-    if limit is not None:
-        todo = todo[: max(0, limit)]
-    tasks = [{**common, "sample": asdict(sample)} for sample in todo]
-    if extractor == DATASET_SPEC:
-        loc.models_ready()
-    full = (
-        current_full(loc.models_root, (manifest or {}).get("bare_subspace"), loc.model_spec_root())
-        if extractor == DATASET_SPEC
-        else None
-    )
-    if full is not None:
-        # new makeup faces get the current full subspace now: no second extraction unless the
-        # non-makeup faces change
-        for task in tasks:
-            if task["sample"]["label"] != "non-makeup":
-                task.update(extractor=full.spec, extractor_id=full.identity)
-    if on_ingest is not None:
-        on_ingest(ingest, len(tasks))
-
-    # rows of an older config stay in the catalog (with their provenance) until rebuilt
-    rows = {
-        s.id: journal[s.id]
-        for s in ingest.samples
-        if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256
-    }
-    summary = BuildSummary(dataset=str(dataset), total=len(ingest.samples), reused=len(reuse))
-
-    def commit() -> list[dict]:
-        committed = _catalog_rows(ingest, rows, common)
-        loc.commit_catalog(committed)
-        _write_manifest(
-            loc,
-            ingest,
-            config,
-            {**common, "extractor_id": extractor_id},
-            committed,
-            summary,
-            started,
-        )
-        return committed
-
-    def built(row: dict) -> None:
-        rows[row["id"]] = row
-        summary.built += 1
-        if on_row is not None:
-            on_row(row)
-
-    commit()
-    try:
-        _consume(
-            execute(tasks, executor, workers, ray_address, gpus_per_task, threads=threads),
-            built,
-            commit,
-            commit_every_s,
-        )
-    finally:
-        # also on Ctrl-C: what was built is committed
-        todo_ids = {s.id for s in todo}
-        journal = loc.read_journal(ids=todo_ids)
-        rows.update({k: v for k, v in journal.items() if k in todo_ids})
-        committed = _catalog_rows(ingest, rows, common)
-        summary.ok = sum(r["status"] == "ok" for r in committed)
-        summary.failed = sum(r["status"] == "failed" for r in committed)
-        summary.skipped = sum(r["status"] == "skipped" for r in committed)
-        summary.failures = [
-            {"id": r["id"], "source_path": r["source_path"], "error": r["error"]}
-            for r in committed
-            if r["status"] == "failed"
-        ]
-        summary.problems = ingest.counts()["problems"]
-        summary.seconds = time.perf_counter() - started
-        commit()
-        loc.collect_garbage({r["id"]: r for r in committed})
-
-    # second pass: the extractor asked for, on every ok sample that has another one
-    ids = {s.id: s for s in ingest.samples}
-    ok_rows = [
-        rows[i]
-        for i in ids
-        if i in rows and rows[i].get("status") == "ok" and rows[i].get("build_hash") == digest
-    ]
-    if extractor == DATASET_SPEC:
-        plan = plan_subspaces(
-            loc.location,
-            ok_rows,
-            components=o.bare_components,
-            min_faces=o.bare_min_faces,
-            folds=o.bare_folds,
-            flip=o.bare_flip,
-            models_root=loc.models_root,
-            spec_root=loc.model_spec_root(),
-        )
-        loc.publish_models(plan.files)
-        summary.bare_subspace = plan.record
-        wanted = plan.assignments
-    else:
-        plan, wanted = None, {r["id"]: Assignment(extractor, extractor_id) for r in ok_rows}
-    redo = [r for r in ok_rows if r.get("extractor") != wanted[r["id"]].identity]
-    tasks = [
-        {
-            **common,
-            "sample": asdict(ids[r["id"]]),
-            "row": r,
-            "extractor": wanted[r["id"]].spec,
-            "extractor_id": wanted[r["id"]].identity,
-        }
-        for r in redo
-    ]
-    on_done = on_reextract(len(tasks)) if on_reextract is not None and tasks else None
-
-    def reextracted(row: dict) -> None:
-        if "reextract_error" in row:
-            summary.reextract_failures.append(
-                {
-                    "id": row["id"],
-                    "source_path": row["source_path"],
-                    "error": row.pop("reextract_error"),
-                }
-            )
-        else:
-            rows[row["id"]] = row
-            summary.reextracted += 1
-        if on_done is not None:
-            on_done(row)
-
-    try:
-        if tasks:
-            _consume(
-                execute(
-                    tasks,
-                    executor,
-                    workers,
-                    ray_address,
-                    gpus_per_task,
-                    reextract_sample,
-                    threads=threads,
-                ),
-                reextracted,
-                commit,
-                commit_every_s,
-            )
-    finally:
-        journal = loc.read_journal(ids={r["id"] for r in redo})
-        rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
-        summary.seconds = time.perf_counter() - started
-        committed = commit()
-        loc.collect_garbage({r["id"]: r for r in committed})
-        in_use = {model_file(r.get("extractor", "")) for r in committed} - {None}
-        loc.remove_unused_models(in_use | set(plan.files if plan is not None else ()))
-    return summary
 
 
 def _consume(
