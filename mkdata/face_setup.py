@@ -89,11 +89,6 @@ class FaceSetup:
             canonical_vertices=self.layout.vertices, triangles=self.layout.triangles, **options
         )
 
-    def with_config(self, config: PipelineConfig) -> FaceSetup:
-        return FaceSetup(
-            config, self.layout, self.geometry, self.prior, _key(config, self.layout, self.geometry)
-        )
-
 
 def _key(config: PipelineConfig, layout: UVLayout, geometry: GeometrySpec) -> str:
     payload = json.dumps(
@@ -130,6 +125,7 @@ def resolve_face_setup(
     """
     config = pipeline if isinstance(pipeline, PipelineConfig) else load_pipeline(pipeline)
     config = config.with_overrides(uv_size=uv_size)
+    GeometrySpec(face_model, None if flame_dir is None else str(flame_dir))  # the options agree
     if flame_dir is not None:
         flame_dir = Path(flame_dir)
         if not flame_dir.is_dir():

@@ -181,9 +181,3 @@ def rebalance(every_s: float = 0.5) -> None:
 
         torch.set_num_threads(n)
         _SHARE.current = n
-
-
-def set_threads(threads: int | None = None, *, workers: int = 1) -> int:
-    """:func:`share_cpus` (kept for callers of an earlier version; ``workers`` is ignored: the
-    share follows the processes computing)."""
-    return share_cpus(threads)

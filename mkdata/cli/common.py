@@ -99,13 +99,6 @@ def face_setup(
     portrait is read)."""
     from mkdata.face_setup import resolve_face_setup
 
-    if face_model == "flame" and flame_dir is None:
-        raise MkdataError(
-            "--face-model flame needs --flame-dir DIR (the FLAME files are licensed; mkdata ships "
-            "none)"
-        )
-    if face_model == "mediapipe" and flame_dir is not None:
-        raise MkdataError("--flame-dir needs --face-model flame")
     return resolve_face_setup(
         pipeline, uv_size=uv_size, uv_layout=uv_layout, face_model=face_model, flame_dir=flame_dir
     )

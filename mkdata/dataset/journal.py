@@ -47,17 +47,37 @@ def write_journal_row(dataset, row: dict) -> None:
         if row.get("status") == "ok":
             row.update(
                 status="failed",
-                error=f"cannot write the journal row ({error.strerror or error})",
+                error=f"cannot write the journal row ({getattr(error, 'strerror', None) or error})",
                 failure="environment",
             )
 
 
+def staged_records(folder: Path, rel: str) -> dict:
+    """``{rel/file: [size, sha256]}`` of every file below ``folder``, a version staged or published
+    as ``rel`` of its dataset (what the journal keeps)."""
+    return {
+        f"{rel}/{path.relative_to(folder).as_posix()}": [path.stat().st_size, sha256_file(path)]
+        for path in sorted(p for p in Path(folder).rglob("*") if p.is_file())
+    }
+
+
 def file_records(dataset: Path, folder: Path) -> dict:
     """``{path relative to the dataset: [size, sha256]}`` of every file of a published version."""
-    return {
-        path.relative_to(dataset).as_posix(): [path.stat().st_size, sha256_file(path)]
-        for path in sorted(p for p in folder.rglob("*") if p.is_file())
-    }
+    return staged_records(folder, Path(folder).relative_to(dataset).as_posix())
+
+
+def check_records(records: dict, size_of, sha256_of=None) -> str | None:
+    """Why files differ from their journal ``records`` (None: they do not): ``size_of(rel)`` is
+    the size now (None: missing); with ``sha256_of(rel)`` the hashes are compared too."""
+    for rel, (size, sha) in records.items():
+        actual = size_of(rel)
+        if actual is None:
+            return f"{rel} is missing"
+        if actual != size:
+            return f"{rel} is {actual} bytes, the journal recorded {size}"
+        if sha256_of is not None and sha256_of(rel) != sha:
+            return f"{rel} does not match its recorded sha256"
+    return None
 
 
 def verify_row(dataset: Path, row: dict, *, hashes: bool = False) -> str | None:
@@ -68,17 +88,16 @@ def verify_row(dataset: Path, row: dict, *, hashes: bool = False) -> str | None:
         return (
             None if (dataset / str(row.get("exr_path"))).is_file() else "materials.exr is missing"
         )
-    for rel, (size, sha) in records.items():
-        path = dataset / rel
+
+    def size_of(rel: str) -> int | None:
         try:
-            actual = path.stat().st_size
+            return (dataset / rel).stat().st_size
         except OSError:
-            return f"{rel} is missing"
-        if actual != size:
-            return f"{rel} is {actual} bytes, the journal recorded {size}"
-        if hashes and sha256_file(path) != sha:
-            return f"{rel} does not match its recorded sha256"
-    return None
+            return None
+
+    return check_records(
+        records, size_of, (lambda rel: sha256_file(dataset / rel)) if hashes else None
+    )
 
 
 def read_journal(dataset: Path, *, verify: bool = False) -> dict[str, dict]:

@@ -16,7 +16,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from mkdata.dataset.catalog import rows_to_table
-from mkdata.dataset.journal import DatasetLockedError, now_utc
+from mkdata.dataset.journal import DatasetLockedError, check_records, now_utc
 from mkdata.dataset.store import CATALOG_OBJECT, ObjectStore
 from mkdata.errors import MkdataError
 
@@ -90,30 +90,29 @@ def verify_row_store(
     store: ObjectStore, row: dict, sizes: dict[str, int], *, hashes: bool = False
 ) -> str | None:
     """:func:`mkdata.dataset.journal.verify_row` against the store's listing ``sizes``."""
-    for rel, (size, sha) in (row.get("files") or {}).items():
-        actual = sizes.get(rel)
-        if actual is None:
-            return f"{rel} is missing"
-        if actual != size:
-            return f"{rel} is {actual} bytes, the journal recorded {size}"
-        if hashes and hashlib.sha256(store.get_bytes(rel)).hexdigest() != sha:
-            return f"{rel} does not match its recorded sha256"
-    return None
+    sha256_of = (lambda rel: hashlib.sha256(store.get_bytes(rel)).hexdigest()) if hashes else None
+    return check_records(row.get("files") or {}, sizes.get, sha256_of)
 
 
 def read_journal_store(store: ObjectStore, *, verify: bool = False, ids=None) -> dict[str, dict]:
     """The journal rows whose files are whole (see :func:`mkdata.dataset.journal.read_journal`);
-    one listing of ``samples/`` checks every row's sizes. ``ids``: read only those rows (one GET
-    each; the driver re-reads the rows of the samples it built, not the whole journal)."""
+    one listing of ``samples/`` checks every row's sizes. ``ids``: read only those rows (the driver
+    re-reads the rows of the samples it built, not the whole journal)."""
     sizes = store.list_files("samples")
+    wanted = [
+        rel
+        for rel in sorted(store.list_files("rows"))
+        if rel.endswith(".json") and (ids is None or rel[len("rows/") : -len(".json")] in ids)
+    ]
+    # one request for all of them: fsspec fetches the objects concurrently
+    fetched = store.fs.cat([store.key(rel) for rel in wanted], on_error="return") if wanted else {}
     rows = {}
-    for rel in sorted(store.list_files("rows")):
-        if not rel.endswith(".json"):
-            continue
-        if ids is not None and rel[len("rows/") : -len(".json")] not in ids:
-            continue
+    for rel in wanted:
+        data = fetched.get(store.key(rel))
         try:
-            row = json.loads(store.get_bytes(rel))
+            if isinstance(data, BaseException) or data is None:
+                raise FileNotFoundError(rel)
+            row = json.loads(data)
         except (ValueError, FileNotFoundError):
             store.delete(rel)
             continue

@@ -268,16 +268,6 @@ def dataset_io(location):
     return RemoteDataset(store) if store is not None else LocalDataset(location)
 
 
-def staged_records(staging: Path, rel: str) -> dict:
-    """``{rel/file: [size, sha256]}`` of every file of a staged version (what the journal keeps)."""
-    from mkdata.dataset.ingest import sha256_file
-
-    return {
-        f"{rel}/{path.relative_to(staging).as_posix()}": [path.stat().st_size, sha256_file(path)]
-        for path in sorted(p for p in Path(staging).rglob("*") if p.is_file())
-    }
-
-
 def read_dataset_file(location, rel: str) -> bytes | None:
     """The bytes of the file ``rel`` of a dataset folder or URL; None when it is missing."""
     store = open_store(location)

@@ -17,8 +17,8 @@ import numpy as np
 from mkdata import __version__
 from mkdata.color import LINEAR_COLORSPACE
 from mkdata.dataset.catalog import write_json_atomic
-from mkdata.dataset.journal import now_utc, write_journal_row
-from mkdata.dataset.store import ObjectStore, dataset_io, is_url, open_store, staged_records
+from mkdata.dataset.journal import now_utc, staged_records, write_journal_row
+from mkdata.dataset.store import dataset_io, is_url, open_store
 from mkdata.errors import MkdataError
 
 THUMBNAILS = (
@@ -68,15 +68,13 @@ def _extractor(state: dict, spec: str, device: str):
     if spec not in state["extractors"]:
         local = spec
         prefix, file = ("prior:", spec[6:]) if spec.startswith("prior:") else ("", spec)
-        store = open_store(file) if is_url(file) else None
-        if store is not None:
+        if is_url(file):
             import tempfile
 
-            name = file.rsplit("/", 1)[-1]
+            parent, _, name = file.rpartition("/")
             path = Path(tempfile.gettempdir()) / f"mkdata-models-{os.getuid()}" / name
             if not path.is_file():
-                parent, _, key = file.rpartition("/")
-                ObjectStore(parent, store.storage_options).download(key, path)
+                open_store(parent).download(name, path)
             local = f"{prefix}{path}"
         state["extractors"][spec] = load_extractor(local, device=device)
     return state["extractors"][spec]
