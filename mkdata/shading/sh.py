@@ -204,14 +204,25 @@ def fit_directional_light(
         else weights.to(torch.float64)
     )
 
+    s_w, s_t, s_tt = w.sum(), (w * target).sum(), (w * target * target).sum()
+    w_target = w * target
+
     def solve(dirs: torch.Tensor):
+        # the least-squares (a, I) per direction from weighted sums over the normals, and the
+        # residual from the same sums: one (M, D) product instead of a dozen (M, D) passes
         lobe = (n @ dirs.T).clamp(min=0)  # (M, D)
-        s_w, s_l, s_ll = w.sum(), (w[:, None] * lobe).sum(0), (w[:, None] * lobe * lobe).sum(0)
-        s_t, s_lt = (w * target).sum(), (w[:, None] * lobe * target[:, None]).sum(0)
+        s_l, s_ll, s_lt = w @ lobe, w @ (lobe * lobe), w_target @ lobe
         det = (s_w * s_ll - s_l * s_l).clamp(min=1e-12)
         intensity = (s_w * s_lt - s_l * s_t) / det
         ambient = (s_t - intensity * s_l) / s_w
-        resid = (w[:, None] * (target[:, None] - ambient - intensity * lobe) ** 2).sum(0)
+        resid = (
+            s_tt
+            - 2 * ambient * s_t
+            - 2 * intensity * s_lt
+            + ambient * ambient * s_w
+            + 2 * ambient * intensity * s_l
+            + intensity * intensity * s_ll
+        )
         resid = torch.where(intensity > 0, resid, torch.full_like(resid, float("inf")))
         k = int(torch.argmin(resid))
         return dirs[k], float(intensity[k]), float(ambient[k])
