@@ -49,12 +49,11 @@ eval: $(STAMP)
 	$(BIN)/mkdata eval real $(SHARED)/ladn-sample -o bench-results/eval_real_ladn.json
 	$(BIN)/mkdata eval false-makeup bench-results/eval_real_mt-dataset -o bench-results/eval_false_makeup_mt.json
 	$(BIN)/mkdata eval false-makeup bench-results/eval_real_ladn-dataset -o bench-results/eval_false_makeup_ladn.json
-	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --looks 3 --extractor as-built --out bench-results/extractor_asbuilt_on_datasets.json
-	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --looks 3 --out bench-results/extractor_prior_on_datasets.json
-	$(BIN)/python benchmarks/eval_extractor_dataset.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --looks 3 --cross-fit 10 --out bench-results/extractor_prior_crossfit_on_datasets.json
 	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview -o bench-results/removal_preview_ladn-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview -o bench-results/removal_preview_wild-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample -o bench-results/removal_eg2023_wild-sample.json
+	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview -o bench-results/removal_preview_mt-sample.json
+	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_preview_mt-sample.json bench-results/removal_preview_ladn-sample.json bench-results/removal_preview_wild-sample.json --out bench-results/removal_bounds.json
 	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --out bench-results/real_makeup_coverage.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).

@@ -1,6 +1,7 @@
 """The build speed of this checkout against another (``--baseline SRC``, e.g. a ``git worktree``
 of an older commit), measured side by side in one run: this checkout's
-``benchmarks/bench_build.py`` with each tree's mkdata (``PYTHONPATH``), the two interleaved.
+``benchmarks/bench_build.py`` with each tree's mkdata (``PYTHONPATH``), the two interleaved
+(current first on even repeats, baseline first on odd ones, so a drift of the machine cancels).
 
 Two cases (both medians over the samples):
 - ``eg2023``: seconds per sample in one build worker (``--workers 1``), with its stages;
@@ -73,7 +74,8 @@ def main() -> int:
         for repeat in range(args.repeats):
             for case in args.cases:
                 pipeline, workers, limit = cases[case]
-                for name, tree in trees.items():
+                order = list(trees.items())
+                for name, tree in order if repeat % 2 == 0 else order[::-1]:  # ABBA: no drift
                     out = Path(tmp) / f"{case}-{name}-{repeat}.json"
                     results[case][name].append(run_build(tree, pipeline, workers, limit, out))
                     print(case, name, results[case][name][-1], flush=True)
