@@ -24,6 +24,7 @@ LAYERS = [
             "mkdata.io",
             "mkdata.metrics",
             "mkdata.losses",
+            "mkdata.optim",
             "mkdata.settings",
         ],
     ),

@@ -26,6 +26,7 @@ import torch.nn.functional as F
 
 from mkdata.geometry.vectors import normalize
 from mkdata.losses import masked_l1
+from mkdata.optim import adam
 from mkdata.priors import AlbedoPrior
 from mkdata.render.unwrap import UVTexture
 from mkdata.runtime import rebalance
@@ -177,7 +178,7 @@ def optimise(
     prior_mean = (prior.mean * skin_w).sum((1, 2)) / skin_w.sum().clamp(min=1e-6)
     with torch.no_grad():  # start with the albedo at the observed skin tone
         model.gain.copy_((observed_mean / prior_mean.clamp(min=1e-4)).clamp(0.2, 5.0))
-    optimiser = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    optimiser = adam(model.parameters(), settings.lr)
     history = []
     for step in range(settings.iterations):
         rebalance()

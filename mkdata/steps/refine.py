@@ -37,6 +37,7 @@ from mkdata.losses import (
     structural_target,
     total_variation,
 )
+from mkdata.optim import adam
 from mkdata.render.filters import gaussian_blur2d
 from mkdata.runtime import rebalance
 from mkdata.settings import RefineSettings
@@ -179,10 +180,11 @@ def _targets(
     )
 
 
-def _adam(params: list, lr: float) -> torch.optim.Adam:
-    """Adam, with torch's fused single-kernel step where the device has one (CPU and CUDA): the
-    same update, about a quarter of the time of the multi-tensor one on a 512 texture's maps."""
-    return torch.optim.Adam(params, lr=lr, fused=params[0].device.type in ("cpu", "cuda"))
+def _adam(params: list, lr: float):
+    """Adam with torch's fused single-kernel step (CPU and CUDA): the same update, about a quarter
+    of the time of the multi-tensor one on a 512 texture's maps (:func:`mkdata.optim.adam`, which
+    does not import ``torch._dynamo`` as ``torch.optim`` does at its first step)."""
+    return adam(params, lr, fused=params[0].device.type in ("cpu", "cuda"))
 
 
 def refine_loss(

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from mkdata.geometry.flame.model import FlameLayer, FlameModel, landmarks_3d
+from mkdata.optim import adam
 from mkdata.runtime import rebalance
 
 #: MediaPipe FaceMesh vertex for each of the 68 iBUG landmarks (contour 0-16, brows 17-26, nose
@@ -176,7 +177,7 @@ def fit_landmarks(
         .clone()
         .requires_grad_(True)
     )
-    optimiser = torch.optim.Adam([shape, expression, pose, log_scale, translation], lr=settings.lr)
+    optimiser = adam([shape, expression, pose, log_scale, translation], settings.lr)
     size = float(target_t.std(0).norm())
 
     for step in range(settings.iterations):

@@ -24,6 +24,7 @@ from mkdata.geometry.flame.fit import FlameFit, posed
 from mkdata.geometry.flame.layout import corner_vertices
 from mkdata.geometry.flame.model import FlameLayer, FlameModel
 from mkdata.geometry.mesh import vertex_normals
+from mkdata.optim import adam
 from mkdata.runtime import rebalance
 from mkdata.shading.sh import DC, sh_shading
 
@@ -101,7 +102,7 @@ def refine_photometric(
         visibility = ((-normals0[2] - 0.15) / 0.5).clamp(0, 1) * face
 
     params = [shape, expression, pose, log_scale, translation, gamma, gain, bias, sh]
-    optimiser = torch.optim.Adam(params, lr=settings.lr)
+    optimiser = adam(params, settings.lr)
     for _ in range(settings.iterations):
         rebalance()
         optimiser.zero_grad()
