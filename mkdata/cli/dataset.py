@@ -28,8 +28,10 @@ from mkdata.io.files import check_output_file
 
 @app.command()
 def build(
-    source: Path = typer.Argument(
-        ..., help="folder of portraits (MT, LADN, CelebAMask-HQ layout, or any tree)"
+    source: str = typer.Argument(
+        ...,
+        help="folder of portraits (MT, LADN, CelebAMask-HQ layout, or any tree), or "
+        "s3://bucket/prefix of one",
     ),
     output: str = typer.Option(
         ...,
@@ -86,6 +88,12 @@ def build(
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
     threads: Optional[int] = THREADS,
+    source_cache: Optional[Path] = typer.Option(
+        None,
+        "--source-cache",
+        help="SOURCE on an object store: where its local mirror goes "
+        "(default $MKDATA_CACHE/sources or ~/.cache/mkdata/sources)",
+    ),
 ) -> None:
     """Build a UV makeup dataset: EXR materials, thumbnails and a Parquet catalog per sample."""
     from rich.progress import (
@@ -117,6 +125,7 @@ def build(
             retry_failed=retry_failed,
             verify=verify,
             setup=setup,
+            source_cache=source_cache,
             bare_min_faces=bare_min_faces,
             bare_components=bare_components,
             bare_folds=bare_folds,

@@ -57,6 +57,7 @@ from mkdata.dataset.provenance import (
     extractor_identity,
     git_commit,
 )
+from mkdata.dataset.store import is_url
 from mkdata.dataset.worker import (
     THUMBNAILS,
     build_sample,
@@ -147,6 +148,8 @@ class BuildOptions:
         commit_every_s: seconds between catalog commits while building.
         bare_min_faces, bare_components, bare_folds, bare_flip: the ``prior:dataset`` subspaces
             (:mod:`mkdata.dataset.bare_subspaces`).
+        source_cache: where the mirror of a source on an object store goes (None: the default of
+            :mod:`mkdata.dataset.sources`).
     """
 
     layout: str = "auto"
@@ -170,6 +173,7 @@ class BuildOptions:
     bare_components: int = BARE_COMPONENTS
     bare_folds: int = BARE_FOLDS
     bare_flip: bool = BARE_FLIP
+    source_cache: str | Path | None = None
 
     def __post_init__(self) -> None:
         if self.executor not in ("local", "ray"):
@@ -233,7 +237,10 @@ def build_dataset(
     extractor = o.extractor
     config, uv_layout = setup.config, setup.uv_layout
     started = time.perf_counter()
-    source = Path(source)
+    # a source on an object store is scanned through its local mirror (mkdata.dataset.sources);
+    # workers that cannot see the mirror fetch their sample's files from the URL
+    source_url = str(source).rstrip("/") if is_url(source) else None
+    source = Path(source) if source_url is None else None
     loc = dataset_location(dataset)
     dataset = loc.path if not loc.remote else loc.location
     workers = os.cpu_count() or 1 if o.workers is None else o.workers
@@ -265,6 +272,7 @@ def build_dataset(
     first_pass = "prior" if extractor == DATASET_SPEC else extractor
     digest = build_hash(config, uv_layout)
     loc.check_writable()
+    source_name = source_url or str(source.resolve())
 
     try:
         with loc.lock():
@@ -280,13 +288,14 @@ def build_dataset(
             dataset = str(loc)
             manifest = loc.read_manifest()
             if manifest is not None:
-                if (
-                    manifest.get("source")
-                    and Path(manifest["source"]).resolve() != source.resolve()
+                built_from = manifest.get("source")
+                if built_from and (
+                    built_from != source_name
+                    if is_url(built_from) or source_url
+                    else Path(built_from).resolve() != Path(source_name)
                 ):
                     raise DatasetMismatchError(
-                        f"dataset was built from {manifest['source']}, not {source}: "
-                        "use another -o",
+                        f"dataset was built from {built_from}, not {source_name}: use another -o",
                         dataset,
                     )
                 if manifest.get("uv_layout") and manifest["uv_layout"] != uv_layout:
@@ -295,6 +304,10 @@ def build_dataset(
                         f"{uv_layout}: mixing UV spaces is refused",
                         dataset,
                     )
+            if source_url is not None:  # after the checks above: a mismatch downloads nothing
+                from mkdata.dataset.sources import mirror_source
+
+                source = mirror_source(source_url, o.source_cache)
             ingest = scan_source(source, layout)
             loc.prepare()
             journal = loc.read_journal(verify=verify)
@@ -302,6 +315,8 @@ def build_dataset(
             common = {
                 "dataset": loc.location,
                 "source": str(source.resolve()),
+                "source_url": source_url,
+                "source_cache": None if o.source_cache is None else str(o.source_cache),
                 "pipeline": pipeline,
                 "pipeline_name": config.name,
                 "config_hash": config.config_hash,
@@ -545,7 +560,7 @@ def _write_manifest(
         "exr_schema": "exr-v1",
         "created": old.get("created", now_utc()),
         "updated": now_utc(),
-        "source": common["source"],
+        "source": common["source_url"] or common["source"],
         "recipe": ingest.recipe.to_dict(),
         "pipeline": config.name,
         "pipeline_source": config.source,

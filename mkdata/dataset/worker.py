@@ -80,14 +80,27 @@ def _extractor(state: dict, spec: str, device: str):
     return state["extractors"][spec]
 
 
+def source_file(task: dict, rel: str, sha256: str | None = None) -> Path:
+    """A file of the build's source: in the source folder (or the driver's mirror of a source on
+    an object store), else, on a node that does not see it, fetched from the store into this
+    node's mirror and checked against the sha256 the driver scanned."""
+    local = Path(task["source"]) / rel
+    if local.is_file() or not task.get("source_url"):
+        return local
+    from mkdata.dataset.sources import fetch_sample_file
+
+    return fetch_sample_file(task["source_url"], rel, sha256=sha256, cache=task.get("source_cache"))
+
+
 def _unwrap(task: dict, state: dict):
     """Step 0 of a task's sample (deterministic: a re-extraction redoes it to render the result)."""
     from mkdata.steps.unwrap import unwrap_portrait
 
     sample = task["sample"]
-    mask = Path(task["source"]) / sample["mask_path"] if sample["mask_path"] else None
+    image = source_file(task, sample["source_path"], sample["input_sha256"])
+    mask = source_file(task, sample["mask_path"]) if sample["mask_path"] else None
     unwrapped = unwrap_portrait(
-        Path(task["source"]) / sample["source_path"],
+        image,
         config=state["config"],
         detector=state["detector"],
         layout=state["layout"],

@@ -213,3 +213,78 @@ def test_the_datasets_own_bare_skin_subspaces_live_on_the_store(s3_server, portr
         tmp_path / "src", url, pipeline=TINY, workers=0, layout="mt", bare_min_faces=4, bare_folds=2
     )
     assert (again.built, again.reextracted) == (0, 0)
+
+
+def test_a_source_on_the_store_builds_the_same_dataset_as_its_folder(s3_server, source, tmp_path):
+    """``mkdata build s3://.../portraits``: the driver scans a mirror; a worker that cannot see
+    the mirror (another node) fetches its files and checks their sha256; hostile object names and
+    a file replaced after the scan are one-line errors."""
+    import s3fs
+    from typer.testing import CliRunner
+
+    from mkdata.cli import app
+    from mkdata.dataset import build_dataset, read_catalog
+    from mkdata.dataset.sources import fetch_sample_file, mirror_source
+    from mkdata.dataset.worker import source_file
+    from mkdata.errors import ConfigError, MkdataError
+
+    fs = s3fs.S3FileSystem(client_kwargs={"endpoint_url": s3_server})
+    for path in sorted(source.iterdir()):
+        fs.put_file(str(path), f"mkdata-test/sources/plain/{path.name}")
+    url = "s3://mkdata-test/sources/plain"
+    cache = tmp_path / "cache"
+    result = CliRunner().invoke(
+        app,
+        ["build", url, "-o", str(tmp_path / "remote"), "--pipeline", TINY, "--workers", "0"],
+        env={"MKDATA_CACHE": str(cache)},
+    )
+    assert result.exit_code == 0, result.output
+    local = build_dataset(source, tmp_path / "local", pipeline=TINY, workers=0)
+    assert local.ok == 2
+    theirs = read_catalog(tmp_path / "remote").set_index("id")
+    ours = read_catalog(tmp_path / "local").set_index("id")
+    assert sorted(theirs.index) == sorted(ours.index)
+    for column in ("status", "source_path", "input_sha256", "label"):
+        assert theirs[column].to_dict() == ours[column].to_dict()
+    pd.testing.assert_series_equal(
+        theirs["recon_rmse"], ours["recon_rmse"], atol=1e-4, check_names=False
+    )
+    manifest = json.loads((tmp_path / "remote" / "dataset.json").read_text())
+    assert manifest["source"] == url
+    # a rerun from the same URL reuses everything; the folder's own dataset refuses the URL
+    again = build_dataset(
+        url, tmp_path / "remote", pipeline=TINY, workers=0, source_cache=cache / "x"
+    )
+    assert (again.built, again.reused) == (0, 2)
+    with pytest.raises(MkdataError, match="was built from"):
+        build_dataset(url, tmp_path / "local", pipeline=TINY, workers=0, source_cache=cache / "y")
+
+    # another node: the driver's mirror path does not exist there
+    row = theirs.reset_index().iloc[0]
+    task = {
+        "source": str(tmp_path / "not-on-this-node"),
+        "source_url": url,
+        "source_cache": str(tmp_path / "node-cache"),
+    }
+    fetched = source_file(task, row["source_path"], row["input_sha256"])
+    assert fetched.is_file() and str(fetched).startswith(str(tmp_path / "node-cache"))
+    assert fetched.read_bytes() == (source / row["source_path"]).read_bytes()
+    # replaced on the store after the scan: refused, naming the object
+    fs.pipe_file(f"mkdata-test/sources/plain/{row['source_path']}", b"not the scanned image")
+    with pytest.raises(MkdataError, match="changed on the store"):
+        fetch_sample_file(
+            url, row["source_path"], sha256=row["input_sha256"], cache=tmp_path / "fresh"
+        )
+
+    # object names that would leave the mirror are refused before any download
+    fs.pipe_file("mkdata-test/sources/evil/a.png", b"x")
+    fs.pipe_file("mkdata-test/sources/evil/sub/../../escape.png", b"x")
+    names = fs.find("mkdata-test/sources/evil")
+    if any(".." in n for n in names):  # the store kept the name as given
+        with pytest.raises(ConfigError, match="not a plain path"):
+            mirror_source("s3://mkdata-test/sources/evil", tmp_path / "evil")
+        assert not (tmp_path / "escape.png").exists()
+    with pytest.raises(ConfigError, match="not a plain path"):
+        fetch_sample_file(url, "../escape.png", cache=tmp_path / "evil2")
+    with pytest.raises(ConfigError, match="no files"):
+        mirror_source("s3://mkdata-test/sources/none", tmp_path / "none")

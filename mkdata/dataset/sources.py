@@ -1,0 +1,160 @@
+"""Sources on object stores: ``mkdata build s3://bucket/portraits -o DATASET``.
+
+A build reads its source twice: the driver scans it (layout, labels, splits, the sha256 of every
+image, the label order of the masks), and each worker reads the image and mask of its sample.
+With a source on an object store the driver keeps a **mirror** of it in a local cache folder
+(:func:`mirror_source`: downloaded once, then only what changed, by size and ETag) and scans that,
+so the dataset's ids, hashes and ``source_path`` are exactly those of the same files in a folder.
+A worker on the driver's machine reads the mirror; one on another node, where the mirror's path
+does not exist, fetches its sample's files from the store into its own cache
+(:func:`fetch_sample_file`) and checks the image's sha256 against the one the driver scanned, so a
+file replaced on the store in the middle of a build fails that sample instead of entering the
+dataset under the old hash.
+
+Object keys are names chosen by whoever filled the bucket: a key that is not a plain relative path
+(``..``, an absolute path, a backslash, an empty part) is refused before anything is downloaded.
+
+The cache folder: ``--source-cache`` / ``source_cache=``, else ``$MKDATA_CACHE/sources``, else
+``~/.cache/mkdata/sources``; one sub-folder per source URL.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path, PurePosixPath
+
+from mkdata.dataset.store import ObjectStore
+from mkdata.errors import ConfigError, MkdataError
+
+MIRROR_MANIFEST = ".mkdata-mirror.json"
+
+
+def default_cache() -> Path:
+    root = os.environ.get("MKDATA_CACHE")
+    return (Path(root) if root else Path.home() / ".cache" / "mkdata") / "sources"
+
+
+def mirror_folder(url: str, cache: str | Path | None = None) -> Path:
+    """Where the mirror of ``url`` lives (it need not exist yet)."""
+    digest = hashlib.sha256(str(url).rstrip("/").encode()).hexdigest()[:16]
+    return Path(cache) if cache is not None else default_cache() / digest
+
+
+def safe_relative(key: str, url: str) -> str:
+    """``key`` as a relative POSIX path, or a one-line error for a key that would leave the
+    mirror (``..``, absolute, backslashes, empty parts)."""
+    parts = key.split("/")
+    if (
+        not key
+        or key.startswith("/")
+        or "\\" in key
+        or any(p in ("", ".", "..") for p in parts)
+        or PurePosixPath(key).is_absolute()
+    ):
+        raise ConfigError(
+            f"the source holds an object whose name is not a plain path: {key!r}", url
+        )
+    return key
+
+
+def _listing(store: ObjectStore) -> dict[str, dict]:
+    """``{relative path: {"size", "etag"}}`` of every object under the store's root."""
+    try:
+        found = store.fs.find(store.root, detail=True)
+    except FileNotFoundError:
+        found = {}
+    except OSError as exc:
+        raise MkdataError(
+            f"cannot list the source ({type(exc).__name__}: {exc})", store.url
+        ) from None
+    cut = len(store.root) + 1
+    listing = {}
+    for path, info in found.items():
+        if info.get("type") == "directory":
+            continue
+        rel = safe_relative(path[cut:], store.url)
+        listing[rel] = {
+            "size": int(info.get("size", 0)),
+            "etag": str(info.get("ETag") or info.get("etag") or info.get("mtime") or ""),
+        }
+    return listing
+
+
+def mirror_source(
+    url: str,
+    cache: str | Path | None = None,
+    *,
+    storage_options: dict | None = None,
+    progress=None,
+) -> Path:
+    """Bring the local mirror of the source ``url`` up to date and return its folder.
+
+    Objects whose size and ETag match the mirror's record are not downloaded again; objects gone
+    from the store are removed from the mirror. ``progress(done, total)`` is called per file.
+
+    Raises:
+        ConfigError: an object name that is not a plain relative path, or an empty source.
+        MkdataError: the store cannot be listed or read.
+    """
+    store = ObjectStore(url, storage_options)
+    listing = _listing(store)
+    if not listing:
+        raise ConfigError("the source holds no files", url)
+    folder = mirror_folder(url, cache)
+    folder.mkdir(parents=True, exist_ok=True)
+    record_path = folder / MIRROR_MANIFEST
+    try:
+        record = json.loads(record_path.read_text()).get("files", {})
+    except (OSError, ValueError, AttributeError):
+        record = {}
+    for n, (rel, info) in enumerate(sorted(listing.items())):
+        local = folder / rel
+        if record.get(rel) != info or not local.is_file() or local.stat().st_size != info["size"]:
+            partial = local.with_name(f".{local.name}.part")
+            store.download(rel, partial)
+            partial.replace(local)
+            record[rel] = info
+        if progress is not None:
+            progress(n + 1, len(listing))
+    for rel in sorted(set(record) - set(listing)):
+        (folder / rel).unlink(missing_ok=True)
+        record.pop(rel)
+    tmp = record_path.with_name(f".{record_path.name}.tmp")
+    tmp.write_text(json.dumps({"url": str(url), "files": record}, indent=0))
+    tmp.replace(record_path)
+    return folder
+
+
+def fetch_sample_file(
+    url: str,
+    rel: str,
+    *,
+    sha256: str | None = None,
+    cache: str | Path | None = None,
+    storage_options: dict | None = None,
+) -> Path:
+    """One file of the source ``url`` in this node's mirror, downloaded when missing; with
+    ``sha256``, checked against it (a file changed on the store since the scan is an input error
+    naming it)."""
+    from mkdata.dataset.ingest import sha256_file
+
+    rel = safe_relative(rel, url)
+    local = mirror_folder(url, cache) / rel
+    if not (local.is_file() and (sha256 is None or sha256_file(local) == sha256)):
+        store = ObjectStore(url, storage_options)
+        partial = local.with_name(f".{local.name}.{os.getpid()}.part")
+        store.download(rel, partial)
+        partial.replace(local)
+    if sha256 is not None and sha256_file(local) != sha256:
+        raise MkdataError(
+            "changed on the store since the build scanned it (rerun the build)",
+            f"{str(url).rstrip('/')}/{rel}",
+        )
+    return local
+
+
+def remove_mirror(url: str, cache: str | Path | None = None) -> None:
+    shutil.rmtree(mirror_folder(url, cache), ignore_errors=True)
