@@ -158,6 +158,11 @@ def build(
                 mark = "ok" if row["status"] == "ok" else f"[red]{row['status']}[/]"
                 bar.update(state["task"], advance=1, last=f"{row['source_path']} {mark}")
 
+            def on_mirror(done: int, total: int) -> None:
+                if "mirror" not in state:
+                    state["mirror"] = bar.add_task("download", total=total, last="")
+                bar.update(state["mirror"], completed=done, last=f"{source} -> local mirror")
+
             def on_reextract(todo: int):
                 console.print(f"re-extracting {todo} samples with {extractor}")
                 task = bar.add_task("extract", total=todo, last="")
@@ -170,6 +175,7 @@ def build(
                 on_ingest=on_ingest,
                 on_row=on_row,
                 on_reextract=on_reextract,
+                on_mirror=on_mirror,
             )
     except MkdataError as error:
         fail(error)

@@ -200,6 +200,7 @@ def build_dataset(
     on_ingest: Callable[[Ingest, int], None] | None = None,
     on_row: Callable[[dict], None] | None = None,
     on_reextract: Callable[[int], Callable[[dict], None]] | None = None,
+    on_mirror: Callable[[int, int], None] | None = None,
     **settings,
 ) -> BuildSummary:
     """Build (or complete, or update) the dataset ``dataset`` from the images under ``source``.
@@ -207,7 +208,8 @@ def build_dataset(
     ``options`` is a :class:`BuildOptions`; its fields may also be given as keywords
     (``build_dataset(src, out, pipeline="eg2023", workers=2)``). The callbacks report progress:
     ``on_ingest(ingest, n_to_build)``, ``on_row(row)`` per built sample, ``on_reextract(n)``
-    returning a per-row callback of the second pass.
+    returning a per-row callback of the second pass, ``on_mirror(done, total)`` per file of a
+    source on an object store brought into its mirror.
 
     Two passes. The first decomposes (and extracts) the samples whose input hash or build hash
     changed (``force``: all; ``retry_failed``: also the failed ones; failures of the machine, a
@@ -307,7 +309,7 @@ def build_dataset(
             if source_url is not None:  # after the checks above: a mismatch downloads nothing
                 from mkdata.dataset.sources import mirror_source
 
-                source = mirror_source(source_url, o.source_cache)
+                source = mirror_source(source_url, o.source_cache, progress=on_mirror)
             ingest = scan_source(source, layout)
             loc.prepare()
             journal = loc.read_journal(verify=verify)
