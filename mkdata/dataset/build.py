@@ -318,7 +318,9 @@ def build_dataset(
                 "dataset": loc.location,
                 "source": str(source.resolve()),
                 "source_url": source_url,
-                "source_cache": None if o.source_cache is None else str(o.source_cache),
+                "source_cache": None
+                if o.source_cache is None
+                else str(Path(o.source_cache).resolve()),
                 "pipeline": pipeline,
                 "pipeline_name": config.name,
                 "config_hash": config.config_hash,
