@@ -23,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 from pathlib import Path, PurePosixPath
 
 from mkdata.dataset.store import ObjectStore
@@ -113,7 +112,7 @@ def mirror_source(
     for n, (rel, info) in enumerate(sorted(listing.items())):
         local = folder / rel
         if record.get(rel) != info or not local.is_file() or local.stat().st_size != info["size"]:
-            partial = local.with_name(f".{local.name}.part")
+            partial = local.with_name(f".{local.name}.{os.getpid()}.part")  # two builds at once
             store.download(rel, partial)
             partial.replace(local)
             record[rel] = info
@@ -154,7 +153,3 @@ def fetch_sample_file(
             f"{str(url).rstrip('/')}/{rel}",
         )
     return local
-
-
-def remove_mirror(url: str, cache: str | Path | None = None) -> None:
-    shutil.rmtree(mirror_folder(url, cache), ignore_errors=True)
