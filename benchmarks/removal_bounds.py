@@ -25,7 +25,6 @@ import statistics
 from pathlib import Path
 
 import numpy as np
-import torch
 
 
 def _cases_folder(eval_json: Path) -> Path:
@@ -36,6 +35,7 @@ def collection_bounds(eval_json: Path, detector) -> dict:
     from mkdata.apps.portrait import load_portrait
     from mkdata.evaluation.removal import PaintedLook, face_regions, paint_look, photo_shading
     from mkdata.io.images import load_image
+    from mkdata.makeup.natural_colours import region_log_ratio
     from mkdata.makeup.prior_extractor import PriorExtractor, seen_part
 
     report = json.loads(eval_json.read_text())
@@ -51,13 +51,11 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         image = load_image(bare_png)
         geometry = detector.detect(image.srgb8, source=str(bare_png))
         regions = face_regions(geometry.vertices, image.linear.shape[:2])
-        look = case["look"]
-        painted_look = PaintedLook(
-            {p: np.asarray(v["colour_linear"], np.float32) for p, v in look.items() if p != "seed"},
-            {p: float(v["opacity"]) for p, v in look.items() if p != "seed"},
-        )
         _, opacities = paint_look(
-            image.linear, painted_look, regions, photo_shading(image.linear, regions)
+            image.linear,
+            PaintedLook.from_dict(case["look"]),
+            regions,
+            photo_shading(image.linear, regions),
         )
         painted = load_image(work / f"{case['case']}.png").linear
         bare = image.linear
@@ -72,23 +70,18 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         rmse = float(np.sqrt(((unblended[sel] - bare[sel]) ** 2).mean()))
 
         distances = {}
-        for name, folder in (("bare", bare_dir), ("painted", run_dir)):
-            run = load_portrait(folder, require_makeup=False)
-            albedo = run.layers["albedo"]
+        for name, run in (
+            ("bare", load_portrait(bare_dir, require_makeup=False)),
+            ("painted", portrait),
+        ):
+            albedo, visibility = run.layers["albedo"], run.layers["visibility"][0]
             prior, _ = extractor.bare_prior(albedo, run.raster)
-            distances[name] = float(
-                extractor.lip_distance(albedo, prior, run.raster, run.layers["visibility"][0])
-            )
+            distances[name] = float(extractor.lip_distance(albedo, prior, run.raster, visibility))
             if name == "bare":
-                field = extractor.skin_field(albedo, run.raster)
-                lips = seen_part(run.raster.masks["lips"], run.layers["visibility"][0])
-                natural = (
-                    (
-                        torch.log(albedo[:, lips].clamp(min=1e-3))
-                        - torch.log(field[:, lips].clamp(min=1e-3))
-                    )
-                    .median(1)
-                    .values
+                natural = region_log_ratio(
+                    albedo,
+                    extractor.skin_field(albedo, run.raster),
+                    seen_part(run.raster.masks["lips"], visibility),
                 )
         rows.append(
             {

@@ -147,3 +147,16 @@ def test_cli_eval_removal_refuses_bad_input_before_work(tmp_path):
         app, ["eval", "removal", str(tmp_path), "--composite", "x", "-o", str(tmp_path / "r.json")]
     )
     assert result.exit_code == 2 and "--composite" in result.output
+
+
+def test_a_look_read_back_from_the_json_paints_the_same(hopper_regions):
+    from mkdata.evaluation.removal import PaintedLook
+
+    image, regions = hopper_regions
+    look = sample_look(np.random.default_rng(7), seed=7)
+    again = PaintedLook.from_dict(json.loads(json.dumps(look.to_dict())))
+    assert again.to_dict() == look.to_dict() and again.seed == 7
+    shading = photo_shading(image.linear, regions)
+    ours, _ = paint_look(image.linear, look, regions, shading)
+    theirs, _ = paint_look(image.linear, again, regions, shading)
+    assert np.abs(ours - theirs).max() < 2e-4  # to_dict keeps 4 decimals of colour, 3 of opacity

@@ -23,7 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 from mkdata.dataset.store import ObjectStore
 from mkdata.errors import ConfigError, MkdataError
@@ -45,14 +45,7 @@ def mirror_folder(url: str, cache: str | Path | None = None) -> Path:
 def safe_relative(key: str, url: str) -> str:
     """``key`` as a relative POSIX path, or a one-line error for a key that would leave the
     mirror (``..``, absolute, backslashes, empty parts)."""
-    parts = key.split("/")
-    if (
-        not key
-        or key.startswith("/")
-        or "\\" in key
-        or any(p in ("", ".", "..") for p in parts)
-        or PurePosixPath(key).is_absolute()
-    ):
+    if key.startswith("/") or "\\" in key or any(p in ("", ".", "..") for p in key.split("/")):
         raise ConfigError(
             f"the source holds an object whose name is not a plain path: {key!r}", url
         )
@@ -60,26 +53,15 @@ def safe_relative(key: str, url: str) -> str:
 
 
 def _listing(store: ObjectStore) -> dict[str, dict]:
-    """``{relative path: {"size", "etag"}}`` of every object under the store's root."""
-    try:
-        found = store.fs.find(store.root, detail=True)
-    except FileNotFoundError:
-        found = {}
-    except OSError as exc:
-        raise MkdataError(
-            f"cannot list the source ({type(exc).__name__}: {exc})", store.url
-        ) from None
-    cut = len(store.root) + 1
-    listing = {}
-    for path, info in found.items():
-        if info.get("type") == "directory":
-            continue
-        rel = safe_relative(path[cut:], store.url)
-        listing[rel] = {
+    """``{relative path: {"size", "etag"}}`` of every object under the store's root, each name
+    checked by :func:`safe_relative`."""
+    return {
+        safe_relative(rel, store.url): {
             "size": int(info.get("size", 0)),
             "etag": str(info.get("ETag") or info.get("etag") or info.get("mtime") or ""),
         }
-    return listing
+        for rel, info in store.list_objects().items()
+    }
 
 
 def mirror_source(
@@ -142,12 +124,13 @@ def fetch_sample_file(
 
     rel = safe_relative(rel, url)
     local = mirror_folder(url, cache) / rel
-    if not (local.is_file() and (sha256 is None or sha256_file(local) == sha256)):
-        store = ObjectStore(url, storage_options)
+    matches = local.is_file() and (sha256 is None or sha256_file(local) == sha256)
+    if not matches:
         partial = local.with_name(f".{local.name}.{os.getpid()}.part")
-        store.download(rel, partial)
+        ObjectStore(url, storage_options).download(rel, partial)
         partial.replace(local)
-    if sha256 is not None and sha256_file(local) != sha256:
+        matches = sha256 is None or sha256_file(local) == sha256
+    if not matches:
         raise MkdataError(
             "changed on the store since the build scanned it (rerun the build)",
             f"{str(url).rstrip('/')}/{rel}",

@@ -140,8 +140,9 @@ class ObjectStore:
         except FileNotFoundError:
             return None
 
-    def list_files(self, prefix: str) -> dict[str, int]:
-        """``{path relative to the root: size}`` of every object under ``prefix``."""
+    def list_objects(self, prefix: str = "") -> dict[str, dict]:
+        """``{path relative to the root: the filesystem's info}`` of every object under
+        ``prefix`` (the whole root by default)."""
         base = self.key(prefix).rstrip("/")
         try:
             found = self.fs.find(base, detail=True)
@@ -150,11 +151,11 @@ class ObjectStore:
         except OSError as exc:
             raise self._error(exc, prefix, "list") from None
         cut = len(self.root) + 1
-        return {
-            path[cut:]: int(info.get("size", 0))
-            for path, info in found.items()
-            if info.get("type") != "directory"
-        }
+        return {path[cut:]: info for path, info in found.items() if info.get("type") != "directory"}
+
+    def list_files(self, prefix: str) -> dict[str, int]:
+        """``{path relative to the root: size}`` of every object under ``prefix``."""
+        return {rel: int(info.get("size", 0)) for rel, info in self.list_objects(prefix).items()}
 
     def delete(self, rel: str) -> None:
         try:

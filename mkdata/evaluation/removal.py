@@ -206,6 +206,16 @@ class PaintedLook:
             for p in self.colours
         } | {"seed": self.seed}
 
+    @classmethod
+    def from_dict(cls, data: dict) -> PaintedLook:
+        """The look :meth:`to_dict` wrote (a case's ``look`` in the evaluation's JSON)."""
+        products = {p: v for p, v in data.items() if p != "seed"}
+        return cls(
+            {p: np.asarray(v["colour_linear"], np.float32) for p, v in products.items()},
+            {p: float(v["opacity"]) for p, v in products.items()},
+            int(data.get("seed", 0)),
+        )
+
 
 def sample_look(rng: np.random.Generator, products=tuple(PRODUCTS), seed: int = 0) -> PaintedLook:
     colours, opacities = {}, {}
