@@ -136,3 +136,20 @@ def fetch_sample_file(
             f"{str(url).rstrip('/')}/{rel}",
         )
     return local
+
+
+def locate(
+    folder: str | Path,
+    rel: str,
+    *,
+    url: str | None = None,
+    sha256: str | None = None,
+    cache: str | Path | None = None,
+) -> Path:
+    """A file of a build's source: ``folder / rel`` (the source folder, or the driver's mirror of
+    a source on an object store) when this node sees it, else fetched from ``url`` into this
+    node's mirror and checked against ``sha256`` (:func:`fetch_sample_file`)."""
+    local = Path(folder) / rel
+    if local.is_file() or not url:
+        return local
+    return fetch_sample_file(url, rel, sha256=sha256, cache=cache)

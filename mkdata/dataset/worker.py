@@ -81,15 +81,16 @@ def _extractor(state: dict, spec: str, device: str):
 
 
 def source_file(task: dict, rel: str, sha256: str | None = None) -> Path:
-    """A file of the build's source: in the source folder (or the driver's mirror of a source on
-    an object store), else, on a node that does not see it, fetched from the store into this
-    node's mirror and checked against the sha256 the driver scanned."""
-    local = Path(task["source"]) / rel
-    if local.is_file() or not task.get("source_url"):
-        return local
-    from mkdata.dataset.sources import fetch_sample_file
+    """A file of the build's source as this node sees it (:func:`mkdata.dataset.sources.locate`)."""
+    from mkdata.dataset.sources import locate
 
-    return fetch_sample_file(task["source_url"], rel, sha256=sha256, cache=task.get("source_cache"))
+    return locate(
+        task["source"],
+        rel,
+        url=task.get("source_url"),
+        sha256=sha256,
+        cache=task.get("source_cache"),
+    )
 
 
 def _unwrap(task: dict, state: dict):
