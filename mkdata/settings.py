@@ -92,7 +92,7 @@ class RefineSettings:
             Without it the texels along the mask's edge start every stage from a mix with the
             background: on XMY-074 of mt-sample, half of the gap to the single-resolution
             schedule's albedo prior sat in the 4-texel band along the edge (6% of the face texels
-            at 512; benchmarks/refine_schedule_variants.py).
+            at 512; measured by a study since removed, CHANGELOG).
         scale_tv: scale TV by size / output size at coarser stages (TV of a smooth map grows as
             1 / texel size). scale_tv_normal: the same for the normal's TV only; without it the
             coarse stages flatten N_f away from N_c.
