@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -49,3 +52,32 @@ def test_face_cut_by_the_border(hopper, detector):
         geometry.box[0] + 0.02 * geometry.face_width
     )  # a sliver of cheek off the image: fine
     assert detector.detect(np.ascontiguousarray(image.srgb8[:, slight:])).faces_found == 1
+
+
+def test_detection_imports_no_drawing_helpers_and_they_still_work(portraits):
+    """MediaPipe's drawing helpers (which import matplotlib.pyplot) are deferred: a process that
+    detects faces does not import matplotlib, and one that draws gets the real helpers; the rest
+    of mediapipe (its Tasks API) is there as before."""
+    code = (
+        "import sys\n"
+        "from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh\n"
+        "from mkdata.io.images import load_image\n"
+        f"image = load_image({str(portraits['grace_hopper'])!r})\n"
+        "geometry = MediaPipeFaceMesh().detect(image.srgb8)\n"
+        "print(geometry.faces_found, 'matplotlib' in sys.modules)\n"
+        "import mediapipe as mp\n"
+        "from mediapipe.python.solutions.drawing_utils import DrawingSpec\n"
+        "style = mp.solutions.drawing_styles.get_default_face_mesh_tesselation_style()\n"
+        "utils = mp.solutions.drawing_utils\n"
+        "print(DrawingSpec is utils.DrawingSpec, style.thickness, callable(utils.draw_landmarks),\n"
+        "      'matplotlib.pyplot' in sys.modules)\n"
+        "from mediapipe.tasks.python import vision\n"
+        "print(vision.FaceLandmarker is mp.tasks.vision.FaceLandmarker,\n"
+        "      mp.tasks.BaseOptions.__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [
+        *("1", "False"),
+        *("True", "1", "True", "True"),
+        *("True", "BaseOptions"),
+    ]
