@@ -162,7 +162,21 @@ def test_pipeline_and_dataset_in_flame_uv_space(flame_dir, portraits, tmp_path, 
         build_dataset(source, tmp_path / "ds", pipeline=tiny, workers=0)
 
 
-def test_photometric_refinement_improves_a_noisy_landmark_fit(model):
+@pytest.fixture
+def fixed_threads():
+    """Hold torch's threads fixed for one test: otherwise another mkdata process taking a seat
+    mid-fit changes them (mkdata.runtime.rebalance), and with them the float order of the fit and
+    its result (the photometric test below: error ratio 0.74-0.79 at a fixed 1 or 2 threads,
+    0.82-0.92 with a process starting and leaving during the fit)."""
+    from mkdata import runtime
+
+    previous = runtime._SHARE.fixed
+    runtime.share_cpus(threads=torch.get_num_threads())
+    yield
+    runtime._SHARE.fixed = previous
+
+
+def test_photometric_refinement_improves_a_noisy_landmark_fit(model, fixed_threads):
     """A synthetic render of a known FLAME face; landmarks with 4 px of noise; the photometric
     term (paper weights) pulls the geometry closer to the truth than the landmarks alone."""
     from mkdata.geometry.flame.photometric import PhotometricSettings, refine_photometric
