@@ -42,32 +42,46 @@ def parse_schedule(text: str) -> tuple[str, tuple[tuple[int, int], ...]]:
     return name, stages
 
 
+_WORKER: dict = {}  # per worker process: the detector, layout and extractor, made once
+
+
+def _worker_state() -> dict:
+    if not _WORKER:
+        import torch
+
+        from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
+        from mkdata.steps.extract import load_extractor
+        from mkdata.uv.layout import load_layout
+
+        torch.set_num_threads(1)
+        _WORKER.update(
+            detector=MediaPipeFaceMesh(), layout=load_layout(), extractor=load_extractor("prior")
+        )
+    return _WORKER
+
+
 def one_portrait(job: tuple) -> dict:
     """Every schedule on one portrait (runs in a worker process, one thread)."""
-    import torch
-
-    torch.set_num_threads(1)
     from mkdata.config import load_pipeline
-    from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
     from mkdata.steps.decompose import decompose, table1_row
-    from mkdata.steps.extract import extract_albedo, load_extractor
+    from mkdata.steps.extract import extract_albedo
     from mkdata.steps.refine import refine
     from mkdata.steps.unwrap import unwrap_portrait
-    from mkdata.uv.layout import load_layout
 
     root, image, pipeline, schedules = job
+    state = _worker_state()
     config = load_pipeline(pipeline)
     unwrapped = unwrap_portrait(
         image,
         config=config,
-        detector=MediaPipeFaceMesh(),
-        layout=load_layout(),
+        detector=state["detector"],
+        layout=state["layout"],
         mask_path=label_map(root, image),
     )
     # steps 1 and 2a once; a one-iteration refinement stands in for the one decompose would run
     once = dataclasses.replace(config.refine, stages=((config.uv_size, 1),))
     base = decompose(unwrapped, dataclasses.replace(config, refine=once))
-    extractor, raster = load_extractor("prior"), unwrapped.raster
+    extractor, raster = state["extractor"], unwrapped.raster
     row: dict = {"image": str(image.relative_to(root)), "schedules": {}}
     reference = None
     for name, stages in schedules:
