@@ -1,4 +1,4 @@
-"""mkdata train: the natural colours of bare faces, the learned extractor E."""
+"""mkdata train: natural colours of bare faces, the learned coverage, the learned extractor E."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import typer
 
 from mkdata.cli.common import (
     DEVICE,
+    THREADS,
     console,
     fail,
     out,
@@ -17,6 +18,7 @@ from mkdata.cli.common import (
 )
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file
+from mkdata.runtime import share_cpus
 
 
 @train_app.command("prior")
@@ -139,3 +141,93 @@ def train_extractor_command(
         fail(error)
         return
     out.print(f"[green]{output}[/]: step {last.get('step', 0)}, losses {last}")
+
+
+@train_app.command("coverage")
+def train_coverage_command(
+    folder: Path = typer.Argument(
+        ...,
+        help="folder of bare portraits (its images/non-makeup/ when it has an MT-style layout)",
+    ),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="checkpoint file (use it as --extractor FILE)"
+    ),
+    work: Optional[Path] = typer.Option(
+        None,
+        "--work",
+        help="where the painted photos and their runs go (default: OUTPUT-cases/); runs "
+        "already there for the same image and preset are reused",
+    ),
+    pipeline: str = typer.Option(
+        "preview", "--pipeline", help="preset the portraits are decomposed with"
+    ),
+    looks: int = typer.Option(3, "--looks", help="painted looks per portrait"),
+    seed: int = typer.Option(
+        1, "--seed", help="seed of the looks (mkdata eval removal paints with seed 0)"
+    ),
+    limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
+    steps: int = typer.Option(1500, "--steps", help="optimisation steps"),
+    device: str = DEVICE,
+    threads: Optional[int] = THREADS,
+) -> None:
+    """Learn where lipstick, eyeshadow and blush lie on refined albedos: paint looks on bare
+    portraits in image space, decompose them, train the coverage network on the pairs."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    try:
+        check_output_file(output)
+        share_cpus(threads)
+        from mkdata.config import load_pipeline
+        from mkdata.evaluation.painted_looks import painted_examples
+        from mkdata.evaluation.removal import bare_portraits
+        from mkdata.io.checkpoints import save_checkpoint
+        from mkdata.makeup.coverage import CoverageSettings, train_coverage
+        from mkdata.uv.layout import load_layout, rasterize_layout
+
+        if not folder.is_dir():
+            raise MkdataError("not a folder", folder)
+        if not bare_portraits(folder):
+            raise MkdataError("no portraits in this folder", folder)
+        if looks < 1 or steps < 1:
+            raise MkdataError(f"--looks and --steps must be >= 1, got {looks} and {steps}")
+        if output.is_dir():
+            raise MkdataError("is a folder, give a file name", output)
+        dev = resolve_device(device)
+        config = load_pipeline(pipeline)
+        work = work or output.with_name(output.stem + "-cases")
+        n = len(bare_portraits(folder)[:limit]) * (looks + 1)
+        columns = (BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[last]}"))
+        with Progress(
+            TextColumn("paint + run"), *columns, TimeElapsedColumn(), console=console
+        ) as bar:
+            task = bar.add_task("runs", total=n, last="")
+            examples, about = painted_examples(
+                folder,
+                work,
+                config=config,
+                looks=looks,
+                seed=seed,
+                limit=limit,
+                device=dev,
+                progress=lambda i, t, name: bar.update(task, completed=i, last=name),
+            )
+        raster = rasterize_layout(load_layout(), examples[0].albedo.shape[-1])
+        with Progress(TextColumn("train"), *columns, TimeElapsedColumn(), console=console) as bar:
+            task = bar.add_task("train", total=steps, last="")
+            state = train_coverage(
+                examples,
+                raster,
+                CoverageSettings(steps=steps),
+                device=dev,
+                about=about,
+                progress=lambda i, t, loss: bar.update(task, completed=i, last=f"L1 {loss:.4f}"),
+            )
+        save_checkpoint(output, state)
+    except MkdataError as error:
+        fail(error)
+        return
+    info = state["about"]
+    out.print(
+        f"[green]{output}[/]: coverage of {info['faces']} faces, {info['painted']} painted looks "
+        f"(final loss {info['final_loss']:.4f}); use it as --extractor {output}"
+    )

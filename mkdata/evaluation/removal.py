@@ -442,25 +442,15 @@ def evaluate_removal(
     from mkdata.apps.write import write_edit
     from mkdata.errors import MkdataError
     from mkdata.evaluation.synthetic import summarise
-    from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
     from mkdata.io.images import load_image, save_png_srgb
     from mkdata.render.render_back import texture_at_pixels
-    from mkdata.uv.layout import load_layout
 
     paths = bare_portraits(folder)[:limit]
     work.mkdir(parents=True, exist_ok=True)
     rows, skipped = [], []
     total = len(paths) * looks
     done = 0
-    layout = load_layout()
-    settings = config.detect
-    with MediaPipeFaceMesh(
-        canonical_vertices=layout.vertices,
-        triangles=layout.triangles,
-        min_face_px=settings.min_face_px,
-        max_faces=settings.max_faces,
-        max_outside=settings.max_outside,
-    ) as detector:
+    with preset_detector(config) as detector:
         for path in paths:
             try:
                 image = load_image(path)
@@ -486,14 +476,10 @@ def evaluate_removal(
                 except MkdataError as exc:
                     skipped.append({"source_path": str(path), "reason": f"bare run: {exc}"})
             for k in range(looks):
-                look = sample_look(
-                    np.random.default_rng([seed, hash_name(path.name), k]), seed=seed
+                name, look, painted, opacities = paint_case(
+                    work, path, bare, regions, shading, seed=seed, look_index=k
                 )
-                painted, opacities = paint_look(bare, look, regions, shading)
-                name = f"{path.stem}-look{k}"
                 painted_png = work / f"{name}.png"
-                save_png_srgb(painted_png, painted)
-                painted = _read_linear(painted_png)
                 run_dir = work / name
                 try:  # mkdata run PAINTED -o RUN; mkdata edit RUN --sigma 1 -o RUN/removed
                     portrait = _run(painted_png, run_dir, config, extractor, device, detector)
@@ -555,6 +541,44 @@ def evaluate_removal(
         "cases": rows,
         "rank_by": "painted_rmse_ratio",
     }
+
+
+def preset_detector(config):
+    """The MediaPipe detector set up as the preset's pipeline sets it up (a context manager)."""
+    from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
+    from mkdata.uv.layout import load_layout
+
+    layout = load_layout()
+    settings = config.detect
+    return MediaPipeFaceMesh(
+        canonical_vertices=layout.vertices,
+        triangles=layout.triangles,
+        min_face_px=settings.min_face_px,
+        max_faces=settings.max_faces,
+        max_outside=settings.max_outside,
+    )
+
+
+def paint_case(
+    work: Path,
+    path: Path,
+    bare: np.ndarray,
+    regions: FaceRegions,
+    shading: np.ndarray,
+    *,
+    seed: int,
+    look_index: int,
+) -> tuple[str, PaintedLook, np.ndarray, dict]:
+    """Paint look ``look_index`` of the portrait ``path`` (its look drawn from ``seed``, the file
+    name and the index) and write it to ``work/NAME.png``; returns NAME, the look, the painted
+    photo as the written PNG holds it (linear) and each product's opacity map."""
+    from mkdata.io.images import save_png_srgb
+
+    look = sample_look(np.random.default_rng([seed, hash_name(path.name), look_index]), seed=seed)
+    painted, opacities = paint_look(bare, look, regions, shading)
+    name = f"{path.stem}-look{look_index}"
+    save_png_srgb(work / f"{name}.png", painted)
+    return name, look, _read_linear(work / f"{name}.png"), opacities
 
 
 def _run(image: Path, run_dir: Path, config, extractor: str, device: str, detector=None):

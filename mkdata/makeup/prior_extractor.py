@@ -182,6 +182,11 @@ def seen_part(
     return seen if int(seen.sum()) >= min_texels else mask
 
 
+def _excluded(coverage: torch.Tensor) -> torch.Tensor:
+    """How much a texel of known makeup coverage is left out of the skin-tone fit, in [0, 1]."""
+    return smoothstep(0.01, 0.08, coverage)
+
+
 def _normalised_blur(values: torch.Tensor, weight: torch.Tensor, sigma: float) -> torch.Tensor:
     num = gaussian_blur2d((values * weight)[None], sigma)[0]
     den = gaussian_blur2d(weight[None], sigma)[0]
@@ -214,20 +219,23 @@ class PriorExtractor:
                 else SUBSPACE_LIP_TEST_STATS
             )
 
-    def _bare_regions(self, raster: UVRaster) -> torch.Tensor:
+    def _bare_regions(self, raster: UVRaster, exclude: torch.Tensor | None = None) -> torch.Tensor:
         masks = raster.masks
         regions = masks["skin_only"]
         if (
             self.settings.cheek_test and self.bare_subspace is None
         ):  # a subspace knows natural cheeks
             regions = regions & ~masks["cheeks"]
-        return regions.float()[None]
+        regions = regions.float()[None]
+        if exclude is not None:  # texels known to wear makeup do not count
+            regions = regions * (1 - _excluded(exclude.to(regions)))
+        return regions
 
     def _field(
-        self, albedo: torch.Tensor, raster: UVRaster
+        self, albedo: torch.Tensor, raster: UVRaster, exclude: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         s = self.settings
-        bare_regions = self._bare_regions(raster)
+        bare_regions = self._bare_regions(raster, exclude)
         weight = bare_regions.clone()
         sigma = s.skin_sigma * raster.size
         field = _normalised_blur(albedo, weight, sigma)
@@ -247,12 +255,17 @@ class PriorExtractor:
         return self._field(albedo, raster)[0]
 
     def bare_prior(
-        self, albedo: torch.Tensor, raster: UVRaster
+        self, albedo: torch.Tensor, raster: UVRaster, exclude: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Smooth bare-skin estimate B_p (3, N, N) and the robust skin noise scale (3,)."""
+        """Smooth bare-skin estimate B_p (3, N, N) and the robust skin noise scale (3,).
+
+        ``exclude`` (N, N) in [0, 1], where known: the makeup coverage found by other means; the
+        skin tone is then fitted without the texels it covers (coverage above 0.01 counts less,
+        above 0.08 not at all), so that a wide product such as blush does not pass into B_p, and
+        over the cheeks it leaves out B_p is the field times the natural cheek colour."""
         masks = raster.masks
         n = raster.size
-        field, weight, scale = self._field(albedo, raster)
+        field, weight, scale = self._field(albedo, raster, exclude)
         lips = masks["lips"]
         if self.bare_subspace is not None:
             if self.bare_subspace.uv_layout != raster.layout.name:
@@ -285,6 +298,11 @@ class PriorExtractor:
                     self.natural.cheek_ratio, device=albedo.device, dtype=albedo.dtype
                 )[:, None]
                 field[:, cheeks] = field[:, cheeks] * ratio
+        if exclude is not None and self.bare_subspace is None and not self.settings.cheek_test:
+            cheeks = masks["cheeks"]
+            ratio = torch.tensor(self.natural.cheek_log_mean, device=albedo.device)[:, None]
+            left_out = _excluded(exclude.to(albedo.device))[cheeks]
+            field[:, cheeks] = field[:, cheeks] * torch.exp(ratio * left_out)
         brows = masks["brows"]
         field[:, brows] = albedo[:, brows]  # brow hair is bare; brow tint is not separated
         detail = albedo - gaussian_blur2d(albedo[None], max(n / 256, 0.5))[0]

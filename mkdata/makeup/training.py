@@ -13,8 +13,6 @@ bare face.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -23,7 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from mkdata.errors import ConfigError
-from mkdata.io.files import default_file_mode
+from mkdata.io.checkpoints import read_checkpoint, save_checkpoint
 from mkdata.losses import structural_loss, total_variation
 from mkdata.makeup.blend import exact_blend
 from mkdata.makeup.natural_colours import NaturalColours, region_log_ratio
@@ -109,38 +107,10 @@ def _checkpoint_state(
 
 
 def _load_checkpoint(path: Path, device: str) -> dict:
-    """A checkpoint read with ``weights_only=True``: tensors and plain containers only, so a
-    file that carries code (a pickle payload) is refused before anything in it runs."""
-    import pickle
-
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except pickle.UnpicklingError:
-        raise ConfigError(
-            "cannot load extractor checkpoint: it holds objects other than tensors and plain data "
-            "(refused unread: mkdata loads checkpoints with weights_only=True)",
-            path,
-        ) from None
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is an input error
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(f"cannot load extractor checkpoint ({reason[:200]})", path) from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+    state = read_checkpoint(path, device, what="extractor checkpoint")
+    if state.get("format") != CHECKPOINT_FORMAT:
         raise ConfigError("not an mkdata extractor checkpoint", path)
     return state
-
-
-def save_checkpoint(path: Path, state: dict) -> None:
-    """Atomic save: a half-written checkpoint never replaces a good one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.fchmod(fd, default_file_mode())
-    os.close(fd)
-    try:
-        torch.save(state, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _batch(items: list, rng: np.random.Generator, size: int, make) -> torch.Tensor:

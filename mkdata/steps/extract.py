@@ -34,7 +34,9 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
       into the file of the dataset's own subspace, fitted on all its non-makeup faces;
     - ``prior:NATURAL.json``: the default with the natural colours of other bare faces
       (``mkdata train prior``) instead of the shipped ones;
-    - the path of a checkpoint of ``mkdata train extractor``.
+    - the path of a checkpoint of ``mkdata train coverage`` (the learned coverage of
+      :mod:`mkdata.makeup.coverage`, the default extractor elsewhere) or of ``mkdata train
+      extractor`` (E).
     """
     if spec == "prior":
         return PriorExtractor()
@@ -60,11 +62,17 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     path = Path(spec)
     if not path.is_file():
         raise ConfigError(
-            "no such extractor checkpoint (give 'prior' or a file from mkdata train extractor)",
+            "no such extractor checkpoint (give 'prior' or a file from mkdata train coverage / "
+            "extractor)",
             path,
         )
+    from mkdata.io.checkpoints import read_checkpoint
+    from mkdata.makeup.coverage import CHECKPOINT_FORMAT, CoverageExtractor
     from mkdata.makeup.training import LearnedExtractor
 
+    state = read_checkpoint(path, device="cpu", what="extractor checkpoint")
+    if state.get("format") == CHECKPOINT_FORMAT:
+        return CoverageExtractor(state, device=device, name=f"coverage:{path.name}")
     return LearnedExtractor(path, device=device)
 
 

@@ -1,0 +1,122 @@
+"""Training examples for the learned coverage: looks painted on bare portraits, decomposed.
+
+For every bare portrait of a folder, the bare photo and ``looks`` painted versions of it (the
+image-space painting of :mod:`mkdata.evaluation.removal`: lipstick, eyeshadow and blush with the
+photo's own shading, from the documented product ranges) go through the real ``mkdata run`` path;
+each run's refined albedo, with the painted opacity of each product mapped into its UV space, is a
+:class:`~mkdata.makeup.coverage.CoverageExample`. The work folder has the layout of ``mkdata eval
+removal``'s cases (``NAME-bare/``, ``NAME-lookK/``), and a run already there for the same image file
+and preset is reused.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mkdata.errors import MkdataError
+from mkdata.evaluation.removal import (
+    PRODUCTS,
+    _read_linear,
+    _run,
+    bare_portraits,
+    face_regions,
+    paint_case,
+    photo_shading,
+    preset_detector,
+)
+from mkdata.makeup.coverage import PRODUCTS as COVERAGE_PRODUCTS
+from mkdata.makeup.coverage import CoverageExample
+
+
+def uv_map(portrait, image_map: np.ndarray) -> torch.Tensor:
+    """An (H, W) map of the photo sampled at every texel of ``portrait``'s UV raster -> (N, N)
+    (bilinear; 0 off the face and outside the photo)."""
+    from mkdata.render.unwrap import sample_image
+
+    raster = portrait.raster
+    tris = torch.as_tensor(raster.layout.triangles)
+    xy = raster.fragments.interpolate(portrait.view.vertices, tris)[..., :2]
+    values = sample_image(
+        torch.from_numpy(np.ascontiguousarray(image_map))[None].float(), xy.float()
+    )
+    return values[0] * raster.covered
+
+
+def painted_examples(
+    folder: Path,
+    work: Path,
+    *,
+    config,
+    looks: int = 3,
+    seed: int = 1,
+    limit: int | None = None,
+    device: str = "cpu",
+    progress=None,
+) -> tuple[list[CoverageExample], dict]:
+    """Paint, decompose and map ``looks`` looks on every bare portrait of ``folder`` (see the
+    module docstring); returns the examples (the bare face first, then its looks) and a record of
+    what they were made from. ``progress(done, total, name)`` after each run."""
+    from mkdata.io.images import load_image, save_png_srgb
+
+    assert tuple(COVERAGE_PRODUCTS) == tuple(PRODUCTS)
+    paths = bare_portraits(folder)[:limit]
+    if not paths:
+        raise MkdataError("no portraits here", folder)
+    work.mkdir(parents=True, exist_ok=True)
+    examples, skipped = [], []
+    total, done = len(paths) * (looks + 1), 0
+    with preset_detector(config) as detector:
+        for path in paths:
+            try:
+                image = load_image(path)
+                geometry = detector.detect(image.srgb8, source=str(path))
+            except (MkdataError, ValueError) as exc:
+                skipped.append({"source_path": str(path), "reason": str(exc)})
+                done += looks + 1
+                continue
+            regions = face_regions(geometry.vertices, image.linear.shape[:2])
+            shading = photo_shading(image.linear, regions)
+            bare_png = work / f"{path.stem}-bare.png"
+            save_png_srgb(bare_png, image.linear)
+            bare = _read_linear(bare_png)
+            cases = [(f"{path.stem}-bare", bare_png, None)]
+            for k in range(looks):
+                name, _, _, opacities = paint_case(
+                    work, path, bare, regions, shading, seed=seed, look_index=k
+                )
+                cases.append((name, work / f"{name}.png", opacities))
+            for name, png, opacities in cases:
+                try:
+                    portrait = _run(png, work / name, config, "prior", device, detector)
+                except MkdataError as exc:
+                    skipped.append({"source_path": str(path), "case": name, "reason": str(exc)})
+                    done += 1
+                    continue
+                albedo = portrait.layer("albedo")
+                if opacities is None:
+                    coverage = torch.zeros_like(albedo)
+                else:
+                    coverage = torch.stack([uv_map(portrait, opacities[p]) for p in PRODUCTS])
+                examples.append(
+                    CoverageExample(
+                        albedo=albedo,
+                        visibility=portrait.layer("visibility")[0],
+                        coverage=coverage,
+                        face=path.stem,
+                        painted=opacities is not None,
+                    )
+                )
+                done += 1
+                if progress is not None:
+                    progress(done, total, name)
+    about = {
+        "folder": str(folder),
+        "pipeline": config.name,
+        "looks_per_face": looks,
+        "look_seed": seed,
+        "skipped": len(skipped),
+    }
+    return examples, about

@@ -1,0 +1,414 @@
+"""A learned makeup coverage: where lipstick, eyeshadow and blush lie on a refined albedo.
+
+The default extractor (:mod:`mkdata.makeup.prior_extractor`) decides from statistics of bare faces
+alone; it misses most eyeshadow and all blush on faces it was not fitted on. This module learns
+the decision instead, from what the decomposition does to makeup: looks painted *in image space*
+on bare portraits (:mod:`mkdata.evaluation.painted_looks`), run through ``mkdata run``, give pairs
+of a refined albedo D and the painted opacity o mapped into UV space (one map per product). A small
+U-Net, :class:`CoverageNet`, maps D (as log(D / F), F the extractor's smooth skin tone, so that the
+skin tone drops out), the visibility and the UV region layout to the three coverages 1 - A.
+
+Training (:func:`train_coverage`) mixes three kinds of examples: the bare faces themselves (target
+0: no makeup on a bare face), the painted ones, and the painted change of one face moved onto
+another bare face of the collection, in log space and for a random subset of the products
+(D_j exp(log D'_i - log D_i)), so that the products are learned apart and the few faces of a
+collection give many examples.
+
+:class:`CoverageExtractor` uses the network for the coverage over lips, eye surrounds and cheeks
+and the default extractor elsewhere (brows, foundation); the makeup colour of each region is the
+least-squares colour of its residual D - B_p given that coverage, and B follows from the exact
+blend D = A (.) B + (1 - A) (.) M.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from mkdata.errors import ConfigError
+from mkdata.io.checkpoints import read_checkpoint
+from mkdata.makeup.blend import exact_blend
+from mkdata.makeup.prior_extractor import PriorExtractor
+from mkdata.makeup.synthetic import MadeUp, MakeupSpec
+from mkdata.runtime import rebalance
+from mkdata.uv.layout import UVRaster
+
+CHECKPOINT_FORMAT = "mkdata-coverage-v1"
+#: the products the network finds, and the UV region each lies in
+PRODUCTS = ("lipstick", "eyeshadow", "blush")
+PRODUCT_REGION = {"lipstick": "lips", "eyeshadow": "eye_surrounds", "blush": "cheeks"}
+#: UV regions given to the network as input channels (with the UV coordinates)
+LAYOUT_CHANNELS = (
+    "lips",
+    "eye_surrounds",
+    "cheeks",
+    "brows",
+    "skin_only",
+    "mouth",
+    "left_eye",
+    "right_eye",
+)
+#: colour regions whose coverage comes from the network
+LEARNED_COLOUR_REGIONS = (
+    "lips",
+    "left_eye_surround",
+    "right_eye_surround",
+    "left_cheek",
+    "right_cheek",
+)
+
+
+@dataclass(frozen=True)
+class CoverageSettings:
+    """Settings of :func:`train_coverage` (stored in every checkpoint).
+
+    Attributes:
+        uv_size: texture size the network works at (albedos are area-resampled to it).
+        width: channels of the first U-Net level (doubled twice below it).
+        steps, batch_size, lr: Adam optimisation of the L1 loss over the face texels.
+        bare_share, painted_share: share of each batch drawn from the bare faces (target 0) and
+            from the painted ones as decomposed; the rest moves one face's painted change onto
+            another bare face.
+        keep_product: probability that a product is kept in a moved example.
+        seed: torch and numpy seed of the training.
+    """
+
+    uv_size: int = 128
+    width: int = 16
+    steps: int = 1500
+    batch_size: int = 8
+    lr: float = 2e-3
+    bare_share: float = 0.25
+    painted_share: float = 0.15
+    keep_product: float = 0.6
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class CoverageExample:
+    """One training albedo of a face, in the UV space of ``raster`` (size N).
+
+    Attributes:
+        albedo: (3, N, N) refined albedo D of ``mkdata run``.
+        visibility: (N, N) the run's visibility.
+        coverage: (3, N, N) painted opacity per product (:data:`PRODUCTS`) mapped into UV; zeros
+            for a bare face.
+        face: name of the face (the bare portrait); examples of one face share it.
+        painted: False for the bare face itself.
+    """
+
+    albedo: torch.Tensor
+    visibility: torch.Tensor
+    coverage: torch.Tensor
+    face: str
+    painted: bool
+
+
+class _Block(nn.Sequential):
+    def __init__(self, cin: int, cout: int) -> None:
+        groups = 4 if cout % 4 == 0 else 1
+        super().__init__(
+            nn.Conv2d(cin, cout, 3, padding=1),
+            nn.GroupNorm(groups, cout),
+            nn.SiLU(),
+            nn.Conv2d(cout, cout, 3, padding=1),
+            nn.GroupNorm(groups, cout),
+            nn.SiLU(),
+        )
+
+
+class CoverageNet(nn.Module):
+    """U-Net, four levels: (B, C_in, S, S) -> (B, 3, S, S) coverages in (0, 1), one per product.
+
+    Its input is :func:`coverage_inputs` (4 channels) and the layout channels of
+    :func:`layout_channels`; S must be divisible by 8.
+    """
+
+    def __init__(self, in_channels: int, width: int = 16) -> None:
+        super().__init__()
+        w = width
+        self.enc1, self.enc2 = _Block(in_channels, w), _Block(w, 2 * w)
+        self.enc3, self.enc4 = _Block(2 * w, 4 * w), _Block(4 * w, 4 * w)
+        self.dec3, self.dec2, self.dec1 = _Block(8 * w, 2 * w), _Block(4 * w, w), _Block(2 * w, w)
+        self.out = nn.Conv2d(w, len(PRODUCTS), 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        e1 = self.enc1(x)
+        e2 = self.enc2(F.avg_pool2d(e1, 2))
+        e3 = self.enc3(F.avg_pool2d(e2, 2))
+        e4 = self.enc4(F.avg_pool2d(e3, 2))
+
+        def up(t):
+            return F.interpolate(t, scale_factor=2, mode="bilinear", align_corners=False)
+
+        d3 = self.dec3(torch.cat([up(e4), e3], 1))
+        d2 = self.dec2(torch.cat([up(d3), e2], 1))
+        d1 = self.dec1(torch.cat([up(d2), e1], 1))
+        return torch.sigmoid(self.out(d1) - 2.0)  # starts near 0.12: most texels are bare
+
+
+def _area(x: torch.Tensor, size: int) -> torch.Tensor:
+    """(C, N, N) -> (C, size, size), area-resampled (identity when N == size)."""
+    if x.shape[-1] == size:
+        return x
+    return F.interpolate(x[None].float(), size=(size, size), mode="area")[0]
+
+
+def layout_channels(raster: UVRaster, size: int) -> torch.Tensor:
+    """(len(LAYOUT_CHANNELS) + 2, size, size): the region masks and the UV coordinates in
+    [-1, 1] (row, column)."""
+    masks = torch.stack([raster.masks[name].float() for name in LAYOUT_CHANNELS])
+    grid = torch.linspace(-1, 1, size, device=masks.device)
+    rows, cols = torch.meshgrid(grid, grid, indexing="ij")
+    return torch.cat([_area(masks, size), rows[None], cols[None]])
+
+
+def allowed_regions(raster: UVRaster, size: int) -> torch.Tensor:
+    """(3, size, size) 0/1: where each product may be found (its UV region, grown by two texels
+    at ``size``, so that a product painted past the layout's region edge is still found)."""
+    regions = torch.stack([raster.masks[PRODUCT_REGION[p]].float() for p in PRODUCTS])
+    inside = _area(regions, size)
+    return (F.max_pool2d(inside[None], 5, 1, 2)[0] > 0).float()
+
+
+def coverage_inputs(
+    albedo: torch.Tensor, field: torch.Tensor, visibility: torch.Tensor, face: torch.Tensor
+) -> torch.Tensor:
+    """(4, S, S): log((D + 0.02) / (F + 0.02)) on the face and the visibility.
+
+    Args:
+        albedo: (3, S, S) D, linear. field: (3, S, S) the skin tone F of
+            :meth:`PriorExtractor.skin_field`. visibility: (S, S). face: (S, S) 0/1 texels.
+    """
+    ratio = torch.log(albedo.clamp(min=0) + 0.02) - torch.log(field.clamp(min=0) + 0.02)
+    return torch.cat([ratio * face, visibility[None]])
+
+
+class _Prepared:
+    """An albedo at the network's size: D, its skin field F and the visibility (all (C, S, S))."""
+
+    def __init__(self, prior: PriorExtractor, albedo, raster: UVRaster, visibility, size: int):
+        self.albedo = _area(albedo, size)
+        self.field = _area(prior.skin_field(albedo, raster), size)
+        vis = torch.ones(albedo.shape[-2:]) if visibility is None else visibility
+        self.visibility = _area(vis.to(albedo.device).float()[None], size)[0]
+
+
+def _state(net: CoverageNet, settings: CoverageSettings, layout: str, about: dict) -> dict:
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "settings": asdict(settings),
+        "uv_layout": layout,
+        "net": net.state_dict(),
+        "about": about,
+    }
+
+
+def train_coverage(
+    examples: list[CoverageExample],
+    raster: UVRaster,
+    settings: CoverageSettings = CoverageSettings(),
+    *,
+    device: str = "cpu",
+    about: dict | None = None,
+    progress=None,
+) -> dict:
+    """Train :class:`CoverageNet` on ``examples`` (all in the UV space of ``raster``); returns the
+    checkpoint state (:func:`save_coverage` writes it). ``about`` is stored as it is (what the
+    examples were made from); ``progress(step, steps, loss)`` is called every step."""
+    faces = {e.face for e in examples}
+    bare = [e for e in examples if not e.painted]
+    if not bare or len(bare) == len(examples):
+        raise ConfigError(
+            "training the coverage needs bare faces and painted ones "
+            f"({len(bare)} bare of {len(examples)} examples)"
+        )
+    torch.manual_seed(settings.seed)
+    rng = np.random.default_rng(settings.seed)
+    size = settings.uv_size
+    prior = PriorExtractor()
+    face = _area(raster.covered.float()[None], size)[0].to(device)
+    static = layout_channels(raster, size).to(device)
+    allowed = allowed_regions(raster, size).to(device)
+    prepared = [
+        _Prepared(prior, e.albedo, raster, e.visibility, size) for e in examples
+    ]  # each albedo's skin field once
+    targets = [_area(e.coverage, size).to(device) for e in examples]
+    bare_of = {e.face: i for i, e in enumerate(examples) if not e.painted}
+    painted = [i for i, e in enumerate(examples) if e.painted and e.face in bare_of]
+    bare_idx = [bare_of[f] for f in sorted(bare_of)]
+
+    def inputs(d, f, v):
+        return coverage_inputs(d.to(device), f.to(device), v.to(device), face)
+
+    def draw():
+        kind = rng.random()
+        if kind < settings.bare_share or not painted:
+            i = bare_idx[rng.integers(len(bare_idx))]
+            p = prepared[i]
+            return inputs(p.albedo, p.field, p.visibility), targets[i]
+        i = painted[rng.integers(len(painted))]
+        if kind < settings.bare_share + settings.painted_share:
+            p = prepared[i]
+            return inputs(p.albedo, p.field, p.visibility), targets[i]
+        # the decomposed paint of face i, for some of its products, on the bare face j
+        j = bare_idx[rng.integers(len(bare_idx))]
+        keep = torch.as_tensor(rng.random(len(PRODUCTS)) < settings.keep_product, device=device)
+        target = targets[i] * keep[:, None, None]
+        reach = F.max_pool2d((target.amax(0) > 0.01).float()[None, None], 5, 1, 2)[0, 0]
+        source, source_bare, onto = prepared[i], prepared[bare_of[examples[i].face]], prepared[j]
+        change = (
+            torch.log(source.albedo.clamp(min=1e-3)) - torch.log(source_bare.albedo.clamp(min=1e-3))
+        ).to(device) * reach
+        moved = (onto.albedo.to(device) * torch.exp(change)).clamp(0, 1)
+        return inputs(moved, onto.field, onto.visibility), target
+
+    net = CoverageNet(4 + static.shape[0], settings.width).to(device)
+    opt = torch.optim.Adam(net.parameters(), settings.lr)
+    history = []
+    for step in range(settings.steps):
+        rebalance()
+        batch = [draw() for _ in range(settings.batch_size)]
+        x = torch.stack([b[0] for b in batch])
+        y = torch.stack([b[1] for b in batch])
+        x = torch.cat([x, static.expand(len(x), -1, -1, -1)], 1)
+        loss = 10 * ((net(x) * allowed - y).abs() * face).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        history.append(float(loss.detach()))
+        if progress is not None:
+            progress(step + 1, settings.steps, history[-1])
+    info = dict(about or {})
+    info.update(
+        faces=len(faces),
+        examples=len(examples),
+        painted=len(painted),
+        final_loss=float(np.median(history[-50:])),
+    )
+    return _state(net.cpu(), settings, raster.layout.name, info)
+
+
+class CoverageExtractor:
+    """The extractor of a :func:`train_coverage` checkpoint: ``extract(albedo, raster,
+    visibility)`` -> :class:`MadeUp` (see the module docstring)."""
+
+    def __init__(
+        self, checkpoint: str | Path | dict, device: str = "cpu", name: str | None = None
+    ) -> None:
+        state = (
+            checkpoint
+            if isinstance(checkpoint, dict)
+            else read_checkpoint(checkpoint, what="coverage checkpoint")
+        )
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise ConfigError("not an mkdata coverage checkpoint", str(checkpoint)[:200])
+        try:
+            known = {f.name for f in fields(CoverageSettings)}
+            self.settings = CoverageSettings(
+                **{k: v for k, v in state["settings"].items() if k in known}
+            )
+            self.uv_layout = str(state["uv_layout"])
+            self.about = dict(state.get("about", {}))
+            self.device = torch.device(device)
+            in_channels = 4 + len(LAYOUT_CHANNELS) + 2
+            self.net = CoverageNet(in_channels, self.settings.width)
+            self.net.load_state_dict(state["net"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise ConfigError(
+                f"bad coverage checkpoint ({str(exc).splitlines()[0][:200]})",
+                str(checkpoint)[:200] if not isinstance(checkpoint, dict) else None,
+            ) from None
+        self.net.to(self.device).eval()
+        self.prior = PriorExtractor()
+        self.name = name or (
+            f"coverage:{Path(checkpoint).name}" if not isinstance(checkpoint, dict) else "coverage"
+        )
+        self._static: dict = {}
+
+    def coverage(
+        self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(3, N, N) coverage 1 - A per product (:data:`PRODUCTS`) at the albedo's size."""
+        if raster.layout.name != self.uv_layout:
+            raise ConfigError(
+                f"coverage model was trained in UV layout {self.uv_layout!r}, the albedo is in "
+                f"{raster.layout.name!r}"
+            )
+        size = self.settings.uv_size
+        key = (raster.layout.name, raster.size)
+        if key not in self._static:
+            face = _area(raster.covered.float()[None], size)[0]
+            self._static[key] = (
+                face.to(self.device),
+                layout_channels(raster, size).to(self.device),
+                allowed_regions(raster, size).to(self.device),
+            )
+        face, static, allowed = self._static[key]
+        p = _Prepared(self.prior, albedo.cpu(), raster, visibility, size)
+        x = coverage_inputs(
+            p.albedo.to(self.device), p.field.to(self.device), p.visibility.to(self.device), face
+        )
+        with torch.no_grad():
+            found = self.net(torch.cat([x, static])[None])[0] * allowed
+        n = albedo.shape[-1]
+        if n != size:
+            found = F.interpolate(found[None], size=(n, n), mode="bilinear", align_corners=False)[0]
+        return found.clamp(0, 1).to(albedo.device)
+
+    def extract(
+        self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None
+    ) -> MadeUp:
+        """Decompose a refined albedo (3, N, N) into bare skin, makeup colour and alpha."""
+        masks = raster.masks
+        face = raster.covered
+        base = self.prior.extract(albedo, raster, visibility)  # brows and foundation elsewhere
+        learned = self.coverage(albedo, raster, visibility)
+        prior, _ = self.prior.bare_prior(albedo, raster, exclude=learned.amax(0))
+        n = albedo.shape[-1]
+        grown = allowed_regions(raster, n).to(albedo.device) > 0
+        region = grown.any(0)
+        coverage = torch.where(region, learned.amax(0), 1 - base.alpha[0]) * face
+        makeup = base.makeup.clone()
+        resid = albedo - prior
+        inside = torch.zeros_like(region)
+        for k, product in enumerate(PRODUCTS):
+            colours = []
+            for name in LEARNED_COLOUR_REGIONS:
+                sel = masks[name]
+                if not bool((sel & masks[PRODUCT_REGION[product]]).any()):
+                    continue
+                inside |= sel
+                c = coverage[sel]
+                weight = float((c * c).sum())
+                if weight < 1e-3 * max(int(sel.sum()), 1):
+                    continue
+                # least squares over the region: r = c (M - B_p)
+                colour = (((resid[:, sel] + c * prior[:, sel]) * c).sum(1) / weight).clamp(0, 1)
+                makeup[:, sel] = colour[:, None]
+                colours.append((weight, colour))
+            # the grown region's texels outside the layout's regions: the product's mean colour
+            rim = grown[k] & ~inside
+            if colours and bool(rim.any()):
+                total = sum(w for w, _ in colours)
+                makeup[:, rim] = (sum(w * c for w, c in colours) / total)[:, None]
+        alpha = (1 - coverage).clamp(0, 1)[None]
+        bare, makeup = exact_blend(albedo, alpha, makeup, prior, face)
+        return MadeUp(
+            albedo=albedo, bare=bare, makeup=makeup, alpha=alpha, spec=MakeupSpec(), layers={}
+        )
+
+
+__all__ = [
+    "CoverageExample",
+    "CoverageExtractor",
+    "CoverageNet",
+    "CoverageSettings",
+    "PRODUCTS",
+    "train_coverage",
+]

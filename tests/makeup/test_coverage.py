@@ -1,0 +1,164 @@
+"""The learned coverage (mkdata.makeup.coverage) and mkdata train coverage."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from mkdata.cli import app
+from mkdata.errors import ConfigError
+from mkdata.io.checkpoints import save_checkpoint
+from mkdata.makeup.coverage import (
+    PRODUCTS,
+    CoverageExample,
+    CoverageExtractor,
+    CoverageSettings,
+    train_coverage,
+)
+from mkdata.render.filters import gaussian_blur2d
+from mkdata.synthetic import skin_albedo
+from mkdata.uv.layout import rasterize_layout
+
+TINY = str(Path(__file__).resolve().parents[1] / "data" / "tiny-pipeline.toml")
+BLUSH = torch.tensor([0.75, 0.2, 0.25])
+
+
+@pytest.fixture(scope="module")
+def raster(layout):
+    return rasterize_layout(layout, 64)
+
+
+def _blush(bare: torch.Tensor, raster, opacity: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """A pink blush over the cheeks of a bare albedo: (painted albedo, (3, N, N) coverage)."""
+    cheeks = gaussian_blur2d(raster.masks["cheeks"].float()[None, None], 1.5)[0, 0]
+    o = (opacity * cheeks * raster.covered).clamp(0, 1)
+    painted = (1 - o) * bare + o * BLUSH[:, None, None]
+    coverage = torch.zeros_like(bare)
+    coverage[PRODUCTS.index("blush")] = o
+    return painted, coverage
+
+
+def _faces(raster, seeds, opacity=0.3):
+    out = []
+    for seed in seeds:
+        bare = skin_albedo(raster, np.random.default_rng(seed))
+        vis = torch.ones(bare.shape[-2:])
+        out.append(CoverageExample(bare, vis, torch.zeros_like(bare), f"f{seed}", False))
+        painted, cov = _blush(bare, raster, opacity)
+        out.append(CoverageExample(painted, vis, cov, f"f{seed}", True))
+    return out
+
+
+SMALL = CoverageSettings(uv_size=32, width=8, steps=250, batch_size=6, lr=3e-3)
+
+
+@pytest.fixture(scope="module")
+def trained(raster):
+    return train_coverage(_faces(raster, range(6)), raster, SMALL, about={"test": True})
+
+
+def test_it_learns_a_blush_on_faces_it_did_not_see_and_leaves_bare_ones_bare(raster, trained):
+    extractor = CoverageExtractor(trained)
+    cheeks = raster.masks["cheeks"]
+    blush = PRODUCTS.index("blush")
+    for example in _faces(raster, (100, 101)):
+        found = extractor.coverage(example.albedo, raster, example.visibility)[blush]
+        if example.painted:
+            truth = example.coverage[blush]
+            recall = float(torch.minimum(found, truth)[cheeks].sum() / truth[cheeks].sum())
+            assert recall > 0.6, recall
+        else:
+            assert float(found[raster.masks["skin"]].mean()) < 0.02
+    assert trained["about"]["faces"] == 6 and trained["about"]["painted"] == 6
+
+
+def test_the_extraction_blends_back_exactly_and_removes_the_blush(raster, trained):
+    extractor = CoverageExtractor(trained)
+    bare = skin_albedo(raster, np.random.default_rng(200))
+    painted, _ = _blush(bare, raster, 0.35)
+    made = extractor.extract(painted, raster)
+    face = raster.covered
+    blend = made.alpha * made.bare + (1 - made.alpha) * made.makeup
+    assert torch.allclose(blend[:, face], painted[:, face], atol=1e-4)
+    assert float(made.alpha.min()) >= 0 and float(made.alpha.max()) <= 1
+    cheeks = raster.masks["cheeks"]
+    before = (painted - bare)[:, cheeks].abs().mean()
+    after = (made.bare - bare)[:, cheeks].abs().mean()
+    assert after < 0.5 * before, (float(after), float(before))
+
+
+def test_a_checkpoint_file_round_trips_and_bad_ones_are_one_line_errors(raster, trained, tmp_path):
+    from mkdata.steps.extract import load_extractor
+
+    path = save_checkpoint(tmp_path / "coverage.pt", trained)
+    loaded = load_extractor(str(path))
+    assert isinstance(loaded, CoverageExtractor) and loaded.name == "coverage:coverage.pt"
+    albedo = skin_albedo(raster, np.random.default_rng(5))
+    assert torch.equal(
+        loaded.coverage(albedo, raster), CoverageExtractor(trained).coverage(albedo, raster)
+    )
+    # another layout, a truncated file, a file of code
+    other = dict(trained, uv_layout="flame2020")
+    with pytest.raises(ConfigError, match="layout"):
+        CoverageExtractor(other).extract(albedo, raster)
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ConfigError, match="broken.pt"):
+        load_extractor(str(broken))
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            import os
+
+            return (os.system, (f"touch {marker}",))
+
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "mkdata-coverage-v1", "net": Payload()}, evil)
+    with pytest.raises(ConfigError, match="refused unread"):
+        load_extractor(str(evil))
+    assert not marker.exists()
+
+
+def test_training_needs_bare_and_painted_faces(raster):
+    faces = _faces(raster, (1,))
+    with pytest.raises(ConfigError, match="bare faces and painted"):
+        train_coverage([e for e in faces if e.painted], raster, SMALL)
+
+
+def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portraits, tmp_path):
+    folder = tmp_path / "bare"
+    folder.mkdir()
+    shutil.copy(portraits["grace_hopper"], folder / "hopper.jpg")
+    ckpt = tmp_path / "coverage.pt"
+    args = ["train", "coverage", str(folder), "-o", str(ckpt), "--pipeline", TINY]
+    result = CliRunner().invoke(app, [*args, "--looks", "1", "--steps", "3"])
+    assert result.exit_code == 0, result.output
+    work = tmp_path / "coverage-cases"
+    assert (work / "hopper-bare" / "materials.exr").is_file()
+    assert (work / "hopper-look0" / "materials.exr").is_file()
+    # the painted opacity went into UV space over the product's region
+    from mkdata.apps.portrait import load_portrait
+    from mkdata.config import load_pipeline
+    from mkdata.evaluation.painted_looks import painted_examples
+
+    examples, about = painted_examples(folder, work, config=load_pipeline(TINY), looks=1)
+    assert [e.painted for e in examples] == [False, True] and about["look_seed"] == 1
+    raster = load_portrait(work / "hopper-look0", require_makeup=False).raster
+    lips = examples[1].coverage[PRODUCTS.index("lipstick")]
+    inside = lips[raster.masks["lips"]].sum() / lips.sum()
+    assert float(inside) > 0.7 and float(lips.max()) > 0.5
+    assert float(examples[0].coverage.abs().max()) == 0
+    # the checkpoint is an extractor
+    result = CliRunner().invoke(
+        app, ["extract", str(work / "hopper-look0"), "--extractor", str(ckpt)]
+    )
+    assert result.exit_code == 0, result.output
+    # bad input: one line, before any work
+    result = CliRunner().invoke(app, ["train", "coverage", str(tmp_path / "none"), "-o", "x.pt"])
+    assert result.exit_code == 2 and "not a folder" in result.output
