@@ -221,20 +221,17 @@ def eval_removal(
         share_cpus(threads)
         from mkdata.config import load_pipeline
         from mkdata.dataset.bare_subspaces import resolve_extractor_spec
-        from mkdata.evaluation.removal import bare_portraits, evaluate_removal
+        from mkdata.evaluation.removal import checked_bare_portraits, evaluate_removal
 
         check_composite(composite)
-        if not folder.is_dir():
-            raise MkdataError("not a folder", folder)
-        if not bare_portraits(folder):
-            raise MkdataError("no portraits in this folder", folder)
+        paths = checked_bare_portraits(folder)
         if looks < 1:
             raise MkdataError(f"--looks must be >= 1, got {looks}")
         dev = resolve_device(device)
         config = load_pipeline(pipeline)
         extractor = resolve_extractor_spec(extractor)
         work = output.with_name(output.stem + "-cases")
-        n = len(bare_portraits(folder)[:limit]) * looks
+        n = len(paths[:limit]) * looks
         with _progress_bar("eval removal") as bar:
             task = bar.add_task("eval", total=n, last="")
             report = evaluate_removal(

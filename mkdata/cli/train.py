@@ -179,15 +179,12 @@ def train_coverage_command(
         share_cpus(threads)
         from mkdata.config import load_pipeline
         from mkdata.evaluation.painted_looks import painted_examples
-        from mkdata.evaluation.removal import bare_portraits
+        from mkdata.evaluation.removal import checked_bare_portraits
         from mkdata.io.checkpoints import save_checkpoint
         from mkdata.makeup.coverage import CoverageSettings, train_coverage
         from mkdata.uv.layout import load_layout, rasterize_layout
 
-        if not folder.is_dir():
-            raise MkdataError("not a folder", folder)
-        if not bare_portraits(folder):
-            raise MkdataError("no portraits in this folder", folder)
+        paths = checked_bare_portraits(folder)
         if looks < 1 or steps < 1:
             raise MkdataError(f"--looks and --steps must be >= 1, got {looks} and {steps}")
         if output.is_dir():
@@ -195,7 +192,7 @@ def train_coverage_command(
         dev = resolve_device(device)
         config = load_pipeline(pipeline)
         work = work or output.with_name(output.stem + "-cases")
-        n = len(bare_portraits(folder)[:limit]) * (looks + 1)
+        n = len(paths[:limit]) * (looks + 1)
         columns = (BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[last]}"))
         with Progress(
             TextColumn("paint + run"), *columns, TimeElapsedColumn(), console=console

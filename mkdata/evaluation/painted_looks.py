@@ -19,12 +19,10 @@ import torch
 from mkdata.errors import MkdataError
 from mkdata.evaluation.removal import (
     PRODUCTS,
-    _read_linear,
     _run,
+    bare_case,
     bare_portraits,
-    face_regions,
     paint_case,
-    photo_shading,
     preset_detector,
 )
 from mkdata.makeup.coverage import PRODUCTS as COVERAGE_PRODUCTS
@@ -59,8 +57,6 @@ def painted_examples(
     """Paint, decompose and map ``looks`` looks on every bare portrait of ``folder`` (see the
     module docstring); returns the examples (the bare face first, then its looks) and a record of
     what they were made from. ``progress(done, total, name)`` after each run."""
-    from mkdata.io.images import load_image, save_png_srgb
-
     assert tuple(COVERAGE_PRODUCTS) == tuple(PRODUCTS)
     paths = bare_portraits(folder)[:limit]
     if not paths:
@@ -71,17 +67,11 @@ def painted_examples(
     with preset_detector(config) as detector:
         for path in paths:
             try:
-                image = load_image(path)
-                geometry = detector.detect(image.srgb8, source=str(path))
+                bare, regions, shading, bare_png = bare_case(path, work, detector)
             except (MkdataError, ValueError) as exc:
                 skipped.append({"source_path": str(path), "reason": str(exc)})
                 done += looks + 1
                 continue
-            regions = face_regions(geometry.vertices, image.linear.shape[:2])
-            shading = photo_shading(image.linear, regions)
-            bare_png = work / f"{path.stem}-bare.png"
-            save_png_srgb(bare_png, image.linear)
-            bare = _read_linear(bare_png)
             cases = [(f"{path.stem}-bare", bare_png, None)]
             for k in range(looks):
                 name, _, _, opacities = paint_case(

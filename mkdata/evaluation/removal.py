@@ -421,6 +421,19 @@ def bare_portraits(folder: Path) -> list[Path]:
     return sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
+def checked_bare_portraits(folder: Path) -> list[Path]:
+    """:func:`bare_portraits` of a folder the user named; a one-line error when it is not a
+    folder or holds no portraits."""
+    from mkdata.errors import MkdataError
+
+    if not folder.is_dir():
+        raise MkdataError("not a folder", folder)
+    paths = bare_portraits(folder)
+    if not paths:
+        raise MkdataError("no portraits in this folder", folder)
+    return paths
+
+
 def evaluate_removal(
     folder: Path,
     work: Path,
@@ -442,7 +455,6 @@ def evaluate_removal(
     from mkdata.apps.write import write_edit
     from mkdata.errors import MkdataError
     from mkdata.evaluation.synthetic import summarise
-    from mkdata.io.images import load_image, save_png_srgb
     from mkdata.render.render_back import texture_at_pixels
 
     paths = bare_portraits(folder)[:limit]
@@ -453,17 +465,11 @@ def evaluate_removal(
     with preset_detector(config) as detector:
         for path in paths:
             try:
-                image = load_image(path)
-                geometry = detector.detect(image.srgb8, source=str(path))
+                bare, regions, shading, bare_png = bare_case(path, work, detector)
             except (MkdataError, ValueError) as exc:
                 skipped.append({"source_path": str(path), "reason": str(exc)})
                 done += looks
                 continue
-            regions = face_regions(geometry.vertices, image.linear.shape[:2])
-            shading = photo_shading(image.linear, regions)
-            bare_png = work / f"{path.stem}-bare.png"
-            save_png_srgb(bare_png, image.linear)  # the truth as the user's files hold it (8-bit)
-            bare = _read_linear(bare_png)
             false = None
             if false_makeup:
                 try:
@@ -557,6 +563,21 @@ def preset_detector(config):
         max_faces=settings.max_faces,
         max_outside=settings.max_outside,
     )
+
+
+def bare_case(path: Path, work: Path, detector) -> tuple[np.ndarray, FaceRegions, np.ndarray, Path]:
+    """Detect the face of the bare portrait ``path`` and write it to ``work/STEM-bare.png``;
+    returns the photo as that PNG holds it (linear: the truth as the user's files hold it, 8-bit),
+    where each product goes, the photo's shading S and the PNG's path."""
+    from mkdata.io.images import load_image, save_png_srgb
+
+    image = load_image(path)
+    geometry = detector.detect(image.srgb8, source=str(path))
+    regions = face_regions(geometry.vertices, image.linear.shape[:2])
+    shading = photo_shading(image.linear, regions)
+    bare_png = work / f"{path.stem}-bare.png"
+    save_png_srgb(bare_png, image.linear)
+    return _read_linear(bare_png), regions, shading, bare_png
 
 
 def paint_case(

@@ -54,12 +54,23 @@ def _faces(raster, seeds, opacity=0.3):
     return out
 
 
-SMALL = CoverageSettings(uv_size=32, width=8, steps=250, batch_size=6, lr=3e-3)
+SMALL = CoverageSettings(uv_size=32, width=8, steps=250, batch_size=6, lr=1e-3)
 
 
 @pytest.fixture(scope="module")
 def trained(raster):
-    return train_coverage(_faces(raster, range(6)), raster, SMALL, about={"test": True})
+    """Trained with torch's threads held at one: another mkdata process taking a CPU seat would
+    change them mid-training (mkdata.runtime.rebalance), and with them the float order. (At
+    lr 3e-3 this small net found the blush at 2 threads and collapsed to "no makeup anywhere" at
+    1; at 1e-3 it finds it at both.)"""
+    from mkdata import runtime
+
+    previous = runtime._SHARE.fixed
+    runtime.share_cpus(threads=1)
+    try:
+        return train_coverage(_faces(raster, range(6)), raster, SMALL, about={"test": True})
+    finally:
+        runtime._SHARE.fixed = previous
 
 
 def test_it_learns_a_blush_on_faces_it_did_not_see_and_leaves_bare_ones_bare(raster, trained):
