@@ -52,9 +52,16 @@ eval: $(STAMP)
 	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview -o bench-results/removal_preview_ladn-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview -o bench-results/removal_preview_wild-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample -o bench-results/removal_eg2023_wild-sample.json
-	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview -o bench-results/removal_preview_mt-sample.json
+	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 -o bench-results/removal_preview_mt-sample.json
+	# the learned coverage: trained on one collection's painted runs (those above), measured on the others
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --seed 0 --looks 3 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt.pt
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --seed 0 --looks 1 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn.pt
+	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/coverage-mt.pt -o bench-results/removal_coverage_ladn-sample.json
+	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/coverage-mt.pt -o bench-results/removal_coverage_wild-sample.json
+	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 --extractor bench-results/coverage-ladn.pt -o bench-results/removal_coverage_mt-sample.json
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_preview_mt-sample.json bench-results/removal_preview_ladn-sample.json bench-results/removal_preview_wild-sample.json --out bench-results/removal_bounds.json
 	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --out bench-results/real_makeup_coverage.json
+	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --extractor bench-results/coverage-ladn.pt --out bench-results/real_makeup_coverage_learned.json
 	$(BIN)/python benchmarks/refine_schedules.py --folder ladn-sample --limit 10 --out bench-results/refine_schedules_ladn.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).
