@@ -61,7 +61,8 @@ eval: $(STAMP)
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 --extractor bench-results/coverage-ladn.pt -o bench-results/removal_coverage_mt-sample.json
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_preview_mt-sample.json bench-results/removal_preview_ladn-sample.json bench-results/removal_preview_wild-sample.json --out bench-results/removal_bounds.json
 	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --out bench-results/real_makeup_coverage.json
-	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --extractor bench-results/coverage-ladn.pt --out bench-results/real_makeup_coverage_learned.json
+	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_mt-dataset --extractor bench-results/coverage-ladn.pt --out bench-results/real_makeup_coverage_learned_mt.json
+	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_ladn-dataset --extractor bench-results/coverage-mt.pt --out bench-results/real_makeup_coverage_learned_ladn.json
 	$(BIN)/python benchmarks/refine_schedules.py --folder ladn-sample --limit 10 --out bench-results/refine_schedules_ladn.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).
