@@ -80,7 +80,8 @@ def painted_examples(
                 cases.append((name, work / f"{name}.png", opacities))
             for name, png, opacities in cases:
                 try:
-                    portrait = _run(png, work / name, config, "prior", device, detector)
+                    # the decomposition only: a run already there is not extracted again
+                    portrait = _run(png, work / name, config, None, device, detector)
                 except MkdataError as exc:
                     skipped.append({"source_path": str(path), "case": name, "reason": str(exc)})
                     done += 1

@@ -602,10 +602,12 @@ def paint_case(
     return name, look, _read_linear(work / f"{name}.png"), opacities
 
 
-def _run(image: Path, run_dir: Path, config, extractor: str, device: str, detector=None):
+def _run(image: Path, run_dir: Path, config, extractor: str | None, device: str, detector=None):
     """``mkdata run IMAGE -o RUN_DIR``, or, when RUN_DIR already holds the decomposition of the
     same image file under the same preset (``eval-key.json``), ``mkdata extract RUN_DIR`` alone:
-    an extractor is evaluated again without decomposing every portrait again."""
+    an extractor is evaluated again without decomposing every portrait again. ``extractor=None``:
+    only the decomposition is wanted; one already there is read as it is (a new run extracts
+    with ``prior``)."""
     import json
 
     from mkdata.apps.portrait import load_portrait
@@ -620,15 +622,16 @@ def _run(image: Path, run_dir: Path, config, extractor: str, device: str, detect
         and (run_dir / "materials.exr").is_file()
         and json.loads(key_path.read_text()) == key
     ):
+        if extractor is None:
+            return load_portrait(run_dir, require_makeup=False)
         extract_materials(run_dir, extractor=extractor)
     else:
+        spec = extractor or "prior"
         write_run(
-            run_portrait(
-                image, config=config, extractor=extractor, device=device, detector=detector
-            ),
+            run_portrait(image, config=config, extractor=spec, device=device, detector=detector),
             run_dir,
             config=config,
-            extractor=extractor,
+            extractor=spec,
         )
         key_path.write_text(json.dumps(key))
     return load_portrait(run_dir)

@@ -329,7 +329,8 @@ class CoverageExtractor:
         self.name = name or (
             f"coverage:{Path(checkpoint).name}" if not isinstance(checkpoint, dict) else "coverage"
         )
-        self._static: dict = {}
+        self._static: dict = {}  # (layout, size) -> the network's constant inputs, made once
+        self._grown: dict = {}  # (layout, N, device) -> the grown product regions at N
 
     def coverage(
         self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None
@@ -371,7 +372,10 @@ class CoverageExtractor:
         learned = self.coverage(albedo, raster, visibility)
         prior, _ = self.prior.bare_prior(albedo, raster, exclude=learned.amax(0))
         n = albedo.shape[-1]
-        grown = allowed_regions(raster, n).to(albedo.device) > 0
+        key = (raster.layout.name, n, str(albedo.device))
+        if key not in self._grown:
+            self._grown[key] = allowed_regions(raster, n).to(albedo.device) > 0
+        grown = self._grown[key]
         region = grown.any(0)
         coverage = torch.where(region, learned.amax(0), 1 - base.alpha[0]) * face
         makeup = base.makeup.clone()

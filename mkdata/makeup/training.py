@@ -279,9 +279,12 @@ def train_extractor(
 class LearnedExtractor:
     """A trained E loaded from a checkpoint; ``extract(albedo, raster)`` -> :class:`MadeUp`."""
 
-    def __init__(self, path: str | Path, device: str = "cpu") -> None:
+    def __init__(self, path: str | Path, device: str = "cpu", state: dict | None = None) -> None:
         path = Path(path)
-        state = _load_checkpoint(path, device)
+        if state is None:
+            state = _load_checkpoint(path, device)
+        elif state.get("format") != CHECKPOINT_FORMAT:  # read already (load_extractor)
+            raise ConfigError("not an mkdata extractor checkpoint", path)
         self.settings = TrainSettings(**state["settings"])
         self.uv_layout = state["uv_layout"]
         self.name = str(path)

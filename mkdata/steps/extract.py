@@ -73,7 +73,7 @@ def load_extractor(spec: str = "prior", device: str = "cpu"):
     state = read_checkpoint(path, device="cpu", what="extractor checkpoint")
     if state.get("format") == CHECKPOINT_FORMAT:
         return CoverageExtractor(state, device=device, name=f"coverage:{path.name}")
-    return LearnedExtractor(path, device=device)
+    return LearnedExtractor(path, device=device, state=state)
 
 
 def made_up_layers(made: MadeUp) -> dict[str, np.ndarray]:

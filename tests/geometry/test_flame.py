@@ -164,16 +164,13 @@ def test_pipeline_and_dataset_in_flame_uv_space(flame_dir, portraits, tmp_path, 
 
 @pytest.fixture
 def fixed_threads():
-    """Hold torch's threads fixed for one test: otherwise another mkdata process taking a seat
-    mid-fit changes them (mkdata.runtime.rebalance), and with them the float order of the fit and
-    its result (the photometric test below: error ratio 0.74-0.79 at a fixed 1 or 2 threads,
-    0.82-0.92 with a process starting and leaving during the fit)."""
-    from mkdata import runtime
+    """Hold torch's threads fixed for one test (the photometric test below: error ratio
+    0.74-0.79 at a fixed 1 or 2 threads, 0.82-0.92 with a process starting and leaving during the
+    fit)."""
+    from tests.threads import held_threads
 
-    previous = runtime._SHARE.fixed
-    runtime.share_cpus(threads=torch.get_num_threads())
-    yield
-    runtime._SHARE.fixed = previous
+    with held_threads(torch.get_num_threads()):
+        yield
 
 
 def test_photometric_refinement_improves_a_noisy_landmark_fit(model, fixed_threads):

@@ -63,14 +63,10 @@ def trained(raster):
     change them mid-training (mkdata.runtime.rebalance), and with them the float order. (At
     lr 3e-3 this small net found the blush at 2 threads and collapsed to "no makeup anywhere" at
     1; at 1e-3 it finds it at both.)"""
-    from mkdata import runtime
+    from tests.threads import held_threads
 
-    previous = runtime._SHARE.fixed
-    runtime.share_cpus(threads=1)
-    try:
+    with held_threads(1):
         return train_coverage(_faces(raster, range(6)), raster, SMALL, about={"test": True})
-    finally:
-        runtime._SHARE.fixed = previous
 
 
 def test_it_learns_a_blush_on_faces_it_did_not_see_and_leaves_bare_ones_bare(raster, trained):
