@@ -29,7 +29,7 @@ SCRIPT = textwrap.dedent("""
     # the heap grows to its working size
     refine(target, face, coarse, RefineSettings(stages=((n, 3),)))
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    refine(target, face, coarse, RefineSettings(stages=((n, 10),)))
+    refine(target, face, coarse, RefineSettings(stages=((n, 20),)))
     print(applied, allocator_setting(), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """)
 
@@ -46,8 +46,9 @@ def test_keep_freed_memory_stops_the_page_faults_of_a_refinement():
     applied, setting, kept = _faults("keep")
     _, default_setting, default = _faults("default")
     assert (applied, setting, default_setting) == ("True", "keep-freed", "default")
-    # 10 iterations at 512: by default tens of thousands of pages are faulted in anew (80,000 to
-    # 125,000 measured here), kept: about 8,000 in all
+    # 20 iterations at 512: by default the pages are faulted in anew on every iteration (150,000
+    # to 215,000 measured here; with 10 iterations one clean-clone run read only 24,730), kept:
+    # about 8,000 in all, however many iterations
     assert default > 30_000
     assert kept < default / 4
 

@@ -162,6 +162,12 @@ def train_coverage_command(
         "preview", "--pipeline", help="preset the portraits are decomposed with"
     ),
     looks: int = typer.Option(3, "--looks", help="painted looks per portrait"),
+    painter: str = typer.Option(
+        "wide",
+        "--painter",
+        help="wide: drawn shapes, colours and opacities far wider than the evaluation's, with "
+        "eyeliner; eval: the looks mkdata eval removal paints",
+    ),
     seed: int = typer.Option(
         1, "--seed", help="seed of the looks (mkdata eval removal paints with seed 0)"
     ),
@@ -204,6 +210,7 @@ def train_coverage_command(
                 config=config,
                 looks=looks,
                 seed=seed,
+                painter=painter,
                 limit=limit,
                 device=dev,
                 progress=lambda i, t, name: bar.update(task, completed=i, last=name),

@@ -1,12 +1,14 @@
 """Training examples for the learned coverage: looks painted on bare portraits, decomposed.
 
-For every bare portrait of a folder, the bare photo and ``looks`` painted versions of it (the
-image-space painting of :mod:`mkdata.evaluation.removal`: lipstick, eyeshadow and blush with the
-photo's own shading, from the documented product ranges) go through the real ``mkdata run`` path;
-each run's refined albedo, with the painted opacity of each product mapped into its UV space, is a
-:class:`~mkdata.makeup.coverage.CoverageExample`. The work folder has the layout of ``mkdata eval
-removal``'s cases (``NAME-bare/``, ``NAME-lookK/``), and a run already there for the same image file
-and preset is reused.
+For every bare portrait of a folder, the bare photo and ``looks`` painted versions of it go through
+the real ``mkdata run`` path; each run's refined albedo, with the painted opacity of each product
+mapped into its UV space, is a :class:`~mkdata.makeup.coverage.CoverageExample`. Two painters
+(both image space, the photo's own shading): ``wide`` (:mod:`mkdata.evaluation.training_looks`,
+the default: drawn shapes, colours and opacities far wider than the evaluation's, with eyeliner)
+and ``eval`` (the looks ``mkdata eval removal`` paints, :mod:`mkdata.evaluation.removal`). The
+work folder has the layout of ``mkdata eval removal``'s cases (``NAME-bare/``, ``NAME-lookK/`` for
+``eval``, ``NAME-wideK/`` for ``wide``), and a run already there for the same image file and preset
+is reused.
 """
 
 from __future__ import annotations
@@ -25,8 +27,11 @@ from mkdata.evaluation.removal import (
     paint_case,
     preset_detector,
 )
+from mkdata.evaluation.training_looks import paint_training_case
 from mkdata.makeup.coverage import PRODUCTS as COVERAGE_PRODUCTS
 from mkdata.makeup.coverage import CoverageExample
+
+PAINTERS = ("wide", "eval")
 
 
 def uv_map(portrait, image_map: np.ndarray) -> torch.Tensor:
@@ -50,6 +55,7 @@ def painted_examples(
     config,
     looks: int = 3,
     seed: int = 1,
+    painter: str = "wide",
     limit: int | None = None,
     device: str = "cpu",
     progress=None,
@@ -58,6 +64,8 @@ def painted_examples(
     module docstring); returns the examples (the bare face first, then its looks) and a record of
     what they were made from. ``progress(done, total, name)`` after each run."""
     assert tuple(COVERAGE_PRODUCTS) == tuple(PRODUCTS)
+    if painter not in PAINTERS:
+        raise MkdataError(f"unknown painter {painter!r} (one of {', '.join(PAINTERS)})")
     paths = bare_portraits(folder)[:limit]
     if not paths:
         raise MkdataError("no portraits here", folder)
@@ -74,9 +82,14 @@ def painted_examples(
                 continue
             cases = [(f"{path.stem}-bare", bare_png, None)]
             for k in range(looks):
-                name, _, _, opacities = paint_case(
-                    work, path, bare, regions, shading, seed=seed, look_index=k
-                )
+                if painter == "wide":
+                    name, opacities = paint_training_case(
+                        work, path, bare, regions, shading, seed=seed, look_index=k
+                    )
+                else:
+                    name, _, _, opacities = paint_case(
+                        work, path, bare, regions, shading, seed=seed, look_index=k
+                    )
                 cases.append((name, work / f"{name}.png", opacities))
             for name, png, opacities in cases:
                 try:
@@ -107,6 +120,7 @@ def painted_examples(
         "folder": str(folder),
         "pipeline": config.name,
         "looks_per_face": looks,
+        "painter": painter,
         "look_seed": seed,
         "skipped": len(skipped),
     }

@@ -251,6 +251,7 @@ class FaceRegions:
     products: dict
     features: np.ndarray  # lips, eye openings and brows: not skin for the shading estimate
     face_width: float
+    landmarks: np.ndarray  # (468, 2) pixels, what the maps were drawn from
 
 
 def face_regions(landmarks: np.ndarray, size: tuple[int, int]) -> FaceRegions:
@@ -298,7 +299,7 @@ def face_regions(landmarks: np.ndarray, size: tuple[int, int]) -> FaceRegions:
             ).clip(0, 1)
         products[name] = np.clip(soft, 0, 1).astype(np.float32)
     features = np.clip(_polygon(p[list(LIPS_OUTER)], size) + openings + brows, 0, 1)
-    return FaceRegions(face, products, features, width)
+    return FaceRegions(face, products, features, width, p)
 
 
 def photo_shading(linear: np.ndarray, regions: FaceRegions) -> np.ndarray:

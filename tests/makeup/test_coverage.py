@@ -148,7 +148,7 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     assert result.exit_code == 0, result.output
     work = tmp_path / "coverage-cases"
     assert (work / "hopper-bare" / "materials.exr").is_file()
-    assert (work / "hopper-look0" / "materials.exr").is_file()
+    assert (work / "hopper-wide0" / "materials.exr").is_file()  # the wide painter by default
     # the painted opacity went into UV space over the product's region
     from mkdata.apps.portrait import load_portrait
     from mkdata.config import load_pipeline
@@ -156,16 +156,20 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
 
     examples, about = painted_examples(folder, work, config=load_pipeline(TINY), looks=1)
     assert [e.painted for e in examples] == [False, True] and about["look_seed"] == 1
-    raster = load_portrait(work / "hopper-look0", require_makeup=False).raster
+    assert about["painter"] == "wide"
+    raster = load_portrait(work / "hopper-wide0", require_makeup=False).raster
     lips = examples[1].coverage[PRODUCTS.index("lipstick")]
     inside = lips[raster.masks["lips"]].sum() / lips.sum()
-    assert float(inside) > 0.7 and float(lips.max()) > 0.5
+    assert float(inside) > 0.7 and float(lips.max()) > 0.25
     assert float(examples[0].coverage.abs().max()) == 0
     # the checkpoint is an extractor
     result = CliRunner().invoke(
-        app, ["extract", str(work / "hopper-look0"), "--extractor", str(ckpt)]
+        app, ["extract", str(work / "hopper-wide0"), "--extractor", str(ckpt)]
     )
     assert result.exit_code == 0, result.output
     # bad input: one line, before any work
     result = CliRunner().invoke(app, ["train", "coverage", str(tmp_path / "none"), "-o", "x.pt"])
     assert result.exit_code == 2 and "not a folder" in result.output
+    result = CliRunner().invoke(app, [*args, "--painter", "uv"])
+    assert result.exit_code == 2 and "unknown painter 'uv'" in result.output
+    assert not (work / "hopper-uv0").exists()
