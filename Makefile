@@ -53,16 +53,28 @@ eval: $(STAMP)
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview -o bench-results/removal_preview_wild-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample -o bench-results/removal_eg2023_wild-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 -o bench-results/removal_preview_mt-sample.json
-	# the learned coverage: trained on one collection's painted runs (those above), measured on the others
-	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --seed 0 --looks 3 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt.pt
-	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --seed 0 --looks 1 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn.pt
-	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/coverage-mt.pt -o bench-results/removal_coverage_ladn-sample.json
-	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/coverage-mt.pt -o bench-results/removal_coverage_wild-sample.json
-	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 --extractor bench-results/coverage-ladn.pt -o bench-results/removal_coverage_mt-sample.json
+	# the learned coverage: trained on one collection's bare faces (the bare runs above are reused),
+	# measured on the others; the wide painter (default) and the evaluation's own looks (--painter eval)
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt.pt
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn.pt
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --painter eval --seed 0 --looks 3 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt-eval-painter.pt
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --painter eval --seed 0 --looks 1 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn-eval-painter.pt
+	for m in coverage coverage-eval-painter; do \
+	  c=$${m#coverage}; \
+	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/coverage-mt$$c.pt -o bench-results/removal_$${m}_ladn-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/coverage-mt$$c.pt -o bench-results/removal_$${m}_wild-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 --extractor bench-results/coverage-ladn$$c.pt -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
+	done
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_preview_mt-sample.json bench-results/removal_preview_ladn-sample.json bench-results/removal_preview_wild-sample.json --out bench-results/removal_bounds.json
-	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_mt-dataset bench-results/eval_real_ladn-dataset --out bench-results/real_makeup_coverage.json
-	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_mt-dataset --extractor bench-results/coverage-ladn.pt --out bench-results/real_makeup_coverage_learned_mt.json
-	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/eval_real_ladn-dataset --extractor bench-results/coverage-mt.pt --out bench-results/real_makeup_coverage_learned_ladn.json
+	# real makeup: the made-up faces of preview builds (the coverage is trained on preview albedos)
+	$(BIN)/mkdata build $(SHARED)/mt-sample -o bench-results/mt-preview-dataset --pipeline preview --workers 2
+	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-preview-dataset --pipeline preview --workers 2
+	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset bench-results/ladn-preview-dataset --out bench-results/real_makeup_coverage.json
+	for m in coverage coverage-eval-painter; do \
+	  c=$${m#coverage}; \
+	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/coverage-ladn$$c.pt --out bench-results/real_makeup_$${m}_mt.json && \
+	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/coverage-mt$$c.pt --out bench-results/real_makeup_$${m}_ladn.json || exit 1; \
+	done
 	$(BIN)/python benchmarks/refine_schedules.py --folder ladn-sample --limit 10 --out bench-results/refine_schedules_ladn.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).
