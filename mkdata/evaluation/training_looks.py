@@ -43,6 +43,7 @@ from mkdata.evaluation.removal import (
     FaceRegions,
     _polygon,
     _resample,
+    hash_name,
 )
 
 #: extra sRGB 8-bit colours beyond the evaluation's palettes, per product
@@ -245,7 +246,6 @@ def paint_training_case(
     """Paint training look ``look_index`` of ``path`` (drawn from ``seed``, the file name and the
     index) and write it to ``work/STEM-wideK.png``; returns the case name and each product's
     opacity map."""
-    from mkdata.evaluation.removal import hash_name
     from mkdata.io.images import save_png_srgb
 
     look = sample_training_look(np.random.default_rng([seed, hash_name(path.name), look_index, 7]))
