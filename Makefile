@@ -57,8 +57,8 @@ eval: $(STAMP)
 	# measured on the others; the wide painter (default) and the evaluation's own looks (--painter eval)
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt.pt
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn.pt
-	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --painter eval --seed 0 --looks 3 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt-eval-painter.pt
-	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --painter eval --seed 0 --looks 1 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn-eval-painter.pt
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --painter eval --seed 0 --looks 3 --steps 1500 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt-eval-painter.pt
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --painter eval --seed 0 --looks 1 --steps 1500 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn-eval-painter.pt
 	for m in coverage coverage-eval-painter; do \
 	  c=$${m#coverage}; \
 	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/coverage-mt$$c.pt -o bench-results/removal_$${m}_ladn-sample.json && \

@@ -172,7 +172,7 @@ def train_coverage_command(
         1, "--seed", help="seed of the looks (mkdata eval removal paints with seed 0)"
     ),
     limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
-    steps: int = typer.Option(1500, "--steps", help="optimisation steps"),
+    steps: int = typer.Option(3000, "--steps", help="optimisation steps"),
     device: str = DEVICE,
     threads: Optional[int] = THREADS,
 ) -> None:

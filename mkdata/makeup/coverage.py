@@ -80,7 +80,7 @@ class CoverageSettings:
 
     uv_size: int = 128
     width: int = 16
-    steps: int = 1500
+    steps: int = 3000
     batch_size: int = 8
     lr: float = 2e-3
     bare_share: float = 0.25
