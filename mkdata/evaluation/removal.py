@@ -325,10 +325,16 @@ def paint_look(
     for name, colour in look.colours.items():
         o = regions.products[name] * look.opacities[name]
         opacities[name] = o.astype(np.float32)
-        out = (1 - o[..., None]) * out + o[..., None] * shading[..., None] * np.asarray(
-            colour, np.float32
-        )
+        out = paint_layer(out, o, shading, colour)
     return np.clip(out, 0, 1), opacities
+
+
+def paint_layer(
+    image: np.ndarray, opacity: np.ndarray, shading: np.ndarray, colour: np.ndarray
+) -> np.ndarray:
+    """One product over a linear image (H, W, 3): (1 - o) I + o S M, o and S (H, W), M (3,)."""
+    o = opacity[..., None]
+    return (1 - o) * image + o * shading[..., None] * np.asarray(colour, np.float32)
 
 
 def _rmse(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:

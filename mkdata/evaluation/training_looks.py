@@ -44,6 +44,7 @@ from mkdata.evaluation.removal import (
     _polygon,
     _resample,
     hash_name,
+    paint_layer,
 )
 
 #: extra sRGB 8-bit colours beyond the evaluation's palettes, per product
@@ -153,15 +154,14 @@ def training_regions(regions: FaceRegions, look: TrainingLook) -> dict:
     outer = p[list(LIPS_OUTER)]
     lips = np.clip(_polygon(_scaled(outer, s["lip_scale"]), size) - mouth, 0, 1)
     lips = gaussian_filter(lips, s["lip_edge"] * width)
+    yy, xx = np.mgrid[: size[0], : size[1]].astype(np.float32)
     if s["lip_ombre"]:
-        yy, xx = np.mgrid[: size[0], : size[1]].astype(np.float32)
         cx, cy = outer.mean(0)
         half = 0.5 * float(outer[:, 0].max() - outer[:, 0].min())
         lips = lips * np.clip(1.2 - np.hypot((xx - cx) / half, 2.5 * (yy - cy) / half), 0.2, 1)
     shadow = np.zeros(size, np.float32)
     liner = np.zeros(size, np.float32)
     openings = np.zeros(size, np.float32)
-    yy, xx = np.mgrid[: size[0], : size[1]].astype(np.float32)
     for eye in EYES.values():
         lid = p[list(eye["lid"])]
         brow = _resample(p[list(eye["brow"])], len(lid))
@@ -172,7 +172,8 @@ def training_regions(regions: FaceRegions, look: TrainingLook) -> dict:
             wing = lid[0] + s["shadow_wing"] * width * (out + np.array([0.0, -0.6]))
             lid = np.concatenate([wing[None], lid])
             top = np.concatenate([(wing + 0.3 * (top[0] - lid[1]))[None], top])
-        opening = _polygon(p[list(eye["opening"])], size)
+        opening_pts = p[list(eye["opening"])]
+        opening = _polygon(opening_pts, size)
         openings = np.maximum(openings, opening)
         lidded = np.clip(_polygon(np.concatenate([lid, top[::-1]]), size) - opening, 0, 1)
         if s["shadow_fade"]:  # dense at the lash line, fading towards the top edge
@@ -181,7 +182,6 @@ def training_regions(regions: FaceRegions, look: TrainingLook) -> dict:
             lidded = lidded * ramp
         shadow = np.maximum(shadow, lidded)
         if s["shadow_under"] > 0:
-            opening_pts = p[list(eye["opening"])]
             lower = opening_pts[: len(opening_pts) // 2 + 1]  # outer corner -> inner corner, below
             band = _band(lower, s["shadow_under"] * width, size, up=False)
             shadow = np.maximum(shadow, np.clip(band - opening, 0, 1) * s["shadow_under_opacity"])
@@ -223,10 +223,8 @@ def paint_training_look(
     for name in ("blush", "eyeshadow", "eyeliner", "lipstick"):
         if name not in layers:
             continue
-        o = (layers[name] * look.opacities[name]).astype(np.float32)
-        opacity[name] = o
-        colour = np.asarray(look.colours[name], np.float32)
-        out = (1 - o[..., None]) * out + o[..., None] * shading[..., None] * colour
+        opacity[name] = (layers[name] * look.opacities[name]).astype(np.float32)
+        out = paint_layer(out, opacity[name], shading, look.colours[name])
     if "eyeliner" in opacity:
         liner = opacity.pop("eyeliner")
         opacity["eyeshadow"] = 1 - (1 - opacity["eyeshadow"]) * (1 - liner)

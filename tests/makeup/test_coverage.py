@@ -160,6 +160,7 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     raster = load_portrait(work / "hopper-wide0", require_makeup=False).raster
     lips = examples[1].coverage[PRODUCTS.index("lipstick")]
     inside = lips[raster.masks["lips"]].sum() / lips.sum()
+    # (0.25: the wide painter's lipstick opacity is drawn from 0.3-0.95, the evaluation's 0.55-0.9)
     assert float(inside) > 0.7 and float(lips.max()) > 0.25
     assert float(examples[0].coverage.abs().max()) == 0
     # the checkpoint is an extractor
