@@ -122,11 +122,14 @@ def test_cli_eval_removal_runs_the_real_path_and_reuses_decompositions(portraits
     work = tmp_path / "removal-cases"
     assert (work / "hopper-look0" / "removed" / "edited.png").is_file()
     assert set(report["targets_met"]) >= {"painted_rmse_ratio", "lips_recall", "false_makeup"}
-    # the same looks again: the decompositions are reused, the scores are the same
+    # the same looks again, into another report with --work naming the first one's cases: the
+    # decompositions are reused, the scores are the same
     stamp = (work / "hopper-look0" / "geometry.json").stat().st_mtime_ns
-    result = runner.invoke(app, args)
+    other = tmp_path / "other.json"
+    result = runner.invoke(app, [*args[:-1], str(other), "--work", str(work)])
     assert result.exit_code == 0, result.output
-    again = json.loads(out.read_text())["cases"][0]
+    assert not (tmp_path / "other-cases").exists()
+    again = json.loads(other.read_text())["cases"][0]
     assert (work / "hopper-look0" / "geometry.json").stat().st_mtime_ns == stamp
     # re-extracted from the albedo as stored in materials.exr (half floats), not the one in memory
     assert again["painted_rmse"] == pytest.approx(case["painted_rmse"], abs=1e-3)
@@ -147,6 +150,11 @@ def test_cli_eval_removal_refuses_bad_input_before_work(tmp_path):
         app, ["eval", "removal", str(tmp_path), "--composite", "x", "-o", str(tmp_path / "r.json")]
     )
     assert result.exit_code == 2 and "--composite" in result.output
+    (tmp_path / "w").write_text("")
+    result = runner.invoke(
+        app, ["eval", "removal", str(tmp_path), "--work", str(tmp_path / "w"), "-o", "r.json"]
+    )
+    assert result.exit_code == 2 and "--work" in result.output
 
 
 def test_a_look_read_back_from_the_json_paints_the_same(hopper_regions):

@@ -91,8 +91,8 @@ def build(
     source_cache: Optional[Path] = typer.Option(
         None,
         "--source-cache",
-        help="SOURCE on an object store: where its local mirror goes "
-        "(default $MKDATA_CACHE/sources or ~/.cache/mkdata/sources)",
+        help="SOURCE on an object store: the cache folder its local mirror goes in, one "
+        "sub-folder per URL (default $MKDATA_CACHE/sources or ~/.cache/mkdata/sources)",
     ),
 ) -> None:
     """Build a UV makeup dataset: EXR materials, thumbnails and a Parquet catalog per sample."""

@@ -200,7 +200,7 @@ def eval_removal(
         ..., help="folder of bare portraits (its images/non-makeup/ when it has an MT-style layout)"
     ),
     output: Path = typer.Option(
-        ..., "-o", "--output", help="REPORT.json (the cases go beside it, in REPORT-cases/)"
+        ..., "-o", "--output", help="REPORT.json (the cases go in REPORT-cases/, or --work)"
     ),
     pipeline: str = PIPELINE,
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
@@ -208,6 +208,13 @@ def eval_removal(
     looks: int = typer.Option(1, "--looks", help="painted looks per portrait"),
     seed: int = typer.Option(0, "--seed"),
     limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
+    work: Optional[Path] = typer.Option(
+        None,
+        "--work",
+        help="where the painted photos, runs and sheets go (default: REPORT-cases/); runs "
+        "already there for the same image and preset are re-extracted in place (their edits "
+        "and sheets replaced), not decomposed again",
+    ),
     false_makeup: bool = typer.Option(
         True, "--false-makeup/--no-false-makeup", help="also run each unpainted portrait"
     ),
@@ -224,13 +231,15 @@ def eval_removal(
         from mkdata.evaluation.removal import checked_bare_portraits, evaluate_removal
 
         check_composite(composite)
+        work = work or output.with_name(output.stem + "-cases")
+        if work.exists() and not work.is_dir():
+            raise MkdataError("--work is a file, give a folder", work)
         paths = checked_bare_portraits(folder)
         if looks < 1:
             raise MkdataError(f"--looks must be >= 1, got {looks}")
         dev = resolve_device(device)
         config = load_pipeline(pipeline)
         extractor = resolve_extractor_spec(extractor)
-        work = output.with_name(output.stem + "-cases")
         n = len(paths[:limit]) * looks
         with _progress_bar("eval removal") as bar:
             task = bar.add_task("eval", total=n, last="")

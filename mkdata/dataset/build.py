@@ -148,8 +148,8 @@ class BuildOptions:
         commit_every_s: seconds between catalog commits while building.
         bare_min_faces, bare_components, bare_folds, bare_flip: the ``prior:dataset`` subspaces
             (:mod:`mkdata.dataset.bare_subspaces`).
-        source_cache: where the mirror of a source on an object store goes (None: the default of
-            :mod:`mkdata.dataset.sources`).
+        source_cache: the cache folder the mirror of a source on an object store goes in, one
+            sub-folder per URL (None: the default of :mod:`mkdata.dataset.sources`).
     """
 
     layout: str = "auto"

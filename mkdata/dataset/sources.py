@@ -37,9 +37,11 @@ def default_cache() -> Path:
 
 
 def mirror_folder(url: str, cache: str | Path | None = None) -> Path:
-    """Where the mirror of ``url`` lives (it need not exist yet)."""
+    """Where the mirror of ``url`` lives (it need not exist yet): a sub-folder of the cache named
+    by a digest of the URL, so that two sources never share one mirror (each mirror deletes the
+    files its source no longer holds)."""
     digest = hashlib.sha256(str(url).rstrip("/").encode()).hexdigest()[:16]
-    return Path(cache) if cache is not None else default_cache() / digest
+    return (Path(cache) if cache is not None else default_cache()) / digest
 
 
 def safe_relative(key: str, url: str) -> str:

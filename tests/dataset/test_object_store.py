@@ -288,3 +288,12 @@ def test_a_source_on_the_store_builds_the_same_dataset_as_its_folder(s3_server, 
         fetch_sample_file(url, "../escape.png", cache=tmp_path / "evil2")
     with pytest.raises(ConfigError, match="no files"):
         mirror_source("s3://mkdata-test/sources/none", tmp_path / "none")
+
+    # two sources given one --source-cache: each gets its own mirror, neither deletes the other's
+    fs.pipe_file("mkdata-test/sources/other/b.png", b"y")
+    shared = tmp_path / "shared-cache"
+    first = mirror_source(url, shared)
+    second = mirror_source("s3://mkdata-test/sources/other", shared)
+    assert first != second and first.parent == second.parent == shared
+    assert sorted(p.name for p in second.iterdir() if not p.name.startswith(".")) == ["b.png"]
+    assert (first / row["source_path"]).is_file()
