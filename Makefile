@@ -59,7 +59,10 @@ eval: $(STAMP)
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn.pt
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --painter eval --seed 0 --looks 3 --steps 1500 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt-eval-painter.pt
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --painter eval --seed 0 --looks 1 --steps 1500 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn-eval-painter.pt
-	for m in coverage coverage-eval-painter; do \
+	# both painters: the wide looks and the evaluation's own looks of the training collection
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --painter wide --painter eval:3:0 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt-mix.pt
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --painter wide --painter eval:1:0 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn-mix.pt
+	for m in coverage coverage-eval-painter coverage-mix; do \
 	  c=$${m#coverage}; \
 	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/coverage-mt$$c.pt -o bench-results/removal_$${m}_ladn-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/coverage-mt$$c.pt -o bench-results/removal_$${m}_wild-sample.json && \
@@ -70,7 +73,7 @@ eval: $(STAMP)
 	$(BIN)/mkdata build $(SHARED)/mt-sample -o bench-results/mt-preview-dataset --pipeline preview --workers 2
 	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-preview-dataset --pipeline preview --workers 2
 	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset bench-results/ladn-preview-dataset --out bench-results/real_makeup_coverage.json
-	for m in coverage coverage-eval-painter; do \
+	for m in coverage coverage-eval-painter coverage-mix; do \
 	  c=$${m#coverage}; \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/coverage-ladn$$c.pt --out bench-results/real_makeup_$${m}_mt.json && \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/coverage-mt$$c.pt --out bench-results/real_makeup_$${m}_ladn.json || exit 1; \

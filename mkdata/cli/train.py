@@ -162,15 +162,14 @@ def train_coverage_command(
         "preview", "--pipeline", help="preset the portraits are decomposed with"
     ),
     looks: int = typer.Option(3, "--looks", help="painted looks per portrait"),
-    painter: str = typer.Option(
-        "wide",
+    painter: list[str] = typer.Option(
+        ["wide"],
         "--painter",
-        help="wide: drawn shapes, colours and opacities far wider than the evaluation's, with "
-        "eyeliner; eval: the looks mkdata eval removal paints",
+        help="NAME[:LOOKS[:SEED]], repeatable (LOOKS and SEED default to --looks and --seed). "
+        "wide: drawn shapes, colours and opacities far wider than the evaluation's, with "
+        "eyeliner; eval: the looks mkdata eval removal paints (it paints with seed 0)",
     ),
-    seed: int = typer.Option(
-        1, "--seed", help="seed of the looks (mkdata eval removal paints with seed 0)"
-    ),
+    seed: int = typer.Option(1, "--seed", help="seed of the looks"),
     limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
     steps: int = typer.Option(3000, "--steps", help="optimisation steps"),
     device: str = DEVICE,
@@ -184,7 +183,7 @@ def train_coverage_command(
         check_output_file(output)
         share_cpus(threads)
         from mkdata.config import load_pipeline
-        from mkdata.evaluation.painted_looks import painted_examples
+        from mkdata.evaluation.painted_looks import mixed_examples, parse_painters
         from mkdata.evaluation.removal import checked_bare_portraits
         from mkdata.io.checkpoints import save_checkpoint
         from mkdata.makeup.coverage import CoverageSettings, train_coverage
@@ -193,24 +192,23 @@ def train_coverage_command(
         paths = checked_bare_portraits(folder)
         if looks < 1 or steps < 1:
             raise MkdataError(f"--looks and --steps must be >= 1, got {looks} and {steps}")
+        painters = parse_painters(painter, looks, seed)
         if output.is_dir():
             raise MkdataError("is a folder, give a file name", output)
         dev = resolve_device(device)
         config = load_pipeline(pipeline)
         work = work or output.with_name(output.stem + "-cases")
-        n = len(paths[:limit]) * (looks + 1)
+        n = len(paths[:limit]) * sum(k + 1 for _, k, _ in painters)
         columns = (BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[last]}"))
         with Progress(
             TextColumn("paint + run"), *columns, TimeElapsedColumn(), console=console
         ) as bar:
             task = bar.add_task("runs", total=n, last="")
-            examples, about = painted_examples(
+            examples, about = mixed_examples(
                 folder,
                 work,
+                painters,
                 config=config,
-                looks=looks,
-                seed=seed,
-                painter=painter,
                 limit=limit,
                 device=dev,
                 progress=lambda i, t, name: bar.update(task, completed=i, last=name),

@@ -8,7 +8,8 @@ the default: drawn shapes, colours and opacities far wider than the evaluation's
 and ``eval`` (the looks ``mkdata eval removal`` paints, :mod:`mkdata.evaluation.removal`). The
 work folder has the layout of ``mkdata eval removal``'s cases (``NAME-bare/``, ``NAME-lookK/`` for
 ``eval``, ``NAME-wideK/`` for ``wide``), and a run already there for the same image file and preset
-is reused.
+is reused. :func:`mixed_examples` joins several painters' looks on the same faces
+(``--painter`` given more than once, :func:`parse_painters`).
 """
 
 from __future__ import annotations
@@ -32,6 +33,32 @@ from mkdata.makeup.coverage import PRODUCTS as COVERAGE_PRODUCTS
 from mkdata.makeup.coverage import CoverageExample
 
 PAINTERS = ("wide", "eval")
+
+
+def parse_painters(specs: list[str], looks: int, seed: int) -> list[tuple[str, int, int]]:
+    """``--painter`` values ``NAME[:LOOKS[:SEED]]`` -> ``[(name, looks, seed)]``; a part left out
+    is ``looks`` / ``seed``. A one-line error for an unknown painter, a bad number, or a painter
+    named twice with the same seed (the same looks twice)."""
+    out = []
+    for spec in specs:
+        name, *numbers = str(spec).split(":")
+        if name not in PAINTERS or len(numbers) > 2:
+            raise MkdataError(
+                f"unknown painter {spec!r} (NAME[:LOOKS[:SEED]], NAME one of {', '.join(PAINTERS)})"
+            )
+        try:
+            values = [int(v) for v in numbers]
+        except ValueError:
+            raise MkdataError(f"bad painter {spec!r}: LOOKS and SEED are whole numbers") from None
+        n, s = (values + [looks, seed][len(values) :])[:2]
+        if n < 1:
+            raise MkdataError(f"bad painter {spec!r}: LOOKS must be >= 1")
+        if any((name, s) == (o[0], o[2]) for o in out):
+            raise MkdataError(f"painter {name!r} named twice with seed {s}")
+        out.append((name, n, s))
+    if not out:
+        raise MkdataError("no painter given")
+    return out
 
 
 def uv_map(portrait, image_map: np.ndarray) -> torch.Tensor:
@@ -124,4 +151,54 @@ def painted_examples(
         "look_seed": seed,
         "skipped": len(skipped),
     }
+    return examples, about
+
+
+def mixed_examples(
+    folder: Path,
+    work: Path,
+    painters: list[tuple[str, int, int]],
+    *,
+    config,
+    limit: int | None = None,
+    device: str = "cpu",
+    progress=None,
+) -> tuple[list[CoverageExample], dict]:
+    """:func:`painted_examples` of each ``(painter, looks, seed)`` in turn on the same faces and
+    work folder; each bare face is kept once (from the first painter). ``progress(done, total,
+    name)`` counts the runs of all painters."""
+    examples, records = [], []
+    runs = [0]
+    total = sum(looks + 1 for _, looks, _ in painters) * len(bare_portraits(folder)[:limit])
+
+    def step(done, _total, name):
+        if progress is not None:
+            progress(runs[0] + done, total, name)
+
+    for k, (painter, looks, seed) in enumerate(painters):
+        found, about = painted_examples(
+            folder,
+            work,
+            config=config,
+            looks=looks,
+            seed=seed,
+            painter=painter,
+            limit=limit,
+            device=device,
+            progress=step,
+        )
+        runs[0] += (looks + 1) * len(bare_portraits(folder)[:limit])
+        examples += [e for e in found if e.painted or k == 0]
+        records.append(about)
+    about = dict(records[0])
+    about["painters"] = [
+        {k: r[k] for k in ("painter", "looks_per_face", "look_seed")} for r in records
+    ]
+    if len(records) > 1:
+        about.update(
+            painter="+".join(r["painter"] for r in records),
+            looks_per_face=sum(r["looks_per_face"] for r in records),
+            skipped=max(r["skipped"] for r in records),
+        )
+        about.pop("look_seed")
     return examples, about

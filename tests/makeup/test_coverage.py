@@ -174,3 +174,37 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     result = CliRunner().invoke(app, [*args, "--painter", "uv"])
     assert result.exit_code == 2 and "unknown painter 'uv'" in result.output
     assert not (work / "hopper-uv0").exists()
+    # two painters on the same faces: the bare run and the wide look are reused, the evaluation's
+    # look (seed 0) is added; the bare face is one example, not two
+    mixed = tmp_path / "mixed.pt"
+    stamp = (work / "hopper-wide0" / "geometry.json").stat().st_mtime_ns
+    mix = ["--painter", "wide:1", "--painter", "eval:1:0", "--steps", "3", "--work", str(work)]
+    result = CliRunner().invoke(app, [*args[:-4], "-o", str(mixed), "--pipeline", TINY, *mix])
+    assert result.exit_code == 0, result.output
+    assert (work / "hopper-look0" / "materials.exr").is_file()
+    assert (work / "hopper-wide0" / "geometry.json").stat().st_mtime_ns == stamp
+    info = CoverageExtractor(mixed).about
+    assert (info["examples"], info["painted"], info["painter"]) == (3, 2, "wide+eval")
+    assert info["painters"] == [
+        {"painter": "wide", "looks_per_face": 1, "look_seed": 1},
+        {"painter": "eval", "looks_per_face": 1, "look_seed": 0},
+    ]
+
+
+def test_painter_specs_parse_with_defaults_and_bad_ones_are_one_line_errors():
+    from mkdata.errors import MkdataError
+    from mkdata.evaluation.painted_looks import parse_painters
+
+    assert parse_painters(["wide"], 4, 1) == [("wide", 4, 1)]
+    assert parse_painters(["wide", "eval:1:0"], 4, 1) == [("wide", 4, 1), ("eval", 1, 0)]
+    assert parse_painters(["wide:2", "wide:2:7"], 4, 1) == [("wide", 2, 1), ("wide", 2, 7)]
+    for bad, reason in (
+        (["uv"], "unknown painter"),
+        (["wide:1:2:3"], "unknown painter"),
+        (["wide:x"], "whole numbers"),
+        (["eval:0"], ">= 1"),
+        (["wide:2", "wide:3"], "named twice"),
+        ([], "no painter"),
+    ):
+        with pytest.raises(MkdataError, match=reason):
+            parse_painters(bad, 4, 1)
