@@ -236,26 +236,38 @@ def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
         "--bare-min-faces",
         "4",
     ]
-    rng = random.Random(11)
-    seen = set()
-    for _ in range(4):
+    models, samples = dataset / "models", dataset / "samples"
+
+    def first_pass() -> bool:  # a sample written, no subspace fitted yet
+        return any(samples.glob("*/*")) and not any(models.glob("*.npz"))
+
+    def second_pass() -> bool:  # the subspaces fitted: the re-extraction starts
+        return any(models.glob("*.npz"))
+
+    def kill_when(ready, timeout: float = 240.0) -> bool:
+        """Start the build and kill -9 its process group once ``ready()`` holds while it runs
+        (progress on disk, not a clock: a faster build must not finish before the kill);
+        True when the kill landed mid-build."""
         process = subprocess.Popen(
             command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
         )
-        time.sleep(rng.uniform(4.0, 24.0))
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
+        deadline, landed = time.monotonic() + timeout, False
+        while process.poll() is None and time.monotonic() < deadline:
+            if ready():
+                os.killpg(process.pid, signal.SIGKILL)
+                landed = True
+                break
+            time.sleep(0.02)
         process.wait()
         _assert_no_survivors(process.pid)
-        frame = _check_consistent(dataset)
-        if frame is not None:
-            seen |= {
-                "first pass"
-                if (frame["status"] != "ok").any()
-                else "second pass"
-                if (frame["extractor"] == "prior").any()
-                else "done"
-            }
+        _check_consistent(dataset)
+        return landed
+
+    landed = {"first pass": kill_when(first_pass), "second pass": kill_when(second_pass)}
+    # and once more at a random point of the resumed build (or after it ended)
+    started = time.monotonic()
+    delay = random.Random(11).uniform(0.5, 6.0)
+    landed["random"] = kill_when(lambda: time.monotonic() - started > delay)
     done = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     frame = _check_consistent(dataset)
@@ -266,7 +278,7 @@ def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
     assert {f"models/{p.name}" for p in (dataset / "models").iterdir()} == {
         model_file(e) for e in frame["extractor"]
     }
-    assert "first pass" in seen or "second pass" in seen, f"no kill landed mid-build ({seen})"
+    assert landed["first pass"] and landed["second pass"], landed
 
 
 def test_cli_build_reports_the_subspaces_and_reextracts(own, tmp_path):
