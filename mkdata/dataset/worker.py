@@ -136,18 +136,23 @@ def final_texture(made, diffuse_shading, specular):
     return (made.albedo * diffuse_shading + specular).clamp(0, 1)
 
 
-def write_thumbnails(folder: Path, unwrapped, albedo, diffuse_shading, specular, made) -> list[str]:
+def write_thumbnails(
+    folder: Path, unwrapped, albedo, diffuse_shading, specular, made, render=None
+) -> list[str]:
     """The sRGB PNG thumbnails of one sample (see :data:`THUMBNAILS`) from its step-0 result, the
-    refined (3, N, N) albedo, diffuse shading and (1, N, N) specular, and the extractor's result."""
+    refined (3, N, N) albedo, diffuse shading and (1, N, N) specular, and the extractor's result.
+    ``render``: the (3, H, W) :func:`final_texture` over the photo when already rendered (the
+    Table 1 row ``final`` renders it)."""
     from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
     from mkdata.io.sheets import over_checker
     from mkdata.render.render_back import render_back
 
     u, m = unwrapped, made
     face = to_hwc(u.raster.covered.float())
-    render = render_back(
-        final_texture(m, diffuse_shading, specular), u.view, u.image_tensor()
-    ).image
+    if render is None:
+        render = render_back(
+            final_texture(m, diffuse_shading, specular), u.view, u.image_tensor()
+        ).image
     maps = {
         "input": u.image.linear,
         "uv": over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0),
@@ -257,6 +262,8 @@ def build_sample(task: dict) -> dict:
         json_safe,
         lighting_record,
         material_layers,
+        table1_rows,
+        table1_textures,
     )
     from mkdata.steps.extract import extract_albedo, made_up_layers
     from mkdata.steps.unwrap import geometry_record
@@ -296,6 +303,9 @@ def build_sample(task: dict) -> dict:
             kind="materials",
             attributes=_exr_attributes(task, unwrapped, config),
         )
+        # the Table 1 rows and the thumbnails' render of the final texture in one render-back
+        final = final_texture(made, refined.diffuse_shading, refined.specular)
+        table1, images = table1_rows(table1_textures(decomposition, {"final": final}), unwrapped)
         thumbs = write_thumbnails(
             staging / "thumbs",
             unwrapped,
@@ -303,12 +313,11 @@ def build_sample(task: dict) -> dict:
             refined.diffuse_shading,
             refined.specular,
             made,
+            render=images["final"],
         )
         lighting = lighting_record(decomposition)
         write_json_atomic(staging / "lighting.json", lighting)
-        metrics = decomposition_metrics(
-            decomposition, {"final": final_texture(made, refined.diffuse_shading, refined.specular)}
-        )
+        metrics = decomposition_metrics(decomposition, table1=table1)
         write_json_atomic(staging / "metrics.json", json_safe(metrics))
         write_json_atomic(
             staging / "geometry.json",
@@ -402,7 +411,7 @@ def reextract_sample(task: dict) -> dict:
     import torch
 
     from mkdata.io.exr import read_exr, write_exr
-    from mkdata.steps.decompose import json_safe, table1_row
+    from mkdata.steps.decompose import json_safe, table1_rows
     from mkdata.steps.extract import extract_albedo, made_up_layers
 
     old = task["row"]
@@ -441,13 +450,20 @@ def reextract_sample(task: dict) -> dict:
             kind="materials",
             attributes=attributes,
         )
-        thumbs = write_thumbnails(staging / "thumbs", unwrapped, albedo, shading, specular, made)
+        final, images = table1_rows({"final": final_texture(made, shading, specular)}, unwrapped)
+        thumbs = write_thumbnails(
+            staging / "thumbs",
+            unwrapped,
+            albedo,
+            shading,
+            specular,
+            made,
+            render=images["final"],
+        )
         for name in ("lighting.json", "geometry.json"):
             shutil.copyfile(io.fetch(f"{old_folder}/{name}", scratch), staging / name)
         metrics = json.loads(io.fetch(f"{old_folder}/metrics.json", scratch).read_text())
-        metrics["image_table1_srgb"]["final"] = table1_row(
-            final_texture(made, shading, specular), unwrapped
-        )
+        metrics["image_table1_srgb"]["final"] = final["final"]
         write_json_atomic(staging / "metrics.json", json_safe(metrics))
         records = staged_records(staging, f"samples/{sample['id']}/{version}")
         rel = Path(_publish(io, staging, sample["id"], version, task))

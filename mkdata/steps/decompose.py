@@ -22,7 +22,7 @@ from mkdata.io.exr import write_exr
 from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.losses import VGGPerceptual
-from mkdata.metrics import rmse, ssim
+from mkdata.metrics import rmse, ssim_map, ssim_statistics
 from mkdata.priors import AlbedoPrior, builtin_prior
 from mkdata.render.render_back import render_back
 from mkdata.shading.sh import dominant_direction, fit_directional_light
@@ -117,28 +117,65 @@ def table1_metrics(result: Decomposition, extra: dict | None = None) -> dict:
     ``extra`` textures (e.g. the final render from bare + makeup + shading + specular).
     The region: pixels of the image mask (face surface) fully inside the rendered face.
     """
-    renders = {
+    return table1_rows(table1_textures(result, extra), result.unwrapped)[0]
+
+
+def table1_textures(result: Decomposition, extra: dict | None = None) -> dict:
+    """The textures of the Table 1 rows (see :func:`table1_metrics`), name -> (3, N, N)."""
+    return {
         "coarse_no_specular": result.coarse.diffuse,
         "coarse": result.coarse.reconstruction,
         "refined": result.refined.reconstruction,
         **(extra or {}),
     }
-    return {name: table1_row(texture, result.unwrapped) for name, texture in renders.items()}
+
+
+def table1_rows(textures: dict, unwrapped: UnwrapResult) -> tuple[dict, dict]:
+    """Table 1 rows of several (3, N, N) linear textures (name -> texture), rendered over the
+    portrait in one pass: their channels stacked into one texture, so the face's pixel lookup,
+    soft edge and bleed are made once, and the portrait's sRGB values and SSIM statistics once.
+    Each row is the one :func:`table1_row` gives for its texture alone, bit for bit (every step
+    works on each channel by itself).
+
+    Returns:
+        (name -> {"rmse", "ssim", "pixels"}, name -> (3, H, W) linear composite over the photo).
+    """
+    u = unwrapped
+    if not textures:
+        return {}, {}
+    photo = u.image_tensor()
+    names = list(textures)
+    stacked = torch.cat([textures[name] for name in names], 0)
+    rendered = render_back(stacked, u.view, photo.repeat(len(names), 1, 1))
+    region = (rendered.alpha >= 1.0) & (u.mask > 0.5)
+    b = _srgb(photo)[None]
+    b_stats = ssim_statistics(b)
+    rows, images = {}, {}
+    for name, image in zip(names, rendered.image.split(3, 0)):
+        a = _srgb(image)[None]
+        score = ssim_map(a, b, b_stats=b_stats)[0]
+        rows[name] = {
+            "rmse": rmse(a, b, region),
+            "ssim": float(score[region].mean()) if bool(region.any()) else float("nan"),
+            "pixels": int(region.sum()),
+        }
+        images[name] = image
+    return rows, images
 
 
 def table1_row(texture: torch.Tensor, unwrapped: UnwrapResult) -> dict:
     """One Table 1 row: the (3, N, N) linear ``texture`` rendered over the portrait; RMSE and SSIM
     against the portrait over the skin region of the image, on sRGB values in [0, 1]."""
-    u = unwrapped
-    photo = u.image_tensor()
-    rendered = render_back(texture, u.view, photo)
-    region = (rendered.alpha >= 1.0) & (u.mask > 0.5)
-    a, b = _srgb(rendered.image), _srgb(photo)
-    return {"rmse": rmse(a, b, region), "ssim": ssim(a, b, region), "pixels": int(region.sum())}
+    return table1_rows({"texture": texture}, unwrapped)[0]["texture"]
 
 
-def decomposition_metrics(result: Decomposition, extra_renders: dict | None = None) -> dict:
-    """UV errors, the Table 1 rows (plus ``extra_renders``, name -> texture), losses, timings."""
+def decomposition_metrics(
+    result: Decomposition, extra_renders: dict | None = None, *, table1: dict | None = None
+) -> dict:
+    """UV errors, the Table 1 rows (plus ``extra_renders``, name -> texture), losses, timings.
+
+    ``table1``: the rows when already computed (:func:`table1_rows` of :func:`table1_textures`);
+    ``extra_renders`` is then not used."""
     u, r, c = result.unwrapped, result.refined, result.coarse
     observed = (u.texture.visibility > 0.5) & u.raster.covered
     skin = observed & u.raster.masks["skin_only"]
@@ -155,7 +192,9 @@ def decomposition_metrics(result: Decomposition, extra_renders: dict | None = No
                 result.completion.filled.float().sum() / u.raster.covered.float().sum()
             ),
         },
-        "image_table1_srgb": table1_metrics(result, extra_renders),
+        "image_table1_srgb": table1
+        if table1 is not None
+        else table1_metrics(result, extra_renders),
         "losses": {"coarse": c.loss, "refine": r.loss, "refine_terms": r.terms},
         "perceptual_loss": r.perceptual,
         "completer": result.completion.method,

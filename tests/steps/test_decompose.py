@@ -120,3 +120,29 @@ def test_a_pca_albedo_prior_file_plugs_in(hopper, layout, tmp_path):
 
     with pytest.raises(ConfigError, match="shapes"):
         load_albedo_prior(bad, raster)
+
+
+def test_table1_rows_in_one_pass_equal_each_alone(scenes):
+    """The rows of several textures rendered together are each one's own row, bit for bit, and
+    the composites are render_back's."""
+    from mkdata.metrics import ssim
+    from mkdata.render.render_back import render_back
+    from mkdata.steps.decompose import _srgb, table1_rows, table1_textures
+
+    _, unwrapped, result = scenes[0]
+    textures = table1_textures(result, {"half": result.refined.reconstruction * 0.5})
+    rows, images = table1_rows(textures, unwrapped)
+    assert list(rows) == ["coarse_no_specular", "coarse", "refined", "half"]
+    photo = unwrapped.image_tensor()
+    for name, texture in textures.items():
+        alone = render_back(texture, unwrapped.view, photo)
+        region = (alone.alpha >= 1.0) & (unwrapped.mask > 0.5)
+        a, b = _srgb(alone.image), _srgb(photo)
+        assert torch.equal(images[name], alone.image), name
+        assert rows[name] == {
+            "rmse": rmse(a, b, region),
+            "ssim": ssim(a, b, region),
+            "pixels": int(region.sum()),
+        }, name
+    assert rows["half"]["rmse"] > 2 * rows["refined"]["rmse"]
+    assert rows["refined"]["pixels"] > 1000
