@@ -33,7 +33,7 @@ def _cases_folder(eval_json: Path) -> Path:
 
 def collection_bounds(eval_json: Path, detector) -> dict:
     from mkdata.apps.portrait import load_portrait
-    from mkdata.evaluation.removal import PaintedLook, face_regions, paint_look, photo_shading
+    from mkdata.evaluation.face_paint import PaintedLook, face_regions, paint_look, photo_shading
     from mkdata.io.images import load_image
     from mkdata.makeup.natural_colours import region_log_ratio
     from mkdata.makeup.prior_extractor import PriorExtractor, seen_part

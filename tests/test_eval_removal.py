@@ -11,14 +11,14 @@ import pytest
 from typer.testing import CliRunner
 
 from mkdata.cli import app
-from mkdata.evaluation.removal import (
+from mkdata.evaluation.face_paint import (
     PRODUCTS,
     face_regions,
     paint_look,
     photo_shading,
     sample_look,
-    score_removal,
 )
+from mkdata.evaluation.removal import score_removal
 
 TINY = str(Path(__file__).resolve().parent / "data" / "tiny-pipeline.toml")
 runner = CliRunner()
@@ -158,7 +158,7 @@ def test_cli_eval_removal_refuses_bad_input_before_work(tmp_path):
 
 
 def test_a_look_read_back_from_the_json_paints_the_same(hopper_regions):
-    from mkdata.evaluation.removal import PaintedLook
+    from mkdata.evaluation.face_paint import PaintedLook
 
     image, regions = hopper_regions
     look = sample_look(np.random.default_rng(7), seed=7)

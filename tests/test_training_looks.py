@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mkdata.color import linear_to_srgb
-from mkdata.evaluation.removal import face_regions, photo_shading
+from mkdata.evaluation.face_paint import face_regions, photo_shading
 from mkdata.evaluation.training_looks import (
     HUE_RANGES,
     OPACITY,
@@ -68,9 +68,11 @@ def test_eyeshadow_reaches_the_brow_when_drawn_so_and_spares_the_eyes(hopper_reg
     brow_y = regions.landmarks[[46, 53, 52, 65, 55, 276, 283, 282, 295, 285], 1].min()
     assert top(high) < top(low) and abs(top(high) - brow_y) < 0.03 * regions.face_width
     # the eye opening itself stays unpainted, by the shadow and by the liner
-    from mkdata.evaluation.removal import EYES, _polygon
+    from mkdata.evaluation.face_paint import EYES, fill_polygon
 
-    opening = _polygon(regions.landmarks[list(EYES["right"]["opening"])], image.linear.shape[:2])
+    opening = fill_polygon(
+        regions.landmarks[list(EYES["right"]["opening"])], image.linear.shape[:2]
+    )
     layers = training_regions(regions, _look({"shadow_top": 1.0, "shadow_under": 0.03}))
     for name in ("eyeshadow", "eyeliner"):
         assert layers[name][opening > 0.99].max() < 0.05, name

@@ -20,8 +20,8 @@ import numpy as np
 import torch
 
 from mkdata.errors import MkdataError
+from mkdata.evaluation.face_paint import PRODUCTS
 from mkdata.evaluation.removal import (
-    PRODUCTS,
     _run,
     bare_case,
     bare_portraits,

@@ -1,8 +1,8 @@
 """The training painter of the learned coverage: looks far wider than the evaluation's.
 
 ``mkdata eval removal`` paints one fixed family of looks
-(:data:`mkdata.evaluation.removal.PRODUCTS`: lipstick inside the lip contour, eyeshadow on the lid
-up to 60% of the way to the brow, blush as a round Gaussian on the cheek apple, eight palettes
+(:data:`mkdata.evaluation.face_paint.PRODUCTS`: lipstick inside the lip contour, eyeshadow on the
+lid up to 60% of the way to the brow, blush as a round Gaussian on the cheek apple, eight palettes
 each). A coverage network trained on that family learns it and finds almost no real eyeshadow (real
 MT and LADN looks reach the brow, wrap around the eye, come in vivid blues, greens, reds and
 oranges, and have liner). This painter draws the shape of every product as well as its colour and
@@ -34,17 +34,17 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from mkdata.color import srgb_to_linear
-from mkdata.evaluation.removal import (
+from mkdata.evaluation.face_paint import (
     CHEEKS,
     EYES,
     LIPS_INNER,
     LIPS_OUTER,
     PRODUCTS,
     FaceRegions,
-    _polygon,
-    _resample,
+    fill_polygon,
     hash_name,
     paint_layer,
+    resample_polyline,
 )
 
 #: extra sRGB 8-bit colours beyond the evaluation's palettes, per product
@@ -140,19 +140,19 @@ def _scaled(points: np.ndarray, scale: float) -> np.ndarray:
 def _band(line: np.ndarray, width: float, size: tuple[int, int], up: bool = True) -> np.ndarray:
     """A band of ``width`` pixels on one side of a polyline (image y grows downwards)."""
     offset = np.array([0.0, -width if up else width])
-    return _polygon(np.concatenate([line, (line + offset)[::-1]]), size)
+    return fill_polygon(np.concatenate([line, (line + offset)[::-1]]), size)
 
 
 def training_regions(regions: FaceRegions, look: TrainingLook) -> dict:
     """Soft maps (H, W) in [0, 1], before the opacity, of each layer of ``look`` on the face of
-    ``regions`` (:func:`mkdata.evaluation.removal.face_regions`: its landmarks and face oval)."""
+    ``regions`` (:func:`mkdata.evaluation.face_paint.face_regions`: its landmarks and face oval)."""
     s = look.shape
     p = np.asarray(regions.landmarks, dtype=np.float64)[:, :2]
     size = regions.face.shape
     width = regions.face_width
-    mouth = _polygon(_scaled(p[list(LIPS_INNER)], 2 - s["lip_scale"]), size)
+    mouth = fill_polygon(_scaled(p[list(LIPS_INNER)], 2 - s["lip_scale"]), size)
     outer = p[list(LIPS_OUTER)]
-    lips = np.clip(_polygon(_scaled(outer, s["lip_scale"]), size) - mouth, 0, 1)
+    lips = np.clip(fill_polygon(_scaled(outer, s["lip_scale"]), size) - mouth, 0, 1)
     lips = gaussian_filter(lips, s["lip_edge"] * width)
     yy, xx = np.mgrid[: size[0], : size[1]].astype(np.float32)
     if s["lip_ombre"]:
@@ -164,7 +164,7 @@ def training_regions(regions: FaceRegions, look: TrainingLook) -> dict:
     openings = np.zeros(size, np.float32)
     for eye in EYES.values():
         lid = p[list(eye["lid"])]
-        brow = _resample(p[list(eye["brow"])], len(lid))
+        brow = resample_polyline(p[list(eye["brow"])], len(lid))
         top = lid + s["shadow_top"] * (brow - lid)
         if s["shadow_wing"] > 0:  # the outer corner pulled out towards the temple and up
             out = lid[0] - lid[-1]
@@ -173,9 +173,9 @@ def training_regions(regions: FaceRegions, look: TrainingLook) -> dict:
             lid = np.concatenate([wing[None], lid])
             top = np.concatenate([(wing + 0.3 * (top[0] - lid[1]))[None], top])
         opening_pts = p[list(eye["opening"])]
-        opening = _polygon(opening_pts, size)
+        opening = fill_polygon(opening_pts, size)
         openings = np.maximum(openings, opening)
-        lidded = np.clip(_polygon(np.concatenate([lid, top[::-1]]), size) - opening, 0, 1)
+        lidded = np.clip(fill_polygon(np.concatenate([lid, top[::-1]]), size) - opening, 0, 1)
         if s["shadow_fade"]:  # dense at the lash line, fading towards the top edge
             lash_y, top_y = float(lid[:, 1].mean()), float(top[:, 1].mean())
             ramp = np.clip((yy - top_y) / max(lash_y - top_y, 1.0), 0.15, 1.0)
