@@ -38,7 +38,13 @@ from mkdata.dataset.bare_subspaces import FLIP as BARE_FLIP
 from mkdata.dataset.bare_subspaces import FOLDS as BARE_FOLDS
 from mkdata.dataset.bare_subspaces import MIN_FACES as BARE_MIN_FACES
 from mkdata.dataset.catalog import CATALOG_SCHEMA_FILE
-from mkdata.dataset.executors import MAX_WORKER_DEATHS, execute, run_local, run_ray
+from mkdata.dataset.executors import (
+    MAX_WORKER_DEATHS,
+    check_main_guard,
+    execute,
+    run_local,
+    run_ray,
+)
 from mkdata.dataset.ingest import Ingest, scan_source
 from mkdata.dataset.journal import (
     JOURNAL_ONLY,
@@ -255,6 +261,8 @@ def build_dataset(
         threads = o.threads or default_threads(max(1, workers))
     if workers == 0:
         share_cpus(threads)
+    elif o.executor != "ray":
+        check_main_guard()
     from mkdata.dataset.bare_subspaces import resolve_extractor_spec
 
     if (

@@ -27,6 +27,55 @@ def died_row(task: dict, deaths: int) -> dict:
     return row
 
 
+def _has_main_guard(source: str) -> bool:
+    """Whether Python ``source`` has a module-level ``if __name__ == "__main__":``."""
+    import ast
+
+    for node in ast.parse(source).body:
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Compare):
+            parts = [node.test.left, *node.test.comparators]
+            names = {p.id for p in parts if isinstance(p, ast.Name)}
+            values = {p.value for p in parts if isinstance(p, ast.Constant)}
+            if "__name__" in names and "__main__" in values:
+                return True
+    return False
+
+
+def check_main_guard() -> None:
+    """Refuse, before any work, to start worker processes from a script without a guard.
+
+    The local executor starts its workers with ``spawn``, which runs the program's main script
+    again in every worker (as ``__mp_main__``; Python skips packages' ``__main__`` modules, so
+    ``python -m mkdata`` and the ``mkdata`` command are not concerned). A script that calls
+    :func:`~mkdata.dataset.build.build_dataset` outside ``if __name__ == "__main__":`` would start
+    a build in each worker: each dies at once on the dataset's lock, and every sample ended as
+    failed after three worker deaths, with an out-of-memory reason that was not the cause.
+
+    Raises:
+        ConfigError: naming the script; also when called inside a worker that is re-running it.
+    """
+    import multiprocessing as mp
+    import sys
+
+    reason = (
+        "a script that builds with worker processes must call build_dataset under "
+        "'if __name__ == \"__main__\":' (each worker runs the script again), or pass workers=0"
+    )
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if getattr(mp.current_process(), "_inheriting", False):  # a spawned worker running the script
+        raise ConfigError(reason, path)
+    name = getattr(getattr(main, "__spec__", None), "name", None)
+    if not path or (name is not None and (name == "__main__" or name.endswith(".__main__"))):
+        return  # interactive, a notebook, or a package's __main__: not run again by spawn
+    try:
+        guarded = _has_main_guard(Path(path).read_text(encoding="utf-8"))
+    except (OSError, SyntaxError, UnicodeDecodeError, ValueError):
+        return  # not a readable Python source (frozen, zipped): nothing to check
+    if not guarded:
+        raise ConfigError(reason, path)
+
+
 def run_local(
     tasks: list[dict],
     workers: int,
