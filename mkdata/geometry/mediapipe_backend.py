@@ -168,6 +168,15 @@ def _landmarks_px(result, height: int, width: int) -> list[np.ndarray]:
     return faces
 
 
+def _half_turn(points: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Landmarks (K, 3) found in the image turned by 180 degrees, in the image's own frame (depth
+    is unchanged by a turn in the image plane)."""
+    out = points.copy()
+    out[:, 0] = width - points[:, 0]
+    out[:, 1] = height - points[:, 1]
+    return out
+
+
 def _box(points: np.ndarray) -> tuple[float, float, float, float]:
     return (
         float(points[:, 0].min()),
@@ -278,8 +287,17 @@ class MediaPipeFaceMesh:
                 source,
             )
         faces = self.landmarks(srgb8)
+        turned = srgb8[::-1, ::-1]
         if not faces:
-            raise FaceNotFoundError("no face detected", source)
+            # an upside-down photo (one whose camera wrote no orientation tag): FaceMesh finds
+            # faces rolled up to about 90 degrees either way, not beyond; look again half a turn
+            # round (only when nothing was found, so an upright photo costs nothing more)
+            faces = [_half_turn(f, h, w) for f in self.landmarks(turned)]
+            if not faces:
+                raise FaceNotFoundError("no face detected", source)
+            upside_down = True
+        else:
+            upside_down = False
         boxes = [_box(f[:N_MESH_VERTICES]) for f in faces]
         areas = [(b[2] - b[0]) * (b[3] - b[1]) for b in boxes]
         k = int(np.argmax(areas))
@@ -306,7 +324,9 @@ class MediaPipeFaceMesh:
             normals=normals.astype(np.float32),
             topology=self.topology,
             pose=HeadPose(rotation=rotation, translation=translation, scale=scale),
-            score=self._score(srgb8, box),
+            score=self._score(turned, _box(_half_turn(mesh, h, w)))
+            if upside_down
+            else self._score(srgb8, box),
             box=box,
             faces_found=len(faces),
             image_size=(h, w),

@@ -81,3 +81,21 @@ def test_detection_imports_no_drawing_helpers_and_they_still_work(portraits):
         *("True", "1", "True", "True"),
         *("True", "BaseOptions"),
     ]
+
+
+def test_an_upside_down_portrait_is_found_half_a_turn_round(hopper, detector):
+    """FaceMesh alone finds no face in the photo turned by 180 degrees; the backend looks again
+    half a turn round and returns the landmarks in the turned photo's own frame: the upright
+    face's, turned."""
+    image, upright = hopper
+    h, w = image.srgb8.shape[:2]
+    turned = np.ascontiguousarray(image.srgb8[::-1, ::-1])
+    assert detector.landmarks(turned) == []  # what the fallback is for
+    geometry = detector.detect(turned, source="turned.png")
+    expected = upright.vertices.copy()
+    expected[:, 0], expected[:, 1] = w - expected[:, 0], h - expected[:, 1]
+    error = np.linalg.norm(geometry.vertices[:, :2] - expected[:, :2], axis=1)
+    assert np.median(error) < 0.01 * upright.face_width, np.median(error)
+    assert abs(abs(geometry.pose.yaw_pitch_roll[2]) - 180) < 15
+    assert 0.5 < geometry.score <= 1.0
+    assert geometry.normals[1][2] < -0.7  # the nose tip still faces the camera
