@@ -341,6 +341,7 @@ def build_sample(task: dict) -> dict:
                 "image_width": unwrapped.image.width,
                 "image_height": unwrapped.image.height,
                 "image_bit_depth": unwrapped.image.bit_depth,
+                "colour_profile": unwrapped.image.colour_profile,
                 "face_box": [float(v) for v in geometry.box],
                 "detection_score": None if np.isnan(geometry.score) else float(geometry.score),
                 "faces_found": int(geometry.faces_found),

@@ -2,7 +2,10 @@
 
 Portraits are decoded to linear RGB float32 in [0, 1] (sRGB transfer removed), with the EXIF
 orientation applied, grayscale expanded to RGB, an alpha channel kept as a validity mask, and
-16-bit PNG/TIFF read at full precision. Every failure raises a typed
+16-bit PNG/TIFF read at full precision. An 8-bit file with an embedded ICC profile other than
+sRGB (Display P3 and Adobe RGB photos, CMYK print files) is converted to sRGB through the profile
+first (littlecms, relative colorimetric; colours outside sRGB are clipped); a file without one is
+taken as sRGB. Every failure raises a typed
 :class:`~mkdata.errors.MkdataError`
 naming the file.
 """
@@ -28,6 +31,8 @@ DEFAULT_MAX_PIXELS = 50_000_000
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 
 _SIXTEEN_BIT_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I")
+#: :attr:`LoadedImage.colour_profile` of a file without an ICC profile.
+ASSUMED_SRGB = "sRGB (assumed: no profile)"
 
 
 @dataclass(frozen=True)
@@ -42,6 +47,9 @@ class LoadedImage:
         bit_depth: bits per channel of the source (8 or 16).
         source_mode: the Pillow mode of the file ("RGB", "L", "RGBA", "I;16", ...).
         exif_orientation: the EXIF orientation tag that was applied (1 = none).
+        colour_profile: the file's colour space as read: ``"sRGB (assumed: no profile)"``,
+            ``"sRGB (profile NAME)"``, ``"NAME, converted to sRGB"`` or, for a 16-bit file,
+            ``"NAME, not applied (16-bit)"``.
     """
 
     path: str
@@ -51,6 +59,7 @@ class LoadedImage:
     bit_depth: int
     source_mode: str
     exif_orientation: int
+    colour_profile: str = ASSUMED_SRGB
 
     @property
     def height(self) -> int:
@@ -112,11 +121,24 @@ def _open(path: Path, max_pixels: int) -> Image.Image:
     return image
 
 
-def _decode_pixels(image: Image.Image, path: Path) -> tuple[np.ndarray, np.ndarray | None, int]:
-    """Return (H, W, 3) float sRGB-encoded values in [0, 1], optional alpha, bit depth."""
+def _decode_pixels(
+    image: Image.Image, path: Path
+) -> tuple[np.ndarray, np.ndarray | None, int, str]:
+    """Return (H, W, 3) float sRGB-encoded values in [0, 1], optional alpha, bit depth and the
+    colour profile as read (:attr:`LoadedImage.colour_profile`)."""
     mode = image.mode
     if mode in _SIXTEEN_BIT_MODES or _is_16bit_png(path, image):
-        return _decode_16bit(path, mode)
+        # Pillow's colour management is 8-bit: a 16-bit file's profile is recorded, not applied
+        icc = image.info.get("icc_profile")
+        profile = ASSUMED_SRGB
+        if icc:
+            name, transform = _srgb_transform(icc, "RGB")
+            profile = (
+                f"sRGB (profile {name})" if transform is None else f"{name}, not applied (16-bit)"
+            )
+        return (*_decode_16bit(path, mode), profile)
+    image, profile = _to_srgb(image)
+    mode = image.mode
     if mode == "P":
         image = image.convert("RGBA" if "transparency" in image.info else "RGB")
     elif mode in ("1", "L", "CMYK", "YCbCr", "LAB", "HSV"):
@@ -125,12 +147,87 @@ def _decode_pixels(image: Image.Image, path: Path) -> tuple[np.ndarray, np.ndarr
         image = image.convert("RGBA")
     elif mode == "F":
         values = np.asarray(image, dtype=np.float32)
-        return np.repeat(np.clip(values, 0, 1)[..., None], 3, axis=2), None, 32
+        return np.repeat(np.clip(values, 0, 1)[..., None], 3, axis=2), None, 32, profile
     elif mode not in ("RGB", "RGBA"):
         raise ImageReadError(f"unsupported pixel mode {mode!r}", path)
     pixels = np.asarray(image, dtype=np.float32) / 255.0
     alpha = pixels[..., 3].copy() if pixels.shape[-1] == 4 else None
-    return pixels[..., :3], alpha, 8
+    return pixels[..., :3], alpha, 8, profile
+
+
+def _profile_name(profile) -> str:
+    from PIL import ImageCms
+
+    try:
+        name = (ImageCms.getProfileDescription(profile) or "").strip()
+    except ImageCms.PyCMSError:
+        name = ""
+    return name or "unnamed ICC profile"
+
+
+def _srgb_transform(icc: bytes, mode: str):
+    """(profile name, the littlecms transform from the embedded profile to sRGB for Pillow
+    ``mode``, or None when the profile is sRGB, or the reason it cannot be used as a string).
+    A profile counts as sRGB when it maps a test cube of colours onto sRGB within one 8-bit
+    level (its name is not trusted: "linear sRGB" is not sRGB)."""
+    import io
+
+    from PIL import ImageCms
+
+    try:
+        source = ImageCms.ImageCmsProfile(io.BytesIO(icc))
+    except (ImageCms.PyCMSError, OSError, ValueError):
+        return "unreadable ICC profile", "not readable"
+    name = _profile_name(source)
+    try:
+        transform = ImageCms.buildTransform(
+            source,
+            ImageCms.createProfile("sRGB"),
+            mode,
+            "RGB",
+            renderingIntent=ImageCms.Intent.RELATIVE_COLORIMETRIC,
+        )
+        if mode == "RGB":
+            levels = np.linspace(0, 255, 6).round().astype(np.uint8)
+            cube = np.stack(np.meshgrid(levels, levels, levels), -1).reshape(1, -1, 3)
+            mapped = np.asarray(ImageCms.applyTransform(Image.fromarray(cube), transform))
+            if np.abs(mapped.astype(int) - cube.astype(int)).max() <= 1:
+                return name, None
+    except (ImageCms.PyCMSError, OSError, ValueError):
+        return name, f"not usable for {mode} pixels"
+    return name, transform
+
+
+def _to_srgb(image: Image.Image) -> tuple[Image.Image, str]:
+    """``image`` (8-bit) in sRGB through its embedded ICC profile, and how it was read (see
+    :attr:`LoadedImage.colour_profile`). Pixels under an sRGB profile are left alone; a profile
+    that cannot be used (unreadable, or not for the file's pixel mode) is recorded as not applied
+    and the pixels are taken as sRGB, as for a file without one."""
+    icc = image.info.get("icc_profile")
+    if not icc:
+        return image, ASSUMED_SRGB
+    from PIL import ImageCms
+
+    alpha = None
+    if image.mode in ("RGBA", "LA", "PA"):
+        alpha = image.convert("RGBA" if image.mode == "PA" else image.mode).getchannel("A")
+    mode = {"RGBA": "RGB", "LA": "L", "P": "RGB", "PA": "RGB", "YCbCr": "RGB"}.get(
+        image.mode, image.mode
+    )
+    if mode not in ("RGB", "L", "CMYK"):
+        return image, f"{_srgb_transform(icc, 'RGB')[0]}, not applied (mode {image.mode})"
+    name, transform = _srgb_transform(icc, mode)
+    if transform is None:
+        return image, f"sRGB (profile {name})"
+    if isinstance(transform, str):
+        return image, f"{name}, not applied ({transform})"
+    try:
+        converted = ImageCms.applyTransform(image.convert(mode), transform)
+    except (ImageCms.PyCMSError, OSError, ValueError) as exc:
+        return image, f"{name}, not applied ({exc})"
+    if alpha is not None:
+        converted.putalpha(alpha)
+    return converted, f"{name}, converted to sRGB"
 
 
 def _is_16bit_png(path: Path, image: Image.Image) -> bool:
@@ -185,7 +282,7 @@ def load_image(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> Loa
     mode = image.mode
     try:
         image.load()
-        encoded, alpha, bit_depth = _decode_pixels(image, path)
+        encoded, alpha, bit_depth, profile = _decode_pixels(image, path)
     except ImageReadError:
         raise
     except (OSError, SyntaxError, ValueError) as exc:
@@ -204,6 +301,7 @@ def load_image(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> Loa
         bit_depth=bit_depth,
         source_mode=mode,
         exif_orientation=orientation,
+        colour_profile=profile,
     )
 
 

@@ -223,6 +223,7 @@ def geometry_record(result: UnwrapResult) -> dict:
         **result.geometry.to_dict(),
         "mask": result.mask_source.to_dict(),
         "exif_orientation": result.image.exif_orientation,
+        "colour_profile": result.image.colour_profile,
         "colorspace": LINEAR_COLORSPACE,
     }
 

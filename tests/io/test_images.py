@@ -249,3 +249,86 @@ def test_cli_label_map_mismatch(corpus, portraits, tmp_path):
         "aspect ratios differ" in result.output
         and "label_wrong_aspect.png" in result.output.replace("\n", "")
     )
+
+
+def _icc_files():
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    import icc_files
+
+    return icc_files
+
+
+def test_a_linear_file_with_its_profile_loads_as_the_srgb_file(portraits, tmp_path):
+    """Known answer: the photo stored with linear values and a linear-sRGB ICC profile decodes to
+    the photo itself (within 8-bit rounding of the linear encoding); without its profile it would
+    be read as sRGB values, far darker."""
+    icc = _icc_files()
+    photo = load_image(portraits["grace_hopper"])
+    encoded = np.round(photo.linear * 255).astype(np.uint8)
+    path = tmp_path / "linear.png"
+    Image.fromarray(encoded).save(path, icc_profile=icc.matrix_profile("linear sRGB", gamma=1.0))
+    loaded = load_image(path)
+    assert loaded.colour_profile == "linear sRGB, converted to sRGB"
+    # 8-bit linear codes are coarse in the shadows: compare where a code step is under 3 levels
+    lit = photo.linear.mean(2) > 0.05
+    diff = np.abs(loaded.srgb8.astype(int) - photo.srgb8.astype(int))[lit]
+    assert np.median(diff) <= 1 and np.percentile(diff, 99) <= 4, np.percentile(diff, 99)
+    untagged = tmp_path / "untagged.png"
+    Image.fromarray(encoded).save(untagged)
+    naive = load_image(untagged)
+    assert naive.colour_profile == "sRGB (assumed: no profile)"
+    assert np.median(np.abs(naive.srgb8.astype(int) - photo.srgb8.astype(int))[lit]) > 20
+
+
+def test_a_display_p3_file_is_converted_by_its_matrices(tmp_path):
+    """Known answer from the profile's own matrices: linear sRGB = M_sRGB^-1 M_P3 (v / 255)^2.2
+    for a pure-power P3 profile; a colour inside sRGB's gamut comes out within rounding."""
+    icc = _icc_files()
+    colours = np.array([[200, 80, 80], [90, 160, 110], [120, 110, 190], [128, 128, 128]])
+    path = tmp_path / "p3.png"
+    patch = np.repeat(np.repeat(colours[None].astype(np.uint8), 8, 0), 8, 1)
+    Image.fromarray(patch).save(path, icc_profile=icc.matrix_profile("Test P3", icc.P3_D50))
+    loaded = load_image(path)
+    assert loaded.colour_profile == "Test P3, converted to sRGB"
+    p3, srgb = np.array(icc.P3_D50).T, np.array(icc.SRGB_D50).T
+    expected = (np.linalg.inv(srgb) @ p3 @ ((colours / 255.0) ** 2.2).T).T
+    found = loaded.linear[4, 4::8]
+    np.testing.assert_allclose(found, expected, atol=0.012)
+    assert found[0, 0] > (200 / 255) ** 2.2 + 0.05  # P3's red is more saturated than sRGB's
+
+
+def test_an_srgb_tagged_file_is_left_alone(portraits, tmp_path):
+    from PIL import ImageCms
+
+    source = Image.open(portraits["astronaut"]).convert("RGB")
+    plain, tagged = tmp_path / "plain.png", tmp_path / "tagged.png"
+    source.save(plain)
+    profile = ImageCms.ImageCmsProfile(ImageCms.createProfile("sRGB")).tobytes()
+    source.save(tagged, icc_profile=profile)
+    a, b = load_image(plain), load_image(tagged)
+    assert np.array_equal(a.linear, b.linear)
+    assert b.colour_profile.startswith("sRGB (profile ")
+
+
+def test_unusable_profiles_are_recorded_not_fatal_and_alpha_survives(tmp_path):
+    icc = _icc_files()
+    p3 = icc.matrix_profile("Test P3", icc.P3_D50)
+    grey = tmp_path / "grey.png"
+    Image.fromarray(np.full((16, 16), 128, np.uint8)).save(grey, icc_profile=p3)
+    loaded = load_image(grey)  # an RGB profile on grey pixels: taken as sRGB, said so
+    assert loaded.colour_profile == "Test P3, not applied (not usable for L pixels)"
+    assert np.all(loaded.srgb8 == 128)
+    broken = tmp_path / "broken.png"
+    Image.fromarray(np.full((16, 16, 3), 90, np.uint8)).save(broken, icc_profile=b"not a profile")
+    assert load_image(broken).colour_profile.startswith("unreadable ICC profile, not applied")
+    rgba = np.zeros((16, 16, 4), np.uint8)
+    rgba[..., :3], rgba[..., 3] = (200, 80, 80), 255
+    rgba[:8, :, 3] = 0
+    path = tmp_path / "rgba.png"
+    Image.fromarray(rgba).save(path, icc_profile=p3)
+    loaded = load_image(path)
+    assert loaded.colour_profile == "Test P3, converted to sRGB"
+    assert np.array_equal(loaded.alpha > 0.5, rgba[..., 3] > 127)
+    assert loaded.srgb8[12, 4, 0] > 200  # converted (more saturated red), not copied
