@@ -28,6 +28,7 @@ docs: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --out bench-results --device $(DEVICE)
 	$(BIN)/python benchmarks/bench_concurrency.py --out bench-results/concurrency.json
+	$(BIN)/python benchmarks/bench_large_photo.py --out bench-results/large_photo.json
 	$(BIN)/python benchmarks/bench_cluster.py --out bench-results/cluster.json
 
 # The speed against another checkout, side by side: make bench-compare BASELINE=/tmp/base
@@ -37,6 +38,7 @@ bench-compare: $(STAMP)
 	@test -n "$(BASELINE)" || (echo "give BASELINE=/path/to/another/mkdata/tree" && exit 2)
 	$(BIN)/python benchmarks/bench_speed.py --baseline $(BASELINE) --out bench-results/speed.json
 	$(BIN)/python benchmarks/bench_concurrency.py --baseline $(BASELINE) --repeats 3 --out bench-results/concurrency.json
+	$(BIN)/python benchmarks/bench_large_photo.py --baseline $(BASELINE) --out bench-results/large_photo.json
 
 # Quality figures of the README and docs/: mkdata eval (synthetic ground truth needs no data; the
 # real-data evaluations build ../shared/data samples into bench-results/ first; eval removal

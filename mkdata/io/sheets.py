@@ -25,6 +25,13 @@ def _to_rgb8(panel: Panel, height: int) -> Image.Image:
     a = np.asarray(panel.image, dtype=np.float32)
     if a.ndim == 2:
         a = np.repeat(a[..., None], 3, axis=2)
+    factor = a.shape[0] // (4 * height)
+    if factor >= 2:
+        # a large photo (a 30-megapixel portrait): average factor x factor blocks (in linear
+        # light) before the encoding and the Lanczos resize, which are then about factor^2 times
+        # cheaper; panels up to 8x the tile height are resized as they are
+        h, w = (a.shape[0] // factor) * factor, (a.shape[1] // factor) * factor
+        a = a[:h, :w].reshape(h // factor, factor, w // factor, factor, -1).mean((1, 3))
     a = np.clip(a[..., :3], 0, 1) if panel.data else linear_to_srgb(a[..., :3])
     img = Image.fromarray(np.round(a * 255).astype(np.uint8))
     width = max(1, round(img.width * height / img.height))

@@ -66,21 +66,26 @@ def gaussian_blur2d(
     return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
 
 
+def _square_max(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Max of (1, 1, H, W) ``x`` over the (2r+1)^2 square around each pixel (zero outside), as a
+    row pass then a column pass: the same values as one square max-pool, in 2 (2r + 1) instead of
+    (2r + 1)^2 comparisons per pixel."""
+    x = F.max_pool2d(x, (1, 2 * radius + 1), stride=1, padding=(0, radius))
+    return F.max_pool2d(x, (2 * radius + 1, 1), stride=1, padding=(radius, 0))
+
+
 def erode(mask: torch.Tensor, radius: int) -> torch.Tensor:
     """Binary erosion of an (H, W) bool mask with a (2r+1)^2 square."""
     if radius <= 0:
         return mask
-    m = (~mask).float()[None, None]
-    grown = F.max_pool2d(m, 2 * radius + 1, stride=1, padding=radius)
-    return grown[0, 0] < 0.5
+    return _square_max((~mask).float()[None, None], radius)[0, 0] < 0.5
 
 
 def dilate(mask: torch.Tensor, radius: int) -> torch.Tensor:
     """Binary dilation of an (H, W) bool mask with a (2r+1)^2 square."""
     if radius <= 0:
         return mask
-    grown = F.max_pool2d(mask.float()[None, None], 2 * radius + 1, stride=1, padding=radius)
-    return grown[0, 0] > 0.5
+    return _square_max(mask.float()[None, None], radius)[0, 0] > 0.5
 
 
 def smoothstep(edge0: float, edge1: float, x: torch.Tensor) -> torch.Tensor:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 
 from mkdata.render.filters import gaussian_blur2d
 from mkdata.render.mesh_view import FaceView
@@ -46,17 +47,39 @@ def bleed(values: torch.Tensor, cover: torch.Tensor, radius: int = 2) -> torch.T
     """Extend (C, h, w) ``values`` valid where ``cover`` (h, w) is 1 outwards by ``radius`` pixels.
 
     Uncovered pixels near the coverage take the normalised average of the covered pixels around
-    them (repeated 3x3 box steps), so bilinear lookups at the silhouette see face colours.
+    them, in repeated 3x3 box steps, so bilinear lookups at the silhouette see face colours. Each
+    step reaches one ring of pixels further; only that ring is computed (its 3x3 sums accumulated
+    in row-major order, which gives a zero-padded 3x3 box convolution's values bit for bit on the
+    CPU), so the cost follows the silhouette's length, not the window's area: the radius grows
+    with the face (2 sigma of the soft edge), and a face 1,800 px wide bleeds 37 pixels.
     """
-    out, weight = values * cover, cover.clone()
-    kernel = torch.ones(1, 1, 3, 3, dtype=values.dtype, device=values.device)
-    for _ in range(radius):
-        acc = torch.nn.functional.conv2d(out[:, None], kernel, padding=1)[:, 0]
-        wsum = torch.nn.functional.conv2d(weight[None, None], kernel, padding=1)[0, 0]
-        fill = (weight == 0) & (wsum > 0)
-        out = torch.where(fill, acc / wsum.clamp(min=1e-12), out)
-        weight = torch.where(fill, torch.ones_like(weight), weight)
-    return out
+    c, h, w = values.shape
+    out = F.pad(values * cover, (1, 1, 1, 1))  # a zero border: the convolution's padding
+    weight = F.pad(cover, (1, 1, 1, 1))
+    inside = torch.zeros(h + 2, w + 2, dtype=torch.bool, device=values.device)
+    inside[1:-1, 1:-1] = True
+    offsets = torch.tensor(
+        [dy * (w + 2) + dx for dy in (-1, 0, 1) for dx in (-1, 0, 1)], device=values.device
+    )
+    flat_out, flat_weight, flat_inside = out.view(c, -1), weight.view(-1), inside.view(-1)
+    occupied = weight > 0
+    near = F.max_pool2d(occupied[None, None].to(values.dtype), 3, stride=1, padding=1)[0, 0] > 0
+    ring = torch.nonzero((near & ~occupied & inside).view(-1)).squeeze(1)
+    for step in range(radius):
+        if ring.numel() == 0:
+            break
+        neighbours = ring[:, None] + offsets[None, :]  # (R, 9) flat indices
+        total = flat_weight.new_zeros(len(ring))
+        acc = flat_out.new_zeros(c, len(ring))
+        for k in range(9):  # in the convolution's order
+            total = total + flat_weight[neighbours[:, k]]
+            acc = acc + flat_out[:, neighbours[:, k]]
+        flat_out[:, ring] = acc / total.clamp(min=1e-12)
+        flat_weight[ring] = 1.0
+        if step + 1 < radius:
+            candidates = torch.unique(neighbours.reshape(-1))
+            ring = candidates[(flat_weight[candidates] == 0) & flat_inside[candidates]]
+    return out[:, 1:-1, 1:-1]
 
 
 def soft_face_alpha(

@@ -130,6 +130,10 @@ def table1_textures(result: Decomposition, extra: dict | None = None) -> dict:
     }
 
 
+#: The most elements (channels x pixels) one render-back of :func:`table1_rows` stacks.
+STACKED_ELEMENTS = 2**25
+
+
 def table1_rows(textures: dict, unwrapped: UnwrapResult) -> tuple[dict, dict]:
     """Table 1 rows of several (3, N, N) linear textures (name -> texture), rendered over the
     portrait in one pass: their channels stacked into one texture, so the face's pixel lookup,
@@ -145,14 +149,27 @@ def table1_rows(textures: dict, unwrapped: UnwrapResult) -> tuple[dict, dict]:
         return {}, {}
     photo = u.image_tensor()
     names = list(textures)
-    stacked = torch.cat([textures[name] for name in names], 0)
-    rendered = render_back(stacked, u.view, photo.repeat(len(names), 1, 1))
-    region = (rendered.alpha >= 1.0) & (u.mask > 0.5)
-    b = _srgb(photo)[None]
+    # as many textures per render-back as keep its full-size maps within STACKED_ELEMENTS (a
+    # 40-megapixel photo renders one at a time)
+    per_pass = max(1, STACKED_ELEMENTS // (3 * photo[0].numel()))
+    composites, region = [], None
+    for start in range(0, len(names), per_pass):
+        chunk = names[start : start + per_pass]
+        stacked = torch.cat([textures[name] for name in chunk], 0)
+        rendered = render_back(stacked, u.view, photo.repeat(len(chunk), 1, 1))
+        if region is None:
+            region = (rendered.alpha >= 1.0) & (u.mask > 0.5)
+        composites += list(rendered.image.split(3, 0))
+    # the scores need only the region's bounding box and the SSIM window's radius around it (5
+    # pixels of its 11-tap Gaussian): the same values as over the whole photo, at a fraction of
+    # the cost on a large one
+    crop = _region_box(region, margin=5)
+    region = region[crop]
+    b = _srgb(photo[(slice(None), *crop)])[None]
     b_stats = ssim_statistics(b)
     rows, images = {}, {}
-    for name, image in zip(names, rendered.image.split(3, 0)):
-        a = _srgb(image)[None]
+    for name, image in zip(names, composites):
+        a = _srgb(image[(slice(None), *crop)])[None]
         score = ssim_map(a, b, b_stats=b_stats)[0]
         rows[name] = {
             "rmse": rmse(a, b, region),
@@ -161,6 +178,19 @@ def table1_rows(textures: dict, unwrapped: UnwrapResult) -> tuple[dict, dict]:
         }
         images[name] = image
     return rows, images
+
+
+def _region_box(region: torch.Tensor, margin: int) -> tuple[slice, slice]:
+    """(rows, columns) of the bounding box of (H, W) bool ``region`` grown by ``margin`` pixels
+    (clipped to the image); the whole image when the region is empty."""
+    rows, cols = torch.nonzero(region.any(1)), torch.nonzero(region.any(0))
+    if len(rows) == 0:
+        return slice(None), slice(None)
+    h, w = region.shape
+    return (
+        slice(max(0, int(rows[0]) - margin), min(h, int(rows[-1]) + margin + 1)),
+        slice(max(0, int(cols[0]) - margin), min(w, int(cols[-1]) + margin + 1)),
+    )
 
 
 def table1_row(texture: torch.Tensor, unwrapped: UnwrapResult) -> dict:

@@ -122,14 +122,19 @@ def test_a_pca_albedo_prior_file_plugs_in(hopper, layout, tmp_path):
         load_albedo_prior(bad, raster)
 
 
-def test_table1_rows_in_one_pass_equal_each_alone(scenes):
-    """The rows of several textures rendered together are each one's own row, bit for bit, and
-    the composites are render_back's."""
+@pytest.mark.parametrize("per_pass", [4, 3, 1])
+def test_table1_rows_in_one_pass_equal_each_alone(scenes, monkeypatch, per_pass):
+    """The rows of several textures rendered together (all four at once, three then one, one at
+    a time: a large photo) are each one's own row, bit for bit, and the composites are
+    render_back's."""
     from mkdata.metrics import ssim
     from mkdata.render.render_back import render_back
+    from mkdata.steps import decompose as module
     from mkdata.steps.decompose import _srgb, table1_rows, table1_textures
 
     _, unwrapped, result = scenes[0]
+    pixels = unwrapped.image_tensor()[0].numel()
+    monkeypatch.setattr(module, "STACKED_ELEMENTS", 3 * pixels * per_pass)
     textures = table1_textures(result, {"half": result.refined.reconstruction * 0.5})
     rows, images = table1_rows(textures, unwrapped)
     assert list(rows) == ["coarse_no_specular", "coarse", "refined", "half"]
