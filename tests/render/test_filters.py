@@ -15,9 +15,7 @@ def test_separable_morphology_equals_the_square_max_pool(radius):
     mask = torch.rand(90, 70) > 0.35
     square = 2 * radius + 1
     grown = F.max_pool2d(mask.float()[None, None], square, stride=1, padding=radius)[0, 0] > 0.5
-    shrunk = (
-        F.max_pool2d((~mask).float()[None, None], square, stride=1, padding=radius)[0, 0] < 0.5
-    )
+    shrunk = F.max_pool2d((~mask).float()[None, None], square, stride=1, padding=radius)[0, 0] < 0.5
     assert torch.equal(dilate(mask, radius), grown)
     assert torch.equal(erode(mask, radius), shrunk)
 
