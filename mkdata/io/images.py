@@ -209,8 +209,8 @@ def _to_srgb(image: Image.Image) -> tuple[Image.Image, str]:
     from PIL import ImageCms
 
     alpha = None
-    if image.mode in ("RGBA", "LA", "PA"):
-        alpha = image.convert("RGBA" if image.mode == "PA" else image.mode).getchannel("A")
+    if image.mode in ("RGBA", "LA", "PA") or (image.mode == "P" and "transparency" in image.info):
+        alpha = image.convert("RGBA" if image.mode in ("P", "PA") else image.mode).getchannel("A")
     mode = {"RGBA": "RGB", "LA": "L", "P": "RGB", "PA": "RGB", "YCbCr": "RGB"}.get(
         image.mode, image.mode
     )
