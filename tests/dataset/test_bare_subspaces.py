@@ -210,14 +210,12 @@ def test_a_failed_reextraction_keeps_the_sample_as_it_was(own, tmp_path, monkeyp
 def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
     """Killed while decomposing or while re-extracting, the dataset stays consistent, and the next
     run ends with every sample on its held-out subspace and nothing left over."""
-    import os
     import random
-    import signal
     import subprocess
     import sys
     import time
 
-    from .test_crash import _assert_no_survivors, _check_consistent
+    from .test_crash import _check_consistent, kill_build_when
 
     src = _source(tmp_path / "src", portraits)
     dataset = tmp_path / "ds"
@@ -244,24 +242,8 @@ def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
     def second_pass() -> bool:  # the subspaces fitted: the re-extraction starts
         return any(models.glob("*.npz"))
 
-    def kill_when(ready, timeout: float = 240.0) -> bool:
-        """Start the build and kill -9 its process group once ``ready()`` holds while it runs
-        (progress on disk, not a clock: a faster build must not finish before the kill);
-        True when the kill landed mid-build."""
-        process = subprocess.Popen(
-            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
-        )
-        deadline, landed = time.monotonic() + timeout, False
-        while process.poll() is None and time.monotonic() < deadline:
-            if ready():
-                os.killpg(process.pid, signal.SIGKILL)
-                landed = True
-                break
-            time.sleep(0.02)
-        process.wait()
-        _assert_no_survivors(process.pid)
-        _check_consistent(dataset)
-        return landed
+    def kill_when(ready) -> bool:
+        return kill_build_when(command, ready, dataset)
 
     landed = {"first pass": kill_when(first_pass), "second pass": kill_when(second_pass)}
     # and once more at a random point of the resumed build (or after it ended)

@@ -55,6 +55,27 @@ def _assert_no_survivors(session: int, within: float = 30.0) -> None:
     assert not left, f"processes of the killed build still running: {left}"
 
 
+def kill_build_when(command: list, ready, dataset, timeout: float = 240.0) -> bool:
+    """Start the build ``command`` and kill -9 its process group (the driver and its workers, as
+    an OOM killer would) once ``ready()`` holds while it runs: progress seen on disk, not a clock
+    time, so that a faster machine does not finish the build before the kill. Then check that no
+    process survives and the dataset is consistent. True when the kill landed mid-build."""
+    process = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    deadline, landed = time.monotonic() + timeout, False
+    while process.poll() is None and time.monotonic() < deadline:
+        if ready():
+            os.killpg(process.pid, signal.SIGKILL)
+            landed = True
+            break
+        time.sleep(0.02)
+    process.wait()
+    _assert_no_survivors(process.pid)
+    _check_consistent(dataset)
+    return landed
+
+
 def test_worker_of_a_dead_driver_exits(tmp_path):
     """A build worker that finds its parent is no longer the driver it was started for exits before
     doing anything (the driver was killed while the worker was still importing)."""
@@ -92,22 +113,17 @@ def test_kill_9_at_random_points_then_resume(tmp_path, portraits):
         "--workers",
         "2",
     ]
+    samples = dataset / "samples"
     rng = random.Random(7)
-    seen_partial = False
-    for _ in range(4):
-        process = subprocess.Popen(
-            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
-        )
-        time.sleep(rng.uniform(2.0, 14.0))
-        if process.poll() is None:
-            os.killpg(
-                process.pid, signal.SIGKILL
-            )  # the driver and its workers, as an OOM killer would
-        process.wait()
-        _assert_no_survivors(process.pid)
-        frame = _check_consistent(dataset)
-        if frame is not None and (frame["status"] != "ok").any():
-            seen_partial = True
+    landed = []
+    for attempt in range(4):
+        if attempt % 2 == 0:  # once a sample is written (the first time: mid-build for sure)
+            landed.append(kill_build_when(command, lambda: any(samples.glob("*/*")), dataset))
+        else:  # at a random point from the start: while starting, building or committing
+            started, delay = time.monotonic(), rng.uniform(0.5, 6.0)
+            landed.append(
+                kill_build_when(command, lambda: time.monotonic() - started > delay, dataset)
+            )
     done = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     frame = _check_consistent(dataset)
@@ -115,7 +131,7 @@ def test_kill_9_at_random_points_then_resume(tmp_path, portraits):
     # nothing left over: one sample version per sample, no staging folders
     assert len(list((dataset / "samples").glob("*/*"))) == 4
     assert not list(dataset.rglob(".tmp-*")) and not list((dataset / ".catalog").glob(".staging*"))
-    assert seen_partial, "no kill landed mid-build: the test did not test anything"
+    assert landed[0], "the first kill did not land mid-build: the test did not test anything"
     # kill only the driver: its workers die with it (no writes after the kill)
     process = subprocess.Popen(
         command + ["--force"],
