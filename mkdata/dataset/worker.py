@@ -305,7 +305,9 @@ def build_sample(task: dict) -> dict:
         )
         # the Table 1 rows and the thumbnails' render of the final texture in one render-back
         final = final_texture(made, refined.diffuse_shading, refined.specular)
-        table1, images = table1_rows(table1_textures(decomposition, {"final": final}), unwrapped)
+        table1, images = table1_rows(
+            table1_textures(decomposition, {"final": final}), unwrapped, keep=("final",)
+        )
         thumbs = write_thumbnails(
             staging / "thumbs",
             unwrapped,
@@ -451,7 +453,9 @@ def reextract_sample(task: dict) -> dict:
             kind="materials",
             attributes=attributes,
         )
-        final, images = table1_rows({"final": final_texture(made, shading, specular)}, unwrapped)
+        final, images = table1_rows(
+            {"final": final_texture(made, shading, specular)}, unwrapped, keep=("final",)
+        )
         thumbs = write_thumbnails(
             staging / "thumbs",
             unwrapped,

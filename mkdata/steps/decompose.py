@@ -134,15 +134,20 @@ def table1_textures(result: Decomposition, extra: dict | None = None) -> dict:
 STACKED_ELEMENTS = 2**25
 
 
-def table1_rows(textures: dict, unwrapped: UnwrapResult) -> tuple[dict, dict]:
+def table1_rows(textures: dict, unwrapped: UnwrapResult, *, keep: tuple = ()) -> tuple[dict, dict]:
     """Table 1 rows of several (3, N, N) linear textures (name -> texture), rendered over the
     portrait in one pass: their channels stacked into one texture, so the face's pixel lookup,
     soft edge and bleed are made once, and the portrait's sRGB values and SSIM statistics once.
     Each row is the one :func:`table1_row` gives for its texture alone, bit for bit (every step
     works on each channel by itself).
 
+    Args:
+        keep: the names whose composites are returned (the others are dropped as soon as they
+            are scored: on a large photo each is a full-size map).
+
     Returns:
-        (name -> {"rmse", "ssim", "pixels"}, name -> (3, H, W) linear composite over the photo).
+        (name -> {"rmse", "ssim", "pixels"}, name in ``keep`` -> (3, H, W) linear composite over
+        the photo).
     """
     u = unwrapped
     if not textures:
@@ -152,31 +157,31 @@ def table1_rows(textures: dict, unwrapped: UnwrapResult) -> tuple[dict, dict]:
     # as many textures per render-back as keep its full-size maps within STACKED_ELEMENTS (a
     # 40-megapixel photo renders one at a time)
     per_pass = max(1, STACKED_ELEMENTS // (3 * photo[0].numel()))
-    composites, region = [], None
+    rows, images, scoring = {}, {}, None
     for start in range(0, len(names), per_pass):
         chunk = names[start : start + per_pass]
         stacked = torch.cat([textures[name] for name in chunk], 0)
         rendered = render_back(stacked, u.view, photo.repeat(len(chunk), 1, 1))
-        if region is None:
+        if scoring is None:
+            # the scores need only the region's bounding box and the SSIM window's radius
+            # around it (5 pixels of its 11-tap Gaussian): the same values as over the whole
+            # photo, at a fraction of the cost on a large one
             region = (rendered.alpha >= 1.0) & (u.mask > 0.5)
-        composites += list(rendered.image.split(3, 0))
-    # the scores need only the region's bounding box and the SSIM window's radius around it (5
-    # pixels of its 11-tap Gaussian): the same values as over the whole photo, at a fraction of
-    # the cost on a large one
-    crop = _region_box(region, margin=5)
-    region = region[crop]
-    b = _srgb(photo[(slice(None), *crop)])[None]
-    b_stats = ssim_statistics(b)
-    rows, images = {}, {}
-    for name, image in zip(names, composites):
-        a = _srgb(image[(slice(None), *crop)])[None]
-        score = ssim_map(a, b, b_stats=b_stats)[0]
-        rows[name] = {
-            "rmse": rmse(a, b, region),
-            "ssim": float(score[region].mean()) if bool(region.any()) else float("nan"),
-            "pixels": int(region.sum()),
-        }
-        images[name] = image
+            crop = (slice(None), *_region_box(region, margin=5))
+            b = _srgb(photo[crop])[None]
+            scoring = (crop, region[crop[1:]], b, ssim_statistics(b))
+        crop, region, b, b_stats = scoring
+        for name, image in zip(chunk, rendered.image.split(3, 0)):
+            a = _srgb(image[crop])[None]
+            score = ssim_map(a, b, b_stats=b_stats)[0]
+            rows[name] = {
+                "rmse": rmse(a, b, region),
+                "ssim": float(score[region].mean()) if bool(region.any()) else float("nan"),
+                "pixels": int(region.sum()),
+            }
+            if name in keep:
+                images[name] = image
+        del rendered
     return rows, images
 
 

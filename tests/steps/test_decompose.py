@@ -136,7 +136,8 @@ def test_table1_rows_in_one_pass_equal_each_alone(scenes, monkeypatch, per_pass)
     pixels = unwrapped.image_tensor()[0].numel()
     monkeypatch.setattr(module, "STACKED_ELEMENTS", 3 * pixels * per_pass)
     textures = table1_textures(result, {"half": result.refined.reconstruction * 0.5})
-    rows, images = table1_rows(textures, unwrapped)
+    rows, images = table1_rows(textures, unwrapped, keep=tuple(textures))
+    assert table1_rows(textures, unwrapped, keep=("half",))[1].keys() == {"half"}
     assert list(rows) == ["coarse_no_specular", "coarse", "refined", "half"]
     photo = unwrapped.image_tensor()
     for name, texture in textures.items():
