@@ -132,9 +132,11 @@ def _decode_pixels(
         icc = image.info.get("icc_profile")
         profile = ASSUMED_SRGB
         if icc:
-            name, transform = _srgb_transform(icc, "RGB")
+            source, name = _embedded_profile(icc)
             profile = (
-                f"sRGB (profile {name})" if transform is None else f"{name}, not applied (16-bit)"
+                f"sRGB (profile {name})"
+                if _srgb_transform(source, "RGB") is None
+                else f"{name}, not applied (16-bit)"
             )
         return (*_decode_16bit(path, mode), profile)
     image, profile = _to_srgb(image)
@@ -165,11 +167,8 @@ def _profile_name(profile) -> str:
     return name or "unnamed ICC profile"
 
 
-def _srgb_transform(icc: bytes, mode: str):
-    """(profile name, the littlecms transform from the embedded profile to sRGB for Pillow
-    ``mode``, or None when the profile is sRGB, or the reason it cannot be used as a string).
-    A profile counts as sRGB when it maps a test cube of colours onto sRGB within one 8-bit
-    level (its name is not trusted: "linear sRGB" is not sRGB)."""
+def _embedded_profile(icc: bytes):
+    """(the littlecms profile of ``icc`` bytes or None when they do not read, its name)."""
     import io
 
     from PIL import ImageCms
@@ -177,8 +176,19 @@ def _srgb_transform(icc: bytes, mode: str):
     try:
         source = ImageCms.ImageCmsProfile(io.BytesIO(icc))
     except (ImageCms.PyCMSError, OSError, ValueError):
-        return "unreadable ICC profile", "not readable"
-    name = _profile_name(source)
+        return None, "unreadable ICC profile"
+    return source, _profile_name(source)
+
+
+def _srgb_transform(source, mode: str):
+    """The littlecms transform from profile ``source`` to sRGB for Pillow ``mode``; None when the
+    profile is sRGB; a string, the reason, when it cannot be used. A profile counts as sRGB when
+    it maps a test cube of colours onto sRGB within one 8-bit level (its name is not trusted:
+    "linear sRGB" is not sRGB)."""
+    from PIL import ImageCms
+
+    if source is None:
+        return "not readable"
     try:
         transform = ImageCms.buildTransform(
             source,
@@ -192,10 +202,10 @@ def _srgb_transform(icc: bytes, mode: str):
             cube = np.stack(np.meshgrid(levels, levels, levels), -1).reshape(1, -1, 3)
             mapped = np.asarray(ImageCms.applyTransform(Image.fromarray(cube), transform))
             if np.abs(mapped.astype(int) - cube.astype(int)).max() <= 1:
-                return name, None
+                return None
     except (ImageCms.PyCMSError, OSError, ValueError):
-        return name, f"not usable for {mode} pixels"
-    return name, transform
+        return f"not usable for {mode} pixels"
+    return transform
 
 
 def _to_srgb(image: Image.Image) -> tuple[Image.Image, str]:
@@ -208,19 +218,22 @@ def _to_srgb(image: Image.Image) -> tuple[Image.Image, str]:
         return image, ASSUMED_SRGB
     from PIL import ImageCms
 
-    alpha = None
-    if image.mode in ("RGBA", "LA", "PA") or (image.mode == "P" and "transparency" in image.info):
-        alpha = image.convert("RGBA" if image.mode in ("P", "PA") else image.mode).getchannel("A")
+    source, name = _embedded_profile(icc)
     mode = {"RGBA": "RGB", "LA": "L", "P": "RGB", "PA": "RGB", "YCbCr": "RGB"}.get(
         image.mode, image.mode
     )
     if mode not in ("RGB", "L", "CMYK"):
-        return image, f"{_srgb_transform(icc, 'RGB')[0]}, not applied (mode {image.mode})"
-    name, transform = _srgb_transform(icc, mode)
+        return image, f"{name}, not applied (mode {image.mode})"
+    transform = _srgb_transform(source, mode)
     if transform is None:
         return image, f"sRGB (profile {name})"
     if isinstance(transform, str):
         return image, f"{name}, not applied ({transform})"
+    alpha = None
+    if image.mode in ("RGBA", "LA"):
+        alpha = image.getchannel("A")
+    elif image.mode == "PA" or (image.mode == "P" and "transparency" in image.info):
+        alpha = image.convert("RGBA").getchannel("A")
     try:
         converted = ImageCms.applyTransform(image.convert(mode), transform)
     except (ImageCms.PyCMSError, OSError, ValueError) as exc:
