@@ -90,10 +90,17 @@ def ssim_map(
     return s.mean(1)
 
 
-def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> float:
-    """Mean SSIM over masked pixels."""
+def ssim(
+    a: torch.Tensor,
+    b: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    *,
+    b_stats: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> float:
+    """Mean SSIM over masked pixels (``b_stats``: :func:`ssim_statistics` of ``b``, when ``b``
+    is compared with several images)."""
     a, b = _batched(a), _batched(b)
-    s = ssim_map(a, b)
+    s = ssim_map(a, b, b_stats=b_stats)
     m = _mask(mask, a)
     return float(s[m].mean()) if bool(m.any()) else float("nan")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Optional
@@ -169,12 +170,18 @@ def decompose(
     except MkdataError as error:
         fail(error)
         return
-    table = result.metrics()["image_table1_srgb"]
+    # the rows write_decomposition scored (not computed a second time; NaN is null in the JSON)
+    table = json.loads(paths["metrics.json"].read_text())["image_table1_srgb"]
+
+    def score(row: str) -> str:
+        return "/".join(
+            "nan" if table[row][k] is None else f"{table[row][k]:.3f}" for k in ("rmse", "ssim")
+        )
+
     out.print(
         f"[green]{image}[/]: {config.name} {config.uv_size}x{config.uv_size}, {seconds:.1f} s "
         f"(coarse {result.seconds['coarse']:.1f}, refine {result.seconds['refine']:.1f}); "
-        f"image RMSE/SSIM coarse {table['coarse']['rmse']:.3f}/{table['coarse']['ssim']:.3f}, "
-        f"refined {table['refined']['rmse']:.3f}/{table['refined']['ssim']:.3f}; perceptual: "
+        f"image RMSE/SSIM coarse {score('coarse')}, refined {score('refined')}; perceptual: "
         f"{result.refined.perceptual}"
     )
     for name, path in paths.items():

@@ -22,7 +22,7 @@ from mkdata.io.exr import write_exr
 from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.losses import VGGPerceptual
-from mkdata.metrics import rmse, ssim_map, ssim_statistics
+from mkdata.metrics import rmse, ssim, ssim_statistics
 from mkdata.priors import AlbedoPrior, builtin_prior
 from mkdata.render.render_back import render_back
 from mkdata.shading.sh import dominant_direction, fit_directional_light
@@ -173,10 +173,9 @@ def table1_rows(textures: dict, unwrapped: UnwrapResult, *, keep: tuple = ()) ->
         crop, region, b, b_stats = scoring
         for name, image in zip(chunk, rendered.image.split(3, 0)):
             a = _srgb(image[crop])[None]
-            score = ssim_map(a, b, b_stats=b_stats)[0]
             rows[name] = {
                 "rmse": rmse(a, b, region),
-                "ssim": float(score[region].mean()) if bool(region.any()) else float("nan"),
+                "ssim": ssim(a, b, region, b_stats=b_stats),
                 "pixels": int(region.sum()),
             }
             if name in keep:
@@ -339,10 +338,12 @@ def write_decomposition(
         )
     }
     write_previews(outdir / "previews", layers)
+    # the sheet's render of R_f over the photo is the Table 1 row "refined"'s composite
+    table1, images = table1_rows(table1_textures(result), result.unwrapped, keep=("refined",))
     metrics = {
         "pipeline": config.name,
         "config_hash": config.config_hash,
-        **decomposition_metrics(result),
+        **decomposition_metrics(result, table1=table1),
     }
     from mkdata.steps.unwrap import geometry_record
 
@@ -356,16 +357,19 @@ def write_decomposition(
         tmp.write_text(json.dumps(record, indent=1))
         tmp.replace(outdir / name)
         paths[name] = outdir / name
-    paths["sheet.png"] = save_sheet(outdir / "sheet.png", decomposition_panels(result), columns=5)
+    paths["sheet.png"] = save_sheet(
+        outdir / "sheet.png", decomposition_panels(result, render=images["refined"]), columns=5
+    )
     paths["previews/"] = outdir / "previews"
     return paths
 
 
-def decomposition_panels(result: Decomposition) -> list[Panel]:
+def decomposition_panels(result: Decomposition, render: torch.Tensor | None = None) -> list[Panel]:
+    """The panels of ``sheet.png``; ``render``: R_f over the photo when already rendered."""
     u, c, comp, r = result.unwrapped, result.coarse, result.completion, result.refined
-    photo = u.image_tensor()
     face = to_hwc(u.raster.covered.float())
-    render = render_back(r.reconstruction, u.view, photo).image
+    if render is None:
+        render = render_back(r.reconstruction, u.view, u.image_tensor()).image
     return [
         Panel(u.image.linear, "input"),
         Panel(
