@@ -242,14 +242,14 @@ def test_kill_9_during_either_pass_then_resume(tmp_path, portraits):
     def second_pass() -> bool:  # the subspaces fitted: the re-extraction starts
         return any(models.glob("*.npz"))
 
-    def kill_when(ready) -> bool:
-        return kill_build_when(command, ready, dataset)
-
-    landed = {"first pass": kill_when(first_pass), "second pass": kill_when(second_pass)}
+    landed = {
+        "first pass": kill_build_when(command, first_pass, dataset),
+        "second pass": kill_build_when(command, second_pass, dataset),
+    }
     # and once more at a random point of the resumed build (or after it ended)
     started = time.monotonic()
     delay = random.Random(11).uniform(0.5, 6.0)
-    landed["random"] = kill_when(lambda: time.monotonic() - started > delay)
+    landed["random"] = kill_build_when(command, lambda: time.monotonic() - started > delay, dataset)
     done = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     frame = _check_consistent(dataset)
