@@ -64,21 +64,14 @@ from mkdata.dataset.provenance import (
     git_commit,
 )
 from mkdata.dataset.store import is_url
-from mkdata.dataset.worker import (
-    THUMBNAILS,
-    build_sample,
-    final_texture,
-    reextract_sample,
-    sample_row_base,
-    worker_init,
-    write_thumbnails,
-)
+from mkdata.dataset.thumbnails import THUMBNAILS, final_texture, write_thumbnails
+from mkdata.dataset.worker import build_sample, reextract_sample, sample_row_base, worker_init
 from mkdata.errors import ConfigError
 from mkdata.face_setup import FaceSetup, resolve_face_setup
 from mkdata.runtime import default_threads, share_cpus
 
 #: what ``from mkdata.dataset.build import ...`` has always given (the parts now live in provenance,
-#: journal, worker and executors)
+#: journal, worker, thumbnails and executors)
 __all__ = [
     "BuildOptions",
     "BuildSummary",

@@ -19,23 +19,8 @@ from mkdata.color import LINEAR_COLORSPACE
 from mkdata.dataset.catalog import write_json_atomic
 from mkdata.dataset.journal import now_utc, staged_records, write_journal_row
 from mkdata.dataset.store import dataset_io, is_url, open_store
+from mkdata.dataset.thumbnails import final_texture, write_thumbnails
 from mkdata.errors import MkdataError
-
-THUMBNAILS = (
-    "input",
-    "uv",
-    "albedo",
-    "bare",
-    "makeup_blend",
-    "alpha",
-    "shading",
-    "specular",
-    "render",
-)
-
-
-THUMB_SIZE = 128
-
 
 _CACHE: dict = {}
 
@@ -112,67 +97,6 @@ def _unwrap(task: dict, state: dict):
     )
     state["raster"] = unwrapped.raster
     return unwrapped
-
-
-def _thumb(array: np.ndarray, size: int = THUMB_SIZE) -> np.ndarray:
-    from PIL import Image
-
-    a = np.asarray(array, dtype=np.float32)
-    h, w = a.shape[:2]
-    scale = size / max(h, w)
-    if scale >= 1:
-        return a
-    out = []
-    for c in range(a.shape[2]):
-        img = Image.fromarray(a[..., c], mode="F").resize(
-            (max(1, round(w * scale)), max(1, round(h * scale))), Image.Resampling.BOX
-        )
-        out.append(np.asarray(img))
-    return np.stack(out, axis=2)
-
-
-def final_texture(made, diffuse_shading, specular):
-    """The texture of bare skin + makeup under the refined shading, plus specular, in [0, 1]."""
-    return (made.albedo * diffuse_shading + specular).clamp(0, 1)
-
-
-def write_thumbnails(
-    folder: Path, unwrapped, albedo, diffuse_shading, specular, made, render=None
-) -> list[str]:
-    """The sRGB PNG thumbnails of one sample (see :data:`THUMBNAILS`) from its step-0 result, the
-    refined (3, N, N) albedo, diffuse shading and (1, N, N) specular, and the extractor's result.
-    ``render``: the (3, H, W) :func:`final_texture` over the photo when already rendered (the
-    Table 1 row ``final`` renders it)."""
-    from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
-    from mkdata.io.sheets import over_checker
-    from mkdata.render.render_back import render_back
-
-    u, m = unwrapped, made
-    face = to_hwc(u.raster.covered.float())
-    if render is None:
-        render = render_back(
-            final_texture(m, diffuse_shading, specular), u.view, u.image_tensor()
-        ).image
-    maps = {
-        "input": u.image.linear,
-        "uv": over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0),
-        "albedo": over_checker(to_hwc(albedo), face),
-        "bare": over_checker(to_hwc(m.bare), face),
-        "makeup_blend": over_checker(to_hwc(m.makeup_blend), face),
-        "shading": over_checker(to_hwc(diffuse_shading) * 0.5, face),
-        "specular": over_checker(np.repeat(to_hwc(specular), 3, axis=2) * 4, face),
-        "render": to_hwc(render),
-    }
-    folder.mkdir(parents=True, exist_ok=True)
-    names = []
-    for name in THUMBNAILS:
-        path = folder / f"{name}.png"
-        if name == "alpha":
-            save_png_data(path, _thumb(to_hwc(m.alpha))[..., 0])
-        else:
-            save_png_srgb(path, np.clip(_thumb(maps[name]), 0, 1))
-        names.append(name)
-    return names
 
 
 def _set_parent_death_signal() -> None:
