@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 
 VIEW_DIRECTION = (0.0, 0.0, -1.0)
+# log of the smallest Blinn-Phong lobe computed (see blinn_phong)
+LOBE_FLOOR = -80.0
 
 
 def icosahedron_directions(*, device=None, dtype=torch.float32) -> torch.Tensor:
@@ -47,6 +49,42 @@ def icosahedron_directions(*, device=None, dtype=torch.float32) -> torch.Tensor:
     return centres[order].to(device=device, dtype=dtype)
 
 
+class _BlinnPhong(torch.autograd.Function):
+    """sum_i I_i exp(rho_i log clamp(n . h_i, 1e-6, 1)) [n . l_i > 0] with a hand-written backward
+    pass: the lobes are kept from the forward pass and every gradient is a product of them, so the
+    (B, L, H, W) lobe maps are read a few times instead of the two dozen passes autograd makes over
+    them (the coarse fit's largest cost)."""
+
+    @staticmethod
+    def forward(ctx, normals, half, lit_side, intensities, shininess):
+        n_dot_h = torch.einsum("bchw,blc->blhw", normals, half)
+        # the gradient passes where 1e-6 <= n . h <= 1, as through the two clamps it replaces
+        passes = (n_dot_h >= 1e-6) & (n_dot_h <= 1.0)
+        clamped = n_dot_h.clamp(1e-6, 1.0)
+        log_ndh = clamped.log()
+        exponent = log_ndh * shininess[..., None, None]
+        # a lobe under e^-80 is zero beside any shading float32 can add it to; exp of a float32
+        # below about -88 (a zero or subnormal result) takes CPUs about 100 times as long as a
+        # normal one, and with rho in the hundreds most texels are there
+        lit = lit_side & (exponent > LOBE_FLOOR)
+        lobe = exponent.clamp_(min=LOBE_FLOOR).exp_().mul_(lit)
+        ctx.save_for_backward(normals, half, intensities, shininess, lobe, clamped, log_ndh, passes)
+        return torch.einsum("blhw,bl->bhw", lobe, intensities)[:, None]
+
+    @staticmethod
+    def backward(ctx, grad):
+        normals, half, intensities, shininess, lobe, clamped, log_ndh, passes = ctx.saved_tensors
+        weighted = lobe * grad  # (B, L, H, W): d S / d I_i per texel
+        d_intensities = weighted.sum((2, 3))
+        weighted.mul_(intensities[..., None, None])  # d S / d lobe_i times the lobe
+        d_shininess = (weighted * log_ndh).sum((2, 3))
+        # d lobe / d (n . h) = rho lobe / (n . h) inside the clamps
+        d_ndh = weighted.mul_(shininess[..., None, None]).div_(clamped).mul_(passes)
+        d_normals = torch.einsum("blhw,blc->bchw", d_ndh, half)
+        d_half = torch.einsum("blhw,bchw->blc", d_ndh, normals)
+        return d_normals, d_half, None, d_intensities, d_shininess
+
+
 def blinn_phong(
     normals: torch.Tensor,
     directions: torch.Tensor,
@@ -66,12 +104,9 @@ def blinn_phong(
     """
     view = torch.tensor(VIEW_DIRECTION, device=normals.device, dtype=normals.dtype)
     half = F.normalize(directions + view, dim=-1)  # (B, L, 3)
-    n_dot_h = torch.einsum("bchw,blc->blhw", normals, half).clamp(min=0.0, max=1.0)
-    n_dot_l = torch.einsum("bchw,blc->blhw", normals, directions)
-    lobe = torch.exp(shininess[..., None, None] * torch.log(n_dot_h.clamp(min=1e-6))) * (
-        n_dot_l > 0
-    )
-    return (intensities[..., None, None] * lobe).sum(1, keepdim=True)
+    with torch.no_grad():  # which side of each light a texel faces: no gradient
+        lit_side = torch.einsum("bchw,blc->blhw", normals, directions) > 0
+    return _BlinnPhong.apply(normals, half, lit_side, intensities, shininess)
 
 
 @dataclass(frozen=True)

@@ -155,6 +155,18 @@ def fit_targets(texture: UVTexture, raster: UVRaster, fit: int):
     return target, weight, skin_w, normal
 
 
+def seen_texels(weight: torch.Tensor, skin_weight: torch.Tensor) -> torch.Tensor:
+    """(M,) flat indices of the (1, n, n) fit-size texels that a term of the coarse loss sees
+    (``weight`` or ``skin_weight`` > 0); every other texel adds exactly zero to it."""
+    return ((weight[0] > 0) | (skin_weight[0] > 0)).flatten().nonzero()[:, 0]
+
+
+def gather_texels(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """(..., n, n) maps -> (..., M, 1): the texels of ``index`` (:func:`seen_texels`) as a column
+    that the per-texel shading, the priors' einsums and the masked losses take as a map."""
+    return x.flatten(-2)[..., index][..., None]
+
+
 def optimise(
     model: _CoarseModel,
     prior: AlbedoPrior,
@@ -222,6 +234,19 @@ def fit_coarse(
     fit = min(settings.fit_size, size)
     target, weight, skin_w, normal = fit_targets(texture, raster, fit)
     small = prior.resized(fit)
+    # the loss is per texel plus sums over weighted texels: fit on the texels it sees only (about
+    # half of the square), as (C, M, 1) maps
+    index = seen_texels(weight, skin_w)
+    target, weight, skin_w, normal = (
+        gather_texels(x, index) for x in (target, weight, skin_w, normal)
+    )
+    small = AlbedoPrior(
+        small.name,
+        *(
+            gather_texels(x, index)
+            for x in (small.mean, small.basis, small.specular_mean, small.specular_basis)
+        ),
+    )
 
     sh_init = torch.zeros(3, 9, device=target.device)
     sh_init[:, 0] = 1.0 / DC

@@ -130,3 +130,63 @@ def test_bad_shapes():
         sh_shading(torch.zeros(3, 4, 4), sh_uniform())
     with pytest.raises(ValueError, match=r"\(B, 3, 9\)"):
         sh_shading(normal_map(), torch.zeros(1, 27))
+
+
+def _blinn_phong_reference(normals, directions, intensities, shininess):
+    """The Blinn-Phong sum written with autograd's operations (what blinn_phong computes)."""
+    view = torch.tensor([0.0, 0.0, -1.0], dtype=normals.dtype)
+    half = torch.nn.functional.normalize(directions + view, dim=-1)
+    n_dot_h = torch.einsum("bchw,blc->blhw", normals, half).clamp(0.0, 1.0).clamp(min=1e-6)
+    n_dot_l = torch.einsum("bchw,blc->blhw", normals, directions)
+    lobe = torch.exp(shininess[..., None, None] * torch.log(n_dot_h)) * (n_dot_l > 0)
+    return (intensities[..., None, None] * lobe).sum(1, keepdim=True)
+
+
+def test_blinn_phong_matches_autograd_of_its_formula():
+    """The fused function against the formula through autograd: values and every gradient, with
+    shininess from 2 to 800 (most lobes far under e^-80), texels facing away from lights and
+    normals exactly at the camera (n . h = 1, the clamp's edge)."""
+    gen = torch.Generator().manual_seed(3)
+    normals = torch.nn.functional.normalize(
+        torch.randn(2, 3, 9, 11, generator=gen, dtype=torch.float64)
+        + torch.tensor([0.0, 0.0, -1.5], dtype=torch.float64).view(1, 3, 1, 1),
+        dim=1,
+    )
+    normals[:, :, 0, 0] = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64)
+    directions = torch.nn.functional.normalize(
+        torch.randn(2, 6, 3, generator=gen, dtype=torch.float64), dim=-1
+    )
+    directions[:, 0] = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64)  # h = n at (0, 0)
+    intensities = torch.rand(2, 6, generator=gen, dtype=torch.float64)
+    shininess = torch.tensor([[2.0, 20.0, 90.0, 200.0, 500.0, 800.0]] * 2, dtype=torch.float64)
+    grad_out = torch.rand(2, 1, 9, 11, generator=gen, dtype=torch.float64)
+    results = []
+    for fn in (blinn_phong, _blinn_phong_reference):
+        inputs = [
+            t.clone().requires_grad_(True) for t in (normals, directions, intensities, shininess)
+        ]
+        out = fn(*inputs)
+        out.backward(grad_out)
+        results.append([out.detach()] + [t.grad for t in inputs])
+    for fused, reference in zip(*results):
+        torch.testing.assert_close(fused, reference, rtol=1e-9, atol=1e-30)
+    assert float(results[0][0][:, :, 0, 0].min()) > 0  # the camera-facing texel's highlight
+
+
+def test_blinn_phong_float32_sharp_lobes_are_the_formula():
+    """float32 with rho in the hundreds (the coarse fit's case): the lobes dropped under e^-80
+    change no value beyond float32 rounding."""
+    gen = torch.Generator().manual_seed(4)
+    normals = torch.nn.functional.normalize(
+        torch.randn(1, 3, 32, 32, generator=gen) + torch.tensor([0.0, 0.0, -2.0]).view(1, 3, 1, 1),
+        dim=1,
+    )
+    directions = icosahedron_directions()[None]
+    intensities = torch.rand(1, 20, generator=gen)
+    shininess = torch.full((1, 20), 400.0)
+    torch.testing.assert_close(
+        blinn_phong(normals, directions, intensities, shininess),
+        _blinn_phong_reference(normals, directions, intensities, shininess),
+        rtol=1e-6,
+        atol=1e-30,
+    )
