@@ -17,12 +17,14 @@ kernel releases when its holder dies.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 from mkdata import __version__
 from mkdata.color import LINEAR_COLORSPACE
@@ -225,17 +227,8 @@ def build_dataset(
         DatasetMismatchError: ``dataset`` was built from another source or in another UV space.
         ConfigError: a bad source, recipe, preset or executor.
     """
-    if options is None:
-        known = {f.name for f in fields(BuildOptions)}
-        unknown = sorted(set(settings) - known)
-        if unknown:
-            raise TypeError(f"build_dataset() got unexpected keyword arguments {unknown}")
-        options = BuildOptions(**settings)
-    elif settings:
-        raise TypeError("build_dataset() takes either a BuildOptions or keyword settings, not both")
-    setup = options.face_setup()
-    o = options
-    extractor = o.extractor
+    o = _build_options(options, settings)
+    setup = o.face_setup()
     config, uv_layout = setup.config, setup.uv_layout
     started = time.perf_counter()
     # a source on an object store is scanned through its local mirror (mkdata.dataset.sources);
@@ -243,7 +236,6 @@ def build_dataset(
     source_url = str(source).rstrip("/") if is_url(source) else None
     source = Path(source) if source_url is None else None
     loc = dataset_location(dataset)
-    dataset = loc.path if not loc.remote else loc.location
     workers = os.cpu_count() or 1 if o.workers is None else o.workers
     # a fixed number of threads per worker for the whole build: results depend (in their last
     # digits, amplified by the optimisation) on how many threads computed them, so a dataset must
@@ -256,21 +248,7 @@ def build_dataset(
         share_cpus(threads)
     elif o.executor != "ray":
         check_main_guard()
-    from mkdata.dataset.bare_subspaces import resolve_extractor_spec
-
-    if (
-        extractor.startswith("prior:")
-        and extractor != DATASET_SPEC
-        and not loc.remote
-        and Path(extractor.removeprefix("prior:")).resolve() == loc.path.resolve()
-    ):
-        raise ConfigError(
-            "--extractor prior:DATASET names the dataset being built: use prior:dataset", dataset
-        )
-    extractor = resolve_extractor_spec(
-        extractor
-    )  # prior:OTHER_DATASET -> its subspace file, fixed for this build
-    extractor_id = extractor_identity(extractor)
+    extractor = _resolve_extractor(o.extractor, loc)
     # the first pass of prior:dataset runs the plain prior: the subspaces need the decompositions
     first_pass = "prior" if extractor == DATASET_SPEC else extractor
     digest = build_hash(config, uv_layout)
@@ -279,42 +257,15 @@ def build_dataset(
 
     try:
         with loc.lock():
-            layout, pipeline, executor = o.layout, str(o.pipeline), o.executor
-            ray_address, gpus_per_task, limit, device, force = (
-                o.ray_address,
-                o.gpus_per_task,
-                o.limit,
-                o.device,
-                o.force,
-            )
-            retry_failed, verify, commit_every_s = o.retry_failed, o.verify, o.commit_every_s
-            dataset = str(loc)
             manifest = loc.read_manifest()
-            if manifest is not None:
-                built_from = manifest.get("source")
-                if built_from and (
-                    built_from != source_name
-                    if is_url(built_from) or source_url
-                    else Path(built_from).resolve() != Path(source_name)
-                ):
-                    raise DatasetMismatchError(
-                        f"dataset was built from {built_from}, not {source_name}: use another -o",
-                        dataset,
-                    )
-                if manifest.get("uv_layout") and manifest["uv_layout"] != uv_layout:
-                    raise DatasetMismatchError(
-                        f"dataset is in UV space {manifest['uv_layout']}, this build is in "
-                        f"{uv_layout}: mixing UV spaces is refused",
-                        dataset,
-                    )
+            _check_manifest(manifest, source_name, source_url, uv_layout, str(loc))
             if source_url is not None:  # after the checks above: a mismatch downloads nothing
                 from mkdata.dataset.sources import mirror_source
 
                 source = mirror_source(source_url, o.source_cache, progress=on_mirror)
-            ingest = scan_source(source, layout)
+            ingest = scan_source(source, o.layout)
             loc.prepare()
-            journal = loc.read_journal(verify=verify)
-
+            journal = loc.read_journal(verify=o.verify)
             common = {
                 "dataset": loc.location,
                 "source": str(source.resolve()),
@@ -322,196 +273,290 @@ def build_dataset(
                 "source_cache": None
                 if o.source_cache is None
                 else str(Path(o.source_cache).resolve()),
-                "pipeline": pipeline,
+                "pipeline": str(o.pipeline),
                 "pipeline_name": config.name,
                 "config_hash": config.config_hash,
                 "build_hash": digest,
                 "extractor": first_pass,
                 "extractor_id": extractor_identity(first_pass),
-                "device": device,
+                "device": o.device,
                 "uv_layout": uv_layout,
                 "uv_size": config.uv_size,
                 "git_commit": git_commit(),
                 "dependencies": dependency_versions(),
                 "parent_pid": os.getpid(),
-                "executor": executor,
+                "executor": o.executor,
                 "setup": setup,
             }
-            todo, reuse = [], {}
-            for sample in ingest.samples:
-                old = journal.get(sample.id)
-                fresh = (
-                    old is not None
-                    and old.get("input_sha256") == sample.input_sha256
-                    and old.get("build_hash") == digest
-                    and old.get("status") in ("ok", "failed")
-                    and not (
-                        old.get("status") == "failed"
-                        and (retry_failed or old.get("failure") == "environment")
-                    )
-                )
-                if fresh and not force:
-                    reuse[sample.id] = old
-                else:
-                    todo.append(sample)
-            if limit is not None:
-                todo = todo[: max(0, limit)]
+            todo, reuse = _samples_to_build(ingest, journal, digest, o)
             tasks = [{**common, "sample": asdict(sample)} for sample in todo]
             if extractor == DATASET_SPEC:
                 loc.models_ready()
-            full = (
-                current_full(
+                full = current_full(
                     loc.models_root, (manifest or {}).get("bare_subspace"), loc.model_spec_root()
                 )
-                if extractor == DATASET_SPEC
-                else None
-            )
-            if full is not None:
-                # new makeup faces get the current full subspace now: no second extraction
-                # unless the non-makeup faces change
-                for task in tasks:
-                    if task["sample"]["label"] != "non-makeup":
-                        task.update(extractor=full.spec, extractor_id=full.identity)
+                if full is not None:
+                    # new makeup faces get the current full subspace now: no second extraction
+                    # unless the non-makeup faces change
+                    for task in tasks:
+                        if task["sample"]["label"] != "non-makeup":
+                            task.update(extractor=full.spec, extractor_id=full.identity)
             if on_ingest is not None:
                 on_ingest(ingest, len(tasks))
-
-            # rows of an older config stay in the catalog (with their provenance) until rebuilt
-            rows = {
-                s.id: journal[s.id]
-                for s in ingest.samples
-                if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256
-            }
-            summary = BuildSummary(
-                dataset=str(dataset), total=len(ingest.samples), reused=len(reuse)
+            run = _Run(
+                loc=loc,
+                ingest=ingest,
+                config=config,
+                common=common,
+                extractor_id=extractor_identity(extractor),
+                summary=BuildSummary(
+                    dataset=str(loc), total=len(ingest.samples), reused=len(reuse)
+                ),
+                # rows of an older config stay in the catalog (with their provenance) until
+                # rebuilt
+                rows={
+                    s.id: journal[s.id]
+                    for s in ingest.samples
+                    if s.id in journal and journal[s.id].get("input_sha256") == s.input_sha256
+                },
+                started=started,
+                execute=functools.partial(
+                    execute,
+                    executor=o.executor,
+                    workers=workers,
+                    ray_address=o.ray_address,
+                    gpus_per_task=o.gpus_per_task,
+                    threads=threads,
+                ),
+                commit_every_s=o.commit_every_s,
             )
-
-            def commit() -> list[dict]:
-                committed = _catalog_rows(ingest, rows, common)
-                loc.commit_catalog(committed)
-                _write_manifest(
-                    loc,
-                    ingest,
-                    config,
-                    {**common, "extractor_id": extractor_id},
-                    committed,
-                    summary,
-                    started,
-                )
-                return committed
-
-            def built(row: dict) -> None:
-                rows[row["id"]] = row
-                summary.built += 1
-                if on_row is not None:
-                    on_row(row)
-
-            commit()
-            try:
-                _consume(
-                    execute(tasks, executor, workers, ray_address, gpus_per_task, threads=threads),
-                    built,
-                    commit,
-                    commit_every_s,
-                )
-            finally:
-                # also on Ctrl-C: what was built is committed
-                todo_ids = {s.id for s in todo}
-                journal = loc.read_journal(ids=todo_ids)
-                rows.update({k: v for k, v in journal.items() if k in todo_ids})
-                committed = _catalog_rows(ingest, rows, common)
-                summary.ok = sum(r["status"] == "ok" for r in committed)
-                summary.failed = sum(r["status"] == "failed" for r in committed)
-                summary.skipped = sum(r["status"] == "skipped" for r in committed)
-                summary.failures = [
-                    {"id": r["id"], "source_path": r["source_path"], "error": r["error"]}
-                    for r in committed
-                    if r["status"] == "failed"
-                ]
-                summary.problems = ingest.counts()["problems"]
-                summary.seconds = time.perf_counter() - started
-                commit()
-                loc.collect_garbage({r["id"]: r for r in committed})
-
-            # second pass: the extractor asked for, on every ok sample that has another one
-            ids = {s.id: s for s in ingest.samples}
-            ok_rows = [
-                rows[i]
-                for i in ids
-                if i in rows
-                and rows[i].get("status") == "ok"
-                and rows[i].get("build_hash") == digest
-            ]
-            if extractor == DATASET_SPEC:
-                plan = plan_subspaces(
-                    loc.location,
-                    ok_rows,
-                    components=o.bare_components,
-                    min_faces=o.bare_min_faces,
-                    folds=o.bare_folds,
-                    flip=o.bare_flip,
-                    models_root=loc.models_root,
-                    spec_root=loc.model_spec_root(),
-                )
-                loc.publish_models(plan.files)
-                summary.bare_subspace = plan.record
-                wanted = plan.assignments
-            else:
-                plan, wanted = None, {r["id"]: Assignment(extractor, extractor_id) for r in ok_rows}
-            redo = [r for r in ok_rows if r.get("extractor") != wanted[r["id"]].identity]
-            tasks = [
-                {
-                    **common,
-                    "sample": asdict(ids[r["id"]]),
-                    "row": r,
-                    "extractor": wanted[r["id"]].spec,
-                    "extractor_id": wanted[r["id"]].identity,
-                }
-                for r in redo
-            ]
-            on_done = on_reextract(len(tasks)) if on_reextract is not None and tasks else None
-
-            def reextracted(row: dict) -> None:
-                if "reextract_error" in row:
-                    summary.reextract_failures.append(
-                        {
-                            "id": row["id"],
-                            "source_path": row["source_path"],
-                            "error": row.pop("reextract_error"),
-                        }
-                    )
-                else:
-                    rows[row["id"]] = row
-                    summary.reextracted += 1
-                if on_done is not None:
-                    on_done(row)
-
-            try:
-                if tasks:
-                    _consume(
-                        execute(
-                            tasks,
-                            executor,
-                            workers,
-                            ray_address,
-                            gpus_per_task,
-                            reextract_sample,
-                            threads=threads,
-                        ),
-                        reextracted,
-                        commit,
-                        commit_every_s,
-                    )
-            finally:
-                journal = loc.read_journal(ids={r["id"] for r in redo})
-                rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
-                summary.seconds = time.perf_counter() - started
-                committed = commit()
-                loc.collect_garbage({r["id"]: r for r in committed})
-                in_use = {model_file(r.get("extractor", "")) for r in committed} - {None}
-                loc.remove_unused_models(in_use | set(plan.files if plan is not None else ()))
-            return summary
+            run.commit()
+            run.first_pass(todo, tasks, on_row)
+            run.second_pass(extractor, o, on_reextract)
+            return run.summary
     finally:
         loc.close()
+
+
+def _build_options(options: BuildOptions | None, settings: dict) -> BuildOptions:
+    """``build_dataset``'s options: the object given, or one made of its keyword settings."""
+    if options is None:
+        known = {f.name for f in fields(BuildOptions)}
+        unknown = sorted(set(settings) - known)
+        if unknown:
+            raise TypeError(f"build_dataset() got unexpected keyword arguments {unknown}")
+        return BuildOptions(**settings)
+    if settings:
+        raise TypeError("build_dataset() takes either a BuildOptions or keyword settings, not both")
+    return options
+
+
+def _resolve_extractor(spec: str, loc) -> str:
+    """The extractor spec fixed for this build (``prior:OTHER_DATASET`` -> its subspace file);
+    ``prior:DATASET`` naming the dataset being built is refused."""
+    from mkdata.dataset.bare_subspaces import resolve_extractor_spec
+
+    if (
+        spec.startswith("prior:")
+        and spec != DATASET_SPEC
+        and not loc.remote
+        and Path(spec.removeprefix("prior:")).resolve() == loc.path.resolve()
+    ):
+        raise ConfigError(
+            "--extractor prior:DATASET names the dataset being built: use prior:dataset", loc.path
+        )
+    return resolve_extractor_spec(spec)
+
+
+def _check_manifest(
+    manifest: dict | None, source_name: str, source_url: str | None, uv_layout: str, dataset: str
+) -> None:
+    """Refuse to add to a dataset built from another source or in another UV space."""
+    if manifest is None:
+        return
+    built_from = manifest.get("source")
+    if built_from and (
+        built_from != source_name
+        if is_url(built_from) or source_url
+        else Path(built_from).resolve() != Path(source_name)
+    ):
+        raise DatasetMismatchError(
+            f"dataset was built from {built_from}, not {source_name}: use another -o", dataset
+        )
+    if manifest.get("uv_layout") and manifest["uv_layout"] != uv_layout:
+        raise DatasetMismatchError(
+            f"dataset is in UV space {manifest['uv_layout']}, this build is in {uv_layout}: "
+            "mixing UV spaces is refused",
+            dataset,
+        )
+
+
+def _samples_to_build(ingest: Ingest, journal: dict, digest: str, o: BuildOptions):
+    """(samples to build, {id: journal row reused}): a sample is reused when its input and build
+    hashes are the journal's and it ended ok or failed (unless ``force``; a failure is retried
+    with ``retry_failed``, and always when the machine caused it)."""
+    todo, reuse = [], {}
+    for sample in ingest.samples:
+        old = journal.get(sample.id)
+        fresh = (
+            old is not None
+            and old.get("input_sha256") == sample.input_sha256
+            and old.get("build_hash") == digest
+            and old.get("status") in ("ok", "failed")
+            and not (
+                old.get("status") == "failed"
+                and (o.retry_failed or old.get("failure") == "environment")
+            )
+        )
+        if fresh and not o.force:
+            reuse[sample.id] = old
+        else:
+            todo.append(sample)
+    if o.limit is not None:
+        todo = todo[: max(0, o.limit)]
+    return todo, reuse
+
+
+@dataclass
+class _Run:
+    """One ``build_dataset`` under the dataset's lock: the rows it has, the catalog commits, and
+    its two passes.
+
+    Attributes:
+        rows: id -> the journal row of every sample with one (built now or before).
+        execute: :func:`~mkdata.dataset.executors.execute` with the build's executor settings.
+    """
+
+    loc: Any
+    ingest: Ingest
+    config: Any
+    common: dict
+    extractor_id: str
+    summary: BuildSummary
+    rows: dict
+    started: float
+    execute: Callable
+    commit_every_s: float
+
+    def commit(self) -> list[dict]:
+        """Commit the catalog and the manifest from the rows; returns the catalog rows."""
+        committed = _catalog_rows(self.ingest, self.rows, self.common)
+        self.loc.commit_catalog(committed)
+        _write_manifest(
+            self.loc,
+            self.ingest,
+            self.config,
+            {**self.common, "extractor_id": self.extractor_id},
+            committed,
+            self.summary,
+            self.started,
+        )
+        return committed
+
+    def first_pass(self, todo: list, tasks: list[dict], on_row) -> None:
+        """Decompose and extract the samples of ``tasks``; committed also on Ctrl-C."""
+        summary = self.summary
+
+        def built(row: dict) -> None:
+            self.rows[row["id"]] = row
+            summary.built += 1
+            if on_row is not None:
+                on_row(row)
+
+        try:
+            _consume(self.execute(tasks), built, self.commit, self.commit_every_s)
+        finally:
+            # also on Ctrl-C: what was built is committed
+            todo_ids = {s.id for s in todo}
+            journal = self.loc.read_journal(ids=todo_ids)
+            self.rows.update({k: v for k, v in journal.items() if k in todo_ids})
+            committed = _catalog_rows(self.ingest, self.rows, self.common)
+            summary.ok = sum(r["status"] == "ok" for r in committed)
+            summary.failed = sum(r["status"] == "failed" for r in committed)
+            summary.skipped = sum(r["status"] == "skipped" for r in committed)
+            summary.failures = [
+                {"id": r["id"], "source_path": r["source_path"], "error": r["error"]}
+                for r in committed
+                if r["status"] == "failed"
+            ]
+            summary.problems = self.ingest.counts()["problems"]
+            summary.seconds = time.perf_counter() - self.started
+            self.commit()
+            self.loc.collect_garbage({r["id"]: r for r in committed})
+
+    def second_pass(self, extractor: str, o: BuildOptions, on_reextract) -> None:
+        """Re-extract every ok sample of this build hash whose extractor is not the one asked
+        for (with ``prior:dataset``, after fitting the bare-skin subspaces)."""
+        loc, summary, rows = self.loc, self.summary, self.rows
+        ids = {s.id: s for s in self.ingest.samples}
+        ok_rows = [
+            rows[i]
+            for i in ids
+            if i in rows
+            and rows[i].get("status") == "ok"
+            and rows[i].get("build_hash") == self.common["build_hash"]
+        ]
+        if extractor == DATASET_SPEC:
+            plan = plan_subspaces(
+                loc.location,
+                ok_rows,
+                components=o.bare_components,
+                min_faces=o.bare_min_faces,
+                folds=o.bare_folds,
+                flip=o.bare_flip,
+                models_root=loc.models_root,
+                spec_root=loc.model_spec_root(),
+            )
+            loc.publish_models(plan.files)
+            summary.bare_subspace = plan.record
+            wanted = plan.assignments
+        else:
+            plan = None
+            wanted = {r["id"]: Assignment(extractor, self.extractor_id) for r in ok_rows}
+        redo = [r for r in ok_rows if r.get("extractor") != wanted[r["id"]].identity]
+        tasks = [
+            {
+                **self.common,
+                "sample": asdict(ids[r["id"]]),
+                "row": r,
+                "extractor": wanted[r["id"]].spec,
+                "extractor_id": wanted[r["id"]].identity,
+            }
+            for r in redo
+        ]
+        on_done = on_reextract(len(tasks)) if on_reextract is not None and tasks else None
+
+        def reextracted(row: dict) -> None:
+            if "reextract_error" in row:
+                summary.reextract_failures.append(
+                    {
+                        "id": row["id"],
+                        "source_path": row["source_path"],
+                        "error": row.pop("reextract_error"),
+                    }
+                )
+            else:
+                rows[row["id"]] = row
+                summary.reextracted += 1
+            if on_done is not None:
+                on_done(row)
+
+        try:
+            if tasks:
+                _consume(
+                    self.execute(tasks, function=reextract_sample),
+                    reextracted,
+                    self.commit,
+                    self.commit_every_s,
+                )
+        finally:
+            journal = loc.read_journal(ids={r["id"] for r in redo})
+            rows.update({r["id"]: journal[r["id"]] for r in redo if r["id"] in journal})
+            summary.seconds = time.perf_counter() - self.started
+            committed = self.commit()
+            loc.collect_garbage({r["id"]: r for r in committed})
+            in_use = {model_file(r.get("extractor", "")) for r in committed} - {None}
+            loc.remove_unused_models(in_use | set(plan.files if plan is not None else ()))
 
 
 def _consume(
