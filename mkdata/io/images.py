@@ -2,10 +2,11 @@
 
 Portraits are decoded to linear RGB float32 in [0, 1] (sRGB transfer removed), with the EXIF
 orientation applied, grayscale expanded to RGB, an alpha channel kept as a validity mask, and
-16-bit PNG/TIFF read at full precision. An 8-bit file with an embedded ICC profile other than
-sRGB (Display P3 and Adobe RGB photos, CMYK print files) is converted to sRGB through the profile
-first (littlecms, relative colorimetric; colours outside sRGB are clipped); a file without one is
-taken as sRGB. Every failure raises a typed
+16-bit PNG/TIFF read at full precision. A file with an embedded ICC profile other than sRGB
+(Display P3 and Adobe RGB photos, CMYK print files) is converted to sRGB through the profile
+first (relative colorimetric; colours outside sRGB are clipped): an 8-bit file by littlecms, a
+16-bit one in floating point by :mod:`mkdata.io.icc` (matrix/TRC profiles). A file without a
+profile is taken as sRGB. Every failure raises a typed
 :class:`~mkdata.errors.MkdataError`
 naming the file.
 """
@@ -48,8 +49,8 @@ class LoadedImage:
         source_mode: the Pillow mode of the file ("RGB", "L", "RGBA", "I;16", ...).
         exif_orientation: the EXIF orientation tag that was applied (1 = none).
         colour_profile: the file's colour space as read: ``"sRGB (assumed: no profile)"``,
-            ``"sRGB (profile NAME)"``, ``"NAME, converted to sRGB"`` or, for a 16-bit file,
-            ``"NAME, not applied (16-bit)"``.
+            ``"sRGB (profile NAME)"``, ``"NAME, converted to sRGB"`` or ``"NAME, not applied
+            (REASON)"``.
     """
 
     path: str
@@ -128,17 +129,10 @@ def _decode_pixels(
     colour profile as read (:attr:`LoadedImage.colour_profile`)."""
     mode = image.mode
     if mode in _SIXTEEN_BIT_MODES or _is_16bit_png(path, image):
-        # Pillow's colour management is 8-bit: a 16-bit file's profile is recorded, not applied
-        icc = image.info.get("icc_profile")
-        profile = ASSUMED_SRGB
-        if icc:
-            source, name = _embedded_profile(icc)
-            profile = (
-                f"sRGB (profile {name})"
-                if _srgb_transform(source, "RGB") is None
-                else f"{name}, not applied (16-bit)"
-            )
-        return (*_decode_16bit(path, mode), profile)
+        pixels, alpha, depth = _decode_16bit(path, mode)
+        grey = mode not in ("RGB", "RGBA", "RGBX")
+        pixels, profile = _sixteen_bit_to_srgb(pixels, image.info.get("icc_profile"), grey)
+        return pixels, alpha, depth, profile
     image, profile = _to_srgb(image)
     mode = image.mode
     if mode == "P":
@@ -241,6 +235,34 @@ def _to_srgb(image: Image.Image) -> tuple[Image.Image, str]:
     if alpha is not None:
         converted.putalpha(alpha)
     return converted, f"{name}, converted to sRGB"
+
+
+def _sixteen_bit_to_srgb(
+    pixels: np.ndarray, icc: bytes | None, grey: bool
+) -> tuple[np.ndarray, str]:
+    """16-bit ``pixels`` (H, W, 3, encoded in [0, 1]; ``grey``: one channel replicated) in sRGB
+    through their embedded profile, at full precision (:mod:`mkdata.io.icc`: Pillow's colour
+    management is 8-bit), and how they were read. A profile that is not a matrix/TRC one, or not
+    for the file's channels, is recorded as not applied."""
+    if not icc:
+        return pixels, ASSUMED_SRGB
+    from mkdata.color import linear_to_srgb
+    from mkdata.io.icc import ProfileError, read_matrix_shaper
+
+    source, name = _embedded_profile(icc)
+    if source is not None and _srgb_transform(source, "RGB") is None:
+        return pixels, f"sRGB (profile {name})"
+    try:
+        shaper = read_matrix_shaper(icc, name if source is not None else "")
+    except ProfileError as exc:
+        return pixels, f"{name}, not applied ({exc})"
+    if shaper is None:
+        return pixels, f"{name}, not applied (16-bit, not a matrix/TRC profile)"
+    if shaper.grey != grey:
+        kind = "grey" if grey else "RGB"
+        return pixels, f"{name}, not applied (not usable for {kind} pixels)"
+    linear = shaper.to_linear_srgb(pixels)
+    return linear_to_srgb(linear).astype(np.float32), f"{name}, converted to sRGB"
 
 
 def _is_16bit_png(path: Path, image: Image.Image) -> bool:
