@@ -28,10 +28,48 @@ def gaussian_kernel1d(
     return _kernel_cached(float(sigma), int(radius), str(torch.device(device or "cpu")), dtype)
 
 
+#: largest side of an image blurred as two matrix products, K_h^T X K_w, instead of two depthwise
+#: convolutions: below it the convolutions' fixed cost per call dominates (one 64 x 64 blur of 7
+#: channels with its gradient: 0.3 ms as products, 0.8 ms as convolutions, on one CPU thread;
+#: at 256 the convolutions are faster)
+MATMUL_MAX_SIDE = 128
+
+
+@functools.lru_cache(maxsize=128)
+def _blur_matrix(
+    n: int, sigma: float, radius: int, padding: str, device: str, dtype: torch.dtype
+) -> torch.Tensor:
+    """(n, n) M such that ``x @ M`` blurs the last axis of x (length n) with the Gaussian of
+    :func:`gaussian_kernel1d`, the padding folded in: M[j, i] is the sum of the kernel taps t
+    whose source pixel i + t - r pads to j ("reflect", "replicate"; "zeros" drops it)."""
+    k = gaussian_kernel1d(sigma, radius, dtype=torch.float64)
+    i = torch.arange(n)[:, None]
+    t = torch.arange(2 * radius + 1)[None, :]
+    j = i + t - radius
+    weights = k[None, :].expand(n, -1)
+    if padding == "reflect":
+        j = torch.where(j < 0, -j, j)
+        j = torch.where(j >= n, 2 * (n - 1) - j, j)
+    elif padding == "replicate":
+        j = j.clamp(0, n - 1)
+    else:  # zeros
+        inside = (j >= 0) & (j < n)
+        j, weights = torch.where(inside, j, 0), torch.where(inside, weights, 0.0)
+    matrix = torch.zeros(n, n, dtype=torch.float64)
+    matrix.index_put_(
+        (j.reshape(-1), i.expand(-1, t.shape[1]).reshape(-1)), weights.reshape(-1), accumulate=True
+    )
+    return matrix.to(device=device, dtype=dtype)
+
+
 def gaussian_blur2d(
     image: torch.Tensor, sigma: float, kernel_size: int | None = None, padding: str = "reflect"
 ) -> torch.Tensor:
     """Separable Gaussian blur.
+
+    Images whose sides are at most :data:`MATMUL_MAX_SIDE` are blurred as two matrix products with
+    the padding folded into the matrices (the same blur to float rounding), larger ones as two
+    depthwise convolutions.
 
     Args:
         image: (B, C, H, W) tensor.
@@ -47,18 +85,25 @@ def gaussian_blur2d(
     """
     if image.ndim != 4:
         raise ValueError(f"expected (B, C, H, W), got {tuple(image.shape)}")
+    if padding not in ("reflect", "zeros"):
+        raise ValueError(f"padding must be 'reflect' or 'zeros', got {padding!r}")
     radius = None if kernel_size is None else kernel_size // 2
     k = gaussian_kernel1d(sigma, radius, device=image.device, dtype=image.dtype)
     r = len(k) // 2
     c = image.shape[1]
+    height, width = image.shape[-2:]
+    if max(height, width) <= MATMUL_MAX_SIDE:
+        mode = padding if padding == "zeros" or min(height, width) > r else "replicate"
+        device = str(image.device)
+        rows = _blur_matrix(height, float(sigma), r, mode, device, image.dtype)
+        cols = _blur_matrix(width, float(sigma), r, mode, device, image.dtype)
+        return torch.matmul(torch.matmul(rows.T, image), cols)
     if c > 1:
         # oneDNN's depthwise convolution is several times faster in channels-last layout
         image = image.contiguous(memory_format=torch.channels_last)
     if padding == "zeros":
         x = F.conv2d(image, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), padding=(0, r), groups=c)
         return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), padding=(r, 0), groups=c)
-    if padding != "reflect":
-        raise ValueError(f"padding must be 'reflect' or 'zeros', got {padding!r}")
     mode = "reflect" if min(image.shape[-2:]) > r else "replicate"
     # one 2D pad: padding the rows after the horizontal pass only copies rows of its result
     x = F.pad(image, (r, r, r, r), mode=mode)

@@ -28,3 +28,38 @@ def test_morphology_known_answers():
     block[2:9, 2:9] = True
     assert torch.equal(erode(block, 2), dilate(mask, 1))  # a 7x7 square eroded by 2: 3x3
     assert torch.equal(erode(mask, 0), mask) and torch.equal(dilate(mask, 0), mask)
+
+
+@pytest.mark.parametrize(
+    "shape, sigma, kernel_size, padding",
+    [
+        ((1, 7, 64, 64), 2.0, 11, "reflect"),
+        ((2, 3, 40, 72), 1.5, 11, "reflect"),
+        ((1, 9, 16, 16), 1.5, 11, "reflect"),
+        ((1, 3, 4, 9), 1.5, 11, "reflect"),  # a side under the radius: replicated
+        ((1, 7, 128, 128), 0.5, 3, "zeros"),
+        ((1, 1, 33, 20), 3.0, None, "zeros"),
+    ],
+)
+def test_small_images_blur_as_matrix_products_like_the_convolutions(
+    shape, sigma, kernel_size, padding, monkeypatch
+):
+    """Up to MATMUL_MAX_SIDE the blur is two matrix products with the padding folded in: the
+    values and the gradient are the convolutions', to float32 rounding."""
+    import mkdata.render.filters as filters
+
+    gen = torch.Generator().manual_seed(sum(shape))
+    image = torch.rand(shape, generator=gen)
+    weights = torch.rand(shape, generator=gen)
+    largest = filters.MATMUL_MAX_SIDE
+    assert max(shape[-2:]) <= largest
+    results = []
+    for side in (largest, 0):  # the products, then the convolutions
+        monkeypatch.setattr(filters, "MATMUL_MAX_SIDE", side)
+        x = image.clone().requires_grad_(True)
+        out = filters.gaussian_blur2d(x, sigma, kernel_size=kernel_size, padding=padding)
+        (out * weights).sum().backward()
+        results.append((out.detach(), x.grad))
+    (products, grad_products), (convolved, grad_convolved) = results
+    torch.testing.assert_close(products, convolved, rtol=0, atol=2e-6)
+    torch.testing.assert_close(grad_products, grad_convolved, rtol=0, atol=2e-6)
