@@ -128,7 +128,7 @@ def _decode_pixels(
     """Return (H, W, 3) float sRGB-encoded values in [0, 1], optional alpha, bit depth and the
     colour profile as read (:attr:`LoadedImage.colour_profile`)."""
     mode = image.mode
-    if mode in _SIXTEEN_BIT_MODES or _is_16bit_png(path, image):
+    if mode in _SIXTEEN_BIT_MODES or _is_16bit_png(path, image) or _is_16bit_tiff(image):
         pixels, alpha, depth = _decode_16bit(path, mode)
         grey = mode not in ("RGB", "RGBA", "RGBX")
         pixels, profile = _sixteen_bit_to_srgb(pixels, image.info.get("icc_profile"), grey)
@@ -271,6 +271,16 @@ def _is_16bit_png(path: Path, image: Image.Image) -> bool:
     with open(path, "rb") as handle:
         header = handle.read(26)
     return len(header) >= 25 and header[24] == 16
+
+
+def _is_16bit_tiff(image: Image.Image) -> bool:
+    """An RGB(A) TIFF of 16 bits per sample, which Pillow opens as 8-bit "RGB" (it keeps 16 bits
+    only for one channel). CMYK and other spaces stay with Pillow's decoding."""
+    if image.format != "TIFF" or image.mode not in ("RGB", "RGBA"):
+        return False
+    bits = getattr(image, "tag_v2", {}).get(258)  # BitsPerSample
+    bits = bits if isinstance(bits, tuple) else (bits,)
+    return any(b == 16 for b in bits if isinstance(b, int))
 
 
 def _decode_16bit(path: Path, mode: str) -> tuple[np.ndarray, np.ndarray | None, int]:

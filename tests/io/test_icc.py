@@ -139,3 +139,33 @@ def test_a_tone_curve_infinite_on_the_unit_interval_is_refused():
     negative_gamma = icc_files.parametric_curve(0, -2.0)
     with pytest.raises(ProfileError, match="not finite"):
         read_matrix_shaper(icc_files.matrix_profile("bad", curve=negative_gamma))
+
+
+def test_a_16bit_rgb_tiff_is_read_at_full_precision_and_its_profile_applied(tmp_path):
+    """Pillow opens a 16-bit RGB TIFF as 8-bit "RGB": it is detected from its BitsPerSample and
+    read through OpenImageIO, and an embedded P3 profile is applied as for a PNG."""
+    import OpenImageIO as oiio
+
+    values = np.rint(_patches(COLOURS, 65535 / 255)).astype(np.uint16)
+    values[0, 0] = [30001, 30002, 30003]
+    profile = icc_files.matrix_profile("Test P3", icc_files.P3_D50)
+    paths = {}
+    for name, icc in (("plain", None), ("p3", profile)):
+        spec = oiio.ImageSpec(values.shape[1], values.shape[0], 3, oiio.UINT16)
+        if icc is not None:
+            spec.attribute(
+                "ICCProfile", oiio.TypeDesc(f"uint8[{len(icc)}]"), np.frombuffer(icc, np.uint8)
+            )
+        paths[name] = tmp_path / f"{name}.tif"
+        out = oiio.ImageOutput.create(str(paths[name]))
+        out.open(str(paths[name]), spec)
+        out.write_image(values)
+        out.close()
+    plain = load_image(paths["plain"])
+    assert plain.bit_depth == 16 and plain.colour_profile == "sRGB (assumed: no profile)"
+    np.testing.assert_allclose(plain.linear, srgb_to_linear(values / 65535.0), atol=1e-6)
+    assert plain.linear[0, 0, 0] < plain.linear[0, 0, 1] < plain.linear[0, 0, 2]
+    converted = load_image(paths["p3"])
+    assert converted.colour_profile == "Test P3, converted to sRGB"
+    png = load_image(_png16(tmp_path / "p3.png", values, profile))
+    np.testing.assert_allclose(converted.linear, png.linear, atol=1e-6)
