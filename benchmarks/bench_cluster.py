@@ -44,7 +44,7 @@ def main() -> int:
     import s3fs
     from moto.server import ThreadedMotoServer
     from ray.cluster_utils import Cluster
-    from run import machine
+    from run import machine, write_json
 
     from mkdata.dataset import build_dataset
 
@@ -112,10 +112,7 @@ def main() -> int:
     }
     if len(runs) >= 2:
         result["scaling"] = runs[-1]["images_per_hour"] / runs[0]["images_per_hour"]
-    text = json.dumps(result, indent=2)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    write_json(result, args.out, indent=2)
     print(json.dumps({k: v for k, v in result.items() if k in ("runs", "scaling")}, indent=2))
     return 0
 

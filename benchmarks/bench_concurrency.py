@@ -83,7 +83,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     sys.path.insert(0, str(REPO / "benchmarks"))
-    from run import machine
+    from run import machine, write_json
 
     from mkdata.demo import demo_portraits
 
@@ -110,10 +110,7 @@ def main() -> int:
             for name, rows in runs.items()
         },
     }
-    text = json.dumps(result, indent=2)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    write_json(result, args.out, indent=2)
     print(json.dumps(result["median"], indent=2))
     return 0
 

@@ -8,7 +8,6 @@ Usage: python benchmarks/bench_flame.py [--out FILE.json]
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
@@ -85,10 +84,9 @@ def main() -> int:
         "uv_size": 256,
         "iterations": 80,
     }
-    text = json.dumps(out, indent=1)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    from run import write_json
+
+    text = write_json(out, args.out, indent=1)
     print(text)
     return 0
 

@@ -13,7 +13,6 @@ Usage: python benchmarks/bench_large_photo.py [--width 5120] [--height 6000] [--
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -59,7 +58,7 @@ def main() -> int:
     from PIL import Image
 
     sys.path.insert(0, str(REPO / "benchmarks"))
-    from run import machine
+    from run import machine, write_json
 
     trees = {"current": REPO}
     if args.baseline:
@@ -80,10 +79,7 @@ def main() -> int:
         "trees": {name: str(tree) for name, tree in trees.items()},
         "results": results,
     }
-    text = json.dumps(result, indent=2)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    text = write_json(result, args.out, indent=2)
     print(text)
     return 0
 

@@ -169,7 +169,6 @@ def fit_on_dataset(
 
 if __name__ == "__main__":
     import argparse
-    import json
     from pathlib import Path
 
     parser = argparse.ArgumentParser()
@@ -188,8 +187,7 @@ if __name__ == "__main__":
             **run(repeats=2, device=args.device, timed=None),
             **run_train(repeats=2, device=args.device, timed=None),
         }
-    text = json.dumps(result, indent=1)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    from run import write_json
+
+    text = write_json(result, args.out, indent=1)
     print(text[:2000])

@@ -111,10 +111,9 @@ def main() -> int:
         "paper_table1": {"rmse": [0.053, 0.063], "ssim": [0.951, 0.968]},
         "per_image": rows,
     }
-    text = json.dumps(out, indent=1)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    from run import write_json
+
+    write_json(out, args.out, indent=1)
     print(json.dumps({k: v for k, v in out.items() if k != "per_image"}, indent=1))
     return 0
 

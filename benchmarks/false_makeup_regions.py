@@ -11,7 +11,6 @@ preview -o r.json``).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 from pathlib import Path
@@ -55,10 +54,9 @@ def main() -> int:
             "over_0.02": sum(v > 0.02 for v in values),
             "strongest": rows[: args.top],
         }
-    text = json.dumps(result, indent=1)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    from run import write_json
+
+    text = write_json(result, args.out, indent=1)
     print(text)
     return 0
 

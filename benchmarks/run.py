@@ -62,6 +62,15 @@ def speed_probe() -> dict:
     }
 
 
+def write_json(result: dict, out: Path | None, indent: int = 2) -> str:
+    """``result`` as JSON text, also written to ``out`` (its folder made) when given."""
+    text = json.dumps(result, indent=indent)
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+    return text
+
+
 def machine(device: str) -> dict:
     info = {
         "platform": platform.platform(),
