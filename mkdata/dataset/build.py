@@ -302,7 +302,13 @@ def build_dataset(
             )
             run.commit()
             run.first_pass(todo, tasks, on_row)
-            run.second_pass(extractor, o, on_reextract)
+            subspaces = dict(
+                components=o.bare_components,
+                min_faces=o.bare_min_faces,
+                folds=o.bare_folds,
+                flip=o.bare_flip,
+            )
+            run.second_pass(extractor, subspaces, on_reextract)
             return run.summary
     finally:
         loc.close()

@@ -13,7 +13,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from mkdata import __version__
 from mkdata.color import LINEAR_COLORSPACE
@@ -22,9 +22,6 @@ from mkdata.dataset.catalog import CATALOG_SCHEMA_FILE
 from mkdata.dataset.ingest import Ingest
 from mkdata.dataset.journal import JOURNAL_ONLY, now_utc
 from mkdata.dataset.worker import reextract_sample, sample_row_base
-
-if TYPE_CHECKING:
-    from mkdata.dataset.build import BuildOptions
 
 DATASET_SCHEMA = "mkdata-dataset-v1"
 
@@ -116,9 +113,10 @@ class BuildRun:
             self.commit()
             self.loc.collect_garbage({r["id"]: r for r in committed})
 
-    def second_pass(self, extractor: str, o: BuildOptions, on_reextract) -> None:
+    def second_pass(self, extractor: str, subspaces: dict, on_reextract) -> None:
         """Re-extract every ok sample of this build hash whose extractor is not the one asked
-        for (with ``prior:dataset``, after fitting the bare-skin subspaces)."""
+        for (with ``prior:dataset``, after fitting the bare-skin subspaces; ``subspaces``: the
+        keyword settings of :func:`~mkdata.dataset.bare_subspaces.plan_subspaces`)."""
         loc, summary, rows = self.loc, self.summary, self.rows
         ids = {s.id: s for s in self.ingest.samples}
         ok_rows = [
@@ -132,10 +130,7 @@ class BuildRun:
             plan = plan_subspaces(
                 loc.location,
                 ok_rows,
-                components=o.bare_components,
-                min_faces=o.bare_min_faces,
-                folds=o.bare_folds,
-                flip=o.bare_flip,
+                **subspaces,
                 models_root=loc.models_root,
                 spec_root=loc.model_spec_root(),
             )
