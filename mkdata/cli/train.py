@@ -172,6 +172,12 @@ def train_coverage_command(
     seed: int = typer.Option(1, "--seed", help="seed of the looks"),
     limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
     steps: int = typer.Option(3000, "--steps", help="optimisation steps"),
+    lips: str = typer.Option(
+        "prior",
+        "--lips",
+        help="where the checkpoint's extractor takes the lips from: prior (the prior "
+        "extractor's whole-lip test, fitted on bare lips) or network (its lipstick channel)",
+    ),
     device: str = DEVICE,
     threads: Optional[int] = THREADS,
 ) -> None:
@@ -193,6 +199,7 @@ def train_coverage_command(
         if looks < 1 or steps < 1:
             raise MkdataError(f"--looks and --steps must be >= 1, got {looks} and {steps}")
         painters = parse_painters(painter, looks, seed)
+        CoverageSettings(lips=lips)  # a bad --lips fails here, before the runs
         if output.is_dir():
             raise MkdataError("is a folder, give a file name", output)
         dev = resolve_device(device)
@@ -219,7 +226,7 @@ def train_coverage_command(
             state = train_coverage(
                 examples,
                 raster,
-                CoverageSettings(steps=steps),
+                CoverageSettings(steps=steps, lips=lips),
                 device=dev,
                 about=about,
                 progress=lambda i, t, loss: bar.update(task, completed=i, last=f"L1 {loss:.4f}"),

@@ -22,7 +22,7 @@ blend D = A (.) B + (1 - A) (.) M.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +33,7 @@ import torch.nn.functional as F
 from mkdata.errors import ConfigError
 from mkdata.io.checkpoints import read_checkpoint
 from mkdata.makeup.blend import exact_blend
+from mkdata.makeup.natural_colours import NaturalColours
 from mkdata.makeup.prior_extractor import PriorExtractor
 from mkdata.makeup.synthetic import MadeUp, MakeupSpec
 from mkdata.runtime import rebalance
@@ -53,6 +54,10 @@ LAYOUT_CHANNELS = (
     "left_eye",
     "right_eye",
 )
+#: where :class:`CoverageExtractor` takes the lips' coverage from
+LIP_SOURCES = ("prior", "network")
+#: and the eye surrounds' ("max": the larger of the network's and the prior extractor's)
+EYE_SOURCES = ("network", "max")
 #: colour regions whose coverage comes from the network
 LEARNED_COLOUR_REGIONS = (
     "lips",
@@ -76,6 +81,9 @@ class CoverageSettings:
             another bare face.
         keep_product: probability that a product is kept in a moved example.
         seed: torch and numpy seed of the training.
+        lips: where :class:`CoverageExtractor` takes the lips' coverage from: ``"prior"`` (the
+            prior extractor's whole-lip test, fitted on bare lips) or ``"network"`` (the
+            network's lipstick channel, which is trained either way).
     """
 
     uv_size: int = 128
@@ -87,6 +95,18 @@ class CoverageSettings:
     painted_share: float = 0.15
     keep_product: float = 0.6
     seed: int = 0
+    lips: str = "prior"
+    eyes: str = "network"
+
+    def __post_init__(self) -> None:
+        _check_sources(self.lips, self.eyes)
+
+
+def _check_sources(lips: str, eyes: str) -> None:
+    if lips not in LIP_SOURCES:
+        raise ConfigError(f"lips must be one of {', '.join(LIP_SOURCES)}, got {lips!r}")
+    if eyes not in EYE_SOURCES:
+        raise ConfigError(f"eyes must be one of {', '.join(EYE_SOURCES)}, got {eyes!r}")
 
 
 @dataclass(frozen=True)
@@ -199,14 +219,37 @@ class _Prepared:
         self.visibility = _area(vis.to(albedo.device).float()[None], size)[0]
 
 
-def _state(net: CoverageNet, settings: CoverageSettings, layout: str, about: dict) -> dict:
+def _state(
+    net: CoverageNet,
+    settings: CoverageSettings,
+    layout: str,
+    about: dict,
+    natural: NaturalColours | None,
+) -> dict:
     return {
         "format": CHECKPOINT_FORMAT,
         "settings": asdict(settings),
         "uv_layout": layout,
         "net": net.state_dict(),
         "about": about,
+        "natural": asdict(natural) if natural else None,
     }
+
+
+#: fewest bare faces whose natural colours a checkpoint measures (else it keeps the shipped ones)
+MIN_NATURAL_FACES = 5
+
+
+def _natural_colours_of(bare: list[CoverageExample], raster: UVRaster) -> NaturalColours | None:
+    """The prior extractor's natural colours measured on the bare training faces."""
+    if len({e.face for e in bare}) < MIN_NATURAL_FACES:
+        return None
+    from mkdata.makeup.training import measure_natural_colours
+
+    return measure_natural_colours(
+        [(e.albedo, raster, e.visibility) for e in bare],
+        source=f"the {len(bare)} bare faces a coverage checkpoint was trained on",
+    )
 
 
 def train_coverage(
@@ -228,6 +271,7 @@ def train_coverage(
             "training the coverage needs bare faces and painted ones "
             f"({len(bare)} bare of {len(examples)} examples)"
         )
+    natural = _natural_colours_of(bare, raster)
     torch.manual_seed(settings.seed)
     rng = np.random.default_rng(settings.seed)
     size = settings.uv_size
@@ -290,8 +334,13 @@ def train_coverage(
         examples=len(examples),
         painted=len(painted),
         final_loss=float(np.median(history[-50:])),
+        natural_colours=(
+            f"measured on its {natural.faces} bare faces"
+            if natural
+            else f"the shipped ones (fewer than {MIN_NATURAL_FACES} bare faces)"
+        ),
     )
-    return _state(net.cpu(), settings, raster.layout.name, info)
+    return _state(net.cpu(), settings, raster.layout.name, info, natural)
 
 
 class CoverageExtractor:
@@ -299,7 +348,12 @@ class CoverageExtractor:
     visibility)`` -> :class:`MadeUp` (see the module docstring)."""
 
     def __init__(
-        self, checkpoint: str | Path | dict, device: str = "cpu", name: str | None = None
+        self,
+        checkpoint: str | Path | dict,
+        device: str = "cpu",
+        name: str | None = None,
+        lips: str | None = None,
+        eyes: str | None = None,
     ) -> None:
         state = (
             checkpoint
@@ -313,6 +367,8 @@ class CoverageExtractor:
             self.settings = CoverageSettings(
                 **{k: v for k, v in state["settings"].items() if k in known}
             )
+            if "lips" not in state["settings"]:  # checkpoints before the setting
+                self.settings = replace(self.settings, lips="network")
             self.uv_layout = str(state["uv_layout"])
             self.about = dict(state.get("about", {}))
             self.device = torch.device(device)
@@ -324,8 +380,22 @@ class CoverageExtractor:
                 f"bad coverage checkpoint ({str(exc).splitlines()[0][:200]})",
                 str(checkpoint)[:200] if not isinstance(checkpoint, dict) else None,
             ) from None
+        if lips is not None:
+            self.settings = replace(self.settings, lips=lips)
+        if eyes is not None:
+            self.settings = replace(self.settings, eyes=eyes)
+        _check_sources(self.settings.lips, self.settings.eyes)
         self.net.to(self.device).eval()
-        self.prior = PriorExtractor()
+        natural = state.get("natural")
+        #: the prior extractor of the lips (by default), brows and foundation, and of the skin
+        #: tone: with the natural colours of the checkpoint's own bare faces where it has them
+        self.prior = PriorExtractor(
+            **(
+                {"natural": NaturalColours.from_dict(natural, "coverage checkpoint")}
+                if natural
+                else {}
+            )
+        )
         self.name = name or (
             f"coverage:{Path(checkpoint).name}" if not isinstance(checkpoint, dict) else "coverage"
         )
@@ -370,18 +440,30 @@ class CoverageExtractor:
         face = raster.covered
         base = self.prior.extract(albedo, raster, visibility)  # brows and foundation elsewhere
         learned = self.coverage(albedo, raster, visibility)
-        prior, _ = self.prior.bare_prior(albedo, raster, exclude=learned.amax(0))
         n = albedo.shape[-1]
         key = (raster.layout.name, n, str(albedo.device))
         if key not in self._grown:
             self._grown[key] = allowed_regions(raster, n).to(albedo.device) > 0
         grown = self._grown[key]
+        lips_from_prior = self.settings.lips == "prior"
+        if lips_from_prior:
+            # the whole-lip test, fitted on bare lips, over the lips; the network elsewhere
+            learned = learned.clone()
+            learned[0] = (1 - base.alpha[0]) * masks["lips"]
+        if self.settings.eyes == "max":
+            learned = learned.clone()
+            eyes = (1 - base.alpha[0]) * masks["eye_surrounds"]
+            learned[1] = torch.maximum(learned[1], eyes)
+        prior, _ = self.prior.bare_prior(albedo, raster, exclude=learned.amax(0))
         region = grown.any(0)
         coverage = torch.where(region, learned.amax(0), 1 - base.alpha[0]) * face
         makeup = base.makeup.clone()
         resid = albedo - prior
         inside = torch.zeros_like(region)
         for k, product in enumerate(PRODUCTS):
+            if k == 0 and lips_from_prior:
+                inside |= masks["lips"]  # the prior's lipstick colour stays
+                continue
             colours = []
             for name in LEARNED_COLOUR_REGIONS:
                 sel = masks[name]

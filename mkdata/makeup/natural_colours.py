@@ -87,6 +87,12 @@ class NaturalColours:
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise ConfigError(f"not a natural-colours file (format {FORMAT!r} expected)", path)
         data.pop("format")
+        return cls.from_dict(data, path)
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str | Path | None = None) -> NaturalColours:
+        """The statistics from the fields of :func:`dataclasses.asdict` (the JSON file's, or a
+        coverage checkpoint's); ``where`` names the file in the error of a bad one."""
         try:
             made = cls(
                 **{
@@ -98,7 +104,7 @@ class NaturalColours:
                 if np.asarray(getattr(made, name), dtype=np.float64).shape != (3, 3):
                     raise ValueError(f"{name} is not 3 x 3")
         except (TypeError, ValueError) as exc:
-            raise ConfigError(f"bad natural-colours file ({exc})", path) from exc
+            raise ConfigError(f"bad natural colours ({exc})", where) from exc
         return made
 
 

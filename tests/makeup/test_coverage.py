@@ -84,6 +84,25 @@ def test_it_learns_a_blush_on_faces_it_did_not_see_and_leaves_bare_ones_bare(ras
     assert trained["about"]["faces"] == 6 and trained["about"]["painted"] == 6
 
 
+def test_a_checkpoint_carries_the_natural_colours_of_its_own_bare_faces(raster, trained):
+    from mkdata.makeup.natural_colours import default_natural_colours
+    from mkdata.makeup.training import measure_natural_colours
+
+    examples = _faces(raster, range(6))
+    bare = [(e.albedo, raster, e.visibility) for e in examples if not e.painted]
+    expected = measure_natural_colours(bare)
+    extractor = CoverageExtractor(trained)
+    assert extractor.prior.natural.lip_test_mean == expected.lip_test_mean
+    assert extractor.prior.natural.faces == 6
+    assert extractor.prior.natural.lip_log_mean != default_natural_colours().lip_log_mean
+    assert trained["about"]["natural_colours"] == "measured on its 6 bare faces"
+    # a checkpoint without them (older, or fewer than five bare faces) has the shipped ones
+    older = dict(trained, natural=None)
+    assert CoverageExtractor(older).prior.natural == default_natural_colours()
+    with pytest.raises(ConfigError, match="bad natural colours"):
+        CoverageExtractor(dict(trained, natural={"lip_log_mean": [1, 2]}))
+
+
 def test_the_extraction_blends_back_exactly_and_removes_the_blush(raster, trained):
     extractor = CoverageExtractor(trained)
     bare = skin_albedo(raster, np.random.default_rng(200))
@@ -97,6 +116,36 @@ def test_the_extraction_blends_back_exactly_and_removes_the_blush(raster, traine
     before = (painted - bare)[:, cheeks].abs().mean()
     after = (made.bare - bare)[:, cheeks].abs().mean()
     assert after < 0.5 * before, (float(after), float(before))
+
+
+def test_the_lips_come_from_the_prior_or_the_network_as_the_checkpoint_says(raster, trained):
+    from mkdata.makeup.prior_extractor import PriorExtractor
+
+    bare = skin_albedo(raster, np.random.default_rng(300))
+    lips = raster.masks["lips"]
+    red = torch.tensor([0.55, 0.05, 0.08])[:, None]
+    painted = bare.clone()
+    painted[:, lips] = 0.2 * bare[:, lips] + 0.8 * red  # a dense red lipstick
+    prior = PriorExtractor().extract(painted, raster)
+    assert float(1 - prior.alpha[0, lips].mean()) > 0.5  # the whole-lip test finds it
+    assert trained["settings"]["lips"] == "prior"  # the default of CoverageSettings
+    hybrid = CoverageExtractor(trained).extract(painted, raster)
+    assert torch.allclose(hybrid.alpha[0, lips], prior.alpha[0, lips])
+    # the colour too, up to the skin tone under it (fitted without the network's cheeks)
+    assert float((hybrid.makeup[:, lips] - prior.makeup[:, lips]).abs().max()) < 0.05
+    # the cheeks' coverage is the network's either way
+    network = CoverageExtractor(trained, lips="network")
+    cheeks = raster.masks["cheeks"] & ~lips
+    assert torch.equal(network.extract(painted, raster).alpha[0, cheeks], hybrid.alpha[0, cheeks])
+    found = network.coverage(painted, raster).amax(0)  # every product's channel, lips too
+    assert torch.allclose(1 - network.extract(painted, raster).alpha[0, lips], found[lips])
+    # a checkpoint from before the setting keeps its network lips; a bad value is refused
+    old = dict(trained, settings={k: v for k, v in trained["settings"].items() if k != "lips"})
+    assert CoverageExtractor(old).settings.lips == "network"
+    with pytest.raises(ConfigError, match="lips must be one of"):
+        CoverageExtractor(trained, lips="both")
+    with pytest.raises(ConfigError, match="lips must be one of"):
+        CoverageSettings(lips="")
 
 
 def test_a_checkpoint_file_round_trips_and_bad_ones_are_one_line_errors(raster, trained, tmp_path):
