@@ -18,7 +18,8 @@ EXTRACTOR_HELP = (
     "bare-skin "
     "subspace mkdata build fitted on a dataset's non-makeup faces), 'prior:NATURAL.json' (the "
     "default with the natural "
-    "colours of mkdata train prior) or a checkpoint of mkdata train extractor"
+    "colours of mkdata train prior), a checkpoint of mkdata train coverage (the learned coverage "
+    "of lipstick, eyeshadow and blush) or one of mkdata train extractor"
 )
 BUILD_EXTRACTOR_HELP = (
     "'prior:dataset' (the default: the prior extractor with bare-skin subspaces fitted on the "

@@ -173,10 +173,11 @@ def train_coverage_command(
     limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
     steps: int = typer.Option(3000, "--steps", help="optimisation steps"),
     lips: str = typer.Option(
-        "prior",
+        "agree",
         "--lips",
-        help="where the checkpoint's extractor takes the lips from: prior (the prior "
-        "extractor's whole-lip test, fitted on bare lips) or network (its lipstick channel)",
+        help="where the checkpoint's extractor takes the lips from: agree (the network's "
+        "lipstick, and where it sees some, the larger of it and the prior extractor's whole-lip "
+        "test), prior (the whole-lip test alone) or network (the network alone)",
     ),
     device: str = DEVICE,
     threads: Optional[int] = THREADS,

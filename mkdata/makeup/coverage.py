@@ -14,10 +14,15 @@ another bare face of the collection, in log space and for a random subset of the
 (D_j exp(log D'_i - log D_i)), so that the products are learned apart and the few faces of a
 collection give many examples.
 
-:class:`CoverageExtractor` uses the network for the coverage over lips, eye surrounds and cheeks
-and the default extractor elsewhere (brows, foundation); the makeup colour of each region is the
-least-squares colour of its residual D - B_p given that coverage, and B follows from the exact
-blend D = A (.) B + (1 - A) (.) M.
+:class:`CoverageExtractor` uses the network for the coverage over the eye surrounds and cheeks
+and the default extractor elsewhere (brows, foundation). Over the lips it takes, by default
+(``CoverageSettings.lips = "agree"``), the network's lipstick and, where that reaches
+:data:`LIP_AGREEMENT` over the lips, the larger of it and the default extractor's whole-lip test:
+the network finds light and nude lipsticks, the lip test the full coverage of dense real ones, and
+neither alone calls natural lips made up. The makeup colour of each region is the least-squares
+colour of its residual D - B_p given that coverage, and B follows from the exact blend
+D = A (.) B + (1 - A) (.) M. A checkpoint carries the default extractor's natural colours measured
+on its own bare training faces, so all of its statistics come from one collection.
 """
 
 from __future__ import annotations
@@ -55,9 +60,11 @@ LAYOUT_CHANNELS = (
     "right_eye",
 )
 #: where :class:`CoverageExtractor` takes the lips' coverage from
-LIP_SOURCES = ("prior", "network")
-#: and the eye surrounds' ("max": the larger of the network's and the prior extractor's)
-EYE_SOURCES = ("network", "max")
+LIP_SOURCES = ("agree", "prior", "network")
+#: with lips "agree": the network's mean lipstick coverage over the lips from which the whole-lip
+#: test of the prior extractor may add to it (chosen from the training collection, where bare lips
+#: get under 0.03 and the painter's lightest lipstick, opacity 0.3, over 0.3)
+LIP_AGREEMENT = 0.1
 #: colour regions whose coverage comes from the network
 LEARNED_COLOUR_REGIONS = (
     "lips",
@@ -81,9 +88,11 @@ class CoverageSettings:
             another bare face.
         keep_product: probability that a product is kept in a moved example.
         seed: torch and numpy seed of the training.
-        lips: where :class:`CoverageExtractor` takes the lips' coverage from: ``"prior"`` (the
-            prior extractor's whole-lip test, fitted on bare lips) or ``"network"`` (the
-            network's lipstick channel, which is trained either way).
+        lips: where :class:`CoverageExtractor` takes the lips' coverage from: ``"agree"`` (the
+            network's lipstick channel, and where its mean over the lips reaches
+            :data:`LIP_AGREEMENT` the larger of it and the prior extractor's whole-lip test),
+            ``"prior"`` (the whole-lip test alone, with the prior's lipstick colour) or
+            ``"network"`` (the lipstick channel alone). The channel is trained either way.
     """
 
     uv_size: int = 128
@@ -95,18 +104,15 @@ class CoverageSettings:
     painted_share: float = 0.15
     keep_product: float = 0.6
     seed: int = 0
-    lips: str = "prior"
-    eyes: str = "network"
+    lips: str = "agree"
 
     def __post_init__(self) -> None:
-        _check_sources(self.lips, self.eyes)
+        _check_lips(self.lips)
 
 
-def _check_sources(lips: str, eyes: str) -> None:
+def _check_lips(lips: str) -> None:
     if lips not in LIP_SOURCES:
         raise ConfigError(f"lips must be one of {', '.join(LIP_SOURCES)}, got {lips!r}")
-    if eyes not in EYE_SOURCES:
-        raise ConfigError(f"eyes must be one of {', '.join(EYE_SOURCES)}, got {eyes!r}")
 
 
 @dataclass(frozen=True)
@@ -353,7 +359,6 @@ class CoverageExtractor:
         device: str = "cpu",
         name: str | None = None,
         lips: str | None = None,
-        eyes: str | None = None,
     ) -> None:
         state = (
             checkpoint
@@ -382,9 +387,7 @@ class CoverageExtractor:
             ) from None
         if lips is not None:
             self.settings = replace(self.settings, lips=lips)
-        if eyes is not None:
-            self.settings = replace(self.settings, eyes=eyes)
-        _check_sources(self.settings.lips, self.settings.eyes)
+        _check_lips(self.settings.lips)
         self.net.to(self.device).eval()
         natural = state.get("natural")
         #: the prior extractor of the lips (by default), brows and foundation, and of the skin
@@ -450,10 +453,12 @@ class CoverageExtractor:
             # the whole-lip test, fitted on bare lips, over the lips; the network elsewhere
             learned = learned.clone()
             learned[0] = (1 - base.alpha[0]) * masks["lips"]
-        if self.settings.eyes == "max":
-            learned = learned.clone()
-            eyes = (1 - base.alpha[0]) * masks["eye_surrounds"]
-            learned[1] = torch.maximum(learned[1], eyes)
+        elif self.settings.lips == "agree":
+            # the whole-lip test counts where the network sees some lipstick too
+            lips = masks["lips"]
+            if float(learned[0][lips].mean()) >= LIP_AGREEMENT:
+                learned = learned.clone()
+                learned[0] = torch.maximum(learned[0], (1 - base.alpha[0]) * lips)
         prior, _ = self.prior.bare_prior(albedo, raster, exclude=learned.amax(0))
         region = grown.any(0)
         coverage = torch.where(region, learned.amax(0), 1 - base.alpha[0]) * face

@@ -128,8 +128,8 @@ def test_the_lips_come_from_the_prior_or_the_network_as_the_checkpoint_says(rast
     painted[:, lips] = 0.2 * bare[:, lips] + 0.8 * red  # a dense red lipstick
     prior = PriorExtractor().extract(painted, raster)
     assert float(1 - prior.alpha[0, lips].mean()) > 0.5  # the whole-lip test finds it
-    assert trained["settings"]["lips"] == "prior"  # the default of CoverageSettings
-    hybrid = CoverageExtractor(trained).extract(painted, raster)
+    assert trained["settings"]["lips"] == "agree"  # the default of CoverageSettings
+    hybrid = CoverageExtractor(trained, lips="prior").extract(painted, raster)
     assert torch.allclose(hybrid.alpha[0, lips], prior.alpha[0, lips])
     # the colour too, up to the skin tone under it (fitted without the network's cheeks)
     assert float((hybrid.makeup[:, lips] - prior.makeup[:, lips]).abs().max()) < 0.05
@@ -139,6 +139,17 @@ def test_the_lips_come_from_the_prior_or_the_network_as_the_checkpoint_says(rast
     assert torch.equal(network.extract(painted, raster).alpha[0, cheeks], hybrid.alpha[0, cheeks])
     found = network.coverage(painted, raster).amax(0)  # every product's channel, lips too
     assert torch.allclose(1 - network.extract(painted, raster).alpha[0, lips], found[lips])
+    # "agree": the whole-lip test counts only where the network sees some lipstick too
+    import mkdata.makeup.coverage as coverage_module
+
+    agree = CoverageExtractor(trained)
+    lipstick = network.coverage(painted, raster)[PRODUCTS.index("lipstick")]
+    assert float(lipstick[lips].mean()) < coverage_module.LIP_AGREEMENT  # it saw no lipstick
+    assert torch.equal(agree.extract(painted, raster).alpha, network.extract(painted, raster).alpha)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(coverage_module, "LIP_AGREEMENT", 0.0)
+        both = 1 - agree.extract(painted, raster).alpha[0, lips]
+    assert torch.allclose(both, torch.maximum(found[lips], 1 - prior.alpha[0, lips]))
     # a checkpoint from before the setting keeps its network lips; a bad value is refused
     old = dict(trained, settings={k: v for k, v in trained["settings"].items() if k != "lips"})
     assert CoverageExtractor(old).settings.lips == "network"
@@ -223,6 +234,11 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     result = CliRunner().invoke(app, [*args, "--painter", "uv"])
     assert result.exit_code == 2 and "unknown painter 'uv'" in result.output
     assert not (work / "hopper-uv0").exists()
+    result = CliRunner().invoke(app, [*args, "--lips", "both", "--work", str(tmp_path / "w")])
+    assert result.exit_code == 2 and "lips must be one of agree, prior, network" in result.output
+    assert not (tmp_path / "w").exists()
+    # one face: fewer than five bare faces keep the shipped natural colours, as the file says
+    assert CoverageExtractor(ckpt).about["natural_colours"].startswith("the shipped ones")
     # two painters on the same faces: the bare run and the wide look are reused, the evaluation's
     # look (seed 0) is added; the bare face is one example, not two
     mixed = tmp_path / "mixed.pt"
