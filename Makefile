@@ -56,29 +56,26 @@ eval: $(STAMP)
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample -o bench-results/removal_eg2023_wild-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 -o bench-results/removal_preview_mt-sample.json
 	# the learned coverage: trained on one collection's bare faces (the bare runs above are reused),
-	# measured on the others; the wide painter (default) and the evaluation's own looks (--painter eval)
+	# measured on the others, with its default lips (agree) and with the network's lips alone
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt.pt
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn.pt
-	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --painter eval --seed 0 --looks 3 --steps 1500 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt-eval-painter.pt
-	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --painter eval --seed 0 --looks 1 --steps 1500 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn-eval-painter.pt
-	# both painters: the wide looks and the evaluation's own looks of the training collection
-	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --painter wide --painter eval:3:0 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt-mix.pt
-	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --painter wide --painter eval:1:0 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn-mix.pt
-	for m in coverage coverage-eval-painter coverage-mix; do \
-	  c=$${m#coverage}; \
-	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/coverage-mt$$c.pt -o bench-results/removal_$${m}_ladn-sample.json && \
-	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/coverage-mt$$c.pt -o bench-results/removal_$${m}_wild-sample.json && \
-	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 --extractor bench-results/coverage-ladn$$c.pt -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
+	for c in mt ladn; do $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --lips network -o bench-results/coverage-network-lips-$$c.pt || exit 1; done
+	for m in coverage coverage-network-lips; do \
+	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/$$m-mt.pt -o bench-results/removal_$${m}_ladn-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-mt.pt -o bench-results/removal_$${m}_wild-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
 	done
+	# the prior's reverse split: natural colours of ladn-sample's bare runs, scored on mt-sample
+	$(BIN)/mkdata train prior bench-results/removal_preview_ladn-sample-cases/*-bare -o bench-results/natural-ladn.json --name "ladn-sample bare runs"
+	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor prior:bench-results/natural-ladn.json -o bench-results/removal_prior-ladn-colours_mt-sample.json
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_preview_mt-sample.json bench-results/removal_preview_ladn-sample.json bench-results/removal_preview_wild-sample.json --out bench-results/removal_bounds.json
 	# real makeup: the made-up faces of preview builds (the coverage is trained on preview albedos)
 	$(BIN)/mkdata build $(SHARED)/mt-sample -o bench-results/mt-preview-dataset --pipeline preview --workers 2
 	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-preview-dataset --pipeline preview --workers 2
 	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset bench-results/ladn-preview-dataset --out bench-results/real_makeup_coverage.json
-	for m in coverage coverage-eval-painter coverage-mix; do \
-	  c=$${m#coverage}; \
-	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/coverage-ladn$$c.pt --out bench-results/real_makeup_$${m}_mt.json && \
-	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/coverage-mt$$c.pt --out bench-results/real_makeup_$${m}_ladn.json || exit 1; \
+	for m in coverage coverage-network-lips; do \
+	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/$$m-ladn.pt --out bench-results/real_makeup_$${m}_mt.json && \
+	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/$$m-mt.pt --out bench-results/real_makeup_$${m}_ladn.json || exit 1; \
 	done
 	$(BIN)/python benchmarks/refine_schedules.py --folder ladn-sample --limit 10 --out bench-results/refine_schedules_ladn.json
 
