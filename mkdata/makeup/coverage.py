@@ -62,8 +62,9 @@ LAYOUT_CHANNELS = (
 #: where :class:`CoverageExtractor` takes the lips' coverage from
 LIP_SOURCES = ("agree", "prior", "network")
 #: with lips "agree": the network's mean lipstick coverage over the lips from which the whole-lip
-#: test of the prior extractor may add to it (chosen from the training collection, where bare lips
-#: get under 0.03 and the painter's lightest lipstick, opacity 0.3, over 0.3)
+#: test of the prior extractor may add to it. It lies in the gap the training collections show:
+#: the mt-trained network gives mt-sample's 31 bare lips under 0.005 and their first painted looks
+#: 0.13-0.79; the ladn-trained one, ladn-sample's 35 under 0.005 and 0.29-0.82 (docs/extraction.md)
 LIP_AGREEMENT = 0.1
 #: colour regions whose coverage comes from the network
 LEARNED_COLOUR_REGIONS = (
@@ -390,14 +391,11 @@ class CoverageExtractor:
         _check_lips(self.settings.lips)
         self.net.to(self.device).eval()
         natural = state.get("natural")
+        where = "coverage checkpoint" if isinstance(checkpoint, dict) else str(checkpoint)[:200]
         #: the prior extractor of the lips (by default), brows and foundation, and of the skin
         #: tone: with the natural colours of the checkpoint's own bare faces where it has them
         self.prior = PriorExtractor(
-            **(
-                {"natural": NaturalColours.from_dict(natural, "coverage checkpoint")}
-                if natural
-                else {}
-            )
+            **({"natural": NaturalColours.from_dict(natural, where)} if natural else {})
         )
         self.name = name or (
             f"coverage:{Path(checkpoint).name}" if not isinstance(checkpoint, dict) else "coverage"

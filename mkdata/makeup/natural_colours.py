@@ -93,6 +93,8 @@ class NaturalColours:
     def from_dict(cls, data: dict, where: str | Path | None = None) -> NaturalColours:
         """The statistics from the fields of :func:`dataclasses.asdict` (the JSON file's, or a
         coverage checkpoint's); ``where`` names the file in the error of a bad one."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"bad natural colours (a {type(data).__name__}, not a table)", where)
         try:
             made = cls(
                 **{

@@ -99,8 +99,9 @@ def test_a_checkpoint_carries_the_natural_colours_of_its_own_bare_faces(raster, 
     # a checkpoint without them (older, or fewer than five bare faces) has the shipped ones
     older = dict(trained, natural=None)
     assert CoverageExtractor(older).prior.natural == default_natural_colours()
-    with pytest.raises(ConfigError, match="bad natural colours"):
-        CoverageExtractor(dict(trained, natural={"lip_log_mean": [1, 2]}))
+    for bad in ({"lip_log_mean": [1, 2]}, [1, 2, 3], "natural"):
+        with pytest.raises(ConfigError, match="bad natural colours"):
+            CoverageExtractor(dict(trained, natural=bad))
 
 
 def test_the_extraction_blends_back_exactly_and_removes_the_blush(raster, trained):
