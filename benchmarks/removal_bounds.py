@@ -27,7 +27,10 @@ from pathlib import Path
 import numpy as np
 
 
-def _cases_folder(eval_json: Path) -> Path:
+def _cases_folder(eval_json: Path, report: dict) -> Path:
+    """The cases folder the report names (``--work``), else the default beside it."""
+    if "work" in report:
+        return Path(report["work"])
     return eval_json.with_name(f"{eval_json.stem}-cases")
 
 
@@ -39,7 +42,7 @@ def collection_bounds(eval_json: Path, detector) -> dict:
     from mkdata.makeup.prior_extractor import PriorExtractor, seen_part
 
     report = json.loads(eval_json.read_text())
-    work = _cases_folder(eval_json)
+    work = _cases_folder(eval_json, report)
     extractor = PriorExtractor()
     rows = []
     for case in report["cases"]:

@@ -104,6 +104,7 @@ def test_cli_eval_removal_runs_the_real_path_and_reuses_decompositions(portraits
     assert report["n"] == 1 and report["cases"][0]["source_path"].endswith(
         "hopper.jpg"
     )  # only the bare faces
+    assert report["work"] == str(tmp_path / "removal-cases")  # where its cases are
     case = report["cases"][0]
     for key in (
         "painted_rmse",

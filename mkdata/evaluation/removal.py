@@ -243,6 +243,7 @@ def evaluate_removal(
     return {
         "kind": "removal",
         "folder": str(folder),
+        "work": str(work),
         "pipeline": config.name,
         "extractor": extractor,
         "composite": composite,
