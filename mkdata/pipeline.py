@@ -28,18 +28,25 @@ def run_portrait(
     setup: FaceSetup | None = None,
     config: PipelineConfig | None = None,
     extractor: str = "prior",
+    progress=None,
     **unwrap_options,
 ) -> PortraitResult:
     """Unwrap, decompose and extract one portrait.
 
     ``setup`` (:func:`~mkdata.face_setup.resolve_face_setup`) gives the config, layout, geometry
     backend and albedo prior; ``config`` alone stands for the setup of that preset with MediaPipe
-    in ``mp468-v1``. ``unwrap_options`` go to :func:`~mkdata.steps.unwrap.unwrap_portrait`.
+    in ``mp468-v1``. ``progress(stage, done, total)``, where given, is called as each step goes
+    (``unwrap``, the stages of :func:`~mkdata.steps.decompose.decompose`, ``extract``).
+    ``unwrap_options`` go to :func:`~mkdata.steps.unwrap.unwrap_portrait`.
     """
+    report = progress or (lambda stage, done, total: None)
     if setup is None:
         setup = resolve_face_setup(config or "eg2023", uv_layout=unwrap_options.pop("layout", None))
+    report("unwrap", 0, 1)
     unwrapped = unwrap_portrait(path, setup=setup, **unwrap_options)
-    decomposition = decompose(unwrapped, setup.config, prior=setup.prior)
+    report("unwrap", 1, 1)
+    decomposition = decompose(unwrapped, setup.config, prior=setup.prior, progress=progress)
+    report("extract", 0, 1)
     raster = unwrapped.raster
     made = extract_albedo(
         decomposition.refined.albedo,
@@ -47,6 +54,7 @@ def run_portrait(
         load_extractor(extractor),
         visibility=unwrapped.texture.visibility,
     )
+    report("extract", 1, 1)
     return PortraitResult(decomposition, made)
 
 

@@ -60,3 +60,25 @@ def test_run_writes_everything(portraits, tmp_path):
     exr = read_exr(tmp_path / "materials.exr")
     assert {"albedo", "bare", "alpha", "makeup_blend", "reconstruction"} <= set(exr.layers)
     assert (tmp_path / "teaser.png").is_file() and (tmp_path / "lighting.json").is_file()
+
+
+def test_run_portrait_reports_each_step_in_order(portraits):
+    from pathlib import Path
+
+    from mkdata.config import load_pipeline
+    from mkdata.pipeline import run_portrait
+
+    tiny = load_pipeline(str(Path(__file__).resolve().parent / "data" / "tiny-pipeline.toml"))
+    calls = []
+    result = run_portrait(
+        portraits["grace_hopper"], config=tiny, progress=lambda *call: calls.append(call)
+    )
+    stages = [stage for stage, _, _ in calls]
+    # unwrap, the decomposition's stages as they go, then the extraction; each ends done
+    assert stages[:2] == ["unwrap", "unwrap"] and stages[-2:] == ["extract", "extract"]
+    middle = list(dict.fromkeys(stages[2:-2]))
+    assert middle[0] == "coarse" and middle[-1] == "refine", middle
+    for stage in ("unwrap", "coarse", "refine", "extract"):
+        last = [c for c in calls if c[0] == stage][-1]
+        assert last[1] == last[2] > 0, last
+    assert result.made_up.alpha.shape[-1] == tiny.uv_size

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -97,6 +98,29 @@ def unwrap(
         out.print(f"  {name:14s} {path}")
 
 
+@contextmanager
+def stage_bar(image: Path):
+    """A transient progress bar of one portrait's steps; yields ``progress(stage, done, total)``
+    (the callback of :func:`mkdata.steps.decompose.decompose` and
+    :func:`mkdata.pipeline.run_portrait`)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task(f"unwrap {image.name}", total=1)
+
+        def progress(stage: str, done: int, total: int) -> None:
+            bar.update(task, description=f"{stage} {image.name}", completed=done, total=total)
+
+        yield progress
+
+
 @app.command()
 def decompose(
     image: Path = IMAGE,
@@ -120,8 +144,6 @@ def decompose(
 ) -> None:
     """Decompose a portrait (paper Sec. 3.1-3.2): materials.exr, lighting.json, metrics.json,
     previews."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     try:
         check_output_folder(output)
         share_cpus(threads)
@@ -142,26 +164,14 @@ def decompose(
         config = setup.config
         perceptual = VGGPerceptual.from_file(vgg_weights).to(dev) if vgg_weights else None
         start = time.perf_counter()
-        with Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed}/{task.total}"),
-            TimeElapsedColumn(),
-            console=console,
-            transient=True,
-        ) as bar:
-            task = bar.add_task(f"unwrap {image.name}", total=1)
+        with stage_bar(image) as progress:
             unwrapped = unwrap_portrait(
                 image, setup=setup, mask_path=mask, labels=labels, max_pixels=max_pixels, device=dev
             )
             prior = (
                 load_albedo_prior(albedo_prior, unwrapped.raster) if albedo_prior else setup.prior
             )
-            bar.update(task, completed=1)
-
-            def progress(stage: str, done: int, total: int) -> None:
-                bar.update(task, description=f"{stage} {image.name}", completed=done, total=total)
-
+            progress("unwrap", 1, 1)
             result = run_decompose(
                 unwrapped, config, prior=prior, perceptual=perceptual, progress=progress
             )
@@ -245,10 +255,17 @@ def run(
             extractor
         )  # prior:DATASET -> the subspace file it stands for
         start = time.perf_counter()
-        with console.status(f"running {image.name} ({config.name})"):
+        with stage_bar(image) as progress:
             result = run_portrait(
-                image, setup=setup, extractor=extractor, mask_path=mask, labels=labels, device=dev
+                image,
+                setup=setup,
+                extractor=extractor,
+                mask_path=mask,
+                labels=labels,
+                device=dev,
+                progress=progress,
             )
+            progress("write", 0, 1)
             paths = write_run(result, output, config=config, extractor=extractor)
     except MkdataError as error:
         fail(error)
