@@ -200,7 +200,7 @@ def train_coverage_command(
         if looks < 1 or steps < 1:
             raise MkdataError(f"--looks and --steps must be >= 1, got {looks} and {steps}")
         painters = parse_painters(painter, looks, seed)
-        CoverageSettings(lips=lips)  # a bad --lips fails here, before the runs
+        settings = CoverageSettings(steps=steps, lips=lips)  # a bad --lips fails before the runs
         if output.is_dir():
             raise MkdataError("is a folder, give a file name", output)
         dev = resolve_device(device)
@@ -227,7 +227,7 @@ def train_coverage_command(
             state = train_coverage(
                 examples,
                 raster,
-                CoverageSettings(steps=steps, lips=lips),
+                settings,
                 device=dev,
                 about=about,
                 progress=lambda i, t, loss: bar.update(task, completed=i, last=f"L1 {loss:.4f}"),

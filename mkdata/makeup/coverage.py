@@ -107,13 +107,9 @@ class CoverageSettings:
     seed: int = 0
     lips: str = "agree"
 
-    def __post_init__(self) -> None:
-        _check_lips(self.lips)
-
-
-def _check_lips(lips: str) -> None:
-    if lips not in LIP_SOURCES:
-        raise ConfigError(f"lips must be one of {', '.join(LIP_SOURCES)}, got {lips!r}")
+    def __post_init__(self) -> None:  # also on dataclasses.replace
+        if self.lips not in LIP_SOURCES:
+            raise ConfigError(f"lips must be one of {', '.join(LIP_SOURCES)}, got {self.lips!r}")
 
 
 @dataclass(frozen=True)
@@ -388,7 +384,6 @@ class CoverageExtractor:
             ) from None
         if lips is not None:
             self.settings = replace(self.settings, lips=lips)
-        _check_lips(self.settings.lips)
         self.net.to(self.device).eval()
         natural = state.get("natural")
         where = "coverage checkpoint" if isinstance(checkpoint, dict) else str(checkpoint)[:200]
