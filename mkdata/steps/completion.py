@@ -90,14 +90,17 @@ def push_pull_fill(
         filled = torch.where(w > 0.999, own, w * own + (1 - w) * up)
     out = torch.where(known[None, None], values[None], filled)
     free = (domain & ~known)[None, None]
-    kernel = torch.tensor(
-        [[0.0, 0.25, 0.0], [0.25, 0.0, 0.25], [0.0, 0.25, 0.0]],
-        dtype=values.dtype,
-        device=values.device,
-    )
-    kernel = kernel.view(1, 1, 3, 3).expand(values.shape[0], 1, 3, 3)
     for _ in range(relax):
-        avg = F.conv2d(F.pad(out, (1, 1, 1, 1), mode="replicate"), kernel, groups=values.shape[0])
+        # the mean of the four neighbours, summed in the order a 3 x 3 convolution with the
+        # kernel [[0, 1/4, 0], [1/4, 0, 1/4], [0, 1/4, 0]] sums them (the same values, bit for
+        # bit on the CPU), as slices: a depthwise convolution of this size costs 5-6x as long
+        p = F.pad(out, (1, 1, 1, 1), mode="replicate")
+        avg = (
+            0.25 * p[..., :-2, 1:-1]
+            + 0.25 * p[..., 1:-1, :-2]
+            + 0.25 * p[..., 1:-1, 2:]
+            + 0.25 * p[..., 2:, 1:-1]
+        )
         out = torch.where(free, avg, out)
     return out[0]
 

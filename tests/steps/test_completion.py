@@ -20,6 +20,30 @@ def test_fill_is_exact_for_a_linear_ramp():
     assert torch.equal(filled[:, known], ramp[:, known])
 
 
+def test_relaxation_equals_the_four_neighbour_convolution():
+    """The Jacobi steps are slices summed in a convolution's order: the same fill, bit for bit, as
+    the 3 x 3 depthwise convolution they replace."""
+    import torch.nn.functional as F
+
+    torch.manual_seed(0)
+    n, relax = 48, 5
+    values = torch.rand(3, n, n)
+    known = torch.rand(n, n) > 0.6
+    domain = torch.ones(n, n, dtype=torch.bool)
+    domain[:, :4] = False
+    filled = push_pull_fill(values, known, domain, relax=relax)
+    start = push_pull_fill(values, known, domain, relax=0)[None]
+    kernel = torch.tensor([[0.0, 0.25, 0.0], [0.25, 0.0, 0.25], [0.0, 0.25, 0.0]])
+    kernel = kernel.view(1, 1, 3, 3).expand(3, 1, 3, 3)
+    free = (domain & ~known)[None, None]
+    out = start
+    for _ in range(relax):
+        avg = F.conv2d(F.pad(out, (1, 1, 1, 1), mode="replicate"), kernel, groups=3)
+        out = torch.where(free, avg, out)
+    assert not torch.equal(filled, start[0])  # the steps moved the free texels
+    assert torch.equal(filled, out[0])
+
+
 def test_mirror_recovers_a_hidden_half_under_shading(layout):
     from tests.render.test_unwrap import smooth_texture
 
