@@ -386,6 +386,12 @@ def load_label_map(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) ->
     return values.astype(np.uint8)
 
 
+#: zlib level of the previews, thumbnails and sheets mkdata writes: the pixels are the same at
+#: every level; level 1 encodes a 128-pixel thumbnail in a third of the default's (6) time, for
+#: files about 8% larger
+PNG_COMPRESS_LEVEL = 1
+
+
 def save_png_srgb(path: str | Path, linear: np.ndarray, alpha: np.ndarray | None = None) -> None:
     """Write a linear (H, W, 3) or (H, W) float image as an 8-bit sRGB PNG (alpha optional)."""
     rgb = linear_to_srgb(np.asarray(linear, dtype=np.float32))
@@ -395,13 +401,13 @@ def save_png_srgb(path: str | Path, linear: np.ndarray, alpha: np.ndarray | None
     if alpha is not None:
         channels.append(np.clip(np.asarray(alpha, dtype=np.float32), 0, 1)[..., None])
     data = np.round(np.concatenate(channels, axis=2) * 255.0).astype(np.uint8)
-    Image.fromarray(data).save(path)
+    Image.fromarray(data).save(path, compress_level=PNG_COMPRESS_LEVEL)
 
 
 def save_png_data(path: str | Path, values: np.ndarray) -> None:
     """Write a data map (masks, visibility, normals mapped to [0,1]) without sRGB encoding."""
     data = np.round(np.clip(np.asarray(values, dtype=np.float32), 0, 1) * 255.0).astype(np.uint8)
-    Image.fromarray(data).save(path)
+    Image.fromarray(data).save(path, compress_level=PNG_COMPRESS_LEVEL)
 
 
 def to_hwc(t) -> np.ndarray:

@@ -9,6 +9,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from mkdata.color import linear_to_srgb
+from mkdata.io.images import PNG_COMPRESS_LEVEL
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,7 @@ def save_sheet(
             k += 1
         y += height + caption + 4
     path = Path(path)
-    sheet.save(path)
+    sheet.save(path, compress_level=PNG_COMPRESS_LEVEL)  # the keyword only PNG reads
     return path
 
 

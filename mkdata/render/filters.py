@@ -34,8 +34,17 @@ def gaussian_kernel1d(
 #: at 256 the convolutions are faster)
 MATMUL_MAX_SIDE = 128
 
+#: larger images are blurred as products too when the kernel spans at least this fraction of
+#: their longer side, up to :data:`MATMUL_WIDE_MAX_SIDE`: a product costs the same for every
+#: kernel, a convolution grows with its taps (one 3-channel blur at 256 with sigma 18, the prior
+#: extractor's skin field: 9.7 ms as convolutions, 1.5 ms as products; at 512 with sigma 37:
+#: 71 and 11 ms; with 11 taps the convolutions stay faster: 1.3 and 1.5 ms at 256)
+MATMUL_WIDE_KERNEL = 1 / 12
 
-@functools.lru_cache(maxsize=128)
+#: the largest side blurred as products with a wide kernel (each cached matrix is side^2 floats)
+MATMUL_WIDE_MAX_SIDE = 1024
+
+
 def _blur_matrix(
     n: int, sigma: float, radius: int, padding: str, device: str, dtype: torch.dtype
 ) -> torch.Tensor:
@@ -62,14 +71,21 @@ def _blur_matrix(
     return matrix.to(device=device, dtype=dtype)
 
 
+#: the small matrices (sides up to MATMUL_MAX_SIDE: the refinement's pyramid, the SSIM windows)
+_small_blur_matrix = functools.lru_cache(maxsize=128)(_blur_matrix)
+#: the wide kernels' matrices: a few, each up to MATMUL_WIDE_MAX_SIDE^2 floats (4 MiB at 1024)
+_wide_blur_matrix = functools.lru_cache(maxsize=8)(_blur_matrix)
+
+
 def gaussian_blur2d(
     image: torch.Tensor, sigma: float, kernel_size: int | None = None, padding: str = "reflect"
 ) -> torch.Tensor:
     """Separable Gaussian blur.
 
-    Images whose sides are at most :data:`MATMUL_MAX_SIDE` are blurred as two matrix products with
-    the padding folded into the matrices (the same blur to float rounding), larger ones as two
-    depthwise convolutions.
+    Images whose sides are at most :data:`MATMUL_MAX_SIDE`, and those up to
+    :data:`MATMUL_WIDE_MAX_SIDE` whose kernel spans :data:`MATMUL_WIDE_KERNEL` of their longer
+    side, are blurred as two matrix products with the padding folded into the matrices (the same
+    blur to float rounding); the others as two depthwise convolutions.
 
     Args:
         image: (B, C, H, W) tensor.
@@ -92,11 +108,15 @@ def gaussian_blur2d(
     r = len(k) // 2
     c = image.shape[1]
     height, width = image.shape[-2:]
-    if max(height, width) <= MATMUL_MAX_SIDE:
+    side = max(height, width)
+    if side <= MATMUL_MAX_SIDE or (
+        side <= MATMUL_WIDE_MAX_SIDE and 2 * r + 1 >= MATMUL_WIDE_KERNEL * side
+    ):
         mode = padding if padding == "zeros" or min(height, width) > r else "replicate"
         device = str(image.device)
-        rows = _blur_matrix(height, float(sigma), r, mode, device, image.dtype)
-        cols = _blur_matrix(width, float(sigma), r, mode, device, image.dtype)
+        matrix = _small_blur_matrix if side <= MATMUL_MAX_SIDE else _wide_blur_matrix
+        rows = matrix(height, float(sigma), r, mode, device, image.dtype)
+        cols = matrix(width, float(sigma), r, mode, device, image.dtype)
         return torch.matmul(torch.matmul(rows.T, image), cols)
     if c > 1:
         # oneDNN's depthwise convolution is several times faster in channels-last layout

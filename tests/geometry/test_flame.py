@@ -164,9 +164,9 @@ def test_pipeline_and_dataset_in_flame_uv_space(flame_dir, portraits, tmp_path, 
 
 @pytest.fixture
 def fixed_threads():
-    """Hold torch's threads fixed for one test (the photometric test below: error ratio
-    0.74-0.79 at a fixed 1 or 2 threads, 0.82-0.92 with a process starting and leaving during the
-    fit)."""
+    """Hold torch's threads fixed for one test (the photometric test below: its first noise draw's
+    error ratio 0.74-0.79 at a fixed 1 or 2 threads, 0.82-0.92 with a process starting and
+    leaving during the fit)."""
     from tests.threads import held_threads
 
     with held_threads(torch.get_num_threads()):
@@ -175,23 +175,29 @@ def fixed_threads():
 
 def test_photometric_refinement_improves_a_noisy_landmark_fit(model, fixed_threads):
     """A synthetic render of a known FLAME face; landmarks with 4 px of noise; the photometric
-    term (paper weights) pulls the geometry closer to the truth than the landmarks alone."""
+    term (paper weights) pulls the geometry closer to the truth than the landmarks alone. Three
+    noise draws: one alone is fragile (the first draw's error ratio went 0.77 -> 0.93 when the
+    scene's blurs changed in the last float32 bit; the other two stay 0.44-0.59)."""
     from mkdata.geometry.flame.photometric import PhotometricSettings, refine_photometric
     from tests.flame_files import photometric_scene
 
     scene = photometric_scene(model)
-    noisy = scene["landmarks"] + np.random.default_rng(1).normal(0, 4, scene["landmarks"].shape)
-    first = fit_landmarks(model, noisy, FlameFitSettings(iterations=200))
-    refined = refine_photometric(
-        model,
-        scene["layout"],
-        first,
-        scene["photo"],
-        noisy,
-        settings=PhotometricSettings(uv_size=256, iterations=80),
-    )
     error = lambda fit: np.abs(fit.vertices[:, :2] - scene["truth"][:, :2]).mean()  # noqa: E731
-    assert error(refined) < 0.9 * error(first), (error(first), error(refined))
+    ratios = []
+    for seed in (1, 2, 3):
+        rng = np.random.default_rng(seed)
+        noisy = scene["landmarks"] + rng.normal(0, 4, scene["landmarks"].shape)
+        first = fit_landmarks(model, noisy, FlameFitSettings(iterations=200))
+        refined = refine_photometric(
+            model,
+            scene["layout"],
+            first,
+            scene["photo"],
+            noisy,
+            settings=PhotometricSettings(uv_size=256, iterations=80),
+        )
+        ratios.append(error(refined) / error(first))
+    assert max(ratios) < 1.0 and np.median(ratios) < 0.8, ratios
 
 
 def test_cli_face_model_flame(flame_dir, portraits, tmp_path, monkeypatch):

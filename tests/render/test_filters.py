@@ -39,23 +39,26 @@ def test_morphology_known_answers():
         ((1, 3, 4, 9), 1.5, 11, "reflect"),  # a side under the radius: replicated
         ((1, 7, 128, 128), 0.5, 3, "zeros"),
         ((1, 1, 33, 20), 3.0, None, "zeros"),
+        ((1, 3, 256, 256), 256 / 14, None, "reflect"),  # the prior extractor's skin field
+        ((1, 1, 200, 300), 8.0, None, "zeros"),
     ],
 )
 def test_small_images_blur_as_matrix_products_like_the_convolutions(
     shape, sigma, kernel_size, padding, monkeypatch
 ):
-    """Up to MATMUL_MAX_SIDE the blur is two matrix products with the padding folded in: the
-    values and the gradient are the convolutions', to float32 rounding."""
+    """Up to MATMUL_MAX_SIDE, or with a kernel wide for the image, the blur is two matrix products
+    with the padding folded in: the values and the gradient are the convolutions', to float32
+    rounding."""
     import mkdata.render.filters as filters
 
     gen = torch.Generator().manual_seed(sum(shape))
     image = torch.rand(shape, generator=gen)
     weights = torch.rand(shape, generator=gen)
-    largest = filters.MATMUL_MAX_SIDE
-    assert max(shape[-2:]) <= largest
+    largest = max(shape[-2:])
     results = []
     for side in (largest, 0):  # the products, then the convolutions
         monkeypatch.setattr(filters, "MATMUL_MAX_SIDE", side)
+        monkeypatch.setattr(filters, "MATMUL_WIDE_MAX_SIDE", side)
         x = image.clone().requires_grad_(True)
         out = filters.gaussian_blur2d(x, sigma, kernel_size=kernel_size, padding=padding)
         (out * weights).sum().backward()
@@ -63,3 +66,27 @@ def test_small_images_blur_as_matrix_products_like_the_convolutions(
     (products, grad_products), (convolved, grad_convolved) = results
     torch.testing.assert_close(products, convolved, rtol=0, atol=2e-6)
     torch.testing.assert_close(grad_products, grad_convolved, rtol=0, atol=2e-6)
+
+
+def test_a_wide_kernel_on_a_large_image_is_blurred_as_products(monkeypatch):
+    """Past MATMUL_MAX_SIDE the kernel's width decides: the skin field's sigma of a fourteenth of
+    a 512 texture takes the products, an 11-tap kernel the convolutions."""
+    import torch.nn.functional as F
+
+    import mkdata.render.filters as filters
+
+    calls = []
+    conv2d = F.conv2d
+
+    def counted(*args, **kwargs):
+        calls.append(args[0].shape)
+        return conv2d(*args, **kwargs)
+
+    monkeypatch.setattr(filters.F, "conv2d", counted)
+    image = torch.rand(1, 1, 512, 512)
+    filters.gaussian_blur2d(image, 512 / 14)
+    assert calls == []
+    filters.gaussian_blur2d(image, 1.5, kernel_size=11)
+    assert len(calls) == 2
+    filters.gaussian_blur2d(torch.rand(1, 1, 2048, 64), 2048 / 14)  # too large for a matrix
+    assert len(calls) == 4
