@@ -27,18 +27,21 @@ from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file
 from mkdata.runtime import share_cpus
 
+#: the synthetic evaluations' face geometries
+BASES = typer.Option(
+    None,
+    "--bases",
+    help="folder of portraits whose geometries are used after the two public-domain ones (6 in "
+    "all)",
+)
+
 
 @eval_app.command("synthetic")
 def eval_synthetic(
     output: Path = typer.Option(
         ..., "-o", "--output", help="REPORT.json (an .html page is written beside it)"
     ),
-    bases: Optional[Path] = typer.Option(
-        None,
-        "--bases",
-        help="folder of portraits whose geometries are used after the two public-domain ones (6 "
-        "in all)",
-    ),
+    bases: Optional[Path] = BASES,
     n: int = typer.Option(12, "--n", help="synthetic portraits"),
     seed: int = typer.Option(0, "--seed"),
     pipeline: str = typer.Option("preview", "--pipeline"),
@@ -73,12 +76,7 @@ def eval_synthetic(
 @eval_app.command("relight")
 def eval_relight(
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
-    bases: Optional[Path] = typer.Option(
-        None,
-        "--bases",
-        help="folder of portraits whose geometries are used after the two public-domain ones (6 "
-        "in all)",
-    ),
+    bases: Optional[Path] = BASES,
     faces: int = typer.Option(3, "--faces"),
     lightings: int = typer.Option(3, "--lightings"),
     seed: int = typer.Option(0, "--seed"),
