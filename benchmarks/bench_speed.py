@@ -3,12 +3,15 @@ of an older commit), measured side by side in one run: this checkout's
 ``benchmarks/bench_build.py`` with each tree's mkdata (``PYTHONPATH``), the two interleaved
 (current first on even repeats, baseline first on odd ones, so a drift of the machine cancels).
 
-Two cases (both medians over the samples):
+Three cases (medians over the repeats):
 - ``eg2023``: seconds per sample in one build worker (``--workers 1``), with its stages;
+- ``eg2023-build``: images per hour of a whole eg2023 build with 2 workers (a build's default on
+  this 2-core VM: one thread each);
 - ``preview``: images per hour of a whole build with 2 workers.
 
 Usage: python benchmarks/bench_speed.py --baseline SRC [--eg2023-limit 3] [--preview-limit 24]
-       [--repeats 1] [--out FILE.json]
+       [--eg2023-build-limit 4] [--repeats 1] [--cases eg2023 eg2023-build preview]
+       [--out FILE.json]
 """
 
 from __future__ import annotations
@@ -56,9 +59,15 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", type=Path, required=True)
     parser.add_argument("--eg2023-limit", type=int, default=3)
+    parser.add_argument("--eg2023-build-limit", type=int, default=4)
     parser.add_argument("--preview-limit", type=int, default=24)
     parser.add_argument("--repeats", type=int, default=1)
-    parser.add_argument("--cases", nargs="+", default=["eg2023", "preview"])
+    parser.add_argument(
+        "--cases",
+        nargs="+",
+        default=["eg2023", "preview"],
+        choices=["eg2023", "eg2023-build", "preview"],
+    )
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     sys.path.insert(0, str(REPO / "benchmarks"))
@@ -67,6 +76,7 @@ def main() -> int:
     trees = {"current": REPO, "baseline": args.baseline.resolve()}
     cases = {
         "eg2023": ("eg2023", 1, args.eg2023_limit),
+        "eg2023-build": ("eg2023", 2, args.eg2023_build_limit),
         "preview": ("preview", 2, args.preview_limit),
     }
     results = {case: {name: [] for name in trees} for case in args.cases}
