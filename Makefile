@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --out bench-results --device $(DEVICE)
 	$(BIN)/python benchmarks/bench_concurrency.py --out bench-results/concurrency.json
 	$(BIN)/python benchmarks/bench_large_photo.py --out bench-results/large_photo.json
+	$(BIN)/python benchmarks/bench_kernels.py --repeats 15 --out bench-results/kernels.json
 	$(BIN)/python benchmarks/bench_cluster.py --out bench-results/cluster.json
 
 # The speed against another checkout, side by side: make bench-compare BASELINE=/tmp/base

@@ -387,8 +387,8 @@ def load_label_map(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) ->
 
 
 #: zlib level of the previews, thumbnails and sheets mkdata writes: the pixels are the same at
-#: every level; level 1 encodes a 128-pixel thumbnail in a third of the default's (6) time, for
-#: files about 8% larger
+#: every level; level 1 encodes a 128-pixel thumbnail in 40% of the default's (6) time, for
+#: files about 10% larger (benchmarks/bench_kernels.py --only png)
 PNG_COMPRESS_LEVEL = 1
 
 

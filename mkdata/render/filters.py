@@ -37,8 +37,9 @@ MATMUL_MAX_SIDE = 128
 #: larger images are blurred as products too when the kernel spans at least this fraction of
 #: their longer side, up to :data:`MATMUL_WIDE_MAX_SIDE`: a product costs the same for every
 #: kernel, a convolution grows with its taps (one 3-channel blur at 256 with sigma 18, the prior
-#: extractor's skin field: 9.7 ms as convolutions, 1.5 ms as products; at 512 with sigma 37:
-#: 71 and 11 ms; with 11 taps the convolutions stay faster: 1.3 and 1.5 ms at 256)
+#: extractor's skin field: 9.6 ms as convolutions, 1.4 ms as products; at 512 with sigma 37:
+#: 76 and 11 ms; with 11 taps the convolutions stay faster: 0.9 and 1.4 ms at 256; one thread,
+#: ``python benchmarks/bench_kernels.py --only blur``)
 MATMUL_WIDE_KERNEL = 1 / 12
 
 #: the largest side blurred as products with a wide kernel (each cached matrix is side^2 floats)

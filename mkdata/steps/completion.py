@@ -93,7 +93,8 @@ def push_pull_fill(
     for _ in range(relax):
         # the mean of the four neighbours, summed in the order a 3 x 3 convolution with the
         # kernel [[0, 1/4, 0], [1/4, 0, 1/4], [0, 1/4, 0]] sums them (the same values, bit for
-        # bit on the CPU), as slices: a depthwise convolution of this size costs 5-6x as long
+        # bit on the CPU), as slices: a depthwise convolution of this size takes about twice as
+        # long (benchmarks/bench_kernels.py --only relax)
         p = F.pad(out, (1, 1, 1, 1), mode="replicate")
         avg = (
             0.25 * p[..., :-2, 1:-1]
