@@ -145,9 +145,10 @@ def train_extractor_command(
 
 @train_app.command("coverage")
 def train_coverage_command(
-    folder: Path = typer.Argument(
+    folders: list[Path] = typer.Argument(
         ...,
-        help="folder of bare portraits (its images/non-makeup/ when it has an MT-style layout)",
+        help="one or more folders of bare portraits (each one's images/non-makeup/ when it has "
+        "an MT-style layout); several collections train one network",
     ),
     output: Path = typer.Option(
         ..., "-o", "--output", help="checkpoint file (use it as --extractor FILE)"
@@ -155,8 +156,9 @@ def train_coverage_command(
     work: Optional[Path] = typer.Option(
         None,
         "--work",
-        help="where the painted photos and their runs go (default: OUTPUT-cases/); runs "
-        "already there for the same image and preset are reused",
+        help="where the painted photos and their runs go (default: OUTPUT-cases/; with several "
+        "folders, one subfolder K-NAME each); runs already there for the same image and preset "
+        "are reused",
     ),
     pipeline: str = typer.Option(
         "preview", "--pipeline", help="preset the portraits are decomposed with"
@@ -170,7 +172,7 @@ def train_coverage_command(
         "eyeliner; eval: the looks mkdata eval removal paints (it paints with seed 0)",
     ),
     seed: int = typer.Option(1, "--seed", help="seed of the looks"),
-    limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
+    limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits of each folder"),
     steps: int = typer.Option(3000, "--steps", help="optimisation steps"),
     lips: str = typer.Option(
         "agree",
@@ -190,13 +192,13 @@ def train_coverage_command(
         check_output_file(output)
         share_cpus(threads)
         from mkdata.config import load_pipeline
-        from mkdata.evaluation.painted_looks import mixed_examples, parse_painters
+        from mkdata.evaluation.painted_looks import collection_examples, parse_painters
         from mkdata.evaluation.removal import checked_bare_portraits
         from mkdata.io.checkpoints import save_checkpoint
         from mkdata.makeup.coverage import CoverageSettings, train_coverage
         from mkdata.uv.layout import load_layout, rasterize_layout
 
-        paths = checked_bare_portraits(folder)
+        paths = [p for folder in folders for p in checked_bare_portraits(folder)[:limit]]
         if looks < 1 or steps < 1:
             raise MkdataError(f"--looks and --steps must be >= 1, got {looks} and {steps}")
         painters = parse_painters(painter, looks, seed)
@@ -206,14 +208,14 @@ def train_coverage_command(
         dev = resolve_device(device)
         config = load_pipeline(pipeline)
         work = work or output.with_name(output.stem + "-cases")
-        n = len(paths[:limit]) * sum(k + 1 for _, k, _ in painters)
+        n = len(paths) * sum(k + 1 for _, k, _ in painters)
         columns = (BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[last]}"))
         with Progress(
             TextColumn("paint + run"), *columns, TimeElapsedColumn(), console=console
         ) as bar:
             task = bar.add_task("runs", total=n, last="")
-            examples, about = mixed_examples(
-                folder,
+            examples, about = collection_examples(
+                folders,
                 work,
                 painters,
                 config=config,

@@ -202,3 +202,63 @@ def mixed_examples(
         )
         about.pop("look_seed")
     return examples, about
+
+
+def collection_examples(
+    folders: list[Path],
+    work: Path,
+    painters: list[tuple[str, int, int]],
+    *,
+    config,
+    limit: int | None = None,
+    device: str = "cpu",
+    progress=None,
+) -> tuple[list[CoverageExample], dict]:
+    """:func:`mixed_examples` of one or more folders of bare portraits (``mkdata train coverage
+    A B``), joined into one training set. One folder works in ``work`` itself; with several,
+    folder ``k`` works in ``work/k-NAME/`` and its faces are named ``k-NAME/STEM``, so that two
+    collections with a file name in common stay two faces. ``limit`` applies to each folder;
+    ``about`` records each folder's own record under ``collections``."""
+    from dataclasses import replace
+
+    folders = [Path(f) for f in folders]
+    seen = set()
+    for folder in folders:
+        key = folder.resolve()
+        if key in seen:
+            raise MkdataError("folder given twice", folder)
+        seen.add(key)
+    if len(folders) == 1:
+        return mixed_examples(
+            folders[0], work, painters, config=config, limit=limit, device=device, progress=progress
+        )
+    per_face = sum(looks + 1 for _, looks, _ in painters)
+    counts = [len(bare_portraits(f)[:limit]) * per_face for f in folders]
+    total = sum(counts)
+    examples, records = [], []
+    for k, folder in enumerate(folders):
+        tag = f"{k}-{folder.name}"
+        before = sum(counts[:k])
+
+        def step(done, _total, name, before=before, tag=tag):
+            if progress is not None:
+                progress(before + done, total, f"{tag}/{name}")
+
+        found, about = mixed_examples(
+            folder,
+            work / tag,
+            painters,
+            config=config,
+            limit=limit,
+            device=device,
+            progress=step,
+        )
+        examples += [replace(e, face=f"{tag}/{e.face}") for e in found]
+        records.append(about)
+    about = {
+        **{k: v for k, v in records[0].items() if k != "folder"},
+        "folder": ", ".join(str(f) for f in folders),
+        "collections": records,
+        "skipped": sum(r["skipped"] for r in records),
+    }
+    return examples, about

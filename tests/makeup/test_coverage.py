@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 from mkdata.cli import app
-from mkdata.errors import ConfigError
+from mkdata.errors import ConfigError, MkdataError
 from mkdata.io.checkpoints import save_checkpoint
 from mkdata.makeup.coverage import (
     PRODUCTS,
@@ -274,3 +275,47 @@ def test_painter_specs_parse_with_defaults_and_bad_ones_are_one_line_errors():
     ):
         with pytest.raises(MkdataError, match=reason):
             parse_painters(bad, 4, 1)
+
+
+def test_several_collections_train_one_network_with_their_faces_kept_apart(
+    raster, tmp_path, monkeypatch
+):
+    """``mkdata train coverage A B``: each folder's runs in its own subfolder of the work folder,
+    its faces named after it (two collections with a file name in common stay two faces), one
+    record per collection; the same folder twice is a one-line error before any run."""
+    import mkdata.evaluation.painted_looks as painted_looks
+
+    calls = []
+
+    def fake_mixed(folder, work, painters, **kwargs):
+        calls.append((Path(folder).name, Path(work)))
+        kwargs["progress"](1, 2, "f1-bare")
+        return _faces(raster, (1,)), {"folder": str(folder), "painter": "wide", "skipped": 1}
+
+    monkeypatch.setattr(painted_looks, "mixed_examples", fake_mixed)
+    monkeypatch.setattr(painted_looks, "bare_portraits", lambda folder: ["a.jpg"])
+    a, b = tmp_path / "mt", tmp_path / "ladn"
+    a.mkdir(), b.mkdir()
+    seen = []
+    examples, about = painted_looks.collection_examples(
+        [a, b],
+        tmp_path / "work",
+        [("wide", 1, 1)],
+        config=None,
+        progress=lambda done, total, name: seen.append((done, total, name)),
+    )
+    assert calls == [("mt", tmp_path / "work" / "0-mt"), ("ladn", tmp_path / "work" / "1-ladn")]
+    assert [e.face for e in examples] == ["0-mt/f1", "0-mt/f1", "1-ladn/f1", "1-ladn/f1"]
+    assert seen == [(1, 4, "0-mt/f1-bare"), (3, 4, "1-ladn/f1-bare")]
+    assert about["skipped"] == 2 and [c["folder"] for c in about["collections"]] == [str(a), str(b)]
+    # two faces named f1, one per collection: both bare faces count
+    state = train_coverage(examples, raster, replace(SMALL, steps=2), about=about)
+    assert state["about"]["faces"] == 2
+    # one folder: the work folder itself, the faces as they are
+    calls.clear()
+    examples, _ = painted_looks.collection_examples(
+        [a], tmp_path / "work", [("wide", 1, 1)], config=None, progress=lambda *a: None
+    )
+    assert calls == [("mt", tmp_path / "work")] and examples[0].face == "f1"
+    with pytest.raises(MkdataError, match="folder given twice"):
+        painted_looks.collection_examples([a, tmp_path / "." / "mt"], tmp_path, [], config=None)
