@@ -11,6 +11,12 @@ photos. Per collection this reports, over the painted lipstick pixels (opacity >
   exactly**, I = (I' - o S M) / (1 - o), the colour S M chosen so that the mean bare lip is the
   one the extractor predicted (its B rendered under the run's shading). What is left is the error
   of the predicted natural lip colour alone: no opacity estimate, however good, gets below it;
+- per product (lips, eyes, cheeks), ``found_opacity_ratio``: the painted photo un-blended with
+  the **painted colour S M known exactly and the opacity the extractor found** (its 1 - A
+  rendered into the photo, given to the product painted strongest at each pixel, at most 0.95),
+  product over product in the reverse of the painting order, over that product's painted pixels,
+  against doing nothing. What is left is the error of the found opacity alone: the other half of
+  the split, telling which of the two limits each product;
 - the lip test's Mahalanobis distance (the default extractor's decision) on the unpainted and the
   painted faces: how far the two overlap;
 - the natural lip colour of the unpainted faces, mean over faces of the lips' median
@@ -34,6 +40,34 @@ def _cases_folder(eval_json: Path, report: dict) -> Path:
     return eval_json.with_name(f"{eval_json.stem}-cases")
 
 
+#: the products of the evaluation and the regions its report names them by
+REGIONS = {"lipstick": "lips", "eyeshadow": "eyes", "blush": "cheeks"}
+
+
+def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> dict:
+    """Per region, the RMSE of the un-blend with the painted colours and the found opacity over
+    the product's painted pixels, over that of doing nothing (see the module docstring)."""
+    from mkdata.render.render_back import texture_at_pixels
+
+    window, _ = texture_at_pixels(1 - portrait.layer("alpha"), portrait.view)
+    found = np.clip(portrait.view.full_size(window)[0].numpy(), 0, 0.95)
+    total = np.maximum.reduce(list(opacities.values()))
+    image = painted.astype(np.float64)
+    for name in reversed(list(look.colours)):
+        strongest = (opacities[name] >= total) & (total > 0.005)
+        o = np.where(strongest, found, 0.0)[..., None]
+        colour = shading[..., None] * np.asarray(look.colours[name], np.float64)
+        image = (image - o * colour) / (1 - o)
+    out = {}
+    for name, region in REGIONS.items():
+        sel = opacities.get(name, np.zeros(1)) > 0.02
+        if sel.any():
+            nothing = np.sqrt(((painted[sel] - bare[sel]) ** 2).mean())
+            found_rmse = np.sqrt(((np.clip(image[sel], 0, 1) - bare[sel]) ** 2).mean())
+            out[region] = float(found_rmse / max(nothing, 1e-9))
+    return out
+
+
 def collection_bounds(eval_json: Path, detector) -> dict:
     from mkdata.apps.portrait import load_portrait
     from mkdata.evaluation.face_paint import PaintedLook, face_regions, paint_look, photo_shading
@@ -54,11 +88,9 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         image = load_image(bare_png)
         geometry = detector.detect(image.srgb8, source=str(bare_png))
         regions = face_regions(geometry.vertices, image.linear.shape[:2])
+        shading = photo_shading(image.linear, regions)
         _, opacities = paint_look(
-            image.linear,
-            PaintedLook.from_dict(case["look"]),
-            regions,
-            photo_shading(image.linear, regions),
+            image.linear, PaintedLook.from_dict(case["look"]), regions, shading
         )
         painted = load_image(work / f"{case['case']}.png").linear
         bare = image.linear
@@ -71,6 +103,9 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         colour = (painted[sel] - (1 - opacity[sel]) * predicted[sel]).sum(0) / opacity[sel].sum(0)
         unblended = (painted - opacity * colour) / (1 - opacity)
         rmse = float(np.sqrt(((unblended[sel] - bare[sel]) ** 2).mean()))
+        found_opacity = _found_opacity_bounds(
+            portrait, PaintedLook.from_dict(case["look"]), opacities, painted, bare, shading
+        )
 
         distances = {}
         for name, run in (
@@ -92,9 +127,16 @@ def collection_bounds(eval_json: Path, detector) -> dict:
                 "lips_rmse_nothing": case.get("lips_rmse_nothing"),
                 "lips_rmse": case.get("lips_rmse"),
                 "lips_rmse_known_opacity": rmse,
+                "found_opacity_ratio": found_opacity,
                 "lip_distance_bare": distances["bare"],
                 "lip_distance_painted": distances["painted"],
                 "natural_lip_log_ratio": [round(float(v), 4) for v in natural],
+                **{
+                    f"{region}_removal_ratio": case[f"{region}_rmse"]
+                    / case[f"{region}_rmse_nothing"]
+                    for region in REGIONS.values()
+                    if case.get(f"{region}_rmse_nothing")
+                },
             }
         )
     median = lambda key: statistics.median(r[key] for r in rows if r[key] is not None)  # noqa: E731
@@ -110,6 +152,19 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         "lips_rmse": median("lips_rmse"),
         "lips_rmse_known_opacity": median("lips_rmse_known_opacity"),
         "known_opacity_ratio": median("lips_rmse_known_opacity") / median("lips_rmse_nothing"),
+        "found_opacity_ratio": {
+            region: statistics.median(
+                r["found_opacity_ratio"][region] for r in rows if region in r["found_opacity_ratio"]
+            )
+            for region in REGIONS.values()
+            if any(region in r["found_opacity_ratio"] for r in rows)
+        },
+        "removal_ratio": {
+            region: statistics.median(
+                r[f"{region}_removal_ratio"] for r in rows if f"{region}_removal_ratio" in r
+            )
+            for region in REGIONS.values()
+        },
         "lip_distance_bare": {
             "median": float(np.median(bare_d)),
             "p90": float(np.percentile(bare_d, 90)),
@@ -156,6 +211,13 @@ def main() -> int:
             f"lip test bare max {c['lip_distance_bare']['max']:.2f}, painted median "
             f"{c['lip_distance_painted']['median']:.2f} ({c['lip_distance_painted']['below_4']} "
             f"painted below 4); natural lips log(D/F) {c['natural_lip_log_ratio_mean']}"
+        )
+        print(
+            "  against doing nothing, removal / with the painted colour and the found opacity: "
+            + ", ".join(
+                f"{region} {c['removal_ratio'][region]:.2f} / {ratio:.2f}"
+                for region, ratio in c["found_opacity_ratio"].items()
+            )
         )
     print(f"wrote {args.out}")
     return 0
