@@ -69,7 +69,7 @@ eval: $(STAMP)
 	# the prior's reverse split: natural colours of ladn-sample's bare runs, scored on mt-sample
 	$(BIN)/mkdata train prior bench-results/removal_preview_ladn-sample-cases/*-bare -o bench-results/natural-ladn.json --name "ladn-sample bare runs"
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor prior:bench-results/natural-ladn.json -o bench-results/removal_prior-ladn-colours_mt-sample.json
-	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_preview_mt-sample.json bench-results/removal_preview_ladn-sample.json bench-results/removal_preview_wild-sample.json --out bench-results/removal_bounds.json
+	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_coverage_ladn-sample.json bench-results/removal_coverage_wild-sample.json bench-results/removal_coverage_mt-sample.json --out bench-results/removal_bounds.json
 	# real makeup: the made-up faces of preview builds (the coverage is trained on preview albedos)
 	$(BIN)/mkdata build $(SHARED)/mt-sample -o bench-results/mt-preview-dataset --pipeline preview --workers 2
 	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-preview-dataset --pipeline preview --workers 2

@@ -2,10 +2,14 @@
 that one trained network is measured with each source of the lips' coverage without training it
 again.
 
-Usage: python benchmarks/coverage_variant.py COVERAGE.pt --lips network -o COVERAGE-network.pt
+Usage: python benchmarks/coverage_variant.py COVERAGE.pt [--lips network] [--subspace-from CASES]
+       -o VARIANT.pt
 
 ``--lips``: ``agree`` (the default of ``mkdata train coverage``), ``prior`` or ``network`` (see
-:class:`mkdata.makeup.coverage.CoverageSettings`). The network's weights are copied unchanged.
+:class:`mkdata.makeup.coverage.CoverageSettings`). ``--subspace-from CASES``: give a checkpoint
+trained before checkpoints carried a bare-skin subspace the one ``mkdata train coverage`` fits
+now, from the bare runs (``NAME-bare/``) of its training work folder: the same faces, the same
+fit. The network's weights are copied unchanged.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from pathlib import Path
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", type=Path)
-    parser.add_argument("--lips", required=True)
+    parser.add_argument("--lips", default=None)
+    parser.add_argument("--subspace-from", type=Path, default=None)
     parser.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args()
     from mkdata.io.checkpoints import read_checkpoint, save_checkpoint
@@ -26,10 +31,50 @@ def main() -> int:
 
     state = read_checkpoint(args.checkpoint, what="coverage checkpoint")
     CoverageExtractor(state, lips=args.lips)  # refuses anything but a coverage checkpoint
-    state["settings"] = {**state["settings"], "lips": args.lips}
+    if args.lips is not None:
+        state["settings"] = {**state["settings"], "lips": args.lips}
+    if args.subspace_from is not None:
+        subspace = _subspace_from(args.subspace_from, str(state["uv_layout"]))
+        state["bare_subspace"] = subspace.to_dict()
+        state["about"] = {
+            **state.get("about", {}),
+            "bare_subspace": f"{len(subspace.basis)} components of {subspace.name}",
+        }
     save_checkpoint(args.out, state)
-    print(f"{args.out}: {args.checkpoint.name} with lips {args.lips!r}")
+    CoverageExtractor(args.out)  # it reads back
+    print(
+        f"{args.out}: {args.checkpoint.name} with lips {state['settings'].get('lips')!r}, "
+        f"bare-skin subspace: {state.get('about', {}).get('bare_subspace', 'none')}"
+    )
     return 0
+
+
+def _subspace_from(cases: Path, uv_layout: str):
+    import torch
+
+    from mkdata.apps.portrait import load_portrait
+    from mkdata.makeup.coverage import CoverageExample, _bare_subspace_of
+
+    examples = []
+    for run in sorted(cases.glob("*-bare")):
+        if (run / "materials.exr").is_file():
+            portrait = load_portrait(run, require_makeup=False)
+            albedo = portrait.layer("albedo")
+            examples.append(
+                CoverageExample(
+                    albedo,
+                    portrait.layer("visibility")[0],
+                    torch.zeros_like(albedo),
+                    run.name.removesuffix("-bare"),
+                    False,
+                )
+            )
+    if not examples:
+        raise SystemExit(f"{cases}: no NAME-bare/ runs")
+    subspace = _bare_subspace_of(examples, portrait.raster)
+    if subspace is None or subspace.uv_layout != uv_layout:
+        raise SystemExit(f"{cases}: too few bare faces, or another UV layout")
+    return subspace
 
 
 if __name__ == "__main__":

@@ -60,6 +60,57 @@ class BareSubspace:
         return cls(name, str(model.meta.get("uv_layout", "mp468-v1")), mean, basis)
 
     @classmethod
+    def from_albedos(
+        cls,
+        albedos: np.ndarray,
+        mask: np.ndarray,
+        components: int,
+        *,
+        name: str,
+        uv_layout: str,
+    ) -> "BareSubspace":
+        """Fit the PCA of ``albedos`` (n, 3, N, N) over the texels of ``mask`` (N, N) with at most
+        ``components`` components and at most half as many as there are albedos (as
+        ``mkdata build`` fits its subspaces)."""
+        from mkdata.model.pca import TexturePCA
+
+        k = max(1, min(int(components), len(albedos) // 2))
+        pca = TexturePCA(n_components=k, mask=np.asarray(mask, bool)).fit(
+            np.asarray(albedos, np.float32)
+        )
+        std = np.sqrt(np.clip(pca.explained_variance_, 0, None)).astype(np.float32)
+        mean = torch.from_numpy(pca.mean_)
+        basis = torch.from_numpy(pca.components_ * std[:, None, None, None])
+        return cls(name, uv_layout, mean, basis)
+
+    def to_dict(self) -> dict:
+        """Tensors and names for a checkpoint (``torch.save``; read back by :meth:`from_dict`);
+        the basis is stored in float16, enough for a prior, at half the size."""
+        return {
+            "name": self.name,
+            "uv_layout": self.uv_layout,
+            "mean": self.mean.clone(),
+            "basis": self.basis.to(torch.float16),
+        }
+
+    @classmethod
+    def from_dict(cls, data, where: str | Path | None = None) -> "BareSubspace":
+        """The subspace of :meth:`to_dict`; a one-line :class:`ConfigError` naming ``where`` when
+        it is malformed."""
+        try:
+            mean = torch.as_tensor(data["mean"], dtype=torch.float32)
+            basis = torch.as_tensor(data["basis"]).to(torch.float32)
+            if mean.ndim != 3 or mean.shape[0] != 3 or mean.shape[1] != mean.shape[2]:
+                raise ValueError(f"mean is {tuple(mean.shape)}, not (3, N, N)")
+            if basis.ndim != 4 or basis.shape[1:] != mean.shape:
+                raise ValueError(f"basis is {tuple(basis.shape)}, not (K, 3, N, N)")
+            if not (torch.isfinite(mean).all() and torch.isfinite(basis).all()):
+                raise ValueError("values that are not finite")
+            return cls(str(data["name"]), str(data["uv_layout"]), mean, basis)
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise ConfigError(f"bad bare-skin subspace ({exc})", where) from None
+
+    @classmethod
     def load(cls, path: str | Path) -> "BareSubspace":
         from mkdata.model.makeup_model import MakeupModel
 

@@ -22,7 +22,9 @@ the network finds light and nude lipsticks, the lip test the full coverage of de
 neither alone calls natural lips made up. The makeup colour of each region is the least-squares
 colour of its residual D - B_p given that coverage, and B follows from the exact blend
 D = A (.) B + (1 - A) (.) M. A checkpoint carries the default extractor's natural colours measured
-on its own bare training faces, so all of its statistics come from one collection.
+on its own bare training faces, and a bare-skin subspace of them (their albedos' PCA), which gives
+the bare lips under a lipstick (:data:`SUBSPACE_REGIONS`): all of its statistics come from one
+collection.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import torch.nn.functional as F
 
 from mkdata.errors import ConfigError
 from mkdata.io.checkpoints import read_checkpoint
+from mkdata.makeup.bare_subspace import BareSubspace
 from mkdata.makeup.blend import exact_blend
 from mkdata.makeup.natural_colours import NaturalColours
 from mkdata.makeup.prior_extractor import PriorExtractor
@@ -66,6 +69,13 @@ LIP_SOURCES = ("agree", "prior", "network")
 #: the mt-trained network gives mt-sample's 31 bare lips under 0.005 and their first painted looks
 #: 0.13-0.79; the ladn-trained one, ladn-sample's 35 under 0.005 and 0.29-0.82 (docs/extraction.md)
 LIP_AGREEMENT = 0.1
+#: where a checkpoint's bare-skin subspace (of its own bare training faces) gives the bare skin
+#: under the products, in place of the skin-tone field times a population ratio: the lips, whose
+#: natural colour the field cannot know (chosen by two-fold cross-validation on mt-sample's bare
+#: faces, docs/extraction.md)
+SUBSPACE_REGIONS = ("lips",)
+#: most components of that subspace (and at most half as many as it has faces)
+SUBSPACE_COMPONENTS = 15
 #: colour regions whose coverage comes from the network
 LEARNED_COLOUR_REGIONS = (
     "lips",
@@ -228,6 +238,7 @@ def _state(
     layout: str,
     about: dict,
     natural: NaturalColours | None,
+    subspace: BareSubspace | None = None,
 ) -> dict:
     return {
         "format": CHECKPOINT_FORMAT,
@@ -236,6 +247,7 @@ def _state(
         "net": net.state_dict(),
         "about": about,
         "natural": asdict(natural) if natural else None,
+        "bare_subspace": subspace.to_dict() if subspace is not None else None,
     }
 
 
@@ -253,6 +265,32 @@ def _natural_colours_of(bare: list[CoverageExample], raster: UVRaster) -> Natura
         [(e.albedo, raster, e.visibility) for e in bare],
         source=f"the {len(bare)} bare faces a coverage checkpoint was trained on",
     )
+
+
+def _bare_subspace_of(bare: list[CoverageExample], raster: UVRaster) -> BareSubspace | None:
+    """The PCA of the bare training faces' albedos (one per face), or None with fewer than
+    :data:`MIN_NATURAL_FACES` faces."""
+    first = {}
+    for e in bare:
+        first.setdefault(e.face, e)
+    if len(first) < MIN_NATURAL_FACES:
+        return None
+    albedos = np.stack([e.albedo.cpu().numpy() for e in first.values()])
+    size = albedos.shape[-1]
+    mask = (raster if raster.size == size else _raster_at(raster, size)).covered.cpu().numpy()
+    return BareSubspace.from_albedos(
+        albedos,
+        mask,
+        SUBSPACE_COMPONENTS,
+        name=f"the {len(first)} bare faces of a coverage checkpoint",
+        uv_layout=raster.layout.name,
+    )
+
+
+def _raster_at(raster: UVRaster, size: int) -> UVRaster:
+    from mkdata.uv.layout import rasterize_layout
+
+    return rasterize_layout(raster.layout, size)
 
 
 def train_coverage(
@@ -275,6 +313,7 @@ def train_coverage(
             f"({len(bare)} bare of {len(examples)} examples)"
         )
     natural = _natural_colours_of(bare, raster)
+    subspace = _bare_subspace_of(bare, raster)
     torch.manual_seed(settings.seed)
     rng = np.random.default_rng(settings.seed)
     size = settings.uv_size
@@ -342,8 +381,14 @@ def train_coverage(
             if natural
             else f"the shipped ones (fewer than {MIN_NATURAL_FACES} bare faces)"
         ),
+        bare_subspace=(
+            f"{len(subspace.basis)} components of its bare faces, used over the "
+            + ", ".join(SUBSPACE_REGIONS)
+            if subspace is not None
+            else f"none (fewer than {MIN_NATURAL_FACES} bare faces)"
+        ),
     )
-    return _state(net.cpu(), settings, raster.layout.name, info, natural)
+    return _state(net.cpu(), settings, raster.layout.name, info, natural, subspace)
 
 
 class CoverageExtractor:
@@ -392,6 +437,20 @@ class CoverageExtractor:
         self.prior = PriorExtractor(
             **({"natural": NaturalColours.from_dict(natural, where)} if natural else {})
         )
+        subspace = state.get("bare_subspace")
+        #: the bare skin under the products over :data:`SUBSPACE_REGIONS`: the projection onto
+        #: the subspace of the checkpoint's own bare faces (checkpoints without one: None)
+        self.subspace_prior = (
+            PriorExtractor(
+                bare_subspace=BareSubspace.from_dict(subspace, where), natural=self.prior.natural
+            )
+            if subspace is not None
+            else None
+        )
+        if self.subspace_prior is not None and self.subspace_prior.bare_subspace.uv_layout != (
+            self.uv_layout
+        ):
+            raise ConfigError("the bare-skin subspace is in another UV layout", where)
         self.name = name or (
             f"coverage:{Path(checkpoint).name}" if not isinstance(checkpoint, dict) else "coverage"
         )
@@ -453,6 +512,12 @@ class CoverageExtractor:
                 learned = learned.clone()
                 learned[0] = torch.maximum(learned[0], (1 - base.alpha[0]) * lips)
         prior, _ = self.prior.bare_prior(albedo, raster, exclude=learned.amax(0))
+        if self.subspace_prior is not None:
+            projected, _ = self.subspace_prior.bare_prior(albedo, raster, exclude=learned.amax(0))
+            over = torch.zeros_like(face)
+            for name in SUBSPACE_REGIONS:
+                over |= masks[name]
+            prior = torch.where(over, projected, prior)
         region = grown.any(0)
         coverage = torch.where(region, learned.amax(0), 1 - base.alpha[0]) * face
         makeup = base.makeup.clone()

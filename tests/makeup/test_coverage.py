@@ -105,6 +105,70 @@ def test_a_checkpoint_carries_the_natural_colours_of_its_own_bare_faces(raster, 
             CoverageExtractor(dict(trained, natural=bad))
 
 
+def test_a_checkpoint_carries_a_bare_skin_subspace_of_its_own_bare_faces(raster, trained):
+    from mkdata.makeup.coverage import SUBSPACE_COMPONENTS
+
+    bare = [e.albedo for e in _faces(raster, range(6)) if not e.painted]
+    extractor = CoverageExtractor(trained)
+    space = extractor.subspace_prior.bare_subspace
+    face = raster.covered
+    # its mean is the mean bare albedo over the face, and it keeps at most half the faces
+    mean = torch.stack(bare).mean(0)
+    assert torch.allclose(space.mean[:, face], mean[:, face], atol=1e-5)
+    assert float(space.mean[:, ~face].abs().max()) == 0
+    assert space.basis.shape == (min(SUBSPACE_COMPONENTS, 3), 3, raster.size, raster.size)
+    assert "3 components" in trained["about"]["bare_subspace"]
+    # a checkpoint without one (older, or fewer than five bare faces) has none
+    assert CoverageExtractor(dict(trained, bare_subspace=None)).subspace_prior is None
+    few = train_coverage(_faces(raster, range(2)), raster, replace(SMALL, steps=1))
+    assert few["bare_subspace"] is None
+    # a malformed one is a one-line error
+    broken = dict(trained["bare_subspace"], basis=torch.zeros(2, 3, 8, 8))
+    with pytest.raises(ConfigError, match=r"bad bare-skin subspace \(basis is \(2, 3, 8, 8\)"):
+        CoverageExtractor(dict(trained, bare_subspace=broken))
+    with pytest.raises(ConfigError, match="bad bare-skin subspace"):
+        CoverageExtractor(dict(trained, bare_subspace="lips"))
+
+
+def test_the_bare_lips_under_a_lipstick_come_from_the_subspace_of_the_bare_faces(raster, trained):
+    """Bare faces whose lips all have one natural colour, far from the skin tone times the
+    population's lip ratio: under a dense lipstick the subspace knows that colour, the skin-tone
+    field does not."""
+    from mkdata.makeup.coverage import _bare_subspace_of
+
+    lips = raster.masks["lips"]
+    natural = torch.tensor([0.30, 0.16, 0.20])
+    rng = np.random.default_rng(5)
+
+    def bare_face(seed):
+        b = skin_albedo(raster, np.random.default_rng(seed))
+        b[:, lips] = natural[:, None] * float(0.9 + 0.2 * rng.random())
+        return b
+
+    ones = torch.ones(raster.size, raster.size)
+    bare = [
+        CoverageExample(bare_face(100 + k), ones, torch.zeros(3, *ones.shape), f"b{k}", False)
+        for k in range(8)
+    ]
+    state = dict(
+        trained,
+        settings={**trained["settings"], "lips": "prior"},  # the prior's lip test finds it
+        bare_subspace=_bare_subspace_of(bare, raster).to_dict(),
+    )
+    face = bare_face(300)
+    painted = face.clone()
+    painted[:, lips] = 0.15 * face[:, lips] + 0.85 * torch.tensor([0.55, 0.02, 0.06])[:, None]
+    with_subspace = CoverageExtractor(state).extract(painted, raster)
+    without = CoverageExtractor(dict(state, bare_subspace=None)).extract(painted, raster)
+    assert float((1 - with_subspace.alpha[0])[lips].mean()) > 0.5  # the lipstick was found
+
+    def error(made):
+        return float((made.bare[:, lips] - face[:, lips]).abs().mean())
+
+    assert error(with_subspace) < 0.5 * error(without), (error(with_subspace), error(without))
+    assert error(with_subspace) < 0.03
+
+
 def test_the_extraction_blends_back_exactly_and_removes_the_blush(raster, trained):
     extractor = CoverageExtractor(trained)
     bare = skin_albedo(raster, np.random.default_rng(200))
