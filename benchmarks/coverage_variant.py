@@ -9,7 +9,8 @@ Usage: python benchmarks/coverage_variant.py COVERAGE.pt [--lips network] [--sub
 :class:`mkdata.makeup.coverage.CoverageSettings`). ``--subspace-from CASES``: give a checkpoint
 trained before checkpoints carried a bare-skin subspace the one ``mkdata train coverage`` fits
 now, from the bare runs (``NAME-bare/``) of its training work folder: the same faces, the same
-fit. The network's weights are copied unchanged.
+fit; several folders for a checkpoint trained on several collections (``WORK/K-NAME/``). The
+network's weights are copied unchanged.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--lips", default=None)
-    parser.add_argument("--subspace-from", type=Path, default=None)
+    parser.add_argument("--subspace-from", type=Path, nargs="+", default=None)
     parser.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args()
     from mkdata.io.checkpoints import read_checkpoint, save_checkpoint
@@ -49,14 +50,15 @@ def main() -> int:
     return 0
 
 
-def _subspace_from(cases: Path, uv_layout: str):
+def _subspace_from(folders: list[Path], uv_layout: str):
     import torch
 
     from mkdata.apps.portrait import load_portrait
     from mkdata.makeup.coverage import CoverageExample, _bare_subspace_of
 
     examples = []
-    for run in sorted(cases.glob("*-bare")):
+    runs = [run for cases in folders for run in sorted(cases.glob("*-bare"))]
+    for run in runs:
         if (run / "materials.exr").is_file():
             portrait = load_portrait(run, require_makeup=False)
             albedo = portrait.layer("albedo")
@@ -65,15 +67,15 @@ def _subspace_from(cases: Path, uv_layout: str):
                     albedo,
                     portrait.layer("visibility")[0],
                     torch.zeros_like(albedo),
-                    run.name.removesuffix("-bare"),
+                    f"{run.parent.name}/{run.name.removesuffix('-bare')}",
                     False,
                 )
             )
     if not examples:
-        raise SystemExit(f"{cases}: no NAME-bare/ runs")
+        raise SystemExit(f"{' '.join(map(str, folders))}: no NAME-bare/ runs")
     subspace = _bare_subspace_of(examples, portrait.raster)
     if subspace is None or subspace.uv_layout != uv_layout:
-        raise SystemExit(f"{cases}: too few bare faces, or another UV layout")
+        raise SystemExit("too few bare faces, or another UV layout")
     return subspace
 
 
