@@ -241,5 +241,6 @@ def train_coverage_command(
     info = state["about"]
     out.print(
         f"[green]{output}[/]: coverage of {info['faces']} faces, {info['painted']} painted looks "
-        f"(final loss {info['final_loss']:.4f}); use it as --extractor {output}"
+        f"(final loss {info['final_loss']:.4f}); bare-skin subspace: "
+        f"{info.get('bare_subspace', 'none')}; use it as --extractor {output}"
     )
