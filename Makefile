@@ -66,6 +66,8 @@ eval: $(STAMP)
 	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-mt.pt -o bench-results/removal_$${m}_wild-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
 	done
+	# the preview-trained coverage on eg2023 runs (the eg2023 evaluation's decompositions are reused)
+	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --extractor bench-results/coverage-mt.pt --work bench-results/removal_eg2023_wild-sample-cases -o bench-results/removal_coverage-on-eg2023_wild-sample.json
 	# the prior's reverse split: natural colours of ladn-sample's bare runs, scored on mt-sample
 	$(BIN)/mkdata train prior bench-results/removal_preview_ladn-sample-cases/*-bare -o bench-results/natural-ladn.json --name "ladn-sample bare runs"
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor prior:bench-results/natural-ladn.json -o bench-results/removal_prior-ladn-colours_mt-sample.json
