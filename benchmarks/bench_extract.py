@@ -4,6 +4,9 @@
 - ``prior+subspace``: the default with a bare-skin subspace of K = 20 components (what
   ``mkdata build`` gives every face; here fitted on procedural bare albedos, the time does not
   depend on where the faces came from);
+- ``coverage`` and ``coverage+subspace``: a checkpoint of ``mkdata train coverage`` (one training
+  step on procedural faces: the time does not depend on the weights) without and with the
+  bare-skin subspace of its bare faces (15 components, what 30 or more bare faces give);
 - ``E``: the learned extractor at its training size 256 (a checkpoint of one training step: the
   time of a forward pass does not depend on the weights), on the albedo resampled to 256 and back.
 
@@ -63,6 +66,29 @@ def _learned(raster, device: str):
         return LearnedExtractor(path, device=device)  # the weights are loaded: the file may go
 
 
+def _coverages(raster, device: str):
+    """Coverage extractors of a one-step checkpoint, without and with its bare-skin subspace."""
+    from mkdata.makeup.coverage import CoverageExample, CoverageExtractor, CoverageSettings
+    from mkdata.makeup.coverage import train_coverage as train
+    from mkdata.makeup.synthetic import apply_makeup, sample_spec
+    from mkdata.synthetic import skin_albedo
+
+    ones = torch.ones(raster.size, raster.size)
+    examples = []
+    for i in range(30):
+        bare = skin_albedo(raster, np.random.default_rng(200 + i))
+        examples.append(CoverageExample(bare, ones, torch.zeros_like(bare), f"f{i}", False))
+        if i < 2:
+            made = apply_makeup(bare, sample_spec(np.random.default_rng(300 + i)), raster)
+            cover = (1 - made.alpha).expand(3, -1, -1).clone()
+            examples.append(CoverageExample(made.albedo, ones, cover, f"f{i}", True))
+    state = train(examples, raster, CoverageSettings(steps=1), device=device)
+    return (
+        CoverageExtractor(dict(state, bare_subspace=None), device=device),
+        CoverageExtractor(state, device=device),
+    )
+
+
 def run(*, repeats: int, device: str, timed) -> dict:
     from mkdata.makeup.prior_extractor import PriorExtractor
     from mkdata.makeup.synthetic import apply_makeup, sample_spec
@@ -71,6 +97,7 @@ def run(*, repeats: int, device: str, timed) -> dict:
 
     layout = load_layout()
     learned = _learned(rasterize_layout(layout, 256), device)
+    coverage, coverage_subspace = _coverages(rasterize_layout(layout, 256), device)
     rows = []
     for size in (256, 512):
         raster = rasterize_layout(layout, size)
@@ -85,6 +112,8 @@ def run(*, repeats: int, device: str, timed) -> dict:
         extractors = {
             "prior": PriorExtractor(),
             "prior+subspace": PriorExtractor(bare_subspace=_subspace(raster)),
+            "coverage": coverage,
+            "coverage+subspace": coverage_subspace,
             "E": learned,
         }
         for name, extractor in extractors.items():
