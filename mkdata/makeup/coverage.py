@@ -276,21 +276,13 @@ def _bare_subspace_of(bare: list[CoverageExample], raster: UVRaster) -> BareSubs
     if len(first) < MIN_NATURAL_FACES:
         return None
     albedos = np.stack([e.albedo.cpu().numpy() for e in first.values()])
-    size = albedos.shape[-1]
-    mask = (raster if raster.size == size else _raster_at(raster, size)).covered.cpu().numpy()
     return BareSubspace.from_albedos(
         albedos,
-        mask,
+        raster.covered.cpu().numpy(),
         SUBSPACE_COMPONENTS,
         name=f"the {len(first)} bare faces of a coverage checkpoint",
         uv_layout=raster.layout.name,
     )
-
-
-def _raster_at(raster: UVRaster, size: int) -> UVRaster:
-    from mkdata.uv.layout import rasterize_layout
-
-    return rasterize_layout(raster.layout, size)
 
 
 def train_coverage(
@@ -442,7 +434,9 @@ class CoverageExtractor:
         #: the subspace of the checkpoint's own bare faces (checkpoints without one: None)
         self.subspace_prior = (
             PriorExtractor(
-                bare_subspace=BareSubspace.from_dict(subspace, where), natural=self.prior.natural
+                bare_subspace=BareSubspace.from_dict(subspace, where),
+                natural=self.prior.natural,
+                subspace_regions=SUBSPACE_REGIONS,
             )
             if subspace is not None
             else None
@@ -511,13 +505,9 @@ class CoverageExtractor:
             if float(learned[0][lips].mean()) >= LIP_AGREEMENT:
                 learned = learned.clone()
                 learned[0] = torch.maximum(learned[0], (1 - base.alpha[0]) * lips)
-        prior, _ = self.prior.bare_prior(albedo, raster, exclude=learned.amax(0))
-        if self.subspace_prior is not None:
-            projected, _ = self.subspace_prior.bare_prior(albedo, raster, exclude=learned.amax(0))
-            over = torch.zeros_like(face)
-            for name in SUBSPACE_REGIONS:
-                over |= masks[name]
-            prior = torch.where(over, projected, prior)
+        # B_p: the skin tone times the natural colours, over SUBSPACE_REGIONS the projection
+        colour_prior = self.subspace_prior or self.prior
+        prior, _ = colour_prior.bare_prior(albedo, raster, exclude=learned.amax(0))
         region = grown.any(0)
         coverage = torch.where(region, learned.amax(0), 1 - base.alpha[0]) * face
         makeup = base.makeup.clone()

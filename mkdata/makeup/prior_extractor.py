@@ -203,9 +203,13 @@ class PriorExtractor:
         settings: PriorExtractorSettings = PriorExtractorSettings(),
         bare_subspace: BareSubspace | None = None,
         natural: NaturalColours | None | str = "default",
+        subspace_regions: tuple[str, ...] | None = None,
     ) -> None:
         self.settings = settings
         self.bare_subspace = bare_subspace
+        #: the UV regions where :meth:`bare_prior` takes the subspace's projection (None: all of
+        #: the face); elsewhere the skin-tone field times the natural colours, as with no subspace
+        self.subspace_regions = subspace_regions
         self._subspaces: dict = {}  # (size, device) -> the subspace resampled there, made once
         if bare_subspace is not None:
             self.name = f"prior:{bare_subspace.name}"
@@ -222,9 +226,9 @@ class PriorExtractor:
     def _bare_regions(self, raster: UVRaster, exclude: torch.Tensor | None = None) -> torch.Tensor:
         masks = raster.masks
         regions = masks["skin_only"]
-        if (
-            self.settings.cheek_test and self.bare_subspace is None
-        ):  # a subspace knows natural cheeks
+        if self.settings.cheek_test and (
+            self.bare_subspace is None or self.subspace_regions is not None
+        ):  # a subspace over the whole face knows natural cheeks
             regions = regions & ~masks["cheeks"]
         regions = regions.float()[None]
         if exclude is not None:  # texels known to wear makeup do not count
@@ -267,6 +271,7 @@ class PriorExtractor:
         n = raster.size
         field, weight, scale = self._field(albedo, raster, exclude)
         lips = masks["lips"]
+        projected = None
         if self.bare_subspace is not None:
             if self.bare_subspace.uv_layout != raster.layout.name:
                 raise ConfigError(
@@ -280,7 +285,10 @@ class PriorExtractor:
                 self._subspaces[key] = replace(
                     space, mean=space.mean.to(albedo.device), basis=space.basis.to(albedo.device)
                 )
-            field = self._subspaces[key].project(albedo, weight, float(scale))
+            projected = self._subspaces[key].project(albedo, weight, float(scale))
+        everywhere = projected is not None and self.subspace_regions is None
+        if everywhere:
+            field = projected
         else:
             ratio = torch.tensor(self.natural.lip_ratio, device=albedo.device, dtype=albedo.dtype)[
                 :, None
@@ -298,11 +306,16 @@ class PriorExtractor:
                     self.natural.cheek_ratio, device=albedo.device, dtype=albedo.dtype
                 )[:, None]
                 field[:, cheeks] = field[:, cheeks] * ratio
-        if exclude is not None and self.bare_subspace is None and not self.settings.cheek_test:
+        if exclude is not None and not everywhere and not self.settings.cheek_test:
             cheeks = masks["cheeks"]
             ratio = torch.tensor(self.natural.cheek_log_mean, device=albedo.device)[:, None]
             left_out = _excluded(exclude.to(albedo.device))[cheeks]
             field[:, cheeks] = field[:, cheeks] * torch.exp(ratio * left_out)
+        if projected is not None and not everywhere:
+            over = torch.zeros_like(raster.covered)
+            for name in self.subspace_regions:
+                over |= masks[name]
+            field = torch.where(over, projected, field)
         brows = masks["brows"]
         field[:, brows] = albedo[:, brows]  # brow hair is bare; brow tint is not separated
         detail = albedo - gaussian_blur2d(albedo[None], max(n / 256, 0.5))[0]

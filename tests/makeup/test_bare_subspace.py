@@ -100,6 +100,21 @@ def test_projection_recovers_a_face_of_the_subspace(raster):
     assert (shrunk - mean).abs().max() < 0.05 * (face - mean).abs().max()
 
 
+def test_a_subspace_over_some_regions_gives_its_projection_there_and_the_field_elsewhere(
+    raster, bare_model_file
+):
+    space = BareSubspace.load(bare_model_file)
+    albedo = purple_lipped(raster, 300)
+    lips = raster.masks["lips"]
+    plain = PriorExtractor().bare_prior(albedo, raster)[0]
+    everywhere = PriorExtractor(bare_subspace=space).bare_prior(albedo, raster)[0]
+    over_lips = PriorExtractor(bare_subspace=space, subspace_regions=("lips",))
+    got = over_lips.bare_prior(albedo, raster)[0]
+    assert torch.equal(got[:, lips], everywhere[:, lips])
+    assert torch.equal(got[:, ~lips], plain[:, ~lips])
+    assert not torch.equal(everywhere[:, ~lips], plain[:, ~lips])  # the two priors do differ
+
+
 def test_subspace_removes_false_makeup_on_unusual_natural_lips(raster, bare_model_file):
     skin, lips = raster.masks["skin"], raster.masks["lips"]
     held_out = purple_lipped(raster, 7)  # not in the dataset
