@@ -40,13 +40,10 @@ def _cases_folder(eval_json: Path, report: dict) -> Path:
     return eval_json.with_name(f"{eval_json.stem}-cases")
 
 
-#: the products of the evaluation and the regions its report names them by
-REGIONS = {"lipstick": "lips", "eyeshadow": "eyes", "blush": "cheeks"}
-
-
 def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> dict:
     """Per region, the RMSE of the un-blend with the painted colours and the found opacity over
     the product's painted pixels, over that of doing nothing (see the module docstring)."""
+    from mkdata.evaluation.removal import PRODUCT_REGION
     from mkdata.render.render_back import texture_at_pixels
 
     window, _ = texture_at_pixels(1 - portrait.layer("alpha"), portrait.view)
@@ -59,7 +56,7 @@ def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> 
         colour = shading[..., None] * np.asarray(look.colours[name], np.float64)
         image = (image - o * colour) / (1 - o)
     out = {}
-    for name, region in REGIONS.items():
+    for name, region in PRODUCT_REGION.items():
         sel = opacities.get(name, np.zeros(1)) > 0.02
         if sel.any():
             nothing = np.sqrt(((painted[sel] - bare[sel]) ** 2).mean())
@@ -71,6 +68,7 @@ def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> 
 def collection_bounds(eval_json: Path, detector) -> dict:
     from mkdata.apps.portrait import load_portrait
     from mkdata.evaluation.face_paint import PaintedLook, face_regions, paint_look, photo_shading
+    from mkdata.evaluation.removal import PRODUCT_REGION
     from mkdata.io.images import load_image
     from mkdata.makeup.natural_colours import region_log_ratio
     from mkdata.makeup.prior_extractor import PriorExtractor, seen_part
@@ -89,9 +87,8 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         geometry = detector.detect(image.srgb8, source=str(bare_png))
         regions = face_regions(geometry.vertices, image.linear.shape[:2])
         shading = photo_shading(image.linear, regions)
-        _, opacities = paint_look(
-            image.linear, PaintedLook.from_dict(case["look"]), regions, shading
-        )
+        look = PaintedLook.from_dict(case["look"])
+        _, opacities = paint_look(image.linear, look, regions, shading)
         painted = load_image(work / f"{case['case']}.png").linear
         bare = image.linear
         portrait = load_portrait(run_dir)
@@ -103,9 +100,7 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         colour = (painted[sel] - (1 - opacity[sel]) * predicted[sel]).sum(0) / opacity[sel].sum(0)
         unblended = (painted - opacity * colour) / (1 - opacity)
         rmse = float(np.sqrt(((unblended[sel] - bare[sel]) ** 2).mean()))
-        found_opacity = _found_opacity_bounds(
-            portrait, PaintedLook.from_dict(case["look"]), opacities, painted, bare, shading
-        )
+        found_opacity = _found_opacity_bounds(portrait, look, opacities, painted, bare, shading)
 
         distances = {}
         for name, run in (
@@ -134,7 +129,7 @@ def collection_bounds(eval_json: Path, detector) -> dict:
                 **{
                     f"{region}_removal_ratio": case[f"{region}_rmse"]
                     / case[f"{region}_rmse_nothing"]
-                    for region in REGIONS.values()
+                    for region in PRODUCT_REGION.values()
                     if case.get(f"{region}_rmse_nothing")
                 },
             }
@@ -156,14 +151,14 @@ def collection_bounds(eval_json: Path, detector) -> dict:
             region: statistics.median(
                 r["found_opacity_ratio"][region] for r in rows if region in r["found_opacity_ratio"]
             )
-            for region in REGIONS.values()
+            for region in PRODUCT_REGION.values()
             if any(region in r["found_opacity_ratio"] for r in rows)
         },
         "removal_ratio": {
             region: statistics.median(
                 r[f"{region}_removal_ratio"] for r in rows if f"{region}_removal_ratio" in r
             )
-            for region in REGIONS.values()
+            for region in PRODUCT_REGION.values()
         },
         "lip_distance_bare": {
             "median": float(np.median(bare_d)),
