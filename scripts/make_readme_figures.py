@@ -8,6 +8,7 @@
 - docs/images/reconstruct.png: a made-up portrait fitted with and without the makeup model.
 
 Usage: python scripts/make_readme_figures.py [--out docs/images] [--extractor prior|CKPT]
+       [--applications-only]
 """
 
 from __future__ import annotations
@@ -42,6 +43,11 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=Path("docs/images"))
     parser.add_argument(
         "--extractor", default="prior", help="'prior' or a checkpoint of mkdata train extractor"
+    )
+    parser.add_argument(
+        "--applications-only",
+        action="store_true",
+        help="stop after the teasers and the application figures (no PCA models)",
     )
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -91,12 +97,18 @@ def main() -> int:
         [Panel(crop(img, made_up), f"sigma = {s:.2f}") for s, img in removal_sequence(made_up, 5)],
         height=260,
     )
-    relit = [Panel(crop(made_up.image.linear, made_up), "input")] + [
-        Panel(crop(edit_makeup(made_up, relight=load_lighting(p)).image, made_up), f"relit: {p}")
+    # relighting the photo itself (the made-up one is a render: its glasses are the texture's)
+    bare = load_portrait(runs["grace_hopper"])
+    relit = [Panel(crop(bare.image.linear, bare), "input")] + [
+        Panel(crop(edit_makeup(bare, relight=load_lighting(p)).image, bare), f"relit: {p}")
         for p in ("left", "right", "top")
     ]
+    left_delta = edit_makeup(bare, relight=load_lighting("left"), composite="delta")
+    relit.append(Panel(crop(left_delta.image, bare), "left, --composite delta"))
     save_sheet(args.out / "relight.png", relit, height=260)
     print(args.out / "transfer.png", args.out / "removal.png", args.out / "relight.png")
+    if args.applications_only:
+        return 0
 
     # PCA models on a synthetic dataset over the two portraits' bare skins
     from mkdata.dataset.model_fit import fit_dataset

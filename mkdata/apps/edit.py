@@ -74,7 +74,7 @@ class EditResult:
     texture: torch.Tensor
     image: np.ndarray
     changed: np.ndarray
-    composite: str = "delta"
+    composite: str = "auto"
 
 
 def _layers(
@@ -122,7 +122,7 @@ def edit_makeup(
     lerp: DecomposedPortrait | None = None,
     t: float = 0.5,
     relight: torch.Tensor | None = None,
-    composite: str = "delta",
+    composite: str = "auto",
 ) -> EditResult:
     """Edit a decomposed portrait; every other layer (bare skin, normals, specular) is kept.
 
@@ -132,20 +132,27 @@ def edit_makeup(
         scale: makeup opacity scale, 1 - A' = scale (1 - A).
         lerp: another portrait whose makeup to blend towards, by ``t`` in [0, 1] (premultiplied).
         relight: (3, 9) SH lighting that replaces the portrait's in the diffuse shading.
-        composite: ``delta`` (the photo plus the change the edit makes to the render), ``ratio``
-            or ``render`` (the full re-render pasted over the photo);
-            :mod:`mkdata.render.composite`.
+        composite: ``auto`` (the makeup's change added to the photo, the light's change
+            multiplied into it: the difference and the ratio of two renders), ``delta`` (every
+            change as a difference), ``ratio`` (every change as a ratio) or ``render`` (the full
+            re-render pasted over the photo); :mod:`mkdata.render.composite`.
     """
     albedo, alpha, makeup, shading, texture = _layers(
         portrait, sigma=sigma, scale=scale, lerp=lerp, t=t, relight=relight
     )
     original = _layers(portrait)[-1]
-    image, changed = portrait.composite(texture, original, composite)
+    if composite == "auto" and relight is not None:
+        # the makeup's change under the photo's own light, then the light's change over it
+        unlit = albedo * portrait.layer("diffuse_shading") + portrait.layer("specular")
+        steps = [(unlit, original, "delta"), (texture, unlit, "ratio")]
+    else:
+        steps = [(texture, original, composite)]
+    image, changed = portrait.composite_steps(steps)
     return EditResult(albedo, alpha, makeup, shading, texture, image, changed, composite)
 
 
 def removal_sequence(
-    portrait: DecomposedPortrait, steps: int = 5, composite: str = "delta"
+    portrait: DecomposedPortrait, steps: int = 5, composite: str = "auto"
 ) -> list[tuple[float, np.ndarray]]:
     """The portrait at sigma = 0, 1/(steps-1), ..., 1 (the paper's removal figure)."""
     out = []

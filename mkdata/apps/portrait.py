@@ -61,14 +61,19 @@ class DecomposedPortrait:
         return out.permute(1, 2, 0).numpy()
 
     def composite(
-        self, edited: torch.Tensor, original: torch.Tensor, mode: str = "delta"
+        self, edited: torch.Tensor, original: torch.Tensor, mode: str = "auto"
     ) -> tuple[np.ndarray, np.ndarray]:
         """The photo with the change from texture ``original`` to ``edited`` applied
         (:func:`~mkdata.render.composite.composite_edit`): the (H, W, 3) linear image and the
         (H, W) bool mask of the pixels that differ from the photo."""
-        from mkdata.render.composite import composite_edit
+        return self.composite_steps([(edited, original, mode)])
 
-        result = composite_edit(self.photo(), edited, original, self.view, mode=mode)
+    def composite_steps(self, steps: list) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`composite` of several changes, one after the other
+        (:func:`~mkdata.render.composite.composite_steps`)."""
+        from mkdata.render.composite import composite_steps
+
+        result = composite_steps(self.photo(), steps, self.view)
         return result.image.permute(1, 2, 0).numpy(), result.changed.numpy()
 
 

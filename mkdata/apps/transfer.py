@@ -92,7 +92,7 @@ class TransferResult:
     texture: torch.Tensor
     image: np.ndarray
     changed: np.ndarray
-    composite: str = "delta"
+    composite: str = "auto"
 
 
 def transfer_makeup(
@@ -102,7 +102,7 @@ def transfer_makeup(
     regions: list[str] | None = None,
     amount: float = 1.0,
     model=None,
-    composite: str = "delta",
+    composite: str = "auto",
 ) -> TransferResult:
     """Put the reference's makeup on the source (see the module docstring); ``composite`` as in
     :func:`mkdata.apps.edit.edit_makeup`."""

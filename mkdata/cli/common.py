@@ -75,11 +75,12 @@ FACE_MODEL = typer.Option(
     "mediapipe", "--face-model", help="mediapipe (default) or flame (needs --flame-dir)"
 )
 COMPOSITE = typer.Option(
-    "delta",
+    "auto",
     "--composite",
-    help="how the edit goes into the photo: delta (the photo plus the change "
-    "the edit makes to the render; pixels it does not change keep their values), ratio, or render "
-    "(the full re-render pasted over the face)",
+    help="how the edit goes into the photo: auto (a makeup change added to the photo, a change "
+    "of light multiplied into it; pixels the edit does not change keep their values), delta "
+    "(every change added), ratio (every change multiplied) or render (the full re-render pasted "
+    "over the face)",
 )
 FLAME_DIR = typer.Option(
     None,

@@ -153,7 +153,7 @@ def evaluate_removal(
     *,
     config,
     extractor: str = "prior",
-    composite: str = "delta",
+    composite: str = "auto",
     looks: int = 1,
     seed: int = 0,
     limit: int | None = None,

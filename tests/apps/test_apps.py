@@ -171,7 +171,7 @@ def test_an_edit_that_changes_nothing_returns_the_photo_to_the_last_bit(runs, tm
     from PIL import Image
 
     portrait = load_portrait(runs["astronaut"])
-    for mode in ("delta", "ratio"):
+    for mode in ("auto", "delta", "ratio"):
         same = edit_makeup(portrait, sigma=0.0, composite=mode)
         assert not same.changed.any()
         assert np.array_equal(same.image, portrait.image.linear)
@@ -230,6 +230,78 @@ def test_delta_composite_applies_the_render_change(runs):
     inner = removed.changed & (gone.image != kept.image).any(-1)
     expected = np.clip(portrait.image.linear + gone.image - kept.image, 0, 1)
     assert np.abs(removed.image[inner] - expected[inner]).max() < 1e-4
+
+
+def _inner_face(portrait, margin=8):
+    """(H, W) bool: pixels of the face at least ``margin`` pixels inside its silhouette."""
+    from mkdata.render.render_back import texture_at_pixels
+
+    n = portrait.layer("albedo").shape[-1]
+    covered = texture_at_pixels(torch.ones(1, n, n), portrait.view)[1].float()
+    return _erode(portrait.view.full_size(covered[None])[0].numpy() > 0, margin)
+
+
+def test_relighting_multiplies_what_the_texture_missed(runs):
+    """Known answer: a photo that is the render of the texture T times a reflectance the texture
+    lacks (a dark band, like a glasses frame; fine dark speckle, like brow hair). Relit by the
+    ratio, the photo is the render of T' times that reflectance again; the difference adds the
+    skin's change onto the dark pixels instead."""
+    from mkdata.render.composite import RATIO_FLOOR, RATIO_MAX, composite_edit
+    from mkdata.render.render_back import render_back, texture_at_pixels
+
+    portrait = load_portrait(runs["hopper"])
+    relit = edit_makeup(portrait, relight=load_lighting("left"))
+    original = edit_makeup(portrait).texture
+    photo = portrait.photo()
+    inner = torch.from_numpy(_inner_face(portrait))
+    rows = torch.nonzero(inner.any(1))[:, 0]
+    reflectance = torch.ones(photo.shape[1:])
+    middle = int(rows.float().mean())
+    reflectance[middle - 3 : middle + 3] = 0.15
+    speckle = torch.rand(photo.shape[1:], generator=torch.Generator().manual_seed(0)) < 0.1
+    reflectance[speckle] = 0.4
+    seen = render_back(original.clamp(0, 1), portrait.view, photo).image * reflectance
+    truth = render_back(relit.texture.clamp(0, 1), portrait.view, photo).image * reflectance
+    ratio = composite_edit(seen, relit.texture, original, portrait.view, mode="ratio").image
+    delta = composite_edit(seen, relit.texture, original, portrait.view, mode="delta").image
+    # the ratio is exact inside the face but where it is clamped (RATIO_MAX: a texel far
+    # darker before than after)
+    new, _ = texture_at_pixels(relit.texture.clamp(0, 1), portrait.view)
+    old, _ = texture_at_pixels(original.clamp(0, 1), portrait.view)
+    gain = portrait.view.full_size(new / old.clamp(min=RATIO_FLOOR)).amax(0)
+    exact = inner & (gain <= RATIO_MAX)
+    assert exact.sum() > 0.99 * inner.sum()
+    ratio_error = (ratio - truth).abs().amax(0)
+    delta_error = (delta - truth).abs().amax(0)
+    assert ratio_error[exact].max() < 1e-4
+    dark = exact & (reflectance < 1)
+    assert delta_error[dark].mean() > 10 * max(float(ratio_error[dark].mean()), 1e-4)
+    # auto: the light's change as a ratio; the same pixels as composite_edit's ratio
+    auto = edit_makeup(portrait, relight=load_lighting("left"))
+    alone = composite_edit(photo, relit.texture, original, portrait.view, mode="ratio").image
+    assert np.array_equal(auto.image, alone.permute(1, 2, 0).numpy())
+
+
+def test_auto_composite_adds_the_makeup_and_multiplies_the_light(runs):
+    from mkdata.render.composite import composite_edit
+
+    portrait = load_portrait(runs["astronaut"])
+    # makeup alone: auto is the difference, bit for bit
+    assert np.array_equal(
+        edit_makeup(portrait, sigma=1.0).image,
+        edit_makeup(portrait, sigma=1.0, composite="delta").image,
+    )
+    # both: the removal under the photo's light (delta), then the new light over it (ratio)
+    both = edit_makeup(portrait, sigma=1.0, relight=load_lighting("top"))
+    removed = edit_makeup(portrait, sigma=1.0)
+    unlit = removed.texture
+    first = composite_edit(
+        portrait.photo(), unlit, edit_makeup(portrait).texture, portrait.view, mode="delta"
+    ).image
+    second = composite_edit(first, both.texture, unlit, portrait.view, mode="ratio").image
+    assert np.array_equal(both.image, second.permute(1, 2, 0).numpy())
+    assert both.composite == "auto"
+    assert not np.array_equal(both.image, removed.image)
 
 
 def _dilate(mask, r):
