@@ -6,7 +6,9 @@ output size, the loss over the literal schedule's (``--literal``, the paper's 50
 (``prior``) finds on the refined albedo: mean 1 - A over the lips, the eye surrounds, the cheeks
 and the UV skin, with their change from the first schedule's (the reference).
 
-A schedule is ``NAME=SIZExITERATIONS,...``, e.g. ``eg2023=64x100,128x150,256x200,512x150``.
+A schedule is ``NAME=SIZExITERATIONS,...``, e.g. ``eg2023=64x100,128x150,256x200,512x150``,
+optionally followed by each stage's starting learning rate, ``;lr=0.01,0.01,0.01,0.003`` (the
+preset's ``stage_lr``; without it every stage starts at the preset's ``lr``).
 
 Usage: python benchmarks/refine_schedules.py [--folder ladn-sample] [--limit 8] [--jobs 2]
        [--schedule NAME=SPEC ...] [--literal 512x500] [--out FILE.json]
@@ -34,12 +36,23 @@ DEFAULT_SCHEDULES = (
 REGIONS = ("lips", "eye_surrounds", "cheeks", "skin")
 
 
-def parse_schedule(text: str) -> tuple[str, tuple[tuple[int, int], ...]]:
+def parse_schedule(text: str) -> tuple[str, dict]:
+    """``NAME=SIZExITS,...[;lr=LR,...]`` -> (NAME, the preset's refine settings to replace)."""
     name, _, spec = text.partition("=")
-    stages = tuple(tuple(int(v) for v in stage.split("x")) for stage in spec.split(","))
-    if not name or not stages or any(len(s) != 2 for s in stages):
-        raise SystemExit(f"bad schedule {text!r}: NAME=SIZExITERATIONS,...")
-    return name, stages
+    spec, _, rates = spec.partition(";lr=")
+    try:
+        stages = tuple(tuple(int(v) for v in stage.split("x")) for stage in spec.split(","))
+        stage_lr = tuple(float(v) for v in rates.split(",")) if rates else ()
+    except ValueError:
+        stages = ()
+    if (
+        not name
+        or not stages
+        or any(len(s) != 2 for s in stages)
+        or (stage_lr and len(stage_lr) != len(stages))
+    ):
+        raise SystemExit(f"bad schedule {text!r}: NAME=SIZExITERATIONS,...[;lr=LR,...]")
+    return name, {"stages": stages, "stage_lr": stage_lr}
 
 
 _WORKER: dict = {}  # per worker process: the detector, layout and extractor, made once
@@ -84,8 +97,8 @@ def one_portrait(job: tuple) -> dict:
     extractor, raster = state["extractor"], unwrapped.raster
     row: dict = {"image": str(image.relative_to(root)), "schedules": {}}
     reference = None
-    for name, stages in schedules:
-        settings = dataclasses.replace(config.refine, stages=stages)
+    for name, change in schedules:
+        settings = dataclasses.replace(config.refine, **change)
         refined = refine(base.completion.texture, raster.covered, base.coarse, settings)
         made = extract_albedo(
             refined.albedo, raster, extractor, visibility=unwrapped.texture.visibility
@@ -168,7 +181,10 @@ def main() -> int:
         "command": " ".join(["python", *sys.argv]),
         "data": str(root),
         "pipeline": args.pipeline,
-        "schedules": {n: [list(s) for s in st] for n, st in schedules},
+        "schedules": {
+            n: {"stages": [list(s) for s in c["stages"]], "stage_lr": list(c["stage_lr"])}
+            for n, c in schedules
+        },
         "reference": names[0],
         "n_images": len(rows),
         "summary": summarise(rows, names, literal),
