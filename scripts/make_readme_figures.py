@@ -100,10 +100,12 @@ def main() -> int:
     # relighting the photo itself (the made-up one is a render: its glasses are the texture's)
     bare = load_portrait(runs["grace_hopper"])
     relit = [Panel(crop(bare.image.linear, bare), "input")] + [
-        Panel(crop(edit_makeup(bare, relight=load_lighting(p)).image, bare), f"relit: {p}")
+        Panel(
+            crop(edit_makeup(bare, relight=load_lighting(p, like=bare)).image, bare), f"relit: {p}"
+        )
         for p in ("left", "right", "top")
     ]
-    left_delta = edit_makeup(bare, relight=load_lighting("left"), composite="delta")
+    left_delta = edit_makeup(bare, relight=load_lighting("left", like=bare), composite="delta")
     relit.append(Panel(crop(left_delta.image, bare), "left, --composite delta"))
     save_sheet(args.out / "relight.png", relit, height=260)
     print(args.out / "transfer.png", args.out / "removal.png", args.out / "relight.png")

@@ -17,7 +17,8 @@ from mkdata.shading.sh import sh_shading
 
 
 def light_presets() -> dict[str, torch.Tensor]:
-    """Named SH lightings: a key light from one side plus ambient, white."""
+    """Named SH lightings: a key light from one side plus ambient, white (see
+    :func:`load_lighting` for the colour and level they take on a portrait)."""
     from mkdata.synthetic import directional_sh
 
     white = torch.ones(3)
@@ -35,12 +36,26 @@ def light_presets() -> dict[str, torch.Tensor]:
     }
 
 
-def load_lighting(spec: str) -> torch.Tensor:
+def matched_lighting(portrait: DecomposedPortrait, sh: torch.Tensor) -> torch.Tensor:
+    """(3, 9) ``sh`` scaled per colour channel so that the mean diffuse shading it gives over the
+    face equals the portrait's own: the light's shape and direction change, the photo's white
+    balance and exposure stay (the hair, neck and background, which a relight leaves alone,
+    keep matching the face)."""
+    face = portrait.raster.covered
+    own = portrait.layer("diffuse_shading")[:, face].mean(1)
+    new = sh_shading(portrait.layer("normal")[None], sh[None])[0].clamp(min=0)[:, face].mean(1)
+    if not bool((new > 1e-6).all()) or not bool((own > 0).all()):
+        return sh
+    return sh * (own / new)[:, None]
+
+
+def load_lighting(spec: str, like: DecomposedPortrait | None = None) -> torch.Tensor:
     """(3, 9) SH from a preset name or a JSON file (a lighting.json's ``sh_refined``, or a bare
-    3x9 list)."""
+    3x9 list). With ``like``, a preset takes that portrait's light colour and level
+    (:func:`matched_lighting`); a file is always used as it is."""
     presets = light_presets()
     if spec in presets:
-        return presets[spec]
+        return presets[spec] if like is None else matched_lighting(like, presets[spec])
     path = Path(spec)
     if not path.is_file():
         raise ConfigError(

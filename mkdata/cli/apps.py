@@ -100,7 +100,8 @@ def edit(
     relight: Optional[str] = typer.Option(
         None,
         "--relight",
-        help="SH.json (a lighting.json) or a preset: front, left, right, top, ambient",
+        help="SH.json (a lighting.json, used as it is) or a preset: front, left, right, top, "
+        "ambient (in the colour and mean level of the portrait's own light)",
     ),
     sequence: int = typer.Option(
         0, "--sequence", help="also write a removal sequence of N steps (sigma 0..1)"
@@ -124,7 +125,7 @@ def edit(
         with console.status("decomposing"):
             portrait = ensure_decomposed(target, output / "input", pipeline=pipeline)
             other = ensure_decomposed(lerp, output / "lerp", pipeline=pipeline) if lerp else None
-        light = load_lighting(relight) if relight else None
+        light = load_lighting(relight, like=portrait) if relight else None
         result = edit_makeup(
             portrait, sigma=sigma, scale=scale, lerp=other, t=t, relight=light, composite=composite
         )

@@ -94,6 +94,25 @@ def test_relight_with_its_own_lighting_reproduces_the_shading(runs, tmp_path):
         load_lighting(str(tmp_path / "bad.json"))
 
 
+def test_a_preset_light_takes_the_portraits_colour_and_level(runs):
+    portrait = load_portrait(runs["hopper"])
+    face = portrait.raster.covered
+    own = portrait.layer("diffuse_shading")[:, face].mean(1)
+    white = load_lighting("left")
+    matched = load_lighting("left", like=portrait)
+    # the same light, each colour channel scaled
+    scale = matched / white
+    torch.testing.assert_close(scale, scale[:, :1].expand_as(scale))
+    assert not torch.allclose(scale[:, 0], scale[0, 0].expand(3))  # the photo's light is tinted
+    relit = edit_makeup(portrait, relight=matched)
+    torch.testing.assert_close(relit.diffuse_shading[:, face].mean(1), own, rtol=1e-4, atol=0)
+    # its direction is the preset's, not the photo's: the shading changes across the face
+    assert (relit.diffuse_shading - portrait.layer("diffuse_shading"))[:, face].abs().mean() > 0.02
+    # a lighting file is used as it is
+    path = str(runs["hopper"] / "lighting.json")
+    assert torch.equal(load_lighting(path, like=portrait), load_lighting(path))
+
+
 def test_lerp_ends_are_the_two_makeups(runs):
     a, b = load_portrait(runs["astronaut"]), load_portrait(runs["hopper"])
     start = edit_makeup(a, lerp=b, t=0.0)
