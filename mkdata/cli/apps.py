@@ -122,6 +122,8 @@ def edit(
         from mkdata.apps.write import write_edit, write_sequence
 
         check_composite(composite)
+        if relight:
+            load_lighting(relight)  # a bad lighting fails here, before any decomposition
         with console.status("decomposing"):
             portrait = ensure_decomposed(target, output / "input", pipeline=pipeline)
             other = ensure_decomposed(lerp, output / "lerp", pipeline=pipeline) if lerp else None

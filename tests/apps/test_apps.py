@@ -94,6 +94,15 @@ def test_relight_with_its_own_lighting_reproduces_the_shading(runs, tmp_path):
         load_lighting(str(tmp_path / "bad.json"))
 
 
+def test_a_bad_lighting_fails_before_the_portrait_is_decomposed(portraits, tmp_path):
+    out = tmp_path / "relit"
+    result = runner.invoke(
+        app, ["edit", str(portraits["grace_hopper"]), "--relight", "nowhere", "-o", str(out)]
+    )
+    assert result.exit_code == 2 and "no lighting 'nowhere'" in result.output
+    assert not (out / "input").exists()
+
+
 def test_a_preset_light_takes_the_portraits_colour_and_level(runs):
     portrait = load_portrait(runs["hopper"])
     face = portrait.raster.covered
