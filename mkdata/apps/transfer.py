@@ -40,13 +40,18 @@ class MakeupLayers:
         return self.alpha * bare + (1 - self.alpha) * self.makeup
 
 
+def check_regions(regions: list[str] | None) -> None:
+    """A one-line ``ConfigError`` for names that are not :data:`TRANSFER_REGIONS`."""
+    unknown = [r for r in regions or () if r not in TRANSFER_REGIONS]
+    if unknown:
+        raise ConfigError(f"unknown regions {unknown}; use {', '.join(TRANSFER_REGIONS)}")
+
+
 def region_weight(raster, regions: list[str] | None) -> torch.Tensor:
     """(1, N, N) soft weight in [0, 1] of the chosen transfer regions (all when None)."""
     if not regions:
         return torch.ones(1, raster.size, raster.size)
-    unknown = [r for r in regions if r not in TRANSFER_REGIONS]
-    if unknown:
-        raise ConfigError(f"unknown regions {unknown}; use {', '.join(TRANSFER_REGIONS)}")
+    check_regions(regions)
     masks = raster.masks
     weight = torch.zeros(raster.size, raster.size)
     for region in regions:

@@ -53,10 +53,17 @@ def transfer(
         check_output_folder(output)
         share_cpus(threads)
         from mkdata.apps.portrait import ensure_decomposed
-        from mkdata.apps.transfer import transfer_makeup
+        from mkdata.apps.transfer import check_regions, transfer_makeup
         from mkdata.apps.write import write_edit
 
         check_composite(composite)
+        # the options and the model are checked before any decomposition
+        check_regions(_regions(regions))
+        makeup_model = None
+        if model is not None:
+            from mkdata.model.makeup_model import MakeupModel
+
+            makeup_model = MakeupModel.load(model)
         with console.status("decomposing"):
             src = ensure_decomposed(
                 source, output / "source", pipeline=pipeline, extractor=extractor
@@ -64,11 +71,6 @@ def transfer(
             ref = ensure_decomposed(
                 reference, output / "reference", pipeline=pipeline, extractor=extractor
             )
-        makeup_model = None
-        if model is not None:
-            from mkdata.model.makeup_model import MakeupModel
-
-            makeup_model = MakeupModel.load(model)
         result = transfer_makeup(
             src,
             ref,

@@ -103,6 +103,18 @@ def test_a_bad_lighting_fails_before_the_portrait_is_decomposed(portraits, tmp_p
     assert not (out / "input").exists()
 
 
+def test_unknown_transfer_regions_fail_before_anything_is_decomposed(portraits, tmp_path):
+    out = tmp_path / "moved"
+    args = [str(portraits["grace_hopper"]), str(portraits["astronaut"]), "-o", str(out)]
+    result = runner.invoke(app, ["transfer", *args, "--regions", "lips,nails"])
+    assert result.exit_code == 2 and "unknown regions ['nails']" in result.output
+    assert not (out / "source").exists() and not (out / "reference").exists()
+    (tmp_path / "model.npz").write_bytes(b"not a model")
+    result = runner.invoke(app, ["transfer", *args, "--model", str(tmp_path / "model.npz")])
+    assert result.exit_code == 2 and "model.npz" in result.output
+    assert not (out / "source").exists()
+
+
 def test_a_preset_light_takes_the_portraits_colour_and_level(runs):
     portrait = load_portrait(runs["hopper"])
     face = portrait.raster.covered
