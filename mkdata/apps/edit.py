@@ -92,6 +92,14 @@ class EditResult:
     composite: str = "auto"
 
 
+def check_edit(*, scale: float = 1.0, t: float = 0.5) -> None:
+    """A one-line ``ConfigError`` for edit amounts out of range (before any work)."""
+    if scale < 0:
+        raise ConfigError(f"--scale must be >= 0, got {scale}")
+    if not 0.0 <= t <= 1.0:
+        raise ConfigError(f"--t must be in [0, 1], got {t}")
+
+
 def _layers(
     portrait: DecomposedPortrait,
     *,
@@ -103,10 +111,9 @@ def _layers(
 ):
     """(albedo, alpha, makeup, shading, texture) of an edit; the neutral arguments give the
     unedited reconstruction through the same arithmetic, bit for bit."""
+    check_edit(scale=scale, t=t)
     bare, makeup, alpha = portrait.layer("bare"), portrait.layer("makeup"), portrait.layer("alpha")
     if lerp is not None:
-        if not 0.0 <= t <= 1.0:
-            raise ConfigError(f"--t must be in [0, 1], got {t}")
         other_m, other_a = lerp.layer("makeup"), lerp.layer("alpha")
         if other_a.shape != alpha.shape:
             raise ConfigError("the two portraits have different texture sizes")
@@ -114,8 +121,6 @@ def _layers(
         premult = (1 - t) * (1 - alpha) * makeup + t * (1 - other_a) * other_m
         makeup = torch.where(cover > 1e-4, premult / cover.clamp(min=1e-4), makeup)
         alpha = 1 - cover
-    if scale < 0:
-        raise ConfigError(f"--scale must be >= 0, got {scale}")
     alpha = (1 - (1 - alpha) * scale).clamp(0, 1)
     alpha = (alpha + sigma).clamp(0, 1)
     albedo = alpha * bare + (1 - alpha) * makeup

@@ -119,13 +119,15 @@ def edit(
     try:
         check_output_folder(output)
         share_cpus(threads)
-        from mkdata.apps.edit import edit_makeup, load_lighting, removal_sequence
+        from mkdata.apps.edit import check_edit, edit_makeup, load_lighting, removal_sequence
         from mkdata.apps.portrait import ensure_decomposed
         from mkdata.apps.write import write_edit, write_sequence
 
+        # the options are checked before any decomposition
         check_composite(composite)
+        check_edit(scale=scale, t=t)
         if relight:
-            load_lighting(relight)  # a bad lighting fails here, before any decomposition
+            load_lighting(relight)
         with console.status("decomposing"):
             portrait = ensure_decomposed(target, output / "input", pipeline=pipeline)
             other = ensure_decomposed(lerp, output / "lerp", pipeline=pipeline) if lerp else None

@@ -94,13 +94,19 @@ def test_relight_with_its_own_lighting_reproduces_the_shading(runs, tmp_path):
         load_lighting(str(tmp_path / "bad.json"))
 
 
-def test_a_bad_lighting_fails_before_the_portrait_is_decomposed(portraits, tmp_path):
+def test_bad_edit_options_fail_before_the_portrait_is_decomposed(portraits, tmp_path):
     out = tmp_path / "relit"
     result = runner.invoke(
         app, ["edit", str(portraits["grace_hopper"]), "--relight", "nowhere", "-o", str(out)]
     )
     assert result.exit_code == 2 and "no lighting 'nowhere'" in result.output
     assert not (out / "input").exists()
+    for option, value, message in (("--scale", "-1", "--scale"), ("--t", "2", "--t")):
+        result = runner.invoke(
+            app, ["edit", str(portraits["grace_hopper"]), option, value, "-o", str(out)]
+        )
+        assert result.exit_code == 2 and message in result.output
+        assert not (out / "input").exists()
 
 
 def test_unknown_transfer_regions_fail_before_anything_is_decomposed(portraits, tmp_path):
