@@ -66,8 +66,14 @@ eval: $(STAMP)
 	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-mt.pt -o bench-results/removal_$${m}_wild-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
 	done
-	# the preview-trained coverage on eg2023 runs (the eg2023 evaluation's decompositions are reused)
-	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --extractor bench-results/coverage-mt.pt --work bench-results/removal_eg2023_wild-sample-cases -o bench-results/removal_coverage-on-eg2023_wild-sample.json
+	# eg2023 runs (the default preset): the prior, the preview-trained coverage and a coverage trained
+	# on eg2023 runs of mt-sample, on the same decompositions (each eg2023 evaluation's are reused)
+	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample -o bench-results/removal_eg2023_ladn-sample.json
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --pipeline eg2023 --looks 4 -o bench-results/coverage-mt-eg2023.pt
+	for c in ladn wild; do \
+	  $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --extractor bench-results/coverage-mt.pt --work bench-results/removal_eg2023_$$c-sample-cases -o bench-results/removal_coverage-on-eg2023_$$c-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --extractor bench-results/coverage-mt-eg2023.pt --work bench-results/removal_eg2023_$$c-sample-cases -o bench-results/removal_coverage-eg2023-trained_$$c-sample.json || exit 1; \
+	done
 	# the prior's reverse split: natural colours of ladn-sample's bare runs, scored on mt-sample
 	$(BIN)/mkdata train prior bench-results/removal_preview_ladn-sample-cases/*-bare -o bench-results/natural-ladn.json --name "ladn-sample bare runs"
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor prior:bench-results/natural-ladn.json -o bench-results/removal_prior-ladn-colours_mt-sample.json
