@@ -67,7 +67,9 @@ def test_prepared_stage_targets_leave_loss_and_gradients_unchanged(start):
     separate = [p.detach().clone().requires_grad_(True) for p in (*maps.split([3, 3, 1], 1), sh)]
     reference = _reference_terms(*separate, t, settings)
     for name in ("prior", "perceptual"):
-        assert float(terms[name]) == pytest.approx(float(reference[name]), rel=1e-6)
+        assert float(terms[name].detach()) == pytest.approx(
+            float(reference[name].detach()), rel=1e-6
+        )
         grads = torch.autograd.grad(terms[name], (maps, sh), retain_graph=True)
         expected = torch.autograd.grad(reference[name], separate, retain_graph=True)
         assert torch.allclose(grads[0], torch.cat(expected[:3], 1), atol=1e-8, rtol=1e-5)
