@@ -99,7 +99,7 @@ def test_blurred_l1_matches_the_plain_expression():
     plain = (
         (gaussian_blur2d(y, 1.3, kernel_size=7, padding="zeros") - target).abs() * weight
     ).sum()
-    assert float(fast) == pytest.approx(float(plain), rel=1e-12)
+    assert float(fast.detach()) == pytest.approx(float(plain.detach()), rel=1e-12)
     (g_fast,), (g_plain,) = torch.autograd.grad(fast, x), torch.autograd.grad(plain, y)
     assert torch.allclose(g_fast, g_plain, rtol=1e-10, atol=1e-14)
     assert torch.autograd.gradcheck(
@@ -129,7 +129,7 @@ def test_structural_loss_matches_its_definition():
             torch.nn.functional.avg_pool2d(r, factor), torch.nn.functional.avg_pool2d(b, factor)
         )[:, None]
         reference = reference + ((1 - s) * sw).sum() / sw.sum() / 2
-    assert float(ours) == pytest.approx(float(reference), rel=1e-10)
+    assert float(ours.detach()) == pytest.approx(float(reference.detach()), rel=1e-10)
     (g_ours,), (g_ref,) = torch.autograd.grad(ours, a), torch.autograd.grad(reference, r)
     assert torch.allclose(g_ours, g_ref, rtol=1e-8, atol=1e-12)
 
@@ -152,7 +152,7 @@ def test_prepared_structural_target_gives_the_same_loss_and_gradient():
     (grad_plain,) = torch.autograd.grad(plain, a)
     prepared = structural_loss(a, structural_target(b, w, ssim_scales=(2, 4, 8)))
     (grad_prepared,) = torch.autograd.grad(prepared, a)
-    assert float(prepared) == pytest.approx(float(plain), rel=1e-6)
+    assert float(prepared.detach()) == pytest.approx(float(plain.detach()), rel=1e-6)
     assert torch.allclose(grad_prepared, grad_plain, atol=1e-9)
     with pytest.raises(ValueError, match="weight"):
         structural_loss(a, b)
