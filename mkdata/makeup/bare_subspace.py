@@ -46,7 +46,12 @@ class BareSubspace:
             raise ConfigError(
                 f"a bare-skin subspace needs an 'albedo' model, this one is {model.kind!r}", name
             )
-        pca = model.pca
+        return cls._from_pca(model.pca, name, str(model.meta.get("uv_layout", "mp468-v1")))
+
+    @classmethod
+    def _from_pca(cls, pca, name: str, uv_layout: str) -> "BareSubspace":
+        """The mean and the components scaled by their standard deviations of a fitted
+        :class:`~mkdata.model.pca.TexturePCA`, 0 outside its mask."""
         mask = torch.from_numpy(np.asarray(pca.mask, bool))
         mean = torch.from_numpy(np.asarray(pca.mean_, np.float32)) * mask
         std = torch.from_numpy(
@@ -57,7 +62,7 @@ class BareSubspace:
             * std[:, None, None, None]
             * mask
         )
-        return cls(name, str(model.meta.get("uv_layout", "mp468-v1")), mean, basis)
+        return cls(name, uv_layout, mean, basis)
 
     @classmethod
     def from_albedos(
@@ -78,10 +83,7 @@ class BareSubspace:
         pca = TexturePCA(n_components=k, mask=np.asarray(mask, bool)).fit(
             np.asarray(albedos, np.float32)
         )
-        std = np.sqrt(np.clip(pca.explained_variance_, 0, None)).astype(np.float32)
-        mean = torch.from_numpy(pca.mean_)
-        basis = torch.from_numpy(pca.components_ * std[:, None, None, None])
-        return cls(name, uv_layout, mean, basis)
+        return cls._from_pca(pca, name, uv_layout)
 
     def to_dict(self) -> dict:
         """Tensors and names for a checkpoint (``torch.save``; read back by :meth:`from_dict`);
