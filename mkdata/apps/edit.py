@@ -36,6 +36,13 @@ def light_presets() -> dict[str, torch.Tensor]:
     }
 
 
+def relit_shading(portrait: DecomposedPortrait, sh: torch.Tensor) -> torch.Tensor:
+    """(3, N, N) diffuse shading of the portrait's refined normals under the (3, 9) SH ``sh``,
+    0 off the face."""
+    normal = portrait.layer("normal")
+    return sh_shading(normal[None], sh[None])[0].clamp(min=0) * portrait.raster.covered.float()
+
+
 def matched_lighting(portrait: DecomposedPortrait, sh: torch.Tensor) -> torch.Tensor:
     """(3, 9) ``sh`` scaled per colour channel so that the mean diffuse shading it gives over the
     face equals the portrait's own: the light's shape and direction change, the photo's white
@@ -43,7 +50,7 @@ def matched_lighting(portrait: DecomposedPortrait, sh: torch.Tensor) -> torch.Te
     keep matching the face)."""
     face = portrait.raster.covered
     own = portrait.layer("diffuse_shading")[:, face].mean(1)
-    new = sh_shading(portrait.layer("normal")[None], sh[None])[0].clamp(min=0)[:, face].mean(1)
+    new = relit_shading(portrait, sh)[:, face].mean(1)
     if not bool((new > 1e-6).all()) or not bool((own > 0).all()):
         return sh
     return sh * (own / new)[:, None]
@@ -126,10 +133,7 @@ def _layers(
     albedo = alpha * bare + (1 - alpha) * makeup
     shading = portrait.layer("diffuse_shading")
     if relight is not None:
-        shading = (
-            sh_shading(portrait.layer("normal")[None], relight[None])[0].clamp(min=0)
-            * portrait.raster.covered.float()
-        )
+        shading = relit_shading(portrait, relight)
     texture = albedo * shading + portrait.layer("specular")
     return albedo, alpha, makeup, shading, texture
 
