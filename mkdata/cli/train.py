@@ -195,7 +195,8 @@ def train_coverage_command(
         from mkdata.evaluation.painted_looks import collection_examples, parse_painters
         from mkdata.evaluation.removal import checked_bare_portraits
         from mkdata.io.checkpoints import save_checkpoint
-        from mkdata.makeup.coverage import CoverageSettings, train_coverage
+        from mkdata.makeup.coverage import CoverageSettings
+        from mkdata.makeup.coverage_training import train_coverage
         from mkdata.uv.layout import load_layout, rasterize_layout
 
         paths = [p for folder in folders for p in checked_bare_portraits(folder)[:limit]]

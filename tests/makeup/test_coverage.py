@@ -19,8 +19,8 @@ from mkdata.makeup.coverage import (
     CoverageExample,
     CoverageExtractor,
     CoverageSettings,
-    train_coverage,
 )
+from mkdata.makeup.coverage_training import train_coverage
 from mkdata.render.filters import gaussian_blur2d
 from mkdata.synthetic import skin_albedo
 from mkdata.uv.layout import rasterize_layout
@@ -134,7 +134,7 @@ def test_the_bare_lips_under_a_lipstick_come_from_the_subspace_of_the_bare_faces
     """Bare faces whose lips all have one natural colour, far from the skin tone times the
     population's lip ratio: under a dense lipstick the subspace knows that colour, the skin-tone
     field does not."""
-    from mkdata.makeup.coverage import _bare_subspace_of
+    from mkdata.makeup.coverage_training import _bare_subspace_of
 
     lips = raster.masks["lips"]
     natural = torch.tensor([0.30, 0.16, 0.20])

@@ -1,0 +1,186 @@
+"""Training the learned makeup coverage (:mod:`mkdata.makeup.coverage`): the network on pairs of
+bare and painted refined albedos, and what a checkpoint carries besides it, the natural colours
+and the bare-skin subspace of its own bare training faces."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mkdata.errors import ConfigError
+from mkdata.makeup.bare_subspace import BareSubspace
+from mkdata.makeup.coverage import (
+    CHECKPOINT_FORMAT,
+    PRODUCTS,
+    SUBSPACE_COMPONENTS,
+    SUBSPACE_REGIONS,
+    CoverageExample,
+    CoverageNet,
+    CoverageSettings,
+    _area,
+    _Prepared,
+    allowed_regions,
+    coverage_inputs,
+    layout_channels,
+)
+from mkdata.makeup.natural_colours import NaturalColours
+from mkdata.makeup.prior_extractor import PriorExtractor
+from mkdata.runtime import rebalance
+from mkdata.uv.layout import UVRaster
+
+
+def _state(
+    net: CoverageNet,
+    settings: CoverageSettings,
+    layout: str,
+    about: dict,
+    natural: NaturalColours | None,
+    subspace: BareSubspace | None = None,
+) -> dict:
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "settings": asdict(settings),
+        "uv_layout": layout,
+        "net": net.state_dict(),
+        "about": about,
+        "natural": asdict(natural) if natural else None,
+        "bare_subspace": subspace.to_dict() if subspace is not None else None,
+    }
+
+
+#: fewest bare faces whose natural colours a checkpoint measures (else it keeps the shipped ones)
+MIN_NATURAL_FACES = 5
+
+
+def _natural_colours_of(bare: list[CoverageExample], raster: UVRaster) -> NaturalColours | None:
+    """The prior extractor's natural colours measured on the bare training faces."""
+    if len({e.face for e in bare}) < MIN_NATURAL_FACES:
+        return None
+    from mkdata.makeup.training import measure_natural_colours
+
+    return measure_natural_colours(
+        [(e.albedo, raster, e.visibility) for e in bare],
+        source=f"the {len(bare)} bare faces a coverage checkpoint was trained on",
+    )
+
+
+def _bare_subspace_of(bare: list[CoverageExample], raster: UVRaster) -> BareSubspace | None:
+    """The PCA of the bare training faces' albedos (one per face), or None with fewer than
+    :data:`MIN_NATURAL_FACES` faces."""
+    first = {}
+    for e in bare:
+        first.setdefault(e.face, e)
+    if len(first) < MIN_NATURAL_FACES:
+        return None
+    albedos = np.stack([e.albedo.cpu().numpy() for e in first.values()])
+    return BareSubspace.from_albedos(
+        albedos,
+        raster.covered.cpu().numpy(),
+        SUBSPACE_COMPONENTS,
+        name=f"the {len(first)} bare faces of a coverage checkpoint",
+        uv_layout=raster.layout.name,
+    )
+
+
+def train_coverage(
+    examples: list[CoverageExample],
+    raster: UVRaster,
+    settings: CoverageSettings = CoverageSettings(),
+    *,
+    device: str = "cpu",
+    about: dict | None = None,
+    progress=None,
+) -> dict:
+    """Train :class:`CoverageNet` on ``examples`` (all in the UV space of ``raster``); returns the
+    checkpoint state (:func:`save_coverage` writes it). ``about`` is stored as it is (what the
+    examples were made from); ``progress(step, steps, loss)`` is called every step."""
+    faces = {e.face for e in examples}
+    bare = [e for e in examples if not e.painted]
+    if not bare or len(bare) == len(examples):
+        raise ConfigError(
+            "training the coverage needs bare faces and painted ones "
+            f"({len(bare)} bare of {len(examples)} examples)"
+        )
+    natural = _natural_colours_of(bare, raster)
+    subspace = _bare_subspace_of(bare, raster)
+    torch.manual_seed(settings.seed)
+    rng = np.random.default_rng(settings.seed)
+    size = settings.uv_size
+    prior = PriorExtractor()
+    face = _area(raster.covered.float()[None], size)[0].to(device)
+    static = layout_channels(raster, size).to(device)
+    allowed = allowed_regions(raster, size).to(device)
+    prepared = [
+        _Prepared(prior, e.albedo, raster, e.visibility, size) for e in examples
+    ]  # each albedo's skin field once
+    targets = [_area(e.coverage, size).to(device) for e in examples]
+    bare_of = {e.face: i for i, e in enumerate(examples) if not e.painted}
+    painted = [i for i, e in enumerate(examples) if e.painted and e.face in bare_of]
+    bare_idx = [bare_of[f] for f in sorted(bare_of)]
+
+    def inputs(d, f, v):
+        return coverage_inputs(d.to(device), f.to(device), v.to(device), face)
+
+    def draw():
+        kind = rng.random()
+        if kind < settings.bare_share or not painted:
+            i = bare_idx[rng.integers(len(bare_idx))]
+            p = prepared[i]
+            return inputs(p.albedo, p.field, p.visibility), targets[i]
+        i = painted[rng.integers(len(painted))]
+        if kind < settings.bare_share + settings.painted_share:
+            p = prepared[i]
+            return inputs(p.albedo, p.field, p.visibility), targets[i]
+        # the decomposed paint of face i, for some of its products, on the bare face j
+        j = bare_idx[rng.integers(len(bare_idx))]
+        keep = torch.as_tensor(rng.random(len(PRODUCTS)) < settings.keep_product, device=device)
+        target = targets[i] * keep[:, None, None]
+        reach = F.max_pool2d((target.amax(0) > 0.01).float()[None, None], 5, 1, 2)[0, 0]
+        source, source_bare, onto = prepared[i], prepared[bare_of[examples[i].face]], prepared[j]
+        change = (
+            torch.log(source.albedo.clamp(min=1e-3)) - torch.log(source_bare.albedo.clamp(min=1e-3))
+        ).to(device) * reach
+        moved = (onto.albedo.to(device) * torch.exp(change)).clamp(0, 1)
+        return inputs(moved, onto.field, onto.visibility), target
+
+    net = CoverageNet(4 + static.shape[0], settings.width).to(device)
+    opt = torch.optim.Adam(net.parameters(), settings.lr)
+    history = []
+    for step in range(settings.steps):
+        rebalance()
+        batch = [draw() for _ in range(settings.batch_size)]
+        x = torch.stack([b[0] for b in batch])
+        y = torch.stack([b[1] for b in batch])
+        x = torch.cat([x, static.expand(len(x), -1, -1, -1)], 1)
+        loss = 10 * ((net(x) * allowed - y).abs() * face).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        history.append(float(loss.detach()))
+        if progress is not None:
+            progress(step + 1, settings.steps, history[-1])
+    info = dict(about or {})
+    info.update(
+        faces=len(faces),
+        examples=len(examples),
+        painted=len(painted),
+        final_loss=float(np.median(history[-50:])),
+        natural_colours=(
+            f"measured on its {natural.faces} bare faces"
+            if natural
+            else f"the shipped ones (fewer than {MIN_NATURAL_FACES} bare faces)"
+        ),
+        bare_subspace=(
+            f"{len(subspace.basis)} components of its bare faces, used over the "
+            + ", ".join(SUBSPACE_REGIONS)
+            if subspace is not None
+            else f"none (fewer than {MIN_NATURAL_FACES} bare faces)"
+        ),
+    )
+    return _state(net.cpu(), settings, raster.layout.name, info, natural, subspace)
+
+
+__all__ = ["MIN_NATURAL_FACES", "train_coverage"]
