@@ -23,7 +23,7 @@ from pathlib import Path
 
 from mkdata.config import load_pipeline
 from mkdata.geometry.mediapipe_backend import MediaPipeFaceMesh
-from mkdata.runtime import keep_freed_memory
+from mkdata.runtime import keep_freed_memory, share_cpus
 from mkdata.steps.decompose import decompose, table1_metrics
 from mkdata.steps.unwrap import unwrap_portrait
 from mkdata.uv.layout import load_layout
@@ -48,6 +48,10 @@ def main() -> int:
     )
     args = parser.parse_args()
     keep_freed_memory()  # as the mkdata command runs (mkdata.runtime)
+    # a seat among the computing mkdata processes, as the commands take: beside another one,
+    # each computes with its share of the cores instead of both with all of them (a run beside
+    # `mkdata eval removal` it did five eg2023 images in 15 minutes without it)
+    share_cpus()
     root = SHARED / args.folder
     if not root.is_dir():
         print(f"{root} not found", file=sys.stderr)

@@ -17,6 +17,15 @@ photos. Per collection this reports, over the painted lipstick pixels (opacity >
   product over product in the reverse of the painting order, over that product's painted pixels,
   against doing nothing. What is left is the error of the found opacity alone: the other half of
   the split, telling which of the two limits each product;
+- per product and over all painted pixels, ``bare_known_ratio``: the removal through the real
+  render path (``edit --sigma 1``, the default composite) with the **bare skin known**: the
+  painted run's B replaced by the refined albedo of the unpainted photo's own run, everything
+  else (coverage, shading, specular, geometry) the painted run's. What is left is what the
+  decomposition and the render-back lose, which no extractor can win back;
+- the same, ``bare_texture_known_ratio``, with the unpainted run's shading and specular as well:
+  the photo plus the change from the painted run's reconstruction to the unpainted run's. Set
+  beside the previous one, it tells how much of that loss is makeup the painted run put into its
+  shading or specular rather than its albedo;
 - the lip test's Mahalanobis distance (the default extractor's decision) on the unpainted and the
   painted faces: how far the two overlap;
 - the natural lip colour of the unpainted faces, mean over faces of the lips' median
@@ -65,6 +74,39 @@ def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> 
     return out
 
 
+def _known_bare_ratios(portrait, bare_run, opacities, painted, bare) -> tuple[dict, dict]:
+    """Against doing nothing, per product region and over every painted pixel (``painted``), the
+    RMSE of ``edit --sigma 1`` with the unpainted run's albedo as B, and of the photo with the
+    change from the painted run's reconstruction to the unpainted run's (its albedo, shading and
+    specular) added."""
+    from mkdata.evaluation.removal import PAINTED, PRODUCT_REGION
+
+    def texture(albedo, run):
+        return albedo * run.layer("diffuse_shading") + run.layer("specular")
+
+    # what edit --sigma 1 composites (the change from D' to B under the run's shading), with B
+    # the unpainted run's albedo
+    painted_texture = texture(portrait.layer("albedo"), portrait)
+    albedo_known, _ = portrait.composite(
+        texture(bare_run.layer("albedo"), portrait), painted_texture, "delta"
+    )
+    texture_known, _ = portrait.composite(
+        texture(bare_run.layer("albedo"), bare_run), painted_texture, "delta"
+    )
+    total = np.maximum.reduce(list(opacities.values()))
+    ratios = ({}, {})
+    for region, sel in [
+        *((PRODUCT_REGION[n], o > PAINTED) for n, o in opacities.items()),
+        ("painted", total > PAINTED),
+    ]:
+        if sel.any():
+            nothing = np.sqrt(((painted[sel] - bare[sel]) ** 2).mean())
+            for out, edited in zip(ratios, (albedo_known, texture_known)):
+                known = np.sqrt(((np.clip(edited[sel], 0, 1) - bare[sel]) ** 2).mean())
+                out[region] = float(known / max(nothing, 1e-9))
+    return ratios
+
+
 def collection_bounds(eval_json: Path, detector) -> dict:
     from mkdata.apps.portrait import load_portrait
     from mkdata.evaluation.face_paint import PaintedLook, face_regions, paint_look, photo_shading
@@ -102,11 +144,10 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         rmse = float(np.sqrt(((unblended[sel] - bare[sel]) ** 2).mean()))
         found_opacity = _found_opacity_bounds(portrait, look, opacities, painted, bare, shading)
 
+        bare_run = load_portrait(bare_dir, require_makeup=False)
+        bare_known, texture_known = _known_bare_ratios(portrait, bare_run, opacities, painted, bare)
         distances = {}
-        for name, run in (
-            ("bare", load_portrait(bare_dir, require_makeup=False)),
-            ("painted", portrait),
-        ):
+        for name, run in (("bare", bare_run), ("painted", portrait)):
             albedo, visibility = run.layers["albedo"], run.layers["visibility"][0]
             prior, _ = extractor.bare_prior(albedo, run.raster)
             distances[name] = float(extractor.lip_distance(albedo, prior, run.raster, visibility))
@@ -123,6 +164,9 @@ def collection_bounds(eval_json: Path, detector) -> dict:
                 "lips_rmse": case.get("lips_rmse"),
                 "lips_rmse_known_opacity": rmse,
                 "found_opacity_ratio": found_opacity,
+                "bare_known_ratio": bare_known,
+                "bare_texture_known_ratio": texture_known,
+                "painted_removal_ratio": case.get("painted_rmse_ratio"),
                 "lip_distance_bare": distances["bare"],
                 "lip_distance_painted": distances["painted"],
                 "natural_lip_log_ratio": [round(float(v), 4) for v in natural],
@@ -153,6 +197,15 @@ def collection_bounds(eval_json: Path, detector) -> dict:
             )
             for region in PRODUCT_REGION.values()
             if any(region in r["found_opacity_ratio"] for r in rows)
+        },
+        "painted_removal_ratio": median("painted_removal_ratio"),
+        **{
+            key: {
+                region: statistics.median(r[key][region] for r in rows if region in r[key])
+                for region in (*PRODUCT_REGION.values(), "painted")
+                if any(region in r[key] for r in rows)
+            }
+            for key in ("bare_known_ratio", "bare_texture_known_ratio")
         },
         "removal_ratio": {
             region: statistics.median(
@@ -213,6 +266,14 @@ def main() -> int:
                 f"{region} {c['removal_ratio'][region]:.2f} / {ratio:.2f}"
                 for region, ratio in c["found_opacity_ratio"].items()
             )
+        )
+        print(
+            "  with the bare skin known (the unpainted run's albedo as B): "
+            + ", ".join(f"{k} {v:.2f}" for k, v in c["bare_known_ratio"].items())
+        )
+        print(
+            "  with its texture known (the unpainted run's albedo, shading and specular): "
+            + ", ".join(f"{k} {v:.2f}" for k, v in c["bare_texture_known_ratio"].items())
         )
     print(f"wrote {args.out}")
     return 0
