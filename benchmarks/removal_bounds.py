@@ -49,10 +49,19 @@ def _cases_folder(eval_json: Path, report: dict) -> Path:
     return eval_json.with_name(f"{eval_json.stem}-cases")
 
 
+def _ratio_to_nothing(image, painted, bare, sel) -> float:
+    """RMSE of ``image`` (clipped to [0, 1]) against the unpainted photo over the pixels ``sel``,
+    over that of the painted photo (doing nothing)."""
+    nothing = np.sqrt(((painted[sel] - bare[sel]) ** 2).mean())
+    return float(
+        np.sqrt(((np.clip(image[sel], 0, 1) - bare[sel]) ** 2).mean()) / max(nothing, 1e-9)
+    )
+
+
 def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> dict:
     """Per region, the RMSE of the un-blend with the painted colours and the found opacity over
     the product's painted pixels, over that of doing nothing (see the module docstring)."""
-    from mkdata.evaluation.removal import PRODUCT_REGION
+    from mkdata.evaluation.removal import PAINTED, PRODUCT_REGION
     from mkdata.render.render_back import texture_at_pixels
 
     window, _ = texture_at_pixels(1 - portrait.layer("alpha"), portrait.view)
@@ -66,11 +75,9 @@ def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> 
         image = (image - o * colour) / (1 - o)
     out = {}
     for name, region in PRODUCT_REGION.items():
-        sel = opacities.get(name, np.zeros(1)) > 0.02
+        sel = opacities.get(name, np.zeros(1)) > PAINTED
         if sel.any():
-            nothing = np.sqrt(((painted[sel] - bare[sel]) ** 2).mean())
-            found_rmse = np.sqrt(((np.clip(image[sel], 0, 1) - bare[sel]) ** 2).mean())
-            out[region] = float(found_rmse / max(nothing, 1e-9))
+            out[region] = _ratio_to_nothing(image, painted, bare, sel)
     return out
 
 
@@ -100,10 +107,8 @@ def _known_bare_ratios(portrait, bare_run, opacities, painted, bare) -> tuple[di
         ("painted", total > PAINTED),
     ]:
         if sel.any():
-            nothing = np.sqrt(((painted[sel] - bare[sel]) ** 2).mean())
             for out, edited in zip(ratios, (albedo_known, texture_known)):
-                known = np.sqrt(((np.clip(edited[sel], 0, 1) - bare[sel]) ** 2).mean())
-                out[region] = float(known / max(nothing, 1e-9))
+                out[region] = _ratio_to_nothing(edited, painted, bare, sel)
     return ratios
 
 
