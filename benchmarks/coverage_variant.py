@@ -2,11 +2,12 @@
 that one trained network is measured with each source of the lips' coverage without training it
 again.
 
-Usage: python benchmarks/coverage_variant.py COVERAGE.pt [--lips network] [--subspace-from CASES]
-       -o VARIANT.pt
+Usage: python benchmarks/coverage_variant.py COVERAGE.pt [--lips network] [--bare prior]
+       [--subspace-from CASES] -o VARIANT.pt
 
 ``--lips``: ``agree`` (the default of ``mkdata train coverage``), ``prior`` or ``network`` (see
-:class:`mkdata.makeup.coverage.CoverageSettings`). ``--subspace-from CASES``: give a checkpoint
+:class:`mkdata.makeup.coverage.CoverageSettings`). ``--bare``: ``network`` (the removal head, the
+default of checkpoints that have one) or ``prior``. ``--subspace-from CASES``: give a checkpoint
 trained before checkpoints carried a bare-skin subspace the one ``mkdata train coverage`` fits
 now, from the bare runs (``NAME-bare/``) of its training work folder: the same faces, the same
 fit; several folders for a checkpoint trained on several collections (``WORK/K-NAME/``). The
@@ -24,6 +25,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--lips", default=None)
+    parser.add_argument("--bare", default=None)
     parser.add_argument("--subspace-from", type=Path, nargs="+", default=None)
     parser.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args()
@@ -31,9 +33,11 @@ def main() -> int:
     from mkdata.makeup.coverage import CoverageExtractor
 
     state = read_checkpoint(args.checkpoint, what="coverage checkpoint")
-    CoverageExtractor(state, lips=args.lips)  # refuses anything but a coverage checkpoint
+    CoverageExtractor(state, lips=args.lips, bare=args.bare)  # refuses what it cannot run
     if args.lips is not None:
         state["settings"] = {**state["settings"], "lips": args.lips}
+    if args.bare is not None:
+        state["settings"] = {**state["settings"], "bare": args.bare}
     if args.subspace_from is not None:
         subspace = _subspace_from(args.subspace_from, str(state["uv_layout"]))
         state["bare_subspace"] = subspace.to_dict()
@@ -45,6 +49,7 @@ def main() -> int:
     CoverageExtractor(args.out)  # it reads back
     print(
         f"{args.out}: {args.checkpoint.name} with lips {state['settings'].get('lips')!r}, "
+        f"bare skin from {CoverageExtractor(args.out).settings.bare!r}, "
         f"bare-skin subspace: {state.get('about', {}).get('bare_subspace', 'none')}"
     )
     return 0

@@ -181,6 +181,14 @@ def train_coverage_command(
         "lipstick, and where it sees some, the larger of it and the prior extractor's whole-lip "
         "test), prior (the whole-lip test alone) or network (the network alone)",
     ),
+    bare: str = typer.Option(
+        "mean",
+        "--bare",
+        help="where the checkpoint's extractor takes the bare skin under the products from: "
+        "network (its removal head, trained on each painted face's bare run), prior (the skin "
+        "tone, natural colours and subspace, with the exact blend) or mean (the mean of the "
+        "two); the head is trained either way",
+    ),
     device: str = DEVICE,
     threads: Optional[int] = THREADS,
 ) -> None:
@@ -203,7 +211,7 @@ def train_coverage_command(
         if looks < 1 or steps < 1:
             raise MkdataError(f"--looks and --steps must be >= 1, got {looks} and {steps}")
         painters = parse_painters(painter, looks, seed)
-        settings = CoverageSettings(steps=steps, lips=lips)  # a bad --lips fails before the runs
+        settings = CoverageSettings(steps=steps, lips=lips, bare=bare)  # bad ones fail first
         if output.is_dir():
             raise MkdataError("is a folder, give a file name", output)
         dev = resolve_device(device)

@@ -14,17 +14,25 @@ the painted change of one face moved onto another bare face of the collection, i
 for a random subset of the products (D_j exp(log D'_i - log D_i)), so that the products are
 learned apart and the few faces of a collection give many examples.
 
+The same network has a second head, the removal: the log change log(B + eps) - log(D + eps)
+from the made-up albedo to the bare one, learned from each painted face's own bare run (and, for
+the moved examples, the change taken off again). It learns what the decomposition does to makeup
+under the products, shading left in the albedo included, where the prior extractor can only guess
+the skin beneath from the skin around it.
+
 :class:`CoverageExtractor` uses the network for the coverage over the eye surrounds and cheeks
 and the default extractor elsewhere (brows, foundation). Over the lips it takes, by default
 (``CoverageSettings.lips = "agree"``), the network's lipstick and, where that reaches
 :data:`LIP_AGREEMENT` over the lips, the larger of it and the default extractor's whole-lip test:
 the network finds light and nude lipsticks, the lip test the full coverage of dense real ones, and
-neither alone calls natural lips made up. The makeup colour of each region is the least-squares
-colour of its residual D - B_p given that coverage, and B follows from the exact blend
-D = A (.) B + (1 - A) (.) M. A checkpoint carries the default extractor's natural colours measured
-on its own bare training faces, and a bare-skin subspace of them (their albedos' PCA), which gives
-the bare lips under a lipstick (:data:`SUBSPACE_REGIONS`): all of its statistics come from one
-collection.
+neither alone calls natural lips made up. The bare skin under the products has two estimates.
+The prior's: the makeup colour of each region is the least-squares colour of its residual
+D - B_p given that coverage, and B follows from the exact blend D = A (.) B + (1 - A) (.) M. The
+head's: D times its change. By default (``CoverageSettings.bare = "mean"``) B over the products'
+regions is the mean of the two, and M follows texel by texel from the blend. A checkpoint
+carries the default extractor's natural colours measured on its own bare training faces, and a
+bare-skin subspace of them (their albedos' PCA), which gives the prior's bare lips under a
+lipstick (:data:`SUBSPACE_REGIONS`): all of its statistics come from one collection.
 """
 
 from __future__ import annotations
@@ -74,6 +82,11 @@ LIP_AGREEMENT = 0.1
 SUBSPACE_REGIONS = ("lips",)
 #: most components of that subspace (and at most half as many as it has faces)
 SUBSPACE_COMPONENTS = 15
+#: where :class:`CoverageExtractor` takes the bare skin under the products from
+BARE_SOURCES = ("mean", "network", "prior")
+#: offset of the log albedos the removal head works on, log(D + REMOVAL_EPS): keeps dark texels
+#: (nostrils, lash lines) from dominating the log change
+REMOVAL_EPS = 0.02
 #: colour regions whose coverage comes from the network
 LEARNED_COLOUR_REGIONS = (
     "lips",
@@ -103,6 +116,13 @@ class CoverageSettings:
             :data:`LIP_AGREEMENT` the larger of it and the prior extractor's whole-lip test),
             ``"prior"`` (the whole-lip test alone, with the prior's lipstick colour) or
             ``"network"`` (the lipstick channel alone). The channel is trained either way.
+        bare: where the bare skin B under the products comes from: ``"prior"`` (the skin tone
+            and natural colours, or the subspace over :data:`SUBSPACE_REGIONS`, with each
+            region's least-squares makeup colour and the exact blend), ``"network"`` (the removal
+            head: the log change from the made-up albedo to the bare one, learned from the bare
+            run of each painted face) or ``"mean"`` (the mean of the two). Checkpoints without
+            the head keep ``"prior"``. The head is trained either way.
+        removal_weight: weight of the removal head's L1 loss beside the coverage's.
     """
 
     uv_size: int = 128
@@ -115,10 +135,14 @@ class CoverageSettings:
     keep_product: float = 0.6
     seed: int = 0
     lips: str = "agree"
+    bare: str = "mean"
+    removal_weight: float = 1.0
 
     def __post_init__(self) -> None:  # also on dataclasses.replace
         if self.lips not in LIP_SOURCES:
             raise ConfigError(f"lips must be one of {', '.join(LIP_SOURCES)}, got {self.lips!r}")
+        if self.bare not in BARE_SOURCES:
+            raise ConfigError(f"bare must be one of {', '.join(BARE_SOURCES)}, got {self.bare!r}")
 
 
 @dataclass(frozen=True)
@@ -155,21 +179,39 @@ class _Block(nn.Sequential):
 
 
 class CoverageNet(nn.Module):
-    """U-Net, four levels: (B, C_in, S, S) -> (B, 3, S, S) coverages in (0, 1), one per product.
+    """U-Net, four levels: (B, C_in, S, S) -> (B, 3, S, S) coverages in (0, 1), one per product,
+    and with ``removal`` a second head, (B, 3, S, S) the log change
+    log(B + eps) - log(D + eps) that takes the made-up albedo D to the bare skin B (RGB,
+    eps = :data:`REMOVAL_EPS`).
 
     Its input is :func:`coverage_inputs` (4 channels) and the layout channels of
     :func:`layout_channels`; S must be divisible by 8.
     """
 
-    def __init__(self, in_channels: int, width: int = 16) -> None:
+    def __init__(self, in_channels: int, width: int = 16, removal: bool = True) -> None:
         super().__init__()
         w = width
         self.enc1, self.enc2 = _Block(in_channels, w), _Block(w, 2 * w)
         self.enc3, self.enc4 = _Block(2 * w, 4 * w), _Block(4 * w, 4 * w)
         self.dec3, self.dec2, self.dec1 = _Block(8 * w, 2 * w), _Block(4 * w, w), _Block(2 * w, w)
         self.out = nn.Conv2d(w, len(PRODUCTS), 1)
+        self.removal_out = nn.Conv2d(w, 3, 1) if removal else None
+        if self.removal_out is not None:
+            nn.init.zeros_(self.removal_out.weight)  # starts at no change
+            nn.init.zeros_(self.removal_out.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C_in, S, S) -> (B, 3, S, S) coverages."""
+        return self.predict(x)[0]
+
+    def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(coverages, log change to the bare skin or None without the removal head)."""
+        d1 = self._features(x)
+        coverage = torch.sigmoid(self.out(d1) - 2.0)  # starts near 0.12: most texels are bare
+        change = self.removal_out(d1) if self.removal_out is not None else None
+        return coverage, change
+
+    def _features(self, x: torch.Tensor) -> torch.Tensor:
         e1 = self.enc1(x)
         e2 = self.enc2(F.avg_pool2d(e1, 2))
         e3 = self.enc3(F.avg_pool2d(e2, 2))
@@ -180,8 +222,7 @@ class CoverageNet(nn.Module):
 
         d3 = self.dec3(torch.cat([up(e4), e3], 1))
         d2 = self.dec2(torch.cat([up(d3), e2], 1))
-        d1 = self.dec1(torch.cat([up(d2), e1], 1))
-        return torch.sigmoid(self.out(d1) - 2.0)  # starts near 0.12: most texels are bare
+        return self.dec1(torch.cat([up(d2), e1], 1))
 
 
 def _area(x: torch.Tensor, size: int) -> torch.Tensor:
@@ -241,6 +282,7 @@ class CoverageExtractor:
         device: str = "cpu",
         name: str | None = None,
         lips: str | None = None,
+        bare: str | None = None,
     ) -> None:
         state = (
             checkpoint
@@ -256,11 +298,14 @@ class CoverageExtractor:
             )
             if "lips" not in state["settings"]:  # checkpoints before the setting
                 self.settings = replace(self.settings, lips="network")
+            has_head = "removal_out.weight" in state["net"]
+            if not has_head:  # checkpoints before the removal head
+                self.settings = replace(self.settings, bare="prior")
             self.uv_layout = str(state["uv_layout"])
             self.about = dict(state.get("about", {}))
             self.device = torch.device(device)
             in_channels = 4 + len(LAYOUT_CHANNELS) + 2
-            self.net = CoverageNet(in_channels, self.settings.width)
+            self.net = CoverageNet(in_channels, self.settings.width, removal=has_head)
             self.net.load_state_dict(state["net"])
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise ConfigError(
@@ -269,6 +314,14 @@ class CoverageExtractor:
             ) from None
         if lips is not None:
             self.settings = replace(self.settings, lips=lips)
+        if bare is not None:
+            if bare != "prior" and not has_head:
+                raise ConfigError(
+                    f"this coverage checkpoint has no removal head (train it again for bare "
+                    f"{bare!r})",
+                    str(checkpoint)[:200] if not isinstance(checkpoint, dict) else None,
+                )
+            self.settings = replace(self.settings, bare=bare)
         self.net.to(self.device).eval()
         natural = state.get("natural")
         where = "coverage checkpoint" if isinstance(checkpoint, dict) else str(checkpoint)[:200]
@@ -303,6 +356,14 @@ class CoverageExtractor:
         self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None
     ) -> torch.Tensor:
         """(3, N, N) coverage 1 - A per product (:data:`PRODUCTS`) at the albedo's size."""
+        return self.predict(albedo, raster, visibility)[0]
+
+    def predict(
+        self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(3, N, N) coverage 1 - A per product, and (3, N, N) the removal head's log change
+        log(B + eps) - log(D + eps) over the grown product regions (zero elsewhere; None without
+        the head), both at the albedo's size."""
         if raster.layout.name != self.uv_layout:
             raise ConfigError(
                 f"coverage model was trained in UV layout {self.uv_layout!r}, the albedo is in "
@@ -323,11 +384,18 @@ class CoverageExtractor:
             p.albedo.to(self.device), p.field.to(self.device), p.visibility.to(self.device), face
         )
         with torch.no_grad():
-            found = self.net(torch.cat([x, static])[None])[0] * allowed
+            found, change = self.net.predict(torch.cat([x, static])[None])
+        found = found[0] * allowed
+        if change is not None:
+            change = change[0].clamp(-3, 3) * allowed.amax(0)
         n = albedo.shape[-1]
-        if n != size:
-            found = F.interpolate(found[None], size=(n, n), mode="bilinear", align_corners=False)[0]
-        return found.clamp(0, 1).to(albedo.device)
+
+        def resized(t):
+            if n != size:
+                t = F.interpolate(t[None], size=(n, n), mode="bilinear", align_corners=False)[0]
+            return t.to(albedo.device)
+
+        return resized(found).clamp(0, 1), (resized(change) if change is not None else None)
 
     def extract(
         self, albedo: torch.Tensor, raster: UVRaster, visibility: torch.Tensor | None = None
@@ -336,7 +404,7 @@ class CoverageExtractor:
         masks = raster.masks
         face = raster.covered
         base = self.prior.extract(albedo, raster, visibility)  # brows and foundation elsewhere
-        learned = self.coverage(albedo, raster, visibility)
+        learned, change = self.predict(albedo, raster, visibility)
         n = albedo.shape[-1]
         key = (raster.layout.name, n, str(albedo.device))
         if key not in self._grown:
@@ -386,12 +454,24 @@ class CoverageExtractor:
                 makeup[:, rim] = (sum(w * c for w, c in colours) / total)[:, None]
         alpha = (1 - coverage).clamp(0, 1)[None]
         bare, makeup = exact_blend(albedo, alpha, makeup, prior, face)
+        if self.settings.bare != "prior" and change is not None:
+            # the removal head's bare skin over the products' regions, or its mean with the prior's
+            removed = ((albedo + REMOVAL_EPS) * torch.exp(change) - REMOVAL_EPS).clamp(0, 1)
+            if self.settings.bare == "mean":
+                removed = 0.5 * (removed + bare)
+            # each covered texel's makeup colour from that bare skin, D = A B + (1 - A) M
+            dense = region & (coverage > 0.05)
+            per_texel = (albedo - alpha * removed) / coverage.clamp(min=0.05)
+            makeup = torch.where(dense, per_texel.clamp(0, 1), makeup)
+            guess = torch.where(region, removed, prior)
+            bare, makeup = exact_blend(albedo, alpha, makeup, guess, face)
         return MadeUp(
             albedo=albedo, bare=bare, makeup=makeup, alpha=alpha, spec=MakeupSpec(), layers={}
         )
 
 
 __all__ = [
+    "BARE_SOURCES",
     "CoverageExample",
     "CoverageExtractor",
     "CoverageNet",

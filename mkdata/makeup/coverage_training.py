@@ -15,6 +15,7 @@ from mkdata.makeup.bare_subspace import BareSubspace
 from mkdata.makeup.coverage import (
     CHECKPOINT_FORMAT,
     PRODUCTS,
+    REMOVAL_EPS,
     SUBSPACE_COMPONENTS,
     SUBSPACE_REGIONS,
     CoverageExample,
@@ -94,8 +95,11 @@ def train_coverage(
     about: dict | None = None,
     progress=None,
 ) -> dict:
-    """Train :class:`CoverageNet` on ``examples`` (all in the UV space of ``raster``); returns the
-    checkpoint state (:func:`save_coverage` writes it). ``about`` is stored as it is (what the
+    """Train :class:`CoverageNet` on ``examples`` (all in the UV space of ``raster``): its
+    coverage (L1 against the painted opacity over the face) and its removal head (L1 against the
+    log change to each painted face's own bare run over the products' grown regions, weighted by
+    ``settings.removal_weight``; ``final_loss`` is their sum). Returns the checkpoint state
+    (:func:`save_coverage` writes it). ``about`` is stored as it is (what the
     examples were made from); ``progress(step, steps, loss)`` is called every step."""
     faces = {e.face for e in examples}
     bare = [e for e in examples if not e.painted]
@@ -124,16 +128,28 @@ def train_coverage(
     def inputs(d, f, v):
         return coverage_inputs(d.to(device), f.to(device), v.to(device), face)
 
+    def removal(made_up, bare):
+        """The removal head's target: log(B + eps) - log(D + eps)."""
+        bare, made_up = bare.to(device), made_up.to(device)
+        return torch.log(bare + REMOVAL_EPS) - torch.log(made_up + REMOVAL_EPS)
+
+    no_change = torch.zeros(3, size, size, device=device)
+
     def draw():
         kind = rng.random()
         if kind < settings.bare_share or not painted:
             i = bare_idx[rng.integers(len(bare_idx))]
             p = prepared[i]
-            return inputs(p.albedo, p.field, p.visibility), targets[i]
+            return inputs(p.albedo, p.field, p.visibility), targets[i], no_change
         i = painted[rng.integers(len(painted))]
         if kind < settings.bare_share + settings.painted_share:
             p = prepared[i]
-            return inputs(p.albedo, p.field, p.visibility), targets[i]
+            unpainted = prepared[bare_of[examples[i].face]].albedo
+            return (
+                inputs(p.albedo, p.field, p.visibility),
+                targets[i],
+                removal(p.albedo, unpainted),
+            )
         # the decomposed paint of face i, for some of its products, on the bare face j
         j = bare_idx[rng.integers(len(bare_idx))]
         keep = torch.as_tensor(rng.random(len(PRODUCTS)) < settings.keep_product, device=device)
@@ -144,9 +160,10 @@ def train_coverage(
             torch.log(source.albedo.clamp(min=1e-3)) - torch.log(source_bare.albedo.clamp(min=1e-3))
         ).to(device) * reach
         moved = (onto.albedo.to(device) * torch.exp(change)).clamp(0, 1)
-        return inputs(moved, onto.field, onto.visibility), target
+        return inputs(moved, onto.field, onto.visibility), target, removal(moved, onto.albedo)
 
     net = CoverageNet(4 + static.shape[0], settings.width).to(device)
+    products = allowed.amax(0) * face  # where the removal head is trained
     opt = torch.optim.Adam(net.parameters(), settings.lr)
     history = []
     for step in range(settings.steps):
@@ -154,8 +171,11 @@ def train_coverage(
         batch = [draw() for _ in range(settings.batch_size)]
         x = torch.stack([b[0] for b in batch])
         y = torch.stack([b[1] for b in batch])
+        r = torch.stack([b[2] for b in batch])
         x = torch.cat([x, static.expand(len(x), -1, -1, -1)], 1)
-        loss = 10 * ((net(x) * allowed - y).abs() * face).mean()
+        coverage, change = net.predict(x)
+        loss = 10 * ((coverage * allowed - y).abs() * face).mean()
+        loss = loss + settings.removal_weight * 10 * ((change - r).abs() * products).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -55,7 +55,7 @@ def _faces(raster, seeds, opacity=0.3):
     return out
 
 
-SMALL = CoverageSettings(uv_size=32, width=8, steps=250, batch_size=6, lr=1e-3)
+SMALL = CoverageSettings(uv_size=32, width=8, steps=800, batch_size=6, lr=1e-3)
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +152,8 @@ def test_the_bare_lips_under_a_lipstick_come_from_the_subspace_of_the_bare_faces
     ]
     state = dict(
         trained,
-        settings={**trained["settings"], "lips": "prior"},  # the prior's lip test finds it
+        # the prior's lip test finds it; the bare skin from the prior, not the removal head
+        settings={**trained["settings"], "lips": "prior", "bare": "prior"},
         bare_subspace=_bare_subspace_of(bare, raster).to_dict(),
     )
     face = bare_face(300)
@@ -184,6 +185,65 @@ def test_the_extraction_blends_back_exactly_and_removes_the_blush(raster, traine
     assert after < 0.5 * before, (float(after), float(before))
 
 
+def test_the_removal_head_gives_the_bare_skin_under_a_blush_on_faces_it_did_not_see(
+    raster, trained
+):
+    """Known answer: the bare albedo under a blush of unseen faces, and bare faces left as they
+    are."""
+    extractor = CoverageExtractor(trained, bare="network")
+    cheeks, face = raster.masks["cheeks"], raster.covered
+    for example in _faces(raster, (110, 111), opacity=0.35):
+        made = extractor.extract(example.albedo, raster, example.visibility)
+        blend = made.alpha * made.bare + (1 - made.alpha) * made.makeup
+        assert torch.allclose(blend[:, face], example.albedo[:, face], atol=1e-4)
+        if example.painted:
+            truth = skin_albedo(raster, np.random.default_rng(int(example.face[1:])))
+            nothing = float((example.albedo - truth)[:, cheeks].abs().mean())
+            error = float((made.bare - truth)[:, cheeks].abs().mean())
+            assert error < 0.5 * nothing, (error, nothing)
+        else:
+            _, change = extractor.predict(example.albedo, raster, example.visibility)
+            assert float(change[:, face].abs().mean()) < 0.02
+            assert float((made.bare - example.albedo)[:, face].abs().mean()) < 0.01
+
+
+def test_by_default_the_bare_skin_is_the_mean_of_the_head_and_the_prior(raster, trained):
+    extractor = CoverageExtractor(trained)
+    assert extractor.settings.bare == "mean" == trained["settings"]["bare"]
+    bare = skin_albedo(raster, np.random.default_rng(130))
+    painted, _ = _blush(bare, raster, 0.35)
+    made = extractor.extract(painted, raster)
+    network = CoverageExtractor(trained, bare="network").extract(painted, raster)
+    prior = CoverageExtractor(trained, bare="prior").extract(painted, raster)
+    assert torch.equal(made.alpha, prior.alpha) and torch.equal(made.alpha, network.alpha)
+    # where the blush is dense enough to solve the makeup colour and nothing was clamped
+    dense = (made.alpha[0] < 0.95) & raster.masks["cheeks"]
+    for m in (made.makeup, network.makeup):
+        dense &= ((m > 0.01) & (m < 0.99)).all(0)
+    assert int(dense.sum()) > 20
+    mean = 0.5 * (network.bare + prior.bare)
+    assert torch.allclose(made.bare[:, dense], mean[:, dense], atol=1e-4)
+    blend = made.alpha * made.bare + (1 - made.alpha) * made.makeup
+    face = raster.covered
+    assert torch.allclose(blend[:, face], painted[:, face], atol=1e-4)
+
+
+def test_checkpoints_without_the_removal_head_extract_as_with_bare_prior(raster, trained):
+    painted, _ = _blush(skin_albedo(raster, np.random.default_rng(120)), raster, 0.35)
+    older = dict(trained, net={k: v for k, v in trained["net"].items() if "removal" not in k})
+    old = CoverageExtractor(older)
+    assert old.settings.bare == "prior" and old.net.removal_out is None
+    prior = CoverageExtractor(trained, bare="prior").extract(painted, raster)
+    assert torch.equal(old.extract(painted, raster).bare, prior.bare)
+    head = CoverageExtractor(trained).extract(painted, raster)
+    assert not torch.equal(head.bare, prior.bare)
+    for bare in ("network", "mean"):
+        with pytest.raises(ConfigError, match="no removal head"):
+            CoverageExtractor(older, bare=bare)
+    with pytest.raises(ConfigError, match="bare must be one of mean, network, prior"):
+        CoverageExtractor(trained, bare="subspace")
+
+
 def test_the_lips_come_from_the_prior_or_the_network_as_the_checkpoint_says(raster, trained):
     from mkdata.makeup.prior_extractor import PriorExtractor
 
@@ -195,7 +255,7 @@ def test_the_lips_come_from_the_prior_or_the_network_as_the_checkpoint_says(rast
     prior = PriorExtractor().extract(painted, raster)
     assert float(1 - prior.alpha[0, lips].mean()) > 0.5  # the whole-lip test finds it
     assert trained["settings"]["lips"] == "agree"  # the default of CoverageSettings
-    hybrid = CoverageExtractor(trained, lips="prior").extract(painted, raster)
+    hybrid = CoverageExtractor(trained, lips="prior", bare="prior").extract(painted, raster)
     assert torch.allclose(hybrid.alpha[0, lips], prior.alpha[0, lips])
     # the colour too, up to the skin tone under it (fitted without the network's cheeks)
     assert float((hybrid.makeup[:, lips] - prior.makeup[:, lips]).abs().max()) < 0.05
@@ -302,7 +362,10 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     assert not (work / "hopper-uv0").exists()
     result = CliRunner().invoke(app, [*args, "--lips", "both", "--work", str(tmp_path / "w")])
     assert result.exit_code == 2 and "lips must be one of agree, prior, network" in result.output
+    result = CliRunner().invoke(app, [*args, "--bare", "subspace", "--work", str(tmp_path / "w")])
+    assert result.exit_code == 2 and "bare must be one of mean, network, prior" in result.output
     assert not (tmp_path / "w").exists()
+    assert CoverageExtractor(ckpt).settings.bare == "mean"  # the default, with its removal head
     # one face: fewer than five bare faces keep the shipped natural colours, as the file says
     assert CoverageExtractor(ckpt).about["natural_colours"].startswith("the shipped ones")
     # two painters on the same faces: the bare run and the wide look are reused, the evaluation's
