@@ -57,14 +57,20 @@ eval: $(STAMP)
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample -o bench-results/removal_eg2023_wild-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 -o bench-results/removal_preview_mt-sample.json
 	# the learned coverage: trained on one collection's bare faces (the bare runs above are reused),
-	# measured on the others, with its default lips (agree) and with the network's lips alone
+	# measured on the others, with its defaults (lips agree, bare skin the mean of its removal head
+	# and the prior), with the network's lips alone, and with the bare skin of the prior or of the
+	# head alone; every variant scores the default's decompositions (--work), the default last
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt.pt
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn.pt
-	for c in mt ladn; do $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --lips network -o bench-results/coverage-network-lips-$$c.pt || exit 1; done
-	for m in coverage coverage-network-lips; do \
-	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/$$m-mt.pt -o bench-results/removal_$${m}_ladn-sample.json && \
-	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-mt.pt -o bench-results/removal_$${m}_wild-sample.json && \
-	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
+	for c in mt ladn; do \
+	  $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --lips network -o bench-results/coverage-network-lips-$$c.pt && \
+	  $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --bare prior -o bench-results/coverage-prior-bare-$$c.pt && \
+	  $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --bare network -o bench-results/coverage-network-bare-$$c.pt || exit 1; \
+	done
+	for m in coverage coverage-network-lips coverage-prior-bare coverage-network-bare coverage; do \
+	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_ladn-sample-cases -o bench-results/removal_$${m}_ladn-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_$${m}_wild-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
 	done
 	# eg2023 runs (the default preset): the prior, the preview-trained coverage and a coverage trained
 	# on eg2023 runs of mt-sample, on the same decompositions (each eg2023 evaluation's are reused)
