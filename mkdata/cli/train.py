@@ -251,5 +251,6 @@ def train_coverage_command(
     out.print(
         f"[green]{output}[/]: coverage of {info['faces']} faces, {info['painted']} painted looks "
         f"(final loss {info['final_loss']:.4f}); bare-skin subspace: "
-        f"{info.get('bare_subspace', 'none')}; use it as --extractor {output}"
+        f"{info.get('bare_subspace', 'none')}; bare skin under the makeup: {settings.bare}; "
+        f"use it as --extractor {output}"
     )
