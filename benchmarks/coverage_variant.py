@@ -6,12 +6,12 @@ Usage: python benchmarks/coverage_variant.py COVERAGE.pt [--lips network] [--bar
        [--subspace-from CASES] -o VARIANT.pt
 
 ``--lips``: ``agree`` (the default of ``mkdata train coverage``), ``prior`` or ``network`` (see
-:class:`mkdata.makeup.coverage.CoverageSettings`). ``--bare``: ``network`` (the removal head, the
-default of checkpoints that have one) or ``prior``. ``--subspace-from CASES``: give a checkpoint
-trained before checkpoints carried a bare-skin subspace the one ``mkdata train coverage`` fits
-now, from the bare runs (``NAME-bare/``) of its training work folder: the same faces, the same
-fit; several folders for a checkpoint trained on several collections (``WORK/K-NAME/``). The
-network's weights are copied unchanged.
+:class:`mkdata.makeup.coverage.CoverageSettings`). ``--bare``: ``mean`` (the default of
+checkpoints with a removal head), ``network`` (the head alone) or ``prior``. ``--subspace-from
+CASES``: give a checkpoint trained before checkpoints carried a bare-skin subspace the one
+``mkdata train coverage`` fits now, from the bare runs (``NAME-bare/``) of its training work
+folder: the same faces, the same fit; several folders for a checkpoint trained on several
+collections (``WORK/K-NAME/``). The network's weights are copied unchanged.
 """
 
 from __future__ import annotations
@@ -46,10 +46,10 @@ def main() -> int:
             "bare_subspace": f"{len(subspace.basis)} components of {subspace.name}",
         }
     save_checkpoint(args.out, state)
-    CoverageExtractor(args.out)  # it reads back
+    variant = CoverageExtractor(args.out)  # it reads back
     print(
         f"{args.out}: {args.checkpoint.name} with lips {state['settings'].get('lips')!r}, "
-        f"bare skin from {CoverageExtractor(args.out).settings.bare!r}, "
+        f"bare skin from {variant.settings.bare!r}, "
         f"bare-skin subspace: {state.get('about', {}).get('bare_subspace', 'none')}"
     )
     return 0

@@ -134,6 +134,10 @@ def train_coverage(
         return torch.log(bare + REMOVAL_EPS) - torch.log(made_up + REMOVAL_EPS)
 
     no_change = torch.zeros(3, size, size, device=device)
+    # each painted face's change to its own bare run, once (the moved examples' differ per draw)
+    removals = {
+        i: removal(prepared[i].albedo, prepared[bare_of[examples[i].face]].albedo) for i in painted
+    }
 
     def draw():
         kind = rng.random()
@@ -144,12 +148,7 @@ def train_coverage(
         i = painted[rng.integers(len(painted))]
         if kind < settings.bare_share + settings.painted_share:
             p = prepared[i]
-            unpainted = prepared[bare_of[examples[i].face]].albedo
-            return (
-                inputs(p.albedo, p.field, p.visibility),
-                targets[i],
-                removal(p.albedo, unpainted),
-            )
+            return inputs(p.albedo, p.field, p.visibility), targets[i], removals[i]
         # the decomposed paint of face i, for some of its products, on the bare face j
         j = bare_idx[rng.integers(len(bare_idx))]
         keep = torch.as_tensor(rng.random(len(PRODUCTS)) < settings.keep_product, device=device)
