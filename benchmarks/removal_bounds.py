@@ -26,6 +26,10 @@ photos. Per collection this reports, over the painted lipstick pixels (opacity >
   the photo plus the change from the painted run's reconstruction to the unpainted run's. Set
   beside the previous one, it tells how much of that loss is makeup the painted run put into its
   shading or specular rather than its albedo;
+- the same, ``photo_known_ratio``, with B = B*, the target the removal head trains on
+  (:func:`mkdata.evaluation.painted_looks.photo_bare_albedo`: the albedo that under the painted
+  run's own shading and specular gives back the unpainted photo): what is left is what the
+  resampling to UV and back, the texels' clamping to [0, 1] and the coverage-free texels lose;
 - the lip test's Mahalanobis distance (the default extractor's decision) on the unpainted and the
   painted faces: how far the two overlap;
 - the natural lip colour of the unpainted faces, mean over faces of the lips' median
@@ -81,7 +85,7 @@ def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> 
     return out
 
 
-def _known_bare_ratios(portrait, bare_run, opacities, painted, bare) -> tuple[dict, dict]:
+def _known_bare_ratios(portrait, bare_run, opacities, painted, bare) -> tuple[dict, ...]:
     """Against doing nothing, per product region and over every painted pixel (``painted``), the
     RMSE of ``edit --sigma 1`` with the unpainted run's albedo as B, and of the photo with the
     change from the painted run's reconstruction to the unpainted run's (its albedo, shading and
@@ -100,14 +104,19 @@ def _known_bare_ratios(portrait, bare_run, opacities, painted, bare) -> tuple[di
     texture_known, _ = portrait.composite(
         texture(bare_run.layer("albedo"), bare_run), painted_texture, "delta"
     )
+    from mkdata.evaluation.painted_looks import photo_bare_albedo
+
+    photo_known, _ = portrait.composite(
+        texture(photo_bare_albedo(portrait, bare, painted), portrait), painted_texture, "delta"
+    )
     total = np.maximum.reduce(list(opacities.values()))
-    ratios = ({}, {})
+    ratios = ({}, {}, {})
     for region, sel in [
         *((PRODUCT_REGION[n], o > PAINTED) for n, o in opacities.items()),
         ("painted", total > PAINTED),
     ]:
         if sel.any():
-            for out, edited in zip(ratios, (albedo_known, texture_known)):
+            for out, edited in zip(ratios, (albedo_known, texture_known, photo_known)):
                 out[region] = _ratio_to_nothing(edited, painted, bare, sel)
     return ratios
 
@@ -150,7 +159,9 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         found_opacity = _found_opacity_bounds(portrait, look, opacities, painted, bare, shading)
 
         bare_run = load_portrait(bare_dir, require_makeup=False)
-        bare_known, texture_known = _known_bare_ratios(portrait, bare_run, opacities, painted, bare)
+        bare_known, texture_known, photo_known = _known_bare_ratios(
+            portrait, bare_run, opacities, painted, bare
+        )
         distances = {}
         for name, run in (("bare", bare_run), ("painted", portrait)):
             albedo, visibility = run.layers["albedo"], run.layers["visibility"][0]
@@ -171,6 +182,7 @@ def collection_bounds(eval_json: Path, detector) -> dict:
                 "found_opacity_ratio": found_opacity,
                 "bare_known_ratio": bare_known,
                 "bare_texture_known_ratio": texture_known,
+                "photo_known_ratio": photo_known,
                 "painted_removal_ratio": case.get("painted_rmse_ratio"),
                 "lip_distance_bare": distances["bare"],
                 "lip_distance_painted": distances["painted"],
@@ -210,7 +222,7 @@ def collection_bounds(eval_json: Path, detector) -> dict:
                 for region in (*PRODUCT_REGION.values(), "painted")
                 if any(region in r[key] for r in rows)
             }
-            for key in ("bare_known_ratio", "bare_texture_known_ratio")
+            for key in ("bare_known_ratio", "bare_texture_known_ratio", "photo_known_ratio")
         },
         "removal_ratio": {
             region: statistics.median(
@@ -279,6 +291,10 @@ def main() -> int:
         print(
             "  with its texture known (the unpainted run's albedo, shading and specular): "
             + ", ".join(f"{k} {v:.2f}" for k, v in c["bare_texture_known_ratio"].items())
+        )
+        print(
+            "  with B* as B (the removal head's target): "
+            + ", ".join(f"{k} {v:.2f}" for k, v in c["photo_known_ratio"].items())
         )
     print(f"wrote {args.out}")
     return 0

@@ -185,9 +185,15 @@ def train_coverage_command(
         "mean",
         "--bare",
         help="where the checkpoint's extractor takes the bare skin under the products from: "
-        "network (its removal head, trained on each painted face's bare run), prior (the skin "
-        "tone, natural colours and subspace, with the exact blend) or mean (the mean of the "
-        "two); the head is trained either way",
+        "network (its removal head), prior (the skin tone, natural colours and subspace, with "
+        "the exact blend) or mean (the mean of the two); the head is trained either way",
+    ),
+    removal_target: str = typer.Option(
+        "photo",
+        "--removal-target",
+        help="what the removal head learns to reach on a painted face: photo (the albedo that "
+        "under the run's own shading and specular gives back the unpainted photo) or bare_run "
+        "(the albedo of the unpainted photo's own run)",
     ),
     device: str = DEVICE,
     threads: Optional[int] = THREADS,
@@ -211,7 +217,10 @@ def train_coverage_command(
         if looks < 1 or steps < 1:
             raise MkdataError(f"--looks and --steps must be >= 1, got {looks} and {steps}")
         painters = parse_painters(painter, looks, seed)
-        settings = CoverageSettings(steps=steps, lips=lips, bare=bare)  # bad ones fail first
+        # bad settings fail here, before any run
+        settings = CoverageSettings(
+            steps=steps, lips=lips, bare=bare, removal_target=removal_target
+        )
         if output.is_dir():
             raise MkdataError("is a folder, give a file name", output)
         dev = resolve_device(device)

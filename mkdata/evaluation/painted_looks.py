@@ -22,6 +22,7 @@ import torch
 from mkdata.errors import MkdataError
 from mkdata.evaluation.face_paint import PRODUCTS
 from mkdata.evaluation.removal import (
+    _read_linear,
     _run,
     bare_case,
     bare_portraits,
@@ -73,6 +74,27 @@ def uv_map(portrait, image_map: np.ndarray) -> torch.Tensor:
         torch.from_numpy(np.ascontiguousarray(image_map))[None].float(), xy.float()
     )
     return values[0] * raster.covered
+
+
+#: the diffuse shading below this counts as this much when the photo's change is divided by it
+#: (:func:`photo_bare_albedo`): dark texels (nostrils, lash lines) would blow the change up
+SHADING_FLOOR = 0.05
+
+
+def photo_bare_albedo(portrait, bare_photo: np.ndarray, painted_photo: np.ndarray) -> torch.Tensor:
+    """B*, the albedo that under the painted run's own diffuse shading S and specular R^s
+    reproduces the unpainted photo: B* = D + map(I - I') / S, clamped to [0, 1]; I and I' the
+    (H, W, 3) linear unpainted and painted photos, ``portrait`` the run of I', D its refined
+    albedo, map the photo sampled at its texels (:func:`uv_map`). ``edit --sigma 1`` with B* as
+    the bare skin adds to the photo the change (B* - D) S = map(I - I'), which is the painting
+    taken off. Meaningful on the texels the photo shows (weigh by the run's visibility); (3, N, N).
+    """
+    change = torch.stack(
+        [uv_map(portrait, bare_photo[..., c] - painted_photo[..., c]) for c in range(3)]
+    )
+    albedo = portrait.layer("albedo")
+    shading = portrait.layer("diffuse_shading").clamp(min=SHADING_FLOOR)
+    return (albedo + change / shading).clamp(0, 1)
 
 
 def painted_examples(
@@ -128,9 +150,10 @@ def painted_examples(
                     continue
                 albedo = portrait.layer("albedo")
                 if opacities is None:
-                    coverage = torch.zeros_like(albedo)
+                    coverage, photo_bare = torch.zeros_like(albedo), None
                 else:
                     coverage = torch.stack([uv_map(portrait, opacities[p]) for p in PRODUCTS])
+                    photo_bare = photo_bare_albedo(portrait, bare, _read_linear(png))
                 examples.append(
                     CoverageExample(
                         albedo=albedo,
@@ -138,6 +161,7 @@ def painted_examples(
                         coverage=coverage,
                         face=path.stem,
                         painted=opacities is not None,
+                        photo_bare=photo_bare,
                     )
                 )
                 done += 1

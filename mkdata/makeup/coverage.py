@@ -15,9 +15,13 @@ for a random subset of the products (D_j exp(log D'_i - log D_i)), so that the p
 learned apart and the few faces of a collection give many examples.
 
 The same network has a second head, the removal: the log change log(B + eps) - log(D + eps)
-from the made-up albedo to the bare one, learned from each painted face's own bare run (and, for
-the moved examples, the change taken off again). It learns what the decomposition does to makeup
-under the products, shading left in the albedo included, where the prior extractor can only guess
+from the made-up albedo to the bare one. On a painted face its target is, by default
+(``CoverageSettings.removal_target = "photo"``), B*: the albedo that under the painted run's own
+shading and specular gives back the unpainted photo, D + map(I - I') / S over the texels the
+photo shows (the bare run's albedo over the rest); a moved example takes the change off again,
+with its source's B* / bare-run ratio. So the head learns what removal needs where the run put
+part of the makeup into its shading or specular, and it is taught exactly no change where nothing
+was painted (two runs of one face differ there by their noise). The prior extractor can only guess
 the skin beneath from the skin around it.
 
 :class:`CoverageExtractor` uses the network for the coverage over the eye surrounds and cheeks
@@ -84,6 +88,8 @@ SUBSPACE_REGIONS = ("lips",)
 SUBSPACE_COMPONENTS = 15
 #: where :class:`CoverageExtractor` takes the bare skin under the products from
 BARE_SOURCES = ("mean", "network", "prior")
+#: what the removal head learns to reach on a painted face (:attr:`CoverageSettings.removal_target`)
+REMOVAL_TARGETS = ("photo", "bare_run")
 #: offset of the log albedos the removal head works on, log(D + REMOVAL_EPS): keeps dark texels
 #: (nostrils, lash lines) from dominating the log change
 REMOVAL_EPS = 0.02
@@ -123,6 +129,13 @@ class CoverageSettings:
             run of each painted face) or ``"mean"`` (the mean of the two). Checkpoints without
             the head keep ``"prior"``. The head is trained either way.
         removal_weight: weight of the removal head's L1 loss beside the coverage's.
+        removal_target: what the head learns to reach on a painted face: ``"photo"`` (B*, the
+            albedo that under the painted run's own shading and specular gives back the unpainted
+            photo, over the texels the photo shows, weighted by the visibility; the bare run's
+            albedo over the rest) or ``"bare_run"`` (the albedo of the unpainted photo's own run
+            everywhere; checkpoints before the setting). The first is what removal needs: it
+            takes off the makeup the run put into its shading and specular too, and it is exactly
+            no change where nothing was painted, where two runs differ by their noise.
     """
 
     uv_size: int = 128
@@ -137,12 +150,18 @@ class CoverageSettings:
     lips: str = "agree"
     bare: str = "mean"
     removal_weight: float = 1.0
+    removal_target: str = "photo"
 
     def __post_init__(self) -> None:  # also on dataclasses.replace
         if self.lips not in LIP_SOURCES:
             raise ConfigError(f"lips must be one of {', '.join(LIP_SOURCES)}, got {self.lips!r}")
         if self.bare not in BARE_SOURCES:
             raise ConfigError(f"bare must be one of {', '.join(BARE_SOURCES)}, got {self.bare!r}")
+        if self.removal_target not in REMOVAL_TARGETS:
+            raise ConfigError(
+                f"removal_target must be one of {', '.join(REMOVAL_TARGETS)}, "
+                f"got {self.removal_target!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -156,6 +175,10 @@ class CoverageExample:
             for a bare face.
         face: name of the face (the bare portrait); examples of one face share it.
         painted: False for the bare face itself.
+        photo_bare: for a painted face, (3, N, N) B*, the albedo that under this run's own
+            shading and specular reproduces the unpainted photo over the texels it shows
+            (:func:`~mkdata.evaluation.painted_looks.photo_bare_albedo`); the removal head's
+            target with ``removal_target = "photo"``. None: the face's bare run is the target.
     """
 
     albedo: torch.Tensor
@@ -163,6 +186,7 @@ class CoverageExample:
     coverage: torch.Tensor
     face: str
     painted: bool
+    photo_bare: torch.Tensor | None = None
 
 
 class _Block(nn.Sequential):
@@ -298,6 +322,8 @@ class CoverageExtractor:
             )
             if "lips" not in state["settings"]:  # checkpoints before the setting
                 self.settings = replace(self.settings, lips="network")
+            if "removal_target" not in state["settings"]:  # trained before the setting
+                self.settings = replace(self.settings, removal_target="bare_run")
             has_head = "removal_out.weight" in state["net"]
             if not has_head:  # checkpoints before the removal head
                 self.settings = replace(self.settings, bare="prior")

@@ -133,11 +133,25 @@ def train_coverage(
         bare, made_up = bare.to(device), made_up.to(device)
         return torch.log(bare + REMOVAL_EPS) - torch.log(made_up + REMOVAL_EPS)
 
+    def bare_target(i):
+        """Painted face i's bare albedo for the removal head: its own bare run's, or with
+        ``removal_target = "photo"`` B* over the texels the photo shows (weighted by the
+        visibility) and the bare run's over the rest (the completion's)."""
+        run = prepared[bare_of[examples[i].face]].albedo
+        photo_bare = examples[i].photo_bare
+        if settings.removal_target == "bare_run" or photo_bare is None:
+            return run
+        seen = prepared[i].visibility.clamp(0, 1)[None]
+        return seen * _area(photo_bare, size) + (1 - seen) * run
+
     no_change = torch.zeros(3, size, size, device=device)
-    # each painted face's change to its own bare run, once (the moved examples' differ per draw)
-    removals = {
-        i: removal(prepared[i].albedo, prepared[bare_of[examples[i].face]].albedo) for i in painted
-    }
+    # each painted face's bare albedo and removal target, once (the moved examples' differ per
+    # draw)
+    bare_albedos = {i: bare_target(i) for i in painted}
+    removals = {i: removal(prepared[i].albedo, bare_albedos[i]) for i in painted}
+
+    def log_ratio(a, b):
+        return (torch.log(a.clamp(min=1e-3)) - torch.log(b.clamp(min=1e-3))).to(device)
 
     def draw():
         kind = rng.random()
@@ -154,12 +168,16 @@ def train_coverage(
         keep = torch.as_tensor(rng.random(len(PRODUCTS)) < settings.keep_product, device=device)
         target = targets[i] * keep[:, None, None]
         reach = F.max_pool2d((target.amax(0) > 0.01).float()[None, None], 5, 1, 2)[0, 0]
-        source, source_bare, onto = prepared[i], prepared[bare_of[examples[i].face]], prepared[j]
-        change = (
-            torch.log(source.albedo.clamp(min=1e-3)) - torch.log(source_bare.albedo.clamp(min=1e-3))
-        ).to(device) * reach
-        moved = (onto.albedo.to(device) * torch.exp(change)).clamp(0, 1)
-        return inputs(moved, onto.field, onto.visibility), target, removal(moved, onto.albedo)
+        source, run, onto = prepared[i], prepared[bare_of[examples[i].face]], prepared[j]
+        # the change the decomposition made to face i's albedo, moved onto face j; the bare skin
+        # to reach there is face j's, times face i's ratio of its B* to its bare run (none with
+        # removal_target "bare_run")
+        moved = onto.albedo.to(device) * torch.exp(log_ratio(source.albedo, run.albedo) * reach)
+        moved = moved.clamp(0, 1)
+        goal = onto.albedo.to(device)
+        if bare_albedos[i] is not run.albedo:
+            goal = (goal * torch.exp(log_ratio(bare_albedos[i], run.albedo) * reach)).clamp(0, 1)
+        return inputs(moved, onto.field, onto.visibility), target, removal(moved, goal)
 
     net = CoverageNet(4 + static.shape[0], settings.width).to(device)
     products = allowed.amax(0) * face  # where the removal head is trained

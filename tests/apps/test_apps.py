@@ -360,3 +360,44 @@ def _erode(mask, r):
     from scipy.ndimage import binary_erosion
 
     return binary_erosion(mask, iterations=r)
+
+
+def test_the_photo_bare_albedo_gives_back_the_unpainted_photo_through_removal(runs):
+    """Known answer for the removal head's training target B* = D + map(I - I') / S: composited
+    as ``edit --sigma 1`` composites B, it turns the photo I' into I on the face (up to the
+    resampling to UV and back), and it is D itself, to the last bit, where I = I'."""
+    from mkdata.evaluation.painted_looks import photo_bare_albedo
+    from mkdata.render.composite import composite_edit
+
+    portrait = load_portrait(runs["hopper"])
+    photo = portrait.image.linear
+    inner = _inner_face(portrait, margin=12)
+    ys, xs = np.nonzero(inner)
+    cy, cx, r = ys.mean(), xs.mean(), 0.25 * (ys.max() - ys.min())
+    yy, xx = np.mgrid[: photo.shape[0], : photo.shape[1]]
+    blob = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * (r / 2) ** 2))
+    blob[blob < 1e-3] = 0  # a change with a support: a painted layer has one
+    unpainted = np.clip(photo + blob[..., None] * np.array([0.06, 0.03, 0.02]), 0, 1)
+    unpainted = unpainted.astype(photo.dtype)
+    bare = photo_bare_albedo(portrait, unpainted, photo)
+    albedo = portrait.layer("albedo")
+    shading, specular = portrait.layer("diffuse_shading"), portrait.layer("specular")
+    image = (
+        composite_edit(
+            portrait.photo(), bare * shading + specular, albedo * shading + specular, portrait.view
+        )
+        .image.permute(1, 2, 0)
+        .numpy()
+    )
+    changed = inner & (blob > 0)
+    nothing = np.sqrt(((photo[changed] - unpainted[changed]) ** 2).mean())
+    removed = np.sqrt(((image[changed] - unpainted[changed]) ** 2).mean())
+    assert removed < 0.25 * nothing, (removed, nothing)
+    # far from the change, B* is D and the photo keeps its pixels
+    untouched = inner & ~_dilate(blob > 0, 6)
+    assert np.array_equal(image[untouched], photo[untouched])
+    from mkdata.evaluation.painted_looks import uv_map
+
+    unchanged = uv_map(portrait, blob) == 0
+    assert unchanged.float().mean() > 0.5
+    assert torch.equal(bare[:, unchanged], albedo[:, unchanged])

@@ -364,8 +364,14 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     assert result.exit_code == 2 and "lips must be one of agree, prior, network" in result.output
     result = CliRunner().invoke(app, [*args, "--bare", "subspace", "--work", str(tmp_path / "w")])
     assert result.exit_code == 2 and "bare must be one of mean, network, prior" in result.output
+    bad = [*args, "--removal-target", "render", "--work", str(tmp_path / "w")]
+    result = CliRunner().invoke(app, bad)
+    assert (
+        result.exit_code == 2 and "removal_target must be one of photo, bare_run" in result.output
+    )
     assert not (tmp_path / "w").exists()
     assert CoverageExtractor(ckpt).settings.bare == "mean"  # the default, with its removal head
+    assert CoverageExtractor(ckpt).settings.removal_target == "photo"
     # one face: fewer than five bare faces keep the shipped natural colours, as the file says
     assert CoverageExtractor(ckpt).about["natural_colours"].startswith("the shipped ones")
     # two painters on the same faces: the bare run and the wide look are reused, the evaluation's
@@ -446,3 +452,39 @@ def test_several_collections_train_one_network_with_their_faces_kept_apart(
     assert calls == [("mt", tmp_path / "work")] and examples[0].face == "f1"
     with pytest.raises(MkdataError, match="folder given twice"):
         painted_looks.collection_examples([a, tmp_path / "." / "mt"], tmp_path, [], config=None)
+
+
+def test_the_removal_head_learns_the_target_it_is_told(raster):
+    """With ``removal_target = "photo"`` the head reaches each painted face's B* (here a skin
+    darker than its bare run under the cheeks, as when a run puts the makeup's shade into its
+    shading), with ``"bare_run"`` the bare run's albedo; old checkpoints say ``bare_run``."""
+    from tests.threads import held_threads
+
+    cheeks = raster.masks["cheeks"] & raster.covered
+    faces = []
+    for e in _faces(raster, range(4)):
+        photo_bare = None
+        if e.painted:
+            bare = next(b.albedo for b in faces if b.face == e.face and not b.painted)
+            photo_bare = bare * (1 - 0.3 * cheeks.float())
+        faces.append(replace(e, photo_bare=photo_bare))
+    errors = {}
+    for target in ("photo", "bare_run"):
+        with held_threads(1):
+            state = train_coverage(faces, raster, replace(SMALL, removal_target=target))
+        extractor = CoverageExtractor(state, bare="network")
+        assert extractor.settings.removal_target == target
+        for e in faces[1:4:2]:
+            made = extractor.extract(e.albedo, raster, e.visibility)
+            bare = next(b.albedo for b in faces if b.face == e.face and not b.painted)
+            errors[target] = errors.get(target, []) + [
+                float((made.bare - goal)[:, cheeks].abs().mean()) for goal in (e.photo_bare, bare)
+            ]
+    to_photo, to_run = errors["photo"][0::2], errors["photo"][1::2]
+    assert all(a < 0.5 * b for a, b in zip(to_photo, to_run)), errors
+    to_photo, to_run = errors["bare_run"][0::2], errors["bare_run"][1::2]
+    assert all(b < 0.5 * a for a, b in zip(to_photo, to_run)), errors
+    older = dict(
+        state, settings={k: v for k, v in state["settings"].items() if k != "removal_target"}
+    )
+    assert CoverageExtractor(older).settings.removal_target == "bare_run"
