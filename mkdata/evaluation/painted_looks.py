@@ -2,7 +2,8 @@
 
 For every bare portrait of a folder, the bare photo and ``looks`` painted versions of it go through
 the real ``mkdata run`` path; each run's refined albedo, with the painted opacity of each product
-mapped into its UV space, is a :class:`~mkdata.makeup.coverage.CoverageExample`. Two painters
+mapped into its UV space and, for a painted face, B* (:func:`photo_bare_albedo`, the removal
+head's target), is a :class:`~mkdata.makeup.coverage.CoverageExample`. Two painters
 (both image space, the photo's own shading): ``wide`` (:mod:`mkdata.evaluation.training_looks`,
 the default: drawn shapes, colours and opacities far wider than the evaluation's, with eyeliner)
 and ``eval`` (the looks ``mkdata eval removal`` paints, :mod:`mkdata.evaluation.removal`). The
