@@ -175,7 +175,7 @@ def train_coverage(
         moved = onto.albedo.to(device) * torch.exp(log_ratio(source.albedo, run.albedo) * reach)
         moved = moved.clamp(0, 1)
         goal = onto.albedo.to(device)
-        if bare_albedos[i] is not run.albedo:
+        if settings.removal_target == "photo" and examples[i].photo_bare is not None:
             goal = (goal * torch.exp(log_ratio(bare_albedos[i], run.albedo) * reach)).clamp(0, 1)
         return inputs(moved, onto.field, onto.visibility), target, removal(moved, goal)
 
