@@ -68,7 +68,8 @@ def _learned(raster, device: str):
 
 def _coverages(raster, device: str):
     """Coverage extractors of a one-step checkpoint, without and with its bare-skin subspace."""
-    from mkdata.makeup.coverage import CoverageExample, CoverageExtractor, CoverageSettings
+    from mkdata.makeup.coverage import CoverageExtractor, CoverageSettings
+    from mkdata.makeup.coverage_training import CoverageExample
     from mkdata.makeup.coverage_training import train_coverage as train
     from mkdata.makeup.synthetic import apply_makeup, sample_spec
     from mkdata.synthetic import skin_albedo

@@ -59,8 +59,7 @@ def _subspace_from(folders: list[Path], uv_layout: str):
     import torch
 
     from mkdata.apps.portrait import load_portrait
-    from mkdata.makeup.coverage import CoverageExample
-    from mkdata.makeup.coverage_training import _bare_subspace_of
+    from mkdata.makeup.coverage_training import CoverageExample, _bare_subspace_of
 
     examples = []
     runs = [run for cases in folders for run in sorted(cases.glob("*-bare"))]

@@ -3,7 +3,7 @@
 For every bare portrait of a folder, the bare photo and ``looks`` painted versions of it go through
 the real ``mkdata run`` path; each run's refined albedo, with the painted opacity of each product
 mapped into its UV space and, for a painted face, B* (:func:`photo_bare_albedo`, the removal
-head's target), is a :class:`~mkdata.makeup.coverage.CoverageExample`. Two painters
+head's target), is a :class:`~mkdata.makeup.coverage_training.CoverageExample`. Two painters
 (both image space, the photo's own shading): ``wide`` (:mod:`mkdata.evaluation.training_looks`,
 the default: drawn shapes, colours and opacities far wider than the evaluation's, with eyeliner)
 and ``eval`` (the looks ``mkdata eval removal`` paints, :mod:`mkdata.evaluation.removal`). The
@@ -32,7 +32,7 @@ from mkdata.evaluation.removal import (
 )
 from mkdata.evaluation.training_looks import paint_training_case
 from mkdata.makeup.coverage import PRODUCTS as COVERAGE_PRODUCTS
-from mkdata.makeup.coverage import CoverageExample
+from mkdata.makeup.coverage_training import CoverageExample
 
 PAINTERS = ("wide", "eval")
 

@@ -125,8 +125,8 @@ class CoverageSettings:
         bare: where the bare skin B under the products comes from: ``"prior"`` (the skin tone
             and natural colours, or the subspace over :data:`SUBSPACE_REGIONS`, with each
             region's least-squares makeup colour and the exact blend), ``"network"`` (the removal
-            head: the log change from the made-up albedo to the bare one, learned from the bare
-            run of each painted face) or ``"mean"`` (the mean of the two). Checkpoints without
+            head: the log change from the made-up albedo to the bare one, learned as
+            ``removal_target`` says) or ``"mean"`` (the mean of the two). Checkpoints without
             the head keep ``"prior"``. The head is trained either way.
         removal_weight: weight of the removal head's L1 loss beside the coverage's.
         removal_target: what the head learns to reach on a painted face: ``"photo"`` (B*, the
@@ -162,31 +162,6 @@ class CoverageSettings:
                 f"removal_target must be one of {', '.join(REMOVAL_TARGETS)}, "
                 f"got {self.removal_target!r}"
             )
-
-
-@dataclass(frozen=True)
-class CoverageExample:
-    """One training albedo of a face, in the UV space of ``raster`` (size N).
-
-    Attributes:
-        albedo: (3, N, N) refined albedo D of ``mkdata run``.
-        visibility: (N, N) the run's visibility.
-        coverage: (3, N, N) painted opacity per product (:data:`PRODUCTS`) mapped into UV; zeros
-            for a bare face.
-        face: name of the face (the bare portrait); examples of one face share it.
-        painted: False for the bare face itself.
-        photo_bare: for a painted face, (3, N, N) B*, the albedo that under this run's own
-            shading and specular reproduces the unpainted photo over the texels it shows
-            (:func:`~mkdata.evaluation.painted_looks.photo_bare_albedo`); the removal head's
-            target with ``removal_target = "photo"``. None: the face's bare run is the target.
-    """
-
-    albedo: torch.Tensor
-    visibility: torch.Tensor
-    coverage: torch.Tensor
-    face: str
-    painted: bool
-    photo_bare: torch.Tensor | None = None
 
 
 class _Block(nn.Sequential):
@@ -498,7 +473,6 @@ class CoverageExtractor:
 
 __all__ = [
     "BARE_SOURCES",
-    "CoverageExample",
     "CoverageExtractor",
     "CoverageNet",
     "CoverageSettings",

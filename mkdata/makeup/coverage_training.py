@@ -4,7 +4,7 @@ and the bare-skin subspace of its own bare training faces."""
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
@@ -18,7 +18,6 @@ from mkdata.makeup.coverage import (
     REMOVAL_EPS,
     SUBSPACE_COMPONENTS,
     SUBSPACE_REGIONS,
-    CoverageExample,
     CoverageNet,
     CoverageSettings,
     _area,
@@ -31,6 +30,31 @@ from mkdata.makeup.natural_colours import NaturalColours
 from mkdata.makeup.prior_extractor import PriorExtractor
 from mkdata.runtime import rebalance
 from mkdata.uv.layout import UVRaster
+
+
+@dataclass(frozen=True)
+class CoverageExample:
+    """One training albedo of a face, in the UV space of ``raster`` (size N).
+
+    Attributes:
+        albedo: (3, N, N) refined albedo D of ``mkdata run``.
+        visibility: (N, N) the run's visibility.
+        coverage: (3, N, N) painted opacity per product (:data:`PRODUCTS`) mapped into UV; zeros
+            for a bare face.
+        face: name of the face (the bare portrait); examples of one face share it.
+        painted: False for the bare face itself.
+        photo_bare: for a painted face, (3, N, N) B*, the albedo that under this run's own
+            shading and specular reproduces the unpainted photo over the texels it shows
+            (:func:`~mkdata.evaluation.painted_looks.photo_bare_albedo`); the removal head's
+            target with ``removal_target = "photo"``. None: the face's bare run is the target.
+    """
+
+    albedo: torch.Tensor
+    visibility: torch.Tensor
+    coverage: torch.Tensor
+    face: str
+    painted: bool
+    photo_bare: torch.Tensor | None = None
 
 
 def _state(
@@ -97,8 +121,9 @@ def train_coverage(
 ) -> dict:
     """Train :class:`CoverageNet` on ``examples`` (all in the UV space of ``raster``): its
     coverage (L1 against the painted opacity over the face) and its removal head (L1 against the
-    log change to each painted face's own bare run over the products' grown regions, weighted by
-    ``settings.removal_weight``; ``final_loss`` is their sum). Returns the checkpoint state
+    log change to each painted face's bare skin, as ``settings.removal_target`` says, over the
+    products' grown regions, weighted by ``settings.removal_weight``; ``final_loss`` is their
+    sum). Returns the checkpoint state
     (:func:`save_coverage` writes it). ``about`` is stored as it is (what the
     examples were made from); ``progress(step, steps, loss)`` is called every step."""
     faces = {e.face for e in examples}
@@ -153,6 +178,15 @@ def train_coverage(
     def log_ratio(a, b):
         return (torch.log(a.clamp(min=1e-3)) - torch.log(b.clamp(min=1e-3))).to(device)
 
+    # what a moved example takes from painted face i, once: the change the decomposition made to
+    # its albedo, and with removal_target "photo" the ratio of its B* to its bare run
+    moved_changes, bare_shifts = {}, {}
+    for i in painted:
+        run = prepared[bare_of[examples[i].face]].albedo
+        moved_changes[i] = log_ratio(prepared[i].albedo, run)
+        if settings.removal_target == "photo" and examples[i].photo_bare is not None:
+            bare_shifts[i] = log_ratio(bare_albedos[i], run)
+
     def draw():
         kind = rng.random()
         if kind < settings.bare_share or not painted:
@@ -168,15 +202,13 @@ def train_coverage(
         keep = torch.as_tensor(rng.random(len(PRODUCTS)) < settings.keep_product, device=device)
         target = targets[i] * keep[:, None, None]
         reach = F.max_pool2d((target.amax(0) > 0.01).float()[None, None], 5, 1, 2)[0, 0]
-        source, run, onto = prepared[i], prepared[bare_of[examples[i].face]], prepared[j]
-        # the change the decomposition made to face i's albedo, moved onto face j; the bare skin
-        # to reach there is face j's, times face i's ratio of its B* to its bare run (none with
-        # removal_target "bare_run")
-        moved = onto.albedo.to(device) * torch.exp(log_ratio(source.albedo, run.albedo) * reach)
-        moved = moved.clamp(0, 1)
+        onto = prepared[j]
+        # face i's change moved onto face j; the bare skin to reach there is face j's, times face
+        # i's ratio of its B* to its bare run (none with removal_target "bare_run")
+        moved = (onto.albedo.to(device) * torch.exp(moved_changes[i] * reach)).clamp(0, 1)
         goal = onto.albedo.to(device)
-        if settings.removal_target == "photo" and examples[i].photo_bare is not None:
-            goal = (goal * torch.exp(log_ratio(bare_albedos[i], run.albedo) * reach)).clamp(0, 1)
+        if i in bare_shifts:
+            goal = (goal * torch.exp(bare_shifts[i] * reach)).clamp(0, 1)
         return inputs(moved, onto.field, onto.visibility), target, removal(moved, goal)
 
     net = CoverageNet(4 + static.shape[0], settings.width).to(device)
@@ -220,4 +252,4 @@ def train_coverage(
     return _state(net.cpu(), settings, raster.layout.name, info, natural, subspace)
 
 
-__all__ = ["MIN_NATURAL_FACES", "train_coverage"]
+__all__ = ["MIN_NATURAL_FACES", "CoverageExample", "train_coverage"]

@@ -16,11 +16,10 @@ from mkdata.errors import ConfigError, MkdataError
 from mkdata.io.checkpoints import save_checkpoint
 from mkdata.makeup.coverage import (
     PRODUCTS,
-    CoverageExample,
     CoverageExtractor,
     CoverageSettings,
 )
-from mkdata.makeup.coverage_training import train_coverage
+from mkdata.makeup.coverage_training import CoverageExample, train_coverage
 from mkdata.render.filters import gaussian_blur2d
 from mkdata.synthetic import skin_albedo
 from mkdata.uv.layout import rasterize_layout
