@@ -30,6 +30,15 @@ photos. Per collection this reports, over the painted lipstick pixels (opacity >
   (:func:`mkdata.evaluation.painted_looks.photo_bare_albedo`: the albedo that under the painted
   run's own shading and specular gives back the unpainted photo): what is left is what the
   resampling to UV and back, the texels' clamping to [0, 1] and the coverage-free texels lose;
+- the same, ``photo_known_at_network_size_ratio``, with B*'s change seen as the removal head sees
+  it: its log change from D, log(B* + eps) - log(D + eps), area-resampled to the coverage
+  network's size (:attr:`~mkdata.makeup.coverage.CoverageSettings.uv_size`), back by bilinear
+  interpolation and kept to the grown product regions, as the head's output is applied: what a
+  head that predicted B* exactly would still leave;
+- with the report's extractor a coverage checkpoint (when its file is there), ``head_correlation``:
+  the Pearson correlation, over the grown product regions, of the removal head's log change with
+  B*'s, and ``head_ratio``: the removal with B = D times the head's change (its bare skin
+  alone, without the coverage's blend): how much of B* the head finds on these faces;
 - the lip test's Mahalanobis distance (the default extractor's decision) on the unpainted and the
   painted faces: how far the two overlap;
 - the natural lip colour of the unpainted faces, mean over faces of the lips' median
@@ -85,12 +94,30 @@ def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> 
     return out
 
 
-def _known_bare_ratios(portrait, bare_run, opacities, painted, bare) -> tuple[dict, ...]:
+def _at_network_size(change, raster):
+    """(3, N, N) log change as the removal head gives it: area-resampled to the network's size,
+    back by bilinear interpolation, zero outside the grown product regions."""
+    import torch.nn.functional as F
+
+    from mkdata.makeup.coverage import CoverageSettings, allowed_regions
+
+    n, size = change.shape[-1], CoverageSettings().uv_size
+    small = F.interpolate(change[None], size=(size, size), mode="area")
+    back = F.interpolate(small, size=(n, n), mode="bilinear", align_corners=False)[0]
+    return back * allowed_regions(raster, n).amax(0)
+
+
+def _known_bare_ratios(portrait, bare_run, opacities, painted, bare, head=None) -> tuple:
     """Against doing nothing, per product region and over every painted pixel (``painted``), the
-    RMSE of ``edit --sigma 1`` with the unpainted run's albedo as B, and of the photo with the
+    RMSE of ``edit --sigma 1`` with the unpainted run's albedo as B, of the photo with the
     change from the painted run's reconstruction to the unpainted run's (its albedo, shading and
-    specular) added."""
+    specular) added, with B*, with B*'s change at the network's size and (``head``: a
+    :class:`~mkdata.makeup.coverage.CoverageExtractor`) with the removal head's bare skin; and
+    the correlation of the head's change with B*'s (None without ``head``)."""
+    import torch
+
     from mkdata.evaluation.removal import PAINTED, PRODUCT_REGION
+    from mkdata.makeup.coverage import REMOVAL_EPS, allowed_regions
 
     def texture(albedo, run):
         return albedo * run.layer("diffuse_shading") + run.layer("specular")
@@ -106,19 +133,40 @@ def _known_bare_ratios(portrait, bare_run, opacities, painted, bare) -> tuple[di
     )
     from mkdata.evaluation.painted_looks import photo_bare_albedo
 
-    photo_known, _ = portrait.composite(
-        texture(photo_bare_albedo(portrait, bare, painted), portrait), painted_texture, "delta"
+    photo_bare = photo_bare_albedo(portrait, bare, painted)
+    photo_known, _ = portrait.composite(texture(photo_bare, portrait), painted_texture, "delta")
+    albedo = portrait.layer("albedo")
+
+    def changed(change):
+        return ((albedo + REMOVAL_EPS) * torch.exp(change) - REMOVAL_EPS).clamp(0, 1)
+
+    star_change = torch.log(photo_bare + REMOVAL_EPS) - torch.log(albedo + REMOVAL_EPS)
+    network_size, _ = portrait.composite(
+        texture(changed(_at_network_size(star_change, portrait.raster)), portrait),
+        painted_texture,
+        "delta",
     )
+    edits = [albedo_known, texture_known, photo_known, network_size]
+    correlation = None
+    if head is not None:
+        _, change = head.predict(albedo, portrait.raster, portrait.layer("visibility")[0])
+        head_known, _ = portrait.composite(
+            texture(changed(change), portrait), painted_texture, "delta"
+        )
+        edits.append(head_known)
+        grown = allowed_regions(portrait.raster, albedo.shape[-1]).amax(0) > 0
+        pair = torch.stack([change[:, grown].flatten(), star_change[:, grown].flatten()])
+        correlation = float(torch.corrcoef(pair)[0, 1])
     total = np.maximum.reduce(list(opacities.values()))
-    ratios = ({}, {}, {})
+    ratios = tuple({} for _ in edits)
     for region, sel in [
         *((PRODUCT_REGION[n], o > PAINTED) for n, o in opacities.items()),
         ("painted", total > PAINTED),
     ]:
         if sel.any():
-            for out, edited in zip(ratios, (albedo_known, texture_known, photo_known)):
+            for out, edited in zip(ratios, edits):
                 out[region] = _ratio_to_nothing(edited, painted, bare, sel)
-    return ratios
+    return (*ratios, *(() if head is not None else ({},)), correlation)
 
 
 def collection_bounds(eval_json: Path, detector) -> dict:
@@ -132,6 +180,14 @@ def collection_bounds(eval_json: Path, detector) -> dict:
     report = json.loads(eval_json.read_text())
     work = _cases_folder(eval_json, report)
     extractor = PriorExtractor()
+    head = None
+    checkpoint = Path(str(report.get("extractor", "")))
+    if checkpoint.suffix == ".pt" and checkpoint.is_file():
+        from mkdata.makeup.coverage import CoverageExtractor
+
+        head = CoverageExtractor(checkpoint)
+        if head.net.removal_out is None:
+            head = None
     rows = []
     for case in report["cases"]:
         stem = Path(case["source_path"]).stem
@@ -159,8 +215,8 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         found_opacity = _found_opacity_bounds(portrait, look, opacities, painted, bare, shading)
 
         bare_run = load_portrait(bare_dir, require_makeup=False)
-        bare_known, texture_known, photo_known = _known_bare_ratios(
-            portrait, bare_run, opacities, painted, bare
+        bare_known, texture_known, photo_known, network_size, head_known, correlation = (
+            _known_bare_ratios(portrait, bare_run, opacities, painted, bare, head)
         )
         distances = {}
         for name, run in (("bare", bare_run), ("painted", portrait)):
@@ -183,6 +239,9 @@ def collection_bounds(eval_json: Path, detector) -> dict:
                 "bare_known_ratio": bare_known,
                 "bare_texture_known_ratio": texture_known,
                 "photo_known_ratio": photo_known,
+                "photo_known_at_network_size_ratio": network_size,
+                "head_ratio": head_known,
+                "head_correlation": correlation,
                 "painted_removal_ratio": case.get("painted_rmse_ratio"),
                 "lip_distance_bare": distances["bare"],
                 "lip_distance_painted": distances["painted"],
@@ -222,8 +281,20 @@ def collection_bounds(eval_json: Path, detector) -> dict:
                 for region in (*PRODUCT_REGION.values(), "painted")
                 if any(region in r[key] for r in rows)
             }
-            for key in ("bare_known_ratio", "bare_texture_known_ratio", "photo_known_ratio")
+            for key in (
+                "bare_known_ratio",
+                "bare_texture_known_ratio",
+                "photo_known_ratio",
+                "photo_known_at_network_size_ratio",
+                "head_ratio",
+            )
         },
+        "head_correlation": (
+            statistics.median(r["head_correlation"] for r in rows)
+            if head is not None and rows
+            else None
+        ),
+        "head": str(checkpoint) if head is not None else None,
         "removal_ratio": {
             region: statistics.median(
                 r[f"{region}_removal_ratio"] for r in rows if f"{region}_removal_ratio" in r
@@ -296,6 +367,16 @@ def main() -> int:
             "  with B* as B (the removal head's target): "
             + ", ".join(f"{k} {v:.2f}" for k, v in c["photo_known_ratio"].items())
         )
+        print(
+            "  with B*'s change at the coverage network's size: "
+            + ", ".join(f"{k} {v:.2f}" for k, v in c["photo_known_at_network_size_ratio"].items())
+        )
+        if c["head"] is not None:
+            print(
+                f"  the removal head of {c['head']}: its change's correlation with B*'s "
+                f"{c['head_correlation']:.2f}; removal with its bare skin alone: "
+                + ", ".join(f"{k} {v:.2f}" for k, v in c["head_ratio"].items())
+            )
     print(f"wrote {args.out}")
     return 0
 
