@@ -3,11 +3,12 @@ that one trained network is measured with each source of the lips' coverage with
 again.
 
 Usage: python benchmarks/coverage_variant.py COVERAGE.pt [--lips network] [--bare prior]
-       [--subspace-from CASES] -o VARIANT.pt
+       [--eyes union] [--subspace-from CASES] -o VARIANT.pt
 
 ``--lips``: ``agree`` (the default of ``mkdata train coverage``), ``prior`` or ``network`` (see
 :class:`mkdata.makeup.coverage.CoverageSettings`). ``--bare``: ``mean`` (the default of
-checkpoints with a removal head), ``network`` (the head alone) or ``prior``. ``--subspace-from
+checkpoints with a removal head), ``network`` (the head alone) or ``prior``. ``--eyes``:
+``network`` (the default) or ``union`` (with the prior's eye test). ``--subspace-from
 CASES``: give a checkpoint trained before checkpoints carried a bare-skin subspace the one
 ``mkdata train coverage`` fits now, from the bare runs (``NAME-bare/``) of its training work
 folder: the same faces, the same fit; several folders for a checkpoint trained on several
@@ -26,6 +27,7 @@ def main() -> int:
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--lips", default=None)
     parser.add_argument("--bare", default=None)
+    parser.add_argument("--eyes", default=None)
     parser.add_argument("--subspace-from", type=Path, nargs="+", default=None)
     parser.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args()
@@ -33,11 +35,14 @@ def main() -> int:
     from mkdata.makeup.coverage import CoverageExtractor
 
     state = read_checkpoint(args.checkpoint, what="coverage checkpoint")
-    CoverageExtractor(state, lips=args.lips, bare=args.bare)  # refuses what it cannot run
+    # refuses what it cannot run
+    CoverageExtractor(state, lips=args.lips, bare=args.bare, eyes=args.eyes)
     if args.lips is not None:
         state["settings"] = {**state["settings"], "lips": args.lips}
     if args.bare is not None:
         state["settings"] = {**state["settings"], "bare": args.bare}
+    if args.eyes is not None:
+        state["settings"] = {**state["settings"], "eyes": args.eyes}
     if args.subspace_from is not None:
         subspace = _subspace_from(args.subspace_from, str(state["uv_layout"]))
         state["bare_subspace"] = subspace.to_dict()
@@ -49,6 +54,7 @@ def main() -> int:
     variant = CoverageExtractor(args.out)  # it reads back
     print(
         f"{args.out}: {args.checkpoint.name} with lips {state['settings'].get('lips')!r}, "
+        f"eyes {variant.settings.eyes!r}, "
         f"bare skin from {variant.settings.bare!r}, "
         f"bare-skin subspace: {state.get('about', {}).get('bare_subspace', 'none')}"
     )

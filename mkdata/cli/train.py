@@ -181,6 +181,13 @@ def train_coverage_command(
         "lipstick, and where it sees some, the larger of it and the prior extractor's whole-lip "
         "test), prior (the whole-lip test alone) or network (the network alone)",
     ),
+    eyes: str = typer.Option(
+        "network",
+        "--eyes",
+        help="where the checkpoint's extractor takes the eye surrounds from: network (the "
+        "network's eyeshadow) or union (texel by texel the larger of it and the prior "
+        "extractor's eye test: more real eyeshadow found, a little more false makeup)",
+    ),
     bare: str = typer.Option(
         "mean",
         "--bare",
@@ -219,7 +226,7 @@ def train_coverage_command(
         painters = parse_painters(painter, looks, seed)
         # bad settings fail here, before any run
         settings = CoverageSettings(
-            steps=steps, lips=lips, bare=bare, removal_target=removal_target
+            steps=steps, lips=lips, eyes=eyes, bare=bare, removal_target=removal_target
         )
         if output.is_dir():
             raise MkdataError("is a folder, give a file name", output)

@@ -25,9 +25,11 @@ was painted (two runs of one face differ there by their noise). The prior extrac
 the skin beneath from the skin around it.
 
 :class:`CoverageExtractor` uses the network for the coverage over the eye surrounds and cheeks
-and the default extractor elsewhere (brows, foundation). Over the lips it takes, by default
-(``CoverageSettings.lips = "agree"``), the network's lipstick and, where that reaches
-:data:`LIP_AGREEMENT` over the lips, the larger of it and the default extractor's whole-lip test:
+(over the eye surrounds, with ``CoverageSettings.eyes = "union"``, the larger of it and the
+default extractor's eye test) and the default extractor elsewhere (brows, foundation). Over
+the lips it takes, by default (``CoverageSettings.lips = "agree"``), the network's lipstick
+and, where that reaches :data:`LIP_AGREEMENT` over the lips, the larger of it and the default
+extractor's whole-lip test:
 the network finds light and nude lipsticks, the lip test the full coverage of dense real ones, and
 neither alone calls natural lips made up. The bare skin under the products has two estimates.
 The prior's: the makeup colour of each region is the least-squares colour of its residual
@@ -74,6 +76,8 @@ LAYOUT_CHANNELS = (
 )
 #: where :class:`CoverageExtractor` takes the lips' coverage from
 LIP_SOURCES = ("agree", "prior", "network")
+#: where :class:`CoverageExtractor` takes the eye surrounds' coverage from
+EYE_SOURCES = ("network", "union")
 #: with lips "agree": the network's mean lipstick coverage over the lips from which the whole-lip
 #: test of the prior extractor may add to it. It lies in the gap the training collections show:
 #: the mt-trained network gives mt-sample's 31 bare lips under 0.005 and their first painted looks
@@ -122,6 +126,10 @@ class CoverageSettings:
             :data:`LIP_AGREEMENT` the larger of it and the prior extractor's whole-lip test),
             ``"prior"`` (the whole-lip test alone, with the prior's lipstick colour) or
             ``"network"`` (the lipstick channel alone). The channel is trained either way.
+        eyes: where it takes the eye surrounds' coverage from: ``"network"`` (the eyeshadow
+            channel) or ``"union"`` (texel by texel the larger of it and the prior extractor's
+            eye test, which finds subtle real eyeshadows the network misses, at some cost in
+            false makeup and in the removal over the eyes; docs/extraction.md).
         bare: where the bare skin B under the products comes from: ``"prior"`` (the skin tone
             and natural colours, or the subspace over :data:`SUBSPACE_REGIONS`, with each
             region's least-squares makeup colour and the exact blend), ``"network"`` (the removal
@@ -148,6 +156,7 @@ class CoverageSettings:
     keep_product: float = 0.6
     seed: int = 0
     lips: str = "agree"
+    eyes: str = "network"
     bare: str = "mean"
     removal_weight: float = 1.0
     removal_target: str = "photo"
@@ -155,6 +164,8 @@ class CoverageSettings:
     def __post_init__(self) -> None:  # also on dataclasses.replace
         if self.lips not in LIP_SOURCES:
             raise ConfigError(f"lips must be one of {', '.join(LIP_SOURCES)}, got {self.lips!r}")
+        if self.eyes not in EYE_SOURCES:
+            raise ConfigError(f"eyes must be one of {', '.join(EYE_SOURCES)}, got {self.eyes!r}")
         if self.bare not in BARE_SOURCES:
             raise ConfigError(f"bare must be one of {', '.join(BARE_SOURCES)}, got {self.bare!r}")
         if self.removal_target not in REMOVAL_TARGETS:
@@ -282,6 +293,7 @@ class CoverageExtractor:
         name: str | None = None,
         lips: str | None = None,
         bare: str | None = None,
+        eyes: str | None = None,
     ) -> None:
         state = (
             checkpoint
@@ -315,6 +327,8 @@ class CoverageExtractor:
             ) from None
         if lips is not None:
             self.settings = replace(self.settings, lips=lips)
+        if eyes is not None:
+            self.settings = replace(self.settings, eyes=eyes)
         if bare is not None:
             if bare != "prior" and not has_head:
                 raise ConfigError(
@@ -422,6 +436,12 @@ class CoverageExtractor:
             if float(learned[0][lips].mean()) >= LIP_AGREEMENT:
                 learned = learned.clone()
                 learned[0] = torch.maximum(learned[0], (1 - base.alpha[0]) * lips)
+        if self.settings.eyes == "union":
+            # the prior's eye test, texel by texel, where it finds more than the network
+            learned = learned.clone()
+            eyes = masks["eye_surrounds"]
+            k = PRODUCTS.index("eyeshadow")
+            learned[k] = torch.maximum(learned[k], (1 - base.alpha[0]) * eyes)
         # B_p: the skin tone times the natural colours, over SUBSPACE_REGIONS the projection
         colour_prior = self.subspace_prior or self.prior
         prior, _ = colour_prior.bare_prior(albedo, raster, exclude=learned.amax(0))

@@ -284,6 +284,40 @@ def test_the_lips_come_from_the_prior_or_the_network_as_the_checkpoint_says(rast
         CoverageSettings(lips="")
 
 
+def test_the_eye_surrounds_take_the_prior_s_eye_test_too_with_eyes_union(raster, trained):
+    """The blush-trained network sees no eyeshadow; with ``eyes = "union"`` the coverage over
+    the eye surrounds is texel by texel the larger of its and the prior's, the rest is as with
+    ``"network"``, and the blend stays exact."""
+    from mkdata.makeup.prior_extractor import PriorExtractor
+
+    bare = skin_albedo(raster, np.random.default_rng(310))
+    eyes = raster.masks["eye_surrounds"] & raster.covered
+    plum = torch.tensor([0.25, 0.08, 0.2])[:, None]
+    painted = bare.clone()
+    painted[:, eyes] = 0.4 * bare[:, eyes] + 0.6 * plum  # a dense plum eyeshadow
+    extractor = CoverageExtractor(trained)
+    # the prior's eye test, with the natural colours of the checkpoint's own bare faces
+    assert isinstance(extractor.prior, PriorExtractor)
+    prior = 1 - extractor.prior.extract(painted, raster).alpha[0]
+    assert float(prior[eyes].mean()) > 0.3  # it finds the eyeshadow
+    assert trained["settings"]["eyes"] == "network"  # the default
+    network = extractor.extract(painted, raster)
+    union = CoverageExtractor(trained, eyes="union").extract(painted, raster)
+    found = 1 - network.alpha[0]
+    assert float(found[eyes].mean()) < 0.5 * float(prior[eyes].mean())  # the network misses it
+    assert torch.allclose(1 - union.alpha[0, eyes], torch.maximum(found[eyes], prior[eyes]))
+    rest = raster.covered & ~raster.masks["eye_surrounds"]
+    assert torch.equal(union.alpha[0, rest], network.alpha[0, rest])
+    blend = union.alpha * union.bare + (1 - union.alpha) * union.makeup
+    assert torch.allclose(blend[:, raster.covered], painted[:, raster.covered], atol=1e-4)
+    # the bare skin under it moves towards the unpainted eyelids
+    assert float((union.bare - bare)[:, eyes].abs().mean()) < float(
+        (network.bare - bare)[:, eyes].abs().mean()
+    )
+    with pytest.raises(ConfigError, match="eyes must be one of"):
+        CoverageExtractor(trained, eyes="prior")
+
+
 def test_a_checkpoint_file_round_trips_and_bad_ones_are_one_line_errors(raster, trained, tmp_path):
     from mkdata.steps.extract import load_extractor
 
@@ -363,6 +397,8 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     assert result.exit_code == 2 and "lips must be one of agree, prior, network" in result.output
     result = CliRunner().invoke(app, [*args, "--bare", "subspace", "--work", str(tmp_path / "w")])
     assert result.exit_code == 2 and "bare must be one of mean, network, prior" in result.output
+    result = CliRunner().invoke(app, [*args, "--eyes", "prior", "--work", str(tmp_path / "w")])
+    assert result.exit_code == 2 and "eyes must be one of network, union" in result.output
     bad = [*args, "--removal-target", "render", "--work", str(tmp_path / "w")]
     result = CliRunner().invoke(app, bad)
     assert (
