@@ -32,7 +32,8 @@ photos. Per collection this reports, over the painted lipstick pixels (opacity >
   resampling to UV and back, the texels' clamping to [0, 1] and the coverage-free texels lose;
 - the same, ``photo_known_at_network_size_ratio``, with B*'s change seen as the removal head sees
   it: its log change from D, log(B* + eps) - log(D + eps), area-resampled to the coverage
-  network's size (:attr:`~mkdata.makeup.coverage.CoverageSettings.uv_size`), back by bilinear
+  network's size (the report's checkpoint's, else
+  :attr:`~mkdata.makeup.coverage.CoverageSettings.uv_size`), back by bilinear
   interpolation and kept to the grown product regions, as the head's output is applied: what a
   head that predicted B* exactly would still leave;
 - with the report's extractor a coverage checkpoint (when its file is there), ``head_correlation``:
@@ -94,14 +95,14 @@ def _found_opacity_bounds(portrait, look, opacities, painted, bare, shading) -> 
     return out
 
 
-def _at_network_size(change, raster):
-    """(3, N, N) log change as the removal head gives it: area-resampled to the network's size,
-    back by bilinear interpolation, zero outside the grown product regions."""
+def _at_network_size(change, raster, size: int):
+    """(3, N, N) log change as the removal head gives it: area-resampled to the network's
+    ``size``, back by bilinear interpolation, zero outside the grown product regions."""
     import torch.nn.functional as F
 
-    from mkdata.makeup.coverage import CoverageSettings, allowed_regions
+    from mkdata.makeup.coverage import allowed_regions
 
-    n, size = change.shape[-1], CoverageSettings().uv_size
+    n = change.shape[-1]
     small = F.interpolate(change[None], size=(size, size), mode="area")
     back = F.interpolate(small, size=(n, n), mode="bilinear", align_corners=False)[0]
     return back * allowed_regions(raster, n).amax(0)
@@ -117,7 +118,7 @@ def _known_bare_ratios(portrait, bare_run, opacities, painted, bare, head=None) 
     import torch
 
     from mkdata.evaluation.removal import PAINTED, PRODUCT_REGION
-    from mkdata.makeup.coverage import REMOVAL_EPS, allowed_regions
+    from mkdata.makeup.coverage import REMOVAL_EPS, CoverageSettings, allowed_regions
 
     def texture(albedo, run):
         return albedo * run.layer("diffuse_shading") + run.layer("specular")
@@ -141,8 +142,9 @@ def _known_bare_ratios(portrait, bare_run, opacities, painted, bare, head=None) 
         return ((albedo + REMOVAL_EPS) * torch.exp(change) - REMOVAL_EPS).clamp(0, 1)
 
     star_change = torch.log(photo_bare + REMOVAL_EPS) - torch.log(albedo + REMOVAL_EPS)
+    size = (head.settings if head is not None else CoverageSettings()).uv_size
     network_size, _ = portrait.composite(
-        texture(changed(_at_network_size(star_change, portrait.raster)), portrait),
+        texture(changed(_at_network_size(star_change, portrait.raster, size)), portrait),
         painted_texture,
         "delta",
     )
