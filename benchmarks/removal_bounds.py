@@ -3,8 +3,10 @@
 Usage: python benchmarks/removal_bounds.py EVAL.json [EVAL.json ...] [--out FILE.json]
 
 Each EVAL.json is the output of ``mkdata eval removal FOLDER -o EVAL.json``; its work folder
-(``EVAL-cases/`` beside it) holds the painted photos, the runs of the painted and of the unpainted
-photos. Per collection this reports, over the painted lipstick pixels (opacity > 0.02):
+(``EVAL-cases/`` beside it, or its ``--work``) holds the painted photos, the runs of the painted
+and of the unpainted photos. Each painted run is extracted again with the report's extractor
+(the folder keeps the layers of whichever extractor scored it last). Per collection this reports,
+over the painted lipstick pixels (opacity > 0.02):
 
 - ``lips_rmse_nothing`` and ``lips_rmse`` (what ``edit --sigma 1`` gives, from EVAL.json);
 - ``lips_rmse_known_opacity``: the painted photo un-blended with the **painted opacity known
@@ -181,15 +183,16 @@ def collection_bounds(eval_json: Path, detector) -> dict:
 
     report = json.loads(eval_json.read_text())
     work = _cases_folder(eval_json, report)
-    extractor = PriorExtractor()
-    head = None
-    checkpoint = Path(str(report.get("extractor", "")))
-    if checkpoint.suffix == ".pt" and checkpoint.is_file():
-        from mkdata.makeup.coverage import CoverageExtractor
+    from mkdata.makeup.coverage import CoverageExtractor
+    from mkdata.steps.extract import extract_albedo, load_extractor
 
-        head = CoverageExtractor(checkpoint)
-        if head.net.removal_out is None:
-            head = None
+    extractor = PriorExtractor()
+    # the report's extractor: its extraction is made again here, since a cases folder keeps the
+    # layers of whichever extractor scored it last (--work)
+    reported = load_extractor(str(report.get("extractor", "prior")))
+    head = reported if isinstance(reported, CoverageExtractor) else None
+    if head is not None and head.net.removal_out is None:
+        head = None
     rows = []
     for case in report["cases"]:
         stem = Path(case["source_path"]).stem
@@ -206,6 +209,13 @@ def collection_bounds(eval_json: Path, detector) -> dict:
         painted = load_image(work / f"{case['case']}.png").linear
         bare = image.linear
         portrait = load_portrait(run_dir)
+        made = extract_albedo(
+            portrait.layer("albedo"),
+            portrait.raster,
+            reported,
+            visibility=portrait.layer("visibility")[0],
+        )
+        portrait.layers.update(bare=made.bare, makeup=made.makeup, alpha=made.alpha)
         opacity = np.clip(opacities["lipstick"], 0, 0.97)[..., None]
         sel = opacity[..., 0] > 0.02
         predicted = portrait.render(
@@ -296,7 +306,7 @@ def collection_bounds(eval_json: Path, detector) -> dict:
             if head is not None and rows
             else None
         ),
-        "head": str(checkpoint) if head is not None else None,
+        "head": str(report.get("extractor")) if head is not None else None,
         "removal_ratio": {
             region: statistics.median(
                 r[f"{region}_removal_ratio"] for r in rows if f"{region}_removal_ratio" in r
