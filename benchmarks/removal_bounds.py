@@ -329,6 +329,10 @@ def collection_bounds(eval_json: Path, detector) -> dict:
     }
 
 
+def _ratios(ratios: dict) -> str:
+    return ", ".join(f"{k} {v:.2f}" for k, v in ratios.items())
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("evals", nargs="+", type=Path)
@@ -367,27 +371,24 @@ def main() -> int:
                 for region, ratio in c["found_opacity_ratio"].items()
             )
         )
-        print(
-            "  with the bare skin known (the unpainted run's albedo as B): "
-            + ", ".join(f"{k} {v:.2f}" for k, v in c["bare_known_ratio"].items())
-        )
-        print(
-            "  with its texture known (the unpainted run's albedo, shading and specular): "
-            + ", ".join(f"{k} {v:.2f}" for k, v in c["bare_texture_known_ratio"].items())
-        )
-        print(
-            "  with B* as B (the removal head's target): "
-            + ", ".join(f"{k} {v:.2f}" for k, v in c["photo_known_ratio"].items())
-        )
-        print(
-            "  with B*'s change at the coverage network's size: "
-            + ", ".join(f"{k} {v:.2f}" for k, v in c["photo_known_at_network_size_ratio"].items())
-        )
+        for key, what in (
+            ("bare_known_ratio", "with the bare skin known (the unpainted run's albedo as B)"),
+            (
+                "bare_texture_known_ratio",
+                "with its texture known (the unpainted run's albedo, shading and specular)",
+            ),
+            ("photo_known_ratio", "with B* as B (the removal head's target)"),
+            (
+                "photo_known_at_network_size_ratio",
+                "with B*'s change at the coverage network's size",
+            ),
+        ):
+            print(f"  {what}: {_ratios(c[key])}")
         if c["head"] is not None:
             print(
                 f"  the removal head of {c['head']}: its change's correlation with B*'s "
                 f"{c['head_correlation']:.2f}; removal with its bare skin alone: "
-                + ", ".join(f"{k} {v:.2f}" for k, v in c["head_ratio"].items())
+                + _ratios(c["head_ratio"])
             )
     print(f"wrote {args.out}")
     return 0

@@ -64,17 +64,17 @@ def parse_painters(specs: list[str], looks: int, seed: int) -> list[tuple[str, i
 
 
 def uv_map(portrait, image_map: np.ndarray) -> torch.Tensor:
-    """An (H, W) map of the photo sampled at every texel of ``portrait``'s UV raster -> (N, N)
-    (bilinear; 0 off the face and outside the photo)."""
+    """An (H, W) map of the photo sampled at every texel of ``portrait``'s UV raster -> (N, N),
+    or an (H, W, C) one -> (C, N, N) (bilinear; 0 off the face and outside the photo)."""
     from mkdata.render.unwrap import sample_image
 
     raster = portrait.raster
     tris = torch.as_tensor(raster.layout.triangles)
     xy = raster.fragments.interpolate(portrait.view.vertices, tris)[..., :2]
-    values = sample_image(
-        torch.from_numpy(np.ascontiguousarray(image_map))[None].float(), xy.float()
-    )
-    return values[0] * raster.covered
+    image = torch.from_numpy(np.ascontiguousarray(image_map)).float()
+    channels = image[None] if image.ndim == 2 else image.permute(2, 0, 1).contiguous()
+    values = sample_image(channels, xy.float()) * raster.covered
+    return values[0] if image.ndim == 2 else values
 
 
 #: the diffuse shading below this counts as this much when the photo's change is divided by it
@@ -90,9 +90,7 @@ def photo_bare_albedo(portrait, bare_photo: np.ndarray, painted_photo: np.ndarra
     the bare skin adds to the photo the change (B* - D) S = map(I - I'), which is the painting
     taken off. Meaningful on the texels the photo shows (weigh by the run's visibility); (3, N, N).
     """
-    change = torch.stack(
-        [uv_map(portrait, bare_photo[..., c] - painted_photo[..., c]) for c in range(3)]
-    )
+    change = uv_map(portrait, bare_photo - painted_photo)
     albedo = portrait.layer("albedo")
     shading = portrait.layer("diffuse_shading").clamp(min=SHADING_FLOOR)
     return (albedo + change / shading).clamp(0, 1)
@@ -153,7 +151,7 @@ def painted_examples(
                 if opacities is None:
                     coverage, photo_bare = torch.zeros_like(albedo), None
                 else:
-                    coverage = torch.stack([uv_map(portrait, opacities[p]) for p in PRODUCTS])
+                    coverage = uv_map(portrait, np.stack([opacities[p] for p in PRODUCTS], -1))
                     photo_bare = photo_bare_albedo(portrait, bare, _read_linear(png))
                 examples.append(
                     CoverageExample(

@@ -158,34 +158,27 @@ def train_coverage(
         bare, made_up = bare.to(device), made_up.to(device)
         return torch.log(bare + REMOVAL_EPS) - torch.log(made_up + REMOVAL_EPS)
 
-    def bare_target(i):
-        """Painted face i's bare albedo for the removal head: its own bare run's, or with
-        ``removal_target = "photo"`` B* over the texels the photo shows (weighted by the
-        visibility) and the bare run's over the rest (the completion's)."""
-        run = prepared[bare_of[examples[i].face]].albedo
-        photo_bare = examples[i].photo_bare
-        if settings.removal_target == "bare_run" or photo_bare is None:
-            return run
-        seen = prepared[i].visibility.clamp(0, 1)[None]
-        return seen * _area(photo_bare, size) + (1 - seen) * run
-
-    no_change = torch.zeros(3, size, size, device=device)
-    # each painted face's bare albedo and removal target, once (the moved examples' differ per
-    # draw)
-    bare_albedos = {i: bare_target(i) for i in painted}
-    removals = {i: removal(prepared[i].albedo, bare_albedos[i]) for i in painted}
-
     def log_ratio(a, b):
         return (torch.log(a.clamp(min=1e-3)) - torch.log(b.clamp(min=1e-3))).to(device)
 
-    # what a moved example takes from painted face i, once: the change the decomposition made to
-    # its albedo, and with removal_target "photo" the ratio of its B* to its bare run
-    moved_changes, bare_shifts = {}, {}
+    no_change = torch.zeros(3, size, size, device=device)
+    # per painted face i, once (the moved examples' targets differ per draw):
+    # - removals: the head's target, the log change to i's bare albedo, which is its own bare
+    #   run's, or with removal_target "photo" B* over the texels the photo shows (weighted by the
+    #   visibility) and the bare run's over the rest (the completion's);
+    # - moved_changes: what a moved example takes from i, the change the decomposition made to
+    #   its albedo; bare_shifts: with removal_target "photo", the ratio of its B* to its bare run
+    removals, moved_changes, bare_shifts = {}, {}, {}
     for i in painted:
         run = prepared[bare_of[examples[i].face]].albedo
+        bare_albedo = run
+        photo_bare = examples[i].photo_bare
+        if settings.removal_target == "photo" and photo_bare is not None:
+            seen = prepared[i].visibility.clamp(0, 1)[None]
+            bare_albedo = seen * _area(photo_bare, size) + (1 - seen) * run
+            bare_shifts[i] = log_ratio(bare_albedo, run)
+        removals[i] = removal(prepared[i].albedo, bare_albedo)
         moved_changes[i] = log_ratio(prepared[i].albedo, run)
-        if settings.removal_target == "photo" and examples[i].photo_bare is not None:
-            bare_shifts[i] = log_ratio(bare_albedos[i], run)
 
     def draw():
         kind = rng.random()
