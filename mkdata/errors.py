@@ -53,3 +53,38 @@ class SchemaError(MkdataError):
 
 class ConfigError(MkdataError):
     """A pipeline preset or option is invalid."""
+
+
+def check_number(
+    option: str,
+    value,
+    *,
+    at_least: float | None = None,
+    above: float | None = None,
+    at_most: float | None = None,
+    below: float | None = None,
+) -> None:
+    """A one-line :class:`ConfigError` naming ``option`` unless ``value`` is a finite number
+    within the bounds given: ``at_least <= value``, ``above < value``, ``value <= at_most``,
+    ``value < below``. ``None`` (an option left out) passes. Comparisons alone let NaN through
+    (every comparison with NaN is false), so finiteness is checked first."""
+    import math
+
+    if value is None:
+        return
+    bounds = [
+        (at_least, ">=", lambda b: value >= b),
+        (above, ">", lambda b: value > b),
+        (at_most, "<=", lambda b: value <= b),
+        (below, "<", lambda b: value < b),
+    ]
+    wanted = " and ".join(f"{sign} {b:g}" for b, sign, _ in bounds if b is not None)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not math.isfinite(number) or not all(ok(b) for b, _, ok in bounds if b is not None):
+        if isinstance(value, int) and wanted:
+            raise ConfigError(f"{option} must be {wanted}, got {value}")
+        rule = f"a finite number {wanted}" if wanted else "a finite number"
+        raise ConfigError(f"{option} must be {rule}, got {value!r}")

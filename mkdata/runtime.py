@@ -156,8 +156,11 @@ def share_cpus(threads: int | None = None) -> int:
 
     import torch
 
+    from mkdata.errors import check_number
+
+    check_number("--threads", threads, at_least=1)
     _SHARE.take()
-    _SHARE.fixed = max(1, int(threads)) if threads else None
+    _SHARE.fixed = int(threads) if threads is not None else None
     n = _SHARE.fixed or max(1, _cores() // _SHARE.seats())
     torch.set_num_threads(n)
     _SHARE.current, _SHARE.checked = n, time.monotonic()

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from mkdata.apps.portrait import DecomposedPortrait
-from mkdata.errors import ConfigError
+from mkdata.errors import ConfigError, check_number
 from mkdata.shading.sh import sh_shading
 
 
@@ -99,12 +99,21 @@ class EditResult:
     composite: str = "auto"
 
 
-def check_edit(*, scale: float = 1.0, t: float = 0.5) -> None:
-    """A one-line ``ConfigError`` for edit amounts out of range (before any work)."""
-    if scale < 0:
-        raise ConfigError(f"--scale must be >= 0, got {scale}")
-    if not 0.0 <= t <= 1.0:
-        raise ConfigError(f"--t must be in [0, 1], got {t}")
+#: most frames of a removal sequence (one strip of the face at each sigma)
+MAX_SEQUENCE_STEPS = 64
+
+
+def check_edit(
+    *, sigma: float = 0.0, scale: float = 1.0, t: float = 0.5, sequence: int = 0
+) -> None:
+    """A one-line ``ConfigError`` for edit amounts out of range (before any work): ``sigma`` any
+    finite number, ``scale`` finite and >= 0, ``t`` in [0, 1], ``sequence`` 0 (none) or 2 to
+    :data:`MAX_SEQUENCE_STEPS` frames."""
+    check_number("--sigma", sigma)
+    check_number("--scale", scale, at_least=0)
+    check_number("--t", t, at_least=0, at_most=1)
+    if sequence:
+        check_number("--sequence", sequence, at_least=2, at_most=MAX_SEQUENCE_STEPS)
 
 
 def _layers(
@@ -118,7 +127,7 @@ def _layers(
 ):
     """(albedo, alpha, makeup, shading, texture) of an edit; the neutral arguments give the
     unedited reconstruction through the same arithmetic, bit for bit."""
-    check_edit(scale=scale, t=t)
+    check_edit(sigma=sigma, scale=scale, t=t)
     bare, makeup, alpha = portrait.layer("bare"), portrait.layer("makeup"), portrait.layer("alpha")
     if lerp is not None:
         other_m, other_a = lerp.layer("makeup"), lerp.layer("alpha")
@@ -178,9 +187,11 @@ def edit_makeup(
 def removal_sequence(
     portrait: DecomposedPortrait, steps: int = 5, composite: str = "auto"
 ) -> list[tuple[float, np.ndarray]]:
-    """The portrait at sigma = 0, 1/(steps-1), ..., 1 (the paper's removal figure)."""
+    """The portrait at sigma = 0, 1/(steps-1), ..., 1 (the paper's removal figure); ``steps``
+    from 2 to :data:`MAX_SEQUENCE_STEPS`."""
+    check_number("--sequence", steps, at_least=2, at_most=MAX_SEQUENCE_STEPS)
     out = []
     for i in range(steps):
-        sigma = i / max(1, steps - 1)
+        sigma = i / (steps - 1)
         out.append((sigma, edit_makeup(portrait, sigma=sigma, composite=composite).image))
     return out

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from mkdata.apps.portrait import DecomposedPortrait
-from mkdata.errors import ConfigError
+from mkdata.errors import ConfigError, check_number
 from mkdata.render.filters import gaussian_blur2d
 
 #: Region names of ``--regions`` and the UV regions they cover.
@@ -110,7 +110,9 @@ def transfer_makeup(
     composite: str = "auto",
 ) -> TransferResult:
     """Put the reference's makeup on the source (see the module docstring); ``composite`` as in
-    :func:`mkdata.apps.edit.edit_makeup`."""
+    :func:`mkdata.apps.edit.edit_makeup`. ``amount`` (>= 0) scales the reference's opacity,
+    1 - A' = amount (1 - A) clamped to [0, 1]."""
+    check_number("--amount", amount, at_least=0)
     if source.attributes.get("mkdata:uv_layout") != reference.attributes.get("mkdata:uv_layout"):
         raise ConfigError("source and reference are in different UV spaces")
     ref = makeup_of(reference, model)
@@ -123,7 +125,7 @@ def transfer_makeup(
             torch.from_numpy(resize_chw(ref.alpha.numpy(), size)),
         )
     weight = region_weight(source.raster, regions) * float(amount)
-    alpha = 1 - (1 - ref.alpha) * weight
+    alpha = (1 - (1 - ref.alpha) * weight).clamp(0, 1)
     albedo = (
         alpha * source.layer("bare") + (1 - alpha) * ref.makeup
     ) * source.raster.covered.float()

@@ -18,7 +18,7 @@ from mkdata.cli.common import (
     fail,
     out,
 )
-from mkdata.errors import MkdataError
+from mkdata.errors import MkdataError, check_number
 from mkdata.io.files import check_output_file, check_output_folder
 from mkdata.runtime import share_cpus
 
@@ -59,6 +59,7 @@ def transfer(
         check_composite(composite)
         # the options and the model are checked before any decomposition
         check_regions(_regions(regions))
+        check_number("--amount", amount, at_least=0)
         makeup_model = None
         if model is not None:
             from mkdata.model.makeup_model import MakeupModel
@@ -125,7 +126,7 @@ def edit(
 
         # the options are checked before any decomposition
         check_composite(composite)
-        check_edit(scale=scale, t=t)
+        check_edit(sigma=sigma, scale=scale, t=t, sequence=sequence)
         if relight:
             load_lighting(relight)
         with console.status("decomposing"):

@@ -22,7 +22,7 @@ from mkdata.cli.common import (
     out,
     resolve_device,
 )
-from mkdata.errors import MkdataError
+from mkdata.errors import MkdataError, check_number
 from mkdata.io.files import check_output_file
 
 
@@ -241,6 +241,7 @@ def catalog(
 
         if output_format not in ("table", "csv", "json"):
             raise MkdataError(f"--format must be table, csv or json, got {output_format!r}")
+        check_number("--limit", limit, at_least=0)
         default = [
             "id",
             "source_path",

@@ -23,7 +23,7 @@ from mkdata.cli.common import (
     out,
     resolve_device,
 )
-from mkdata.errors import MkdataError
+from mkdata.errors import MkdataError, check_number
 from mkdata.io.files import check_output_file
 from mkdata.runtime import share_cpus
 
@@ -53,6 +53,7 @@ def eval_synthetic(
         from mkdata.config import load_pipeline
         from mkdata.evaluation.synthetic import evaluate_synthetic
 
+        check_number("--n", n, at_least=1)
         config = load_pipeline(pipeline)
         with _progress_bar("eval synthetic") as bar:
             task = bar.add_task("eval", total=n, last="")
@@ -89,6 +90,8 @@ def eval_relight(
         from mkdata.config import load_pipeline
         from mkdata.evaluation.synthetic import evaluate_relight
 
+        check_number("--faces", faces, at_least=1)
+        check_number("--lightings", lightings, at_least=2)
         config = load_pipeline(pipeline)
         with _progress_bar("eval relight") as bar:
             task = bar.add_task("eval", total=faces, last="")
@@ -180,6 +183,7 @@ def eval_false_makeup(
         from mkdata.dataset.store import is_url
         from mkdata.evaluation.real import evaluate_false_makeup
 
+        check_number("--threshold", threshold, at_least=0, at_most=1)
         remote = is_url(source)
         dataset = (
             source if remote else _real_dataset(Path(source), output, pipeline, workers, limit)
@@ -232,9 +236,9 @@ def eval_removal(
         work = work or output.with_name(output.stem + "-cases")
         if work.exists() and not work.is_dir():
             raise MkdataError("--work is a file, give a folder", work)
+        check_number("--looks", looks, at_least=1)
+        check_number("--limit", limit, at_least=1)
         paths = checked_bare_portraits(folder)
-        if looks < 1:
-            raise MkdataError(f"--looks must be >= 1, got {looks}")
         dev = resolve_device(device)
         config = load_pipeline(pipeline)
         extractor = resolve_extractor_spec(extractor)

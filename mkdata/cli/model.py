@@ -21,7 +21,7 @@ from mkdata.cli.common import (
     out,
     resolve_device,
 )
-from mkdata.errors import MkdataError
+from mkdata.errors import MkdataError, check_number
 from mkdata.io.files import check_output_file, check_output_folder
 from mkdata.runtime import share_cpus
 
@@ -64,7 +64,9 @@ def model_fit(
 
     try:
         check_output_file(output)
-        from mkdata.dataset.model_fit import fit_dataset
+        from mkdata.dataset.model_fit import check_fit_options, fit_dataset
+
+        check_fit_options(components, uv_size, holdout, batch_size)
         from mkdata.model.sheets import save_components_sheet, save_curve_png
 
         with Progress(
@@ -136,6 +138,8 @@ def model_sample(
     """Draw random textures: an EXR each (the model texture and the made-up albedo) and a sheet."""
     try:
         check_output_folder(output)
+        check_number("-n", n, at_least=1)
+        check_number("--scale", scale, at_least=0)
         from mkdata.model.makeup_model import MakeupModel
         from mkdata.model.write import write_samples
 
@@ -169,6 +173,7 @@ def reconstruct(
     try:
         check_output_folder(output)
         share_cpus(threads)
+        check_number("--iterations", iterations, at_least=1)
         from mkdata.model.makeup_model import MakeupModel
         from mkdata.model.reconstruct import reconstruct_portrait
         from mkdata.model.write import write_reconstruction

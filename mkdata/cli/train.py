@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -16,7 +17,7 @@ from mkdata.cli.common import (
     resolve_device,
     train_app,
 )
-from mkdata.errors import MkdataError
+from mkdata.errors import MkdataError, check_number
 from mkdata.io.files import check_output_file
 from mkdata.runtime import share_cpus
 
@@ -99,21 +100,22 @@ def train_extractor_command(
         from mkdata.uv.layout import load_layout, rasterize_layout
 
         dev = resolve_device(device)
-        if not 0.0 <= synthetic_ratio <= 1.0:
-            raise MkdataError(f"--synthetic-ratio must be in [0, 1], got {synthetic_ratio}")
-        raster = rasterize_layout(load_layout(), uv_size, device="cpu")
-        data = load_albedo_folders(list(sources or []), raster)
-        per_epoch = max(1, -(-len(data.makeup) // batch_size)) if data.makeup else 100
-        total = steps if steps is not None else epochs * per_epoch
+        check_number("--epochs", epochs, at_least=1)
+        # the options are checked here, before the albedos are read; the steps follow from them
         settings = TrainSettings(
             uv_size=uv_size,
-            steps=total,
+            steps=steps if steps is not None else epochs,
             batch_size=batch_size,
             synthetic_ratio=synthetic_ratio,
             seed=seed,
             checkpoint_every=checkpoint_every,
             augment_bare=augment_bare,
         )
+        raster = rasterize_layout(load_layout(), uv_size, device="cpu")
+        data = load_albedo_folders(list(sources or []), raster)
+        per_epoch = max(1, -(-len(data.makeup) // batch_size)) if data.makeup else 100
+        total = steps if steps is not None else epochs * per_epoch
+        settings = replace(settings, steps=total)
         console.print(
             f"{len(data.makeup)} makeup and {len(data.bare)} bare albedos; {total} steps at "
             f"{uv_size}x{uv_size}"
@@ -220,9 +222,10 @@ def train_coverage_command(
         from mkdata.makeup.coverage_training import train_coverage
         from mkdata.uv.layout import load_layout, rasterize_layout
 
+        check_number("--looks", looks, at_least=1)
+        check_number("--steps", steps, at_least=1)
+        check_number("--limit", limit, at_least=1)
         paths = [p for folder in folders for p in checked_bare_portraits(folder)[:limit]]
-        if looks < 1 or steps < 1:
-            raise MkdataError(f"--looks and --steps must be >= 1, got {looks} and {steps}")
         painters = parse_painters(painter, looks, seed)
         # bad settings fail here, before any run
         settings = CoverageSettings(

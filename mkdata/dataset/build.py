@@ -60,7 +60,7 @@ from mkdata.dataset.provenance import (
 from mkdata.dataset.store import is_url
 from mkdata.dataset.thumbnails import THUMBNAILS, final_texture, write_thumbnails
 from mkdata.dataset.worker import build_sample, reextract_sample, sample_row_base, worker_init
-from mkdata.errors import ConfigError
+from mkdata.errors import ConfigError, check_number
 from mkdata.face_setup import FaceSetup, resolve_face_setup
 from mkdata.runtime import default_threads, share_cpus
 
@@ -149,6 +149,14 @@ class BuildOptions:
     def __post_init__(self) -> None:
         if self.executor not in ("local", "ray"):
             raise ConfigError(f"--executor must be local or ray, got {self.executor!r}")
+        check_number("--workers", self.workers, at_least=0)
+        check_number("--gpus-per-task", self.gpus_per_task, at_least=0)
+        check_number("--limit", self.limit, at_least=0)
+        check_number("--threads", self.threads, at_least=1)
+        check_number("commit_every_s", self.commit_every_s, above=0)
+        check_number("--bare-min-faces", self.bare_min_faces, at_least=1)
+        check_number("--bare-components", self.bare_components, at_least=1)
+        check_number("--bare-folds", self.bare_folds, at_least=2)
 
     def face_setup(self) -> FaceSetup:
         """The setup of this build (resolved here when not given: fails early on a bad preset,

@@ -13,7 +13,7 @@ import numpy as np
 
 from mkdata.dataset.catalog import load_textures, read_catalog
 from mkdata.dataset.store import open_store
-from mkdata.errors import ConfigError, MkdataError, SchemaError
+from mkdata.errors import ConfigError, MkdataError, SchemaError, check_number
 from mkdata.model.makeup_model import (
     CHANNELS,
     KINDS,
@@ -73,6 +73,18 @@ def _batches(
         yield np.stack(chunk)
 
 
+def check_fit_options(
+    n_components: int = 20, uv_size: int | None = None, holdout: float = 0.1, batch_size: int = 64
+) -> None:
+    """A one-line ``ConfigError`` for options of :func:`fit_dataset` out of range (before any
+    work): ``n_components`` and ``batch_size`` >= 1, ``uv_size`` 16 to 8192 (or None),
+    ``holdout`` in [0, 1)."""
+    check_number("--components", n_components, at_least=1)
+    check_number("--uv-size", uv_size, at_least=16, at_most=8192)
+    check_number("--holdout", holdout, at_least=0, below=1)
+    check_number("--batch-size", batch_size, at_least=1)
+
+
 def fit_dataset(
     dataset: str | Path,
     *,
@@ -103,6 +115,7 @@ def fit_dataset(
     """
     if kind not in KINDS:
         raise ConfigError(f"unknown model kind {kind!r}; use one of {', '.join(KINDS)}")
+    check_fit_options(n_components, uv_size, holdout, batch_size)
     store = open_store(dataset)
     dataset = dataset if store is not None else Path(dataset)
     frame = _select(read_catalog(dataset, where), kind)
@@ -118,7 +131,7 @@ def fit_dataset(
             f"samples are in several UV spaces {sorted(layouts)}: refusing to mix them", dataset
         )
     layout_name = layouts.pop()
-    size = int(uv_size or frame["uv_size"].iloc[0])
+    size = int(uv_size if uv_size is not None else frame["uv_size"].iloc[0])
     held = frame[[is_holdout(i, holdout) for i in frame["id"]]]
     train = frame.drop(held.index)
     if len(train) < 2:

@@ -19,6 +19,7 @@ import numpy as np
 from mkdata.dataset.build import THUMBNAILS
 from mkdata.dataset.catalog import read_catalog
 from mkdata.dataset.store import is_url, read_dataset_file
+from mkdata.errors import check_number
 
 HISTOGRAMS = (
     ("recon_rmse", "Table 1 RMSE (sRGB, skin)"),
@@ -121,6 +122,7 @@ def write_report(
     reconstructions first. At most ``max_samples`` samples get thumbnails. ``inline``: one
     self-contained file (thumbnails as data URIs) instead of the page plus ``OUTPUT_files/``.
     """
+    check_number("--max-samples", max_samples, at_least=0)
     remote = is_url(dataset)
     dataset = str(dataset).rstrip("/") if remote else Path(dataset)
     name = dataset.rsplit("/", 1)[-1] if remote else dataset.name

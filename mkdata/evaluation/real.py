@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from mkdata.errors import check_number
 from mkdata.evaluation.synthetic import summarise
 
 #: The paper's Table 1 (MT / LADN): RMSE 0.053-0.063, SSIM 0.951-0.968, LPIPS 0.062-0.102.
@@ -82,7 +83,8 @@ def evaluate_real(dataset: Path) -> dict:
 
 def evaluate_false_makeup(dataset: Path, threshold: float = 0.02) -> dict:
     """Mean 1 - A over the UV skin on the non-makeup samples (every sample when none is
-    labelled)."""
+    labelled); ``threshold`` in [0, 1]."""
+    check_number("--threshold", threshold, at_least=0, at_most=1)
     from mkdata.dataset.catalog import read_catalog
 
     frame = read_catalog(dataset, "status == 'ok'")

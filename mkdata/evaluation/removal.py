@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mkdata.errors import check_number
 from mkdata.evaluation.face_paint import (
     PRODUCTS,
     FaceRegions,
@@ -170,6 +171,8 @@ def evaluate_removal(
     from mkdata.evaluation.synthetic import summarise
     from mkdata.render.render_back import texture_at_pixels
 
+    check_number("--looks", looks, at_least=1)
+    check_number("--limit", limit, at_least=1)
     paths = bare_portraits(folder)[:limit]
     work.mkdir(parents=True, exist_ok=True)
     rows, skipped = [], []

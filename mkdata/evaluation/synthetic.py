@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mkdata.errors import check_number
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.metrics import rmse
 
@@ -232,7 +233,9 @@ def evaluate_synthetic(
     sheets: Path | None = None,
     progress=None,
 ) -> dict:
-    """Per-layer errors of ``n`` synthetic portraits; sheets of every case in ``sheets``."""
+    """Per-layer errors of ``n`` (>= 1) synthetic portraits; sheets of every case in
+    ``sheets``."""
+    check_number("--n", n, at_least=1)
     from mkdata.steps.extract import load_extractor
 
     maker = SceneMaker(config, sources)
@@ -274,7 +277,9 @@ def evaluate_relight(
 ) -> dict:
     """Each synthetic face (fixed bare skin and makeup) under several lightings: the spread of the
     recovered albedo, bare skin and makeup blend (mutual RMSE after one gain per channel) and of
-    alpha (mutual MAE)."""
+    alpha (mutual MAE). ``faces`` >= 1; ``lightings`` >= 2 (a spread needs two)."""
+    check_number("--faces", faces, at_least=1)
+    check_number("--lightings", lightings, at_least=2)
     from mkdata.metrics import rmse_after_gain
     from mkdata.steps.extract import load_extractor
 

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mkdata.errors import ConfigError
+from mkdata.errors import ConfigError, check_number
 from mkdata.io.checkpoints import read_checkpoint, save_checkpoint
 from mkdata.losses import structural_loss, total_variation
 from mkdata.makeup.blend import exact_blend
@@ -58,6 +58,15 @@ class TrainSettings:
     w_identity: float = 10.0
     augment_bare: bool = False
     tone_jitter: float = 0.05
+
+    def __post_init__(self) -> None:
+        check_number("--uv-size", self.uv_size, at_least=16, at_most=8192)
+        check_number("--steps", self.steps, at_least=1)
+        check_number("--batch-size", self.batch_size, at_least=1)
+        check_number("--synthetic-ratio", self.synthetic_ratio, at_least=0, at_most=1)
+        check_number("--checkpoint-every", self.checkpoint_every, at_least=1)
+        check_number("lr", self.lr, above=0)
+        check_number("tone_jitter", self.tone_jitter, at_least=0)
 
 
 @dataclass

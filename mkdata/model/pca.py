@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mkdata.errors import ConfigError
+from mkdata.errors import ConfigError, check_number
 
 MODEL_SCHEMA = "model-v1"
 
@@ -78,6 +78,8 @@ class TexturePCA:
         """Fit on an (n, C, N, N) array or an iterable of such batches (out of core)."""
         from sklearn.decomposition import IncrementalPCA
 
+        check_number("n_components", self.n_components, at_least=1)
+        check_number("batch_size", self.batch_size, at_least=1)
         batches = [X] if isinstance(X, np.ndarray) else X
         step = max(self.batch_size, self.n_components)
         ipca = IncrementalPCA(n_components=self.n_components)
@@ -147,7 +149,9 @@ class TexturePCA:
         return self.inverse_transform(self.transform(X, n_components))
 
     def sample(self, n_samples: int = 1, random_state=None, scale: float = 1.0) -> np.ndarray:
-        """Textures with codes drawn from N(0, explained_variance_) (``scale`` widens it)."""
+        """Textures with codes drawn from N(0, explained_variance_) (``scale`` >= 0 widens it)."""
+        check_number("n_samples", n_samples, at_least=1)
+        check_number("scale", scale, at_least=0)
         rng = np.random.default_rng(random_state)
         codes = (
             rng.standard_normal((n_samples, len(self._comp_v)))

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from mkdata.errors import check_number
 from mkdata.geometry.vectors import normalize
 from mkdata.priors import AlbedoPrior
 from mkdata.shading.sh import DC
@@ -37,6 +38,12 @@ class ReconstructSettings:
     iterations: int = 300
     lr: float = 0.03
     w_code: float = 1e-3
+
+    def __post_init__(self) -> None:
+        check_number("--iterations", self.iterations, at_least=1)
+        check_number("fit_size", self.fit_size, at_least=16)
+        check_number("lr", self.lr, above=0)
+        check_number("w_code", self.w_code, at_least=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,6 +205,7 @@ def reconstruct_portrait(
     from mkdata.priors import builtin_prior, load_albedo_prior
     from mkdata.steps.unwrap import unwrap_portrait
 
+    settings = ReconstructSettings(iterations=iterations)  # checked before any work
     if setup is None:
         from mkdata.face_setup import resolve_face_setup
 
@@ -205,7 +213,6 @@ def reconstruct_portrait(
     unwrapped = unwrap_portrait(image, setup=setup, device=device)
     raster = unwrapped.raster
     prior = load_albedo_prior(albedo_model, raster) if albedo_model else builtin_prior(raster)
-    settings = ReconstructSettings(iterations=iterations)
     with_model = fit_with_makeup(unwrapped.texture, raster, prior, makeup_model, settings)
     without = fit_with_makeup(unwrapped.texture, raster, prior, None, settings)
     return unwrapped, with_model, without

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mkdata.errors import check_number
 from mkdata.io.images import save_png_data
 from mkdata.uv.layout import UVLayout, rasterize_layout
 from mkdata.uv.regions import REGION_CODES
@@ -28,7 +29,9 @@ def region_map(layout: UVLayout, size: int) -> np.ndarray:
 
 
 def export_layout(layout: UVLayout, path: str | Path, *, size: int = 1024) -> list[Path]:
-    """Write ``path`` (OBJ), a ``.mtl`` and ``<stem>_regions.png``; returns the paths."""
+    """Write ``path`` (OBJ), a ``.mtl`` and ``<stem>_regions.png`` (``size`` 16 to 8192 a side);
+    returns the paths."""
+    check_number("--size", size, at_least=16, at_most=8192)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     png = path.with_name(f"{path.stem}_regions.png")

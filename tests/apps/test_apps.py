@@ -401,3 +401,21 @@ def test_the_photo_bare_albedo_gives_back_the_unpainted_photo_through_removal(ru
     unchanged = uv_map(portrait, blob) == 0
     assert unchanged.float().mean() > 0.5
     assert torch.equal(bare[:, unchanged], albedo[:, unchanged])
+
+
+def test_edit_and_transfer_amounts_are_checked_and_clamped(runs):
+    from mkdata.apps.edit import removal_sequence
+
+    source, reference = load_portrait(runs["hopper"]), load_portrait(runs["astronaut"])
+    # more than the reference's opacity: 1 - A' = amount (1 - A), clamped to [0, 1]
+    stronger = transfer_makeup(source, reference, amount=2.5)
+    expected = (1 - 2.5 * (1 - reference.layer("alpha"))).clamp(0, 1)
+    torch.testing.assert_close(stronger.alpha, expected)
+    assert float(stronger.alpha.min()) >= 0 and float(stronger.alpha.max()) <= 1
+    for bad in (float("nan"), -0.5):
+        with pytest.raises(ConfigError, match="--amount must be a finite number >= 0"):
+            transfer_makeup(source, reference, amount=bad)
+    with pytest.raises(ConfigError, match="--sigma must be a finite number"):
+        edit_makeup(source, sigma=float("nan"))
+    with pytest.raises(ConfigError, match="--sequence must be >= 2"):
+        removal_sequence(source, 1)
