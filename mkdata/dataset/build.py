@@ -242,6 +242,12 @@ def build_dataset(
 
                 source = mirror_source(source_url, o.source_cache, progress=on_mirror)
             ingest = scan_source(source, o.layout)
+            if manifest is None and not ingest.samples and not ingest.problems:
+                # a new dataset of nothing: most likely a wrong folder
+                raise ConfigError(
+                    "no images here: nothing to build (a new dataset is not made)",
+                    source_url or source,
+                )
             loc.prepare()
             journal = loc.read_journal(verify=o.verify)
             common = {

@@ -24,6 +24,7 @@ class LocalLocation:
         self.path = Path(path)
         self.location = str(self.path.resolve())
         self.models_root = self.path
+        self.existed = self.path.exists()
 
     def __str__(self) -> str:
         return str(self.path)
@@ -82,7 +83,13 @@ class LocalLocation:
         bare_subspaces.remove_unused_models(self.path, keep)
 
     def close(self) -> None:
-        pass
+        """After the lock is released: a folder this build made and left holding only its
+        lock file (it stopped before the first write) is removed again."""
+        if self.existed or not self.path.is_dir():
+            return
+        if [p.name for p in self.path.iterdir()] == [".lock"]:
+            (self.path / ".lock").unlink(missing_ok=True)
+            self.path.rmdir()
 
 
 class StoreLocation:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from mkdata.errors import check_number
+from mkdata.errors import MkdataError, check_number
 from mkdata.evaluation.synthetic import summarise
 
 #: The paper's Table 1 (MT / LADN): RMSE 0.053-0.063, SSIM 0.951-0.968, LPIPS 0.062-0.102.
@@ -90,6 +90,12 @@ def evaluate_false_makeup(dataset: Path, threshold: float = 0.02) -> dict:
     frame = read_catalog(dataset, "status == 'ok'")
     labelled = frame[frame["label"] == "non-makeup"]
     faces = labelled if len(labelled) else frame[frame["label"] == "unknown"]
+    if len(faces) == 0:
+        raise MkdataError(
+            f"no face to measure: none of the {len(frame)} ok samples is non-makeup or "
+            "unlabelled",
+            dataset,
+        )
     rows = [
         {
             "id": r["id"],

@@ -155,3 +155,31 @@ def test_other_source_or_uv_space_or_foreign_folder_is_refused(built, tmp_path, 
     with pytest.raises(DatasetMismatchError, match="not an mkdata dataset"):
         build_dataset(src, foreign, pipeline=TINY)
     assert (foreign / "precious.txt").read_text() == "keep me"
+
+
+def test_an_empty_source_makes_no_dataset(built, tmp_path):
+    from mkdata.errors import ConfigError, MkdataError
+    from mkdata.evaluation.real import evaluate_false_makeup
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    out = tmp_path / "new" / "dataset"
+    with pytest.raises(ConfigError, match="no images here"):
+        build_dataset(empty, out, pipeline=TINY)
+    assert not out.exists()  # not even the lock file is left
+    # an existing dataset's folder stays as it was when its source has emptied
+    src, dataset, _ = built
+    before = sorted(p.name for p in dataset.iterdir())
+    with pytest.raises(DatasetMismatchError):  # another source: refused before the scan
+        build_dataset(empty, dataset, pipeline=TINY)
+    assert sorted(p.name for p in dataset.iterdir()) == before
+    # a measure of false makeup needs faces that are not made up
+    made_up = tmp_path / "made-up"
+    (made_up / "images" / "makeup").mkdir(parents=True)
+    (made_up / "images" / "non-makeup").mkdir()
+    (made_up / "images" / "makeup" / "a.png").write_bytes(
+        (src / "images" / "makeup" / "grace_hopper_flip.png").read_bytes()
+    )
+    build_dataset(made_up, tmp_path / "made-up-ds", pipeline=TINY, workers=0)
+    with pytest.raises(MkdataError, match="none of the 1 ok samples is non-makeup"):
+        evaluate_false_makeup(tmp_path / "made-up-ds")
