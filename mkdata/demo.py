@@ -16,6 +16,7 @@ import os
 from pathlib import Path
 
 from rich.console import Console
+from rich.markup import escape
 
 from mkdata.makeup.synthetic import Blush, Eyeliner, Eyeshadow, Lipstick, MakeupSpec
 
@@ -127,13 +128,15 @@ def main(argv: list[str] | None = None) -> int:
         "making the sample source: the public-domain portraits with synthetic makeup"
     ):
         make_sample_source(source)
-    console.print(f"source: [bold]{source}[/] (MT layout; looks.json has the ground truth)")
+    console.print(
+        f"source: [bold]{escape(str(source))}[/] (MT layout; looks.json has the ground truth)"
+    )
     dataset = args.out / "dataset"
     with Progress(
         TextColumn("mkdata build"),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("{task.fields[last]}"),
+        TextColumn("{task.fields[last]}", markup=False),
         TimeElapsedColumn(),
         console=console,
     ) as bar:
@@ -154,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             on_row=on_row,
         )
     console.print(
-        f"dataset: [bold]{dataset}[/]: {summary.ok} ok, {summary.failed} failed "
+        f"dataset: [bold]{escape(str(dataset))}[/]: {summary.ok} ok, {summary.failed} failed "
         f"({summary.seconds:.0f} s)"
     )
     bare = summary.bare_subspace
@@ -175,14 +178,13 @@ def main(argv: list[str] | None = None) -> int:
             run_portrait(example, config=config), args.out / "run-grace_hopper_look1", config=config
         )
     console.print("\nResults:")
-    console.print(f"  {report}  the dataset's report page (open it in a browser)")
-    console.print(
-        f"  {dataset}/catalog  the Parquet catalog: pandas.read_parquet('{dataset}/catalog')"
-    )
-    console.print(
-        f"  {dataset}/samples/<id>/<version>/materials.exr  the UV materials of each sample"
-    )
-    console.print(f"  {paths['teaser.png']}  every layer of one made-up portrait")
+    results = [
+        f"  {report}  the dataset's report page (open it in a browser)",
+        f"  {dataset}/catalog  the Parquet catalog: pandas.read_parquet('{dataset}/catalog')",
+        f"  {dataset}/samples/<id>/<version>/materials.exr  the UV materials of each sample",
+        f"  {paths['teaser.png']}  every layer of one made-up portrait",
+    ]
+    console.print("\n".join(results), markup=False)
     return 0
 
 

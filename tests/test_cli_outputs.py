@@ -93,3 +93,17 @@ def test_every_command_checks_its_output_first(portraits, tmp_path, args, no_wor
     assert "Traceback" not in result.output and (
         "file" in result.output or "folder" in result.output
     ), result.output
+
+
+def test_names_in_brackets_are_printed_as_they_are(portraits, tmp_path):
+    """Rich reads [red] or [b] in a string as a style: a file or folder named so must still be
+    printed whole, in errors and in the list of what was written."""
+    missing = tmp_path / "[red]look.jpg"
+    result = runner.invoke(app, ["run", str(missing), "-o", str(tmp_path / "out")])
+    assert result.exit_code == 2 and f"{missing}: no such file" in result.output
+    out = tmp_path / "[b]out"
+    result = runner.invoke(
+        app, ["unwrap", str(portraits["grace_hopper"]), "-o", str(out), "--pipeline", "preview"]
+    )
+    assert result.exit_code == 0, result.output
+    assert str(out / "uv.exr") in result.output.replace("\n", "")

@@ -85,7 +85,7 @@ def transfer(
         fail(error)
         return
     for name, path in paths.items():
-        out.print(f"  {name:14s} {path}")
+        out.print(f"  {name:14s} {path}", markup=False)
 
 
 @app.command()
@@ -144,7 +144,7 @@ def edit(
         fail(error)
         return
     for name, path in paths.items():
-        out.print(f"  {name:14s} {path}")
+        out.print(f"  {name:14s} {path}", markup=False)
 
 
 @app.command()
@@ -167,4 +167,4 @@ def export(
         fail(error)
         return
     for path in paths:
-        out.print(f"  {path}")
+        out.print(f"  {path}", markup=False)

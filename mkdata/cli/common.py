@@ -9,6 +9,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from mkdata.errors import MkdataError
 
@@ -131,7 +132,9 @@ def check_composite(mode: str) -> None:
 
 
 def fail(error: MkdataError) -> None:
-    console.print(f"[bold red]mkdata: error:[/] {error}", highlight=False, soft_wrap=True)
+    console.print(
+        f"[bold red]mkdata: error:[/] {escape(str(error))}", highlight=False, soft_wrap=True
+    )
     raise typer.Exit(2)
 
 
@@ -155,7 +158,7 @@ def _write_report(report: dict, output: Path, root: Optional[Path] = None) -> No
     tmp.write_text(json.dumps(report, indent=1, default=str))
     tmp.replace(output)
     page = write_eval_html(report, output.with_suffix(".html"), root=root)
-    out.print(f"[green]{output}[/] and {page}")
+    out.print(f"[green]{escape(str(output))}[/] and {escape(str(page))}")
     for name, s in report.get("summary", {}).items():
         out.print(
             f"  {name:28s} median {s['median']:.4f}  p90 {s['p90']:.4f}  max {s['max']:.4f}  "
@@ -170,7 +173,7 @@ def _progress_bar(label: str):
         TextColumn(label),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("{task.fields[last]}"),
+        TextColumn("{task.fields[last]}", markup=False),
         TimeElapsedColumn(),
         console=console,
     )

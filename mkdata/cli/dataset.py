@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich.markup import escape
 
 from mkdata.cli.common import (
     BUILD_EXTRACTOR_HELP,
@@ -136,7 +137,7 @@ def build(
             TextColumn("{task.description}"),
             BarColumn(),
             MofNCompleteColumn(),
-            TextColumn("{task.fields[last]}"),
+            TextColumn("{task.fields[last]}", markup=False),
             TimeElapsedColumn(),
             TimeRemainingColumn(),
             console=console,
@@ -147,7 +148,8 @@ def build(
             def on_ingest(ingest, todo: int) -> None:
                 counts = ingest.counts()
                 console.print(
-                    f"{source}: layout [bold]{ingest.recipe.name}[/], {counts['samples']} samples "
+                    f"{escape(str(source))}: layout [bold]{escape(ingest.recipe.name)}[/], "
+                    f"{counts['samples']} samples "
                     f"({counts['labels']}), {counts['with_mask']} with masks; {todo} to build"
                 )
                 for kind, n in counts["problems"].items():
@@ -164,7 +166,7 @@ def build(
                 bar.update(state["mirror"], completed=done, last=f"{source} -> local mirror")
 
             def on_reextract(todo: int):
-                console.print(f"re-extracting {todo} samples with {extractor}")
+                console.print(f"re-extracting {todo} samples with {extractor}", markup=False)
                 task = bar.add_task("extract", total=todo, last="")
                 return lambda row: bar.update(task, advance=1, last=row["source_path"])
 
@@ -181,7 +183,8 @@ def build(
         fail(error)
         return
     out.print(
-        f"[green]{output}[/]: {summary.ok} ok, {summary.failed} failed, {summary.skipped} skipped "
+        f"[green]{escape(str(output))}[/]: {summary.ok} ok, {summary.failed} failed, "
+        f"{summary.skipped} skipped "
         f"({summary.built} built, {summary.reused} reused, {summary.reextracted} re-extracted) in "
         f"{summary.seconds:.1f} s"
     )
@@ -202,17 +205,24 @@ def build(
                 "skin model"
             )
     for failure in summary.reextract_failures[:20]:
-        out.print(f"  [red]not re-extracted[/] {failure['source_path']}: {failure['error']}")
+        out.print(
+            f"  [red]not re-extracted[/] {escape(failure['source_path'])}: "
+            f"{escape(str(failure['error']))}"
+        )
     for failure in summary.failures[:20]:
-        out.print(f"  [red]failed[/] {failure['source_path']}: {failure['error']}")
+        out.print(
+            f"  [red]failed[/] {escape(failure['source_path'])}: {escape(str(failure['error']))}"
+        )
     if len(summary.failures) > 20:
         out.print(
-            f"  ... and {len(summary.failures) - 20} more (mkdata catalog {output} --where "
+            f"  ... and {len(summary.failures) - 20} more "
+            f"(mkdata catalog {escape(str(output))} --where "
             "\"status == 'failed'\")"
         )
     out.print(
         f"catalog: pandas.read_parquet('{output}/catalog'); report: mkdata report {output} -o "
-        "report.html"
+        "report.html",
+        markup=False,
     )
     if (strict and summary.failed) or (
         summary.ok == 0 and summary.total > 0 and summary.skipped < summary.total
@@ -316,4 +326,4 @@ def report(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{path}[/]")
+    out.print(f"[green]{escape(str(path))}[/]")

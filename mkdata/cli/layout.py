@@ -51,4 +51,4 @@ def layout_export(
         fail(error)
         return
     for path in paths:
-        out.print(f"  {path}")
+        out.print(f"  {path}", markup=False)

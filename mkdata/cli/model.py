@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich.markup import escape
 
 from mkdata.cli.common import (
     DEVICE,
@@ -91,7 +92,8 @@ def model_fit(
             )
         for sample_id, reason in model.meta.get("skipped", {}).items():
             console.print(
-                f"[yellow]mkdata: warning:[/] sample {sample_id} skipped: {reason}",
+                f"[yellow]mkdata: warning:[/] sample {escape(str(sample_id))} skipped: "
+                f"{escape(str(reason))}",
                 highlight=False,
                 soft_wrap=True,
             )
@@ -104,12 +106,13 @@ def model_fit(
         return
     info = model.info()
     out.print(
-        f"[green]{path}[/]: {kind}, {info['n_components']} components from {info['samples']} "
+        f"[green]{escape(str(path))}[/]: {kind}, {info['n_components']} components from "
+        f"{info['samples']} "
         "samples "
         f"({info['holdout']} held out), {info['cumulative'][-1]:.3f} of the variance, "
         f"{model.meta['fit_seconds']:.1f} s"
     )
-    out.print(f"  {sheet}" + (f"\n  {plot}" if plot else ""))
+    out.print(f"  {sheet}" + (f"\n  {plot}" if plot else ""), markup=False)
 
 
 @model_app.command("info")
@@ -149,7 +152,9 @@ def model_sample(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{output}[/]: {n} samples; {paths['samples.png']}; {paths['components.png']}")
+    out.print(
+        f"{output}: {n} samples; {paths['samples.png']}; {paths['components.png']}", markup=False
+    )
 
 
 @app.command()
@@ -181,7 +186,7 @@ def reconstruct(
         dev = resolve_device(device)
         setup = face_setup(pipeline)
         makeup = MakeupModel.load(model)
-        with console.status(f"fitting {image.name}"):
+        with console.status(f"fitting {escape(image.name)}"):
             unwrapped, with_model, without = reconstruct_portrait(
                 image,
                 makeup,
@@ -196,8 +201,8 @@ def reconstruct(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{output}[/]: photometric error with / without the makeup model")
+    out.print(f"[green]{escape(str(output))}[/]: photometric error with / without the makeup model")
     for region, row in comparison.items():
         out.print(f"  {region:14s} {row['with_model']:.4f} / {row['without_model']:.4f}")
     for name, path in paths.items():
-        out.print(f"  {name:14s} {path}")
+        out.print(f"  {name:14s} {path}", markup=False)

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich.markup import escape
 
 from mkdata import __version__
 from mkdata.cli.common import (
@@ -75,7 +76,7 @@ def unwrap(
         )
         config = setup.config
         start = time.perf_counter()
-        with console.status(f"unwrapping {image.name}"):
+        with console.status(f"unwrapping {escape(image.name)}"):
             result = unwrap_portrait(
                 image, setup=setup, mask_path=mask, labels=labels, max_pixels=max_pixels, device=dev
             )
@@ -88,14 +89,14 @@ def unwrap(
     covered = result.raster.covered
     observed = float((vis[covered] > 0).float().mean())
     out.print(
-        f"[green]{image}[/]: face {result.geometry.face_width:.0f} px, "
+        f"[green]{escape(str(image))}[/]: face {result.geometry.face_width:.0f} px, "
         f"{result.geometry.faces_found} found, "
         f"yaw {result.geometry.pose.yaw_pitch_roll[0]:+.1f} deg; {observed:.0%} of the UV face "
         "observed "
         f"({config.uv_size}x{config.uv_size}, {seconds:.2f} s)"
     )
     for name, path in paths.items():
-        out.print(f"  {name:14s} {path}")
+        out.print(f"  {name:14s} {path}", markup=False)
 
 
 @contextmanager
@@ -189,13 +190,14 @@ def decompose(
         )
 
     out.print(
-        f"[green]{image}[/]: {config.name} {config.uv_size}x{config.uv_size}, {seconds:.1f} s "
+        f"[green]{escape(str(image))}[/]: {escape(config.name)} "
+        f"{config.uv_size}x{config.uv_size}, {seconds:.1f} s "
         f"(coarse {result.seconds['coarse']:.1f}, refine {result.seconds['refine']:.1f}); "
         f"image RMSE/SSIM coarse {score('coarse')}, refined {score('refined')}; perceptual: "
         f"{result.refined.perceptual}"
     )
     for name, path in paths.items():
-        out.print(f"  {name:14s} {path}")
+        out.print(f"  {name:14s} {path}", markup=False)
 
 
 @app.command()
@@ -220,11 +222,12 @@ def extract(
         return
     coverage = float((1 - made.alpha).mean())
     out.print(
-        f"[green]{outdir}[/]: makeup layers added ({extractor}); mean coverage 1 - A = "
+        f"[green]{escape(str(outdir))}[/]: makeup layers added ({escape(str(extractor))}); "
+        "mean coverage 1 - A = "
         f"{coverage:.3f}"
     )
     for name, path in paths.items():
-        out.print(f"  {name:24s} {path}")
+        out.print(f"  {name:24s} {path}", markup=False)
 
 
 @app.command()
@@ -271,8 +274,9 @@ def run(
         fail(error)
         return
     out.print(
-        f"[green]{image}[/]: {config.name}, extractor {extractor}, "
+        f"[green]{escape(str(image))}[/]: {escape(config.name)}, "
+        f"extractor {escape(str(extractor))}, "
         f"{time.perf_counter() - start:.1f} s"
     )
     for name, path in paths.items():
-        out.print(f"  {name:14s} {path}")
+        out.print(f"  {name:14s} {path}", markup=False)

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich.markup import escape
 
 from mkdata.cli.common import (
     DEVICE,
@@ -58,7 +59,7 @@ def train_prior_command(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{output}[/]: natural colours of {natural.faces} bare faces")
+    out.print(f"[green]{escape(str(output))}[/]: natural colours of {natural.faces} bare faces")
 
 
 @train_app.command("extractor")
@@ -142,7 +143,7 @@ def train_extractor_command(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{output}[/]: step {last.get('step', 0)}, losses {last}")
+    out.print(f"[green]{escape(str(output))}[/]: step {last.get('step', 0)}, losses {last}")
 
 
 @train_app.command("coverage")
@@ -237,7 +238,10 @@ def train_coverage_command(
         config = load_pipeline(pipeline)
         work = work or output.with_name(output.stem + "-cases")
         n = len(paths) * sum(k + 1 for _, k, _ in painters)
-        columns = (BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[last]}"))
+        columns = (
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} {task.fields[last]}", markup=False),
+        )
         with Progress(
             TextColumn("paint + run"), *columns, TimeElapsedColumn(), console=console
         ) as bar:
@@ -268,7 +272,8 @@ def train_coverage_command(
         return
     info = state["about"]
     out.print(
-        f"[green]{output}[/]: coverage of {info['faces']} faces, {info['painted']} painted looks "
+        f"[green]{escape(str(output))}[/]: coverage of {info['faces']} faces, "
+        f"{info['painted']} painted looks "
         f"(final loss {info['final_loss']:.4f}); bare-skin subspace: "
         f"{info.get('bare_subspace', 'none')}; bare skin under the makeup: {settings.bare}; "
         f"use it as --extractor {output}"

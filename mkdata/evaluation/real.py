@@ -92,8 +92,7 @@ def evaluate_false_makeup(dataset: Path, threshold: float = 0.02) -> dict:
     faces = labelled if len(labelled) else frame[frame["label"] == "unknown"]
     if len(faces) == 0:
         raise MkdataError(
-            f"no face to measure: none of the {len(frame)} ok samples is non-makeup or "
-            "unlabelled",
+            f"no face to measure: none of the {len(frame)} ok samples is non-makeup or unlabelled",
             dataset,
         )
     rows = [
