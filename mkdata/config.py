@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from mkdata.errors import ConfigError
+from mkdata.errors import ConfigError, check_number
 from mkdata.resources import read_toml, resource_dir
 from mkdata.settings import (
     CoarseSettings,
@@ -89,6 +90,70 @@ def _check_uv_size(size: int, source: str) -> None:
         )
 
 
+#: the range of each number a preset may set, beyond being finite (``check_number``'s bounds);
+#: ``w_*`` weights are >= 0 and the rest of the numbers only finite
+_RANGES = {
+    "detect": {
+        "min_face_px": {"at_least": 1},
+        "max_faces": {"at_least": 1},
+        "max_outside": {"at_least": 0, "at_most": 1},
+    },
+    "unwrap": {
+        "cos_min": {"at_least": 0, "below": 1},
+        "cos_full": {"above": 0, "at_most": 1},
+        "depth_tolerance": {"at_least": 0},
+        "mask_erode_px": {"at_least": 0},
+    },
+    "mask": {
+        "threshold": {"above": 0},
+        "dark_ratio": {"at_least": 0, "at_most": 1},
+        "min_blob_px": {"at_least": 0},
+    },
+    "coarse": {
+        "fit_size": {"at_least": 8, "at_most": 1024},
+        "iterations": {"at_least": 1},
+        "lr": {"above": 0},
+        "shininess_init": {"above": 0},
+        "min_shininess": {"above": 0},
+        "max_direction_offset": {"at_least": 0},
+    },
+    "refine": {
+        "lr": {"above": 0},
+        "lr_decay": {"above": 0, "at_most": 1},
+        "blur_kernel": {"at_least": 1},
+        "blur_sigma": {"above": 0},
+    },
+}
+
+
+#: whole numbers that must be odd
+_ODD = {("refine", "blur_kernel")}
+
+
+def _check_value(cls, name: str, key: str, value, source: str) -> None:
+    """A preset's number: the type of the setting's default (a whole number where an int is
+    wanted; true/false only where a bool is), finite, within ``_RANGES``."""
+    default = next(f.default for f in fields(cls) if f.name == key)
+    what = f"[{name}] {key}"
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{what} must be true or false, got {value!r}", source)
+        return
+    if not isinstance(default, (int, float)):
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{what} must be a number, got {value!r}", source)
+    if isinstance(default, int) and not isinstance(value, int):
+        raise ConfigError(f"{what} must be a whole number, got {value!r}", source)
+    bounds = _RANGES.get(name, {}).get(key, {"at_least": 0} if key.startswith("w_") else {})
+    try:
+        check_number(what, value, **bounds)
+    except ConfigError as error:
+        raise ConfigError(str(error), source) from None
+    if (name, key) in _ODD and value % 2 == 0:
+        raise ConfigError(f"{what} must be odd (a kernel centred on a texel), got {value}", source)
+
+
 def _section(cls, table: dict, name: str, source: str, rename: dict | None = None):
     rename = rename or {}
     known = {f.name for f in fields(cls)}
@@ -97,6 +162,7 @@ def _section(cls, table: dict, name: str, source: str, rename: dict | None = Non
         key = rename.get(key, key)
         if key not in known:
             raise ConfigError(f"unknown key {key!r} in [{name}] (known: {sorted(known)})", source)
+        _check_value(cls, name, key, value, source)
         values[key] = value
     try:
         return cls(**values)
@@ -175,11 +241,17 @@ def _refine(table: dict, uv_size: int, source: str) -> RefineSettings:
         raise ConfigError(
             f"[refine] the last stage must be at uv_size {uv_size}, got {stages}", source
         )
-    if any(size > uv_size or its < 0 for size, its in stages):
+    if any(not 8 <= size <= uv_size or its < 0 for size, its in stages):
         raise ConfigError(
-            f"[refine] stages must not exceed uv_size and need iterations >= 0: {stages}", source
+            f"[refine] stage sizes must be 8 to uv_size and iterations >= 0: {stages}", source
         )
-    stage_lr = tuple(float(x) for x in table.pop("stage_lr", ()))
+    stage_lr = table.pop("stage_lr", ())
+    if not isinstance(stage_lr, (list, tuple)) or not all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+        for x in stage_lr
+    ):
+        raise ConfigError(f"[refine] stage_lr must be numbers > 0, got {stage_lr!r}", source)
+    stage_lr = tuple(float(x) for x in stage_lr)
     if stage_lr and len(stage_lr) != len(stages):
         raise ConfigError(
             f"[refine] stage_lr needs one value per stage ({len(stages)}), got {len(stage_lr)}",

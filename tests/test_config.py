@@ -41,6 +41,40 @@ def test_bad_presets(tmp_path):
 
 
 @pytest.mark.parametrize(
+    "table, line, message",
+    [
+        ("refine", "lr = nan", r"\[refine\] lr must be a finite number > 0, got nan"),
+        ("refine", "w_recons = inf", r"\[refine\] w_recons must be a finite number >= 0"),
+        ("refine", "w_tv = -2", r"\[refine\] w_tv must be >= 0, got -2"),
+        ("refine", "lr_decay = 0", r"\[refine\] lr_decay must be > 0 and <= 1"),
+        ("refine", 'stage_lr = ["a"]', r"\[refine\] stage_lr must be numbers > 0"),
+        ("refine", "stages = [[4, 10], [256, 5]]", r"\[refine\] stage sizes must be 8 to uv_size"),
+        ("refine", "blur_kernel = 2.5", r"\[refine\] blur_kernel must be a whole number"),
+        ("refine", "blur_kernel = 10", r"\[refine\] blur_kernel must be odd"),
+        ("refine", "masked_pyramid = 1", r"\[refine\] masked_pyramid must be true or false"),
+        ("coarse", "iterations = -5", r"\[coarse\] iterations must be >= 1, got -5"),
+        ("coarse", 'lr = "fast"', r"\[coarse\] lr must be a number, got 'fast'"),
+        ("coarse", "fit_size = 3", r"\[coarse\] fit_size must be >= 8"),
+        ("detect", "max_faces = 0", r"\[detect\] max_faces must be >= 1"),
+        ("unwrap", "cos_min = 2", r"\[unwrap\] cos_min must be >= 0 and < 1"),
+        ("mask", "threshold = 0", r"\[mask\] threshold must be > 0"),
+    ],
+)
+def test_a_preset_number_out_of_range_is_refused_with_its_table_and_key(
+    tmp_path, table, line, message
+):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'base = "preview"\n[{table}]\n{line}\n')
+    with pytest.raises(ConfigError, match=message) as caught:
+        load_pipeline(bad)
+    assert caught.value.path == str(bad)
+    # the same table with a number in range loads
+    good = tmp_path / "good.toml"
+    good.write_text('base = "preview"\n[coarse]\niterations = 30\nlr = 1\n')
+    assert load_pipeline(good).coarse.lr == 1
+
+
+@pytest.mark.parametrize(
     "preset, config_hash, build",
     [
         ("preview", "5652d36d49311731", "d109dc3cf18202c5"),
