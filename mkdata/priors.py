@@ -135,6 +135,9 @@ def load_albedo_prior(path: str | Path, raster: UVRaster) -> AlbedoPrior:
             f"not an albedo prior model, or a truncated one ({str(exc) or type(exc).__name__})",
             path,
         ) from None
+    for name, values in (("mean", mean), ("components", components), ("variance", variance)):
+        if not bool(torch.isfinite(values).all()):
+            raise ConfigError(f"cannot use the prior: its {name} holds NaN or infinities", path)
     if meta.get("uv_layout", raster.layout.name) != raster.layout.name:
         raise ConfigError(
             f"prior is in UV layout {meta.get('uv_layout')!r}, the pipeline uses "

@@ -31,7 +31,25 @@ def read_checkpoint(path: str | Path, device: str = "cpu", what: str = "checkpoi
         raise ConfigError(f"cannot load {what} ({reason[:200]})", path) from None
     if not isinstance(state, dict):
         raise ConfigError(f"not an mkdata {what}", path)
+    bad = next(_non_finite(state), None)
+    if bad is not None:
+        # a network with NaN or infinite weights puts NaN into every layer it touches
+        raise ConfigError(f"cannot use {what}: {bad} holds NaN or infinite values", path)
     return state
+
+
+def _non_finite(value, name: str = ""):
+    """The names of the floating-point tensors in ``value`` (nested dicts, lists, tuples) that
+    hold a NaN or an infinity."""
+    if isinstance(value, torch.Tensor):
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            yield name or "the tensor"
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _non_finite(item, f"{name}[{key!r}]" if name else str(key))
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            yield from _non_finite(item, f"{name}[{i}]" if name else f"item {i}")
 
 
 def save_checkpoint(path: str | Path, state: dict) -> Path:

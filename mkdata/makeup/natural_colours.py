@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import functools
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -102,9 +102,25 @@ class NaturalColours:
                     for k, v in data.items()
                 }
             )
+            for f in fields(made):
+                if f.name in ("faces", "source", "extra"):
+                    continue
+                values = np.asarray(getattr(made, f.name), dtype=np.float64)
+                if f.name.endswith("_cov") and values.shape != (3, 3):
+                    raise ValueError(f"{f.name} is not 3 x 3")
+                if not f.name.endswith("_cov") and values.shape != (3,):
+                    raise ValueError(f"{f.name} is not a 3-vector")
+                if not np.isfinite(values).all():
+                    raise ValueError(f"{f.name} is not finite")
             for name in ("lip_test_cov", "cheek_test_cov"):
-                if np.asarray(getattr(made, name), dtype=np.float64).shape != (3, 3):
-                    raise ValueError(f"{name} is not 3 x 3")
+                # symmetric with no negative variance (the file's rounding may leave a measured
+                # near-singular one a little indefinite, so the eigenvalues are not tested)
+                cov = np.asarray(getattr(made, name), dtype=np.float64)
+                if not np.allclose(cov, cov.T) or np.diag(cov).min() < 0:
+                    raise ValueError(f"{name} is not a covariance (symmetric, variances >= 0)")
+            for name in ("lip_log_sd", "eye_chroma_sd"):
+                if min(getattr(made, name)) < 0:
+                    raise ValueError(f"{name} has a negative spread")
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"bad natural colours ({exc})", where) from exc
         return made

@@ -227,4 +227,7 @@ def load_npz(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
         raise ConfigError(
             f"not an mkdata model file, or a truncated one ({str(exc) or type(exc).__name__})", path
         ) from None
+    for name, array in arrays.items():
+        if array.dtype.kind == "f" and not np.isfinite(array).all():
+            raise ConfigError(f"cannot use the model: {name} holds NaN or infinite values", path)
     return arrays, meta

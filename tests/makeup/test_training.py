@@ -165,3 +165,33 @@ def test_a_checkpoint_with_code_is_refused_before_it_runs(raster, tmp_path, monk
     with pytest.raises(ConfigError, match="evil.pt"):
         train_extractor(AlbedoSet([], []), raster, settings(1), evil)
     assert not marker.exists()
+
+
+def test_checkpoints_and_natural_colours_with_nan_are_refused(tmp_path):
+    import json
+
+    from mkdata.errors import ConfigError
+    from mkdata.io.checkpoints import read_checkpoint, save_checkpoint
+    from mkdata.makeup.natural_colours import NaturalColours, default_natural_colours
+
+    good = {"format": "x", "net": {"conv.weight": torch.ones(2, 2)}, "about": {"n": 1}}
+    save_checkpoint(tmp_path / "good.pt", good)
+    assert torch.equal(
+        read_checkpoint(tmp_path / "good.pt")["net"]["conv.weight"], torch.ones(2, 2)
+    )
+    good["net"]["conv.weight"][0, 1] = float("inf")
+    save_checkpoint(tmp_path / "inf.pt", good)
+    with pytest.raises(ConfigError, match=r"inf.pt: .*net\['conv.weight'\] holds NaN or infinite"):
+        read_checkpoint(tmp_path / "inf.pt")
+    shipped = json.loads(default_natural_colours().to_json())
+    shipped.pop("format")
+    for key, value, reason in (
+        ("lip_log_mean", [float("nan"), 0.0, 0.0], "lip_log_mean is not finite"),
+        ("lip_log_sd", [0.1, -0.1, 0.1], "lip_log_sd has a negative spread"),
+        ("lip_test_cov", [[1, 0, 0], [0, -1, 0], [0, 0, 1]], "lip_test_cov is not a covariance"),
+        ("cheek_test_cov", [[1, 0.5, 0], [0, 1, 0], [0, 0, 1]], "cheek_test_cov is not a covar"),
+        ("eye_chroma_mean", [0.1, 0.2], "eye_chroma_mean is not a 3-vector"),
+    ):
+        with pytest.raises(ConfigError, match=reason):
+            NaturalColours.from_dict({**shipped, key: value}, "n.json")
+    assert NaturalColours.from_dict(shipped) == default_natural_colours()

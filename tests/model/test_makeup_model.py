@@ -187,3 +187,27 @@ def test_fit_dataset_is_still_importable_from_where_the_docs_used_to_say():
     assert fit_dataset is moved
     with pytest.raises(AttributeError):
         mkdata.model.no_such_name  # noqa: B018
+
+
+def test_a_model_or_prior_with_nan_is_refused_in_one_line(synthetic_dataset, tmp_path):
+    """A model file that reads but holds NaN (a broken fit, an edited file) would put NaN into
+    every texture it makes: refused when read, naming the array."""
+    import numpy as np
+
+    model = fit_dataset(synthetic_dataset, kind="albedo", n_components=2, holdout=0).save(
+        tmp_path / "bare.npz"
+    )
+    with np.load(model, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["components"] = arrays["components"].copy()
+    arrays["components"].flat[0] = np.nan
+    bad = tmp_path / "nan.npz"
+    np.savez(bad, **arrays)
+    for args in (
+        ["model", "info", str(bad)],
+        ["model", "sample", str(bad), "-o", str(tmp_path / "s")],
+    ):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, (args, result.output)
+        assert "nan.npz: cannot use the model: components holds NaN" in result.output
+    assert not (tmp_path / "s").exists()
