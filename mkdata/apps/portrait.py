@@ -77,6 +77,34 @@ class DecomposedPortrait:
         return result.image.permute(1, 2, 0).numpy(), result.changed.numpy()
 
 
+def _read_record(path: Path) -> dict:
+    """A JSON object of a run folder, or a one-line ``SchemaError`` naming the file."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise SchemaError(f"not readable JSON ({exc})", path) from None
+    if not isinstance(data, dict):
+        raise SchemaError(f"not a JSON object (a {type(data).__name__})", path)
+    return data
+
+
+def _face_geometry(record: dict, path: Path) -> FaceGeometry:
+    """The face of ``geometry.json``: its fields present, vertices and normals (V, 3), finite."""
+    try:
+        geometry = FaceGeometry.from_dict(record)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        reason = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise SchemaError(f"not a face record of mkdata ({reason})", path) from None
+    v, n = geometry.vertices, geometry.normals
+    if v.ndim != 2 or v.shape[1] != 3 or n.shape != v.shape:
+        raise SchemaError(
+            f"vertices and normals must be (V, 3) alike, got {v.shape} and {n.shape}", path
+        )
+    if not (np.isfinite(v).all() and np.isfinite(n).all()):
+        raise SchemaError("vertices or normals hold NaN or infinite values", path)
+    return geometry
+
+
 def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> DecomposedPortrait:
     """Read a folder written by ``mkdata run`` (or ``decompose`` then ``extract``)."""
     folder = Path(folder)
@@ -91,25 +119,37 @@ def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> Decompo
                 f"materials.exr lacks the makeup layers {missing}: run mkdata extract on it",
                 exr_path,
             )
+    for name, values in exr.layers.items():
+        if not np.isfinite(values).all():
+            raise SchemaError(f"layer {name!r} holds NaN or infinite values", exr_path)
     geometry_path = folder / "geometry.json"
     if not geometry_path.is_file():
         raise SchemaError("no geometry.json here (written by mkdata run / decompose)", folder)
-    record = json.loads(geometry_path.read_text())
+    record = _read_record(geometry_path)
+    geometry = _face_geometry(record, geometry_path)
     image_path = Path(record.get("image") or exr.attributes.get("mkdata:source", ""))
     if not image_path.is_file():
         raise ConfigError(f"the portrait {image_path} of this folder is gone", folder)
     image = load_image(image_path)
-    geometry = FaceGeometry.from_dict(record)
     layout = load_layout(exr.attributes.get("mkdata:uv_layout", "mp468-v1"))
     layers = {
         k: torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1)))
         for k, v in exr.layers.items()
     }
     size = next(iter(layers.values())).shape[-1]
-    view = face_view(geometry, layout, subdivision=int(record.get("subdivision", 0)))
+    if len(geometry.vertices) < layout.n_vertices:
+        raise SchemaError(
+            f"{len(geometry.vertices)} vertices, where the UV layout {layout.name} has "
+            f"{layout.n_vertices}",
+            geometry_path,
+        )
+    subdivision = record.get("subdivision", 0)
+    if subdivision not in (0, 1, 2, 3):
+        raise SchemaError(f"subdivision must be 0-3, got {subdivision!r}", geometry_path)
+    view = face_view(geometry, layout, subdivision=subdivision)
     raster = rasterize_layout(view.layout, size)
     lighting_path = folder / "lighting.json"
-    lighting = json.loads(lighting_path.read_text()) if lighting_path.is_file() else {}
+    lighting = _read_record(lighting_path) if lighting_path.is_file() else {}
     return DecomposedPortrait(
         folder, layers, dict(exr.attributes), image, geometry, view, raster, lighting
     )

@@ -419,3 +419,68 @@ def test_edit_and_transfer_amounts_are_checked_and_clamped(runs):
         edit_makeup(source, sigma=float("nan"))
     with pytest.raises(ConfigError, match="--sequence must be >= 2"):
         removal_sequence(source, 1)
+
+
+def test_a_broken_run_folder_is_one_line_naming_the_file(runs, tmp_path):
+    """A run folder is user input to edit, transfer and export: a corrupt geometry.json or
+    lighting.json, a layer with NaN, a mesh of the wrong size are refused before any edit."""
+    import shutil
+
+    from mkdata.io.exr import read_exr, write_exr
+
+    def broken(name, change):
+        folder = tmp_path / name
+        shutil.copytree(runs["hopper"], folder)
+        change(folder)
+        return folder
+
+    def edit_json(file, change):
+        def apply(folder):
+            data = json.loads((folder / file).read_text())
+            change(data)
+            (folder / file).write_text(json.dumps(data))
+
+        return apply
+
+    def nan_layer(folder):
+        exr = read_exr(folder / "materials.exr")
+        layers = dict(exr.layers)
+        layers["bare"] = layers["bare"].copy()
+        layers["bare"][10, 10, 0] = np.nan
+        write_exr(folder / "materials.exr", layers, kind="materials", attributes=exr.attributes)
+
+    cases = [
+        (
+            "not-json",
+            lambda f: (f / "geometry.json").write_text("{oops"),
+            "geometry.json: not readable JSON",
+        ),
+        (
+            "no-vertices",
+            edit_json("geometry.json", lambda d: d.pop("vertices")),
+            "missing 'vertices'",
+        ),
+        (
+            "few-vertices",
+            edit_json(
+                "geometry.json",
+                lambda d: d.update(vertices=d["vertices"][:10], normals=d["normals"][:10]),
+            ),
+            "10 vertices, where the UV layout",
+        ),
+        (
+            "bad-lighting",
+            lambda f: (f / "lighting.json").write_text("["),
+            "lighting.json: not readable JSON",
+        ),
+        ("nan-layer", nan_layer, "layer 'bare' holds NaN"),
+    ]
+    for name, change, message in cases:
+        folder = broken(name, change)
+        with pytest.raises(SchemaError, match=message):
+            load_portrait(folder)
+        out = tmp_path / f"{name}-edited"
+        result = runner.invoke(app, ["edit", str(folder), "--sigma", "1", "-o", str(out)])
+        lines = [line for line in result.output.splitlines() if line.strip()]
+        assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], result.output
+        assert not (out / "edited.png").exists()
