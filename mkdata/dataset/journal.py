@@ -195,11 +195,22 @@ def collect_garbage(dataset: Path, rows: dict[str, dict]) -> None:
             sample_dir.rmdir()
 
 
+def parse_manifest(text: str | bytes, where) -> dict:
+    """The manifest (``dataset.json``) from its text: a JSON object, or a one-line
+    :class:`DatasetMismatchError` naming ``where``."""
+    try:
+        data = json.loads(text)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise DatasetMismatchError(f"dataset.json is not valid JSON ({exc})", where) from None
+    if not isinstance(data, dict):
+        raise DatasetMismatchError(
+            f"dataset.json is not a JSON object (a {type(data).__name__})", where
+        )
+    return data
+
+
 def read_manifest(dataset: Path) -> dict | None:
     path = dataset / "dataset.json"
     if not path.is_file():
         return None
-    try:
-        return json.loads(path.read_text())
-    except ValueError as exc:
-        raise DatasetMismatchError(f"dataset.json is not valid JSON ({exc})", path) from exc
+    return parse_manifest(path.read_bytes(), path)

@@ -4,7 +4,6 @@ into :class:`~mkdata.model.pca.TexturePCA` (paper Sec. 6.1). The models themselv
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -12,6 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from mkdata.dataset.catalog import load_textures, read_catalog
+from mkdata.dataset.journal import read_manifest
+from mkdata.dataset.remote import read_manifest_store
 from mkdata.dataset.store import open_store
 from mkdata.errors import ConfigError, MkdataError, SchemaError, check_number
 from mkdata.model.makeup_model import (
@@ -189,11 +190,9 @@ def fit_dataset(
             * mask
         )
     if store is not None:
-        manifest = store.get_json("dataset.json") if store.exists("dataset.json") else {}
-    elif (dataset / "dataset.json").is_file():
-        manifest = json.loads((dataset / "dataset.json").read_text())
+        manifest = read_manifest_store(store) or {}
     else:
-        manifest = {}
+        manifest = read_manifest(dataset) or {}
     channels = CHANNELS[kind]
     meta = {
         "uv_layout": layout_name,

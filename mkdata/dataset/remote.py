@@ -74,16 +74,13 @@ class StoreLease:
 
 
 def read_manifest_store(store: ObjectStore) -> dict | None:
+    from mkdata.dataset.journal import parse_manifest
+
     try:
-        return store.get_json("dataset.json")
+        data = store.get_bytes("dataset.json")
     except FileNotFoundError:
         return None
-    except ValueError as exc:
-        from mkdata.dataset.journal import DatasetMismatchError
-
-        raise DatasetMismatchError(
-            f"dataset.json is not valid JSON ({exc})", store.url_of("dataset.json")
-        ) from exc
+    return parse_manifest(data, store.url_of("dataset.json"))
 
 
 def verify_row_store(

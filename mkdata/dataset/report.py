@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import math
 import shutil
 from collections import Counter
@@ -18,6 +17,7 @@ import numpy as np
 
 from mkdata.dataset.build import THUMBNAILS
 from mkdata.dataset.catalog import read_catalog
+from mkdata.dataset.journal import parse_manifest
 from mkdata.dataset.store import is_url, read_dataset_file
 from mkdata.errors import check_number
 
@@ -129,7 +129,7 @@ def write_report(
     output = Path(output)
     frame = read_catalog(dataset, where)
     manifest_bytes = read_dataset_file(dataset, "dataset.json")
-    manifest = json.loads(manifest_bytes) if manifest_bytes else {}
+    manifest = parse_manifest(manifest_bytes, f"{dataset}/dataset.json") if manifest_bytes else {}
     ok = frame[frame["status"] == "ok"]
     failed = frame[frame["status"] == "failed"]
     files = output.with_name(f"{output.stem}_files")

@@ -183,3 +183,30 @@ def test_an_empty_source_makes_no_dataset(built, tmp_path):
     build_dataset(made_up, tmp_path / "made-up-ds", pipeline=TINY, workers=0)
     with pytest.raises(MkdataError, match="none of the 1 ok samples is non-makeup"):
         evaluate_false_makeup(tmp_path / "made-up-ds")
+
+
+def test_a_broken_manifest_is_one_line_for_every_command(built, tmp_path):
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from mkdata.cli import app
+
+    src, dataset, _ = built
+    for name, text, reason in (
+        ("not-json", "{x", "dataset.json is not valid JSON"),
+        ("a-list", "[1]", "dataset.json is not a JSON object (a list)"),
+    ):
+        copy = tmp_path / name
+        shutil.copytree(dataset, copy, symlinks=True)
+        (copy / "dataset.json").write_text(text)
+        for args in (
+            ["report", str(copy), "-o", str(tmp_path / f"{name}.html")],
+            ["model", "fit", str(copy), "-o", str(tmp_path / f"{name}.npz"), "--holdout", "0"],
+            ["build", str(src), "-o", str(copy), "--pipeline", TINY],
+        ):
+            result = CliRunner().invoke(app, args)
+            lines = [line for line in result.output.splitlines() if line.strip()]
+            assert result.exit_code == 2, (args, result.output)
+            assert reason in lines[-1] and "Traceback" not in result.output, (args, lines)
+        assert (copy / "dataset.json").read_text() == text  # left as it was
