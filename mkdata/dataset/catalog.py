@@ -181,16 +181,24 @@ def read_catalog(
     from mkdata.dataset.store import CATALOG_OBJECT, open_store
 
     store = open_store(dataset)
-    if store is not None:  # one Parquet object (mkdata.dataset.store)
-        if not store.exists(CATALOG_OBJECT):
-            raise SchemaError("no catalog here (build one with mkdata build)", dataset)
-        frame = pd.read_parquet(store.url_of("catalog"), storage_options=store.storage_options)
-    else:
-        dataset = Path(dataset)
-        link = dataset / "catalog"
-        if not link.exists():
-            raise SchemaError("no catalog here (build one with mkdata build)", dataset)
-        frame = pd.read_parquet(link)
+    try:
+        if store is not None:  # one Parquet object (mkdata.dataset.store)
+            if not store.exists(CATALOG_OBJECT):
+                raise SchemaError("no catalog here (build one with mkdata build)", dataset)
+            frame = pd.read_parquet(store.url_of("catalog"), storage_options=store.storage_options)
+        else:
+            dataset = Path(dataset)
+            link = dataset / "catalog"
+            if not link.exists():
+                raise SchemaError("no catalog here (build one with mkdata build)", dataset)
+            frame = pd.read_parquet(link)
+    except (pa.ArrowException, OSError) as exc:
+        reason = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+        raise SchemaError(
+            f"the catalog cannot be read ({reason}); a rerun of mkdata build writes it again from "
+            "the samples' rows",
+            dataset,
+        ) from None
     for name in ("label", "split"):
         if name in frame:
             frame[name] = frame[name].astype(str)

@@ -210,3 +210,24 @@ def test_a_broken_manifest_is_one_line_for_every_command(built, tmp_path):
             assert result.exit_code == 2, (args, result.output)
             assert reason in lines[-1] and "Traceback" not in result.output, (args, lines)
         assert (copy / "dataset.json").read_text() == text  # left as it was
+
+
+def test_a_broken_catalog_is_one_line_and_a_rerun_writes_it_again(built, tmp_path):
+    import shutil
+
+    from mkdata.errors import SchemaError
+
+    src, dataset, _ = built
+    copy = tmp_path / "copy"
+    shutil.copytree(dataset, copy, symlinks=True)
+    parts = list((copy / "catalog").resolve().rglob("*.parquet"))
+    assert parts
+    for part in parts:
+        part.write_bytes(b"junk")
+    with pytest.raises(SchemaError, match="the catalog cannot be read"):
+        read_catalog(copy)
+    build_dataset(src, copy, pipeline=TINY, workers=0)  # reuses every sample
+    pd.testing.assert_frame_equal(
+        read_catalog(copy).drop(columns=["dataset"], errors="ignore"),
+        read_catalog(dataset).drop(columns=["dataset"], errors="ignore"),
+    )
