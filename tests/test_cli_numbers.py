@@ -110,6 +110,10 @@ def test_the_library_refuses_the_same_numbers():
     textures = np.random.default_rng(0).random((6, 3, 16, 16), dtype=np.float32)
     with pytest.raises(ConfigError, match="n_components must be >= 1"):
         TexturePCA(n_components=0).fit(textures)
+    # n samples span n - 1 directions around their mean (K = n gave a NaN variance)
+    with pytest.raises(ConfigError, match="6 samples cannot give 6 components: ask for at most 5"):
+        TexturePCA(n_components=6).fit(textures)
+    assert np.isfinite(TexturePCA(n_components=5).fit(textures).explained_variance_).all()
     pca = TexturePCA(n_components=2).fit(textures)
     assert pca.sample(3, random_state=0).shape == (3, 3, 16, 16)
     with pytest.raises(ConfigError, match="n_samples must be >= 1"):

@@ -163,7 +163,11 @@ def fit_dataset(
                 progress(done, len(train))
 
     start = time.perf_counter()
-    pca = TexturePCA(k, mask, batch_size=max(batch_size, k)).fit(stream())
+    try:
+        pca = TexturePCA(k, mask, batch_size=max(batch_size, k)).fit(stream())
+    except ConfigError as error:
+        unread = f"; {len(skipped)} left out, unreadable: {', '.join(skipped)}" if skipped else ""
+        raise ConfigError(f"{error.reason}{unread}", dataset) from None
     seconds = time.perf_counter() - start
     curve = None
     if len(held):

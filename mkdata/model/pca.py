@@ -98,10 +98,13 @@ class TexturePCA:
                 ipca.partial_fit(buffer[:step])
                 total += step
                 buffer = buffer[step:]
-        if buffer is None or total + len(buffer) < self.n_components:
-            seen = 0 if buffer is None else len(buffer)
+        seen = total + (0 if buffer is None else len(buffer))
+        if seen <= self.n_components:
+            # n samples span at most n - 1 directions around their mean; with n = K the last
+            # component's variance is 0 / 0
             raise ConfigError(
-                f"{seen} samples cannot give {self.n_components} components: ask for at most {seen}"
+                f"{seen} samples cannot give {self.n_components} components: ask for at most "
+                f"{max(seen - 1, 0)}"
             )
         ipca.partial_fit(buffer)
         total += len(buffer)
