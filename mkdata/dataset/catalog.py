@@ -16,6 +16,7 @@ reads it with no mkdata installed.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -166,6 +167,18 @@ def commit_catalog(dataset: str | Path, rows: list[dict]) -> Path:
         if old != snapshot and (old.name.startswith("v") or old.name.startswith(".staging")):
             shutil.rmtree(old, ignore_errors=True)
     return snapshot
+
+
+def parse_manifest(text: str | bytes, where) -> dict:
+    """The manifest (``dataset.json``) from its text: a JSON object, or a one-line
+    :class:`~mkdata.errors.SchemaError` naming ``where``."""
+    try:
+        data = json.loads(text)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise SchemaError(f"dataset.json is not valid JSON ({exc})", where) from None
+    if not isinstance(data, dict):
+        raise SchemaError(f"dataset.json is not a JSON object (a {type(data).__name__})", where)
+    return data
 
 
 def read_catalog(

@@ -13,6 +13,7 @@ import socket
 from pathlib import Path
 
 from mkdata.dataset.bare_subspaces import MODELS_DIR
+from mkdata.dataset.catalog import parse_manifest
 from mkdata.dataset.ingest import sha256_file
 from mkdata.errors import MkdataError
 
@@ -193,20 +194,6 @@ def collect_garbage(dataset: Path, rows: dict[str, dict]) -> None:
                 shutil.rmtree(version, ignore_errors=True)
         if not any(sample_dir.iterdir()):
             sample_dir.rmdir()
-
-
-def parse_manifest(text: str | bytes, where) -> dict:
-    """The manifest (``dataset.json``) from its text: a JSON object, or a one-line
-    :class:`DatasetMismatchError` naming ``where``."""
-    try:
-        data = json.loads(text)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise DatasetMismatchError(f"dataset.json is not valid JSON ({exc})", where) from None
-    if not isinstance(data, dict):
-        raise DatasetMismatchError(
-            f"dataset.json is not a JSON object (a {type(data).__name__})", where
-        )
-    return data
 
 
 def read_manifest(dataset: Path) -> dict | None:

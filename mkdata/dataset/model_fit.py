@@ -10,9 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mkdata.dataset.catalog import load_textures, read_catalog
-from mkdata.dataset.journal import read_manifest
-from mkdata.dataset.remote import read_manifest_store
+from mkdata.dataset.catalog import load_textures, parse_manifest, read_catalog
 from mkdata.dataset.store import open_store
 from mkdata.errors import ConfigError, MkdataError, SchemaError, check_number
 from mkdata.model.makeup_model import (
@@ -194,9 +192,12 @@ def fit_dataset(
             * mask
         )
     if store is not None:
-        manifest = read_manifest_store(store) or {}
+        where = store.url_of("dataset.json")
+        text = store.get_bytes("dataset.json") if store.exists("dataset.json") else None
     else:
-        manifest = read_manifest(dataset) or {}
+        where = dataset / "dataset.json"
+        text = where.read_bytes() if where.is_file() else None
+    manifest = parse_manifest(text, where) if text is not None else {}
     channels = CHANNELS[kind]
     meta = {
         "uv_layout": layout_name,

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from mkdata.dataset.catalog import rows_to_table
+from mkdata.dataset.catalog import parse_manifest, rows_to_table
 from mkdata.dataset.journal import DatasetLockedError, check_records, now_utc
 from mkdata.dataset.store import CATALOG_OBJECT, ObjectStore
 from mkdata.errors import MkdataError
@@ -74,8 +74,6 @@ class StoreLease:
 
 
 def read_manifest_store(store: ObjectStore) -> dict | None:
-    from mkdata.dataset.journal import parse_manifest
-
     try:
         data = store.get_bytes("dataset.json")
     except FileNotFoundError:

@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from mkdata.dataset.build import THUMBNAILS
-from mkdata.dataset.catalog import read_catalog
-from mkdata.dataset.journal import parse_manifest
+from mkdata.dataset.catalog import parse_manifest, read_catalog
 from mkdata.dataset.store import is_url, read_dataset_file
 from mkdata.errors import check_number
 
