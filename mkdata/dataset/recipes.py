@@ -82,6 +82,7 @@ def load_recipe(name_or_path: str | Path) -> LayoutRecipe:
     elif not path.is_file():
         raise ConfigError("no such layout recipe", path)
     data = read_toml(path)
+    _check_recipe_types(data, path)
     detect = data.get("detect", {})
     try:
         recipe = LayoutRecipe(
@@ -107,7 +108,59 @@ def load_recipe(name_or_path: str | Path) -> LayoutRecipe:
         raise ConfigError(f"[classes] maps to unknown labels {bad}; use {', '.join(LABELS)}", path)
     if recipe.labels == "auto" and not recipe.label_candidates:
         raise ConfigError("labels = 'auto' needs label_candidates", path)
+    for name in (recipe.labels, *recipe.label_candidates):
+        if name not in ("none", "auto") and not Path(name).suffix:
+            from mkdata.masks import label_order_names
+
+            if name not in label_order_names():
+                raise ConfigError(
+                    f"unknown label order {name!r}; known: {', '.join(label_order_names())}", path
+                )
     return recipe
+
+
+#: keys of a recipe that hold text, lists of text, and paths inside the source root
+_TEXT = ("name", "description", "citation", "images", "masks", "labels", "labels_csv")
+_LISTS = ("label_candidates", "mask_suffixes")
+_PATHS = ("images", "masks", "labels_csv")
+
+
+def _check_recipe_types(data: dict, path: Path) -> None:
+    """One-line errors for a recipe's values of the wrong kind (a string where a list is
+    wanted reads as its letters), and for paths that are absolute or climb out of the source
+    root with ``..`` (the images folder is checked again against symlinks when scanned)."""
+
+    def text_list(where: str, value) -> None:
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"{where} must be a list of strings, got {value!r}", path)
+
+    def inside(where: str, value: str) -> None:
+        if value and (Path(value).is_absolute() or ".." in Path(value).parts):
+            raise ConfigError(
+                f"{where} must be a path inside the source (relative, no '..'), got {value!r}",
+                path,
+            )
+
+    for key in _TEXT:
+        if key in data and not isinstance(data[key], str):
+            raise ConfigError(f"{key} must be a string, got {data[key]!r}", path)
+    for key in _LISTS:
+        if key in data:
+            text_list(key, data[key])
+    for key in _PATHS:
+        inside(key, data.get(key, ""))
+    for table in ("classes", "splits", "detect"):
+        if not isinstance(data.get(table, {}), dict):
+            raise ConfigError(f"[{table}] must be a table, got {data[table]!r}", path)
+    for split, files in data.get("splits", {}).items():
+        text_list(f"[splits] {split}", files)
+        for file in files:
+            inside(f"[splits] {split}", file)
+    for key in ("require", "extensions"):
+        if key in data.get("detect", {}):
+            text_list(f"[detect] {key}", data["detect"][key])
+    for folder in data.get("detect", {}).get("require", []):
+        inside("[detect] require", folder)
 
 
 def detect_layout(source: str | Path) -> LayoutRecipe:

@@ -91,6 +91,29 @@ def test_bad_recipes_and_sources_are_refused(tmp_path):
         scan_source(tmp_path / "missing")
 
 
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ('images = "/etc"', "images must be a path inside the source"),
+        ('images = "a/../.."', "images must be a path inside the source"),
+        ("images = 5", "images must be a string, got 5"),
+        ('labels = "nope"', "unknown label order 'nope'"),
+        ('mask_suffixes = ".png"', "mask_suffixes must be a list of strings"),
+        ('[splits]\ntest = "test.txt"', r"\[splits\] test must be a list of strings"),
+        ('[splits]\ntest = ["../../etc/passwd"]', r"\[splits\] test must be a path inside"),
+        ('[detect]\nrequire = "images"', r"\[detect\] require must be a list of strings"),
+    ],
+)
+def test_a_recipe_value_of_the_wrong_kind_or_outside_the_root_is_refused(tmp_path, line, message):
+    """A string where a list is wanted read as its letters (a split of one-letter files), and an
+    absolute images folder was a ValueError traceback."""
+    recipe = tmp_path / "r.toml"
+    recipe.write_text(f'name = "r"\n{line}\n')
+    with pytest.raises(ConfigError, match=message) as caught:
+        load_recipe(recipe)
+    assert caught.value.path == str(recipe)
+
+
 def test_shared_samples_masks_and_label_orders(shared_data):
     mt = scan_source(shared_data / "mt-sample")
     assert mt.recipe.name == "mt" and len(mt.samples) == 84
