@@ -65,7 +65,8 @@ class PipelineConfig:
     def with_overrides(self, *, uv_size: int | None = None) -> PipelineConfig:
         if uv_size is None or uv_size == self.uv_size:
             return self
-        _check_uv_size(uv_size, self.source)
+        if uv_size not in SUPPORTED_UV_SIZES:  # the option's value, not the preset's
+            raise ConfigError(f"--uv-size must be one of {SUPPORTED_UV_SIZES}, got {uv_size}")
         # the refinement schedule follows the texture size: its last stage is the output size
         stages = tuple((min(size, uv_size), its) for size, its in self.refine.stages[:-1])
         stages += ((uv_size, self.refine.stages[-1][1]),)

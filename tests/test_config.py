@@ -35,6 +35,10 @@ def test_bad_presets(tmp_path):
     bad.write_text("[unwrap]\nuv_size = 300\n")
     with pytest.raises(ConfigError, match="uv_size must be one of"):
         load_pipeline(bad)
+    with pytest.raises(
+        ConfigError, match=r"^--uv-size must be one of \(128, 256, 512, 1024\), got 300$"
+    ):
+        load_pipeline("preview").with_overrides(uv_size=300)
     bad.write_text("[unwrap\n")
     with pytest.raises(ConfigError, match="invalid TOML"):
         load_pipeline(bad)
