@@ -65,8 +65,7 @@ class PipelineConfig:
     def with_overrides(self, *, uv_size: int | None = None) -> PipelineConfig:
         if uv_size is None or uv_size == self.uv_size:
             return self
-        if uv_size not in SUPPORTED_UV_SIZES:  # the option's value, not the preset's
-            raise ConfigError(f"--uv-size must be one of {SUPPORTED_UV_SIZES}, got {uv_size}")
+        _check_uv_size(uv_size, "", name="--uv-size")  # the option's value, not the preset's
         # the refinement schedule follows the texture size: its last stage is the output size
         stages = tuple((min(size, uv_size), its) for size, its in self.refine.stages[:-1])
         stages += ((uv_size, self.refine.stages[-1][1]),)
@@ -84,11 +83,10 @@ def preset_names() -> list[str]:
     return sorted(p.stem for p in resource_dir("pipelines").glob("*.toml"))
 
 
-def _check_uv_size(size: int, source: str) -> None:
+def _check_uv_size(size: int, source: str, name: str = "uv_size") -> None:
+    """``name`` says what set it: a preset's ``uv_size`` (``source`` its file) or an option."""
     if size not in SUPPORTED_UV_SIZES:
-        raise ConfigError(
-            f"uv_size must be one of {SUPPORTED_UV_SIZES}, got {size}", source or None
-        )
+        raise ConfigError(f"{name} must be one of {SUPPORTED_UV_SIZES}, got {size}", source or None)
 
 
 #: the range of each number a preset may set, beyond being finite (``check_number``'s bounds);

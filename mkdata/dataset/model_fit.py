@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from mkdata.dataset.catalog import load_textures, parse_manifest, read_catalog
-from mkdata.dataset.store import open_store
+from mkdata.dataset.store import open_store, read_dataset_file
 from mkdata.errors import ConfigError, MkdataError, SchemaError, check_number
 from mkdata.model.makeup_model import (
     CHANNELS,
@@ -191,13 +191,8 @@ def fit_dataset(
             )
             * mask
         )
-    if store is not None:
-        where = store.url_of("dataset.json")
-        text = store.get_bytes("dataset.json") if store.exists("dataset.json") else None
-    else:
-        where = dataset / "dataset.json"
-        text = where.read_bytes() if where.is_file() else None
-    manifest = parse_manifest(text, where) if text is not None else {}
+    text = read_dataset_file(dataset, "dataset.json")
+    manifest = parse_manifest(text, f"{dataset}/dataset.json") if text is not None else {}
     channels = CHANNELS[kind]
     meta = {
         "uv_layout": layout_name,
