@@ -131,10 +131,14 @@ def check_composite(mode: str) -> None:
         raise MkdataError(f"--composite must be one of {', '.join(COMPOSITE_MODES)}, got {mode!r}")
 
 
+def plain(value) -> str:
+    """``value`` as text that rich prints as it is in a styled line: a name such as
+    ``[red]look.jpg`` keeps its brackets instead of being read as a style."""
+    return escape(str(value))
+
+
 def fail(error: MkdataError) -> None:
-    console.print(
-        f"[bold red]mkdata: error:[/] {escape(str(error))}", highlight=False, soft_wrap=True
-    )
+    console.print(f"[bold red]mkdata: error:[/] {plain(error)}", highlight=False, soft_wrap=True)
     raise typer.Exit(2)
 
 
@@ -158,7 +162,7 @@ def _write_report(report: dict, output: Path, root: Optional[Path] = None) -> No
     tmp.write_text(json.dumps(report, indent=1, default=str))
     tmp.replace(output)
     page = write_eval_html(report, output.with_suffix(".html"), root=root)
-    out.print(f"[green]{escape(str(output))}[/] and {escape(str(page))}")
+    out.print(f"[green]{plain(output)}[/] and {plain(page)}")
     for name, s in report.get("summary", {}).items():
         out.print(
             f"  {name:28s} median {s['median']:.4f}  p90 {s['p90']:.4f}  max {s['max']:.4f}  "

@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.markup import escape
 
 from mkdata.cli.common import (
     BUILD_EXTRACTOR_HELP,
@@ -21,6 +20,7 @@ from mkdata.cli.common import (
     face_setup,
     fail,
     out,
+    plain,
     resolve_device,
 )
 from mkdata.errors import MkdataError, check_number
@@ -148,7 +148,7 @@ def build(
             def on_ingest(ingest, todo: int) -> None:
                 counts = ingest.counts()
                 console.print(
-                    f"{escape(str(source))}: layout [bold]{escape(ingest.recipe.name)}[/], "
+                    f"{plain(source)}: layout [bold]{plain(ingest.recipe.name)}[/], "
                     f"{counts['samples']} samples "
                     f"({counts['labels']}), {counts['with_mask']} with masks; {todo} to build"
                 )
@@ -183,7 +183,7 @@ def build(
         fail(error)
         return
     out.print(
-        f"[green]{escape(str(output))}[/]: {summary.ok} ok, {summary.failed} failed, "
+        f"[green]{plain(output)}[/]: {summary.ok} ok, {summary.failed} failed, "
         f"{summary.skipped} skipped "
         f"({summary.built} built, {summary.reused} reused, {summary.reextracted} re-extracted) in "
         f"{summary.seconds:.1f} s"
@@ -206,17 +206,14 @@ def build(
             )
     for failure in summary.reextract_failures[:20]:
         out.print(
-            f"  [red]not re-extracted[/] {escape(failure['source_path'])}: "
-            f"{escape(str(failure['error']))}"
+            f"  [red]not re-extracted[/] {plain(failure['source_path'])}: {plain(failure['error'])}"
         )
     for failure in summary.failures[:20]:
-        out.print(
-            f"  [red]failed[/] {escape(failure['source_path'])}: {escape(str(failure['error']))}"
-        )
+        out.print(f"  [red]failed[/] {plain(failure['source_path'])}: {plain(failure['error'])}")
     if len(summary.failures) > 20:
         out.print(
             f"  ... and {len(summary.failures) - 20} more "
-            f"(mkdata catalog {escape(str(output))} --where "
+            f"(mkdata catalog {plain(output)} --where "
             "\"status == 'failed'\")"
         )
     out.print(
@@ -326,4 +323,4 @@ def report(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{escape(str(path))}[/]")
+    out.print(f"[green]{plain(path)}[/]")

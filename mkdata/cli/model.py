@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.markup import escape
 
 from mkdata.cli.common import (
     DEVICE,
@@ -20,6 +19,7 @@ from mkdata.cli.common import (
     fail,
     model_app,
     out,
+    plain,
     resolve_device,
 )
 from mkdata.errors import MkdataError, check_number
@@ -92,8 +92,7 @@ def model_fit(
             )
         for sample_id, reason in model.meta.get("skipped", {}).items():
             console.print(
-                f"[yellow]mkdata: warning:[/] sample {escape(str(sample_id))} skipped: "
-                f"{escape(str(reason))}",
+                f"[yellow]mkdata: warning:[/] sample {plain(sample_id)} skipped: {plain(reason)}",
                 highlight=False,
                 soft_wrap=True,
             )
@@ -106,7 +105,7 @@ def model_fit(
         return
     info = model.info()
     out.print(
-        f"[green]{escape(str(path))}[/]: {kind}, {info['n_components']} components from "
+        f"[green]{plain(path)}[/]: {kind}, {info['n_components']} components from "
         f"{info['samples']} "
         "samples "
         f"({info['holdout']} held out), {info['cumulative'][-1]:.3f} of the variance, "
@@ -186,7 +185,7 @@ def reconstruct(
         dev = resolve_device(device)
         setup = face_setup(pipeline)
         makeup = MakeupModel.load(model)
-        with console.status(f"fitting {escape(image.name)}"):
+        with console.status(f"fitting {plain(image.name)}"):
             unwrapped, with_model, without = reconstruct_portrait(
                 image,
                 makeup,
@@ -201,7 +200,7 @@ def reconstruct(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{escape(str(output))}[/]: photometric error with / without the makeup model")
+    out.print(f"[green]{plain(output)}[/]: photometric error with / without the makeup model")
     for region, row in comparison.items():
         out.print(f"  {region:14s} {row['with_model']:.4f} / {row['without_model']:.4f}")
     for name, path in paths.items():

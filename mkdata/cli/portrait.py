@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.markup import escape
 
 from mkdata import __version__
 from mkdata.cli.common import (
@@ -31,6 +30,7 @@ from mkdata.cli.common import (
     face_setup,
     fail,
     out,
+    plain,
     resolve_device,
 )
 from mkdata.errors import MkdataError
@@ -76,7 +76,7 @@ def unwrap(
         )
         config = setup.config
         start = time.perf_counter()
-        with console.status(f"unwrapping {escape(image.name)}"):
+        with console.status(f"unwrapping {plain(image.name)}"):
             result = unwrap_portrait(
                 image, setup=setup, mask_path=mask, labels=labels, max_pixels=max_pixels, device=dev
             )
@@ -89,7 +89,7 @@ def unwrap(
     covered = result.raster.covered
     observed = float((vis[covered] > 0).float().mean())
     out.print(
-        f"[green]{escape(str(image))}[/]: face {result.geometry.face_width:.0f} px, "
+        f"[green]{plain(image)}[/]: face {result.geometry.face_width:.0f} px, "
         f"{result.geometry.faces_found} found, "
         f"yaw {result.geometry.pose.yaw_pitch_roll[0]:+.1f} deg; {observed:.0%} of the UV face "
         "observed "
@@ -190,7 +190,7 @@ def decompose(
         )
 
     out.print(
-        f"[green]{escape(str(image))}[/]: {escape(config.name)} "
+        f"[green]{plain(image)}[/]: {plain(config.name)} "
         f"{config.uv_size}x{config.uv_size}, {seconds:.1f} s "
         f"(coarse {result.seconds['coarse']:.1f}, refine {result.seconds['refine']:.1f}); "
         f"image RMSE/SSIM coarse {score('coarse')}, refined {score('refined')}; perceptual: "
@@ -222,7 +222,7 @@ def extract(
         return
     coverage = float((1 - made.alpha).mean())
     out.print(
-        f"[green]{escape(str(outdir))}[/]: makeup layers added ({escape(str(extractor))}); "
+        f"[green]{plain(outdir)}[/]: makeup layers added ({plain(extractor)}); "
         "mean coverage 1 - A = "
         f"{coverage:.3f}"
     )
@@ -274,8 +274,8 @@ def run(
         fail(error)
         return
     out.print(
-        f"[green]{escape(str(image))}[/]: {escape(config.name)}, "
-        f"extractor {escape(str(extractor))}, "
+        f"[green]{plain(image)}[/]: {plain(config.name)}, "
+        f"extractor {plain(extractor)}, "
         f"{time.perf_counter() - start:.1f} s"
     )
     for name, path in paths.items():

@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.markup import escape
 
 from mkdata.cli.common import (
     DEVICE,
@@ -15,6 +14,7 @@ from mkdata.cli.common import (
     console,
     fail,
     out,
+    plain,
     resolve_device,
     train_app,
 )
@@ -59,7 +59,7 @@ def train_prior_command(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{escape(str(output))}[/]: natural colours of {natural.faces} bare faces")
+    out.print(f"[green]{plain(output)}[/]: natural colours of {natural.faces} bare faces")
 
 
 @train_app.command("extractor")
@@ -143,7 +143,7 @@ def train_extractor_command(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{escape(str(output))}[/]: step {last.get('step', 0)}, losses {last}")
+    out.print(f"[green]{plain(output)}[/]: step {last.get('step', 0)}, losses {last}")
 
 
 @train_app.command("coverage")
@@ -272,7 +272,7 @@ def train_coverage_command(
         return
     info = state["about"]
     out.print(
-        f"[green]{escape(str(output))}[/]: coverage of {info['faces']} faces, "
+        f"[green]{plain(output)}[/]: coverage of {info['faces']} faces, "
         f"{info['painted']} painted looks "
         f"(final loss {info['final_loss']:.4f}); bare-skin subspace: "
         f"{info.get('bare_subspace', 'none')}; bare skin under the makeup: {settings.bare}; "
