@@ -7,6 +7,7 @@ status 2 instead of a traceback.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 
@@ -68,8 +69,6 @@ def check_number(
     within the bounds given: ``at_least <= value``, ``above < value``, ``value <= at_most``,
     ``value < below``. ``None`` (an option left out) passes. Comparisons alone let NaN through
     (every comparison with NaN is false), so finiteness is checked first."""
-    import math
-
     if value is None:
         return
     bounds = [

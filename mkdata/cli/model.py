@@ -66,9 +66,9 @@ def model_fit(
     try:
         check_output_file(output)
         from mkdata.dataset.model_fit import check_fit_options, fit_dataset
+        from mkdata.model.sheets import save_components_sheet, save_curve_png
 
         check_fit_options(components, uv_size, holdout, batch_size)
-        from mkdata.model.sheets import save_components_sheet, save_curve_png
 
         with Progress(
             TextColumn(f"fit {kind}"),

@@ -108,14 +108,12 @@ def load_recipe(name_or_path: str | Path) -> LayoutRecipe:
         raise ConfigError(f"[classes] maps to unknown labels {bad}; use {', '.join(LABELS)}", path)
     if recipe.labels == "auto" and not recipe.label_candidates:
         raise ConfigError("labels = 'auto' needs label_candidates", path)
-    for name in (recipe.labels, *recipe.label_candidates):
-        if name not in ("none", "auto") and not Path(name).suffix:
-            from mkdata.masks import label_order_names
+    from mkdata.masks import label_order_names  # here: mkdata.masks imports torch
 
-            if name not in label_order_names():
-                raise ConfigError(
-                    f"unknown label order {name!r}; known: {', '.join(label_order_names())}", path
-                )
+    known = label_order_names()
+    for name in (recipe.labels, *recipe.label_candidates):
+        if name not in ("none", "auto") and not Path(name).suffix and name not in known:
+            raise ConfigError(f"unknown label order {name!r}; known: {', '.join(known)}", path)
     return recipe
 
 
