@@ -88,8 +88,9 @@ def _read_record(path: Path) -> dict:
     return data
 
 
-def _face_geometry(record: dict, path: Path) -> FaceGeometry:
-    """The face of ``geometry.json``: its fields present, vertices and normals (V, 3), finite."""
+def _face_geometry(record: dict, path: Path, layout) -> FaceGeometry:
+    """The face of ``geometry.json``: its fields present, vertices and normals (V, 3), finite and
+    at least as many as ``layout`` has, ``subdivision`` 0-3."""
     try:
         geometry = FaceGeometry.from_dict(record)
     except (KeyError, TypeError, ValueError, IndexError) as exc:
@@ -102,6 +103,12 @@ def _face_geometry(record: dict, path: Path) -> FaceGeometry:
         )
     if not (np.isfinite(v).all() and np.isfinite(n).all()):
         raise SchemaError("vertices or normals hold NaN or infinite values", path)
+    if len(v) < layout.n_vertices:
+        raise SchemaError(
+            f"{len(v)} vertices, where the UV layout {layout.name} has {layout.n_vertices}", path
+        )
+    if record.get("subdivision", 0) not in (0, 1, 2, 3):
+        raise SchemaError(f"subdivision must be 0-3, got {record['subdivision']!r}", path)
     return geometry
 
 
@@ -126,30 +133,22 @@ def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> Decompo
     if not geometry_path.is_file():
         raise SchemaError("no geometry.json here (written by mkdata run / decompose)", folder)
     record = _read_record(geometry_path)
-    geometry = _face_geometry(record, geometry_path)
+    layout = load_layout(exr.attributes.get("mkdata:uv_layout", "mp468-v1"))
+    geometry = _face_geometry(record, geometry_path, layout)
+    lighting_path = folder / "lighting.json"
+    lighting = _read_record(lighting_path) if lighting_path.is_file() else {}
+    # the folder's own files are checked; then the photo is read
     image_path = Path(record.get("image") or exr.attributes.get("mkdata:source", ""))
     if not image_path.is_file():
         raise ConfigError(f"the portrait {image_path} of this folder is gone", folder)
     image = load_image(image_path)
-    layout = load_layout(exr.attributes.get("mkdata:uv_layout", "mp468-v1"))
     layers = {
         k: torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1)))
         for k, v in exr.layers.items()
     }
     size = next(iter(layers.values())).shape[-1]
-    if len(geometry.vertices) < layout.n_vertices:
-        raise SchemaError(
-            f"{len(geometry.vertices)} vertices, where the UV layout {layout.name} has "
-            f"{layout.n_vertices}",
-            geometry_path,
-        )
-    subdivision = record.get("subdivision", 0)
-    if subdivision not in (0, 1, 2, 3):
-        raise SchemaError(f"subdivision must be 0-3, got {subdivision!r}", geometry_path)
-    view = face_view(geometry, layout, subdivision=subdivision)
+    view = face_view(geometry, layout, subdivision=record.get("subdivision", 0))
     raster = rasterize_layout(view.layout, size)
-    lighting_path = folder / "lighting.json"
-    lighting = _read_record(lighting_path) if lighting_path.is_file() else {}
     return DecomposedPortrait(
         folder, layers, dict(exr.attributes), image, geometry, view, raster, lighting
     )
