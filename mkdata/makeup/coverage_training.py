@@ -28,7 +28,6 @@ from mkdata.makeup.coverage import (
 )
 from mkdata.makeup.natural_colours import NaturalColours
 from mkdata.makeup.prior_extractor import PriorExtractor
-from mkdata.runtime import rebalance
 from mkdata.uv.layout import UVRaster
 
 
@@ -125,7 +124,10 @@ def train_coverage(
     products' grown regions, weighted by ``settings.removal_weight``; ``final_loss`` is their
     sum). Returns the checkpoint state
     (:func:`save_coverage` writes it). ``about`` is stored as it is (what the
-    examples were made from); ``progress(step, steps, loss)`` is called every step."""
+    examples were made from), with the training's ``threads``: it computes with torch's thread
+    count as it is when called, and the same examples, settings and threads give the same
+    network bit for bit (at another count, another network: docs/extraction.md);
+    ``progress(step, steps, loss)`` is called every step."""
     faces = {e.face for e in examples}
     bare = [e for e in examples if not e.painted]
     if not bare or len(bare) == len(examples):
@@ -208,8 +210,11 @@ def train_coverage(
     products = allowed.amax(0) * face  # where the removal head is trained
     opt = torch.optim.Adam(net.parameters(), settings.lr)
     history = []
+    # torch's threads stay as they are for the whole training (no rebalance): a float summed in
+    # another order sends the optimisation elsewhere, and a checkpoint must not depend on what
+    # else was computing on the machine meanwhile
+    threads = torch.get_num_threads()
     for step in range(settings.steps):
-        rebalance()
         batch = [draw() for _ in range(settings.batch_size)]
         x = torch.stack([b[0] for b in batch])
         y = torch.stack([b[1] for b in batch])
@@ -230,6 +235,7 @@ def train_coverage(
         examples=len(examples),
         painted=len(painted),
         final_loss=float(np.median(history[-50:])),
+        threads=threads,
         natural_colours=(
             f"measured on its {natural.faces} bare faces"
             if natural

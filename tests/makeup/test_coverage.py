@@ -59,10 +59,9 @@ SMALL = CoverageSettings(uv_size=32, width=8, steps=800, batch_size=6, lr=1e-3)
 
 @pytest.fixture(scope="module")
 def trained(raster):
-    """Trained with torch's threads held at one: another mkdata process taking a CPU seat would
-    change them mid-training (mkdata.runtime.rebalance), and with them the float order. (At
-    lr 3e-3 this small net found the blush at 2 threads and collapsed to "no makeup anywhere" at
-    1; at 1e-3 it finds it at both.)"""
+    """Trained at one thread, on any machine: the thread count sets the float order, and with it
+    the network. (At lr 3e-3 this small net found the blush at 2 threads and collapsed to "no
+    makeup anywhere" at 1; at 1e-3 it finds it at both.)"""
     from tests.threads import held_threads
 
     with held_threads(1):
@@ -523,3 +522,40 @@ def test_the_removal_head_learns_the_target_it_is_told(raster):
         state, settings={k: v for k, v in state["settings"].items() if k != "removal_target"}
     )
     assert CoverageExtractor(older).settings.removal_target == "bare_run"
+
+
+def test_a_training_keeps_its_thread_count_when_other_processes_take_seats(raster, monkeypatch):
+    """A training computes with the threads it started with and records them: another mkdata
+    process taking a CPU seat mid-training (which makes the per-portrait loops rebalance) does
+    not change them, so the same examples and settings give the same network bit for bit."""
+    from mkdata import runtime
+
+    faces = _faces(raster, range(3))
+    quick = replace(SMALL, steps=12)
+    monkeypatch.setattr(runtime, "_cores", lambda: 2)
+    monkeypatch.setattr(runtime._SHARE, "fixed", None)  # a share that follows the seats
+    monkeypatch.setattr(runtime._SHARE, "checked", 0.0)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        runtime._SHARE.current = 2
+        calls = iter(range(1_000_000))
+
+        def seats_now():  # a second process arrives once the training has started
+            return 1 if next(calls) == 0 else 2
+
+        monkeypatch.setattr(runtime._SHARE, "handle", object())
+        monkeypatch.setattr(runtime._SHARE, "seats", seats_now)
+        runtime.rebalance()
+        assert torch.get_num_threads() == 2  # one seat: both cores
+        runtime._SHARE.checked = 0.0  # a rebalance in the training would act at once
+        first = train_coverage(faces, raster, quick)
+        assert torch.get_num_threads() == 2 and first["about"]["threads"] == 2
+        runtime._SHARE.checked = 0.0
+        runtime.rebalance()
+        assert torch.get_num_threads() == 1  # the loops that do rebalance see the second seat
+        torch.set_num_threads(2)
+        second = train_coverage(faces, raster, quick)
+    finally:
+        torch.set_num_threads(before)
+    assert all(torch.equal(first["net"][k], second["net"][k]) for k in first["net"])
