@@ -57,19 +57,19 @@ eval: $(STAMP)
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample -o bench-results/removal_eg2023_wild-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 -o bench-results/removal_preview_mt-sample.json
 	# the learned coverage: trained on one collection's bare faces (the bare runs above are reused),
-	# measured on the others, with its defaults (lips agree, bare skin the mean of its removal head
-	# and the prior), with the network's lips alone, with the bare skin of the prior or of the head
-	# alone, and with the prior's eye test too (--eyes union); every variant scores the default's
-	# decompositions (--work), the default last
+	# measured on the others, with its defaults (lips agree, eyes union, bare skin the mean of its
+	# removal head and the prior), with the network's lips alone, with the bare skin of the prior or
+	# of the head alone, and with the network's eyeshadow alone (--eyes network); every variant
+	# scores the default's decompositions (--work), the default last
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-mt.pt
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-ladn.pt
 	for c in mt ladn; do \
 	  $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --lips network -o bench-results/coverage-network-lips-$$c.pt && \
 	  $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --bare prior -o bench-results/coverage-prior-bare-$$c.pt && \
 	  $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --bare network -o bench-results/coverage-network-bare-$$c.pt && \
-	  $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --eyes union -o bench-results/coverage-eyes-union-$$c.pt || exit 1; \
+	  $(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-$$c.pt --eyes network -o bench-results/coverage-eyes-network-$$c.pt || exit 1; \
 	done
-	for m in coverage coverage-network-lips coverage-prior-bare coverage-network-bare coverage-eyes-union coverage; do \
+	for m in coverage coverage-network-lips coverage-prior-bare coverage-network-bare coverage-eyes-network coverage; do \
 	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_ladn-sample-cases -o bench-results/removal_$${m}_ladn-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_$${m}_wild-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
@@ -78,7 +78,10 @@ eval: $(STAMP)
 	# on eg2023 runs of mt-sample, on the same decompositions (each eg2023 evaluation's are reused)
 	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample -o bench-results/removal_eg2023_ladn-sample.json
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --pipeline eg2023 --looks 4 -o bench-results/coverage-mt-eg2023.pt
+	$(BIN)/python benchmarks/coverage_variant.py bench-results/coverage-mt-eg2023.pt --eyes network -o bench-results/coverage-eyes-network-mt-eg2023.pt
 	for c in ladn wild; do \
+	  $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --extractor bench-results/coverage-eyes-network-mt.pt --work bench-results/removal_eg2023_$$c-sample-cases -o bench-results/removal_coverage-on-eg2023-eyes-network_$$c-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --extractor bench-results/coverage-eyes-network-mt-eg2023.pt --work bench-results/removal_eg2023_$$c-sample-cases -o bench-results/removal_coverage-eg2023-trained-eyes-network_$$c-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --extractor bench-results/coverage-mt.pt --work bench-results/removal_eg2023_$$c-sample-cases -o bench-results/removal_coverage-on-eg2023_$$c-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --extractor bench-results/coverage-mt-eg2023.pt --work bench-results/removal_eg2023_$$c-sample-cases -o bench-results/removal_coverage-eg2023-trained_$$c-sample.json || exit 1; \
 	done
@@ -90,7 +93,7 @@ eval: $(STAMP)
 	$(BIN)/mkdata build $(SHARED)/mt-sample -o bench-results/mt-preview-dataset --pipeline preview --workers 2
 	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-preview-dataset --pipeline preview --workers 2
 	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset bench-results/ladn-preview-dataset --out bench-results/real_makeup_coverage.json
-	for m in coverage coverage-network-lips coverage-eyes-union; do \
+	for m in coverage coverage-network-lips coverage-eyes-network; do \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/$$m-ladn.pt --out bench-results/real_makeup_$${m}_mt.json && \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/$$m-mt.pt --out bench-results/real_makeup_$${m}_ladn.json || exit 1; \
 	done

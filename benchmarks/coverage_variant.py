@@ -3,16 +3,16 @@ that one trained network is measured with each source of the lips' coverage with
 again.
 
 Usage: python benchmarks/coverage_variant.py COVERAGE.pt [--lips network] [--bare prior]
-       [--eyes union] [--subspace-from CASES] -o VARIANT.pt
+       [--eyes network] [--subspace-from CASES] -o VARIANT.pt
 
 ``--lips``: ``agree`` (the default of ``mkdata train coverage``), ``prior`` or ``network`` (see
 :class:`mkdata.makeup.coverage.CoverageSettings`). ``--bare``: ``mean`` (the default of
 checkpoints with a removal head), ``network`` (the head alone) or ``prior``. ``--eyes``:
-``network`` (the default) or ``union`` (with the prior's eye test). ``--subspace-from
-CASES``: give a checkpoint trained before checkpoints carried a bare-skin subspace the one
-``mkdata train coverage`` fits now, from the bare runs (``NAME-bare/``) of its training work
-folder: the same faces, the same fit; several folders for a checkpoint trained on several
-collections (``WORK/K-NAME/``). The network's weights are copied unchanged.
+``union`` (the default: with the prior's eye test) or ``network`` (the network's alone).
+``--subspace-from CASES``: give a checkpoint trained before checkpoints carried a bare-skin
+subspace the one ``mkdata train coverage`` fits now, from the bare runs (``NAME-bare/``) of its
+training work folder: the same faces, the same fit; several folders for a checkpoint trained on
+several collections (``WORK/K-NAME/``). The network's weights are copied unchanged.
 """
 
 from __future__ import annotations

@@ -185,11 +185,12 @@ def train_coverage_command(
         "test), prior (the whole-lip test alone) or network (the network alone)",
     ),
     eyes: str = typer.Option(
-        "network",
+        "union",
         "--eyes",
-        help="where the checkpoint's extractor takes the eye surrounds from: network (the "
-        "network's eyeshadow) or union (texel by texel the larger of it and the prior "
-        "extractor's eye test: more real eyeshadow found, a little more false makeup)",
+        help="where the checkpoint's extractor takes the eye surrounds from: union (texel by "
+        "texel the larger of the network's eyeshadow and the prior extractor's eye test: more "
+        "real eyeshadow found, a recall that does not hang on one training, a little more false "
+        "makeup) or network (the network's eyeshadow alone)",
     ),
     bare: str = typer.Option(
         "mean",

@@ -25,8 +25,8 @@ was painted (two runs of one face differ there by their noise). The prior extrac
 the skin beneath from the skin around it.
 
 :class:`CoverageExtractor` uses the network for the coverage over the eye surrounds and cheeks
-(over the eye surrounds, with ``CoverageSettings.eyes = "union"``, the larger of it and the
-default extractor's eye test) and the default extractor elsewhere (brows, foundation). Over
+(over the eye surrounds, by default, ``CoverageSettings.eyes = "union"``, the larger of it and
+the default extractor's eye test) and the default extractor elsewhere (brows, foundation). Over
 the lips it takes, by default (``CoverageSettings.lips = "agree"``), the network's lipstick
 and, where that reaches :data:`LIP_AGREEMENT` over the lips, the larger of it and the default
 extractor's whole-lip test:
@@ -126,10 +126,12 @@ class CoverageSettings:
             :data:`LIP_AGREEMENT` the larger of it and the prior extractor's whole-lip test),
             ``"prior"`` (the whole-lip test alone, with the prior's lipstick colour) or
             ``"network"`` (the lipstick channel alone). The channel is trained either way.
-        eyes: where it takes the eye surrounds' coverage from: ``"network"`` (the eyeshadow
-            channel) or ``"union"`` (texel by texel the larger of it and the prior extractor's
-            eye test, which finds subtle real eyeshadows the network misses, at some cost in
-            false makeup and in the removal over the eyes; docs/extraction.md).
+        eyes: where it takes the eye surrounds' coverage from: ``"union"`` (texel by texel the
+            larger of the eyeshadow channel and the prior extractor's eye test, which finds
+            subtle real eyeshadows the network misses and keeps the recall of painted ones when
+            a training's eyeshadow channel falls short, at some cost in false makeup and in the
+            removal over the eyes; docs/extraction.md) or ``"network"`` (the channel alone;
+            checkpoints from before the setting).
         bare: where the bare skin B under the products comes from: ``"prior"`` (the skin tone
             and natural colours, or the subspace over :data:`SUBSPACE_REGIONS`, with each
             region's least-squares makeup colour and the exact blend), ``"network"`` (the removal
@@ -156,7 +158,7 @@ class CoverageSettings:
     keep_product: float = 0.6
     seed: int = 0
     lips: str = "agree"
-    eyes: str = "network"
+    eyes: str = "union"
     bare: str = "mean"
     removal_weight: float = 1.0
     removal_target: str = "photo"
@@ -309,6 +311,8 @@ class CoverageExtractor:
             )
             if "lips" not in state["settings"]:  # checkpoints before the setting
                 self.settings = replace(self.settings, lips="network")
+            if "eyes" not in state["settings"]:  # checkpoints before the setting
+                self.settings = replace(self.settings, eyes="network")
             if "removal_target" not in state["settings"]:  # trained before the setting
                 self.settings = replace(self.settings, removal_target="bare_run")
             has_head = "removal_out.weight" in state["net"]

@@ -299,9 +299,10 @@ def test_the_eye_surrounds_take_the_prior_s_eye_test_too_with_eyes_union(raster,
     assert isinstance(extractor.prior, PriorExtractor)
     prior = 1 - extractor.prior.extract(painted, raster).alpha[0]
     assert float(prior[eyes].mean()) > 0.3  # it finds the eyeshadow
-    assert trained["settings"]["eyes"] == "network"  # the default
-    network = extractor.extract(painted, raster)
-    union = CoverageExtractor(trained, eyes="union").extract(painted, raster)
+    assert trained["settings"]["eyes"] == "union"  # the default
+    assert extractor.settings.eyes == "union"
+    network = CoverageExtractor(trained, eyes="network").extract(painted, raster)
+    union = extractor.extract(painted, raster)
     found = 1 - network.alpha[0]
     assert float(found[eyes].mean()) < 0.5 * float(prior[eyes].mean())  # the network misses it
     assert torch.allclose(1 - union.alpha[0, eyes], torch.maximum(found[eyes], prior[eyes]))
@@ -313,6 +314,10 @@ def test_the_eye_surrounds_take_the_prior_s_eye_test_too_with_eyes_union(raster,
     assert float((union.bare - bare)[:, eyes].abs().mean()) < float(
         (network.bare - bare)[:, eyes].abs().mean()
     )
+    # a checkpoint from before the setting keeps the network's eyeshadow alone
+    old = dict(trained, settings={k: v for k, v in trained["settings"].items() if k != "eyes"})
+    assert CoverageExtractor(old).settings.eyes == "network"
+    assert torch.equal(CoverageExtractor(old).extract(painted, raster).alpha, network.alpha)
     with pytest.raises(ConfigError, match="eyes must be one of"):
         CoverageExtractor(trained, eyes="prior")
 
