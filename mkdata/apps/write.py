@@ -10,6 +10,7 @@ from PIL import Image
 from mkdata.apps.portrait import DecomposedPortrait
 from mkdata.color import to_uint8_srgb
 from mkdata.io.exr import write_exr
+from mkdata.io.images import write_png
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 
 
@@ -25,8 +26,7 @@ def save_edited_png(
     encoded = to_uint8_srgb(image)
     if changed is not None and portrait.image.bit_depth == 8:
         encoded = np.where(changed[..., None], encoded, portrait.image.srgb8)
-    Image.fromarray(encoded).save(path)
-    return path
+    return write_png(Image.fromarray(encoded), path, compress_level=6)  # PIL's default level
 
 
 def write_edit(

@@ -392,6 +392,24 @@ def load_label_map(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) ->
 PNG_COMPRESS_LEVEL = 1
 
 
+def write_png(
+    image: Image.Image, path: str | Path, compress_level: int = PNG_COMPRESS_LEVEL
+) -> Path:
+    """Write a PIL image as PNG through a temporary file beside ``path`` and one rename, so that
+    a reader (another process scoring or training on the same work folder) sees the old file or
+    the new one, never one half written; a failed write leaves ``path`` as it was."""
+    import os
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        image.save(tmp, format="PNG", compress_level=compress_level)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
 def save_png_srgb(path: str | Path, linear: np.ndarray, alpha: np.ndarray | None = None) -> None:
     """Write a linear (H, W, 3) or (H, W) float image as an 8-bit sRGB PNG (alpha optional)."""
     rgb = linear_to_srgb(np.asarray(linear, dtype=np.float32))
@@ -401,13 +419,13 @@ def save_png_srgb(path: str | Path, linear: np.ndarray, alpha: np.ndarray | None
     if alpha is not None:
         channels.append(np.clip(np.asarray(alpha, dtype=np.float32), 0, 1)[..., None])
     data = np.round(np.concatenate(channels, axis=2) * 255.0).astype(np.uint8)
-    Image.fromarray(data).save(path, compress_level=PNG_COMPRESS_LEVEL)
+    write_png(Image.fromarray(data), path)
 
 
 def save_png_data(path: str | Path, values: np.ndarray) -> None:
     """Write a data map (masks, visibility, normals mapped to [0,1]) without sRGB encoding."""
     data = np.round(np.clip(np.asarray(values, dtype=np.float32), 0, 1) * 255.0).astype(np.uint8)
-    Image.fromarray(data).save(path, compress_level=PNG_COMPRESS_LEVEL)
+    write_png(Image.fromarray(data), path)
 
 
 def to_hwc(t) -> np.ndarray:

@@ -9,7 +9,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from mkdata.color import linear_to_srgb
-from mkdata.io.images import PNG_COMPRESS_LEVEL
+from mkdata.io.images import write_png
 
 
 @dataclass(frozen=True)
@@ -74,9 +74,7 @@ def save_sheet(
             x += tile.width + 4
             k += 1
         y += height + caption + 4
-    path = Path(path)
-    sheet.save(path, compress_level=PNG_COMPRESS_LEVEL)  # the keyword only PNG reads
-    return path
+    return write_png(sheet, path)
 
 
 def draw_wireframe(

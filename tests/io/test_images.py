@@ -332,3 +332,29 @@ def test_unusable_profiles_are_recorded_not_fatal_and_alpha_survives(tmp_path):
     assert loaded.colour_profile == "Test P3, converted to sRGB"
     assert np.array_equal(loaded.alpha > 0.5, rgba[..., 3] > 127)
     assert loaded.srgb8[12, 4, 0] > 200  # converted (more saturated red), not copied
+
+
+def test_png_writes_are_one_rename_so_a_failed_write_leaves_the_old_file(tmp_path, monkeypatch):
+    """Two processes scoring or training on one work folder rewrite its painted photos while the
+    other reads them: a PNG is written beside its path and renamed over it, so a reader sees the
+    old file or the new one, and a write that fails half way leaves the old file and no debris."""
+    from mkdata.io.images import save_png_srgb
+
+    path = tmp_path / "look.png"
+    old = np.full((6, 5, 3), 0.25, np.float32)
+    save_png_srgb(path, old)
+    before = path.read_bytes()
+    real_save = Image.Image.save
+
+    def half_then_fail(self, fp, *args, **kwargs):
+        real_save(self, fp, *args, **kwargs)
+        Path(fp).write_bytes(Path(fp).read_bytes()[:20])  # cut short, then the disk fills
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(Image.Image, "save", half_then_fail)
+    with pytest.raises(OSError, match="No space"):
+        save_png_srgb(path, np.zeros((6, 5, 3), np.float32))
+    monkeypatch.undo()
+    assert path.read_bytes() == before and sorted(tmp_path.iterdir()) == [path]
+    save_png_srgb(path, np.ones((6, 5, 3), np.float32))
+    assert np.allclose(load_image(path).linear, 1.0) and sorted(tmp_path.iterdir()) == [path]
