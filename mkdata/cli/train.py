@@ -257,10 +257,10 @@ def train_coverage_command(
                 progress=lambda i, t, name: bar.update(task, completed=i, last=name),
             )
         raster = rasterize_layout(load_layout(), examples[0].albedo.shape[-1])
-        # the training computes with one thread count from start to end (--threads, or this
-        # process's share of the cores now), recorded in the checkpoint: at another count the
-        # same runs train another network
-        share_cpus(share_cpus(threads))
+        # the training computes with one thread count from start to end, recorded in the
+        # checkpoint: at another count the same runs train another network
+        train_threads = share_cpus(threads)  # --threads, or this process's share of the cores now
+        share_cpus(train_threads)  # held from here on
         with Progress(TextColumn("train"), *columns, TimeElapsedColumn(), console=console) as bar:
             task = bar.add_task("train", total=steps, last="")
             state = train_coverage(

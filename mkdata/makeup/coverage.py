@@ -127,11 +127,9 @@ class CoverageSettings:
             ``"prior"`` (the whole-lip test alone, with the prior's lipstick colour) or
             ``"network"`` (the lipstick channel alone). The channel is trained either way.
         eyes: where it takes the eye surrounds' coverage from: ``"union"`` (texel by texel the
-            larger of the eyeshadow channel and the prior extractor's eye test, which finds
-            subtle real eyeshadows the network misses and keeps the recall of painted ones when
-            a training's eyeshadow channel falls short, at some cost in false makeup and in the
-            removal over the eyes; docs/extraction.md) or ``"network"`` (the channel alone;
-            checkpoints from before the setting).
+            larger of the eyeshadow channel and the prior extractor's eye test: steadier recall
+            across trainings, more real eyeshadow, a little more false makeup) or ``"network"``
+            (the channel alone; checkpoints from before the setting). docs/extraction.md.
         bare: where the bare skin B under the products comes from: ``"prior"`` (the skin tone
             and natural colours, or the subspace over :data:`SUBSPACE_REGIONS`, with each
             region's least-squares makeup colour and the exact blend), ``"network"`` (the removal
