@@ -56,6 +56,10 @@ def matched_lighting(portrait: DecomposedPortrait, sh: torch.Tensor) -> torch.Te
     return sh * (own / new)[:, None]
 
 
+#: largest |value| of an SH lighting file (a refined lighting.json's are about 0.1-3)
+MAX_SH_VALUE = 1000.0
+
+
 def load_lighting(spec: str, like: DecomposedPortrait | None = None) -> torch.Tensor:
     """(3, 9) SH from a preset name or a JSON file (a lighting.json's ``sh_refined``, or a bare
     3x9 list). With ``like``, a preset takes that portrait's light colour and level
@@ -74,6 +78,11 @@ def load_lighting(spec: str, like: DecomposedPortrait | None = None) -> torch.Te
         sh = torch.tensor(values, dtype=torch.float32).reshape(3, 9)
     except (ValueError, TypeError, RuntimeError) as exc:
         raise ConfigError(f"not an SH lighting (3 x 9 values) ({exc})", path) from exc
+    # NaN, infinity or a value float32 shading overflows on would write NaN or infinite pixels
+    if not bool(torch.isfinite(sh).all()) or float(sh.abs().max()) > MAX_SH_VALUE:
+        raise ConfigError(
+            f"an SH lighting's 27 values must be finite and within ±{MAX_SH_VALUE:g}", path
+        )
     return sh
 
 

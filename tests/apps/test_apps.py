@@ -94,6 +94,23 @@ def test_relight_with_its_own_lighting_reproduces_the_shading(runs, tmp_path):
         load_lighting(str(tmp_path / "bad.json"))
 
 
+@pytest.mark.parametrize("value", ["NaN", "Infinity", "1e30"])
+def test_a_lighting_file_with_values_out_of_range_writes_nothing(runs, tmp_path, value):
+    """NaN, infinity or 1e30 (infinite shading in float32) wrote NaN or infinite pixels."""
+    lighting = tmp_path / "sh.json"
+    own = json.loads((runs["hopper"] / "lighting.json").read_text())["sh_refined"]
+    own[1][4] = "VALUE"
+    lighting.write_text(json.dumps(own).replace('"VALUE"', value))
+    with pytest.raises(ConfigError, match="finite and within"):
+        load_lighting(str(lighting))
+    out = tmp_path / "relit"
+    result = runner.invoke(
+        app, ["edit", str(runs["hopper"]), "--relight", str(lighting), "-o", str(out)]
+    )
+    assert result.exit_code == 2, result.output
+    assert "sh.json" in result.output and not out.exists()
+
+
 def test_bad_edit_options_fail_before_the_portrait_is_decomposed(portraits, tmp_path):
     out = tmp_path / "relit"
     result = runner.invoke(
