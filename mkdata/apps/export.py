@@ -18,6 +18,8 @@ import numpy as np
 from mkdata.apps.portrait import DecomposedPortrait
 from mkdata.color import linear_to_srgb
 from mkdata.errors import ConfigError
+from mkdata.io.files import write_bytes_atomic
+from mkdata.io.images import write_png
 
 VARIANTS = ("albedo", "bare", "makeup")
 
@@ -90,14 +92,11 @@ def export_mesh(
             file_type="obj", mtl_name=f"{stem.name}.mtl", include_texture=True, return_texture=True
         )
         text, textures = export if isinstance(export, tuple) else (export, {})
-        output.write_text(text)
+        write_bytes_atomic(output, text.encode())
         for name, data in textures.items():
-            path = output.parent / name
-            path.write_bytes(data)
-            written.append(path)
+            written.append(write_bytes_atomic(output.parent / name, data))
     else:
-        output.write_bytes(mesh.export(file_type="glb"))
+        write_bytes_atomic(output, mesh.export(file_type="glb"))
     for path, png in extra.items():
-        png.save(path)
-        written.append(Path(path))
+        written.append(write_png(png, path, compress_level=6))  # PIL's default level
     return written

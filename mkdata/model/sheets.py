@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from mkdata.io.images import write_png
 from mkdata.io.sheets import Panel, over_checker, save_sheet
 from mkdata.model.makeup_model import MakeupModel
 
@@ -53,8 +54,7 @@ def save_curve_png(
     all_k = [int(k) for c in curves.values() for k in c]
     all_v = [float(v) for c in curves.values() for v in c.values()]
     if not all_k:
-        image.save(path)
-        return Path(path)
+        return write_png(image, path, compress_level=6)  # PIL's default level
     kmax, vmax = max(all_k) or 1, max(all_v) * 1.05 or 1.0
     x = lambda k: left + (width - left - right) * k / kmax  # noqa: E731
     y = lambda v: height - bottom - (height - top - bottom) * v / vmax  # noqa: E731
@@ -73,5 +73,4 @@ def save_curve_png(
         points = sorted((int(k), float(v)) for k, v in curve.items())
         draw.line([(x(k), y(v)) for k, v in points], fill=colours[j % 4], width=2)
         draw.text((width - right - 110, top + 14 * j), name, fill=colours[j % 4])
-    image.save(path)
-    return Path(path)
+    return write_png(image, path, compress_level=6)

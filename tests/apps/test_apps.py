@@ -186,6 +186,45 @@ def test_export_obj_and_glb_reload_with_uvs(runs, tmp_path):
         export_mesh(portrait, tmp_path / "face.fbx")
 
 
+def test_an_export_that_fails_half_way_leaves_no_file_cut_short(runs, tmp_path, monkeypatch):
+    """A DCC tool may read the textures while the export is written again: each file is written
+    beside its path and renamed over it, so a failure (a full disk) leaves the old file, no
+    debris."""
+    import os
+
+    from mkdata.apps.export import export_mesh
+
+    portrait = load_portrait(runs["astronaut"])
+    out, other = tmp_path / "out", tmp_path / "other"
+    before = {p.name: p.read_bytes() for p in export_mesh(portrait, out / "face.obj")}
+    bare = {
+        p.name: p.read_bytes() for p in export_mesh(portrait, other / "face.obj", variant="bare")
+    }
+    assert before.keys() == bare.keys() and before["material_0.png"] != bare["material_0.png"]
+    seen_old_texture = False
+    real_fsync = os.fsync
+    for failing in (1, 2, 3):  # the disk fills on the obj, the texture or the mtl, in some order
+        export_mesh(portrait, out / "face.obj")
+        calls = []
+
+        def fail(fd, failing=failing):
+            calls.append(fd)
+            if len(calls) == failing:
+                raise OSError("No space left on device")
+            real_fsync(fd)
+
+        monkeypatch.setattr(os, "fsync", fail)
+        with pytest.raises(OSError, match="No space"):
+            export_mesh(portrait, out / "face.obj", variant="bare")
+        monkeypatch.undo()
+        after = {p.name: p.read_bytes() for p in out.iterdir()}
+        assert after.keys() == before.keys()  # no temporary file left
+        assert all(after[name] in (before[name], bare[name]) for name in after)  # none cut short
+        if after["material_0.png"] == before["material_0.png"]:
+            seen_old_texture = True
+    assert seen_old_texture  # the failure on the texture's write left the old texture
+
+
 def test_cli_transfer_edit_export_and_errors(runs, tmp_path):
     result = runner.invoke(
         app,
