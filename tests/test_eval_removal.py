@@ -137,6 +137,46 @@ def test_cli_eval_removal_runs_the_real_path_and_reuses_decompositions(portraits
     assert again["look"] == case["look"]
 
 
+def test_two_processes_on_one_work_folder_decompose_each_case_once(tmp_path, monkeypatch):
+    """Two trainings (or a training and an evaluation) started on one work folder both found a
+    case missing and both decomposed it, the second overwriting the first's files while it read
+    them. They now take turns on the run folder: the second reuses the first's decomposition."""
+    import threading
+    import time
+
+    import mkdata.apps.portrait
+    import mkdata.pipeline
+    from mkdata.config import load_pipeline
+    from mkdata.evaluation.removal import _run
+
+    image = tmp_path / "look.png"
+    image.write_bytes(b"the painted photo")
+    decomposed, order = [], []
+
+    def slow_run(image, **_):
+        decomposed.append(image)
+        time.sleep(0.3)  # another process looks at the folder meanwhile
+        return "result"
+
+    def write(result, run_dir, **_):
+        (run_dir / "materials.exr").write_bytes(b"layers")
+
+    monkeypatch.setattr(mkdata.pipeline, "run_portrait", slow_run)
+    monkeypatch.setattr(mkdata.pipeline, "write_run", write)
+    monkeypatch.setattr(mkdata.apps.portrait, "load_portrait", lambda d, **_: order.append(d) or d)
+    config = load_pipeline(TINY)
+    run_dir = tmp_path / "work" / "face-wide0"
+    workers = [
+        threading.Thread(target=_run, args=(image, run_dir, config, None, "cpu")) for _ in range(2)
+    ]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    assert decomposed == [image] and order == [run_dir, run_dir]
+    assert json.loads((run_dir / "eval-key.json").read_text())["pipeline"] == config.config_hash
+
+
 def test_cli_eval_removal_refuses_bad_input_before_work(tmp_path):
     result = runner.invoke(
         app, ["eval", "removal", str(tmp_path / "none"), "-o", str(tmp_path / "r.json")]

@@ -324,34 +324,43 @@ def _run(image: Path, run_dir: Path, config, extractor: str | None, device: str,
     same image file under the same preset (``eval-key.json``), ``mkdata extract RUN_DIR`` alone:
     an extractor is evaluated again without decomposing every portrait again. ``extractor=None``:
     only the decomposition is wanted; one already there is read as it is (a new run extracts
-    with ``prior``)."""
+    with ``prior``). Two processes on one work folder (two trainings, an evaluation beside a
+    training) take turns on each run folder (an ``flock`` on ``RUN_DIR/.lock``): the second waits
+    for the first's decomposition and reuses it, and each reads back its own extraction."""
+    import fcntl
     import json
 
     from mkdata.apps.portrait import load_portrait
     from mkdata.dataset.ingest import sha256_file
+    from mkdata.io.files import write_json_atomic
     from mkdata.pipeline import run_portrait, write_run
     from mkdata.steps.extract import extract_materials
 
     key = {"image_sha256": sha256_file(image), "pipeline": config.config_hash}
     key_path = run_dir / "eval-key.json"
-    if (
-        key_path.is_file()
-        and (run_dir / "materials.exr").is_file()
-        and json.loads(key_path.read_text()) == key
-    ):
-        if extractor is None:
-            return load_portrait(run_dir, require_makeup=False)
-        extract_materials(run_dir, extractor=extractor)
-    else:
-        spec = extractor or "prior"
-        write_run(
-            run_portrait(image, config=config, extractor=spec, device=device, detector=detector),
-            run_dir,
-            config=config,
-            extractor=spec,
-        )
-        key_path.write_text(json.dumps(key))
-    return load_portrait(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if (
+            key_path.is_file()
+            and (run_dir / "materials.exr").is_file()
+            and json.loads(key_path.read_text()) == key
+        ):
+            if extractor is None:
+                return load_portrait(run_dir, require_makeup=False)
+            extract_materials(run_dir, extractor=extractor)
+        else:
+            spec = extractor or "prior"
+            write_run(
+                run_portrait(
+                    image, config=config, extractor=spec, device=device, detector=detector
+                ),
+                run_dir,
+                config=config,
+                extractor=spec,
+            )
+            write_json_atomic(key_path, key)
+        return load_portrait(run_dir)
 
 
 def _targets_met(summary: dict, rows: list[dict]) -> dict:
