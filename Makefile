@@ -74,6 +74,17 @@ eval: $(STAMP)
 	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_$${m}_wild-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
 	done
+	# more steps, and 63 more bare faces (faces-256 portraits labelled bare by eye), each scored on
+	# the held-out decompositions above (docs/extraction.md, "More steps, and more varied bare faces")
+	$(BIN)/python benchmarks/bare_folder.py benchmarks/data/faces-256-bare.txt $(SHARED)/faces-256 -o bench-results/faces-256-bare
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --steps 6000 --threads 2 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-6000steps-mt.pt
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample bench-results/faces-256-bare --looks 4 --threads 2 --work bench-results/coverage-faces256-cases -o bench-results/coverage-faces256-bare-mt.pt
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --work bench-results/coverage-faces256-cases -o bench-results/coverage-faces256-bare-6000steps-mt.pt
+	for m in coverage-6000steps coverage-faces256-bare coverage-faces256-bare-6000steps; do \
+	  for c in ladn wild; do \
+	    $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_$$c-sample-cases -o bench-results/removal_$${m}_$$c-sample.json || exit 1; \
+	  done; \
+	done
 	# eg2023 runs (the default preset): the prior, the preview-trained coverage and a coverage trained
 	# on eg2023 runs of mt-sample, on the same decompositions (each eg2023 evaluation's are reused)
 	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample -o bench-results/removal_eg2023_ladn-sample.json
