@@ -54,7 +54,11 @@ def _faces(raster, seeds, opacity=0.3):
     return out
 
 
-SMALL = CoverageSettings(uv_size=32, width=8, steps=800, batch_size=6, lr=1e-3)
+# 2,000 steps: at 800 this net still sat on its starting plateau (no blush found, no change from
+# its removal head) with torch 2.13.0+cu130 on an AVX-512 CPU, though earlier CI machines had
+# seen it leave; the float order decides when it leaves, and by 2,000 it has with both the
+# +cu130 and the +cpu build here
+SMALL = CoverageSettings(uv_size=32, width=8, steps=2000, batch_size=6, lr=1e-3)
 
 
 @pytest.fixture(scope="module")
@@ -257,9 +261,12 @@ def test_the_lips_come_from_the_prior_or_the_network_as_the_checkpoint_says(rast
     assert torch.allclose(hybrid.alpha[0, lips], prior.alpha[0, lips])
     # the colour too, up to the skin tone under it (fitted without the network's cheeks)
     assert float((hybrid.makeup[:, lips] - prior.makeup[:, lips]).abs().max()) < 0.05
-    # the cheeks' coverage is the network's either way
+    # the cheeks' coverage is the network's either way, where its lipstick channel (allowed two
+    # texels past the lips, then upsampled) does not reach
     network = CoverageExtractor(trained, lips="network")
-    cheeks = raster.masks["cheeks"] & ~lips
+    reach = network.coverage(painted, raster)[PRODUCTS.index("lipstick")] > 0
+    cheeks = raster.masks["cheeks"] & ~lips & ~reach
+    assert int(cheeks.sum()) > 0.6 * int(raster.masks["cheeks"].sum())
     assert torch.equal(network.extract(painted, raster).alpha[0, cheeks], hybrid.alpha[0, cheeks])
     found = network.coverage(painted, raster).amax(0)  # every product's channel, lips too
     assert torch.allclose(1 - network.extract(painted, raster).alpha[0, lips], found[lips])
