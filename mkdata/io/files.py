@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -64,22 +66,28 @@ def check_output_file(path: str | Path) -> Path:
     return path
 
 
-def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file beside it, fsynced, then one rename: a
-    reader sees the old file or the new one, and a failed write leaves ``path`` as it was."""
-    import os
-
+@contextmanager
+def replacing(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path`` (``.NAME.tmp-PID``, the name a dataset's crash
+    cleanup looks for) to write in the block; it is renamed over ``path`` when the block ends
+    without an exception, so a reader sees the old file or the new one, and removed otherwise, so
+    a failed write leaves ``path`` as it was and no debris."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        with open(tmp, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
+        yield tmp
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
-    return path
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` fsynced, through :func:`replacing`."""
+    with replacing(path) as tmp, open(tmp, "wb") as handle:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    return Path(path)
 
 
 def write_json_atomic(path: Path, data) -> None:

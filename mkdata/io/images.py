@@ -398,16 +398,11 @@ def write_png(
     """Write a PIL image as PNG through a temporary file beside ``path`` and one rename, so that
     a reader (another process scoring or training on the same work folder) sees the old file or
     the new one, never one half written; a failed write leaves ``path`` as it was."""
-    import os
+    from mkdata.io.files import replacing
 
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+    with replacing(path) as tmp:
         image.save(tmp, format="PNG", compress_level=compress_level)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return Path(path)
 
 
 def save_png_srgb(path: str | Path, linear: np.ndarray, alpha: np.ndarray | None = None) -> None:
