@@ -5,7 +5,9 @@ eval removal`` (which take every image of a folder without an ``images/non-makeu
         -o bench-results/faces-256-bare
 
 The list holds one file name a line, relative to SOURCE; ``#`` starts a comment. A name that is
-not a file of SOURCE, or that leaves it, stops the script before anything is linked.
+not a file of SOURCE, or that leaves it, two names with one file name, or a file of the output
+folder that is not the link a name asks for, stops the script before anything is linked; a
+rerun leaves the links it made as they are.
 """
 
 from __future__ import annotations
@@ -27,6 +29,22 @@ def listed(list_file: Path, source: Path) -> list[Path]:
     return paths
 
 
+def links(paths: list[Path], out: Path, list_file: Path) -> list[tuple[Path, Path]]:
+    """(link, target) for each listed portrait not yet linked in ``out``."""
+    todo, seen = [], {}
+    for path in paths:
+        if path.name in seen:
+            sys.exit(f"{list_file}: {seen[path.name]} and {path} share the file name {path.name!r}")
+        seen[path.name] = path
+        link = out / path.name
+        if link.is_symlink() and link.resolve() == path:
+            continue
+        if link.exists() or link.is_symlink():
+            sys.exit(f"{link}: exists and is not a link to {path}")
+        todo.append((link, path))
+    return todo
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("list_file", type=Path)
@@ -34,11 +52,9 @@ def main() -> None:
     parser.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args()
     paths = listed(args.list_file, args.source)
+    todo = links(paths, args.out, args.list_file)
     args.out.mkdir(parents=True, exist_ok=True)
-    for path in paths:
-        link = args.out / path.name
-        if link.is_symlink() and link.resolve() == path:
-            continue
+    for link, path in todo:
         link.symlink_to(path)
     print(f"{len(paths)} portraits linked in {args.out}")
 
