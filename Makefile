@@ -85,6 +85,15 @@ eval: $(STAMP)
 	    $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_$$c-sample-cases -o bench-results/removal_$${m}_$$c-sample.json || exit 1; \
 	  done; \
 	done
+	# the other direction (ladn-sample's bare faces, with and without the 63, scored on mt-sample) and
+	# all three collections' bare faces (scored on wild-sample, held out from all of them)
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --steps 6000 --threads 2 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-6000steps-ladn.pt
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --work bench-results/coverage-ladn-faces256-cases -o bench-results/coverage-faces256-bare-6000steps-ladn.pt
+	for m in coverage-6000steps coverage-faces256-bare-6000steps; do \
+	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
+	done
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample $(SHARED)/ladn-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --work bench-results/coverage-three-cases -o bench-results/coverage-three-6000steps.pt
+	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/coverage-three-6000steps.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_coverage-three-6000steps_wild-sample.json
 	# eg2023 runs (the default preset): the prior, the preview-trained coverage and a coverage trained
 	# on eg2023 runs of mt-sample, on the same decompositions (each eg2023 evaluation's are reused)
 	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample -o bench-results/removal_eg2023_ladn-sample.json
@@ -105,6 +114,10 @@ eval: $(STAMP)
 	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-preview-dataset --pipeline preview --workers 2
 	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset bench-results/ladn-preview-dataset --out bench-results/real_makeup_coverage.json
 	for m in coverage coverage-network-lips coverage-eyes-network; do \
+	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/$$m-ladn.pt --out bench-results/real_makeup_$${m}_mt.json && \
+	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/$$m-mt.pt --out bench-results/real_makeup_$${m}_ladn.json || exit 1; \
+	done
+	for m in coverage-6000steps coverage-faces256-bare-6000steps; do \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/$$m-ladn.pt --out bench-results/real_makeup_$${m}_mt.json && \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/$$m-mt.pt --out bench-results/real_makeup_$${m}_ladn.json || exit 1; \
 	done
