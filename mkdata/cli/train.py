@@ -177,6 +177,12 @@ def train_coverage_command(
     seed: int = typer.Option(1, "--seed", help="seed of the looks"),
     limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits of each folder"),
     steps: int = typer.Option(3000, "--steps", help="optimisation steps"),
+    training_seed: int = typer.Option(
+        0,
+        "--training-seed",
+        help="seed of the network's initial weights and of its batches (one training of another "
+        "seed is another draw: docs/extraction.md gives the spread)",
+    ),
     lips: str = typer.Option(
         "agree",
         "--lips",
@@ -231,7 +237,12 @@ def train_coverage_command(
         painters = parse_painters(painter, looks, seed)
         # bad settings fail here, before any run
         settings = CoverageSettings(
-            steps=steps, lips=lips, eyes=eyes, bare=bare, removal_target=removal_target
+            steps=steps,
+            lips=lips,
+            eyes=eyes,
+            bare=bare,
+            removal_target=removal_target,
+            seed=training_seed,
         )
         if output.is_dir():
             raise MkdataError("is a folder, give a file name", output)

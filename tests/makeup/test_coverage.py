@@ -418,6 +418,18 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     assert not (tmp_path / "w").exists()
     assert CoverageExtractor(ckpt).settings.bare == "mean"  # the default, with its removal head
     assert CoverageExtractor(ckpt).settings.removal_target == "photo"
+    # --training-seed draws another network from the same runs, and the checkpoint says which
+    other = tmp_path / "seed7.pt"
+    result = CliRunner().invoke(
+        app,
+        [*args[:4], str(other), *args[5:], "--looks", "1", "--steps", "3", "--work", str(work)]
+        + ["--training-seed", "7"],
+    )
+    assert result.exit_code == 0, result.output
+    first, second = CoverageExtractor(ckpt), CoverageExtractor(other)
+    assert (first.settings.seed, second.settings.seed) == (0, 7)
+    weights = [e.net.state_dict()["removal_out.weight"] for e in (first, second)]
+    assert not torch.equal(*weights)
     # one face: fewer than five bare faces keep the shipped natural colours, as the file says
     assert CoverageExtractor(ckpt).about["natural_colours"].startswith("the shipped ones")
     # two painters on the same faces: the bare run and the wide look are reused, the evaluation's
