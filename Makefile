@@ -94,6 +94,8 @@ eval: $(STAMP)
 	done
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample $(SHARED)/ladn-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --work bench-results/coverage-three-cases -o bench-results/coverage-three-6000steps.pt
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/coverage-three-6000steps.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_coverage-three-6000steps_wild-sample.json
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample $(SHARED)/ladn-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --training-seed 1 --work bench-results/coverage-three-cases -o bench-results/coverage-three-6000steps-seed1.pt
+	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/coverage-three-6000steps-seed1.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_coverage-three-6000steps-seed1_wild-sample.json
 	# eg2023 runs (the default preset): the prior, the preview-trained coverage and a coverage trained
 	# on eg2023 runs of mt-sample, on the same decompositions (each eg2023 evaluation's are reused)
 	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample -o bench-results/removal_eg2023_ladn-sample.json
