@@ -420,11 +420,9 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     assert CoverageExtractor(ckpt).settings.removal_target == "photo"
     # --training-seed draws another network from the same runs, and the checkpoint says which
     other = tmp_path / "seed7.pt"
-    result = CliRunner().invoke(
-        app,
-        [*args[:4], str(other), *args[5:], "--looks", "1", "--steps", "3", "--work", str(work)]
-        + ["--training-seed", "7"],
-    )
+    again = ["train", "coverage", str(folder), "-o", str(other), "--pipeline", TINY]
+    again += ["--looks", "1", "--steps", "3", "--work", str(work), "--training-seed", "7"]
+    result = CliRunner().invoke(app, again)
     assert result.exit_code == 0, result.output
     first, second = CoverageExtractor(ckpt), CoverageExtractor(other)
     assert (first.settings.seed, second.settings.seed) == (0, 7)
