@@ -8,7 +8,8 @@ and the UV skin, with their change from the first schedule's (the reference).
 
 A schedule is ``NAME=SIZExITERATIONS,...``, e.g. ``eg2023=64x100,128x150,256x200,512x150``,
 optionally followed by each stage's starting learning rate, ``;lr=0.01,0.01,0.01,0.003`` (the
-preset's ``stage_lr``; without it every stage starts at the preset's ``lr``).
+preset's ``stage_lr``; without it every stage starts at the preset's ``lr``) and by ``;reinit``
+(the preset's ``reinit_albedo``: at each carry-up the albedo's high band is re-derived from T_f).
 
 Usage: python benchmarks/refine_schedules.py [--folder ladn-sample] [--limit 8] [--jobs 2]
        [--schedule NAME=SPEC ...] [--literal 512x500] [--out FILE.json]
@@ -39,6 +40,8 @@ REGIONS = ("lips", "eye_surrounds", "cheeks", "skin")
 def parse_schedule(text: str) -> tuple[str, dict]:
     """``NAME=SIZExITS,...[;lr=LR,...]`` -> (NAME, the preset's refine settings to replace)."""
     name, _, spec = text.partition("=")
+    reinit = spec.endswith(";reinit")
+    spec = spec.removesuffix(";reinit")
     spec, _, rates = spec.partition(";lr=")
     try:
         stages = tuple(tuple(int(v) for v in stage.split("x")) for stage in spec.split(","))
@@ -51,8 +54,8 @@ def parse_schedule(text: str) -> tuple[str, dict]:
         or any(len(s) != 2 for s in stages)
         or (stage_lr and len(stage_lr) != len(stages))
     ):
-        raise SystemExit(f"bad schedule {text!r}: NAME=SIZExITERATIONS,...[;lr=LR,...]")
-    return name, {"stages": stages, "stage_lr": stage_lr}
+        raise SystemExit(f"bad schedule {text!r}: NAME=SIZExITERATIONS,...[;lr=LR,...][;reinit]")
+    return name, {"stages": stages, "stage_lr": stage_lr, "reinit_albedo": reinit}
 
 
 _WORKER: dict = {}  # per worker process: the detector, layout and extractor, made once
@@ -182,7 +185,11 @@ def main() -> int:
         "data": str(root),
         "pipeline": args.pipeline,
         "schedules": {
-            n: {"stages": [list(s) for s in c["stages"]], "stage_lr": list(c["stage_lr"])}
+            n: {
+                "stages": [list(s) for s in c["stages"]],
+                "stage_lr": list(c["stage_lr"]),
+                "reinit_albedo": c["reinit_albedo"],
+            }
             for n, c in schedules
         },
         "reference": names[0],
