@@ -89,7 +89,9 @@ eval: $(STAMP)
 	# all three collections' bare faces (scored on wild-sample, held out from all of them)
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --steps 6000 --threads 2 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-6000steps-ladn.pt
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --work bench-results/coverage-ladn-faces256-cases -o bench-results/coverage-faces256-bare-6000steps-ladn.pt
-	for m in coverage-6000steps coverage-faces256-bare-6000steps; do \
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --steps 6000 --threads 2 --training-seed 1 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-6000steps-seed1-ladn.pt
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --training-seed 1 --work bench-results/coverage-ladn-faces256-cases -o bench-results/coverage-faces256-bare-6000steps-seed1-ladn.pt
+	for m in coverage-6000steps coverage-faces256-bare-6000steps coverage-6000steps-seed1 coverage-faces256-bare-6000steps-seed1; do \
 	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
 	done
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample $(SHARED)/ladn-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --work bench-results/coverage-three-cases -o bench-results/coverage-three-6000steps.pt
@@ -118,6 +120,9 @@ eval: $(STAMP)
 	for m in coverage coverage-network-lips coverage-eyes-network coverage-6000steps coverage-faces256-bare-6000steps; do \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/$$m-ladn.pt --out bench-results/real_makeup_$${m}_mt.json && \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/$$m-mt.pt --out bench-results/real_makeup_$${m}_ladn.json || exit 1; \
+	done
+	for m in coverage-6000steps-seed1 coverage-faces256-bare-6000steps-seed1; do \
+	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/$$m-ladn.pt --out bench-results/real_makeup_$${m}_mt.json || exit 1; \
 	done
 	$(BIN)/python benchmarks/refine_schedules.py --folder ladn-sample --limit 10 --out bench-results/refine_schedules_ladn.json
 
