@@ -72,7 +72,8 @@ eval: $(STAMP)
 	for m in coverage coverage-network-lips coverage-prior-bare coverage-network-bare coverage-eyes-network coverage; do \
 	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_ladn-sample-cases -o bench-results/removal_$${m}_ladn-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_$${m}_wild-sample.json && \
-	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
+	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_$${m}-ladn_wild-sample.json || exit 1; \
 	done
 	# more steps, and 63 more bare faces (faces-256 portraits labelled bare by eye), each scored on
 	# the held-out decompositions above (docs/extraction.md, "More steps, and more varied bare faces")
@@ -92,7 +93,8 @@ eval: $(STAMP)
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --steps 6000 --threads 2 --training-seed 1 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-6000steps-seed1-ladn.pt
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --training-seed 1 --work bench-results/coverage-ladn-faces256-cases -o bench-results/coverage-faces256-bare-6000steps-seed1-ladn.pt
 	for m in coverage-6000steps coverage-faces256-bare-6000steps coverage-6000steps-seed1 coverage-faces256-bare-6000steps-seed1; do \
-	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
+	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json && \
+	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_$${m}-ladn_wild-sample.json || exit 1; \
 	done
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample $(SHARED)/ladn-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --work bench-results/coverage-three-cases -o bench-results/coverage-three-6000steps.pt
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/coverage-three-6000steps.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_coverage-three-6000steps_wild-sample.json
