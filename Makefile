@@ -81,7 +81,8 @@ eval: $(STAMP)
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --steps 6000 --threads 2 --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-6000steps-mt.pt
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample bench-results/faces-256-bare --looks 4 --threads 2 --work bench-results/coverage-faces256-cases -o bench-results/coverage-faces256-bare-mt.pt
 	$(BIN)/mkdata train coverage $(SHARED)/mt-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --work bench-results/coverage-faces256-cases -o bench-results/coverage-faces256-bare-6000steps-mt.pt
-	for m in coverage-6000steps coverage-faces256-bare coverage-faces256-bare-6000steps; do \
+	$(BIN)/mkdata train coverage $(SHARED)/mt-sample bench-results/faces-256-bare --looks 4 --steps 6000 --threads 2 --training-seed 1 --work bench-results/coverage-faces256-cases -o bench-results/coverage-faces256-bare-6000steps-seed1-mt.pt
+	for m in coverage-6000steps coverage-faces256-bare coverage-faces256-bare-6000steps coverage-faces256-bare-6000steps-seed1; do \
 	  for c in ladn wild; do \
 	    $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_$$c-sample-cases -o bench-results/removal_$${m}_$$c-sample.json || exit 1; \
 	  done; \
@@ -126,6 +127,7 @@ eval: $(STAMP)
 	for m in coverage-6000steps-seed1 coverage-faces256-bare-6000steps-seed1; do \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/$$m-ladn.pt --out bench-results/real_makeup_$${m}_mt.json || exit 1; \
 	done
+	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/coverage-faces256-bare-6000steps-seed1-mt.pt --out bench-results/real_makeup_coverage-faces256-bare-6000steps-seed1_ladn.json
 	$(BIN)/python benchmarks/refine_schedules.py --folder ladn-sample --limit 10 --out bench-results/refine_schedules_ladn.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).
