@@ -72,8 +72,7 @@ eval: $(STAMP)
 	for m in coverage coverage-network-lips coverage-prior-bare coverage-network-bare coverage-eyes-network coverage; do \
 	  $(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_ladn-sample-cases -o bench-results/removal_$${m}_ladn-sample.json && \
 	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_$${m}_wild-sample.json && \
-	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json && \
-	  $(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_wild-sample-cases -o bench-results/removal_$${m}-ladn_wild-sample.json || exit 1; \
+	  $(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/$$m-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_$${m}_mt-sample.json || exit 1; \
 	done
 	# more steps, and 63 more bare faces (faces-256 portraits labelled bare by eye), each scored on
 	# the held-out decompositions above (docs/extraction.md, "More steps, and more varied bare faces")

@@ -38,7 +38,8 @@ REGIONS = ("lips", "eye_surrounds", "cheeks", "skin")
 
 
 def parse_schedule(text: str) -> tuple[str, dict]:
-    """``NAME=SIZExITS,...[;lr=LR,...]`` -> (NAME, the preset's refine settings to replace)."""
+    """``NAME=SIZExITS,...[;lr=LR,...][;reinit]`` -> (NAME, the preset's refine settings to
+    replace)."""
     name, _, spec = text.partition("=")
     reinit = spec.endswith(";reinit")
     spec = spec.removesuffix(";reinit")
