@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import jsonschema
 import numpy as np
@@ -114,3 +115,37 @@ def test_unknown_options_fail_cleanly(portraits, tmp_path):
         app, ["unwrap", str(portraits["astronaut"]), "-o", str(tmp_path), "--device", "tpu"]
     )
     assert result.exit_code == 2 and "--device" in result.output
+
+
+def test_command_lists_give_each_command_one_unbroken_summary():
+    # rich help keeps a docstring's single line breaks: the lists must not break where the
+    # source wraps
+    def commands(typer_app):
+        yield from typer_app.registered_commands
+        for group in typer_app.registered_groups:
+            yield from commands(group.typer_instance)
+
+    infos = list(commands(app))
+    assert len(infos) > 20
+    for info in infos:
+        assert info.short_help and "\n" not in info.short_help, info.callback.__name__
+    listing = runner.invoke(app, ["--help"], terminal_width=200).output
+    assert "uv.png, sheet.png, geometry.json." in listing
+
+
+def test_run_says_when_the_photo_held_more_faces(portraits, tmp_path):
+    tiny = str(Path(__file__).resolve().parent / "data" / "tiny-pipeline.toml")
+    photo = Image.open(portraits["grace_hopper"]).convert("RGB")
+    pair = Image.new("RGB", (2 * photo.width, photo.height))
+    pair.paste(photo, (0, 0))
+    pair.paste(photo.resize((photo.width * 3 // 4, photo.height * 3 // 4)), (photo.width, 60))
+    pair.save(tmp_path / "pair.png")
+    for image, note in ((tmp_path / "pair.png", True), (portraits["grace_hopper"], False)):
+        out = tmp_path / image.stem
+        result = runner.invoke(app, ["run", str(image), "-o", str(out), "--pipeline", tiny])
+        assert result.exit_code == 0, result.output
+        assert ("2 faces found, the largest taken" in result.output) is note, result.output
+        geometry = json.loads((out / "geometry.json").read_text())
+        assert geometry["faces_found"] == (2 if note else 1)
+        # the larger face, on the left, was taken
+        assert geometry["box"][2] < photo.width

@@ -61,16 +61,20 @@ MAX_SH_VALUE = 1000.0
 
 
 def load_lighting(spec: str, like: DecomposedPortrait | None = None) -> torch.Tensor:
-    """(3, 9) SH from a preset name or a JSON file (a lighting.json's ``sh_refined``, or a bare
-    3x9 list). With ``like``, a preset takes that portrait's light colour and level
-    (:func:`matched_lighting`); a file is always used as it is."""
+    """(3, 9) SH from a preset name, a JSON file (a lighting.json's ``sh_refined``, or a bare
+    3x9 list) or the folder of a run (its lighting.json). With ``like``, a preset takes that
+    portrait's light colour and level (:func:`matched_lighting`); a file is always used as it
+    is."""
     presets = light_presets()
     if spec in presets:
         return presets[spec] if like is None else matched_lighting(like, presets[spec])
     path = Path(spec)
+    if path.is_dir() and (path / "lighting.json").is_file():
+        path = path / "lighting.json"  # a run's folder: the lighting it recovered
     if not path.is_file():
         raise ConfigError(
-            f"no lighting {spec!r}: use a preset ({', '.join(presets)}) or a JSON file"
+            f"no lighting {spec!r}: use a preset ({', '.join(presets)}), a JSON file or the "
+            "folder of a run"
         )
     try:
         data = json.loads(path.read_text())

@@ -55,6 +55,8 @@ def export_mesh(
     output = Path(output)
     file_format = (file_format or output.suffix.lstrip(".")).lower()
     if file_format not in ("obj", "glb"):
+        if not file_format:
+            raise ConfigError("name a .obj or .glb file, or give --format obj|glb", output)
         raise ConfigError(f"--format must be obj or glb, got {file_format!r}")
     if variant not in VARIANTS:
         raise ConfigError(f"--variant must be one of {', '.join(VARIANTS)}")

@@ -8,6 +8,7 @@ removed or left half-written.
 from __future__ import annotations
 
 import importlib
+import inspect
 import sys
 
 from mkdata.cli.common import app, console
@@ -16,6 +17,21 @@ from mkdata.cli.common import app, console
 GROUPS = ("portrait", "dataset", "model", "apps", "train", "eval", "layout")
 for _group in GROUPS:
     importlib.import_module(f"mkdata.cli.{_group}")
+
+
+def _one_line_summaries(typer_app) -> None:
+    """Give every command a one-line summary for the command lists of ``--help``: the first
+    paragraph of its docstring with its line breaks joined (rich help keeps a docstring's single
+    line breaks, which broke the list's lines where the source wraps)."""
+    for info in typer_app.registered_commands:
+        doc = inspect.getdoc(info.callback) or ""
+        if info.short_help is None and doc:
+            info.short_help = " ".join(doc.split("\n\n")[0].split())
+    for group in typer_app.registered_groups:
+        _one_line_summaries(group.typer_instance)
+
+
+_one_line_summaries(app)
 
 __all__ = ["app", "main"]
 

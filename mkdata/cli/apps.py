@@ -103,8 +103,9 @@ def edit(
     relight: Optional[str] = typer.Option(
         None,
         "--relight",
-        help="SH.json (a lighting.json, used as it is) or a preset: front, left, right, top, "
-        "ambient (in the colour and mean level of the portrait's own light)",
+        help="SH.json (a lighting.json, used as it is), the folder of another run (its "
+        "lighting.json) or a preset: front, left, right, top, ambient (in the colour and mean "
+        "level of the portrait's own light)",
     ),
     sequence: int = typer.Option(
         0, "--sequence", help="also write a removal sequence of N steps (sigma 0..1)"

@@ -137,6 +137,13 @@ def plain(value) -> str:
     return escape(str(value))
 
 
+def faces_note(faces_found: int) -> str:
+    """What a summary line says of the other faces of a photo ("" for one face)."""
+    if faces_found <= 1:
+        return ""
+    return f"; {faces_found} faces found, the largest taken"
+
+
 def fail(error: MkdataError) -> None:
     console.print(f"[bold red]mkdata: error:[/] {plain(error)}", highlight=False, soft_wrap=True)
     raise typer.Exit(2)

@@ -28,6 +28,7 @@ from mkdata.cli.common import (
     app,
     console,
     face_setup,
+    faces_note,
     fail,
     out,
     plain,
@@ -194,7 +195,7 @@ def decompose(
         f"{config.uv_size}x{config.uv_size}, {seconds:.1f} s "
         f"(coarse {result.seconds['coarse']:.1f}, refine {result.seconds['refine']:.1f}); "
         f"image RMSE/SSIM coarse {score('coarse')}, refined {score('refined')}; perceptual: "
-        f"{result.refined.perceptual}"
+        f"{result.refined.perceptual}{faces_note(unwrapped.geometry.faces_found)}"
     )
     for name, path in paths.items():
         out.print(f"  {name:14s} {path}", markup=False)
@@ -277,6 +278,7 @@ def run(
         f"[green]{plain(image)}[/]: {plain(config.name)}, "
         f"extractor {plain(extractor)}, "
         f"{time.perf_counter() - start:.1f} s"
+        f"{faces_note(result.decomposition.unwrapped.geometry.faces_found)}"
     )
     for name, path in paths.items():
         out.print(f"  {name:14s} {path}", markup=False)

@@ -89,9 +89,13 @@ def test_relight_with_its_own_lighting_reproduces_the_shading(runs, tmp_path):
     left = edit_makeup(portrait, relight=load_lighting("left"))
     assert torch.equal(left.albedo, same.albedo)
     assert (left.diffuse_shading - same.diffuse_shading)[:, face].abs().mean() > 0.02
+    # another run's folder stands for its lighting.json
+    assert torch.equal(load_lighting(str(runs["hopper"])), own)
     (tmp_path / "bad.json").write_text(json.dumps({"sh": [1, 2]}))
     with pytest.raises(ConfigError):
         load_lighting(str(tmp_path / "bad.json"))
+    with pytest.raises(ConfigError, match="folder of a run"):
+        load_lighting(str(tmp_path))  # a folder without lighting.json
 
 
 @pytest.mark.parametrize("value", ["NaN", "Infinity", "1e30"])
@@ -184,6 +188,9 @@ def test_export_obj_and_glb_reload_with_uvs(runs, tmp_path):
     assert glb.visual.material.baseColorTexture.size == (128, 128)
     with pytest.raises(ConfigError):
         export_mesh(portrait, tmp_path / "face.fbx")
+    with pytest.raises(ConfigError, match="name a .obj or .glb file") as raised:
+        export_mesh(portrait, tmp_path / "face")
+    assert raised.value.path == str(tmp_path / "face")
 
 
 def test_an_export_that_fails_half_way_leaves_no_file_cut_short(runs, tmp_path, monkeypatch):
