@@ -149,3 +149,21 @@ def test_run_says_when_the_photo_held_more_faces(portraits, tmp_path):
         assert geometry["faces_found"] == (2 if note else 1)
         # the larger face, on the left, was taken
         assert geometry["box"][2] < photo.width
+
+
+def test_run_takes_the_texture_size_and_the_pixel_limit_as_decompose_does(portraits, tmp_path):
+    tiny = str(Path(__file__).resolve().parent / "data" / "tiny-pipeline.toml")
+    image = str(portraits["grace_hopper"])
+    out = tmp_path / "run"
+    result = runner.invoke(
+        app, ["run", image, "-o", str(out), "--pipeline", tiny, "--uv-size", "256"]
+    )
+    assert result.exit_code == 0, result.output
+    exr = read_exr(out / "materials.exr")
+    assert exr.layer("albedo").shape == (256, 256, 3) and exr.layer("alpha").shape[:2] == (256, 256)
+    refused = runner.invoke(
+        app, ["run", image, "-o", str(tmp_path / "big"), "--pipeline", tiny, "--max-pixels", "1000"]
+    )
+    assert refused.exit_code == 2 and "grace_hopper.jpg" in refused.output, refused.output
+    assert len(refused.output.strip().splitlines()) == 1
+    assert not (tmp_path / "big" / "materials.exr").exists()

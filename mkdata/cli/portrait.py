@@ -239,6 +239,9 @@ def run(
     mask: Optional[Path] = MASK,
     labels: str = LABELS,
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
+    uv_size: Optional[int] = UV_SIZE,
+    uv_layout: Optional[str] = UV_LAYOUT,
+    max_pixels: int = MAX_PIXELS,
     device: str = DEVICE,
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
@@ -253,7 +256,13 @@ def run(
         from mkdata.pipeline import run_portrait, write_run
 
         dev = resolve_device(device)
-        setup = face_setup(pipeline, face_model=face_model, flame_dir=flame_dir)
+        setup = face_setup(
+            pipeline,
+            uv_size=uv_size,
+            uv_layout=uv_layout,
+            face_model=face_model,
+            flame_dir=flame_dir,
+        )
         config = setup.config
         extractor = resolve_extractor_spec(
             extractor
@@ -266,6 +275,7 @@ def run(
                 extractor=extractor,
                 mask_path=mask,
                 labels=labels,
+                max_pixels=max_pixels,
                 device=dev,
                 progress=progress,
             )
