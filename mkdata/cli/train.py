@@ -183,6 +183,12 @@ def train_coverage_command(
         help="seed of the network's initial weights and of its batches (one training of another "
         "seed is another draw: docs/extraction.md gives the spread)",
     ),
+    flip: float = typer.Option(
+        0.0,
+        "--flip",
+        help="probability that a training example is mirrored left to right (a face lit from "
+        "the other side; the UV layout is its own mirror image)",
+    ),
     lips: str = typer.Option(
         "agree",
         "--lips",
@@ -243,6 +249,7 @@ def train_coverage_command(
             bare=bare,
             removal_target=removal_target,
             seed=training_seed,
+            flip=flip,
         )
         if output.is_dir():
             raise MkdataError("is a folder, give a file name", output)

@@ -121,6 +121,10 @@ class CoverageSettings:
             another bare face.
         keep_product: probability that a product is kept in a moved example.
         seed: torch and numpy seed of the training.
+        flip: probability that an example of a batch is mirrored left to right (its albedo,
+            visibility, targets and removal change; the UV layout is its own mirror image, so
+            the layout channels stay): a face lit from the other side. 0 draws no mirror and
+            trains as before.
         lips: where :class:`CoverageExtractor` takes the lips' coverage from: ``"agree"`` (the
             network's lipstick channel, and where its mean over the lips reaches
             :data:`LIP_AGREEMENT` the larger of it and the prior extractor's whole-lip test),
@@ -160,8 +164,11 @@ class CoverageSettings:
     bare: str = "mean"
     removal_weight: float = 1.0
     removal_target: str = "photo"
+    flip: float = 0.0
 
     def __post_init__(self) -> None:  # also on dataclasses.replace
+        if not 0.0 <= self.flip <= 1.0:
+            raise ConfigError(f"flip must be a probability in [0, 1], got {self.flip!r}")
         if self.lips not in LIP_SOURCES:
             raise ConfigError(f"lips must be one of {', '.join(LIP_SOURCES)}, got {self.lips!r}")
         if self.eyes not in EYE_SOURCES:

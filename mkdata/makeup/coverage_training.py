@@ -219,6 +219,11 @@ def train_coverage(
         x = torch.stack([b[0] for b in batch])
         y = torch.stack([b[1] for b in batch])
         r = torch.stack([b[2] for b in batch])
+        if settings.flip > 0:
+            mirrored = torch.as_tensor(rng.random(len(batch)) < settings.flip, device=device)
+            x = torch.where(mirrored[:, None, None, None], x.flip(-1), x)
+            y = torch.where(mirrored[:, None, None, None], y.flip(-1), y)
+            r = torch.where(mirrored[:, None, None, None], r.flip(-1), r)
         x = torch.cat([x, static.expand(len(x), -1, -1, -1)], 1)
         coverage, change = net.predict(x)
         loss = 10 * ((coverage * allowed - y).abs() * face).mean()

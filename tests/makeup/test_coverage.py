@@ -581,3 +581,40 @@ def test_a_training_keeps_its_thread_count_when_other_processes_take_seats(raste
     finally:
         torch.set_num_threads(before)
     assert all(torch.equal(first["net"][k], second["net"][k]) for k in first["net"])
+
+
+def test_flipped_examples_teach_the_other_side_of_the_face(raster):
+    """With ``flip = 1`` every example is mirrored: a blush painted on the left cheeks only is
+    learned on the right cheeks (albedo, targets and removal change mirrored together; the UV
+    layout is its own mirror image). ``flip`` out of [0, 1] is a one-line error."""
+    from tests.threads import held_threads
+
+    def left_blush_faces(seeds):
+        out = []
+        for seed in seeds:
+            bare = skin_albedo(raster, np.random.default_rng(seed))
+            vis = torch.ones(bare.shape[-2:])
+            out.append(CoverageExample(bare, vis, torch.zeros_like(bare), f"f{seed}", False))
+            painted, coverage = _blush(bare, raster, 0.3)
+            left = raster.masks["left_cheek"].float()
+            painted = left * painted + (1 - left) * bare
+            out.append(CoverageExample(painted, vis, coverage * left, f"f{seed}", True))
+        return out
+
+    with held_threads(1):
+        state = train_coverage(left_blush_faces(range(6)), raster, replace(SMALL, flip=1.0))
+    extractor = CoverageExtractor(state)
+    blush = PRODUCTS.index("blush")
+    bare, painted = left_blush_faces([100])
+    mirrored = [t.flip(-1) for t in (painted.albedo, painted.coverage, bare.albedo)]
+    found = extractor.coverage(mirrored[0], raster, painted.visibility)[blush]
+    right = raster.masks["right_cheek"]
+    truth = mirrored[1][blush]
+    recall = float(torch.minimum(found, truth)[right].sum() / truth[right].sum())
+    assert recall > 0.6, recall
+    assert float(found[raster.masks["left_cheek"]].mean()) < 0.05
+    made = extractor.extract(mirrored[0], raster, painted.visibility)
+    left_as_is = float((mirrored[0] - mirrored[2])[:, right].abs().mean())
+    assert float((made.bare - mirrored[2])[:, right].abs().mean()) < 0.5 * left_as_is
+    with pytest.raises(ConfigError, match="flip"):
+        CoverageSettings(flip=1.5)
