@@ -86,6 +86,14 @@ eval: $(STAMP)
 	    $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline preview --extractor bench-results/$$m-mt.pt --work bench-results/removal_coverage_$$c-sample-cases -o bench-results/removal_$${m}_$$c-sample.json || exit 1; \
 	  done; \
 	done
+	# mirrored training examples (--flip 0.5) against none, two seeds at one thread each
+	# (docs/extraction.md, "Mirrored training examples")
+	for f in 0 0.5; do for s in 0 1; do \
+	  $(BIN)/mkdata train coverage $(SHARED)/mt-sample --looks 4 --threads 1 --flip $$f --training-seed $$s --work bench-results/removal_preview_mt-sample-cases -o bench-results/coverage-threads1-flip$$f-seed$$s-mt.pt || exit 1; \
+	  for c in ladn wild; do \
+	    $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline preview --extractor bench-results/coverage-threads1-flip$$f-seed$$s-mt.pt --work bench-results/removal_coverage_$$c-sample-cases -o bench-results/removal_coverage-threads1-flip$$f-seed$${s}_$$c-sample.json || exit 1; \
+	  done; \
+	done; done
 	# the other direction (ladn-sample's bare faces, with and without the 63, scored on mt-sample) and
 	# all three collections' bare faces (scored on wild-sample, held out from all of them)
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --steps 6000 --threads 2 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-6000steps-ladn.pt
