@@ -56,10 +56,20 @@ class PipelineConfig:
         data.pop("source")
         return data
 
+    def hashed(self) -> dict:
+        """:meth:`resolved` less the settings of :data:`HASH_NEUTRAL` that hold their neutral
+        value: what the config hash and a dataset's build hash are computed from."""
+        data = self.resolved()
+        for section, neutral in HASH_NEUTRAL.items():
+            for key, value in neutral.items():
+                if data[section].get(key) == value:
+                    del data[section][key]
+        return data
+
     @property
     def config_hash(self) -> str:
-        """sha256 of the canonical JSON of :meth:`resolved`, first 16 hex digits."""
-        text = json.dumps(self.resolved(), sort_keys=True, separators=(",", ":"))
+        """sha256 of the canonical JSON of :meth:`hashed`, first 16 hex digits."""
+        text = json.dumps(self.hashed(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def with_overrides(self, *, uv_size: int | None = None) -> PipelineConfig:
@@ -77,6 +87,16 @@ class PipelineConfig:
         )
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         return PipelineConfig(**{**values, "uv_size": uv_size, "refine": refine})
+
+
+#: settings added after datasets had been built, at the value that computes what was computed
+#: before them: left out of :attr:`PipelineConfig.config_hash` at that value, so that datasets and
+#: cached runs made before a setting existed stay current (a preset that changes one gets a new
+#: hash)
+HASH_NEUTRAL = {
+    "coarse": {"one_light_colour": False},
+    "refine": {"one_light_colour": False},
+}
 
 
 def preset_names() -> list[str]:

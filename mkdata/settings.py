@@ -70,6 +70,9 @@ class CoarseSettings:
     shininess_init: float = 200.0
     min_shininess: float = 32.0
     max_direction_offset: float = 0.2
+    #: SH lighting of one colour (:func:`mkdata.shading.sh.one_light_colour`): the shading may
+    #: not change colour across the face, so colour the photo shows stays in the albedo
+    one_light_colour: bool = False
 
 
 @dataclass(frozen=True)
@@ -118,6 +121,8 @@ class RefineSettings:
     stage_lr: tuple = ()
     scale_tv: bool = False
     scale_tv_normal: bool = False
+    #: L_f^sh of one colour, as the coarse fit's ``one_light_colour``
+    one_light_colour: bool = False
 
     @property
     def iterations(self) -> int:

@@ -94,3 +94,27 @@ def test_hashes_of_the_shipped_presets_stay_what_datasets_recorded(preset, confi
     config = load_pipeline(preset)
     assert config.config_hash == config_hash
     assert build_hash(config, "mp468-v1") == build
+
+
+def test_settings_added_later_keep_the_hash_at_their_neutral_value(tmp_path):
+    """A setting of HASH_NEUTRAL at its neutral value is left out of the hash, so the hash is what
+    a mkdata without the setting computed (datasets and cached runs stay current); set, it
+    counts."""
+    import hashlib
+    import json
+
+    from mkdata.config import HASH_NEUTRAL
+
+    preview = load_pipeline("preview")
+    older = preview.resolved()
+    for section, neutral in HASH_NEUTRAL.items():
+        for key, value in neutral.items():
+            assert older[section].pop(key) == value
+    assert preview.hashed() == older
+    text = json.dumps(older, sort_keys=True, separators=(",", ":"))
+    assert preview.config_hash == hashlib.sha256(text.encode()).hexdigest()[:16]
+    one = load_pipeline("preview-one-light")
+    assert one.config_hash != preview.config_hash
+    custom = tmp_path / "custom.toml"
+    custom.write_text('base = "preview"\nname = "preview"\n[refine]\none_light_colour = true\n')
+    assert load_pipeline(custom).config_hash not in (preview.config_hash, one.config_hash)

@@ -75,7 +75,7 @@ def build_hash(config, uv_layout: str) -> str:
     extractor changed is only re-extracted (:func:`reextract_sample`), not decomposed again."""
     payload = json.dumps(
         {
-            "config": config.resolved(),
+            "config": config.hashed(),
             "uv_layout": uv_layout,
             "stage": "decomposition",
             "exr": "exr-v1",

@@ -184,7 +184,7 @@ def fit_with_makeup(
             diffuse_shading=shading * cover,
             specular=specular,
             reconstruction=recon,
-            sh=model.sh.detach().clone(),
+            sh=model.lighting().detach().clone(),
             codes=model.codes.detach().clone() if makeup_model is not None else None,
             albedo_coefficients=model.gamma.detach().clone(),
             region_errors=errors,

@@ -7,13 +7,20 @@ the surface towards the camera is v = (0, 0, -1).
 """
 
 from mkdata.shading.light_stage import LightStage, blinn_phong, icosahedron_directions
-from mkdata.shading.sh import dominant_direction, sh_basis, sh_shading, sh_uniform
+from mkdata.shading.sh import (
+    dominant_direction,
+    one_light_colour,
+    sh_basis,
+    sh_shading,
+    sh_uniform,
+)
 
 __all__ = [
     "LightStage",
     "blinn_phong",
     "dominant_direction",
     "icosahedron_directions",
+    "one_light_colour",
     "sh_basis",
     "sh_shading",
     "sh_uniform",

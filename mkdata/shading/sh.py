@@ -72,6 +72,29 @@ def sh_shading(normals: torch.Tensor, coefficients: torch.Tensor) -> torch.Tenso
     return _SHShading.apply(normals.expand(batch, -1, -1, -1), coefficients.expand(batch, -1, -1))
 
 
+def one_light_colour(coefficients: torch.Tensor) -> torch.Tensor:
+    """SH lighting of one colour: every channel's directional bands are the channels' mean bands
+    scaled by the channel's share of the DC term,
+
+        L_c,k = (L_c,0 / mean_c' L_c',0) * mean_c' L_c',k   for k = 1..8,
+
+    so that the shading D^S(N) changes in brightness with the normal but not in chromaticity
+    (the light's colour is the DC's). Idempotent; differentiable.
+
+    Args:
+        coefficients: (..., 3, 9) SH lighting, linear RGB.
+
+    Returns:
+        (..., 3, 9), the same DC terms.
+    """
+    if coefficients.shape[-2:] != (3, 9):
+        raise ValueError(f"coefficients must be (..., 3, 9), got {tuple(coefficients.shape)}")
+    dc = coefficients[..., :1]
+    share = dc / dc.mean(-2, keepdim=True).clamp(min=1e-6)
+    bands = coefficients[..., 1:].mean(-2, keepdim=True)
+    return torch.cat([dc, share * bands], -1)
+
+
 # the constants of the 8 non-constant basis functions Y1..Y8 (Y0 is DC)
 _K1, _K4 = _A1 * _C1, _A2 * _C2
 _K6, _K8 = _A2 * _C2 / (2 * math.sqrt(3)), _A2 * _C2 / 2

@@ -32,7 +32,7 @@ from mkdata.render.unwrap import UVTexture
 from mkdata.runtime import rebalance
 from mkdata.settings import CoarseSettings
 from mkdata.shading.light_stage import LightStage, blinn_phong, icosahedron_directions
-from mkdata.shading.sh import DC, sh_shading
+from mkdata.shading.sh import DC, one_light_colour, sh_shading
 from mkdata.uv.layout import UVRaster
 
 
@@ -122,10 +122,14 @@ class _CoarseModel(torch.nn.Module):
         )
         return albedo, specular.clamp(min=0)
 
+    def lighting(self) -> torch.Tensor:
+        """(3, 9) L_c^sh (of one colour with ``one_light_colour``)."""
+        return one_light_colour(self.sh) if self.settings.one_light_colour else self.sh
+
     def forward(self, prior: AlbedoPrior, normal: torch.Tensor):
         albedo, spec_albedo = self.materials(prior)
         stage = self.light_stage()
-        shading = sh_shading(normal[None], self.sh[None])[0]
+        shading = sh_shading(normal[None], self.lighting()[None])[0]
         spec_shading = blinn_phong(
             normal[None], stage.directions[None], stage.intensities[None], stage.shininess[None]
         )[0]
@@ -265,7 +269,7 @@ def fit_coarse(
             diffuse_shading=shading * cover,
             specular_shading=spec_shading * cover,
             specular=spec_albedo * spec_shading * cover,
-            sh=model.sh.detach().clone(),
+            sh=model.lighting().detach().clone(),
             light_stage=LightStage(
                 *(
                     t.detach().clone()

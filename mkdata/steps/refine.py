@@ -41,7 +41,7 @@ from mkdata.optim import adam
 from mkdata.render.filters import gaussian_blur2d
 from mkdata.runtime import rebalance
 from mkdata.settings import RefineSettings
-from mkdata.shading.sh import sh_shading
+from mkdata.shading.sh import one_light_colour, sh_shading
 from mkdata.steps.coarse import CoarseMaterials
 
 
@@ -195,9 +195,11 @@ def refine_loss(
     Args:
         maps: (1, 7, n, n) the refined maps stacked, [D_f (3), N_f (3), R_f^s (1)] (one tensor, so
             that TV, the prior's blur and Adam each make one pass over all of them).
-        sh: (1, 3, 9) L_f^sh.
+        sh: (1, 3, 9) L_f^sh (made of one colour here with ``settings.one_light_colour``).
     """
     albedo, normal, specular = maps.split([3, 3, 1], dim=1)
+    if settings.one_light_colour:
+        sh = one_light_colour(sh)
     shading = sh_shading(normal, sh)
     recon = albedo * shading + specular
     w = t.weight
@@ -326,7 +328,8 @@ def refine(
             history.append(float(loss.detach()))
             if progress is not None:
                 progress(done, total_its, history[-1])
-        params = [*maps.detach().split([3, 3, 1], dim=1), sh.detach()]
+        light = one_light_colour(sh) if settings.one_light_colour else sh
+        params = [*maps.detach().split([3, 3, 1], dim=1), light.detach()]
         previous, previous_weight = size, t.weight
     assert params is not None
     t = _targets(target, face, coarse, full, settings=settings)

@@ -190,3 +190,29 @@ def test_blinn_phong_float32_sharp_lobes_are_the_formula():
         rtol=1e-6,
         atol=1e-30,
     )
+
+
+def test_one_light_colour_keeps_the_dc_and_shades_in_one_chromaticity():
+    from mkdata.shading.sh import one_light_colour
+
+    torch.manual_seed(0)
+    free = torch.randn(2, 3, 9) * 0.3
+    free[..., 0] = torch.tensor([1.2, 1.0, 0.8])
+    one = one_light_colour(free)
+    assert one.shape == free.shape and torch.equal(one[..., 0], free[..., 0])
+    torch.testing.assert_close(one_light_colour(one), one)  # idempotent
+    # the channels' directional bands are one set scaled by the DC's share
+    share = free[..., :1] / free[..., :1].mean(-2, keepdim=True)
+    torch.testing.assert_close(one[..., 1:] / share, one[:, :1, 1:].expand(2, 3, 8) / share[:, :1])
+    normals = torch.nn.functional.normalize(torch.randn(2, 3, 16, 16), dim=1)
+    shading = sh_shading(normals, one)
+    positive = (shading > 1e-3).all(1)
+    ratio = shading[:, 0] / shading[:, 2]
+    for b in range(2):
+        values = ratio[b][positive[b]]
+        assert float(values.std()) < 1e-4 * float(values.mean())
+    # a free light's shading changes colour with the normal
+    free_ratio = (sh_shading(normals, free)[:, 0] / sh_shading(normals, free)[:, 2])[positive]
+    assert float(free_ratio.std()) > 0.05
+    with pytest.raises(ValueError):
+        one_light_colour(torch.zeros(3, 8))

@@ -152,3 +152,27 @@ def test_table1_rows_in_one_pass_equal_each_alone(scenes, monkeypatch, per_pass)
         }, name
     assert rows["half"]["rmse"] > 2 * rows["refined"]["rmse"]
     assert rows["refined"]["pixels"] > 1000
+
+
+def test_one_light_colour_shades_the_face_in_one_chromaticity(scenes, layout):
+    """``preview-one-light``: the coarse and refined SH are of one colour, so the diffuse shading
+    has one chromaticity over the face; on a scene lit by a light of one colour the albedo is as
+    good as with free SH, and the free SH's shading changes colour across the face."""
+    from mkdata.shading.sh import one_light_colour
+
+    config = load_pipeline("preview-one-light")
+    assert config.coarse.one_light_colour and config.refine.one_light_colour
+    scene, unwrapped, free = scenes[0]
+    result = decompose(unwrapped, config)
+    face = unwrapped.raster.covered & (result.refined.diffuse_shading > 1e-2).all(0)
+    for sh, shading in (
+        (result.coarse.sh, result.coarse.diffuse_shading),
+        (result.refined.sh, result.refined.diffuse_shading),
+    ):
+        torch.testing.assert_close(one_light_colour(sh), sh)
+        ratio = (shading[0] / shading[2])[face]
+        assert float(ratio.std()) < 1e-3 * float(ratio.mean())
+    free_ratio = (free.refined.diffuse_shading[0] / free.refined.diffuse_shading[2])[face]
+    assert float(free_ratio.std()) > 10 * float(ratio.std())
+    seen = (unwrapped.texture.visibility > 0.5) & unwrapped.raster.covered
+    assert rmse_after_gain(result.refined.albedo, scene.truth.albedo, seen) <= 0.03
