@@ -94,6 +94,22 @@ eval: $(STAMP)
 	    $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline preview --extractor bench-results/coverage-threads1-flip$$f-seed$$s-mt.pt --work bench-results/removal_coverage_$$c-sample-cases -o bench-results/removal_coverage-threads1-flip$$f-seed$${s}_$$c-sample.json || exit 1; \
 	  done; \
 	done; done
+	# one light colour (docs/extraction.md, "One light colour"): the prior and two trainings on
+	# decompositions made with the preview-one-light preset, and Table 1 of both presets
+	for c in ladn wild; do \
+	  $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline preview-one-light --work bench-results/removal_one-light_$$c-sample-cases -o bench-results/removal_preview-one-light_$$c-sample.json || exit 1; \
+	done
+	for s in 0 1; do \
+	  $(BIN)/mkdata train coverage $(SHARED)/mt-sample --pipeline preview-one-light --looks 4 --threads 1 --training-seed $$s --work bench-results/coverage-one-light-cases -o bench-results/coverage-one-light-threads1-seed$$s-mt.pt || exit 1; \
+	  for c in ladn wild; do \
+	    $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline preview-one-light --extractor bench-results/coverage-one-light-threads1-seed$$s-mt.pt --work bench-results/removal_one-light_$$c-sample-cases -o bench-results/removal_coverage-one-light-threads1-seed$${s}_$$c-sample.json || exit 1; \
+	  done; \
+	done
+	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_coverage-one-light-threads1-seed0_ladn-sample.json --out bench-results/removal_bounds-one-light_ladn.json
+	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_coverage-threads1-flip0-seed0_ladn-sample.json --out bench-results/removal_bounds-threads1-flip0_ladn.json
+	for p in preview preview-one-light; do \
+	  $(BIN)/python benchmarks/eval_table1.py --pipeline $$p --labelled-only --limit 12 --out bench-results/table1_$${p}_mt_labelled12.json || exit 1; \
+	done
 	# the other direction (ladn-sample's bare faces, with and without the 63, scored on mt-sample) and
 	# all three collections' bare faces (scored on wild-sample, held out from all of them)
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --steps 6000 --threads 2 --work bench-results/removal_preview_ladn-sample-cases -o bench-results/coverage-6000steps-ladn.pt
