@@ -107,6 +107,13 @@ eval: $(STAMP)
 	done
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_coverage-one-light-threads1-seed0_ladn-sample.json --out bench-results/removal_bounds-one-light_ladn.json
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_coverage-threads1-flip0-seed0_ladn-sample.json --out bench-results/removal_bounds-threads1-flip0_ladn.json
+	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-preview-dataset --pipeline preview --workers 2
+	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-one-light-dataset --pipeline preview-one-light --workers 2
+	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-one-light-dataset --out bench-results/real_makeup_preview-one-light-prior_ladn.json
+	for m in threads1-flip0 one-light-threads1; do for s in 0 1; do \
+	  d=bench-results/ladn-preview-dataset; [ $$m = one-light-threads1 ] && d=bench-results/ladn-one-light-dataset; \
+	  $(BIN)/python benchmarks/real_makeup_coverage.py $$d --extractor bench-results/coverage-$$m-seed$$s-mt.pt --out bench-results/real_makeup_coverage-$$m-seed$${s}_ladn.json || exit 1; \
+	done; done
 	for p in preview preview-one-light; do \
 	  $(BIN)/python benchmarks/eval_table1.py --pipeline $$p --labelled-only --limit 12 --out bench-results/table1_$${p}_mt_labelled12.json || exit 1; \
 	done
