@@ -105,6 +105,10 @@ eval: $(STAMP)
 	    $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline preview-one-light --extractor bench-results/coverage-one-light-threads1-seed$$s-mt.pt --work bench-results/removal_one-light_$$c-sample-cases -o bench-results/removal_coverage-one-light-threads1-seed$${s}_$$c-sample.json || exit 1; \
 	  done; \
 	done
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --looks 4 --threads 1 --work bench-results/coverage-ladn-threads1-cases -o bench-results/coverage-threads1-seed0-ladn.pt
+	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --pipeline preview-one-light --looks 4 --threads 1 --work bench-results/coverage-ladn-one-light-cases -o bench-results/coverage-one-light-threads1-seed0-ladn.pt
+	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/coverage-threads1-seed0-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_coverage-threads1-seed0-ladn_mt-sample.json
+	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview-one-light --extractor bench-results/coverage-one-light-threads1-seed0-ladn.pt --work bench-results/removal_one-light_mt-sample-cases -o bench-results/removal_coverage-one-light-threads1-seed0-ladn_mt-sample.json
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_coverage-one-light-threads1-seed0_ladn-sample.json --out bench-results/removal_bounds-one-light_ladn.json
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_coverage-threads1-flip0-seed0_ladn-sample.json --out bench-results/removal_bounds-threads1-flip0_ladn.json
 	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-preview-dataset --pipeline preview --workers 2
