@@ -109,6 +109,10 @@ eval: $(STAMP)
 	$(BIN)/mkdata train coverage $(SHARED)/ladn-sample --pipeline preview-one-light --looks 4 --threads 1 --work bench-results/coverage-ladn-one-light-cases -o bench-results/coverage-one-light-threads1-seed0-ladn.pt
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --extractor bench-results/coverage-threads1-seed0-ladn.pt --work bench-results/removal_coverage_mt-sample-cases -o bench-results/removal_coverage-threads1-seed0-ladn_mt-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview-one-light --extractor bench-results/coverage-one-light-threads1-seed0-ladn.pt --work bench-results/removal_one-light_mt-sample-cases -o bench-results/removal_coverage-one-light-threads1-seed0-ladn_mt-sample.json
+	$(BIN)/mkdata build $(SHARED)/mt-sample -o bench-results/mt-preview-dataset --pipeline preview --workers 2
+	$(BIN)/mkdata build $(SHARED)/mt-sample -o bench-results/mt-one-light-dataset --pipeline preview-one-light --workers 2
+	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/coverage-threads1-seed0-ladn.pt --out bench-results/real_makeup_coverage-threads1-seed0-ladn_mt.json
+	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-one-light-dataset --extractor bench-results/coverage-one-light-threads1-seed0-ladn.pt --out bench-results/real_makeup_coverage-one-light-threads1-seed0-ladn_mt.json
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_coverage-one-light-threads1-seed0_ladn-sample.json --out bench-results/removal_bounds-one-light_ladn.json
 	$(BIN)/python benchmarks/removal_bounds.py bench-results/removal_coverage-threads1-flip0-seed0_ladn-sample.json --out bench-results/removal_bounds-threads1-flip0_ladn.json
 	$(BIN)/mkdata build $(SHARED)/ladn-sample -o bench-results/ladn-preview-dataset --pipeline preview --workers 2
