@@ -68,7 +68,17 @@ UV_SIZE = typer.Option(None, "--uv-size", help="texture size (128, 256, 512, 102
 UV_LAYOUT = typer.Option(
     None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology"
 )
-PIPELINE = typer.Option("eg2023", "--pipeline", help="preset name (preview, eg2023) or TOML file")
+
+
+def _preset_help() -> str:
+    from mkdata.resources import resource_dir
+
+    names = sorted(p.stem for p in resource_dir("pipelines").glob("*.toml"))
+    return f"preset name ({', '.join(names)}) or TOML file"
+
+
+PRESET_HELP = _preset_help()
+PIPELINE = typer.Option("eg2023", "--pipeline", help=PRESET_HELP)
 MAX_PIXELS = typer.Option(50_000_000, "--max-pixels", help="refuse larger images")
 DEVICE = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto")
 IMAGE = typer.Argument(..., help="portrait image file")

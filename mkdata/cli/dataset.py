@@ -13,6 +13,7 @@ from mkdata.cli.common import (
     DEVICE,
     FACE_MODEL,
     FLAME_DIR,
+    PRESET_HELP,
     THREADS,
     app,
     check_dataset_output,
@@ -43,9 +44,7 @@ def build(
     layout: str = typer.Option(
         "auto", "--layout", help="auto, mt, ladn, celebamask-hq, folder, or a recipe FILE.toml"
     ),
-    pipeline: str = typer.Option(
-        "preview", "--pipeline", help="preset name (preview, eg2023) or TOML file"
-    ),
+    pipeline: str = typer.Option("preview", "--pipeline", help=PRESET_HELP),
     extractor: str = typer.Option("prior:dataset", "--extractor", help=BUILD_EXTRACTOR_HELP),
     bare_min_faces: int = typer.Option(
         10, "--bare-min-faces", help="prior:dataset: fewest non-makeup faces for the subspaces"
