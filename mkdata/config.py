@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from mkdata.errors import ConfigError, check_number
-from mkdata.resources import read_toml, resource_dir
+from mkdata.resources import preset_names, read_toml, resource_dir
 from mkdata.settings import (
     CoarseSettings,
     DetectSettings,
@@ -97,10 +97,6 @@ HASH_NEUTRAL = {
     "coarse": {"one_light_colour": False},
     "refine": {"one_light_colour": False},
 }
-
-
-def preset_names() -> list[str]:
-    return sorted(p.stem for p in resource_dir("pipelines").glob("*.toml"))
 
 
 def _check_uv_size(size: int, source: str, name: str = "uv_size") -> None:

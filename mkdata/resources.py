@@ -26,6 +26,11 @@ def resource_dir(folder: str) -> Path:
     raise FileNotFoundError(f"mkdata resource folder {folder!r} is missing from the installation")
 
 
+def preset_names() -> list[str]:
+    """The names of the shipped pipeline presets (``pipelines/*.toml``), sorted."""
+    return sorted(p.stem for p in resource_dir("pipelines").glob("*.toml"))
+
+
 def read_toml(path: Path) -> dict:
     try:
         with open(path, "rb") as handle:

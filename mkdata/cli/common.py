@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from mkdata.errors import MkdataError
+from mkdata.resources import preset_names
 
 EXTRACTOR_HELP = (
     "'prior' (the default, no checkpoint), 'prior:BARE.npz' (the default with a bare-skin model of "
@@ -69,15 +70,7 @@ UV_LAYOUT = typer.Option(
     None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology"
 )
 
-
-def _preset_help() -> str:
-    from mkdata.resources import resource_dir
-
-    names = sorted(p.stem for p in resource_dir("pipelines").glob("*.toml"))
-    return f"preset name ({', '.join(names)}) or TOML file"
-
-
-PRESET_HELP = _preset_help()
+PRESET_HELP = f"preset name ({', '.join(preset_names())}) or TOML file"
 PIPELINE = typer.Option("eg2023", "--pipeline", help=PRESET_HELP)
 MAX_PIXELS = typer.Option(50_000_000, "--max-pixels", help="refuse larger images")
 DEVICE = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto")
