@@ -122,6 +122,7 @@ eval: $(STAMP)
 	  d=bench-results/ladn-preview-dataset; [ $$m = one-light-threads1 ] && d=bench-results/ladn-one-light-dataset; \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py $$d --extractor bench-results/coverage-$$m-seed$$s-mt.pt --out bench-results/real_makeup_coverage-$$m-seed$${s}_ladn.json || exit 1; \
 	done; done
+	$(BIN)/python benchmarks/light_colour.py bench-results/removal_coverage_ladn-sample-cases bench-results/removal_coverage_wild-sample-cases bench-results/removal_coverage_mt-sample-cases bench-results/removal_one-light_ladn-sample-cases bench-results/removal_one-light_wild-sample-cases bench-results/removal_one-light_mt-sample-cases --out bench-results/light_colour.json
 	for p in preview preview-one-light; do \
 	  $(BIN)/python benchmarks/eval_table1.py --pipeline $$p --labelled-only --limit 12 --out bench-results/table1_$${p}_mt_labelled12.json || exit 1; \
 	done
