@@ -53,6 +53,15 @@ eval: $(STAMP)
 	$(BIN)/mkdata eval false-makeup bench-results/eval_real_mt-dataset -o bench-results/eval_false_makeup_mt.json
 	$(BIN)/mkdata eval false-makeup bench-results/eval_real_ladn-dataset -o bench-results/eval_false_makeup_ladn.json
 	$(BIN)/mkdata eval removal $(SHARED)/ladn-sample --pipeline preview -o bench-results/removal_preview_ladn-sample.json
+	# the label-free mask against the label maps, and its texture test downstream (docs/pipeline.md)
+	$(BIN)/python benchmarks/bench_masks.py --thresholds 0.75 1 1.25 1.5 2 --out bench-results/masks.json --sheet bench-results/masks_wild.png
+	# (the threshold fitted on mt-sample, 1, on ladn and wild; the one fitted on ladn-sample, 0.75,
+	# on mt; and 2, chosen by eye on the wild-sample sheet, on all three), against preview with one
+	# look per face
+	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview -o bench-results/removal_preview-looks1_mt-sample.json
+	for r in ladn:1 wild:1 mt:0.75 ladn:2 wild:2 mt:2; do c=$${r%:*}; t=$${r#*:}; \
+	  $(BIN)/mkdata eval removal $(SHARED)/$$c-sample --pipeline benchmarks/data/preview-texture$$t.toml -o bench-results/removal_preview-texture$${t}_$$c-sample.json || exit 1; \
+	done
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample --pipeline preview -o bench-results/removal_preview_wild-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/wild-sample -o bench-results/removal_eg2023_wild-sample.json
 	$(BIN)/mkdata eval removal $(SHARED)/mt-sample --pipeline preview --looks 3 -o bench-results/removal_preview_mt-sample.json

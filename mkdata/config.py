@@ -94,6 +94,7 @@ class PipelineConfig:
 #: cached runs made before a setting existed stay current (a preset that changes one gets a new
 #: hash)
 HASH_NEUTRAL = {
+    "mask": {"texture_threshold": 0.0},
     "coarse": {"one_light_colour": False},
     "refine": {"one_light_colour": False},
 }
@@ -123,6 +124,7 @@ _RANGES = {
         "threshold": {"above": 0},
         "dark_ratio": {"at_least": 0, "at_most": 1},
         "min_blob_px": {"at_least": 0},
+        "texture_threshold": {"at_least": 0},
     },
     "coarse": {
         "fit_size": {"at_least": 8, "at_most": 1024},

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from mkdata.errors import ConfigError, LabelMapError
-from mkdata.render.filters import dilate, erode
+from mkdata.render.filters import dilate, erode, gaussian_blur2d
 from mkdata.render.mesh_view import FaceView
 from mkdata.resources import read_toml, resource_dir
 from mkdata.settings import MeshMaskSettings
@@ -124,6 +124,11 @@ def mask_from_mesh(
     occluders; lips, brows and the eye surrounds keep all their pixels, since makeup there is
     legitimately far from skin colour.
 
+    With ``settings.texture_threshold`` > 0, skin pixels whose fine detail stands far above the
+    face's own are rejected too, where they reach the face's outer border
+    (:func:`texture_outliers`): hair whose colour is close to the skin's (blond, light brown)
+    passes the colour test but not this one.
+
     Args:
         image: (3, H, W) linear RGB.
         view: the face in the image.
@@ -159,7 +164,98 @@ def mask_from_mesh(
         z = ((feats[:2] - med[:2, None, None]).abs() / mad[:2, None, None]).amax(0)
         dark = lum < settings.dark_ratio * torch.exp(med[2])
         outlier = skin & ((z > settings.threshold) | dark)
+        if settings.texture_threshold > 0:
+            outlier |= texture_outliers(
+                feats[2], skin, covered, view.face_width, settings.texture_threshold
+            )
         radius = int(round(settings.min_blob_px * view.face_width / 256.0))
         outlier = dilate(erode(outlier, radius), radius) & skin
     mask = covered & ~outlier
     return view.full_size(mask.to(torch.float32))
+
+
+#: :func:`texture_outliers` works at a resolution where the face is at most this wide (pixels)
+TEXTURE_FACE_WIDTH = 256.0
+#: its high-pass removes a Gaussian of this share of the face width, and averages the detail's
+#: magnitude over a Gaussian window of this share (both fitted on mt-sample's label maps with
+#: the threshold; ``benchmarks/bench_masks.py``)
+TEXTURE_FINE = 1 / 150
+TEXTURE_WINDOW = 1 / 80
+
+
+def _masked_blur(x: torch.Tensor, weight: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Normalised convolution of (h, w) ``x`` over the pixels of (h, w) ``weight``."""
+    stacked = torch.stack([x * weight, weight])[None].float()
+    num, den = gaussian_blur2d(stacked, sigma)[0]
+    return (num / den.clamp(min=1e-3)).to(x.dtype)
+
+
+def texture_outliers(
+    log_luminance: torch.Tensor,
+    skin: torch.Tensor,
+    covered: torch.Tensor,
+    face_width: float,
+    threshold: float,
+) -> torch.Tensor:
+    """Skin pixels with far more fine detail than the face's skin, where they reach its border.
+
+    The detail is |log Y - G_f * log Y| averaged over a window G_w (Y the luminance, G_f and G_w
+    Gaussians of :data:`TEXTURE_FINE` and :data:`TEXTURE_WINDOW` of the face width), both
+    normalised convolutions over the skin pixels, so that the eyes, the mouth and the background
+    add no detail to the skin beside them. A pixel is a candidate where the log of its detail
+    exceeds the skin's median by more than ``threshold`` (1.25: 3.5 times the median detail).
+    Hair strands are such detail; so are a nostril's rim or a lash line, which lie inside the
+    face: only candidates connected to the face's outer border are kept (hair, a hat and a
+    glasses arm come in from outside the face; the eye and mouth openings do not count as border).
+    Faces wider than :data:`TEXTURE_FACE_WIDTH` are measured at that width, so that the detail of
+    a large photo's pores compares as it does in a small photo.
+
+    Args:
+        log_luminance: (h, w) log Y of the face's window.
+        skin: (h, w) bool, the skin regions' covered pixels.
+        covered: (h, w) bool, the mesh's coverage.
+        face_width: the face's width in pixels of the window.
+        threshold: log ratio of a pixel's detail to the skin's median detail.
+
+    Returns:
+        (h, w) bool.
+    """
+    from scipy import ndimage
+
+    h, w = log_luminance.shape
+    scale = min(1.0, TEXTURE_FACE_WIDTH / max(face_width, 1.0))
+    size = (max(1, round(h * scale)), max(1, round(w * scale)))
+    if scale < 1.0:
+
+        def down(x):
+            return torch.nn.functional.interpolate(x[None, None].float(), size=size, mode="area")[
+                0, 0
+            ]
+
+        lum = down(log_luminance).to(log_luminance.dtype)
+        weight = (down(skin) > 0.5).to(log_luminance.dtype)
+        inside = down(covered) > 0.5
+    else:
+        lum, weight, inside = log_luminance, skin.to(log_luminance.dtype), covered
+    width = face_width * scale
+    low = _masked_blur(lum, weight, max(width * TEXTURE_FINE, 0.7))
+    detail = _masked_blur((lum - low).abs(), weight, max(width * TEXTURE_WINDOW, 1.5))
+    detail = torch.log(detail + 1e-6)
+    on_skin = weight > 0
+    if int(on_skin.sum()) < 50:
+        return torch.zeros_like(skin)
+    candidate = (detail - detail[on_skin].median() > threshold) & on_skin
+    filled = ndimage.binary_fill_holes(inside.cpu().numpy())
+    depth = max(2, int(width / 100))
+    border = filled & ~ndimage.binary_erosion(filled, iterations=depth)
+    components, _ = ndimage.label(candidate.cpu().numpy())
+    touching = np.unique(components[border & (components > 0)])
+    kept = torch.from_numpy(np.isin(components, touching[touching > 0])).to(skin.device)
+    if scale < 1.0:
+        kept = (
+            torch.nn.functional.interpolate(kept[None, None].float(), size=(h, w), mode="nearest")[
+                0, 0
+            ]
+            > 0.5
+        )
+    return kept & skin

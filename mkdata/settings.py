@@ -47,11 +47,15 @@ class MeshMaskSettings:
             (hair fringes, dark frames).
         min_blob_px: outlier speckles smaller than this radius (pixels per 256 px of face width)
             are removed by an opening.
+        texture_threshold: skin pixels whose fine detail exceeds the face's median detail by
+            this log ratio, in regions reaching the face's border, are outliers (hair that passes
+            the colour test; :func:`mkdata.masks.texture_outliers`). 0 turns the test off.
     """
 
     threshold: float = 4.0
     dark_ratio: float = 0.3
     min_blob_px: float = 1.0
+    texture_threshold: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -118,3 +118,16 @@ def test_settings_added_later_keep_the_hash_at_their_neutral_value(tmp_path):
     custom = tmp_path / "custom.toml"
     custom.write_text('base = "preview"\nname = "preview"\n[refine]\none_light_colour = true\n')
     assert load_pipeline(custom).config_hash not in (preview.config_hash, one.config_hash)
+
+
+def test_mask_texture_threshold_is_read_checked_and_hashed(tmp_path):
+    preview = load_pipeline("preview")
+    assert preview.mask.texture_threshold == 0
+    custom = tmp_path / "texture.toml"
+    custom.write_text('base = "preview"\nname = "preview"\n[mask]\ntexture_threshold = 2.0\n')
+    config = load_pipeline(custom)
+    assert config.mask.texture_threshold == 2.0
+    assert config.config_hash != preview.config_hash
+    custom.write_text('base = "preview"\n[mask]\ntexture_threshold = -1\n')
+    with pytest.raises(ConfigError, match="texture_threshold"):
+        load_pipeline(custom)
