@@ -27,6 +27,77 @@ from mkdata.cli.common import (
 from mkdata.errors import MkdataError, check_number
 from mkdata.io.files import check_output_file
 
+#: how the build's summary counts each kind of ingest problem: (one, several)
+PROBLEM_WORDS = {
+    "image_without_mask": (
+        "image without a label map (the mesh mask is used)",
+        "images without a label map (the mesh mask is used)",
+    ),
+    "mask_without_image": ("label map without an image", "label maps without an image"),
+    "duplicate": ("duplicate image (built once)", "duplicate images (built once)"),
+    "unreadable": ("unreadable file", "unreadable files"),
+    "bad_label": ("row with an unknown label", "rows with an unknown label"),
+    "symlink_outside": ("link outside the source (refused)", "links outside the source (refused)"),
+}
+
+
+def problem_count(kind: str, n: int) -> str:
+    """'27 images without a label map (...)': ``n`` problems of ``kind`` in words."""
+    one, several = PROBLEM_WORDS.get(kind, (kind.replace("_", " "),) * 2)
+    return f"{n} {one if n == 1 else several}"
+
+
+#: the table view of ``mkdata catalog`` shows this many characters of an id (the full ids are in
+#: ``--format csv`` and ``json``, and in ``--columns id``)
+SHORT_ID = 10
+
+
+def catalog_table(frame, columns: list[str] | None, default: list[str], title: str):
+    """The rich table of ``mkdata catalog``: the ``columns`` asked for, as they are; else the
+    ``default`` columns that hold a value in some row, with ids cut to :data:`SHORT_ID`
+    characters and source paths wrapped rather than cut, so that a narrow terminal still shows
+    which file each row is."""
+    from rich.table import Table
+
+    same = {}
+    if columns is None:
+        names = [c for c in default if c in frame.columns and frame[c].notna().any()]
+        names = [c for c in names if c != "error" or (frame[c].fillna("") != "").any()]
+        if len(frame) > 1:
+            # a column with one value in every row is said once, in the caption
+            same = {
+                c: frame[c].iloc[0]
+                for c in names
+                if c in ("split", "status", "label") and frame[c].nunique(dropna=False) == 1
+            }
+            names = [c for c in names if c not in same]
+    else:
+        names = columns
+    caption = ", ".join(f"{c} {v}" for c, v in same.items())
+    table = Table(title=title, caption=f"every row: {caption}" if same else None)
+    for name in names:
+        numeric = frame[name].dtype.kind in "fiu"
+        table.add_column(
+            name,
+            justify="right" if numeric else "left",
+            overflow="fold" if name in ("source_path", "error") else "ellipsis",
+            no_wrap=name not in ("source_path", "error"),
+            ratio=1 if name in ("source_path", "error") else None,
+        )
+    for row in frame[names].itertuples(index=False):
+        cells = []
+        for name, v in zip(names, row):
+            if v is None or (isinstance(v, float) and v != v):
+                cells.append("")
+            elif isinstance(v, float):
+                cells.append(f"{v:.4f}")
+            elif name == "id" and columns is None:
+                cells.append(str(v)[:SHORT_ID])
+            else:
+                cells.append(str(v))
+        table.add_row(*cells)
+    return table
+
 
 @app.command()
 def build(
@@ -152,7 +223,7 @@ def build(
                     f"({counts['labels']}), {counts['with_mask']} with masks; {todo} to build"
                 )
                 for kind, n in counts["problems"].items():
-                    console.print(f"  [yellow]{n} {kind.replace('_', ' ')}[/]")
+                    console.print(f"  [yellow]{problem_count(kind, n)}[/]")
                 state["task"] = bar.add_task("build", total=todo, last="")
 
             def on_row(row: dict) -> None:
@@ -271,24 +342,7 @@ def catalog(
     elif output_format == "json":
         sys.stdout.write(frame.to_json(orient="records", date_format="iso") + "\n")
     else:
-        from rich.table import Table
-
-        shown = frame[cols or [c for c in default if c in frame.columns]]
-        table = Table(title=f"{dataset}: {len(frame)} rows")
-        for name in shown.columns:
-            table.add_column(name)
-        for row in shown.itertuples(index=False):
-            table.add_row(
-                *[
-                    ""
-                    if v is None or (isinstance(v, float) and v != v)
-                    else f"{v:.4f}"
-                    if isinstance(v, float)
-                    else str(v)
-                    for v in row
-                ]
-            )
-        out.print(table)
+        out.print(catalog_table(frame, cols, default, f"{dataset}: {len(frame)} rows"))
 
 
 @app.command()

@@ -149,3 +149,18 @@ def test_layout_folders_that_are_symlinks_out_of_the_source_are_refused(tmp_path
     ingest = scan_source(inside, "mt")
     assert len(ingest.samples) == 1 and ingest.samples[0].mask_path is None
     assert any(p.kind == "symlink_outside" for p in ingest.problems)
+
+
+def test_the_build_summary_counts_every_problem_in_words(source):
+    import re
+
+    import mkdata.dataset.ingest as ingest_module
+    from mkdata.cli.dataset import PROBLEM_WORDS, problem_count
+
+    code = open(ingest_module.__file__).read()
+    assert set(re.findall(r'Problem\(\s*"(\w+)"', code)) == set(PROBLEM_WORDS)
+    assert set(scan_source(source).counts()["problems"]) <= set(PROBLEM_WORDS)
+    assert problem_count("image_without_mask", 1) == (
+        "1 image without a label map (the mesh mask is used)"
+    )
+    assert problem_count("duplicate", 2) == "2 duplicate images (built once)"

@@ -150,3 +150,42 @@ def test_report_page_and_a_browser_screenshot(built, tmp_path):
     colours = len(np.unique(pixels[::4, ::4].reshape(-1, 3) // 8, axis=0))
     assert dark > 0.02, "no thumbnails rendered"
     assert colours > 500, "the screenshot has too few colours to show photos"
+
+
+def test_catalog_table_keeps_the_source_path_and_says_shared_values_once():
+    import io
+
+    import pandas as pd
+    from rich.console import Console
+
+    from mkdata.cli.dataset import SHORT_ID, catalog_table
+
+    frame = pd.DataFrame(
+        {
+            "id": ["a" * 64, "b" * 64],
+            "source_path": ["images/unknown/AFLW2000_image00202.jpg", "images/unknown/exp_8.jpg"],
+            "label": ["unknown", "unknown"],
+            "split": ["all", "all"],
+            "status": ["ok", "ok"],
+            "recon_rmse": [0.0199, 0.024],
+            "recon_ssim": [0.9556, 0.9473],
+            "mean_makeup": [0.0057, float("nan")],
+            "error": [None, None],
+        }
+    )
+    default = list(frame.columns)
+    for width in (80, 200):
+        buffer = io.StringIO()
+        Console(file=buffer, width=width).print(catalog_table(frame, None, default, "t"))
+        text = buffer.getvalue()
+        assert "every row: label unknown, split all, status ok" in " ".join(text.split())
+        assert "a" * SHORT_ID in text and "a" * (SHORT_ID + 1) not in text
+        assert "error" not in text  # no row has one
+        # the paths are there whole, folded at 80 columns rather than cut
+        cells = "".join(
+            line.split("│")[2].strip() for line in text.splitlines() if line.count("│") > 3
+        )
+        assert "images/unknown/AFLW2000_image00202.jpg" in cells
+    buffer = io.StringIO()
+    Console(file=buffer, width=200).print(catalog_table(frame, ["id", "split"], default, "t"))
+    assert "a" * 64 in buffer.getvalue() and "every row" not in buffer.getvalue()
