@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mkdata.apps.portrait import DecomposedPortrait
+from mkdata.apps.portrait import DecomposedPortrait, sample_version_folder
 from mkdata.errors import ConfigError, check_number
 from mkdata.shading.sh import sh_shading
 
@@ -69,6 +69,8 @@ def load_lighting(spec: str, like: DecomposedPortrait | None = None) -> torch.Te
     if spec in presets:
         return presets[spec] if like is None else matched_lighting(like, presets[spec])
     path = Path(spec)
+    if path.is_dir():
+        path = sample_version_folder(path)  # a dataset's sample: its build's folder
     if path.is_dir() and (path / "lighting.json").is_file():
         path = path / "lighting.json"  # a run's folder: the lighting it recovered
     if not path.is_file():

@@ -112,9 +112,27 @@ def _face_geometry(record: dict, path: Path, layout) -> FaceGeometry:
     return geometry
 
 
+def sample_version_folder(folder: Path) -> Path:
+    """A dataset's sample folder (``DATASET/samples/ID``) holds its build in a version folder
+    (``DATASET/samples/ID/BUILD-HASH``): that folder when it is the one there; ``folder`` itself
+    otherwise (a run folder, or one the caller then refuses)."""
+    if (folder / "materials.exr").is_file() or not folder.is_dir():
+        return folder
+    versions = sorted(p.parent for p in folder.glob("*/materials.exr"))
+    if len(versions) == 1:
+        return versions[0]
+    if len(versions) > 1:
+        raise SchemaError(
+            f"{len(versions)} builds of this sample here ({', '.join(v.name for v in versions)}):"
+            " give one of their folders",
+            folder,
+        )
+    return folder
+
+
 def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> DecomposedPortrait:
     """Read a folder written by ``mkdata run`` (or ``decompose`` then ``extract``)."""
-    folder = Path(folder)
+    folder = sample_version_folder(Path(folder))
     exr_path = folder / "materials.exr"
     if not exr_path.is_file():
         raise SchemaError("no materials.exr here (give an image or a folder of mkdata run)", folder)

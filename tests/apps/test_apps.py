@@ -547,3 +547,24 @@ def test_a_broken_run_folder_is_one_line_naming_the_file(runs, tmp_path):
         lines = [line for line in result.output.splitlines() if line.strip()]
         assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], result.output
         assert not (out / "edited.png").exists()
+
+
+def test_a_datasets_sample_folder_stands_for_its_build(runs, tmp_path):
+    """``DATASET/samples/ID`` holds its build in ``BUILD-HASH/``: edit, transfer, export and
+    --relight take the sample's folder; with two builds there, the error names them."""
+    import shutil
+
+    from mkdata.errors import SchemaError
+
+    sample = tmp_path / "samples" / "0123abcd"
+    shutil.copytree(runs["astronaut"], sample / "d109dc3cf1-18f372858b966303")
+    portrait = load_portrait(sample)
+    assert portrait.folder == sample / "d109dc3cf1-18f372858b966303"
+    direct = load_portrait(runs["astronaut"])
+    assert np.array_equal(edit_makeup(portrait, sigma=1).image, edit_makeup(direct, sigma=1).image)
+    assert torch.equal(load_lighting(str(sample)), load_lighting(str(runs["astronaut"])))
+    shutil.copytree(runs["astronaut"], sample / "aaaaaaaaaa-0000000000000000")
+    with pytest.raises(SchemaError, match="2 builds of this sample here"):
+        load_portrait(sample)
+    with pytest.raises(SchemaError, match="no materials.exr here"):
+        load_portrait(tmp_path)
