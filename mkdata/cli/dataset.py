@@ -47,16 +47,15 @@ def problem_count(kind: str, n: int) -> str:
     return f"{n} {one if n == 1 else several}"
 
 
-#: the table view of ``mkdata catalog`` shows this many characters of an id (the full ids are in
-#: ``--format csv`` and ``json``, and in ``--columns id``)
-SHORT_ID = 10
-
-
-def catalog_table(frame, columns: list[str] | None, default: list[str], title: str):
-    """The rich table of ``mkdata catalog``: the ``columns`` asked for, as they are; else the
-    ``default`` columns that hold a value in some row, with ids cut to :data:`SHORT_ID`
-    characters and source paths wrapped rather than cut, so that a narrow terminal still shows
-    which file each row is."""
+def catalog_table(
+    frame, columns: list[str] | None, default: list[str], title: str, width: int = 80
+):
+    """The rich table of ``mkdata catalog`` for a terminal ``width`` characters wide: the
+    ``columns`` asked for; else the ``default`` columns that hold a value in some row, a label,
+    split or status every row shares said once in the caption. When they do not all fit, every
+    short column is as wide as its widest value (its header folded to fit), and the long ones
+    (paths, errors) share the rest and wrap, so that a narrow terminal still shows which file
+    each row is."""
     from rich.table import Table
 
     same = {}
@@ -64,7 +63,6 @@ def catalog_table(frame, columns: list[str] | None, default: list[str], title: s
         names = [c for c in default if c in frame.columns and frame[c].notna().any()]
         names = [c for c in names if c != "error" or (frame[c].fillna("") != "").any()]
         if len(frame) > 1:
-            # a column with one value in every row is said once, in the caption
             same = {
                 c: frame[c].iloc[0]
                 for c in names
@@ -73,29 +71,40 @@ def catalog_table(frame, columns: list[str] | None, default: list[str], title: s
             names = [c for c in names if c not in same]
     else:
         names = columns
+
+    def cell(v) -> str:
+        if v is None or (isinstance(v, float) and v != v):
+            return ""
+        return f"{v:.4f}" if isinstance(v, float) else str(v)
+
+    cells = [[cell(v) for v in row] for row in frame[names].itertuples(index=False)]
+
+    def longest(k: int, header: int) -> int:
+        return max([header, *(len(row[k]) for row in cells)])
+
+    natural = {n: longest(k, len(n)) for k, n in enumerate(names)}
+    # paths, errors and other long text share the width the short columns leave
+    flexible = [n for k, n in enumerate(names) if longest(k, 0) > 20] or names[-1:]
+    borders = 3 * len(names) + 1
+    if sum(natural.values()) + borders <= width:
+        widths = natural
+    else:
+        # headers fold to their column's values; the flexible columns share what is left
+        widths = {n: longest(k, min(len(n), 6)) for k, n in enumerate(names) if n not in flexible}
+        left = width - sum(widths.values()) - borders
+        for n in flexible:
+            widths[n] = max(12, min(natural[n], left // len(flexible)))
     caption = ", ".join(f"{c} {v}" for c, v in same.items())
     table = Table(title=title, caption=f"every row: {caption}" if same else None)
     for name in names:
-        numeric = frame[name].dtype.kind in "fiu"
         table.add_column(
             name,
-            justify="right" if numeric else "left",
-            overflow="fold" if name in ("source_path", "error") else "ellipsis",
-            no_wrap=name not in ("source_path", "error"),
-            ratio=1 if name in ("source_path", "error") else None,
+            justify="right" if frame[name].dtype.kind in "fiu" else "left",
+            overflow="fold",
+            width=widths[name],
         )
-    for row in frame[names].itertuples(index=False):
-        cells = []
-        for name, v in zip(names, row):
-            if v is None or (isinstance(v, float) and v != v):
-                cells.append("")
-            elif isinstance(v, float):
-                cells.append(f"{v:.4f}")
-            elif name == "id" and columns is None:
-                cells.append(str(v)[:SHORT_ID])
-            else:
-                cells.append(str(v))
-        table.add_row(*cells)
+    for row in cells:
+        table.add_row(*row)
     return table
 
 
@@ -342,7 +351,8 @@ def catalog(
     elif output_format == "json":
         sys.stdout.write(frame.to_json(orient="records", date_format="iso") + "\n")
     else:
-        out.print(catalog_table(frame, cols, default, f"{dataset}: {len(frame)} rows"))
+        title = f"{dataset}: {len(frame)} rows"
+        out.print(catalog_table(frame, cols, default, title, width=out.width))
 
 
 @app.command()

@@ -158,11 +158,11 @@ def test_catalog_table_keeps_the_source_path_and_says_shared_values_once():
     import pandas as pd
     from rich.console import Console
 
-    from mkdata.cli.dataset import SHORT_ID, catalog_table
+    from mkdata.cli.dataset import catalog_table
 
     frame = pd.DataFrame(
         {
-            "id": ["a" * 64, "b" * 64],
+            "id": ["a" * 16, "b" * 16],
             "source_path": ["images/unknown/AFLW2000_image00202.jpg", "images/unknown/exp_8.jpg"],
             "label": ["unknown", "unknown"],
             "split": ["all", "all"],
@@ -171,21 +171,31 @@ def test_catalog_table_keeps_the_source_path_and_says_shared_values_once():
             "recon_ssim": [0.9556, 0.9473],
             "mean_makeup": [0.0057, float("nan")],
             "error": [None, None],
+            "exr_path": ["samples/" + "a" * 16 + "/d109dc3cf1-18f372858b966303/materials.exr"] * 2,
         }
     )
-    default = list(frame.columns)
+    default = list(frame.columns)[:-1]
     for width in (80, 200):
         buffer = io.StringIO()
-        Console(file=buffer, width=width).print(catalog_table(frame, None, default, "t"))
+        table = catalog_table(frame, None, default, "t", width=width)
+        Console(file=buffer, width=width).print(table)
         text = buffer.getvalue()
         assert "every row: label unknown, split all, status ok" in " ".join(text.split())
-        assert "a" * SHORT_ID in text and "a" * (SHORT_ID + 1) not in text
+        assert "a" * 16 in text  # whole: the sample's folder name
         assert "error" not in text  # no row has one
         # the paths are there whole, folded at 80 columns rather than cut
         cells = "".join(
             line.split("│")[2].strip() for line in text.splitlines() if line.count("│") > 3
         )
         assert "images/unknown/AFLW2000_image00202.jpg" in cells
+    # columns asked for: all shown, the two long ones share what the short ones leave
     buffer = io.StringIO()
-    Console(file=buffer, width=200).print(catalog_table(frame, ["id", "split"], default, "t"))
-    assert "a" * 64 in buffer.getvalue() and "every row" not in buffer.getvalue()
+    asked = ["id", "source_path", "label", "exr_path"]
+    Console(file=buffer, width=80).print(catalog_table(frame, asked, default, "t", width=80))
+    rows = [line for line in buffer.getvalue().splitlines() if line.count("│") == 5]
+    assert rows[0].split("│")[3].strip() == "unknown"
+    assert all(len(line) <= 80 for line in buffer.getvalue().splitlines())
+    buffer = io.StringIO()
+    table = catalog_table(frame, ["id", "split"], default, "t", width=200)
+    Console(file=buffer, width=200).print(table)
+    assert "a" * 16 in buffer.getvalue() and "every row" not in buffer.getvalue()
