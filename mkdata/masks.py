@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from mkdata.errors import ConfigError, LabelMapError
-from mkdata.render.filters import dilate, erode, gaussian_blur2d
+from mkdata.render.filters import dilate, erode, normalised_blur
 from mkdata.render.mesh_view import FaceView
 from mkdata.resources import read_toml, resource_dir
 from mkdata.settings import MeshMaskSettings
@@ -183,13 +184,6 @@ TEXTURE_FINE = 1 / 150
 TEXTURE_WINDOW = 1 / 80
 
 
-def _masked_blur(x: torch.Tensor, weight: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Normalised convolution of (h, w) ``x`` over the pixels of (h, w) ``weight``."""
-    stacked = torch.stack([x * weight, weight])[None].float()
-    num, den = gaussian_blur2d(stacked, sigma)[0]
-    return (num / den.clamp(min=1e-3)).to(x.dtype)
-
-
 def texture_outliers(
     log_luminance: torch.Tensor,
     skin: torch.Tensor,
@@ -224,38 +218,26 @@ def texture_outliers(
 
     h, w = log_luminance.shape
     scale = min(1.0, TEXTURE_FACE_WIDTH / max(face_width, 1.0))
-    size = (max(1, round(h * scale)), max(1, round(w * scale)))
+    maps = torch.stack([log_luminance.float(), skin.float(), covered.float()])
     if scale < 1.0:
-
-        def down(x):
-            return torch.nn.functional.interpolate(x[None, None].float(), size=size, mode="area")[
-                0, 0
-            ]
-
-        lum = down(log_luminance).to(log_luminance.dtype)
-        weight = (down(skin) > 0.5).to(log_luminance.dtype)
-        inside = down(covered) > 0.5
-    else:
-        lum, weight, inside = log_luminance, skin.to(log_luminance.dtype), covered
+        size = (max(1, round(h * scale)), max(1, round(w * scale)))
+        maps = F.interpolate(maps[None], size=size, mode="area")[0]
+        maps[1:] = (maps[1:] > 0.5).float()
+    lum, weight, inside = maps[0:1], maps[1:2], maps[2] > 0
     width = face_width * scale
-    low = _masked_blur(lum, weight, max(width * TEXTURE_FINE, 0.7))
-    detail = _masked_blur((lum - low).abs(), weight, max(width * TEXTURE_WINDOW, 1.5))
-    detail = torch.log(detail + 1e-6)
-    on_skin = weight > 0
+    low = normalised_blur(lum, weight, max(width * TEXTURE_FINE, 0.7), floor=1e-3)
+    detail = normalised_blur((lum - low).abs(), weight, max(width * TEXTURE_WINDOW, 1.5), 1e-3)
+    detail = torch.log(detail[0] + 1e-6)
+    on_skin = weight[0] > 0
     if int(on_skin.sum()) < 50:
         return torch.zeros_like(skin)
     candidate = (detail - detail[on_skin].median() > threshold) & on_skin
+    # the candidates' connected regions that reach the outer border (the holes filled first)
     filled = ndimage.binary_fill_holes(inside.cpu().numpy())
-    depth = max(2, int(width / 100))
-    border = filled & ~ndimage.binary_erosion(filled, iterations=depth)
+    border = filled & ~ndimage.binary_erosion(filled, iterations=max(2, int(width / 100)))
     components, _ = ndimage.label(candidate.cpu().numpy())
     touching = np.unique(components[border & (components > 0)])
     kept = torch.from_numpy(np.isin(components, touching[touching > 0])).to(skin.device)
     if scale < 1.0:
-        kept = (
-            torch.nn.functional.interpolate(kept[None, None].float(), size=(h, w), mode="nearest")[
-                0, 0
-            ]
-            > 0.5
-        )
+        kept = F.interpolate(kept[None, None].float(), size=(h, w), mode="nearest")[0, 0] > 0.5
     return kept & skin

@@ -68,9 +68,7 @@ def load_lighting(spec: str, like: DecomposedPortrait | None = None) -> torch.Te
     presets = light_presets()
     if spec in presets:
         return presets[spec] if like is None else matched_lighting(like, presets[spec])
-    path = Path(spec)
-    if path.is_dir():
-        path = sample_version_folder(path)  # a dataset's sample: its build's folder
+    path = sample_version_folder(Path(spec))  # a dataset's sample: its build's folder
     if path.is_dir() and (path / "lighting.json").is_file():
         path = path / "lighting.json"  # a run's folder: the lighting it recovered
     if not path.is_file():

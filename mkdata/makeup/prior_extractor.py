@@ -44,7 +44,7 @@ from mkdata.makeup.natural_colours import (
     region_log_ratio,
 )
 from mkdata.makeup.synthetic import MadeUp, MakeupSpec
-from mkdata.render.filters import gaussian_blur2d, smoothstep
+from mkdata.render.filters import gaussian_blur2d, normalised_blur, smoothstep
 from mkdata.uv.layout import UVRaster
 
 #: The lip test with a dataset's bare-skin subspace (``prior:dataset`` of ``mkdata build``): mean
@@ -187,12 +187,6 @@ def _excluded(coverage: torch.Tensor) -> torch.Tensor:
     return smoothstep(0.01, 0.08, coverage)
 
 
-def _normalised_blur(values: torch.Tensor, weight: torch.Tensor, sigma: float) -> torch.Tensor:
-    num = gaussian_blur2d((values * weight)[None], sigma)[0]
-    den = gaussian_blur2d(weight[None], sigma)[0]
-    return num / den.clamp(min=1e-6)
-
-
 class PriorExtractor:
     """Default extractor (no training). ``extract(albedo, raster)`` -> :class:`MadeUp`."""
 
@@ -242,7 +236,7 @@ class PriorExtractor:
         bare_regions = self._bare_regions(raster, exclude)
         weight = bare_regions.clone()
         sigma = s.skin_sigma * raster.size
-        field = _normalised_blur(albedo, weight, sigma)
+        field = normalised_blur(albedo, weight, sigma)
         scale = torch.tensor(1e-3)
         for _ in range(s.iterations):
             resid = (albedo - field).abs().mean(0, keepdim=True)
@@ -250,7 +244,7 @@ class PriorExtractor:
             weight = bare_regions / (
                 1 + (resid / (2.5 * scale)) ** 2
             )  # Cauchy: blush, foundation edges count little
-            field = _normalised_blur(albedo, weight, sigma)
+            field = normalised_blur(albedo, weight, sigma)
         return field, weight, scale
 
     def skin_field(self, albedo: torch.Tensor, raster: UVRaster) -> torch.Tensor:

@@ -132,6 +132,26 @@ def gaussian_blur2d(
     return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
 
 
+def normalised_blur(
+    values: torch.Tensor, weight: torch.Tensor, sigma: float, floor: float = 1e-6
+) -> torch.Tensor:
+    """Normalised convolution: the Gaussian average of ``values`` over the pixels ``weight``
+    holds, (K * (values w)) / max(K * w, floor), so that pixels outside the weight add nothing
+    to those beside them.
+
+    Args:
+        values: (C, H, W); weight: (C, H, W) or (1, H, W).
+        sigma: the Gaussian's standard deviation in pixels (reflect padding).
+        floor: the smallest denominator (where the weight's blur is about zero).
+
+    Returns:
+        (C, H, W).
+    """
+    num = gaussian_blur2d((values * weight)[None], sigma)[0]
+    den = gaussian_blur2d(weight[None], sigma)[0]
+    return num / den.clamp(min=floor)
+
+
 def _square_max(x: torch.Tensor, radius: int) -> torch.Tensor:
     """Max of (1, 1, H, W) ``x`` over the (2r+1)^2 square around each pixel (zero outside), as a
     row pass then a column pass: the same values as one square max-pool, in 2 (2r + 1) instead of

@@ -90,3 +90,15 @@ def test_a_wide_kernel_on_a_large_image_is_blurred_as_products(monkeypatch):
     assert len(calls) == 2
     filters.gaussian_blur2d(torch.rand(1, 1, 2048, 64), 2048 / 14)  # too large for a matrix
     assert len(calls) == 4
+
+
+def test_normalised_blur_ignores_what_the_weight_leaves_out():
+    from mkdata.render.filters import normalised_blur
+
+    weight = torch.zeros(1, 32, 32)
+    weight[:, :, :16] = 1
+    values = torch.full((2, 32, 32), 0.25)
+    values[:, :, 16:] = 7.0  # outside the weight: must not leak into the left half
+    out = normalised_blur(values, weight, 2.0)
+    assert out.shape == (2, 32, 32)
+    assert torch.allclose(out[:, :, :16], torch.full((2, 32, 16), 0.25), atol=1e-6)
