@@ -29,7 +29,7 @@ the skin beneath from the skin around it.
 the default extractor's eye test) and the default extractor elsewhere (brows, foundation). Over
 the lips it takes, by default (``CoverageSettings.lips = "agree"``), the network's lipstick
 and, where that reaches :data:`LIP_AGREEMENT` over the lips, the larger of it and the default
-extractor's whole-lip test:
+extractor's lip test (the lips judged as one region):
 the network finds light and nude lipsticks, the lip test the full coverage of dense real ones, and
 neither alone calls natural lips made up. The bare skin under the products has two estimates.
 The prior's: the makeup colour of each region is the least-squares colour of its residual
@@ -127,8 +127,8 @@ class CoverageSettings:
             trains as before.
         lips: where :class:`CoverageExtractor` takes the lips' coverage from: ``"agree"`` (the
             network's lipstick channel, and where its mean over the lips reaches
-            :data:`LIP_AGREEMENT` the larger of it and the prior extractor's whole-lip test),
-            ``"prior"`` (the whole-lip test alone, with the prior's lipstick colour) or
+            :data:`LIP_AGREEMENT` the larger of it and the prior extractor's lip test),
+            ``"prior"`` (the lip test alone, with the prior's lipstick colour) or
             ``"network"`` (the lipstick channel alone). The channel is trained either way.
         eyes: where it takes the eye surrounds' coverage from: ``"union"`` (texel by texel the
             larger of the eyeshadow channel and the prior extractor's eye test: steadier recall

@@ -120,12 +120,16 @@ class PriorExtractorSettings:
         lip_test: decide lipstick for the lips as one region: the Mahalanobis distance of their
             median log(D / B_p) over the lip texels the photo showed from that of bare lips
             (:attr:`NaturalColours.lip_test_mean` / ``lip_test_cov``), between ``lip_test_low``
-            and ``lip_test_high`` (3 and 4: the largest distance of the 31 bare faces of
-            mt-sample the statistics were measured on is 3.0), instead of texel by texel
-            (``lip_low``,
-            ``lip_high``). A lipstick covers the whole lips, so their mean colour is a far less
-            noisy witness than any texel, and the test keeps the lips' coverage whole instead of
-            scaling it by a per-texel doubt.
+            and ``lip_test_high``, instead of texel by texel (``lip_low``, ``lip_high``). A
+            lipstick covers the whole lips, so their mean colour is a far less noisy witness
+            than any texel, and the test keeps the lips' coverage whole instead of scaling it by
+            a per-texel doubt. The lips count as made up where the smoothstep passes one half,
+            at the midpoint, 4.0: fitted on ladn-sample's bare and painted faces (the most
+            painted lipsticks found with none of its 35 bare faces called made up;
+            ``benchmarks/lip_test.py``), a collection the statistics were not measured on.
+        lip_halves: the lip test's distance is the smaller of the left and the right half's: a
+            lipstick covers both halves, while a half seen at a grazing angle (a three-quarter
+            or profile view) or an open mouth's corner moves only its own.
         lip_uniform: a lipstick found on the lips covers them with one opacity (the product's
             typical one, :data:`REGION_COVERAGE`), its colour from the lips' mean residual;
             otherwise each texel's coverage is its residual's projection on the colour.
@@ -156,8 +160,9 @@ class PriorExtractorSettings:
     alpha_blur: float = 1 / 256
     iterations: int = 4
     lip_test: bool = True
-    lip_test_low: float = 3.0
-    lip_test_high: float = 4.0
+    lip_test_low: float = 3.5
+    lip_test_high: float = 4.5
+    lip_halves: bool = True
     lip_uniform: bool = True
     eye_ratio: bool = True
     cheek_test: bool = False
@@ -322,12 +327,29 @@ class PriorExtractor:
         prior: torch.Tensor,
         raster: UVRaster,
         visibility: torch.Tensor | None = None,
+        halves: bool | None = None,
     ) -> torch.Tensor:
         """Mahalanobis distance (scalar tensor) of the lips' :func:`lip_log_ratio` from that of
-        bare lips under this prior (:attr:`lip_stats`), over the lip texels the photo showed."""
+        bare lips under this prior (:attr:`lip_stats`), over the lip texels the photo showed.
+
+        With ``halves`` (default: the settings' ``lip_halves``) it is the smaller of the left and
+        the right half's distances (a half with fewer than 16 seen texels does not count; the UV
+        layout is its own mirror image about its middle column)."""
         lips = seen_part(raster.masks["lips"], visibility)
+        halves = self.settings.lip_halves if halves is None else halves
+        parts = [lips]
+        if halves:
+            middle = lips.shape[-1] // 2
+            left, right = lips.clone(), lips.clone()
+            left[..., middle:] = False
+            right[..., :middle] = False
+            parts = [part for part in (left, right) if int(part.sum()) >= 16] or [lips]
         return torch.tensor(
-            mahalanobis(region_log_ratio(albedo, prior, lips), *self.lip_stats), dtype=torch.float64
+            min(
+                mahalanobis(region_log_ratio(albedo, prior, part), *self.lip_stats)
+                for part in parts
+            ),
+            dtype=torch.float64,
         )
 
     def cheek_distances(

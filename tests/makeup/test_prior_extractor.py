@@ -47,6 +47,41 @@ def test_lip_distance_is_the_mahalanobis_distance(raster):
         assert abs(float(extractor.lip_distance(albedo, prior, raster)) - k) < 1e-3
 
 
+def test_lip_halves_take_the_nearer_half(raster):
+    """A lipstick moves both halves of the lips; a half sampled wrongly (a grazing view) moves
+    only its own: with ``lip_halves`` the distance is the nearer half's, so one wrong half no
+    longer makes a lipstick, and a real one still does."""
+    extractor = PriorExtractor()
+    whole = PriorExtractor(replace(PriorExtractorSettings(), lip_halves=False))
+    assert extractor.settings.lip_halves
+    mean, cov = (torch.tensor(v, dtype=torch.float64) for v in extractor.lip_stats)
+    chol = torch.linalg.cholesky(cov)
+    prior = torch.full((3, raster.size, raster.size), 0.3)
+    lips = raster.masks["lips"]
+    # the left half and a little more: past the median of the whole lips
+    left = lips & (torch.arange(raster.size)[None, :] < int(0.56 * raster.size))
+
+    def shifted(region, k):
+        step = (mean + k * chol @ torch.tensor((1.0, 0.0, 0.0), dtype=torch.float64)).float()
+        albedo = prior.clone()
+        albedo[:, lips] = prior[:, lips] * torch.exp(mean.float())[:, None]
+        albedo[:, region] = prior[:, region] * torch.exp(step)[:, None]
+        return albedo
+
+    one_half = shifted(left, 8.0)
+    assert float(extractor.lip_distance(one_half, prior, raster)) < 1e-3
+    assert float(whole.lip_distance(one_half, prior, raster)) > 3
+    both = shifted(lips, 8.0)
+    assert abs(float(extractor.lip_distance(both, prior, raster)) - 8.0) < 1e-3
+    # a half the photo did not show does not count: the other half decides alone
+    hidden = torch.ones(raster.size, raster.size)
+    hidden[:, : raster.size // 2] = 0
+    assert (
+        abs(float(extractor.lip_distance(shifted(lips, 8.0), prior, raster, hidden)) - 8.0) < 1e-3
+    )
+    assert float(extractor.lip_distance(one_half, prior, raster, hidden)) < 1e-3
+
+
 def test_region_lip_test_finds_lipsticks_near_the_natural_colour(raster):
     """A lipstick close to natural lips moves every lip texel a little: texel by texel it stays
     under the noise, the region's mean does not."""
@@ -116,7 +151,8 @@ def test_eye_sockets_keep_their_natural_colour_in_the_prior(raster):
 
 
 def test_the_lip_test_judges_the_texels_the_photo_showed(raster):
-    extractor = PriorExtractor()
+    # the whole lips' distance (with halves, the right half alone would already decide)
+    extractor = PriorExtractor(replace(PriorExtractorSettings(), lip_halves=False))
     bare = average_lipped(raster, 6)
     prior, _ = extractor.bare_prior(bare, raster)
     lips = raster.masks["lips"]
