@@ -171,6 +171,7 @@ eval: $(STAMP)
 	# the prior's lip test: its midpoint fitted on ladn-sample, held out on the others; the real
 	# makeup it finds on each collection
 	$(BIN)/python benchmarks/lip_test.py --cases ladn=bench-results/removal_preview_ladn-sample-cases wild=bench-results/removal_preview_wild-sample-cases mt=bench-results/removal_preview-looks1_mt-sample-cases --real ladn=bench-results/ladn-preview-dataset mt=bench-results/mt-preview-dataset --fit ladn --out bench-results/lip_test.json
+	$(BIN)/python benchmarks/lip_test.py --cases ladn=bench-results/removal_preview_ladn-sample-cases wild=bench-results/removal_preview_wild-sample-cases mt=bench-results/removal_preview-looks1_mt-sample-cases --real ladn=bench-results/ladn-preview-dataset mt=bench-results/mt-preview-dataset --natural mt=bench-results/natural-ladn.json --fit mt --out bench-results/lip_test_reverse.json
 	for c in mt ladn; do $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/$$c-preview-dataset --out bench-results/real_makeup_prior-lip-halves_$$c.json || exit 1; done
 	for m in coverage coverage-network-lips coverage-eyes-network coverage-6000steps coverage-faces256-bare-6000steps; do \
 	  $(BIN)/python benchmarks/real_makeup_coverage.py bench-results/mt-preview-dataset --extractor bench-results/$$m-ladn.pt --out bench-results/real_makeup_$${m}_mt.json && \

@@ -18,7 +18,11 @@ made up: the false-makeup target holds for every bare face, and under it the mos
 lipsticks are found) and the counts at that midpoint are the held-out figures for the others.
 
 Usage: python benchmarks/lip_test.py --cases NAME=CASES [...] [--real NAME=DATASET ...]
-       --fit NAME [--out bench-results/lip_test.json]
+       [--natural NAME=NATURAL.json ...] --fit NAME [--out bench-results/lip_test.json]
+
+``--natural`` gives a collection the natural colours of ``mkdata train prior`` instead of the
+shipped ones (measured on mt-sample's bare faces): with ladn-sample's for mt-sample, mt-sample's
+distances are held out too, and the midpoint can be fitted there for the reverse split.
 (``CASES`` the ``r-cases/`` folder of ``mkdata eval removal FOLDER --pipeline preview -o r.json``.)
 """
 
@@ -107,23 +111,33 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", nargs="+", required=True, help="NAME=CASES folders")
     parser.add_argument("--real", nargs="*", default=[], help="NAME=DATASET built datasets")
+    parser.add_argument(
+        "--natural", nargs="*", default=[], help="NAME=NATURAL.json natural colours"
+    )
     parser.add_argument("--fit", required=True, help="the collection the midpoint is fitted on")
     parser.add_argument("--out", type=Path, default=Path("bench-results/lip_test.json"))
     args = parser.parse_args()
+    from mkdata.makeup.natural_colours import NaturalColours
     from mkdata.makeup.prior_extractor import PriorExtractor
 
-    extractor = PriorExtractor()
-    cases, real = _named(args.cases), _named(args.real)
+    cases, real, natural = _named(args.cases), _named(args.real), _named(args.natural)
     if args.fit not in cases:
         raise SystemExit(f"--fit {args.fit!r} is not one of --cases")
-    rows = {name: distances(_runs(path), extractor) for name, path in cases.items()}
+    extractors = {
+        name: PriorExtractor(natural=NaturalColours.load(natural[name]))
+        if name in natural
+        else PriorExtractor()
+        for name in {*cases, *real}
+    }
+    rows = {name: distances(_runs(path), extractors[name]) for name, path in cases.items()}
     for name, path in real.items():
-        rows.setdefault(name, []).extend(distances(_real(path), extractor))
+        rows.setdefault(name, []).extend(distances(_real(path), extractors[name]))
     result: dict = {
         "benchmark": "lip_test",
         "command": "python benchmarks/lip_test.py " + " ".join(sys.argv[1:]),
         "machine": machine("cpu"),
         "fit": args.fit,
+        "natural": {name: str(path) for name, path in natural.items()},
         "midpoints": list(MIDPOINTS),
         "ways": {},
         "runs": rows,
