@@ -14,7 +14,7 @@ D = A (.) B + (1 - A) (.) M:
 2. **Where makeup is**: the residual D - B_p against the natural variation of bare skin
    (robust scale over the bare regions, in colour and in chromaticity alone); the lips as one
    region, by the Mahalanobis distance of their median colour (over the texels the photo showed)
-   from that of bare lips under B_p;
+   from that of bare lips under B_p, the nearer of their two halves';
    around the eyes against the natural chromaticity of eye sockets (both measured on real
    non-makeup faces); times a region prior (lips, eye surrounds, cheeks, brows likely; forehead,
    nose, chin unlikely).
