@@ -9,6 +9,7 @@ from mkdata.config import PipelineConfig
 from mkdata.face_setup import FaceSetup, resolve_face_setup
 from mkdata.io.images import to_hwc
 from mkdata.io.sheets import Panel, over_checker, save_sheet
+from mkdata.makeup.revision import extraction_revision
 from mkdata.makeup.synthetic import MadeUp
 from mkdata.render.render_back import render_back
 from mkdata.steps.decompose import Decomposition, decompose, write_decomposition
@@ -98,7 +99,10 @@ def write_run(
         outdir,
         config=config,
         extra_layers=made_up_layers(result.made_up),
-        attributes={"mkdata:extractor": extractor},
+        attributes={
+            "mkdata:extractor": extractor,
+            "mkdata:extraction_revision": extraction_revision(),
+        },
     )
     paths["teaser.png"] = save_sheet(outdir / "teaser.png", teaser_panels(result), columns=6)
     return paths

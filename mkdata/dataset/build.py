@@ -62,6 +62,7 @@ from mkdata.dataset.thumbnails import THUMBNAILS, final_texture, write_thumbnail
 from mkdata.dataset.worker import build_sample, reextract_sample, sample_row_base, worker_init
 from mkdata.errors import ConfigError, check_number
 from mkdata.face_setup import FaceSetup, resolve_face_setup
+from mkdata.makeup.revision import extraction_revision
 from mkdata.runtime import default_threads, share_cpus
 
 #: what ``from mkdata.dataset.build import ...`` has always given (the parts now live in provenance,
@@ -263,6 +264,7 @@ def build_dataset(
                 "build_hash": digest,
                 "extractor": first_pass,
                 "extractor_id": extractor_identity(first_pass),
+                "extraction_revision": extraction_revision(),
                 "device": o.device,
                 "uv_layout": uv_layout,
                 "uv_size": config.uv_size,

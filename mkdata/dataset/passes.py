@@ -3,8 +3,9 @@
 :func:`mkdata.dataset.build.build_dataset` checks the options, the source and the dataset, then
 hands a :class:`BuildRun` the rows it has: the first pass decomposes and extracts the samples to
 build, the second extracts again those whose extractor is not the one asked for (with
-``prior:dataset``, after fitting the bare-skin subspaces). Both commit the catalog and the
-manifest from the journal as rows come in, and again at the end (also on Ctrl-C).
+``prior:dataset``, after fitting the bare-skin subspaces) or whose extraction revision is not this
+mkdata's (:mod:`mkdata.makeup.revision`: an upgrade that changes the extraction). Both commit the
+catalog and the manifest from the journal as rows come in, and again at the end (also on Ctrl-C).
 """
 
 from __future__ import annotations
@@ -116,7 +117,8 @@ class BuildRun:
     def second_pass(self, extractor: str, subspaces: dict, on_reextract) -> None:
         """Re-extract every ok sample of this build hash whose extractor is not the one asked
         for (with ``prior:dataset``, after fitting the bare-skin subspaces; ``subspaces``: the
-        keyword settings of :func:`~mkdata.dataset.bare_subspaces.plan_subspaces`)."""
+        keyword settings of :func:`~mkdata.dataset.bare_subspaces.plan_subspaces`), or whose
+        extraction revision is not the running code's."""
         loc, summary, rows = self.loc, self.summary, self.rows
         ids = {s.id: s for s in self.ingest.samples}
         ok_rows = [
@@ -140,7 +142,13 @@ class BuildRun:
         else:
             plan = None
             wanted = {r["id"]: Assignment(extractor, self.extractor_id) for r in ok_rows}
-        redo = [r for r in ok_rows if r.get("extractor") != wanted[r["id"]].identity]
+        revision = self.common["extraction_revision"]
+        redo = [
+            r
+            for r in ok_rows
+            if r.get("extractor") != wanted[r["id"]].identity
+            or r.get("extraction_revision") != revision
+        ]
         tasks = [
             {
                 **self.common,
@@ -245,6 +253,7 @@ def _write_manifest(
         "config_hash": common["config_hash"],
         "build_hash": common["build_hash"],
         "extractor": common["extractor_id"],
+        "extraction_revision": common["extraction_revision"],
         "bare_subspace": summary.bare_subspace
         if summary.bare_subspace is not None
         else old.get("bare_subspace"),

@@ -153,6 +153,7 @@ def _exr_attributes(task: dict, unwrapped, config) -> dict:
         "mkdata:pipeline": config.name,
         "mkdata:config_hash": config.config_hash,
         "mkdata:extractor": task["extractor_id"],
+        "mkdata:extraction_revision": task["extraction_revision"],
         "mkdata:sample_id": sample["id"],
         "mkdata:build_hash": task["build_hash"],
     }
@@ -370,7 +371,11 @@ def reextract_sample(task: dict) -> dict:
         seconds_extract = time.perf_counter() - t0
 
         staging.mkdir(parents=True, exist_ok=True)
-        attributes = {**exr.provenance(), "mkdata:extractor": task["extractor_id"]}
+        attributes = {
+            **exr.provenance(),
+            "mkdata:extractor": task["extractor_id"],
+            "mkdata:extraction_revision": task["extraction_revision"],
+        }
         write_exr(
             staging / "materials.exr",
             {**exr.layers, **made_up_layers(made)},
@@ -400,6 +405,7 @@ def reextract_sample(task: dict) -> dict:
             **old,
             **_makeup_columns(made, unwrapped.raster),
             "extractor": task["extractor_id"],
+            "extraction_revision": task["extraction_revision"],
             "files": records,
             "seconds_extract": seconds_extract,
             "exr_path": (rel / "materials.exr").as_posix(),
@@ -450,6 +456,7 @@ def sample_row_base(sample: dict, task: dict) -> dict:
         "config_hash": task["config_hash"],
         "build_hash": task["build_hash"],
         "extractor": task["extractor_id"],
+        "extraction_revision": task.get("extraction_revision"),
         "mkdata_version": __version__,
         "git_commit": task["git_commit"],
         "dependencies": json.dumps(task["dependencies"], sort_keys=True),

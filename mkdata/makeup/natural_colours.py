@@ -130,10 +130,14 @@ def _tuples(value):
     return tuple(_tuples(v) for v in value) if isinstance(value, (list, tuple)) else float(value)
 
 
+#: the statistics shipped with mkdata (``source`` in the file names the faces they saw)
+SHIPPED_FILE = Path(__file__).with_name("data") / "natural-colours.json"
+
+
 @functools.lru_cache(maxsize=1)
 def default_natural_colours() -> NaturalColours:
-    """The statistics shipped with mkdata (see ``source`` in the file for the faces they saw)."""
-    return NaturalColours.load(Path(__file__).with_name("data") / "natural-colours.json")
+    """The statistics shipped with mkdata (:data:`SHIPPED_FILE`)."""
+    return NaturalColours.load(SHIPPED_FILE)
 
 
 def region_log_ratio(

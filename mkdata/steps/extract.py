@@ -16,6 +16,7 @@ from mkdata.errors import ConfigError, SchemaError
 from mkdata.io.exr import read_exr, write_exr
 from mkdata.makeup.bare_subspace import BareSubspace
 from mkdata.makeup.prior_extractor import PriorExtractor
+from mkdata.makeup.revision import extraction_revision
 from mkdata.makeup.synthetic import MadeUp
 from mkdata.steps.decompose import write_previews
 from mkdata.uv.layout import UVRaster, load_layout, rasterize_layout
@@ -126,7 +127,11 @@ def extract_materials(
     )
     made = extract_albedo(albedo, raster, model, visibility=visibility)
     layers = {**exr.layers, **made_up_layers(made)}
-    attributes = {**exr.provenance(), "mkdata:extractor": extractor}
+    attributes = {
+        **exr.provenance(),
+        "mkdata:extractor": extractor,
+        "mkdata:extraction_revision": extraction_revision(),
+    }
     paths = {"materials.exr": write_exr(path, layers, kind="materials", attributes=attributes)}
     paths.update(write_previews(outdir / "previews", made_up_layers(made)))
     return made, paths

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,7 +18,8 @@ from mkdata.dataset.bare_subspaces import bare_folds, model_file, recorded_spec
 from mkdata.dataset.catalog import read_catalog
 from mkdata.errors import ConfigError
 from mkdata.io.exr import read_exr
-from mkdata.makeup.prior_extractor import PriorExtractor
+from mkdata.makeup.prior_extractor import PriorExtractor, PriorExtractorSettings
+from mkdata.makeup.revision import extraction_revision
 from mkdata.model.makeup_model import MakeupModel
 from mkdata.steps.extract import load_extractor
 from mkdata.uv.layout import load_layout, rasterize_layout
@@ -106,6 +108,7 @@ def test_every_bare_face_gets_a_subspace_that_never_saw_it(own):
         # gives
         exr = read_exr(dataset / row["exr_path"])
         assert exr.attributes["mkdata:extractor"] == row["extractor"]
+        assert exr.attributes["mkdata:extraction_revision"] == row["extraction_revision"]
     files = sorted(v["file"] for v in record["parts"].values())
     assert sorted(f"models/{p.name}" for p in (dataset / "models").iterdir()) == files
     assert sorted({model_file(e) for e in frame["extractor"]}) == files
@@ -123,6 +126,35 @@ def test_rerun_fits_and_extracts_nothing(own, tmp_path):
         before["extractor"]
     )
     assert sorted((copy / "models").iterdir()) == models
+
+
+def test_an_upgrade_that_changes_the_extraction_reextracts_and_decomposes_nothing(
+    own, tmp_path, monkeypatch
+):
+    """Every row records the revision of the extraction that made it; a mkdata whose extraction
+    differs (here: the prior's lip threshold moved) re-extracts every ok sample with the same
+    extractor and decomposes none, and a rerun of that mkdata does nothing."""
+    import mkdata.dataset.build as build_module
+
+    src, dataset, _ = own
+    copy = _copy(dataset, tmp_path)
+    before = read_catalog(copy).set_index("id")
+    assert set(before["extraction_revision"]) == {extraction_revision()}
+    moved = extraction_revision(replace(PriorExtractorSettings(), lip_test_low=3.0))
+    assert moved != extraction_revision()
+    monkeypatch.setattr(build_module, "extraction_revision", lambda: moved)
+    summary = build_dataset(src, copy, pipeline=TINY, workers=0, bare_min_faces=4)
+    assert (summary.built, summary.reextracted) == (0, 8)
+    after = read_catalog(copy).set_index("id")
+    assert set(after["extraction_revision"]) == {moved}
+    assert list(after.loc[before.index, "extractor"]) == list(before["extractor"])
+    assert (after.loc[before.index, "seconds_refine"] == before["seconds_refine"]).all()
+    for sample_id, row in after.iterrows():
+        assert row["exr_path"] != before.loc[sample_id, "exr_path"]
+        assert read_exr(copy / row["exr_path"]).attributes["mkdata:extraction_revision"] == moved
+    assert json.loads((copy / "dataset.json").read_text())["extraction_revision"] == moved
+    again = build_dataset(src, copy, pipeline=TINY, workers=0, bare_min_faces=4)
+    assert (again.built, again.reextracted) == (0, 0)
 
 
 def test_another_extractor_only_reextracts(own, tmp_path):
