@@ -182,6 +182,7 @@ eval: $(STAMP)
 	done
 	$(BIN)/python benchmarks/real_makeup_coverage.py bench-results/ladn-preview-dataset --extractor bench-results/coverage-faces256-bare-6000steps-seed1-mt.pt --out bench-results/real_makeup_coverage-faces256-bare-6000steps-seed1_ladn.json
 	$(BIN)/python benchmarks/refine_schedules.py --folder ladn-sample --limit 10 --out bench-results/refine_schedules_ladn.json
+	$(BIN)/python benchmarks/refine_schedules.py --folder wild-sample --unlabelled --limit 12 --literal '' --schedule eg2023=64x100,128x150,256x200,512x150 --schedule short512=64x100,128x150,256x200,512x50 --out bench-results/refine_schedules_lip-halves_wild.json
 
 # Regenerate the committed UV layout data file (needs only the installed wheel and dependencies).
 layout: $(STAMP)

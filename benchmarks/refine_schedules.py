@@ -4,15 +4,19 @@ texture. Per schedule and portrait: seconds (one thread), the final loss and its
 output size, the loss over the literal schedule's (``--literal``, the paper's 500 iterations at
 512), the Table 1 refined row (sRGB, the dataset's label map), and what the default extractor
 (``prior``) finds on the refined albedo: mean 1 - A over the lips, the eye surrounds, the cheeks
-and the UV skin, with their change from the first schedule's (the reference).
+and the UV skin, and the lip test's distance (its halves and the whole lips), with their change
+from the first schedule's (the reference).
 
 A schedule is ``NAME=SIZExITERATIONS,...``, e.g. ``eg2023=64x100,128x150,256x200,512x150``,
 optionally followed by each stage's starting learning rate, ``;lr=0.01,0.01,0.01,0.003`` (the
 preset's ``stage_lr``; without it every stage starts at the preset's ``lr``) and by ``;reinit``
 (the preset's ``reinit_albedo``: at each carry-up the albedo's high band is re-derived from T_f).
 
+Portraits without a label map (wild-sample) take part with ``--unlabelled``; their Table 1 row is
+then over the mesh mask, as ``mkdata run`` scores a portrait.
+
 Usage: python benchmarks/refine_schedules.py [--folder ladn-sample] [--limit 8] [--jobs 2]
-       [--schedule NAME=SPEC ...] [--literal 512x500] [--out FILE.json]
+       [--unlabelled] [--schedule NAME=SPEC ...] [--literal 512x500] [--out FILE.json]
 """
 
 from __future__ import annotations
@@ -93,7 +97,7 @@ def one_portrait(job: tuple) -> dict:
         config=config,
         detector=state["detector"],
         layout=state["layout"],
-        mask_path=label_map(root, image),
+        mask_path=label_map(root, image) if label_map(root, image).exists() else None,
     )
     # steps 1 and 2a once; a one-iteration refinement stands in for the one decompose would run
     once = dataclasses.replace(config.refine, stages=((config.uv_size, 1),))
@@ -108,6 +112,12 @@ def one_portrait(job: tuple) -> dict:
             refined.albedo, raster, extractor, visibility=unwrapped.texture.visibility
         )
         coverage = 1 - made.alpha[0]
+        prior, _ = extractor.bare_prior(refined.albedo, raster)
+        seen = unwrapped.texture.visibility
+        lip_test = {
+            way: float(extractor.lip_distance(refined.albedo, prior, raster, seen, halves=halves))
+            for way, halves in (("halves", True), ("whole", False))
+        }
         if reference is None:
             reference = (refined.albedo, coverage)
         face = raster.covered
@@ -117,6 +127,7 @@ def one_portrait(job: tuple) -> dict:
             "terms": refined.terms,
             "table1": table1_row(refined.reconstruction, unwrapped),
             "coverage": {r: float(coverage[raster.masks[r]].mean()) for r in REGIONS},
+            "lip_test_distance": lip_test,
             "albedo_change": float((refined.albedo - reference[0]).abs().mean(0)[face].mean()),
             "coverage_change": float((coverage - reference[1]).abs()[face].mean()),
         }
@@ -144,6 +155,13 @@ def summarise(rows: list[dict], names: list[str], literal: str | None) -> dict:
             "max_lip_coverage_change": max(
                 abs(c["coverage"]["lips"] - r["coverage"]["lips"]) for c, r in zip(cases, refs)
             ),
+            "max_lip_distance_change": {
+                way: max(
+                    abs(c["lip_test_distance"][way] - r["lip_test_distance"][way])
+                    for c, r in zip(cases, refs)
+                )
+                for way in ("halves", "whole")
+            },
         }
         if literal is not None:
             ratios = [r["schedules"][name]["loss"] / r["schedules"][literal]["loss"] for r in rows]
@@ -157,6 +175,11 @@ def main() -> int:
     parser.add_argument("--folder", default="ladn-sample")
     parser.add_argument("--pipeline", default="eg2023")
     parser.add_argument("--limit", type=int, default=8)
+    parser.add_argument(
+        "--unlabelled",
+        action="store_true",
+        help="also portraits without a label map (the mesh mask, as mkdata run uses)",
+    )
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--schedule", action="append", default=None)
     parser.add_argument("--literal", default="512x500", help="'' for none")
@@ -172,7 +195,11 @@ def main() -> int:
         literal = "literal"
         schedules.append(parse_schedule(f"literal={args.literal}"))
     images = sorted(
-        p for p in (root / "images").rglob("*") if p.is_file() and label_map(root, p).exists()
+        p
+        for p in (root / "images").rglob("*")
+        if p.is_file()
+        and p.suffix.lower() in (".jpg", ".jpeg", ".png")
+        and (args.unlabelled or label_map(root, p).exists())
     )
     if args.limit:
         images = images[:: max(1, len(images) // args.limit)][: args.limit]
