@@ -8,6 +8,7 @@ from typer.testing import CliRunner
 
 from mkdata.cli import app
 from mkdata.io.exr import read_exr, validate_exr
+from mkdata.makeup.revision import extraction_revision
 
 runner = CliRunner()
 
@@ -31,6 +32,7 @@ def test_extract_adds_layers_and_keeps_the_rest(portraits, tmp_path):
     # the blend holds in the file, up to half-float storage
     assert np.abs(a * b + (1 - a) * m - d).max() < 5e-3
     assert after.attributes["mkdata:extractor"] == "prior"
+    assert after.attributes["mkdata:extraction_revision"] == extraction_revision()
 
 
 def test_extract_errors(tmp_path):
@@ -59,6 +61,7 @@ def test_run_writes_everything(portraits, tmp_path):
     assert result.exit_code == 0, result.output
     exr = read_exr(tmp_path / "materials.exr")
     assert {"albedo", "bare", "alpha", "makeup_blend", "reconstruction"} <= set(exr.layers)
+    assert exr.attributes["mkdata:extraction_revision"] == extraction_revision()
     assert (tmp_path / "teaser.png").is_file() and (tmp_path / "lighting.json").is_file()
 
 
