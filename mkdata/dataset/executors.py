@@ -165,10 +165,10 @@ def run_ray(
     threads: int | None = None,
 ) -> Iterator[dict]:
     """Rows of ``tasks`` run through ``function`` (default :func:`build_sample`) as Ray core tasks
-    (a local Ray instance when ``address`` is None; ``auto``: the cluster this machine is part
-    of). Each task declares ``threads`` CPUs (default 1) and computes with as many torch threads
-    (None: its share of its node); the tasks' face setup goes into the object store once, not into
-    every task."""
+    (a local Ray instance of its own when ``address`` is None, whatever ``RAY_ADDRESS`` says or
+    runs here; ``auto``: the cluster this machine is part of). Each task declares ``threads``
+    CPUs (default 1) and computes with as many torch threads (None: its share of its node); the
+    tasks' face setup goes into the object store once, not into every task."""
     function = function or build_sample
     try:
         import ray
@@ -182,7 +182,10 @@ def run_ray(
         if address:
             ray.init(address=address, **options)
         else:
+            # "local": a new instance of our own, even where RAY_ADDRESS is set or another Ray
+            # runs on this machine (ray.init would join it, and refuse the CPU count)
             ray.init(
+                address="local",
                 num_cpus=max(1, workers) * (threads or 1),
                 object_store_memory=256 * 1024 * 1024,
                 **options,

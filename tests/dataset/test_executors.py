@@ -31,8 +31,11 @@ def _compare(a, b):
 
 
 @pytest.mark.slow
-def test_ray_and_local_builds_agree(tmp_path, portraits):
+def test_ray_and_local_builds_agree(tmp_path, portraits, monkeypatch):
+    """Without --ray-address the build starts a Ray of its own, even where RAY_ADDRESS names a
+    cluster (here one nobody runs: joining it would fail)."""
     pytest.importorskip("ray")
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:9")
     src = make_source(tmp_path / "src", portraits, extras=False)
     local = build_dataset(src, tmp_path / "local", pipeline=TINY, workers=2, limit=2)
     ray = build_dataset(src, tmp_path / "ray", pipeline=TINY, workers=2, executor="ray", limit=2)
