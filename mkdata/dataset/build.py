@@ -35,6 +35,7 @@ from mkdata.dataset.bare_subspaces import MIN_FACES as BARE_MIN_FACES
 from mkdata.dataset.executors import (
     MAX_WORKER_DEATHS,
     check_main_guard,
+    check_ray_address,
     execute,
     run_local,
     run_ray,
@@ -227,6 +228,8 @@ def build_dataset(
         share_cpus(threads)
     elif o.executor != "ray":
         check_main_guard()
+    if o.executor == "ray":
+        check_ray_address(o.ray_address)  # before the dataset is touched
     extractor = _resolve_extractor(o.extractor, loc)
     # the first pass of prior:dataset runs the plain prior: the subspaces need the decompositions
     first_pass = "prior" if extractor == DATASET_SPEC else extractor

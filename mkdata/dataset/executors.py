@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import socket
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -156,6 +157,38 @@ def _ray_call(function, task: dict, setup, threads: int | None) -> dict:
     return function({**task, "setup": setup})
 
 
+def check_ray_address(address: str | None, timeout_s: float = 5.0) -> None:
+    """Refuse at once, in one line, a Ray address nothing answers at: ``auto`` where no Ray runs
+    on this machine and ``RAY_ADDRESS`` names none, or a ``HOST:PORT`` (``ray://HOST:PORT``) that
+    takes no connection within ``timeout_s`` (``ray.init`` would wait for it without end).
+
+    Raises:
+        ConfigError: naming the address and the reason.
+    """
+    if not address or address == "local":
+        return
+    try:
+        from ray._private.services import canonicalize_bootstrap_address
+    except ImportError:  # no ray (run_ray says so), or another layout of its internals
+        return
+    target = address.removeprefix("ray://")
+    if not address.startswith("ray://"):
+        try:
+            target = canonicalize_bootstrap_address(address)
+        except (ConnectionError, ValueError) as exc:
+            raise ConfigError(f"--ray-address {address}: {str(exc).splitlines()[0]}") from None
+    host, _, port = (target or "").rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"--ray-address {address}: not HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ConfigError(
+            f"--ray-address {address}: no Ray cluster answers at {host}:{port} ({reason})"
+        ) from None
+
+
 def run_ray(
     tasks: list[dict],
     workers: int,
@@ -180,7 +213,11 @@ def run_ray(
     if not ray.is_initialized():
         options = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
         if address:
-            ray.init(address=address, **options)
+            try:
+                ray.init(address=address, **options)
+            except ConnectionError as exc:
+                first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                raise ConfigError(f"--ray-address {address}: {first}") from None
         else:
             # "local": a new instance of our own, even where RAY_ADDRESS is set or another Ray
             # runs on this machine (ray.init would join it, and refuse the CPU count)

@@ -53,3 +53,30 @@ def test_real_samples_with_both_executors(tmp_path, shared_data):
     ray = build_dataset(src, tmp_path / "ray", pipeline=TINY, workers=2, executor="ray", limit=2)
     assert local.ok == ray.ok == 2
     _compare(read_catalog(tmp_path / "local"), read_catalog(tmp_path / "ray"))
+
+
+def test_a_ray_address_nothing_answers_at_is_one_line_before_the_dataset_exists(
+    tmp_path, portraits
+):
+    """ray.init waits without end for an address nobody listens on: the build refuses it at once
+    and makes no dataset."""
+    import socket
+    import time
+
+    from mkdata.errors import ConfigError
+
+    pytest.importorskip("ray")
+    src = make_source(tmp_path / "src", portraits, extras=False)
+    with socket.socket() as probe:  # a port that was free a moment ago: nothing listens there
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    for address, reason in (
+        (f"ray://127.0.0.1:{port}", "no Ray cluster answers at 127.0.0.1"),
+        ("nonsense", "nonsense"),
+    ):
+        start = time.perf_counter()
+        with pytest.raises(ConfigError, match=reason) as caught:
+            build_dataset(src, tmp_path / "ds", pipeline=TINY, executor="ray", ray_address=address)
+        assert time.perf_counter() - start < 30
+        assert "\n" not in str(caught.value) and address in str(caught.value)
+        assert not (tmp_path / "ds").exists()
