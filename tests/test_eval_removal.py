@@ -198,6 +198,27 @@ def test_cli_eval_removal_refuses_bad_input_before_work(tmp_path):
     assert result.exit_code == 2 and "--work" in result.output
 
 
+def test_a_folder_where_no_portrait_can_be_measured_says_why_and_fails(tmp_path):
+    """Every image skipped (no face, unreadable): the report is written with the reasons, the
+    command says them and exits 1 instead of reporting nothing as a success."""
+    from PIL import Image
+
+    folder = tmp_path / "faceless"
+    folder.mkdir()
+    noise = np.random.default_rng(0).integers(0, 255, (160, 160, 3), dtype=np.uint8)
+    Image.fromarray(noise).save(folder / "noise.png")
+    (folder / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not a jpeg")
+    report = tmp_path / "r.json"
+    result = runner.invoke(
+        app, ["eval", "removal", str(folder), "-o", str(report), "--pipeline", TINY]
+    )
+    assert result.exit_code == 1, result.output
+    assert "2 portraits skipped: " in result.output and "no face detected (1)" in result.output
+    assert "no portrait could be measured" in result.output
+    written = json.loads(report.read_text())
+    assert written["n"] == 0 and len(written["skipped"]) == 2
+
+
 def test_a_look_read_back_from_the_json_paints_the_same(hopper_regions):
     from mkdata.evaluation.face_paint import PaintedLook
 

@@ -264,5 +264,25 @@ def eval_removal(
             out.print(
                 f"  target {key:22s} {report['targets'][key]:10s} {'met' if ok else 'MISSED'}"
             )
+        skipped = _skipped_line(report["skipped"])
+        if skipped:
+            out.print(f"  {skipped}", markup=False)
     except MkdataError as error:
         fail(error)
+    if report["n"] == 0:
+        out.print("no portrait could be measured (the report lists why)", markup=False)
+        raise typer.Exit(1)
+
+
+def _skipped_line(skipped: list[dict]) -> str:
+    """``3 portraits skipped: no face detected (2), cannot read (1)`` from a report's skipped
+    cases (each ``reason`` is ``PATH: why``)."""
+    if not skipped:
+        return ""
+    reasons: dict[str, int] = {}
+    for case in skipped:
+        why = str(case["reason"]).removeprefix(f"{case['source_path']}: ").split(": ")[0]
+        reasons[why] = reasons.get(why, 0) + 1
+    listed = ", ".join(f"{why} ({count})" for why, count in reasons.items())
+    noun = "portrait" if len(skipped) == 1 else "portraits"
+    return f"{len(skipped)} {noun} skipped: {listed}"

@@ -252,9 +252,10 @@ def collection_examples(
             raise MkdataError("folder given twice", folder)
         seen.add(key)
     if len(folders) == 1:
-        return mixed_examples(
+        examples, about = mixed_examples(
             folders[0], work, painters, config=config, limit=limit, device=device, progress=progress
         )
+        return _found(examples, about, folders[0])
     per_face = sum(looks + 1 for _, looks, _ in painters)
     counts = [len(bare_portraits(f)[:limit]) * per_face for f in folders]
     total = sum(counts)
@@ -284,4 +285,15 @@ def collection_examples(
         "collections": records,
         "skipped": sum(r["skipped"] for r in records),
     }
+    return _found(examples, about, ", ".join(str(f) for f in folders))
+
+
+def _found(examples: list, about: dict, where) -> tuple[list, dict]:
+    """The examples, or a one-line error where no portrait gave one."""
+    if not examples:
+        raise MkdataError(
+            f"no portrait here could be painted and run ({about['skipped']} runs skipped: no "
+            "face found, or a file that cannot be read; mkdata run PORTRAIT says which)",
+            where,
+        )
     return examples, about

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 from typer.testing import CliRunner
 
 from mkdata.cli import app
@@ -401,6 +402,15 @@ def test_train_coverage_from_the_cli_paints_runs_and_is_used_by_extract(portrait
     # bad input: one line, before any work
     result = CliRunner().invoke(app, ["train", "coverage", str(tmp_path / "none"), "-o", "x.pt"])
     assert result.exit_code == 2 and "not a folder" in result.output
+    faceless = tmp_path / "faceless"
+    faceless.mkdir()
+    noise = np.random.default_rng(0).integers(0, 255, (160, 160, 3), dtype=np.uint8)
+    Image.fromarray(noise).save(faceless / "noise.png")
+    result = CliRunner().invoke(
+        app, ["train", "coverage", str(faceless), "-o", str(tmp_path / "f.pt"), "--pipeline", TINY]
+    )
+    assert result.exit_code == 2 and "no portrait here could be painted and run" in result.output
+    assert not (tmp_path / "f.pt").exists()
     result = CliRunner().invoke(app, [*args, "--painter", "uv"])
     assert result.exit_code == 2 and "unknown painter 'uv'" in result.output
     assert not (work / "hopper-uv0").exists()
