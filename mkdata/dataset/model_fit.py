@@ -134,7 +134,11 @@ def fit_dataset(
     held = frame[[is_holdout(i, holdout) for i in frame["id"]]]
     train = frame.drop(held.index)
     if len(train) < 2:
-        raise ConfigError(f"{len(train)} training samples: not enough for a model", dataset)
+        raise ConfigError(
+            f"{len(train)} training samples ({len(frame)} ok for a {kind} model, {len(held)} of "
+            f"them held out by --holdout {holdout:g}): a model needs at least 2",
+            dataset,
+        )
     k = min(n_components, len(train) * (2 if augment_flip else 1) - 1)
     raster = rasterize_layout(load_layout(layout_name), size)
     mask = raster.masks["skin"].cpu().numpy()

@@ -10,6 +10,7 @@ import torch
 from typer.testing import CliRunner
 
 from mkdata.cli import app
+from mkdata.dataset.catalog import read_catalog
 from mkdata.dataset.model_fit import fit_dataset
 from mkdata.errors import ConfigError
 from mkdata.model.makeup_model import MakeupModel, compose
@@ -63,6 +64,10 @@ def test_save_load_info_and_uv_size(synthetic_dataset, tmp_path):
         MakeupModel.load(tmp_path / "bad.npz")
     with pytest.raises(ConfigError, match="no ok samples"):
         fit_dataset(synthetic_dataset, where="label == 'nothing'")
+    # one sample selected and held out: the error says where the samples went
+    one = read_catalog(synthetic_dataset, where="label == 'makeup'")["id"].iloc[:1]
+    with pytest.raises(ConfigError, match=r"1 ok for a residual model, 1 of them held out"):
+        fit_dataset(synthetic_dataset, ids=list(one), holdout=0.999)
 
 
 def test_cli_fit_info_sample(synthetic_dataset, tmp_path):
