@@ -226,11 +226,16 @@ def build(
 
             def on_ingest(ingest, todo: int) -> None:
                 counts = ingest.counts()
+                n = counts["samples"]
+                labels = ", ".join(f"{k} {v}" for k, v in counts["labels"].items() if v)
                 console.print(
                     f"{plain(source)}: layout [bold]{plain(ingest.recipe.name)}[/], "
-                    f"{counts['samples']} samples "
-                    f"({counts['labels']}), {counts['with_mask']} with masks; {todo} to build"
+                    f"{n} {'sample' if n == 1 else 'samples'} ({plain(labels or 'none')}), "
+                    f"{counts['with_mask']} with a label map; {todo} to build"
                 )
+                hint = _label_folders_hint(source, ingest.recipe.name, layout)
+                if hint:
+                    console.print(f"  [yellow]{plain(hint)}[/]")
                 for kind, n in counts["problems"].items():
                     console.print(f"  [yellow]{problem_count(kind, n)}[/]")
                 state["task"] = bar.add_task("build", total=todo, last="")
@@ -304,6 +309,28 @@ def build(
         summary.ok == 0 and summary.total > 0 and summary.skipped < summary.total
     ):
         raise typer.Exit(1)
+
+
+def _label_folders_hint(source, recipe: str, layout: str) -> str:
+    """Under the plain ``folder`` layout found by ``--layout auto``, folders named makeup or
+    non-makeup (two levels deep at most) give no labels: say which layout reads them."""
+    from mkdata.dataset.store import is_url
+
+    if recipe != "folder" or layout != "auto" or is_url(str(source)):
+        return ""
+    root = Path(source)
+    named = [
+        p
+        for p in [*root.glob("*"), *root.glob("*/*")]
+        if p.is_dir() and p.name in ("makeup", "non-makeup")
+    ]
+    if not named:
+        return ""
+    where = ", ".join(sorted({p.relative_to(root).as_posix() for p in named})[:3])
+    return (
+        f"labels unknown: the folder layout does not read folder names ({where}); --layout mt "
+        "or --layout ladn take the labels from images/makeup and images/non-makeup"
+    )
 
 
 @app.command()

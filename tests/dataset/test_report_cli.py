@@ -23,6 +23,23 @@ def flat(result) -> str:
     return " ".join(result.output.split())
 
 
+def test_label_folders_the_folder_layout_does_not_read_are_named(tmp_path, portraits):
+    """A tree with only images/non-makeup is no MT layout: its labels are unknown, and the build
+    says which layout reads them; with that layout they are read."""
+    folder = tmp_path / "src" / "images" / "non-makeup"
+    folder.mkdir(parents=True)
+    shutil.copy(portraits["grace_hopper"], folder / "hopper.jpg")
+    args = ["build", str(tmp_path / "src"), "--pipeline", TINY, "--workers", "0"]
+    result = runner.invoke(app, [*args, "-o", str(tmp_path / "a")])
+    assert result.exit_code == 0, result.output
+    text = flat(result)
+    assert "layout folder, 1 sample (unknown 1)" in text
+    assert "(images/non-makeup); --layout mt or --layout ladn take the labels" in text
+    result = runner.invoke(app, [*args, "-o", str(tmp_path / "b"), "--layout", "mt"])
+    assert result.exit_code == 0, result.output
+    assert "1 sample (non-makeup 1)" in flat(result) and "labels unknown" not in flat(result)
+
+
 def test_cli_build_catalog_and_errors(tmp_path, portraits):
     src = make_source(tmp_path / "src", portraits, extras=False)
     dataset = tmp_path / "ds"
@@ -43,6 +60,7 @@ def test_cli_build_catalog_and_errors(tmp_path, portraits):
     )
     assert result.exit_code == 0, result.output
     assert "1 ok, 0 failed, 3 skipped" in flat(result)
+    assert "layout mt, 4 samples (makeup 2, non-makeup 2)" in flat(result)
     result = runner.invoke(
         app,
         [
