@@ -176,8 +176,12 @@ def lip_log_ratio(albedo: torch.Tensor, prior: torch.Tensor, raster: UVRaster) -
     return region_log_ratio(albedo, prior, raster.masks["lips"])
 
 
+#: fewest texels a region (or a half of the lips) needs for its median colour to count
+MIN_SEEN_TEXELS = 16
+
+
 def seen_part(
-    mask: torch.Tensor, visibility: torch.Tensor | None, min_texels: int = 16
+    mask: torch.Tensor, visibility: torch.Tensor | None, min_texels: int = MIN_SEEN_TEXELS
 ) -> torch.Tensor:
     """The texels of ``mask`` the photo showed (visibility > 0.5); all of ``mask`` when the
     visibility is unknown or shows fewer than ``min_texels`` of them."""
@@ -333,8 +337,8 @@ class PriorExtractor:
         bare lips under this prior (:attr:`lip_stats`), over the lip texels the photo showed.
 
         With ``halves`` (default: the settings' ``lip_halves``) it is the smaller of the left and
-        the right half's distances (a half with fewer than 16 seen texels does not count; the UV
-        layout is its own mirror image about its middle column)."""
+        the right half's distances (a half with fewer than :data:`MIN_SEEN_TEXELS` seen texels
+        does not count; the UV layout is its own mirror image about its middle column)."""
         lips = seen_part(raster.masks["lips"], visibility)
         halves = self.settings.lip_halves if halves is None else halves
         parts = [lips]
@@ -343,7 +347,7 @@ class PriorExtractor:
             left, right = lips.clone(), lips.clone()
             left[..., middle:] = False
             right[..., :middle] = False
-            parts = [part for part in (left, right) if int(part.sum()) >= 16] or [lips]
+            parts = [p for p in (left, right) if int(p.sum()) >= MIN_SEEN_TEXELS] or [lips]
         return torch.tensor(
             min(
                 mahalanobis(region_log_ratio(albedo, prior, part), *self.lip_stats)
