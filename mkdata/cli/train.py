@@ -189,6 +189,12 @@ def train_coverage_command(
         help="probability that a training example is mirrored left to right (a face lit from "
         "the other side; the UV layout is its own mirror image)",
     ),
+    mix_bare: float = typer.Option(
+        0.0,
+        "--mix-bare",
+        help="probability that a bare training example wears another bare face's natural lips, "
+        "eye sockets or cheeks (relative to its skin tone), still as a bare face",
+    ),
     lips: str = typer.Option(
         "agree",
         "--lips",
@@ -250,6 +256,7 @@ def train_coverage_command(
             removal_target=removal_target,
             seed=training_seed,
             flip=flip,
+            mix_bare=mix_bare,
         )
         if output.is_dir():
             raise MkdataError("is a folder, give a file name", output)

@@ -125,6 +125,14 @@ class CoverageSettings:
             visibility, targets and removal change; the UV layout is its own mirror image, so
             the layout channels stay): a face lit from the other side. 0 draws no mirror and
             trains as before.
+        mix_bare: probability that a bare example of a batch is another person's natural colours
+            on this face: over each product's region (the lips, the eye surrounds, the cheeks;
+            each with probability 1/2, at least one), its albedo relative to its skin field,
+            log(D / F), is replaced by that of another bare face of the training, texel by texel
+            (its own skin tone stays), and the target stays bare. The faces' natural lips,
+            sockets and cheeks are then seen on every face rather than each on its own, so the
+            network cannot call a colour makeup because it never saw it on that face. 0 draws
+            no mix and trains as before.
         lips: where :class:`CoverageExtractor` takes the lips' coverage from: ``"agree"`` (the
             network's lipstick channel, and where its mean over the lips reaches
             :data:`LIP_AGREEMENT` the larger of it and the prior extractor's lip test),
@@ -165,10 +173,13 @@ class CoverageSettings:
     removal_weight: float = 1.0
     removal_target: str = "photo"
     flip: float = 0.0
+    mix_bare: float = 0.0
 
     def __post_init__(self) -> None:  # also on dataclasses.replace
-        if not 0.0 <= self.flip <= 1.0:
-            raise ConfigError(f"flip must be a probability in [0, 1], got {self.flip!r}")
+        for name in ("flip", "mix_bare"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"{name} must be a probability in [0, 1], got {value!r}")
         if self.lips not in LIP_SOURCES:
             raise ConfigError(f"lips must be one of {', '.join(LIP_SOURCES)}, got {self.lips!r}")
         if self.eyes not in EYE_SOURCES:

@@ -28,6 +28,7 @@ from mkdata.makeup.coverage import (
 )
 from mkdata.makeup.natural_colours import NaturalColours
 from mkdata.makeup.prior_extractor import PriorExtractor
+from mkdata.render.filters import gaussian_blur2d
 from mkdata.uv.layout import UVRaster
 
 
@@ -109,6 +110,37 @@ def _bare_subspace_of(bare: list[CoverageExample], raster: UVRaster) -> BareSubs
     )
 
 
+#: softening (texels at the network's size) of the regions' edges where mix_bare moves another
+#: face's natural colours onto a bare face
+MIX_EDGE_SIGMA = 1.5
+
+
+def natural_mix(
+    albedo: torch.Tensor,
+    field: torch.Tensor,
+    donor_albedo: torch.Tensor,
+    donor_field: torch.Tensor,
+    where: torch.Tensor,
+) -> torch.Tensor:
+    """A bare face wearing another bare face's natural colours (``mix_bare``).
+
+    D' = D exp(w (log(D_k / F_k) - log(D / F))): over ``where`` = w in [0, 1] the albedo D
+    relative to its skin field F becomes the donor's D_k relative to its F_k, texel by texel, so
+    the face keeps its own skin tone and takes the donor's lips, sockets or cheeks.
+
+    Args:
+        albedo, field, donor_albedo, donor_field: (3, S, S) linear albedos and skin fields in one
+            UV space; where: (S, S).
+    Returns: (3, S, S) in [0, 1].
+    """
+
+    def log_ratio(d, f):
+        return torch.log(d.clamp(min=1e-3)) - torch.log(f.clamp(min=1e-3))
+
+    shift = log_ratio(donor_albedo, donor_field) - log_ratio(albedo, field)
+    return (albedo * torch.exp(where.to(albedo.device) * shift)).clamp(0, 1)
+
+
 def train_coverage(
     examples: list[CoverageExample],
     raster: UVRaster,
@@ -182,12 +214,31 @@ def train_coverage(
         removals[i] = removal(prepared[i].albedo, bare_albedo)
         moved_changes[i] = log_ratio(prepared[i].albedo, run)
 
+    # mix_bare: the products' regions, softened at their edges, where another bare face's
+    # natural colours are moved onto a bare face
+    mixing = (
+        gaussian_blur2d(allowed[None], MIX_EDGE_SIGMA)[0].clamp(0, 1)
+        if settings.mix_bare > 0 and len(bare_idx) > 1
+        else None
+    )
+
     def draw():
         kind = rng.random()
         if kind < settings.bare_share or not painted:
             i = bare_idx[rng.integers(len(bare_idx))]
             p = prepared[i]
-            return inputs(p.albedo, p.field, p.visibility), targets[i], no_change
+            albedo = p.albedo
+            if mixing is not None and rng.random() < settings.mix_bare:
+                k = bare_idx[rng.integers(len(bare_idx) - 1)]
+                k = k if k != i else bare_idx[-1]
+                chosen = rng.random(len(PRODUCTS)) < 0.5
+                if not chosen.any():
+                    chosen[rng.integers(len(PRODUCTS))] = True
+                where = mixing[torch.as_tensor(chosen, device=device)].amax(0)
+                albedo = natural_mix(
+                    p.albedo, p.field, prepared[k].albedo, prepared[k].field, where
+                )
+            return inputs(albedo, p.field, p.visibility), targets[i], no_change
         i = painted[rng.integers(len(painted))]
         if kind < settings.bare_share + settings.painted_share:
             p = prepared[i]
@@ -256,4 +307,4 @@ def train_coverage(
     return _state(net.cpu(), settings, raster.layout.name, info, natural, subspace)
 
 
-__all__ = ["MIN_NATURAL_FACES", "CoverageExample", "train_coverage"]
+__all__ = ["MIN_NATURAL_FACES", "CoverageExample", "natural_mix", "train_coverage"]

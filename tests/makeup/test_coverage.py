@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -628,3 +629,67 @@ def test_flipped_examples_teach_the_other_side_of_the_face(raster):
     assert float((made.bare - mirrored[2])[:, right].abs().mean()) < 0.5 * left_as_is
     with pytest.raises(ConfigError, match="flip"):
         CoverageSettings(flip=1.5)
+
+
+def test_natural_mix_gives_a_face_another_face_s_colours_relative_to_its_skin_tone():
+    """D' = D exp(w (log(D_k / F_k) - log(D / F))): where w = 1 the albedo over its skin field is
+    the donor's (F D_k / F_k), where w = 0 it is the face's own to the last bit, and halfway the
+    geometric mean of the two."""
+    from mkdata.makeup.coverage_training import natural_mix
+
+    g = torch.Generator().manual_seed(3)
+    albedo, field, donor, donor_field = (
+        0.1 + 0.6 * torch.rand(3, 8, 8, generator=g) for _ in "abcd"
+    )
+    where = torch.zeros(8, 8)
+    where[:, :3] = 1.0
+    where[:, 3:5] = 0.5
+    mixed = natural_mix(albedo, field, donor, donor_field, where)
+    moved = field * donor / donor_field
+    torch.testing.assert_close(mixed[:, :, :3], moved[:, :, :3].clamp(0, 1), rtol=1e-5, atol=1e-6)
+    halfway = torch.sqrt(albedo * moved).clamp(0, 1)
+    torch.testing.assert_close(mixed[:, :, 3:5], halfway[:, :, 3:5], rtol=1e-5, atol=1e-6)
+    assert torch.equal(mixed[:, :, 5:], albedo[:, :, 5:])
+
+
+def test_mix_bare_shows_each_bare_face_with_another_bare_face_s_colours(raster, monkeypatch):
+    """With ``mix_bare = 1`` every bare example of a batch wears the natural colours of another
+    of the training's bare faces (never its own, never a painted one), over one to three of the
+    products' regions, and its target stays bare; with 0 none does. Out of [0, 1] is a one-line
+    error."""
+    import mkdata.makeup.coverage_training as training
+
+    faces = _faces(raster, range(4))
+    bare_albedos = [e.albedo for e in faces if not e.painted]
+    calls = []
+    real = training.natural_mix
+
+    def spy(albedo, field, donor, donor_field, where):
+        calls.append((albedo, donor, where))
+        return real(albedo, field, donor, donor_field, where)
+
+    monkeypatch.setattr(training, "natural_mix", spy)
+    quick = replace(SMALL, steps=12, bare_share=0.5, mix_bare=1.0)
+    train_coverage(faces, raster, quick)
+    assert len(calls) > 12  # about half of the 72 examples drawn
+
+    def which(albedo):
+        size = albedo.shape[-1]
+        small = [F.interpolate(b[None], size=(size, size), mode="area")[0] for b in bare_albedos]
+        return [i for i, b in enumerate(small) if torch.equal(b, albedo)]
+
+    regions = F.interpolate(
+        torch.stack([raster.masks[n].float() for n in ("lips", "eye_surrounds", "cheeks")])[None],
+        size=(quick.uv_size,) * 2,
+        mode="area",
+    )[0]
+    for albedo, donor, where in calls:
+        assert len(which(albedo)) == 1 and len(which(donor)) == 1
+        assert which(albedo) != which(donor)
+        covered = [float(where[r > 0.5].mean()) > 0.5 for r in regions]
+        assert 1 <= sum(covered) <= 3
+    calls.clear()
+    train_coverage(faces, raster, replace(quick, mix_bare=0.0))
+    assert calls == []
+    with pytest.raises(ConfigError, match="mix_bare"):
+        CoverageSettings(mix_bare=-0.1)
