@@ -18,6 +18,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.markup import escape
 
+from mkdata.errors import MkdataError
 from mkdata.makeup.synthetic import Blush, Eyeliner, Eyeshadow, Lipstick, MakeupSpec
 
 #: Hand-made looks of the demo (the README figures use the first of each).
@@ -50,8 +51,19 @@ LOOKS = {
 
 
 def demo_portraits() -> dict[str, Path]:
-    import matplotlib.cbook
-    import skimage.data
+    """The two public-domain portraits, from the packages that ship them (matplotlib and
+    scikit-image, in mkdata's ``dev`` extra). Raises :class:`~mkdata.errors.MkdataError` in one
+    line when either is not installed."""
+    try:
+        import matplotlib.cbook
+        import skimage.data
+    except ImportError as exc:
+        module = (exc.name or "").split(".")[0]
+        missing = {"matplotlib": "matplotlib", "skimage": "scikit-image"}.get(module, "one of them")
+        raise MkdataError(
+            "the public-domain portraits (grace_hopper.jpg, astronaut.png) come with matplotlib "
+            f"and scikit-image, and {missing} is not installed: pip install matplotlib scikit-image"
+        ) from None
 
     return {
         "grace_hopper": Path(matplotlib.cbook.get_sample_data("grace_hopper.jpg", asfileobj=False)),

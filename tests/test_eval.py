@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -82,6 +83,30 @@ def test_eval_relight_measures_the_spread_over_lightings(bases, tmp_path):
     report = json.loads(out.read_text())
     assert 0 < report["summary"]["albedo_mutual_rmse"]["median"] < 0.1
     assert len(report["cases"][0]["light_angles_deg"]) == 2
+
+
+@pytest.mark.parametrize("missing", ["matplotlib", "skimage"])
+@pytest.mark.parametrize("command", ["synthetic", "relight"])
+def test_without_the_packages_of_the_public_domain_portraits_it_says_what_to_install(
+    bases, tmp_path, monkeypatch, missing, command
+):
+    """A plain ``pip install mkdata`` has neither matplotlib nor scikit-image (they are in the dev
+    extra): the synthetic evaluations say so in one line before any work, not in a traceback."""
+    for name in [m for m in sys.modules if m.split(".")[0] == missing]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, missing, None)  # import raises ImportError
+    package = {"matplotlib": "matplotlib", "skimage": "scikit-image"}[missing]
+    out = tmp_path / "report.json"
+    args = ["eval", command, "--bases", str(bases), "--pipeline", TINY, "-o", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert lines == [
+        "mkdata: error: the public-domain portraits (grace_hopper.jpg, astronaut.png) come with "
+        f"matplotlib and scikit-image, and {package} is not installed: pip install matplotlib "
+        "scikit-image"
+    ], result.output
+    assert not out.exists()
 
 
 def test_eval_real_and_false_makeup_build_a_folder_first(bases, tmp_path):

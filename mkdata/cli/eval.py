@@ -55,11 +55,12 @@ def eval_synthetic(
 
         check_number("--n", n, at_least=1)
         config = load_pipeline(pipeline)
+        sources = geometry_sources(bases)
         with _progress_bar("eval synthetic") as bar:
             task = bar.add_task("eval", total=n, last="")
             report = evaluate_synthetic(
                 config,
-                geometry_sources(bases),
+                sources,
                 n=n,
                 seed=seed,
                 extractor=extractor,
@@ -93,11 +94,12 @@ def eval_relight(
         check_number("--faces", faces, at_least=1)
         check_number("--lightings", lightings, at_least=2)
         config = load_pipeline(pipeline)
+        sources = geometry_sources(bases)
         with _progress_bar("eval relight") as bar:
             task = bar.add_task("eval", total=faces, last="")
             report = evaluate_relight(
                 config,
-                geometry_sources(bases),
+                sources,
                 faces=faces,
                 lightings=lightings,
                 seed=seed,
