@@ -136,7 +136,8 @@ def fit_dataset(
     if len(train) < 2:
         raise ConfigError(
             f"{len(train)} training samples ({len(frame)} ok for a {kind} model, {len(held)} of "
-            f"them held out by --holdout {holdout:g}): a model needs at least 2",
+            f"them held out by --holdout {holdout:g}): a model needs at least 2"
+            + ("; --holdout 0 holds none out" if len(held) and len(frame) >= 2 else ""),
             dataset,
         )
     k = min(n_components, len(train) * (2 if augment_flip else 1) - 1)

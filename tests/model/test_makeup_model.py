@@ -13,7 +13,7 @@ from mkdata.cli import app
 from mkdata.dataset.catalog import read_catalog
 from mkdata.dataset.model_fit import fit_dataset
 from mkdata.errors import ConfigError
-from mkdata.model.makeup_model import MakeupModel, compose
+from mkdata.model.makeup_model import MakeupModel, compose, is_holdout
 
 runner = CliRunner()
 
@@ -68,6 +68,13 @@ def test_save_load_info_and_uv_size(synthetic_dataset, tmp_path):
     one = read_catalog(synthetic_dataset, where="label == 'makeup'")["id"].iloc[:1]
     with pytest.raises(ConfigError, match=r"1 ok for a residual model, 1 of them held out"):
         fit_dataset(synthetic_dataset, ids=list(one), holdout=0.999)
+    # two selected and one of them held out: it says that --holdout 0 keeps both
+    two = read_catalog(synthetic_dataset, where="label == 'makeup'")["id"]
+    held = [i for i in two if is_holdout(i, 0.5)][:1]
+    kept = [i for i in two if not is_holdout(i, 0.5)][:1]
+    with pytest.raises(ConfigError, match=r"1 of them held out .*; --holdout 0 holds none out$"):
+        fit_dataset(synthetic_dataset, ids=held + kept, holdout=0.5)
+    assert fit_dataset(synthetic_dataset, ids=held + kept, holdout=0).info()["samples"] == 2
 
 
 def test_cli_fit_info_sample(synthetic_dataset, tmp_path):
