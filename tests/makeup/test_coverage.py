@@ -271,7 +271,9 @@ def test_the_lips_come_from_the_prior_or_the_network_as_the_checkpoint_says(rast
     assert int(cheeks.sum()) > 0.6 * int(raster.masks["cheeks"].sum())
     assert torch.equal(network.extract(painted, raster).alpha[0, cheeks], hybrid.alpha[0, cheeks])
     found = network.coverage(painted, raster).amax(0)  # every product's channel, lips too
-    assert torch.allclose(1 - network.extract(painted, raster).alpha[0, lips], found[lips])
+    # alpha is stored as 1 - coverage: the same up to the rounding of 1 - (1 - x)
+    alpha = network.extract(painted, raster).alpha[0, lips]
+    assert torch.allclose(1 - alpha, found[lips], rtol=0, atol=1e-6)
     # "agree": the whole-lip test counts only where the network sees some lipstick too
     import mkdata.makeup.coverage as coverage_module
 
