@@ -61,6 +61,9 @@ def _faces(raster, seeds, opacity=0.3):
 # seen it leave; the float order decides when it leaves, and by 2,000 it has with both the
 # +cu130 and the +cpu build here
 SMALL = CoverageSettings(uv_size=32, width=8, steps=2000, batch_size=6, lr=1e-3)
+#: SMALL's final loss (the median of its last 50 steps) below which a training has left its
+#: starting plateau, where it finds no blush and its removal head changes nothing (about 0.31)
+PLATEAU_LOSS = 0.2
 
 
 @pytest.fixture(scope="module")
@@ -537,10 +540,23 @@ def test_the_removal_head_learns_the_target_it_is_told(raster):
             bare = next(b.albedo for b in faces if b.face == e.face and not b.painted)
             photo_bare = bare * (1 - 0.3 * cheeks.float())
         faces.append(replace(e, photo_bare=photo_bare))
-    errors = {}
+    errors, untouched = {}, []
+    for e in faces[1:4:2]:  # what no change at all leaves: (to B*, to the bare run)
+        bare = next(b.albedo for b in faces if b.face == e.face and not b.painted)
+        untouched += [float((e.albedo - g)[:, cheeks].abs().mean()) for g in (e.photo_bare, bare)]
     for target in ("photo", "bare_run"):
-        with held_threads(1):
-            state = train_coverage(faces, raster, replace(SMALL, removal_target=target))
+        # this 8-wide net sometimes stays on its starting plateau (it finds nothing and changes
+        # nothing: a final loss about 0.31, against 0.04-0.08 once it has left): with seed 0 at
+        # 2,000 steps it did for "photo" on AVX2 CPUs and not on AVX-512 ones, as the float
+        # order decides. What is tested is the target, not the seed, so a net still there is
+        # trained again from the next seed
+        for seed in range(3):
+            with held_threads(1):
+                settings = replace(SMALL, removal_target=target, seed=seed)
+                state = train_coverage(faces, raster, settings)
+            if state["about"]["final_loss"] < PLATEAU_LOSS:
+                break
+        assert state["about"]["final_loss"] < PLATEAU_LOSS, (target, state["about"])
         extractor = CoverageExtractor(state, bare="network")
         assert extractor.settings.removal_target == target
         for e in faces[1:4:2]:
@@ -549,10 +565,10 @@ def test_the_removal_head_learns_the_target_it_is_told(raster):
             errors[target] = errors.get(target, []) + [
                 float((made.bare - goal)[:, cheeks].abs().mean()) for goal in (e.photo_bare, bare)
             ]
-    to_photo, to_run = errors["photo"][0::2], errors["photo"][1::2]
-    assert all(a < 0.5 * b for a, b in zip(to_photo, to_run)), errors
-    to_photo, to_run = errors["bare_run"][0::2], errors["bare_run"][1::2]
-    assert all(b < 0.5 * a for a, b in zip(to_photo, to_run)), errors
+    for target, own in (("photo", 0), ("bare_run", 1)):
+        mine, other = errors[target][own::2], errors[target][1 - own :: 2]
+        assert all(a < 0.5 * b for a, b in zip(mine, other)), errors
+        assert all(a < 0.75 * b for a, b in zip(mine, untouched[own::2])), (errors, untouched)
     older = dict(
         state, settings={k: v for k, v in state["settings"].items() if k != "removal_target"}
     )
