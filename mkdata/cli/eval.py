@@ -13,6 +13,7 @@ from mkdata.cli.common import (
     DEVICE,
     EXTRACTOR_HELP,
     PIPELINE,
+    PRESET_HELP,
     THREADS,
     _progress_bar,
     _write_report,
@@ -26,6 +27,14 @@ from mkdata.cli.common import (
 from mkdata.errors import MkdataError, check_number
 from mkdata.io.files import check_output_file
 from mkdata.runtime import share_cpus
+
+#: eval real and false-makeup, when they build a folder first
+WORKERS = typer.Option(
+    None,
+    "--workers",
+    help="build worker processes when a folder is built (default: CPU cores; 0: in this process)",
+)
+LIMIT = typer.Option(None, "--limit", help="build the first N portraits when a folder is built")
 
 #: the synthetic evaluations' face geometries
 BASES = typer.Option(
@@ -43,8 +52,8 @@ def eval_synthetic(
     ),
     bases: Optional[Path] = BASES,
     n: int = typer.Option(12, "--n", help="synthetic portraits"),
-    seed: int = typer.Option(0, "--seed"),
-    pipeline: str = typer.Option("preview", "--pipeline"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the faces, makeup and lighting"),
+    pipeline: str = typer.Option("preview", "--pipeline", help=PRESET_HELP),
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
 ) -> None:
     """Synthetic portraits with known makeup, lighting and specular through the whole pipeline."""
@@ -79,10 +88,10 @@ def eval_synthetic(
 def eval_relight(
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
     bases: Optional[Path] = BASES,
-    faces: int = typer.Option(3, "--faces"),
-    lightings: int = typer.Option(3, "--lightings"),
-    seed: int = typer.Option(0, "--seed"),
-    pipeline: str = typer.Option("preview", "--pipeline"),
+    faces: int = typer.Option(3, "--faces", help="synthetic faces"),
+    lightings: int = typer.Option(3, "--lightings", help="lightings per face (at least 2)"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the faces, makeup and lighting"),
+    pipeline: str = typer.Option("preview", "--pipeline", help=PRESET_HELP),
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
 ) -> None:
     """Each synthetic face under several lightings: the spread of albedo, bare skin and makeup."""
@@ -117,6 +126,8 @@ def _real_dataset(
 ) -> Path:
     from mkdata.evaluation.real import as_dataset
 
+    check_number("--workers", workers, at_least=0)
+    check_number("--limit", limit, at_least=1)  # before the folder is read or the bar drawn
     if not path.is_dir():
         raise MkdataError("not a folder or dataset", path)
     if (path / "catalog").exists():
@@ -143,8 +154,8 @@ def eval_real(
     ),
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
     pipeline: str = typer.Option("preview", "--pipeline", help="preset when a folder is built"),
-    workers: Optional[int] = typer.Option(None, "--workers"),
-    limit: Optional[int] = typer.Option(None, "--limit"),
+    workers: Optional[int] = WORKERS,
+    limit: Optional[int] = LIMIT,
 ) -> None:
     """The paper's Table 1 protocol: portrait vs render in the image skin (coarse, +specular,
     final)."""
@@ -172,9 +183,9 @@ def eval_false_makeup(
         "(built first)",
     ),
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
-    pipeline: str = typer.Option("preview", "--pipeline"),
-    workers: Optional[int] = typer.Option(None, "--workers"),
-    limit: Optional[int] = typer.Option(None, "--limit"),
+    pipeline: str = typer.Option("preview", "--pipeline", help="preset when a folder is built"),
+    workers: Optional[int] = WORKERS,
+    limit: Optional[int] = LIMIT,
     threshold: float = typer.Option(
         0.02, "--threshold", help="mean 1 - A over skin counted as false makeup"
     ),
@@ -210,7 +221,7 @@ def eval_removal(
     extractor: str = typer.Option("prior", "--extractor", help=EXTRACTOR_HELP),
     composite: str = COMPOSITE,
     looks: int = typer.Option(1, "--looks", help="painted looks per portrait"),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the looks"),
     limit: Optional[int] = typer.Option(None, "--limit", help="first N portraits"),
     work: Optional[Path] = typer.Option(
         None,

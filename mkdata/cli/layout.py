@@ -37,7 +37,9 @@ def layout_info(uv_layout: Optional[str] = typer.Argument(None, help="layout nam
 @layout_app.command("export")
 def layout_export(
     output: Path = typer.Argument(..., help="OBJ file to write (regions.png and a .mtl beside it)"),
-    uv_layout: Optional[str] = typer.Option(None, "--uv-layout"),
+    uv_layout: Optional[str] = typer.Option(
+        None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology"
+    ),
     size: int = typer.Option(1024, "--size", help="size of the region-map PNG"),
 ) -> None:
     """Write the canonical face with its UVs as OBJ, textured with a colour map of the regions."""

@@ -132,7 +132,7 @@ def model_sample(
     model: Path = typer.Argument(..., help="model file"),
     n: int = typer.Option(16, "-n", help="number of samples"),
     output: Path = typer.Option(..., "-o", "--output", help="folder"),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the draws"),
     scale: float = typer.Option(
         1.0, "--scale", help="standard deviations of the code distribution"
     ),
@@ -169,7 +169,9 @@ def reconstruct(
     ),
     output: Path = OUTPUT,
     pipeline: str = typer.Option("preview", "--pipeline", help="preset of the unwrap"),
-    iterations: int = typer.Option(300, "--iterations"),
+    iterations: int = typer.Option(
+        300, "--iterations", help="optimisation steps of each fit (with and without the model)"
+    ),
     device: str = DEVICE,
     threads: Optional[int] = THREADS,
 ) -> None:

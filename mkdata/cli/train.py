@@ -77,10 +77,16 @@ def train_extractor_command(
     synthetic_ratio: float = typer.Option(
         0.5, "--synthetic-ratio", help="share of steps on synthetic makeup with ground truth"
     ),
-    uv_size: int = typer.Option(128, "--uv-size"),
-    batch_size: int = typer.Option(2, "--batch-size"),
-    seed: int = typer.Option(0, "--seed"),
-    checkpoint_every: int = typer.Option(50, "--checkpoint-every"),
+    uv_size: int = typer.Option(128, "--uv-size", help="texture size E is trained at"),
+    batch_size: int = typer.Option(2, "--batch-size", help="albedos per step"),
+    seed: int = typer.Option(
+        0, "--seed", help="random seed of the batches and the synthetic makeup"
+    ),
+    checkpoint_every: int = typer.Option(
+        50,
+        "--checkpoint-every",
+        help="steps between checkpoints written (--resume continues there)",
+    ),
     augment_bare: bool = typer.Option(
         False,
         "--augment-bare/--no-augment-bare",
