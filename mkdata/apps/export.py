@@ -53,7 +53,11 @@ def export_mesh(
     import trimesh
 
     output = Path(output)
-    file_format = (file_format or output.suffix.lstrip(".")).lower()
+    named = output.suffix.lstrip(".").lower()
+    if file_format and named in ("obj", "glb") and file_format.lower() != named:
+        # an OBJ's text in a .glb (or the reverse) is a file no DCC tool opens
+        raise ConfigError(f"--format {file_format} does not match the file's extension", output)
+    file_format = (file_format or named).lower()
     if file_format not in ("obj", "glb"):
         if not file_format:
             raise ConfigError("name a .obj or .glb file, or give --format obj|glb", output)

@@ -191,6 +191,13 @@ def test_export_obj_and_glb_reload_with_uvs(runs, tmp_path):
     with pytest.raises(ConfigError, match="name a .obj or .glb file") as raised:
         export_mesh(portrait, tmp_path / "face")
     assert raised.value.path == str(tmp_path / "face")
+    # --format against the file's own extension: an OBJ's text in a .glb opens nowhere
+    with pytest.raises(ConfigError, match="--format obj does not match") as raised:
+        export_mesh(portrait, tmp_path / "other.glb", file_format="obj")
+    assert raised.value.path == str(tmp_path / "other.glb")
+    assert not list(tmp_path.glob("other*"))
+    export_mesh(portrait, tmp_path / "face.mesh", file_format="glb")  # no extension of its own
+    assert trimesh.load(tmp_path / "face.mesh", file_type="glb").geometry
 
 
 def test_an_export_that_fails_half_way_leaves_no_file_cut_short(runs, tmp_path, monkeypatch):
