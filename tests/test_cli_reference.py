@@ -1,6 +1,7 @@
-"""docs/commands.md against the CLI itself: every command has its synopsis, every option a
-synopsis names exists, every option is named there (or on the page that documents it), and
-every option has a help text."""
+"""The docs against the CLI itself: in docs/commands.md every command has its synopsis, every
+option a synopsis names exists, every option is named there (or on the page that documents it),
+and every option has a help text; anywhere in docs/ and the README, ``mkdata CMD ... --option``
+names an option CMD has."""
 
 from __future__ import annotations
 
@@ -84,3 +85,30 @@ def test_each_command_is_in_the_reference_as_it_is(name):
         page = next((ELSEWHERE[f] for f in forms if f in ELSEWHERE), None)
         assert page is not None, f"mkdata {name} {param.opts[0]} is not in docs/commands.md"
         assert any(f in (DOCS / page).read_text() for f in forms), (name, page)
+
+
+def _mentions():
+    """(page:line, command name, the text after it) for every ``mkdata CMD ...`` on a line of
+    docs/ and the README, up to the end of its code span or another program's command."""
+    pages = [*sorted(DOCS.glob("*.md")), DOCS.parent / "README.md"]
+    for page in pages:
+        for number, line in enumerate(page.read_text().splitlines(), 1):
+            for match in re.finditer(r"mkdata ((?:[a-z][a-z-]* ?){1,2})([^`\n]*)", line):
+                words = match.group(1).split()
+                name = next((n for n in (" ".join(words[:2]), words[0]) if n in COMMANDS), None)
+                if name is None:
+                    continue
+                rest = " ".join(words[len(name.split()) :]) + " " + match.group(2)
+                rest = re.split(r"\s(?:python|pip|make|ls|\|)\s", rest)[0]
+                yield f"{page.name}:{number}", name, rest
+
+
+def test_every_option_the_pages_give_a_command_is_one_it_has():
+    mentions = list(_mentions())
+    assert len(mentions) > 100  # the pages do show the commands with their options
+    wrong = []
+    for where, name, rest in mentions:
+        command = COMMANDS[name]
+        options = {o for p in command.params for o in (*p.opts, *p.secondary_opts)}
+        wrong += [f"{where}: mkdata {name} {o}" for o in OPTION.findall(rest) if o not in options]
+    assert not wrong, wrong
