@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from mkdata.dataset.build import THUMBNAILS
-from mkdata.dataset.catalog import parse_manifest, read_catalog
+from mkdata.dataset.catalog import catalog_schema_spec, parse_manifest, read_catalog
 from mkdata.dataset.store import is_url, read_dataset_file
-from mkdata.errors import check_number
+from mkdata.errors import ConfigError, check_number
 
 HISTOGRAMS = (
     ("recon_rmse", "Table 1 RMSE (sRGB, skin)"),
@@ -106,6 +106,19 @@ def _fmt(value, digits: int = 4) -> str:
     return f"{value:.{digits}f}" if isinstance(value, float) else html.escape(str(value))
 
 
+def _sort_key(sort: str, frame, dataset) -> tuple[bool, str]:
+    """``--sort`` as (descending, column): a column of the catalog that holds one value per row
+    (not a list such as ``sh`` or ``face_box``), else a one-line error naming the dataset."""
+    descending = sort.startswith("-")
+    key = sort[1:] if descending else sort
+    lists = {c["name"] for c in catalog_schema_spec()["columns"] if c["type"].startswith("list")}
+    sortable = [c for c in frame.columns if c not in lists]
+    if key not in sortable:
+        why = "holds lists, which have no order" if key in frame.columns else "is not a column"
+        raise ConfigError(f"--sort {sort}: {key!r} {why}; sortable: {', '.join(sortable)}", dataset)
+    return descending, key
+
+
 def write_report(
     dataset: str | Path,
     output: str | Path,
@@ -117,8 +130,9 @@ def write_report(
 ) -> Path:
     """Write the report page of ``dataset`` to ``output``; returns its path.
 
-    ``sort``: a catalog column (prefix ``-`` for descending), e.g. ``-recon_rmse`` to see the worst
-    reconstructions first. At most ``max_samples`` samples get thumbnails. ``inline``: one
+    ``sort``: a catalog column of one value per row (prefix ``-`` for descending), e.g.
+    ``-recon_rmse`` to see the worst reconstructions first; any other is a ConfigError, raised
+    before anything is written. At most ``max_samples`` samples get thumbnails. ``inline``: one
     self-contained file (thumbnails as data URIs) instead of the page plus ``OUTPUT_files/``.
     """
     check_number("--max-samples", max_samples, at_least=0)
@@ -127,6 +141,7 @@ def write_report(
     name = dataset.rsplit("/", 1)[-1] if remote else dataset.name
     output = Path(output)
     frame = read_catalog(dataset, where)
+    descending, key = _sort_key(sort, frame, dataset)  # before the page's old files go
     manifest_bytes = read_dataset_file(dataset, "dataset.json")
     manifest = parse_manifest(manifest_bytes, f"{dataset}/dataset.json") if manifest_bytes else {}
     ok = frame[frame["status"] == "ok"]
@@ -177,10 +192,6 @@ def write_report(
                 f"<tr><td>{html.escape(str(label))}</td><td>{_fmt(r['recon_rmse'])}</td><td>{_fmt(r['recon_ssim'])}</td><td>{_fmt(r['mean_makeup'])}</td></tr>"
             )
         parts.append("</table>")
-    descending = sort.startswith("-")
-    key = sort.lstrip("-")
-    if key not in ok.columns:
-        key = "id"
     shown = ok.sort_values(key, ascending=not descending, na_position="last").head(max_samples)
     parts.append(f"<h2>Samples ({len(shown)} of {len(ok)} ok, by {html.escape(sort)})</h2>")
     for _, r in shown.iterrows():

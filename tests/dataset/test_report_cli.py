@@ -129,6 +129,15 @@ def test_report_page_and_a_browser_screenshot(built, tmp_path):
     )
     assert "broken.png" in text and "symlink_outside" in text and "<svg" in text
     assert text.count("<details>") == 2 and "<th>kind</th><th>count</th>" in text
+    # a --sort the catalog cannot order by is one line before anything is written: the page
+    # and its files stay as they were (before, an unknown column fell back to id unsaid, and a
+    # list column such as sh ended in a traceback)
+    for sort, why in (("nosuch", "is not a column"), ("-sh", "holds lists")):
+        result = runner.invoke(app, ["report", str(dataset), "-o", str(page), "--sort", sort])
+        lines = [line for line in result.output.splitlines() if line.strip()]
+        assert result.exit_code == 2 and len(lines) == 1, (sort, result.output)
+        assert lines[0].startswith(f"mkdata: error: {dataset}: --sort {sort}:") and why in lines[0]
+        assert page.read_text() == text and sorted((tmp_path / "report_files").iterdir()) == files
     inline = tmp_path / "inline.html"
     result = runner.invoke(app, ["report", str(dataset), "-o", str(inline), "--inline"])
     assert result.exit_code == 0, result.output
