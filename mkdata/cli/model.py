@@ -104,12 +104,18 @@ def model_fit(
         fail(error)
         return
     info = model.info()
+    k = info["n_components"]
+    fewer = (  # a PCA of N textures has at most N - 1 components
+        f" (of --components {components}: the most {info['samples']} training textures"
+        + (" and their mirror images" if augment_flip else "")
+        + " give)"
+        if k < components
+        else ""
+    )
     out.print(
-        f"[green]{plain(path)}[/]: {kind}, {info['n_components']} components from "
-        f"{info['samples']} "
-        "samples "
-        f"({info['holdout']} held out), {info['cumulative'][-1]:.3f} of the variance, "
-        f"{model.meta['fit_seconds']:.1f} s"
+        f"[green]{plain(path)}[/]: {kind}, {k} component{'s' if k != 1 else ''}{fewer} from "
+        f"{info['samples']} samples ({info['holdout']} held out), "
+        f"{info['cumulative'][-1]:.3f} of the variance, {model.meta['fit_seconds']:.1f} s"
     )
     out.print(f"  {sheet}" + (f"\n  {plot}" if plot else ""), markup=False)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -95,6 +96,18 @@ def test_cli_fit_info_sample(synthetic_dataset, tmp_path):
     )
     assert result.exit_code == 0, result.output
     assert out.with_suffix(".components.png").is_file() and out.with_suffix(".curve.png").is_file()
+    # more components than the samples allow: the line says how many and why
+    more = ["model", "fit", str(synthetic_dataset), "-o", str(tmp_path / "k.npz"), "--kind"]
+    result = runner.invoke(app, [*more, "alpha", "--components", "400", "--holdout", "0"])
+    assert result.exit_code == 0, result.output
+    said = re.search(
+        r"(\d+) components \(of --components 400: the most (\d+) training textures give\)",
+        " ".join(result.output.split()),
+    )
+    assert (
+        said
+        and int(said[1]) == int(said[2]) - 1 == MakeupModel.load(tmp_path / "k.npz").n_components
+    ), result.output
     result = runner.invoke(app, ["model", "info", str(out)])
     assert json.loads(result.output)["kind"] == "alpha"
     result = runner.invoke(app, ["model", "sample", str(out), "-n", "3", "-o", str(tmp_path / "s")])
