@@ -158,7 +158,13 @@ def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> Decompo
     # the folder's own files are checked; then the photo is read
     image_path = Path(record.get("image") or exr.attributes.get("mkdata:source", ""))
     if not image_path.is_file():
-        raise ConfigError(f"the portrait {image_path} of this folder is gone", folder)
+        where = (
+            ""
+            if image_path.is_absolute()
+            else " (a relative path, as folders written before mkdata recorded absolute ones "
+            "have: it is read from the directory mkdata runs in)"
+        )
+        raise ConfigError(f"the portrait {image_path} of this folder is gone{where}", folder)
     image = load_image(image_path)
     layers = {
         k: torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1)))

@@ -41,7 +41,7 @@ class LoadedImage:
     """A decoded portrait.
 
     Attributes:
-        path: the file it came from.
+        path: the file it came from, made absolute (not resolved: a link stays a link).
         linear: (H, W, 3) float32 linear RGB in [0, 1], upright (EXIF orientation applied).
         srgb8: (H, W, 3) uint8 sRGB, the same pixels, for detectors trained on display images.
         alpha: (H, W) float32 in [0, 1] when the file had transparency, else None.
@@ -339,7 +339,7 @@ def load_image(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> Loa
         alpha = apply_orientation(alpha, orientation)
     srgb8 = np.round(encoded * 255.0).astype(np.uint8)
     return LoadedImage(
-        path=str(path),
+        path=str(path.absolute()),  # a run folder then finds its photo from any directory
         linear=srgb_to_linear(encoded),
         srgb8=np.ascontiguousarray(srgb8),
         alpha=alpha,

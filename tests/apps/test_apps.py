@@ -575,3 +575,28 @@ def test_a_datasets_sample_folder_stands_for_its_build(runs, tmp_path):
         load_portrait(sample)
     with pytest.raises(SchemaError, match="no materials.exr here"):
         load_portrait(tmp_path)
+
+
+def test_a_run_folder_finds_its_photo_from_another_directory(portraits, tmp_path, monkeypatch):
+    """``mkdata run photos/p.jpg -o run`` records the photo's absolute path, so an edit started
+    in another directory finds it; a folder that recorded a relative path (written before)
+    says why it is not found."""
+    import shutil
+
+    (tmp_path / "photos").mkdir()
+    shutil.copy(portraits["grace_hopper"], tmp_path / "photos" / "p.jpg")
+    monkeypatch.chdir(tmp_path)
+    result = runner.invoke(app, ["run", "photos/p.jpg", "-o", "run", "--pipeline", TINY])
+    assert result.exit_code == 0, result.output
+    record = json.loads((tmp_path / "run" / "geometry.json").read_text())
+    assert record["image"] == str(tmp_path / "photos" / "p.jpg")
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    result = runner.invoke(app, ["edit", str(tmp_path / "run"), "--sigma", "0", "-o", "out"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "elsewhere" / "out" / "edited.png").is_file()
+    record["image"] = "photos/p.jpg"  # as folders written before recorded it
+    (tmp_path / "run" / "geometry.json").write_text(json.dumps(record))
+    result = runner.invoke(app, ["edit", str(tmp_path / "run"), "--sigma", "0", "-o", "out2"])
+    assert result.exit_code == 2
+    assert "photos/p.jpg of this folder is gone (a relative path" in " ".join(result.output.split())
