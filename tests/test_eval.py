@@ -128,5 +128,13 @@ def test_eval_real_and_false_makeup_build_a_folder_first(bases, tmp_path):
     fm = json.loads(out2.read_text())
     assert fm["n"] == 1 and fm["labels_used"].startswith("unknown")
     assert 0 <= fm["summary"]["false_makeup"]["median"] <= 1
+    # options that only a folder's build takes are named when a built dataset is given
+    result = runner.invoke(
+        app, ["eval", "false-makeup", str(dataset), "-o", str(out2), "--limit", "5"]
+    )
+    assert result.exit_code == 0, result.output
+    said = " ".join(result.output.split())
+    assert f"mkdata: warning: {dataset} is a built dataset: --limit applies only" in said
+    assert json.loads(out2.read_text())["n"] == 1
     result = runner.invoke(app, ["eval", "real", str(tmp_path / "missing"), "-o", str(out)])
     assert result.exit_code == 2

@@ -18,10 +18,12 @@ from mkdata.cli.common import (
     _progress_bar,
     _write_report,
     check_composite,
+    console,
     eval_app,
     fail,
     geometry_sources,
     out,
+    plain,
     resolve_device,
 )
 from mkdata.errors import MkdataError, check_number
@@ -35,6 +37,9 @@ WORKERS = typer.Option(
     help="build worker processes when a folder is built (default: CPU cores; 0: in this process)",
 )
 LIMIT = typer.Option(None, "--limit", help="build the first N portraits when a folder is built")
+FOLDER_PIPELINE = typer.Option(
+    None, "--pipeline", help="preset when a folder is built (default: preview)"
+)
 
 #: the synthetic evaluations' face geometries
 BASES = typer.Option(
@@ -122,23 +127,42 @@ def eval_relight(
 
 
 def _real_dataset(
-    path: Path, output: Path, pipeline: str, workers: Optional[int], limit: Optional[int]
-) -> Path:
+    source: str,
+    output: Path,
+    pipeline: Optional[str],
+    workers: Optional[int],
+    limit: Optional[int],
+) -> str | Path:
+    """The dataset to measure: ``source`` itself when it is one (a folder with a catalog, or
+    an object-store URL), else a dataset built from the folder of portraits beside ``output``."""
+    from mkdata.dataset.store import is_url
     from mkdata.evaluation.real import as_dataset
 
     check_number("--workers", workers, at_least=0)
     check_number("--limit", limit, at_least=1)  # before the folder is read or the bar drawn
+    built = is_url(source) or (Path(source) / "catalog").exists()
+    if built:
+        options = {"--pipeline": pipeline, "--workers": workers, "--limit": limit}
+        given = [name for name, value in options.items() if value is not None]
+        if given:
+            console.print(
+                f"[yellow]mkdata: warning:[/] {plain(source)} is a built dataset: "
+                f"{', '.join(given)} appl{'y' if len(given) > 1 else 'ies'} only to a folder of "
+                "portraits, which is built first",
+                highlight=False,
+                soft_wrap=True,
+            )
+        return source if is_url(source) else Path(source)
+    path = Path(source)
     if not path.is_dir():
         raise MkdataError("not a folder or dataset", path)
-    if (path / "catalog").exists():
-        return path
     work = output.with_name(output.stem + "-dataset")
     with _progress_bar("build") as bar:
         task = bar.add_task("build", total=None, last="")
         return as_dataset(
             path,
             work,
-            pipeline=pipeline,
+            pipeline=pipeline or "preview",
             workers=workers,
             limit=limit,
             on_row=lambda row: bar.update(task, advance=1, last=row["source_path"]),
@@ -153,7 +177,7 @@ def eval_real(
         "(built first)",
     ),
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
-    pipeline: str = typer.Option("preview", "--pipeline", help="preset when a folder is built"),
+    pipeline: Optional[str] = FOLDER_PIPELINE,
     workers: Optional[int] = WORKERS,
     limit: Optional[int] = LIMIT,
 ) -> None:
@@ -165,9 +189,7 @@ def eval_real(
         from mkdata.evaluation.real import evaluate_real
 
         remote = is_url(source)
-        dataset = (
-            source if remote else _real_dataset(Path(source), output, pipeline, workers, limit)
-        )
+        dataset = _real_dataset(source, output, pipeline, workers, limit)
         report = evaluate_real(dataset)
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
         _write_report(report, output, root=None if remote else dataset)
@@ -183,7 +205,7 @@ def eval_false_makeup(
         "(built first)",
     ),
     output: Path = typer.Option(..., "-o", "--output", help="REPORT.json"),
-    pipeline: str = typer.Option("preview", "--pipeline", help="preset when a folder is built"),
+    pipeline: Optional[str] = FOLDER_PIPELINE,
     workers: Optional[int] = WORKERS,
     limit: Optional[int] = LIMIT,
     threshold: float = typer.Option(
@@ -198,9 +220,7 @@ def eval_false_makeup(
 
         check_number("--threshold", threshold, at_least=0, at_most=1)
         remote = is_url(source)
-        dataset = (
-            source if remote else _real_dataset(Path(source), output, pipeline, workers, limit)
-        )
+        dataset = _real_dataset(source, output, pipeline, workers, limit)
         report = evaluate_false_makeup(dataset, threshold)
         report["command"] = " ".join(["mkdata", *sys.argv[1:]])
         _write_report(report, output, root=None if remote else dataset)
