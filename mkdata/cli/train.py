@@ -149,7 +149,15 @@ def train_extractor_command(
     except MkdataError as error:
         fail(error)
         return
-    out.print(f"[green]{plain(output)}[/]: step {last.get('step', 0)}, losses {last}")
+    losses = ", ".join(f"{k} {v:.4g}" for k, v in last.items() if k != "step")
+    out.print(
+        f"[green]{plain(output)}[/]: step {last.get('step', 0)}"
+        + (
+            f"; losses {losses}"
+            if losses
+            else f", the {total} steps asked for were done already (--no-resume starts again)"
+        )
+    )
 
 
 @train_app.command("coverage")
@@ -308,8 +316,9 @@ def train_coverage_command(
         return
     info = state["about"]
     out.print(
-        f"[green]{plain(output)}[/]: coverage of {info['faces']} faces, "
-        f"{info['painted']} painted looks "
+        f"[green]{plain(output)}[/]: coverage of {info['faces']} "
+        f"face{'s' if info['faces'] != 1 else ''}, {info['painted']} painted "
+        f"look{'s' if info['painted'] != 1 else ''} "
         f"(final loss {info['final_loss']:.4f}); bare-skin subspace: "
         f"{info.get('bare_subspace', 'none')}; bare skin under the makeup: {settings.bare}; "
         f"use it as --extractor {output}"

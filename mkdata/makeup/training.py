@@ -200,7 +200,7 @@ def train_extractor(
     def procedural() -> torch.Tensor:
         return skin_albedo(raster, rng).to(device)
 
-    last: dict = {}
+    last: dict = {"step": step}  # what a resumed, finished training returns
 
     def bare_batch() -> torch.Tensor:
         batch = _batch(data.bare, rng, n, procedural).to(device)

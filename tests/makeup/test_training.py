@@ -77,6 +77,10 @@ def test_resume_continues_exactly(raster, tmp_path):
     a = torch.load(straight, weights_only=False)["generator"]
     b = torch.load(resumed, weights_only=False)["generator"]
     assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
+    # resumed where it is done already: no step, the checkpoint untouched, its step returned
+    before = resumed.read_bytes()
+    assert train_extractor(AlbedoSet([], []), raster, settings(4), resumed) == {"step": 4}
+    assert resumed.read_bytes() == before
     with pytest.raises(ConfigError, match="other settings"):
         train_extractor(
             AlbedoSet([], []),
