@@ -18,7 +18,7 @@ from mkdata.cli.common import (
     fail,
     out,
 )
-from mkdata.errors import MkdataError, check_number
+from mkdata.errors import ConfigError, MkdataError, check_number
 from mkdata.io.files import check_output_file, check_output_folder
 from mkdata.runtime import share_cpus
 
@@ -99,7 +99,7 @@ def edit(
     lerp: Optional[Path] = typer.Option(
         None, "--lerp", help="another portrait (image or run folder) to blend towards"
     ),
-    t: float = typer.Option(0.5, "--t", help="blend amount of --lerp"),
+    t: Optional[float] = typer.Option(None, "--t", help="blend amount of --lerp (default: 0.5)"),
     relight: Optional[str] = typer.Option(
         None,
         "--relight",
@@ -127,6 +127,9 @@ def edit(
 
         # the options are checked before any decomposition
         check_composite(composite)
+        if t is not None and lerp is None:
+            raise ConfigError("--t is the blend amount of --lerp: give --lerp OTHER too")
+        t = 0.5 if t is None else t
         check_edit(sigma=sigma, scale=scale, t=t, sequence=sequence)
         if relight:
             load_lighting(relight)

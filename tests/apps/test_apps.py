@@ -279,6 +279,12 @@ def test_cli_transfer_edit_export_and_errors(runs, tmp_path):
     empty.mkdir()
     result = runner.invoke(app, ["edit", str(empty), "-o", str(tmp_path / "e2")])
     assert result.exit_code == 2 and "materials.exr" in result.output
+    # --t without --lerp would blend towards nothing: one line, nothing written
+    result = runner.invoke(
+        app, ["edit", str(runs["hopper"]), "-o", str(tmp_path / "e3"), "--t", "0.3"]
+    )
+    assert result.exit_code == 2 and "give --lerp OTHER too" in result.output, result.output
+    assert not (tmp_path / "e3").exists()
     with pytest.raises(SchemaError):
         load_portrait(empty)
 
