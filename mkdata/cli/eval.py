@@ -140,8 +140,8 @@ def _real_dataset(
 
     check_number("--workers", workers, at_least=0)
     check_number("--limit", limit, at_least=1)  # before the folder is read or the bar drawn
-    built = is_url(source) or (Path(source) / "catalog").exists()
-    if built:
+    remote = is_url(source)
+    if remote or (Path(source) / "catalog").exists():
         options = {"--pipeline": pipeline, "--workers": workers, "--limit": limit}
         given = [name for name, value in options.items() if value is not None]
         if given:
@@ -152,7 +152,7 @@ def _real_dataset(
                 highlight=False,
                 soft_wrap=True,
             )
-        return source if is_url(source) else Path(source)
+        return source if remote else Path(source)
     path = Path(source)
     if not path.is_dir():
         raise MkdataError("not a folder or dataset", path)

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from mkdata.cli.common import fail, layout_app, out
+from mkdata.cli.common import UV_LAYOUT, fail, layout_app, out
 from mkdata.errors import MkdataError
 from mkdata.io.files import check_output_file
 
@@ -37,9 +37,7 @@ def layout_info(uv_layout: Optional[str] = typer.Argument(None, help="layout nam
 @layout_app.command("export")
 def layout_export(
     output: Path = typer.Argument(..., help="OBJ file to write (regions.png and a .mtl beside it)"),
-    uv_layout: Optional[str] = typer.Option(
-        None, "--uv-layout", help="mp468-v1 (default) or an OBJ with the MediaPipe topology"
-    ),
+    uv_layout: Optional[str] = UV_LAYOUT,
     size: int = typer.Option(1024, "--size", help="size of the region-map PNG"),
 ) -> None:
     """Write the canonical face with its UVs as OBJ, textured with a colour map of the regions."""
