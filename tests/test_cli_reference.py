@@ -54,6 +54,11 @@ def _commands() -> dict[str, object]:
     return found
 
 
+def _options(command) -> set[str]:
+    """Every form of every parameter of a command: --resume and --no-resume, -o and --output."""
+    return {form for param in command.params for form in (*param.opts, *param.secondary_opts)}
+
+
 COMMANDS = _commands()
 SYNOPSES = _synopses()
 
@@ -68,12 +73,8 @@ def test_each_command_is_in_the_reference_as_it_is(name):
     command = COMMANDS[name]
     synopsis = SYNOPSES.get(name)
     assert synopsis, f"docs/commands.md has no synopsis of mkdata {name}"
-    options = set()
-    for param in command.params:
-        options.update(param.opts)
-        options.update(param.secondary_opts)
     named = set(OPTION.findall(synopsis))
-    unknown = sorted(named - options)
+    unknown = sorted(named - _options(command))
     assert not unknown, f"docs/commands.md names {unknown} for mkdata {name}, which has none"
     for param in command.params:
         if param.param_type_name != "option":
@@ -108,7 +109,6 @@ def test_every_option_the_pages_give_a_command_is_one_it_has():
     assert len(mentions) > 100  # the pages do show the commands with their options
     wrong = []
     for where, name, rest in mentions:
-        command = COMMANDS[name]
-        options = {o for p in command.params for o in (*p.opts, *p.secondary_opts)}
+        options = _options(COMMANDS[name])
         wrong += [f"{where}: mkdata {name} {o}" for o in OPTION.findall(rest) if o not in options]
     assert not wrong, wrong
