@@ -23,7 +23,7 @@ test: $(STAMP)
 
 # The documentation site (docs/ and the API reference from the docstrings); warnings are errors.
 docs: $(STAMP)
-	$(BIN)/mkdocs build --strict --quiet
+	$(BIN)/mkdocs build --strict
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --out bench-results --device $(DEVICE)

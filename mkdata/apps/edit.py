@@ -173,8 +173,8 @@ def edit_makeup(
     """Edit a decomposed portrait; every other layer (bare skin, normals, specular) is kept.
 
     Args:
-        sigma: A_sigma = clamp(A + sigma, 0, 1): 1 removes the makeup, negative values strengthen
-        it.
+        sigma: A_sigma = clamp(A + sigma, 0, 1): 1 removes the makeup, negative values
+            strengthen it.
         scale: makeup opacity scale, 1 - A' = scale (1 - A).
         lerp: another portrait whose makeup to blend towards, by ``t`` in [0, 1] (premultiplied).
         relight: (3, 9) SH lighting that replaces the portrait's in the diffuse shading.

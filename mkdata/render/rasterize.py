@@ -84,7 +84,8 @@ def rasterize(
     Args:
         vertices: (V, 2) screen positions in pixels of the full image (x right, y down).
         triangles: (F, 3) int64 vertex ids (either winding; back faces are not culled).
-        height, width: size of the window to rasterize.
+        height: rows of the window to rasterize.
+        width: columns of the window to rasterize.
         depth: (V,) per-vertex depth (smaller is closer); all zero when None (UV space).
         offset: (x0, y0) of the window in the full image.
         max_candidates: (triangle, pixel) pairs per chunk, bounding peak memory.

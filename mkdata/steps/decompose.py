@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,7 +54,7 @@ def decompose(
     prior: AlbedoPrior | None = None,
     completer: Completer | None = None,
     perceptual: VGGPerceptual | None = None,
-    progress=None,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> Decomposition:
     """Run coarse fitting, completion and refinement on an unwrapped portrait.
 
