@@ -9,6 +9,7 @@ nav:
   - Datasets and the catalog: datasets.md
   - The per-image pipeline: pipeline.md
   - Makeup extraction and removal: extraction.md
+  - "Extraction: the measurements behind the defaults": extraction-record.md
   - Makeup models and reconstruction: models.md
   - Applications: applications.md
   - Evaluation and results: evaluation.md
