@@ -23,6 +23,15 @@ from mkdata.geometry.pose import similarity_transform
 N_MESH_VERTICES = 468
 N_LANDMARKS = 478
 
+#: Side of the square FaceMesh sees about a face the full-range detector found, in units of the
+#: detection box's larger side (:meth:`MediaPipeFaceMesh.landmarks_in_crops`).
+CROP_SCALE = 2.5
+#: A face FaceMesh finds narrower than this share of the image's longer side is found again in
+#: a crop about it (:meth:`MediaPipeFaceMesh._sharpened`).
+SMALL_FACE = 0.2
+#: Input side of MediaPipe's full-range face detector, in pixels.
+DETECTOR_INPUT = 192
+
 
 #: Parts of ``mediapipe`` that its own ``__init__`` imports and mkdata never uses, deferred to
 #: their first use (:func:`_defer_unused_modules`): the drawing helpers, which import
@@ -186,6 +195,10 @@ def _box(points: np.ndarray) -> tuple[float, float, float, float]:
     )
 
 
+def _mesh_box(points: np.ndarray) -> tuple[float, float, float, float]:
+    return _box(points[:N_MESH_VERTICES])
+
+
 def _iou(a: tuple, b: tuple) -> float:
     ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
     iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
@@ -262,18 +275,100 @@ class MediaPipeFaceMesh:
             result = self._graphs.mesh.process(image)
         return _landmarks_px(result, image.shape[0], image.shape[1])
 
+    def landmarks_in_crops(self, srgb8: np.ndarray) -> list[np.ndarray]:
+        """Faces too small in the frame for FaceMesh's own detector: MediaPipe's full-range face
+        detector finds them, and FaceMesh runs on a square crop about each
+        (:meth:`_landmarks_about`). Landmarks (478, 3) in the image's frame; a face two crops
+        both hold is returned once."""
+        image = np.ascontiguousarray(srgb8, dtype=np.uint8)
+        faces: list[np.ndarray] = []
+        for box, _ in self._detections(image)[: self.max_faces]:
+            for points in self._landmarks_about(image, box):
+                if all(_iou(_mesh_box(points), _mesh_box(f)) < 0.5 for f in faces):
+                    faces.append(points)
+        return faces
+
+    def _landmarks_about(self, image: np.ndarray, box: tuple) -> list[np.ndarray]:
+        """FaceMesh on the square about ``box`` (x0, y0, x1, y1), ``CROP_SCALE`` times its larger
+        side and clipped to the image; landmarks in the image's frame."""
+        h, w = image.shape[:2]
+        cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+        half = CROP_SCALE * max(box[2] - box[0], box[3] - box[1]) / 2
+        x0, y0 = max(0, int(cx - half)), max(0, int(cy - half))
+        x1, y1 = min(w, int(np.ceil(cx + half))), min(h, int(np.ceil(cy + half)))
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return []
+        offset = np.array([x0, y0, 0.0])
+        return [points + offset for points in self.landmarks(image[y0:y1, x0:x1])]
+
+    def _sharpened(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """A face FaceMesh found small in the whole image (narrower than ``SMALL_FACE`` of its
+        longer side), found again in a crop about it, where FaceMesh sees it at the size its
+        landmark model works at; the whole image's landmarks where the crop finds no face
+        there."""
+        box = _mesh_box(points)
+        if box[2] - box[0] >= SMALL_FACE * max(image.shape[:2]):
+            return points
+        best, found = 0.5, points
+        for candidate in self._landmarks_about(image, box):
+            overlap = _iou(box, _mesh_box(candidate))
+            if overlap > best:
+                best, found = overlap, candidate
+        return found
+
+    def _detections(
+        self, image: np.ndarray
+    ) -> list[tuple[tuple[float, float, float, float], float]]:
+        """(box, score) of the faces the full-range detector finds, box (x0, y0, x1, y1) in
+        pixels, most confident first: on the whole image, and where it finds none, on
+        overlapping tiles of half, then a quarter of the image's longer side (no smaller than
+        the detector's 192-pixel input), which show it a small face larger."""
+        h, w = image.shape[:2]
+        boxes: list[tuple[float, float, float, float]] = []
+        scores: list[float] = []
+        tile = max(h, w)
+        while True:
+            step = max(tile // 2, 1)
+            for y0 in range(0, max(h - tile, 0) + step, step):
+                for x0 in range(0, max(w - tile, 0) + step, step):
+                    window = np.ascontiguousarray(image[y0 : y0 + tile, x0 : x0 + tile])
+                    th, tw = window.shape[:2]
+                    with _native_stderr_silenced():
+                        if self._graphs is None:
+                            self._graphs = _Graphs(self.max_faces, self.min_confidence)
+                        found = self._graphs.detection.process(window).detections or []
+                    for det in found:
+                        r = det.location_data.relative_bounding_box
+                        box = (
+                            x0 + r.xmin * tw,
+                            y0 + r.ymin * th,
+                            x0 + (r.xmin + r.width) * tw,
+                            y0 + (r.ymin + r.height) * th,
+                        )
+                        if all(_iou(box, other) < 0.5 for other in boxes):
+                            boxes.append(box)
+                            scores.append(float(det.score[0]))
+            tile //= 2
+            if boxes or tile < DETECTOR_INPUT or tile < max(h, w) // 4:
+                break
+        order = np.argsort(scores, kind="stable")[::-1]
+        return [(boxes[i], scores[i]) for i in order]
+
+    def _faces(self, srgb8: np.ndarray) -> list[np.ndarray]:
+        """FaceMesh on the whole image, each face small in it found again in a crop about it;
+        where FaceMesh finds nothing, crops about the faces of the full-range detector."""
+        image = np.ascontiguousarray(srgb8, dtype=np.uint8)
+        faces = self.landmarks(image)
+        if not faces:
+            return self.landmarks_in_crops(image)
+        return [self._sharpened(image, points) for points in faces]
+
     def _score(self, srgb8: np.ndarray, box: tuple) -> float:
-        assert self._graphs is not None
-        h, w = srgb8.shape[:2]
-        with _native_stderr_silenced():
-            result = self._graphs.detection.process(np.ascontiguousarray(srgb8))
         best, score = 0.0, float("nan")
-        for det in result.detections or []:
-            r = det.location_data.relative_bounding_box
-            cand = (r.xmin * w, r.ymin * h, (r.xmin + r.width) * w, (r.ymin + r.height) * h)
-            iou = _iou(box, cand)
+        for candidate, confidence in self._detections(np.ascontiguousarray(srgb8)):
+            iou = _iou(box, candidate)
             if iou > best:
-                best, score = iou, float(det.score[0])
+                best, score = iou, confidence
         return score if best > 0.2 else float("nan")
 
     def detect(self, srgb8: np.ndarray, *, source: str = "<image>") -> FaceGeometry:
@@ -286,13 +381,13 @@ class MediaPipeFaceMesh:
                 f"image is {w}x{h} pixels, too small to hold a face of {self.min_face_px} px",
                 source,
             )
-        faces = self.landmarks(srgb8)
+        faces = self._faces(srgb8)
         turned = srgb8[::-1, ::-1]
         if not faces:
             # an upside-down photo (one whose camera wrote no orientation tag): FaceMesh finds
             # faces rolled up to about 90 degrees either way, not beyond; look again half a turn
             # round (only when nothing was found, so an upright photo costs nothing more)
-            faces = [_half_turn(f, h, w) for f in self.landmarks(turned)]
+            faces = [_half_turn(f, h, w) for f in self._faces(turned)]
             if not faces:
                 raise FaceNotFoundError("no face detected", source)
             upside_down = True

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from mkdata.errors import FaceCutError
+from mkdata.errors import FaceCutError, FaceNotFoundError
 from mkdata.geometry.face import FaceGeometry
 from mkdata.io.images import load_image
 
@@ -99,3 +99,42 @@ def test_an_upside_down_portrait_is_found_half_a_turn_round(hopper, detector):
     assert abs(abs(geometry.pose.yaw_pitch_roll[2]) - 180) < 15
     assert 0.5 < geometry.score <= 1.0
     assert geometry.normals[1][2] < -0.7  # the nose tip still faces the camera
+
+
+def _framed(srgb8: np.ndarray, factor: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """The photo on a grey canvas ``factor`` times its size (a half-body shot's framing):
+    the canvas and the photo's (x, y) offset in it."""
+    h, w = srgb8.shape[:2]
+    canvas = np.full((h * factor, w * factor, 3), 110, np.uint8)
+    oy, ox = (h * factor - h) // 3, (w * factor - w) // 2
+    canvas[oy : oy + h, ox : ox + w] = srgb8
+    return canvas, (ox, oy)
+
+
+@pytest.mark.parametrize(
+    ("name", "factor"),
+    [("grace_hopper", 4), ("astronaut", 2), ("astronaut", 5)],
+    ids=["hopper-9pct", "astronaut-9pct", "astronaut-4pct"],
+)
+def test_a_face_small_in_its_frame_is_found_through_the_full_range_detector(
+    portraits, detector, name, factor
+):
+    """FaceMesh's own detector misses a face under about a tenth of the image's width; the
+    full-range detector finds it (on tiles of the image where the face is smaller still), and
+    FaceMesh on a crop about it gives the landmarks the photo alone gives, moved by the offset."""
+    image = load_image(portraits[name]).srgb8
+    alone = detector.detect(image, source=name)
+    canvas, (ox, oy) = _framed(image, factor)
+    assert detector.landmarks(canvas) == []  # what the crops are for
+    geometry = detector.detect(canvas, source=f"{name}-framed.png")
+    assert geometry.faces_found == 1 and geometry.image_size == canvas.shape[:2]
+    assert geometry.face_width / canvas.shape[1] < 0.1
+    error = np.linalg.norm(geometry.vertices[:, :2] - (alone.vertices[:, :2] + [ox, oy]), axis=1)
+    assert np.median(error) < 0.02 * alone.face_width, np.median(error) / alone.face_width
+    assert 0.5 < geometry.score <= 1.0
+
+
+def test_a_large_image_without_a_face_is_still_refused(detector):
+    noise = np.random.default_rng(0).integers(0, 256, (1600, 2400, 3), dtype=np.uint8)
+    with pytest.raises(FaceNotFoundError, match="no face detected"):
+        detector.detect(noise, source="noise.png")
