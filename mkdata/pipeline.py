@@ -8,7 +8,7 @@ from pathlib import Path
 from mkdata.config import PipelineConfig
 from mkdata.face_setup import FaceSetup, resolve_face_setup
 from mkdata.io.images import to_hwc
-from mkdata.io.sheets import Panel, over_checker, save_sheet
+from mkdata.io.sheets import Panel, face_window, over_checker, save_sheet
 from mkdata.makeup.revision import extraction_revision
 from mkdata.makeup.synthetic import MadeUp
 from mkdata.render.render_back import render_back
@@ -66,6 +66,7 @@ def teaser_panels(result: PortraitResult) -> list[Panel]:
     u, r = d.unwrapped, d.refined
     photo = u.image_tensor()
     face = to_hwc(u.raster.covered.float())
+    window = face_window(u.geometry.box, *u.image.linear.shape[:2])
     shading = r.diffuse_shading
     renders = [
         ("render: bare skin", m.bare),
@@ -74,7 +75,7 @@ def teaser_panels(result: PortraitResult) -> list[Panel]:
         ("render: + specular", m.albedo * shading + r.specular),
     ]
     panels = [
-        Panel(u.image.linear, "input"),
+        Panel(u.image.linear, "input", window=window),
         Panel(over_checker(to_hwc(d.completion.texture), face), "T_f completed"),
         Panel(over_checker(to_hwc(r.albedo), face), "albedo D"),
         Panel(over_checker(to_hwc(m.bare), face), "bare skin B"),
@@ -84,7 +85,8 @@ def teaser_panels(result: PortraitResult) -> list[Panel]:
         Panel(over_checker(to_hwc(r.specular.expand(3, -1, -1)) * 4, face), "specular (x4)"),
     ]
     for title, texture in renders:
-        panels.append(Panel(to_hwc(render_back(texture.clamp(0, 1), u.view, photo).image), title))
+        image = to_hwc(render_back(texture.clamp(0, 1), u.view, photo).image)
+        panels.append(Panel(image, title, window=window))
     return panels
 
 

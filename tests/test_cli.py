@@ -151,6 +151,31 @@ def test_run_says_when_the_photo_held_more_faces(portraits, tmp_path):
         assert geometry["box"][2] < photo.width
 
 
+def test_run_finds_a_face_small_in_its_frame_and_its_sheets_show_the_face(portraits, tmp_path):
+    """A half-body framing (the face about a tenth of the width) that FaceMesh alone misses: run
+    finds it, and the teaser's photo panels show the face, not the whole frame."""
+    tiny = str(Path(__file__).resolve().parent / "data" / "tiny-pipeline.toml")
+    photo = Image.open(portraits["grace_hopper"]).convert("RGB")
+    framed = Image.new("RGB", (4 * photo.width, 3 * photo.height), (110, 110, 110))
+    framed.paste(photo, (3 * photo.width // 2, photo.height // 2))
+    framed.save(tmp_path / "framed.png")
+    result = runner.invoke(
+        app, ["run", str(tmp_path / "framed.png"), "-o", str(tmp_path / "r"), "--pipeline", tiny]
+    )
+    assert result.exit_code == 0, result.output
+    geometry = json.loads((tmp_path / "r" / "geometry.json").read_text())
+    x0, y0, x1, y1 = geometry["box"]
+    assert geometry["faces_found"] == 1 and (x1 - x0) < 0.1 * framed.width
+    assert 1.5 * photo.width < x0 < x1 < 2.5 * photo.width  # where it was pasted
+    # the input panel, 256 px high: the face's grown box (about 2.5 face widths by 2.5 face
+    # heights, so about 220 px wide) instead of the whole frame (291 px)
+    teaser = np.asarray(Image.open(tmp_path / "r" / "teaser.png").convert("RGB"))
+    background = (teaser[22 + 128, 4:] == 24).all(axis=1)  # the sheet's gaps between tiles
+    gap = np.convolve(background, np.ones(4), mode="valid") == 4
+    width = int(np.argmax(gap))
+    assert 150 < width < 260, width
+
+
 def test_run_takes_the_texture_size_and_the_pixel_limit_as_decompose_does(portraits, tmp_path):
     tiny = str(Path(__file__).resolve().parent / "data" / "tiny-pipeline.toml")
     image = str(portraits["grace_hopper"])

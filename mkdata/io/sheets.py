@@ -15,15 +15,40 @@ from mkdata.io.images import write_png
 @dataclass(frozen=True)
 class Panel:
     """One tile: (H, W, 3) linear RGB (or (H, W) grey) and a caption; ``data`` skips sRGB
-    encoding."""
+    encoding; ``window``: (x0, y0, x1, y1) pixels of the image the tile shows (all when None;
+    :func:`face_window`)."""
 
     image: np.ndarray
     title: str
     data: bool = False
+    window: tuple[int, int, int, int] | None = None
+
+
+#: A photo's panels show the face with this much of its box's size around it on each side
+#: (:func:`face_window`): forehead, hair, ears and neck.
+FACE_CONTEXT = 0.75
+
+
+def face_window(
+    box: tuple[float, float, float, float], height: int, width: int
+) -> tuple[int, int, int, int] | None:
+    """The part of a (height, width) photo that its sheets show: the face's box (x0, y0, x1, y1)
+    grown by ``FACE_CONTEXT`` of its size on each side and clipped to the photo, where that is
+    under half the photo's area (a face small in its frame); None, the whole photo, otherwise."""
+    x0, y0, x1, y1 = box
+    grow_x, grow_y = FACE_CONTEXT * (x1 - x0), FACE_CONTEXT * (y1 - y0)
+    left, top = max(0, int(x0 - grow_x)), max(0, int(y0 - grow_y))
+    right, bottom = min(width, int(np.ceil(x1 + grow_x))), min(height, int(np.ceil(y1 + grow_y)))
+    if right <= left or bottom <= top or (right - left) * (bottom - top) >= 0.5 * height * width:
+        return None
+    return left, top, right, bottom
 
 
 def _to_rgb8(panel: Panel, height: int) -> Image.Image:
     a = np.asarray(panel.image, dtype=np.float32)
+    if panel.window is not None:
+        x0, y0, x1, y1 = panel.window
+        a = a[y0:y1, x0:x1]
     if a.ndim == 2:
         a = np.repeat(a[..., None], 3, axis=2)
     factor = a.shape[0] // (4 * height)

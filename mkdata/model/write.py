@@ -7,7 +7,7 @@ from pathlib import Path
 
 from mkdata.io.exr import write_exr
 from mkdata.io.images import save_png_srgb, to_hwc
-from mkdata.io.sheets import Panel, over_checker, save_sheet
+from mkdata.io.sheets import Panel, face_window, over_checker, save_sheet
 from mkdata.render.render_back import render_back
 
 
@@ -74,16 +74,17 @@ def write_reconstruction(
     err = lambda tag: (
         f"lips {comparison['lips'][tag]:.3f} eyes {comparison['eye_surrounds'][tag]:.3f}"
     )  # noqa: E731
+    window = face_window(unwrapped.geometry.box, *unwrapped.image.linear.shape[:2])
     panels = [
-        Panel(unwrapped.image.linear, "input"),
+        Panel(unwrapped.image.linear, "input", window=window),
         Panel(
             over_checker(layers["observed"], layers["visibility"].reshape(face.shape[:2]) > 0),
             "T_u",
         ),
         Panel(over_checker(layers["albedo_coarse"], face), "albedo, no makeup model"),
-        Panel(renders["without_model"], f"render: {err('without_model')}"),
+        Panel(renders["without_model"], f"render: {err('without_model')}", window=window),
         Panel(over_checker(layers["albedo"], face), "albedo D + D^m"),
-        Panel(renders["with_model"], f"render: {err('with_model')}"),
+        Panel(renders["with_model"], f"render: {err('with_model')}", window=window),
     ]
     paths["sheet.png"] = save_sheet(output / "sheet.png", panels)
     return paths, comparison

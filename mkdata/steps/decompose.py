@@ -21,7 +21,7 @@ from mkdata.color import LINEAR_COLORSPACE, linear_to_srgb
 from mkdata.config import PipelineConfig
 from mkdata.io.exr import write_exr
 from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
-from mkdata.io.sheets import Panel, over_checker, save_sheet
+from mkdata.io.sheets import Panel, face_window, over_checker, save_sheet
 from mkdata.losses import VGGPerceptual
 from mkdata.metrics import rmse, ssim, ssim_statistics
 from mkdata.priors import AlbedoPrior, builtin_prior
@@ -369,10 +369,11 @@ def decomposition_panels(result: Decomposition, render: torch.Tensor | None = No
     """The panels of ``sheet.png``; ``render``: R_f over the photo when already rendered."""
     u, c, comp, r = result.unwrapped, result.coarse, result.completion, result.refined
     face = to_hwc(u.raster.covered.float())
+    window = face_window(u.geometry.box, *u.image.linear.shape[:2])
     if render is None:
         render = render_back(r.reconstruction, u.view, u.image_tensor()).image
     return [
-        Panel(u.image.linear, "input"),
+        Panel(u.image.linear, "input", window=window),
         Panel(
             over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0),
             "T_u observed",
@@ -386,5 +387,5 @@ def decomposition_panels(result: Decomposition, render: torch.Tensor | None = No
         Panel(
             over_checker(np.repeat(to_hwc(r.specular), 3, axis=2) * 4, face), "R_f^s specular (x4)"
         ),
-        Panel(to_hwc(render), "R_f over the photo"),
+        Panel(to_hwc(render), "R_f over the photo", window=window),
     ]
