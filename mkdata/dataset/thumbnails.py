@@ -51,9 +51,10 @@ def write_thumbnails(
     """The sRGB PNG thumbnails of one sample (see :data:`THUMBNAILS`) from its step-0 result, the
     refined (3, N, N) albedo, diffuse shading and (1, N, N) specular, and the extractor's result.
     ``render``: the (3, H, W) :func:`final_texture` over the photo when already rendered (the
-    Table 1 row ``final`` renders it)."""
+    Table 1 row ``final`` renders it). The photo's two (``input``, ``render``) show it about
+    the face where the face is small in its frame (:func:`~mkdata.io.sheets.face_window`)."""
     from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
-    from mkdata.io.sheets import over_checker
+    from mkdata.io.sheets import face_window, over_checker
     from mkdata.render.render_back import render_back
 
     u, m = unwrapped, made
@@ -62,15 +63,20 @@ def write_thumbnails(
         render = render_back(
             final_texture(m, diffuse_shading, specular), u.view, u.image_tensor()
         ).image
+    photo, render = u.image.linear, to_hwc(render)
+    window = face_window(u.geometry.box, *photo.shape[:2])
+    if window is not None:  # a face small in its frame: the photo about the face
+        x0, y0, x1, y1 = window
+        photo, render = photo[y0:y1, x0:x1], render[y0:y1, x0:x1]
     maps = {
-        "input": u.image.linear,
+        "input": photo,
         "uv": over_checker(to_hwc(u.texture.observed), to_hwc(u.texture.visibility) > 0),
         "albedo": over_checker(to_hwc(albedo), face),
         "bare": over_checker(to_hwc(m.bare), face),
         "makeup_blend": over_checker(to_hwc(m.makeup_blend), face),
         "shading": over_checker(to_hwc(diffuse_shading) * 0.5, face),
         "specular": over_checker(np.repeat(to_hwc(specular), 3, axis=2) * 4, face),
-        "render": to_hwc(render),
+        "render": render,
     }
     folder.mkdir(parents=True, exist_ok=True)
     names = []

@@ -231,3 +231,25 @@ def test_a_broken_catalog_is_one_line_and_a_rerun_writes_it_again(built, tmp_pat
         read_catalog(copy).drop(columns=["dataset"], errors="ignore"),
         read_catalog(dataset).drop(columns=["dataset"], errors="ignore"),
     )
+
+
+def test_the_thumbnails_of_a_face_small_in_its_frame_show_the_face(tmp_path, portraits):
+    """A half-body framing: the sample is built, and its input and render thumbnails show the
+    photo about the face (taller than wide, as the face is) rather than the 4:3 frame."""
+    from PIL import Image
+
+    photo = Image.open(portraits["grace_hopper"]).convert("RGB")
+    framed = Image.new("RGB", (4 * photo.width, 3 * photo.height), (110, 110, 110))
+    framed.paste(photo, (3 * photo.width // 2, photo.height // 2))
+    (tmp_path / "src").mkdir()
+    framed.save(tmp_path / "src" / "framed.png")
+    summary = build_dataset(tmp_path / "src", tmp_path / "ds", pipeline=TINY, workers=0)
+    assert summary.ok == 1, summary
+    row = read_catalog(tmp_path / "ds").iloc[0]
+    x0, _, x1, _ = row["face_box"]
+    assert x1 - x0 < 0.1 * framed.width
+    for name in ("input", "render"):
+        thumb = Image.open(
+            tmp_path / "ds" / next(p for p in row["thumbnails"] if p.endswith(f"/{name}.png"))
+        )
+        assert thumb.height == 128 and thumb.width < 128, (name, thumb.size)
