@@ -37,11 +37,11 @@ from mkdata.evaluation.face_paint import (
     photo_shading,
     sample_look,
 )
+from mkdata.io.images import IMAGE_EXTENSIONS
 
 #: the regions the per-product scores are reported under
 PRODUCT_REGION = {"lipstick": "lips", "eyeshadow": "eyes", "blush": "cheeks"}
 PAINTED = 0.02  # opacity above which a pixel counts as painted
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff")
 
 
 def _rmse(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
@@ -132,7 +132,9 @@ def bare_portraits(folder: Path) -> list[Path]:
     there is one (the faces known to be bare), else every image file below ``folder``."""
     labelled = folder / "images" / "non-makeup"
     root = labelled if labelled.is_dir() else folder
-    return sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    return sorted(
+        p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
+    )
 
 
 def checked_bare_portraits(folder: Path) -> list[Path]:
