@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         f"  {dataset}/samples/<id>/<version>/materials.exr  the UV materials of each sample",
         f"  {paths['teaser.png']}  every layer of one made-up portrait",
     ]
-    console.print("\n".join(results), markup=False)
+    console.print("\n".join(results), markup=False, soft_wrap=True)  # paths stay whole to copy
     return 0
 
 
