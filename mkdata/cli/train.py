@@ -137,11 +137,12 @@ def train_extractor_command(
             task = bar.add_task("train", total=total, loss="")
 
             def progress(step: int, total_steps: int, losses: dict) -> None:
-                bar.update(
-                    task,
-                    completed=step,
-                    loss=f"G {losses['generator']:.3f} D {losses['discriminators']:.3f}",
+                shown = (
+                    f"G {losses['generator']:.3f} D {losses['discriminators']:.3f}"
+                    if "generator" in losses
+                    else "resumed"
                 )
+                bar.update(task, completed=step, loss=shown)
 
             last = train_extractor(
                 data, raster, settings, output, device=dev, resume=resume, progress=progress

@@ -162,7 +162,9 @@ def train_extractor(
     """Train E; saves ``checkpoint`` every ``checkpoint_every`` steps and at the end.
 
     With ``resume`` and an existing checkpoint, training continues from its step with its RNG
-    states (the settings must match). Returns the last losses.
+    states (the settings must match). ``progress(step, steps, losses)`` is called after every
+    step, and once with the checkpoint's step (and no losses) when a training resumes. Returns
+    the last losses.
     """
     checkpoint = Path(checkpoint)
     torch.manual_seed(settings.seed)
@@ -201,6 +203,8 @@ def train_extractor(
         return skin_albedo(raster, rng).to(device)
 
     last: dict = {"step": step}  # what a resumed, finished training returns
+    if progress is not None and step:
+        progress(step, settings.steps, last)  # a resumed training starts where it stopped
 
     def bare_batch() -> torch.Tensor:
         batch = _batch(data.bare, rng, n, procedural).to(device)

@@ -73,13 +73,21 @@ def test_resume_continues_exactly(raster, tmp_path):
     resumed = tmp_path / "resumed.ckpt"
     train_extractor(AlbedoSet([], []), raster, settings(2), resumed)
     assert torch.load(resumed, weights_only=False)["step"] == 2
-    train_extractor(AlbedoSet([], []), raster, settings(4), resumed)  # picks up at step 2
+    seen = []
+    train_extractor(  # picks up at step 2, and says so before its first step
+        AlbedoSet([], []), raster, settings(4), resumed, progress=lambda *a: seen.append(a[0])
+    )
+    assert seen == [2, 3, 4]
     a = torch.load(straight, weights_only=False)["generator"]
     b = torch.load(resumed, weights_only=False)["generator"]
     assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
     # resumed where it is done already: no step, the checkpoint untouched, its step returned
     before = resumed.read_bytes()
-    assert train_extractor(AlbedoSet([], []), raster, settings(4), resumed) == {"step": 4}
+    seen.clear()
+    done = train_extractor(
+        AlbedoSet([], []), raster, settings(4), resumed, progress=lambda *a: seen.append(a[0])
+    )
+    assert done == {"step": 4} and seen == [4]  # a bar of 4/4, not 0/4
     assert resumed.read_bytes() == before
     with pytest.raises(ConfigError, match="other settings"):
         train_extractor(
