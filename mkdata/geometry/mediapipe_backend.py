@@ -29,6 +29,14 @@ CROP_SCALE = 2.5
 #: A face FaceMesh finds narrower than this share of the image's longer side is found again in
 #: a crop about it (:meth:`MediaPipeFaceMesh._sharpened`).
 SMALL_FACE = 0.2
+#: A fit holds when FaceMesh, shown the face turned level, fits it again within this share of
+#: its size, and is taken without a second look within ``SURE_FIT``
+#: (:meth:`MediaPipeFaceMesh._largest_upright_face`).
+UPRIGHT_AGREEMENT = 0.05
+SURE_FIT = 0.015
+#: A fit at a later turn of the photo replaces one that holds only if it moves under this share
+#: of that one's movement.
+CLEARLY_LESS = 0.5
 #: Input side of MediaPipe's full-range face detector, in pixels.
 DETECTOR_INPUT = 192
 
@@ -177,13 +185,26 @@ def _landmarks_px(result, height: int, width: int) -> list[np.ndarray]:
     return faces
 
 
-def _half_turn(points: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Landmarks (K, 3) found in the image turned by 180 degrees, in the image's own frame (depth
-    is unchanged by a turn in the image plane)."""
+def _quarter_turns(points: np.ndarray, turns: int, height: int, width: int) -> np.ndarray:
+    """Landmarks (K, 3) found in the (height, width) image turned by ``turns`` quarter turns
+    counter-clockwise (``np.rot90``), in the image's own frame (depth is unchanged by a turn in
+    the image plane)."""
     out = points.copy()
-    out[:, 0] = width - points[:, 0]
-    out[:, 1] = height - points[:, 1]
+    x, y = points[:, 0], points[:, 1]
+    if turns % 4 == 1:  # the turned image is (width, height); its (x, y) is (y, width - x) here
+        out[:, 0], out[:, 1] = width - y, x
+    elif turns % 4 == 2:
+        out[:, 0], out[:, 1] = width - x, height - y
+    elif turns % 4 == 3:  # its (x, y) is (height - y, x) here
+        out[:, 0], out[:, 1] = y, height - x
     return out
+
+
+def _eye_roll(points: np.ndarray) -> float:
+    """In-plane angle (degrees, y down) of the line from the outer corner of the right eye to
+    that of the left (landmarks 33 and 263): 0 for a level face."""
+    dx, dy = points[263, 0] - points[33, 0], points[263, 1] - points[33, 1]
+    return float(np.degrees(np.arctan2(dy, dx)))
 
 
 def _box(points: np.ndarray) -> tuple[float, float, float, float]:
@@ -371,6 +392,74 @@ class MediaPipeFaceMesh:
                 best, score = iou, confidence
         return score if best > 0.2 else float("nan")
 
+    def _largest_upright_face(
+        self, srgb8: np.ndarray, source: str
+    ) -> tuple[np.ndarray, np.ndarray, tuple, int]:
+        """The largest face's (478, 3) landmarks in the image's frame, the image turned by the
+        quarter turns it was found at (0, 2, 1 or 3, counter-clockwise), the face's box there
+        and the number of faces found there.
+
+        FaceMesh finds faces rolled up to about 90 degrees either way; past that it finds
+        nothing or fits the face the wrong way up, and such a fit moves when FaceMesh is shown
+        the face turned level (:meth:`_movement`). A fit that moves under ``SURE_FIT`` is taken
+        as it is. Otherwise the photo is looked at again half a turn round (an upside-down photo
+        whose camera wrote no orientation tag), and that fit is taken instead if it moves under
+        ``CLEARLY_LESS`` times as much (a face fitted the wrong way up can move little too).
+        Failing a fit that moves under ``UPRIGHT_AGREEMENT``, a quarter turn either way."""
+        h, w = srgb8.shape[:2]
+        found_any = False
+        best: tuple[float, np.ndarray, np.ndarray, tuple, int] | None = None
+        for turn in (0, 2, 1, 3):
+            frame = np.ascontiguousarray(np.rot90(srgb8, turn))
+            faces = self._faces(frame)
+            if faces:
+                found_any = True
+                areas = [(b[2] - b[0]) * (b[3] - b[1]) for b in map(_mesh_box, faces)]
+                points = faces[int(np.argmax(areas))]
+                moved = self._movement(frame, points)
+                found = (_quarter_turns(points, turn, h, w), frame, _mesh_box(points), len(faces))
+                if best is None and moved < SURE_FIT:
+                    return found
+                if moved < UPRIGHT_AGREEMENT and (best is None or moved < CLEARLY_LESS * best[0]):
+                    best = (moved, *found)
+            if turn == 2 and best is not None:
+                break  # the photo as it is and half a turn round: one of the two
+        if best is not None:
+            return best[1:]
+        raise FaceNotFoundError(
+            "no face detected"
+            + (" (the faces FaceMesh fitted did not hold when shown level)" if found_any else ""),
+            source,
+        )
+
+    def _movement(self, image: np.ndarray, points: np.ndarray) -> float:
+        """How far FaceMesh's fit moves when it is shown the square about the fit turned so that
+        the fit's eyes are level: the median over the mesh vertices of the distance between the
+        two fits, in units of the fit's size (inf where it finds no face then). A face fitted the
+        wrong way up, or a fit of something that is not a face, moves."""
+        from PIL import Image
+
+        box = _mesh_box(points)
+        size = max(box[2] - box[0], box[3] - box[1], 1.0)
+        half = CROP_SCALE * size / 2
+        side = int(np.ceil(2 * half))
+        x0 = int((box[0] + box[2]) / 2 - half)
+        y0 = int((box[1] + box[3]) / 2 - half)
+        crop = Image.fromarray(image).crop((x0, y0, x0 + side, y0 + side))  # black outside
+        level = _eye_roll(points)
+        turned = crop.rotate(level, resample=Image.Resampling.BILINEAR, center=(side / 2, side / 2))
+        again = self.landmarks(np.asarray(turned))
+        if not again:
+            return float("inf")
+        refit = max(again, key=lambda f: np.ptp(f[:N_MESH_VERTICES, 0]))[:N_MESH_VERTICES, :2]
+        # back from the turned crop: a turn by `level` counter-clockwise on the screen (y down)
+        t = np.radians(level)
+        back = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+        centre = np.array([side / 2, side / 2])
+        refit = (refit - centre) @ back + centre + [x0, y0]
+        moved = np.linalg.norm(refit - points[:N_MESH_VERTICES, :2], axis=1)
+        return float(np.median(moved)) / size
+
     def detect(self, srgb8: np.ndarray, *, source: str = "<image>") -> FaceGeometry:
         """Detect the largest face. See :class:`~mkdata.geometry.face.GeometryBackend`."""
         if srgb8.ndim != 3 or srgb8.shape[2] != 3 or srgb8.dtype != np.uint8:
@@ -381,22 +470,8 @@ class MediaPipeFaceMesh:
                 f"image is {w}x{h} pixels, too small to hold a face of {self.min_face_px} px",
                 source,
             )
-        faces = self._faces(srgb8)
-        turned = srgb8[::-1, ::-1]
-        if not faces:
-            # an upside-down photo (one whose camera wrote no orientation tag): FaceMesh finds
-            # faces rolled up to about 90 degrees either way, not beyond; look again half a turn
-            # round (only when nothing was found, so an upright photo costs nothing more)
-            faces = [_half_turn(f, h, w) for f in self._faces(turned)]
-            if not faces:
-                raise FaceNotFoundError("no face detected", source)
-            upside_down = True
-        else:
-            upside_down = False
-        boxes = [_box(f[:N_MESH_VERTICES]) for f in faces]
-        areas = [(b[2] - b[0]) * (b[3] - b[1]) for b in boxes]
-        k = int(np.argmax(areas))
-        points, box = faces[k], boxes[k]
+        points, frame, frame_box, faces_found = self._largest_upright_face(srgb8, source)
+        box = _mesh_box(points)
         width = box[2] - box[0]
         if width < self.min_face_px:
             raise FaceTooSmallError(
@@ -419,11 +494,9 @@ class MediaPipeFaceMesh:
             normals=normals.astype(np.float32),
             topology=self.topology,
             pose=HeadPose(rotation=rotation, translation=translation, scale=scale),
-            score=self._score(turned, _box(_half_turn(mesh, h, w)))
-            if upside_down
-            else self._score(srgb8, box),
+            score=self._score(frame, frame_box),
             box=box,
-            faces_found=len(faces),
+            faces_found=faces_found,
             image_size=(h, w),
             iris=points[N_MESH_VERTICES:].astype(np.float32)
             if len(points) > N_MESH_VERTICES

@@ -138,3 +138,31 @@ def test_a_large_image_without_a_face_is_still_refused(detector):
     noise = np.random.default_rng(0).integers(0, 256, (1600, 2400, 3), dtype=np.uint8)
     with pytest.raises(FaceNotFoundError, match="no face detected"):
         detector.detect(noise, source="noise.png")
+
+
+@pytest.mark.parametrize("angle", [120, 150, 240])
+def test_a_face_rolled_past_a_quarter_turn_is_fitted_the_right_way_up(hopper, detector, angle):
+    """Past about 90 degrees of roll FaceMesh fits the face the wrong way up (or finds none);
+    a fit that does not hold when shown the face level is dropped and the photo looked at a
+    half or a quarter turn round, so the landmarks are the upright photo's, turned."""
+    from PIL import Image
+
+    image, upright = hopper
+    photo = Image.fromarray(image.srgb8)
+    turned = np.ascontiguousarray(photo.rotate(angle, expand=True, fillcolor=(110, 110, 110)))
+    # where the upright landmarks go: a turn by `angle` counter-clockwise on the screen about
+    # the photo's centre, then the centre of the enlarged canvas
+    t = np.radians(angle)
+    screen = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+    centre = np.array([image.width, image.height]) / 2
+    new_centre = np.array([turned.shape[1], turned.shape[0]]) / 2
+    expected = (upright.vertices[:, :2] - centre) @ screen.T + new_centre
+    raw = detector.landmarks(turned)
+    if raw:  # what the check is for: FaceMesh's own fit, where it makes one, is elsewhere
+        error = np.linalg.norm(raw[0][:468, :2] - expected, axis=1)
+        assert np.median(error) > 0.1 * upright.face_width
+    geometry = detector.detect(turned, source=f"turned-{angle}.png")
+    error = np.linalg.norm(geometry.vertices[:, :2] - expected, axis=1)
+    assert np.median(error) < 0.03 * upright.face_width, np.median(error) / upright.face_width
+    roll = upright.pose.yaw_pitch_roll[2] + angle
+    assert abs((geometry.pose.yaw_pitch_roll[2] - roll + 180) % 360 - 180) < 15
