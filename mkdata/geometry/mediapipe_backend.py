@@ -287,13 +287,17 @@ class MediaPipeFaceMesh:
             self._graphs.close()
             self._graphs = None
 
+    def _graph(self) -> _Graphs:
+        """MediaPipe's graphs, made at their first use (call inside ``_native_stderr_silenced``)."""
+        if self._graphs is None:
+            self._graphs = _Graphs(self.max_faces, self.min_confidence)
+        return self._graphs
+
     def landmarks(self, srgb8: np.ndarray) -> list[np.ndarray]:
         """All faces' (478, 3) landmarks in the image frame, unsorted."""
         image = np.ascontiguousarray(srgb8, dtype=np.uint8)
         with _native_stderr_silenced():
-            if self._graphs is None:
-                self._graphs = _Graphs(self.max_faces, self.min_confidence)
-            result = self._graphs.mesh.process(image)
+            result = self._graph().mesh.process(image)
         return _landmarks_px(result, image.shape[0], image.shape[1])
 
     def landmarks_in_crops(self, srgb8: np.ndarray) -> list[np.ndarray]:
@@ -355,9 +359,7 @@ class MediaPipeFaceMesh:
                     window = np.ascontiguousarray(image[y0 : y0 + tile, x0 : x0 + tile])
                     th, tw = window.shape[:2]
                     with _native_stderr_silenced():
-                        if self._graphs is None:
-                            self._graphs = _Graphs(self.max_faces, self.min_confidence)
-                        found = self._graphs.detection.process(window).detections or []
+                        found = self._graph().detection.process(window).detections or []
                     for det in found:
                         r = det.location_data.relative_bounding_box
                         box = (
