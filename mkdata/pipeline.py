@@ -8,7 +8,7 @@ from pathlib import Path
 from mkdata.config import PipelineConfig
 from mkdata.face_setup import FaceSetup, resolve_face_setup
 from mkdata.io.images import to_hwc
-from mkdata.io.sheets import Panel, face_window, over_checker, save_sheet
+from mkdata.io.sheets import Panel, over_checker, photo_window, save_sheet
 from mkdata.makeup.revision import extraction_revision
 from mkdata.makeup.synthetic import MadeUp
 from mkdata.render.render_back import render_back
@@ -66,7 +66,7 @@ def teaser_panels(result: PortraitResult) -> list[Panel]:
     u, r = d.unwrapped, d.refined
     photo = u.image_tensor()
     face = to_hwc(u.raster.covered.float())
-    window = face_window(u.geometry.box, *u.image.linear.shape[:2])
+    window = photo_window(u)
     shading = r.diffuse_shading
     renders = [
         ("render: bare skin", m.bare),

@@ -11,7 +11,7 @@ from mkdata.apps.portrait import DecomposedPortrait
 from mkdata.color import to_uint8_srgb
 from mkdata.io.exr import write_exr
 from mkdata.io.images import write_png
-from mkdata.io.sheets import Panel, face_window, over_checker, save_sheet
+from mkdata.io.sheets import Panel, over_checker, photo_window, save_sheet
 
 
 def _hwc(t) -> np.ndarray:
@@ -69,10 +69,10 @@ def write_edit(
         output / f"{name}.png", portrait, result.image, getattr(result, "changed", None)
     )
     paths[f"{name}.png"] = output / f"{name}.png"
-    window = _window(portrait)
+    window = photo_window(portrait)
     panels = [Panel(portrait.image.linear, "source", window=window)]
     if reference is not None:
-        panels.append(Panel(reference.image.linear, "reference", window=_window(reference)))
+        panels.append(Panel(reference.image.linear, "reference", window=photo_window(reference)))
     panels += [
         Panel(over_checker(_hwc(portrait.layer("albedo")), face), "albedo before"),
         Panel(over_checker(layers["albedo"], face), "albedo after"),
@@ -87,11 +87,6 @@ def write_edit(
 def write_sequence(
     portrait: DecomposedPortrait, frames: list[tuple[float, np.ndarray]], path: str | Path
 ) -> Path:
-    window = _window(portrait)
+    window = photo_window(portrait)
     panels = [Panel(image, f"sigma = {sigma:.2f}", window=window) for sigma, image in frames]
     return save_sheet(path, panels)
-
-
-def _window(portrait: DecomposedPortrait) -> tuple[int, int, int, int] | None:
-    """What a sheet shows of the portrait's photo: its face, where that is small in the frame."""
-    return face_window(portrait.geometry.box, *portrait.image.linear.shape[:2])

@@ -52,9 +52,9 @@ def write_thumbnails(
     refined (3, N, N) albedo, diffuse shading and (1, N, N) specular, and the extractor's result.
     ``render``: the (3, H, W) :func:`final_texture` over the photo when already rendered (the
     Table 1 row ``final`` renders it). The photo's two (``input``, ``render``) show it about
-    the face where the face is small in its frame (:func:`~mkdata.io.sheets.face_window`)."""
+    the face where the face is small in its frame (:func:`~mkdata.io.sheets.photo_window`)."""
     from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
-    from mkdata.io.sheets import face_window, over_checker
+    from mkdata.io.sheets import over_checker, photo_window
     from mkdata.render.render_back import render_back
 
     u, m = unwrapped, made
@@ -64,7 +64,7 @@ def write_thumbnails(
             final_texture(m, diffuse_shading, specular), u.view, u.image_tensor()
         ).image
     photo, render = u.image.linear, to_hwc(render)
-    window = face_window(u.geometry.box, *photo.shape[:2])
+    window = photo_window(u)
     if window is not None:  # a face small in its frame: the photo about the face
         x0, y0, x1, y1 = window
         photo, render = photo[y0:y1, x0:x1], render[y0:y1, x0:x1]

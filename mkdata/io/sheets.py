@@ -44,6 +44,12 @@ def face_window(
     return left, top, right, bottom
 
 
+def photo_window(item) -> tuple[int, int, int, int] | None:
+    """:func:`face_window` of anything that holds a detected face and its photo (``geometry``
+    and ``image``: a step-0 result, a loaded run folder)."""
+    return face_window(item.geometry.box, *item.image.linear.shape[:2])
+
+
 def _to_rgb8(panel: Panel, height: int) -> Image.Image:
     a = np.asarray(panel.image, dtype=np.float32)
     if panel.window is not None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from mkdata.io.exr import write_exr
 from mkdata.io.images import save_png_srgb, to_hwc
-from mkdata.io.sheets import Panel, face_window, over_checker, save_sheet
+from mkdata.io.sheets import Panel, over_checker, photo_window, save_sheet
 from mkdata.render.render_back import render_back
 
 
@@ -74,7 +74,7 @@ def write_reconstruction(
     err = lambda tag: (
         f"lips {comparison['lips'][tag]:.3f} eyes {comparison['eye_surrounds'][tag]:.3f}"
     )  # noqa: E731
-    window = face_window(unwrapped.geometry.box, *unwrapped.image.linear.shape[:2])
+    window = photo_window(unwrapped)
     panels = [
         Panel(unwrapped.image.linear, "input", window=window),
         Panel(

@@ -21,7 +21,7 @@ from mkdata.color import LINEAR_COLORSPACE, linear_to_srgb
 from mkdata.config import PipelineConfig
 from mkdata.io.exr import write_exr
 from mkdata.io.images import save_png_data, save_png_srgb, to_hwc
-from mkdata.io.sheets import Panel, face_window, over_checker, save_sheet
+from mkdata.io.sheets import Panel, over_checker, photo_window, save_sheet
 from mkdata.losses import VGGPerceptual
 from mkdata.metrics import rmse, ssim, ssim_statistics
 from mkdata.priors import AlbedoPrior, builtin_prior
@@ -369,7 +369,7 @@ def decomposition_panels(result: Decomposition, render: torch.Tensor | None = No
     """The panels of ``sheet.png``; ``render``: R_f over the photo when already rendered."""
     u, c, comp, r = result.unwrapped, result.coarse, result.completion, result.refined
     face = to_hwc(u.raster.covered.float())
-    window = face_window(u.geometry.box, *u.image.linear.shape[:2])
+    window = photo_window(u)
     if render is None:
         render = render_back(r.reconstruction, u.view, u.image_tensor()).image
     return [

@@ -23,7 +23,7 @@ from mkdata.io.images import (
     save_png_srgb,
     to_hwc,
 )
-from mkdata.io.sheets import Panel, draw_wireframe, face_window, over_checker, save_sheet
+from mkdata.io.sheets import Panel, draw_wireframe, over_checker, photo_window, save_sheet
 from mkdata.masks import load_label_order, mask_from_labels, mask_from_mesh
 from mkdata.render.mesh_view import FaceView, face_view
 from mkdata.render.unwrap import UVTexture, unwrap
@@ -262,7 +262,7 @@ def unwrap_panels(result: UnwrapResult) -> list[Panel]:
     tinted = image * (0.08 + 0.92 * mask[..., None])
     observed = to_hwc(result.texture.observed)
     visibility = to_hwc(result.texture.visibility)
-    window = face_window(result.geometry.box, *image.shape[:2])
+    window = photo_window(result)
     return [
         Panel(mesh, "input + mesh", window=window),
         Panel(tinted, f"image mask ({result.mask_source.kind})", window=window),
