@@ -19,6 +19,15 @@ canvas) and detected by the backend and by what it did before the fits were chec
 on the photo, and where that finds nothing, half a turn round. A result is right when its roll
 is within 20 degrees of the portrait's own plus the turn, wrong otherwise, or refused.
 
+``upright``: the portraits as they are: how far FaceMesh's fit moves when shown level (what
+the check measures), how many come back from the backend as FaceMesh's own fit of the whole
+photo (so unchanged by the crops and the check), and the seconds of FaceMesh alone and of the
+backend's ``detect``.
+
+    python benchmarks/bench_detection.py upright ../shared/data/mt-sample \
+        ../shared/data/ladn-sample ../shared/data/wild-sample ../shared/data/faces-256 \
+        --out benchmarks/results/detection_upright.json
+
 ``CROP_SCALE``, ``SMALL_FACE`` were chosen on grace_hopper.jpg framed so, and
 ``UPRIGHT_AGREEMENT``, ``SURE_FIT`` on grace_hopper.jpg turned so and on how far the fits of
 the shared collections' portraits move as they are (at most 0.025 of the face).
@@ -194,9 +203,51 @@ def bench_rotation(detector: MediaPipeFaceMesh, paths: list[Path], step: int) ->
     }
 
 
+def bench_upright(detector: MediaPipeFaceMesh, paths: list[Path], repeats: int = 3) -> dict:
+    """The portraits as they are: how far each fit moves when shown level, whether the backend
+    returns FaceMesh's own fit of the whole photo (the landmarks the backend gave before the
+    crops and the check, to float32), and the time of each (medians of ``repeats``)."""
+    moved, same, alone_s, backend_s, changed = [], 0, [], [], []
+    for path in paths:
+        image = np.ascontiguousarray(load_image(path).srgb8)
+        faces = detector.landmarks(image)
+        if not faces:
+            continue
+        largest = max(faces, key=lambda f: np.ptp(f[:N_MESH_VERTICES, 0]))
+        moved.append(detector._movement(image, largest))
+        geometry = detector.detect(image, source=str(path))
+        own = largest[:N_MESH_VERTICES].astype(np.float32)
+        if np.array_equal(geometry.vertices, own):
+            same += 1
+        else:
+            changed.append(str(path))
+        for times, call in (
+            (alone_s, lambda: detector.landmarks(image)),
+            (backend_s, lambda: detector.detect(image, source=str(path))),
+        ):
+            runs = []
+            for _ in range(repeats):
+                start = time.perf_counter()
+                call()
+                runs.append(time.perf_counter() - start)
+            times.append(float(np.median(runs)))
+        print(path.name, flush=True)
+    moves = np.array(moved)
+    return {
+        "portraits": len(moved),
+        "backend_returns_facemesh_own_fit": same,
+        "changed": changed[:20],
+        "movement_median": float(np.median(moves)),
+        "movement_p99": float(np.quantile(moves, 0.99)),
+        "movement_max": float(moves.max()),
+        "facemesh_alone_seconds_median": float(np.median(alone_s)),
+        "backend_seconds_median": float(np.median(backend_s)),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("mode", choices=("framing", "rotation"))
+    parser.add_argument("mode", choices=("framing", "rotation", "upright"))
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--factors", default="1,2,4,6,8,12")
     parser.add_argument("--step", type=int, default=15, help="rotation: degrees between turns")
@@ -215,8 +266,10 @@ def main(argv: list[str] | None = None) -> int:
         result["factors"] = bench_framing(
             detector, paths, [int(f) for f in args.factors.split(",")]
         )
-    else:
+    elif args.mode == "rotation":
         result.update(bench_rotation(detector, paths, args.step))
+    else:
+        result.update(bench_upright(detector, paths))
     detector.close()
     out = args.out or Path(f"bench-results/detection_{args.mode}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
