@@ -27,25 +27,6 @@ from mkdata.cli.common import (
 from mkdata.errors import MkdataError, check_number
 from mkdata.io.files import check_output_file
 
-#: how the build's summary counts each kind of ingest problem: (one, several)
-PROBLEM_WORDS = {
-    "image_without_mask": (
-        "image without a label map (the mesh mask is used)",
-        "images without a label map (the mesh mask is used)",
-    ),
-    "mask_without_image": ("label map without an image", "label maps without an image"),
-    "duplicate": ("duplicate image (built once)", "duplicate images (built once)"),
-    "unreadable": ("unreadable file", "unreadable files"),
-    "bad_label": ("row with an unknown label", "rows with an unknown label"),
-    "symlink_outside": ("link outside the source (refused)", "links outside the source (refused)"),
-}
-
-
-def problem_count(kind: str, n: int) -> str:
-    """'27 images without a label map (...)': ``n`` problems of ``kind`` in words."""
-    one, several = PROBLEM_WORDS.get(kind, (kind.replace("_", " "),) * 2)
-    return f"{n} {one if n == 1 else several}"
-
 
 def catalog_table(
     frame, columns: list[str] | None, default: list[str], title: str, width: int = 80
@@ -168,6 +149,12 @@ def build(
     face_model: str = FACE_MODEL,
     flame_dir: Optional[Path] = FLAME_DIR,
     threads: Optional[int] = THREADS,
+    follow_links: bool = typer.Option(
+        False,
+        "--follow-links",
+        help="follow symlinks that lead out of SOURCE (refused by default: a source folder "
+        "could link to any file of this machine)",
+    ),
     source_cache: Optional[Path] = typer.Option(
         None,
         "--source-cache",
@@ -188,6 +175,7 @@ def build(
     try:
         check_dataset_output(output)
         from mkdata.dataset.build import BuildOptions, build_dataset
+        from mkdata.dataset.ingest import problem_count
 
         dev = resolve_device(device)
         setup = face_setup(pipeline, face_model=face_model, flame_dir=flame_dir)
@@ -206,6 +194,7 @@ def build(
             verify=verify,
             setup=setup,
             source_cache=source_cache,
+            follow_links=follow_links,
             bare_min_faces=bare_min_faces,
             bare_components=bare_components,
             bare_folds=bare_folds,

@@ -40,7 +40,7 @@ from mkdata.dataset.executors import (
     run_local,
     run_ray,
 )
-from mkdata.dataset.ingest import Ingest, scan_source
+from mkdata.dataset.ingest import Ingest, problem_count, scan_source
 from mkdata.dataset.journal import (
     JOURNAL_ONLY,
     DatasetLock,
@@ -97,6 +97,19 @@ __all__ = [
 ]
 
 
+def _nothing_to_build(ingest: Ingest) -> str:
+    """The error of a new dataset whose source holds no image to build, with what the scan
+    refused or could not read."""
+    kinds = ingest.counts()["problems"]
+    found = "; ".join(problem_count(kind, n) for kind, n in kinds.items())
+    hint = ""
+    if "symlink_outside" in kinds:
+        example = next(p for p in ingest.problems if p.kind == "symlink_outside")
+        hint = f", e.g. {example.path}: such a link is followed only with --follow-links"
+    message = "no images here: nothing to build (a new dataset is not made)"
+    return message + (f"; the scan found {found}{hint}" if found else "")
+
+
 @dataclass(frozen=True)
 class BuildOptions:
     """How ``mkdata build`` builds a dataset (its options, as one object).
@@ -123,6 +136,8 @@ class BuildOptions:
             (:mod:`mkdata.dataset.bare_subspaces`).
         source_cache: the cache folder the mirror of a source on an object store goes in, one
             sub-folder per URL (None: the default of :mod:`mkdata.dataset.sources`).
+        follow_links: follow symlinks that lead out of the source folder (refused by default:
+            :func:`~mkdata.dataset.ingest.scan_source`).
     """
 
     layout: str = "auto"
@@ -147,6 +162,7 @@ class BuildOptions:
     bare_folds: int = BARE_FOLDS
     bare_flip: bool = BARE_FLIP
     source_cache: str | Path | None = None
+    follow_links: bool = False
 
     def __post_init__(self) -> None:
         if self.executor not in ("local", "ray"):
@@ -245,13 +261,10 @@ def build_dataset(
                 from mkdata.dataset.sources import mirror_source
 
                 source = mirror_source(source_url, o.source_cache, progress=on_mirror)
-            ingest = scan_source(source, o.layout)
-            if manifest is None and not ingest.samples and not ingest.problems:
-                # a new dataset of nothing: most likely a wrong folder
-                raise ConfigError(
-                    "no images here: nothing to build (a new dataset is not made)",
-                    source_url or source,
-                )
+            ingest = scan_source(source, o.layout, follow_links=o.follow_links)
+            if manifest is None and not ingest.samples:
+                # a new dataset of nothing: most likely a wrong folder, or a folder of links
+                raise ConfigError(_nothing_to_build(ingest), source_url or source)
             loc.prepare()
             journal = loc.read_journal(verify=o.verify)
             common = {
@@ -275,6 +288,7 @@ def build_dataset(
                 "dependencies": dependency_versions(),
                 "parent_pid": os.getpid(),
                 "executor": o.executor,
+                "follow_links": o.follow_links,
                 "setup": setup,
             }
             todo, reuse = _samples_to_build(ingest, journal, digest, o)

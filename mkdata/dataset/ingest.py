@@ -51,6 +51,26 @@ class Sample:
     duplicate_paths: tuple[str, ...] = ()
 
 
+#: how the build's summary and errors count each kind of ingest problem: (one, several)
+PROBLEM_WORDS = {
+    "image_without_mask": (
+        "image without a label map (the mesh mask is used)",
+        "images without a label map (the mesh mask is used)",
+    ),
+    "mask_without_image": ("label map without an image", "label maps without an image"),
+    "duplicate": ("duplicate image (built once)", "duplicate images (built once)"),
+    "unreadable": ("unreadable file", "unreadable files"),
+    "bad_label": ("row with an unknown label", "rows with an unknown label"),
+    "symlink_outside": ("link outside the source (refused)", "links outside the source (refused)"),
+}
+
+
+def problem_count(kind: str, n: int) -> str:
+    """'27 images without a label map (...)': ``n`` problems of ``kind`` in words."""
+    one, several = PROBLEM_WORDS.get(kind, (kind.replace("_", " "),) * 2)
+    return f"{n} {one if n == 1 else several}"
+
+
 @dataclass(frozen=True)
 class Problem:
     """Something about the source that is not a sample: ``kind`` and the path it is about."""
@@ -102,10 +122,16 @@ def _inside(path: Path, root: Path) -> bool:
 
 
 def _walk(
-    root: Path, real_root: Path, problems: list[Problem], relative_to: Path, extensions
+    root: Path,
+    real_root: Path,
+    problems: list[Problem],
+    relative_to: Path,
+    extensions,
+    follow_links: bool = False,
 ) -> list[Path]:
     """Files under ``root`` with one of ``extensions``, following only symlinks that stay inside
-    ``real_root``; hidden entries are skipped."""
+    ``real_root`` (every symlink with ``follow_links``; a folder reached twice is walked once);
+    hidden entries are skipped."""
     found: list[Path] = []
     seen_dirs: set[Path] = set()
     stack = [root]
@@ -133,7 +159,7 @@ def _walk(
             rel = path.relative_to(relative_to).as_posix()
             if entry.is_symlink():
                 target = path.resolve()
-                if not _inside(target, real_root):
+                if not follow_links and not _inside(target, real_root):
                     problems.append(
                         Problem(
                             "symlink_outside",
@@ -235,8 +261,14 @@ def _resolve_label_order(recipe: LayoutRecipe, masks: list[Path]) -> str | None:
     )
 
 
-def scan_source(source: str | Path, layout: str | Path = "auto") -> Ingest:
+def scan_source(
+    source: str | Path, layout: str | Path = "auto", *, follow_links: bool = False
+) -> Ingest:
     """Scan ``source`` with a layout recipe (``auto`` detects it) and hash every image.
+
+    Symlinks that lead out of the source (a file, a sub-folder, or the layout's images or masks
+    folder) are refused and listed as problems, unless ``follow_links``: a source of links to
+    files elsewhere that its user vouches for (``mkdata build --follow-links``).
 
     Raises:
         ConfigError: the source is not a folder, the recipe is bad, or its images folder is missing.
@@ -254,19 +286,20 @@ def scan_source(source: str | Path, layout: str | Path = "auto") -> Ingest:
     relative = images_root.relative_to(source)
     for folder in (relative, *relative.parents):
         target = (source / folder).resolve()
-        if not _inside(target, real_root):
+        if not follow_links and not _inside(target, real_root):
             raise ConfigError(
                 f"the images folder leads outside the source root ({source / folder} -> "
-                f"{target}): refused",
+                f"{target}): refused (--follow-links follows it)",
                 source,
             )
     problems: list[Problem] = []
-    images = _walk(images_root, real_root, problems, source, IMAGE_EXTENSIONS)
+    images = _walk(images_root, real_root, problems, source, IMAGE_EXTENSIONS, follow_links)
     masks_root = source / recipe.masks if recipe.masks else None
     masks: list[Path] = []
     if (
         masks_root is not None
         and masks_root.is_dir()
+        and not follow_links
         and not _inside(masks_root.resolve(), real_root)
     ):
         problems.append(
@@ -278,7 +311,9 @@ def scan_source(source: str | Path, layout: str | Path = "auto") -> Ingest:
         )
         masks_root = None
     if masks_root is not None and masks_root.is_dir():
-        masks = _walk(masks_root, real_root, problems, source, tuple(recipe.mask_suffixes))
+        masks = _walk(
+            masks_root, real_root, problems, source, tuple(recipe.mask_suffixes), follow_links
+        )
         if masks_root.resolve() == images_root.resolve():
             masks = []
     mask_set = {m.resolve(): m for m in masks}

@@ -267,6 +267,7 @@ def _write_manifest(
         "last_build": {
             "executor": common["executor"],
             "device": common["device"],
+            "follow_links": common.get("follow_links", False),
             "built": summary.built,
             "reused": summary.reused,
             "seconds": time.perf_counter() - started,

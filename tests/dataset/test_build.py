@@ -185,6 +185,50 @@ def test_an_empty_source_makes_no_dataset(built, tmp_path):
         evaluate_false_makeup(tmp_path / "made-up-ds")
 
 
+def test_a_source_of_links_out_of_it_is_refused_by_name_unless_they_are_followed(
+    tmp_path, portraits
+):
+    """A folder of symlinks to portraits elsewhere (a common way to gather a collection) built
+    an empty dataset with "0 ok": the links were refused, and only the summary's count said so."""
+    from typer.testing import CliRunner
+
+    from mkdata.cli import app
+    from mkdata.errors import ConfigError
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "hopper.png").write_bytes(portraits["grace_hopper"].read_bytes())
+    links = tmp_path / "links"
+    links.mkdir()
+    (links / "hopper.png").symlink_to(elsewhere / "hopper.png")
+    out = tmp_path / "ds"
+    with pytest.raises(ConfigError, match=r"1 link outside the source .*--follow-links"):
+        build_dataset(links, out, pipeline=TINY, workers=0)
+    assert not out.exists()
+    result = CliRunner().invoke(app, ["build", str(links), "-o", str(out), "--pipeline", TINY])
+    assert result.exit_code == 2 and not out.exists()
+    assert "hopper.png" in result.output and "--follow-links" in result.output
+    result = CliRunner().invoke(
+        app,
+        [
+            "build",
+            str(links),
+            "-o",
+            str(out),
+            "--pipeline",
+            TINY,
+            "--follow-links",
+            "--workers",
+            "0",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    frame = read_catalog(out)
+    assert list(frame["source_path"]) == ["hopper.png"] and list(frame["status"]) == ["ok"]
+    manifest = json.loads((out / "dataset.json").read_text())
+    assert manifest["problems"] == [] and manifest["last_build"]["follow_links"] is True
+
+
 def test_a_broken_manifest_is_one_line_for_every_command(built, tmp_path):
     import shutil
 

@@ -149,13 +149,19 @@ def test_layout_folders_that_are_symlinks_out_of_the_source_are_refused(tmp_path
     ingest = scan_source(inside, "mt")
     assert len(ingest.samples) == 1 and ingest.samples[0].mask_path is None
     assert any(p.kind == "symlink_outside" for p in ingest.problems)
+    # followed when asked: the images folder, and the masks folder
+    followed = scan_source(source, "mt", follow_links=True)
+    assert [s.source_path for s in followed.samples] == ["images/makeup/secret.jpg"]
+    assert not followed.problems or all(p.kind != "symlink_outside" for p in followed.problems)
+    followed = scan_source(inside, "mt", follow_links=True)
+    assert not any(p.kind == "symlink_outside" for p in followed.problems)
 
 
 def test_the_build_summary_counts_every_problem_in_words(source):
     import re
 
     import mkdata.dataset.ingest as ingest_module
-    from mkdata.cli.dataset import PROBLEM_WORDS, problem_count
+    from mkdata.dataset.ingest import PROBLEM_WORDS, problem_count
 
     code = open(ingest_module.__file__).read()
     assert set(re.findall(r'Problem\(\s*"(\w+)"', code)) == set(PROBLEM_WORDS)
