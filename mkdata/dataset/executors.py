@@ -176,6 +176,12 @@ def check_ray_address(address: str | None, timeout_s: float = 5.0) -> None:
         try:
             target = canonicalize_bootstrap_address(address)
         except (ConnectionError, ValueError) as exc:
+            if address == "auto" and isinstance(exc, ConnectionError):
+                # Ray's own words name its CLI's --address flag
+                raise ConfigError(
+                    "--ray-address auto: no Ray cluster runs on this machine and RAY_ADDRESS "
+                    "names none (start one with `ray start --head`, or give HOST:PORT)"
+                ) from None
             raise ConfigError(f"--ray-address {address}: {str(exc).splitlines()[0]}") from None
     host, _, port = (target or "").rpartition(":")
     if not host or not port.isdigit():

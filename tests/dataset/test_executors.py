@@ -56,7 +56,7 @@ def test_real_samples_with_both_executors(tmp_path, shared_data):
 
 
 def test_a_ray_address_nothing_answers_at_is_one_line_before_the_dataset_exists(
-    tmp_path, portraits
+    tmp_path, portraits, monkeypatch
 ):
     """ray.init waits without end for an address nobody listens on: the build refuses it at once
     and makes no dataset."""
@@ -66,6 +66,7 @@ def test_a_ray_address_nothing_answers_at_is_one_line_before_the_dataset_exists(
     from mkdata.errors import ConfigError
 
     pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
     src = make_source(tmp_path / "src", portraits, extras=False)
     with socket.socket() as probe:  # a port that was free a moment ago: nothing listens there
         probe.bind(("127.0.0.1", 0))
@@ -73,6 +74,8 @@ def test_a_ray_address_nothing_answers_at_is_one_line_before_the_dataset_exists(
     for address, reason in (
         (f"ray://127.0.0.1:{port}", "no Ray cluster answers at 127.0.0.1"),
         ("nonsense", "nonsense"),
+        # (a Ray that another run left behind may be named and found silent)
+        ("auto", "no Ray cluster (runs on this machine and RAY_ADDRESS names none|answers at)"),
     ):
         start = time.perf_counter()
         with pytest.raises(ConfigError, match=reason) as caught:
