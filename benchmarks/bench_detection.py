@@ -206,8 +206,9 @@ def bench_rotation(detector: MediaPipeFaceMesh, paths: list[Path], step: int) ->
 def bench_upright(detector: MediaPipeFaceMesh, paths: list[Path], repeats: int = 3) -> dict:
     """The portraits as they are: how far each fit moves when shown level, whether the backend
     returns FaceMesh's own fit of the whole photo (the landmarks the backend gave before the
-    crops and the check, to float32), and the time of each (medians of ``repeats``)."""
-    moved, same, alone_s, backend_s, changed = [], 0, [], [], []
+    crops and the check, to float32), the photos it counts more than one face in, and the time
+    of each (medians of ``repeats``)."""
+    moved, same, alone_s, backend_s, changed, several = [], 0, [], [], [], {}
     for path in paths:
         image = np.ascontiguousarray(load_image(path).srgb8)
         faces = detector.landmarks(image)
@@ -216,6 +217,8 @@ def bench_upright(detector: MediaPipeFaceMesh, paths: list[Path], repeats: int =
         largest = max(faces, key=lambda f: np.ptp(f[:N_MESH_VERTICES, 0]))
         moved.append(detector._movement(image, largest))
         geometry = detector.detect(image, source=str(path))
+        if geometry.faces_found > 1:
+            several[str(path)] = geometry.faces_found
         own = largest[:N_MESH_VERTICES].astype(np.float32)
         if np.array_equal(geometry.vertices, own):
             same += 1
@@ -237,6 +240,7 @@ def bench_upright(detector: MediaPipeFaceMesh, paths: list[Path], repeats: int =
         "portraits": len(moved),
         "backend_returns_facemesh_own_fit": same,
         "changed": changed[:20],
+        "several_faces": several,
         "movement_median": float(np.median(moves)),
         "movement_p99": float(np.quantile(moves, 0.99)),
         "movement_max": float(moves.max()),

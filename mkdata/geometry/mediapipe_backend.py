@@ -39,6 +39,10 @@ SURE_FIT = 0.015
 CLEARLY_LESS = 0.5
 #: Input side of MediaPipe's full-range face detector, in pixels.
 DETECTOR_INPUT = 192
+#: A face of the full-range detector that no FaceMesh fit of the whole photo covers (FaceMesh's
+#: own detector misses the smaller faces of a group photo) is fitted in a crop about it when the
+#: detector is at least this confident (its own default).
+OTHER_FACE_CONFIDENCE = 0.5
 
 
 #: Parts of ``mediapipe`` that its own ``__init__`` imports and mkdata never uses, deferred to
@@ -220,6 +224,12 @@ def _mesh_box(points: np.ndarray) -> tuple[float, float, float, float]:
     return _box(points[:N_MESH_VERTICES])
 
 
+def _covers(box: tuple, other: tuple) -> bool:
+    """Whether ``box`` holds the centre of ``other`` (both (x0, y0, x1, y1))."""
+    cx, cy = (other[0] + other[2]) / 2, (other[1] + other[3]) / 2
+    return box[0] <= cx <= box[2] and box[1] <= cy <= box[3]
+
+
 def _iou(a: tuple, b: tuple) -> float:
     ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
     iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
@@ -300,18 +310,33 @@ class MediaPipeFaceMesh:
             result = self._graph().mesh.process(image)
         return _landmarks_px(result, image.shape[0], image.shape[1])
 
-    def landmarks_in_crops(self, srgb8: np.ndarray) -> list[np.ndarray]:
+    def landmarks_in_crops(
+        self,
+        srgb8: np.ndarray,
+        detections: list | None = None,
+        faces: list[np.ndarray] | None = None,
+    ) -> list[np.ndarray]:
         """Faces too small in the frame for FaceMesh's own detector: MediaPipe's full-range face
-        detector finds them, and FaceMesh runs on a square crop about each
-        (:meth:`_landmarks_about`). Landmarks (478, 3) in the image's frame; a face two crops
-        both hold is returned once."""
+        detector finds them (``detections`` of :meth:`_detections`, found here when None), and
+        FaceMesh runs on a square crop about each (:meth:`_landmarks_about`). Landmarks (478, 3)
+        in the image's frame; a face two crops both hold is returned once. Given ``faces``
+        (FaceMesh's fits of the whole image), the detections one of them covers are skipped,
+        the others are fitted where the detector is at least ``OTHER_FACE_CONFIDENCE`` sure,
+        and the faces are returned with the new ones after them."""
         image = np.ascontiguousarray(srgb8, dtype=np.uint8)
-        faces: list[np.ndarray] = []
-        for box, _ in self._detections(image)[: self.max_faces]:
+        if detections is None:
+            detections = self._detections(image)
+        fitted = list(faces or [])
+        for box, confidence in detections[: self.max_faces]:
+            if faces is not None and (
+                confidence < OTHER_FACE_CONFIDENCE
+                or any(_covers(_mesh_box(f), box) for f in fitted)
+            ):
+                continue
             for points in self._landmarks_about(image, box):
-                if all(_iou(_mesh_box(points), _mesh_box(f)) < 0.5 for f in faces):
-                    faces.append(points)
-        return faces
+                if all(_iou(_mesh_box(points), _mesh_box(f)) < 0.5 for f in fitted):
+                    fitted.append(points)
+        return fitted
 
     def _landmarks_about(self, image: np.ndarray, box: tuple) -> list[np.ndarray]:
         """FaceMesh on the square about ``box`` (x0, y0, x1, y1), ``CROP_SCALE`` times its larger
@@ -377,18 +402,24 @@ class MediaPipeFaceMesh:
         order = np.argsort(scores, kind="stable")[::-1]
         return [(boxes[i], scores[i]) for i in order]
 
-    def _faces(self, srgb8: np.ndarray) -> list[np.ndarray]:
-        """FaceMesh on the whole image, each face small in it found again in a crop about it;
-        where FaceMesh finds nothing, crops about the faces of the full-range detector."""
+    def _faces(self, srgb8: np.ndarray) -> tuple[list[np.ndarray], list]:
+        """(faces, detections): FaceMesh on the whole image, each face small in it found again
+        in a crop about it, and crops about the faces of the full-range detector (its
+        ``detections``) that FaceMesh did not fit."""
         image = np.ascontiguousarray(srgb8, dtype=np.uint8)
+        detections = self._detections(image)
         faces = self.landmarks(image)
         if not faces:
-            return self.landmarks_in_crops(image)
-        return [self._sharpened(image, points) for points in faces]
+            return self.landmarks_in_crops(image, detections), detections
+        faces = [self._sharpened(image, points) for points in faces]
+        return self.landmarks_in_crops(image, detections, faces), detections
 
-    def _score(self, srgb8: np.ndarray, box: tuple) -> float:
+    @staticmethod
+    def _score(detections: list, box: tuple) -> float:
+        """The full-range detector's confidence in the face of ``box`` (NaN where none of its
+        ``detections`` overlaps it)."""
         best, score = 0.0, float("nan")
-        for candidate, confidence in self._detections(np.ascontiguousarray(srgb8)):
+        for candidate, confidence in detections:
             iou = _iou(box, candidate)
             if iou > best:
                 best, score = iou, confidence
@@ -396,10 +427,10 @@ class MediaPipeFaceMesh:
 
     def _largest_upright_face(
         self, srgb8: np.ndarray, source: str
-    ) -> tuple[np.ndarray, np.ndarray, tuple, int]:
-        """The largest face's (478, 3) landmarks in the image's frame, the image turned by the
-        quarter turns it was found at (0, 2, 1 or 3, counter-clockwise), the face's box there
-        and the number of faces found there.
+    ) -> tuple[np.ndarray, int, float]:
+        """The largest face's (478, 3) landmarks in the image's frame, the number of faces
+        found in the image turned by the quarter turns the face was found at (0, 2, 1 or 3,
+        counter-clockwise), and the full-range detector's confidence in the face there.
 
         FaceMesh finds faces rolled up to about 90 degrees either way; past that it finds
         nothing or fits the face the wrong way up, and such a fit moves when FaceMesh is shown
@@ -410,16 +441,20 @@ class MediaPipeFaceMesh:
         Failing a fit that moves under ``UPRIGHT_AGREEMENT``, a quarter turn either way."""
         h, w = srgb8.shape[:2]
         found_any = False
-        best: tuple[float, np.ndarray, np.ndarray, tuple, int] | None = None
+        best: tuple[float, np.ndarray, int, float] | None = None
         for turn in (0, 2, 1, 3):
             frame = np.ascontiguousarray(np.rot90(srgb8, turn))
-            faces = self._faces(frame)
+            faces, detections = self._faces(frame)
             if faces:
                 found_any = True
                 areas = [(b[2] - b[0]) * (b[3] - b[1]) for b in map(_mesh_box, faces)]
                 points = faces[int(np.argmax(areas))]
                 moved = self._movement(frame, points)
-                found = (_quarter_turns(points, turn, h, w), frame, _mesh_box(points), len(faces))
+                found = (
+                    _quarter_turns(points, turn, h, w),
+                    len(faces),
+                    self._score(detections, _mesh_box(points)),
+                )
                 if best is None and moved < SURE_FIT:
                     return found
                 if moved < UPRIGHT_AGREEMENT and (best is None or moved < CLEARLY_LESS * best[0]):
@@ -472,7 +507,7 @@ class MediaPipeFaceMesh:
                 f"image is {w}x{h} pixels, too small to hold a face of {self.min_face_px} px",
                 source,
             )
-        points, frame, frame_box, faces_found = self._largest_upright_face(srgb8, source)
+        points, faces_found, score = self._largest_upright_face(srgb8, source)
         box = _mesh_box(points)
         width = box[2] - box[0]
         if width < self.min_face_px:
@@ -496,7 +531,7 @@ class MediaPipeFaceMesh:
             normals=normals.astype(np.float32),
             topology=self.topology,
             pose=HeadPose(rotation=rotation, translation=translation, scale=scale),
-            score=self._score(frame, frame_box),
+            score=score,
             box=box,
             faces_found=faces_found,
             image_size=(h, w),

@@ -43,6 +43,28 @@ def test_several_faces_take_the_largest(portraits, detector):
     assert geometry.box[2] < 310  # the larger face, Grace Hopper's, on the left
 
 
+def test_a_group_photo_counts_the_faces_facemesh_alone_misses(portraits, detector):
+    """The photos whole, side by side (a group shot): FaceMesh's own detector fits only Grace
+    Hopper's face; the astronaut's (about a tenth of the width) is found by the full-range
+    detector and fitted in a crop, so ``faces_found`` counts both, and the larger is taken."""
+    grace = load_image(portraits["grace_hopper"]).srgb8  # 512 x 600
+    astronaut = load_image(portraits["astronaut"]).srgb8  # 512 x 512
+    canvas = np.full((600, 1024, 3), 90, np.uint8)
+    canvas[:, :512] = grace
+    canvas[44:556, 512:] = astronaut
+    assert len(detector.landmarks(canvas)) == 1  # what the crops are for
+    geometry = detector.detect(canvas, source="two.png")
+    assert geometry.faces_found == 2
+    assert geometry.box[2] < 512  # Grace Hopper's, the larger face
+    for points, photo, offset in (
+        (geometry.vertices, grace, (0, 0)),
+        (next(f for f in detector._faces(canvas)[0] if f[:, 0].mean() > 512), astronaut, (512, 44)),
+    ):
+        own = detector.detect(photo)  # each face's fit in its own photo
+        error = np.linalg.norm(points[:468, :2] - (own.vertices[:, :2] + offset), axis=1)
+        assert np.median(error) < 0.02 * own.face_width
+
+
 def test_face_cut_by_the_border(hopper, detector):
     image, geometry = hopper
     cut = int(geometry.box[0] + 0.2 * geometry.face_width)  # through the outer corner of an eye
