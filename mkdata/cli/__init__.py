@@ -11,7 +11,7 @@ import importlib
 import inspect
 import sys
 
-from mkdata.cli.common import app, console
+from mkdata.cli.common import app
 
 #: the command groups, in the order of ``mkdata --help``; importing a module registers its commands
 GROUPS = ("portrait", "dataset", "model", "apps", "train", "eval", "layout")
@@ -37,15 +37,22 @@ __all__ = ["app", "main"]
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point. Ctrl-C ends a command with status 130 and the word
+    "interrupted" (typer turns the KeyboardInterrupt into a silent exit 130; a command that says
+    more, as ``build`` does, sets ``common.INTERRUPTED``)."""
+    from mkdata.cli import common
     from mkdata.runtime import keep_freed_memory
 
     keep_freed_memory()
     try:
         app()
     except KeyboardInterrupt:
-        console.print("[red]interrupted[/]")
+        common.say_interrupted()
         sys.exit(130)
+    except SystemExit as done:
+        if done.code == 130:
+            common.say_interrupted()
+        raise
 
 
 if __name__ == "__main__":

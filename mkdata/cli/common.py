@@ -140,6 +140,18 @@ def plain(value) -> str:
     return escape(str(value))
 
 
+#: what was said when Ctrl-C ended the command (None: nothing yet; :func:`say_interrupted`)
+INTERRUPTED: list[str] = []
+
+
+def say_interrupted(detail: str = "") -> None:
+    """Say once that Ctrl-C ended the command, with ``detail`` (what was kept, how to go on)."""
+    if INTERRUPTED:
+        return
+    INTERRUPTED.append(detail)
+    console.print("[red]interrupted[/]" + (f": {plain(detail)}" if detail else ""))
+
+
 def faces_note(faces_found: int) -> str:
     """What a summary line says of the other faces of a photo ("" for one face)."""
     if faces_found <= 1:

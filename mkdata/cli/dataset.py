@@ -23,9 +23,25 @@ from mkdata.cli.common import (
     out,
     plain,
     resolve_device,
+    say_interrupted,
 )
 from mkdata.errors import MkdataError, check_number
 from mkdata.io.files import check_output_file
+
+
+def interrupted_counts(output) -> str:
+    """'12 ok, 1 failed': what the catalog of a build that Ctrl-C ended holds (its manifest's
+    counts; "" where it has none)."""
+    try:
+        import json
+
+        from mkdata.dataset.store import read_dataset_file
+
+        manifest = json.loads(read_dataset_file(str(output), "dataset.json") or b"{}")
+        status = manifest.get("counts", {}).get("status", {})
+    except Exception:  # noqa: BLE001 - a note on the way out must not raise
+        return ""
+    return ", ".join(f"{status[k]} {k}" for k in ("ok", "failed") if status.get(k))
 
 
 def catalog_table(
@@ -252,6 +268,13 @@ def build(
                 on_reextract=on_reextract,
                 on_mirror=on_mirror,
             )
+    except KeyboardInterrupt:
+        built = interrupted_counts(output)
+        say_interrupted(
+            (f"{built} in the catalog of {output}" if built else f"nothing built in {output}")
+            + "; the same command goes on from there"
+        )
+        raise typer.Exit(130) from None
     except MkdataError as error:
         fail(error)
         return

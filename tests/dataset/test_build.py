@@ -229,6 +229,83 @@ def test_a_source_of_links_out_of_it_is_refused_by_name_unless_they_are_followed
     assert manifest["problems"] == [] and manifest["last_build"]["follow_links"] is True
 
 
+def test_ctrl_c_commits_what_was_built_and_the_same_command_goes_on(tmp_path, portraits):
+    """Ctrl-C (SIGINT to the build's process group, as a terminal sends it) in the middle of a
+    build: exit 130, one line of what the catalog holds, every journal row in the committed
+    catalog, and a rerun that reuses them and builds the rest."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from PIL import Image
+
+    src = tmp_path / "src"
+    src.mkdir()
+    grace = Image.open(portraits["grace_hopper"]).convert("RGB")
+    for i in range(12):  # twelve different photos of one face
+        grace.crop((i, 0, grace.width - 11 + i, grace.height)).save(src / f"hopper_{i:02d}.png")
+    dataset = tmp_path / "ds"
+    command = [sys.executable, "-c", "from mkdata.cli import main; main()"]
+    command += ["build", str(src), "-o", str(dataset)]
+    command += ["--pipeline", TINY, "--workers", "1"]
+    build = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+    )
+    rows = dataset / "rows"
+    deadline = time.monotonic() + 120
+    while build.poll() is None and not (rows.is_dir() and any(rows.glob("*.json"))):
+        assert time.monotonic() < deadline, "no sample built in two minutes"
+        time.sleep(0.05)
+    os.killpg(build.pid, signal.SIGINT)
+    output, _ = build.communicate(timeout=120)
+    assert build.returncode == 130, output
+    built = len(list(rows.glob("*.json")))
+    assert 1 <= built < 12, "the build was not stopped in the middle"
+    assert f"interrupted: {built} ok in the catalog of {dataset}" in " ".join(output.split())
+    frame = read_catalog(dataset)
+    assert (frame["status"] == "ok").sum() == built and (frame["status"] == "skipped").sum() == (
+        12 - built
+    )
+    summary = build_dataset(src, dataset, pipeline=TINY, workers=1)
+    assert summary.reused == built and summary.built == 12 - built and summary.ok == 12
+
+
+def test_ctrl_c_says_what_the_catalog_holds_and_how_to_go_on(built, monkeypatch, capsys):
+    """Typer turns Ctrl-C into a silent exit 130: a build stopped so said nothing of what it had
+    kept, and no other command said "interrupted"."""
+    from typer.testing import CliRunner
+
+    import mkdata.dataset.build
+    from mkdata import cli
+    from mkdata.cli import app, common
+
+    src, dataset, _ = built
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mkdata.dataset.build, "build_dataset", interrupted)
+    monkeypatch.setattr(common, "INTERRUPTED", [])
+    result = CliRunner().invoke(app, ["build", str(src), "-o", str(dataset), "--pipeline", TINY])
+    assert result.exit_code == 130
+    text = " ".join(result.output.split())
+    assert f"interrupted: 4 ok, 1 failed in the catalog of {dataset}" in text
+    assert "the same command goes on from there" in text
+    # any other command: the one word, once, and the status
+    for raised in (KeyboardInterrupt(), SystemExit(130)):
+        monkeypatch.setattr(common, "INTERRUPTED", [])
+
+        def app_stopped(raised=raised):
+            raise raised
+
+        monkeypatch.setattr(cli, "app", app_stopped)
+        with pytest.raises(SystemExit) as stopped:
+            cli.main()
+        assert stopped.value.code == 130
+        assert capsys.readouterr().err.split() == ["interrupted"]
+
+
 def test_a_broken_manifest_is_one_line_for_every_command(built, tmp_path):
     import shutil
 
