@@ -250,6 +250,16 @@ def build_dataset(
     # the first pass of prior:dataset runs the plain prior: the subspaces need the decompositions
     first_pass = "prior" if extractor == DATASET_SPEC else extractor
     digest = build_hash(config, uv_layout)
+    if source is not None and not loc.remote:
+        # a dataset inside its source is skipped by the scan; one that holds its source is not
+        out, src = loc.path.resolve(), source.resolve()
+        if out == src or out in src.parents:
+            raise ConfigError(
+                "the dataset would hold its own source (its thumbnails would be read as "
+                "portraits by the next build): give an -o that is not the source or a folder "
+                "above it",
+                loc.path,
+            )
     loc.check_writable()
     source_name = source_url or str(source.resolve())
 

@@ -62,6 +62,10 @@ PROBLEM_WORDS = {
     "unreadable": ("unreadable file", "unreadable files"),
     "bad_label": ("row with an unknown label", "rows with an unknown label"),
     "symlink_outside": ("link outside the source (refused)", "links outside the source (refused)"),
+    "mkdata_output": (
+        "folder of mkdata's own output (skipped)",
+        "folders of mkdata's own output (skipped)",
+    ),
 }
 
 
@@ -121,6 +125,29 @@ def _inside(path: Path, root: Path) -> bool:
         return False
 
 
+#: the ``schema`` of the JSON file that marks a folder as mkdata's own output: a dataset, or the
+#: folder of ``mkdata run`` / ``unwrap`` (never read as portraits of a source it sits in)
+OUTPUT_MARKERS = {"dataset.json": "mkdata-dataset-v1", "geometry.json": "geometry-v1"}
+
+
+def mkdata_output(folder: Path) -> str | None:
+    """The name of the file that marks ``folder`` as mkdata's own output (a dataset's
+    ``dataset.json``, a run's ``geometry.json``, with mkdata's schema), or None."""
+    import json
+
+    for name, schema in OUTPUT_MARKERS.items():
+        marker = folder / name
+        try:
+            if not marker.is_file() or marker.stat().st_size > (64 << 20):
+                continue
+            data = json.loads(marker.read_bytes())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and data.get("schema") == schema:
+            return name
+    return None
+
+
 def _walk(
     root: Path,
     real_root: Path,
@@ -131,7 +158,9 @@ def _walk(
 ) -> list[Path]:
     """Files under ``root`` with one of ``extensions``, following only symlinks that stay inside
     ``real_root`` (every symlink with ``follow_links``; a folder reached twice is walked once);
-    hidden entries are skipped."""
+    hidden entries are skipped, and so are the folders of mkdata's own output below ``root``
+    (:func:`mkdata_output`: a dataset built into its source would otherwise read its own
+    thumbnails as new portraits at the next build)."""
     found: list[Path] = []
     seen_dirs: set[Path] = set()
     stack = [root]
@@ -172,6 +201,12 @@ def _walk(
                     problems.append(Problem("unreadable", rel, "broken symlink"))
                     continue
             if entry.is_dir():
+                marker = mkdata_output(path)
+                if marker is not None:
+                    problems.append(
+                        Problem("mkdata_output", rel, f"mkdata's own output ({marker}): skipped")
+                    )
+                    continue
                 stack.append(path)
             elif path.suffix.lower() in extensions:
                 found.append(path)

@@ -229,6 +229,28 @@ def test_a_source_of_links_out_of_it_is_refused_by_name_unless_they_are_followed
     assert manifest["problems"] == [] and manifest["last_build"]["follow_links"] is True
 
 
+def test_a_dataset_inside_its_source_is_not_read_back_as_portraits(tmp_path, portraits):
+    """`mkdata build . -o ./ds` read the dataset's own thumbnails as 18 new portraits at the next
+    build. Folders of mkdata's output (a dataset, a run folder) are skipped by the scan; a dataset
+    that would hold its source is refused before anything is written."""
+    from mkdata.errors import ConfigError
+
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "hopper.png").write_bytes(portraits["grace_hopper"].read_bytes())
+    dataset = src / "ds"
+    first = build_dataset(src, dataset, pipeline=TINY, workers=0)
+    assert first.built == 1 and (dataset / "samples").is_dir()
+    again = build_dataset(src, dataset, pipeline=TINY, workers=0)
+    assert (again.total, again.built, again.reused) == (1, 0, 1)
+    assert again.problems == {"mkdata_output": 1}
+    assert list(read_catalog(dataset)["source_path"]) == ["hopper.png"]
+    for above in (src, tmp_path):
+        with pytest.raises(ConfigError, match="would hold its own source"):
+            build_dataset(src, above, pipeline=TINY, workers=0)
+    assert not (src / "dataset.json").exists() and not (tmp_path / "dataset.json").exists()
+
+
 def test_ctrl_c_commits_what_was_built_and_the_same_command_goes_on(tmp_path, portraits):
     """Ctrl-C (SIGINT to the build's process group, as a terminal sends it) in the middle of a
     build: exit 130, one line of what the catalog holds, every journal row in the committed

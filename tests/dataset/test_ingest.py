@@ -170,3 +170,24 @@ def test_the_build_summary_counts_every_problem_in_words(source):
         "1 image without a label map (the mesh mask is used)"
     )
     assert problem_count("duplicate", 2) == "2 duplicate images (built once)"
+
+
+def test_a_run_folder_inside_a_source_is_skipped_and_a_lookalike_is_not(tmp_path, portraits):
+    """The PNGs of an `mkdata run` folder (teaser, sheet, previews) are not portraits of the
+    source; a folder whose geometry.json is someone else's is read as usual."""
+    import json
+
+    from mkdata.dataset.ingest import mkdata_output
+
+    src = tmp_path / "src"
+    for name, schema in (("run", "geometry-v1"), ("theirs", "something-else")):
+        (src / name).mkdir(parents=True)
+        (src / name / "teaser.png").write_bytes(portraits["grace_hopper"].read_bytes())
+        (src / name / "geometry.json").write_text(json.dumps({"schema": schema}))
+    (src / "broken").mkdir()
+    (src / "broken" / "geometry.json").write_text("{not json")
+    (src / "broken" / "a.png").write_bytes(portraits["astronaut"].read_bytes())
+    assert mkdata_output(src / "run") == "geometry.json" and mkdata_output(src / "theirs") is None
+    ingest = scan_source(src, "folder")
+    assert sorted(s.source_path for s in ingest.samples) == ["broken/a.png", "theirs/teaser.png"]
+    assert [(p.kind, p.path) for p in ingest.problems] == [("mkdata_output", "run")]
