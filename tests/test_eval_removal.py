@@ -137,6 +137,29 @@ def test_cli_eval_removal_runs_the_real_path_and_reuses_decompositions(portraits
     assert again["look"] == case["look"]
 
 
+def test_a_report_kept_inside_its_folder_of_portraits_is_not_read_back_as_portraits(
+    portraits, tmp_path
+):
+    """`eval removal photos -o photos/r.json` kept its painted photos in photos/r-cases/; the
+    next run read them as bare portraits. The cases folder is marked as mkdata's output and
+    skipped; a --work that is the folder or above it is refused before any work."""
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    (folder / "hopper.jpg").write_bytes(portraits["grace_hopper"].read_bytes())
+    args = ["eval", "removal", str(folder), "--pipeline", TINY, "-o", str(folder / "r.json")]
+    for _ in range(2):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+        report = json.loads((folder / "r.json").read_text())
+        assert report["n"] == 1 and not report["skipped"], report["skipped"]
+    assert json.loads((folder / "r-cases" / "mkdata-cases.json").read_text())["schema"] == (
+        "mkdata-cases-v1"
+    )
+    for work in (folder, tmp_path):
+        result = runner.invoke(app, [*args, "--work", str(work)])
+        assert result.exit_code == 2 and "would hold the folder of portraits" in result.output
+
+
 def test_two_processes_on_one_work_folder_decompose_each_case_once(tmp_path, monkeypatch):
     """Two trainings (or a training and an evaluation) started on one work folder both found a
     case missing and both decomposed it, the second overwriting the first's files while it read

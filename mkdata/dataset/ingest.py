@@ -20,6 +20,7 @@ from PIL import Image
 
 from mkdata.dataset.recipes import LABELS, LayoutRecipe, detect_layout, load_recipe
 from mkdata.errors import ConfigError
+from mkdata.io.files import mkdata_output
 from mkdata.io.images import IMAGE_EXTENSIONS
 from mkdata.masks import load_label_order
 
@@ -123,29 +124,6 @@ def _inside(path: Path, root: Path) -> bool:
         return True
     except ValueError:
         return False
-
-
-#: the ``schema`` of the JSON file that marks a folder as mkdata's own output: a dataset, or the
-#: folder of ``mkdata run`` / ``unwrap`` (never read as portraits of a source it sits in)
-OUTPUT_MARKERS = {"dataset.json": "mkdata-dataset-v1", "geometry.json": "geometry-v1"}
-
-
-def mkdata_output(folder: Path) -> str | None:
-    """The name of the file that marks ``folder`` as mkdata's own output (a dataset's
-    ``dataset.json``, a run's ``geometry.json``, with mkdata's schema), or None."""
-    import json
-
-    for name, schema in OUTPUT_MARKERS.items():
-        marker = folder / name
-        try:
-            if not marker.is_file() or marker.stat().st_size > (64 << 20):
-                continue
-            data = json.loads(marker.read_bytes())
-        except (OSError, ValueError):
-            continue
-        if isinstance(data, dict) and data.get("schema") == schema:
-            return name
-    return None
 
 
 def _walk(

@@ -31,6 +31,7 @@ from mkdata.evaluation.removal import (
     preset_detector,
 )
 from mkdata.evaluation.training_looks import paint_training_case
+from mkdata.io.files import check_not_above, mark_cases_folder
 from mkdata.makeup.coverage import PRODUCTS as COVERAGE_PRODUCTS
 from mkdata.makeup.coverage_training import CoverageExample
 
@@ -114,10 +115,12 @@ def painted_examples(
     assert tuple(COVERAGE_PRODUCTS) == tuple(PRODUCTS)
     if painter not in PAINTERS:
         raise MkdataError(f"unknown painter {painter!r} (one of {', '.join(PAINTERS)})")
+    check_not_above(work, folder, "the training's cases folder")
     paths = bare_portraits(folder)[:limit]
     if not paths:
         raise MkdataError("no portraits here", folder)
     work.mkdir(parents=True, exist_ok=True)
+    mark_cases_folder(work, {"made_by": "mkdata train coverage", "folder": str(folder)})
     examples, skipped = [], []
     total, done = len(paths) * (looks + 1), 0
     with preset_detector(config) as detector:

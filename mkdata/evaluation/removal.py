@@ -37,6 +37,7 @@ from mkdata.evaluation.face_paint import (
     photo_shading,
     sample_look,
 )
+from mkdata.io.files import check_not_above, mark_cases_folder, portrait_files
 from mkdata.io.images import IMAGE_EXTENSIONS
 
 #: the regions the per-product scores are reported under
@@ -129,12 +130,12 @@ TARGETS = {
 
 def bare_portraits(folder: Path) -> list[Path]:
     """The portraits of a folder: ``images/non-makeup/`` of an MT / LADN / wild-sample layout when
-    there is one (the faces known to be bare), else every image file below ``folder``."""
+    there is one (the faces known to be bare), else every image file below ``folder``, but for
+    hidden ones and mkdata's own outputs (:func:`~mkdata.io.files.portrait_files`)."""
     labelled = folder / "images" / "non-makeup"
     root = labelled if labelled.is_dir() else folder
-    return sorted(
-        p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
-    )
+    # not the PNGs of an evaluation's cases, a run folder or a dataset kept inside the folder
+    return portrait_files(root, IMAGE_EXTENSIONS)
 
 
 def checked_bare_portraits(folder: Path) -> list[Path]:
@@ -175,8 +176,10 @@ def evaluate_removal(
 
     check_number("--looks", looks, at_least=1)
     check_number("--limit", limit, at_least=1)
+    check_not_above(work, folder, "the cases folder (--work)")
     paths = bare_portraits(folder)[:limit]
     work.mkdir(parents=True, exist_ok=True)
+    mark_cases_folder(work, {"made_by": "mkdata eval removal", "folder": str(folder)})
     rows, skipped = [], []
     total = len(paths) * looks
     done = 0

@@ -95,3 +95,84 @@ def write_json_atomic(path: Path, data) -> None:
     import json
 
     write_bytes_atomic(path, json.dumps(data, indent=1, default=str).encode())
+
+
+#: the file :func:`mark_cases_folder` writes
+CASES_MARKER = "mkdata-cases.json"
+CASES_SCHEMA = "mkdata-cases-v1"
+
+
+#: the ``schema`` of the JSON file that marks a folder as mkdata's own output: a dataset, the
+#: folder of ``mkdata run`` / ``unwrap``, the cases of ``eval removal`` / ``train coverage``
+#: (never read as portraits of a folder it sits in)
+OUTPUT_MARKERS = {
+    "dataset.json": "mkdata-dataset-v1",
+    "geometry.json": "geometry-v1",
+    CASES_MARKER: CASES_SCHEMA,
+}
+
+
+def mkdata_output(folder: Path) -> str | None:
+    """The name of the file that marks ``folder`` as mkdata's own output (a dataset's
+    ``dataset.json``, a run's ``geometry.json``, a cases folder's ``mkdata-cases.json``, with
+    mkdata's schema), or None."""
+    import json
+
+    for name, schema in OUTPUT_MARKERS.items():
+        marker = folder / name
+        try:
+            if not marker.is_file() or marker.stat().st_size > (64 << 20):
+                continue
+            data = json.loads(marker.read_bytes())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and data.get("schema") == schema:
+            return name
+    return None
+
+
+def mark_cases_folder(work: Path, about: dict) -> None:
+    """Mark ``work``, a folder of an evaluation's or a training's cases (painted photos, run
+    folders), as mkdata's output, so that a folder of portraits it sits in does not read its
+    PNGs as portraits (:func:`mkdata_output`); ``about`` is recorded in the marker."""
+    marker = Path(work) / CASES_MARKER
+    if not marker.is_file():
+        write_json_atomic(marker, {"schema": CASES_SCHEMA, **about})
+
+
+def check_not_above(work: Path, folder: Path, what: str) -> None:
+    """Refuse a ``work`` folder that is ``folder`` or holds it: its outputs would be read as
+    ``folder``'s portraits."""
+    from mkdata.errors import MkdataError
+
+    out, inside = Path(work).resolve(), Path(folder).resolve()
+    if out == inside or out in inside.parents:
+        raise MkdataError(
+            f"{what} would hold the folder of portraits {folder}: give one that is not that "
+            "folder or a folder above it",
+            work,
+        )
+
+
+def portrait_files(root: Path, extensions) -> list[Path]:
+    """The files below ``root`` with one of ``extensions`` (lower case, with the dot), sorted,
+    leaving out hidden entries and the folders of mkdata's own output (:func:`mkdata_output`);
+    symlinks to folders are not followed (as ``Path.rglob`` does not), symlinks to files are."""
+    found: list[Path] = []
+    stack = [Path(root)]
+    while stack:
+        folder = stack.pop()
+        try:
+            entries = list(os.scandir(folder))
+        except OSError:
+            continue
+        for entry in entries:
+            if entry.name.startswith("."):
+                continue
+            path = Path(entry.path)
+            if entry.is_dir(follow_symlinks=False):
+                if mkdata_output(path) is None:
+                    stack.append(path)
+            elif entry.is_file() and path.suffix.lower() in extensions:
+                found.append(path)
+    return sorted(found)
