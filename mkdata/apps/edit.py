@@ -143,9 +143,15 @@ def _layers(
     check_edit(sigma=sigma, scale=scale, t=t)
     bare, makeup, alpha = portrait.layer("bare"), portrait.layer("makeup"), portrait.layer("alpha")
     if lerp is not None:
+        if portrait.attributes.get("mkdata:uv_layout") != lerp.attributes.get("mkdata:uv_layout"):
+            raise ConfigError("the two portraits are in different UV spaces")
         other_m, other_a = lerp.layer("makeup"), lerp.layer("alpha")
-        if other_a.shape != alpha.shape:
-            raise ConfigError("the two portraits have different texture sizes")
+        if other_a.shape != alpha.shape:  # another preset's texture size: resampled, as transfer
+            from mkdata.model.makeup_model import resize_chw
+
+            size = alpha.shape[-1]
+            other_m = torch.from_numpy(resize_chw(other_m.numpy(), size)).to(makeup)
+            other_a = torch.from_numpy(resize_chw(other_a.numpy(), size)).to(alpha)
         cover = (1 - t) * (1 - alpha) + t * (1 - other_a)
         premult = (1 - t) * (1 - alpha) * makeup + t * (1 - other_a) * other_m
         makeup = torch.where(cover > 1e-4, premult / cover.clamp(min=1e-4), makeup)

@@ -169,6 +169,33 @@ def test_lerp_ends_are_the_two_makeups(runs):
     torch.testing.assert_close(end.alpha, b.layer("alpha"))
 
 
+def test_lerp_towards_a_run_of_another_texture_size_resamples_it_as_transfer_does(runs):
+    """`edit --lerp` of a preview run towards an eg2023 run said "the two portraits have
+    different texture sizes" (naming neither); transfer resampled. The other portrait's makeup
+    and alpha are area-resampled to this one's size."""
+    from dataclasses import replace
+
+    import torch.nn.functional as F
+
+    a, b = load_portrait(runs["astronaut"]), load_portrait(runs["hopper"])
+    size = b.layer("alpha").shape[-1]
+    larger = replace(
+        b,
+        layers={
+            name: F.interpolate(layer[None], scale_factor=2, mode="nearest")[0]
+            for name, layer in b.layers.items()
+        },
+    )
+    # nearest doubling then area halving is the identity: the same edit as with b itself
+    assert larger.layer("alpha").shape[-1] == 2 * size
+    torch.testing.assert_close(
+        edit_makeup(a, lerp=larger, t=0.5).alpha, edit_makeup(a, lerp=b, t=0.5).alpha
+    )
+    other = replace(b, attributes={**b.attributes, "mkdata:uv_layout": "flame2020"})
+    with pytest.raises(ConfigError, match="different UV spaces"):
+        edit_makeup(a, lerp=other)
+
+
 def test_export_obj_and_glb_reload_with_uvs(runs, tmp_path):
     import trimesh
 
