@@ -39,6 +39,25 @@ def test_unwrap_writes_what_the_schemas_say(portraits, tmp_path, pipeline, size)
     assert Image.open(tmp_path / "sheet.png").width > 3 * 256
 
 
+def test_a_folder_holding_another_photos_results_is_refused_before_any_work(portraits, tmp_path):
+    """`mkdata unwrap B -o RUN_OF_A` replaced A's geometry.json and left A's materials beside it:
+    every later edit of the folder mixed the two photos. A photo's own folder may be rerun."""
+    out = tmp_path / "run"
+    first = ["unwrap", str(portraits["grace_hopper"]), "-o", str(out), "--pipeline", "preview"]
+    assert runner.invoke(app, first).exit_code == 0
+    before = (out / "geometry.json").read_bytes()
+    for command in ("unwrap", "decompose", "run"):
+        result = runner.invoke(
+            app, [command, str(portraits["astronaut"]), "-o", str(out), "--pipeline", "preview"]
+        )
+        assert result.exit_code == 2, result.output
+        assert "holds the results of another photo" in result.output and "grace_hopper" in (
+            result.output.replace("\n", "")
+        )
+    assert (out / "geometry.json").read_bytes() == before
+    assert runner.invoke(app, first).exit_code == 0  # the same photo again
+
+
 def test_unwrap_with_label_map_and_uv_size(shared_data, tmp_path):
     image = shared_data / "mt-sample" / "images" / "makeup" / "XMY-014.png"
     seg = shared_data / "mt-sample" / "segs" / "makeup" / "XMY-014.png"

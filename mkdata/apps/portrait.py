@@ -156,7 +156,21 @@ def load_portrait(folder: str | Path, *, require_makeup: bool = True) -> Decompo
     lighting_path = folder / "lighting.json"
     lighting = _read_record(lighting_path) if lighting_path.is_file() else {}
     # the folder's own files are checked; then the photo is read
-    image_path = Path(record.get("image") or exr.attributes.get("mkdata:source", ""))
+    source = exr.attributes.get("mkdata:source")
+    recorded = record.get("image")
+    if (
+        recorded
+        and source
+        and Path(recorded).is_absolute()  # folders written before recorded relative paths
+        and Path(source).is_absolute()
+        and Path(recorded).resolve() != Path(source).resolve()
+    ):
+        raise SchemaError(
+            f"geometry.json is of {recorded}, materials.exr of {source}: the folder mixes "
+            "two photos' results (run mkdata run into a folder of its own)",
+            folder,
+        )
+    image_path = Path(record.get("image") or source or "")
     if not image_path.is_file():
         where = (
             ""

@@ -35,7 +35,7 @@ from mkdata.cli.common import (
     resolve_device,
 )
 from mkdata.errors import MkdataError
-from mkdata.io.files import check_output_folder
+from mkdata.io.files import check_output_folder, check_run_folder
 from mkdata.runtime import share_cpus
 
 
@@ -64,6 +64,7 @@ def unwrap(
     geometry.json."""
     try:
         check_output_folder(output)
+        check_run_folder(output, image)
         share_cpus(threads)
         from mkdata.steps.unwrap import unwrap_portrait, write_unwrap
 
@@ -148,6 +149,7 @@ def decompose(
     previews."""
     try:
         check_output_folder(output)
+        check_run_folder(output, image)
         share_cpus(threads)
         from mkdata.losses import VGGPerceptual
         from mkdata.priors import load_albedo_prior
@@ -251,6 +253,7 @@ def run(
     layer."""
     try:
         check_output_folder(output)
+        check_run_folder(output, image)
         share_cpus(threads)
         from mkdata.dataset.bare_subspaces import resolve_extractor_spec
         from mkdata.pipeline import run_portrait, write_run

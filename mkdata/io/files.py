@@ -176,3 +176,27 @@ def portrait_files(root: Path, extensions) -> list[Path]:
             elif entry.is_file() and path.suffix.lower() in extensions:
                 found.append(path)
     return sorted(found)
+
+
+def check_run_folder(output: str | Path, image: str | Path) -> None:
+    """Refuse, before any work, an output folder that holds the results of another photo (its
+    ``geometry.json`` names another image): a command writes only its own files, so ``unwrap``
+    of one photo into the run folder of another left that photo's materials beside the new
+    face and every later edit mixed the two."""
+    import json
+
+    from mkdata.errors import MkdataError
+
+    marker = Path(output) / "geometry.json"
+    try:
+        recorded = json.loads(marker.read_bytes()).get("image")
+    except (OSError, ValueError, AttributeError):
+        return
+    if not isinstance(recorded, str) or not Path(recorded).is_absolute():
+        return  # folders written before recorded the path as given
+    if Path(recorded).resolve() == Path(image).resolve():
+        return
+    raise MkdataError(
+        f"holds the results of another photo ({recorded}): give another -o, or remove the folder",
+        output,
+    )

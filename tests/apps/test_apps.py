@@ -196,6 +196,16 @@ def test_lerp_towards_a_run_of_another_texture_size_resamples_it_as_transfer_doe
         edit_makeup(a, lerp=other)
 
 
+def test_a_folder_mixing_two_photos_results_is_refused_when_read(runs, tmp_path):
+    import shutil
+
+    mixed = tmp_path / "mixed"
+    shutil.copytree(runs["hopper"], mixed)
+    shutil.copy(runs["astronaut"] / "geometry.json", mixed / "geometry.json")
+    with pytest.raises(SchemaError, match="mixes two photos' results"):
+        load_portrait(mixed)
+
+
 def test_export_obj_and_glb_reload_with_uvs(runs, tmp_path):
     import trimesh
 
