@@ -144,12 +144,27 @@ def run_local(
                     yield died_row(task, deaths[key])
                 else:
                     queue.appendleft(task)
-        except BaseException:
+        except BaseException:  # Ctrl-C, or the build closing this generator
             for future in running:
                 future.cancel()
+            _stop_workers(pool)
             raise
         finally:
             pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _stop_workers(pool, timeout_s: float = 10.0) -> None:
+    """Stop the processes of a ``ProcessPoolExecutor`` now and wait for them to end, so that
+    none is still writing a sample after the build's last commit (a sample's files and its
+    journal row are each written atomically: a worker stopped between them leaves a version that
+    no row names, which the build's garbage collection removes). ``shutdown`` alone lets a
+    running sample finish."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout_s)
 
 
 def _ray_call(function, task: dict, setup, threads: int | None) -> dict:

@@ -93,10 +93,16 @@ class BuildRun:
             if on_row is not None:
                 on_row(row)
 
+        results = self.execute(tasks)
         try:
-            _consume(self.execute(tasks), built, self.commit, self.commit_every_s)
+            _consume(results, built, self.commit, self.commit_every_s)
         finally:
-            # also on Ctrl-C: what was built is committed
+            # also on Ctrl-C: the workers are stopped first (closing the executor's generator),
+            # so that none writes a row after the journal is read; then what was built is
+            # committed
+            close = getattr(results, "close", None)
+            if close is not None:
+                close()
             todo_ids = {s.id for s in todo}
             journal = self.loc.read_journal(ids=todo_ids)
             self.rows.update({k: v for k, v in journal.items() if k in todo_ids})

@@ -268,7 +268,10 @@ def test_ctrl_c_commits_what_was_built_and_the_same_command_goes_on(tmp_path, po
     for i in range(12):  # twelve different photos of one face
         grace.crop((i, 0, grace.width - 11 + i, grace.height)).save(src / f"hopper_{i:02d}.png")
     dataset = tmp_path / "ds"
-    command = [sys.executable, "-c", "from mkdata.cli import main; main()"]
+    # Ctrl-C's handler restored: a test run started in the background (nohup, a CI job) hands
+    # its children SIGINT ignored
+    started = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    command = [sys.executable, "-c", started + "from mkdata.cli import main; main()"]
     command += ["build", str(src), "-o", str(dataset)]
     command += ["--pipeline", TINY, "--workers", "1"]
     build = subprocess.Popen(
