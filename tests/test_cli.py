@@ -123,6 +123,13 @@ def test_layout_export_round_trips_as_obj(tmp_path):
 
     exported = load_layout(tmp_path / "face.obj")
     np.testing.assert_allclose(exported.uv, load_layout().uv, atol=1e-6)
+    # -o, as every other command takes its output; the file named once
+    result = runner.invoke(app, ["layout", "export", "-o", str(tmp_path / "b.obj"), "--size", "64"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "b.obj").read_bytes().count(b"\nf ") == 852
+    for args in ([], [str(tmp_path / "c.obj"), "-o", str(tmp_path / "d.obj")]):
+        result = runner.invoke(app, ["layout", "export", *args])
+        assert result.exit_code == 2 and "name the OBJ file once" in result.output
 
 
 def test_unknown_options_fail_cleanly(portraits, tmp_path):

@@ -36,12 +36,22 @@ def layout_info(uv_layout: Optional[str] = typer.Argument(None, help="layout nam
 
 @layout_app.command("export")
 def layout_export(
-    output: Path = typer.Argument(..., help="OBJ file to write (regions.png and a .mtl beside it)"),
+    output: Optional[Path] = typer.Argument(
+        None, help="OBJ file to write (regions.png and a .mtl beside it)"
+    ),
+    output_option: Optional[Path] = typer.Option(
+        None, "-o", "--output", help="the OBJ file, as the other commands take their output"
+    ),
     uv_layout: Optional[str] = UV_LAYOUT,
     size: int = typer.Option(1024, "--size", help="size of the region-map PNG"),
 ) -> None:
     """Write the canonical face with its UVs as OBJ, textured with a colour map of the regions."""
     try:
+        if (output is None) == (output_option is None):
+            raise MkdataError(
+                "name the OBJ file once: mkdata layout export FILE.obj (or -o FILE.obj)"
+            )
+        output = output or output_option
         check_output_file(output)
         from mkdata.uv.export import export_layout
         from mkdata.uv.layout import load_layout
