@@ -70,14 +70,23 @@ def model_fit(
 
         check_fit_options(components, uv_size, holdout, batch_size)
 
-        with Progress(
+        bar = Progress(
             TextColumn(f"fit {kind}"),
             BarColumn(),
             MofNCompleteColumn(),
             TimeElapsedColumn(),
             console=console,
-        ) as bar:
-            task = bar.add_task("fit", total=None)
+        )
+        tasks: list = []
+
+        def progress(done: int, total: int) -> None:
+            # the bar appears with the first texture read, not before the dataset's checks
+            if not tasks:
+                bar.start()
+                tasks.append(bar.add_task("fit", total=total))
+            bar.update(tasks[0], completed=done, total=total)
+
+        try:
             model = fit_dataset(
                 dataset,
                 kind=kind,
@@ -88,8 +97,10 @@ def model_fit(
                 batch_size=batch_size,
                 augment_flip=augment_flip,
                 strict=strict,
-                progress=lambda done, total: bar.update(task, completed=done, total=total),
+                progress=progress,
             )
+        finally:
+            bar.stop()
         for sample_id, reason in model.meta.get("skipped", {}).items():
             console.print(
                 f"[yellow]mkdata: warning:[/] sample {plain(sample_id)} skipped: {plain(reason)}",

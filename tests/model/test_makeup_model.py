@@ -96,6 +96,12 @@ def test_cli_fit_info_sample(synthetic_dataset, tmp_path):
     )
     assert result.exit_code == 0, result.output
     assert out.with_suffix(".components.png").is_file() and out.with_suffix(".curve.png").is_file()
+    assert "fit alpha" in result.output  # the progress bar, once textures are read
+    # a --where that selects nothing: the one-line error, and no empty bar drawn before it
+    nothing = ["model", "fit", str(synthetic_dataset), "-o", str(tmp_path / "none.npz")]
+    result = runner.invoke(app, [*nothing, "--where", "label == 'nothing'"])
+    assert result.exit_code == 2 and "no ok samples" in result.output
+    assert "fit residual" not in result.output, result.output
     # more components than the samples allow: the line says how many and why
     more = ["model", "fit", str(synthetic_dataset), "-o", str(tmp_path / "k.npz"), "--kind"]
     result = runner.invoke(app, [*more, "alpha", "--components", "400", "--holdout", "0"])
