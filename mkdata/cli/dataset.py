@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 from typing import Optional
@@ -309,12 +310,13 @@ def build(
     if len(summary.failures) > 20:
         out.print(
             f"  ... and {len(summary.failures) - 20} more "
-            f"(mkdata catalog {plain(output)} --where "
+            f"(mkdata catalog {plain(shlex.quote(str(output)))} --where "
             "\"status == 'failed'\")"
         )
+    # the commands as a shell takes them: a dataset path with spaces or brackets, quoted
     out.print(
-        f"catalog: pandas.read_parquet('{output}/catalog'); report: mkdata report {output} -o "
-        "report.html",
+        f"catalog: pandas.read_parquet({str(output) + '/catalog'!r}); report: mkdata report "
+        f"{shlex.quote(str(output))} -o report.html",
         markup=False,
     )
     if (strict and summary.failed) or (

@@ -225,6 +225,25 @@ def test_a_source_of_links_out_of_it_is_refused_by_name_unless_they_are_followed
     assert result.exit_code == 0, result.output
     frame = read_catalog(out)
     assert list(frame["source_path"]) == ["hopper.png"] and list(frame["status"]) == ["ok"]
+    # the closing hint, as a shell takes it: a path with a space is quoted (wrapping aside)
+    spaced = tmp_path / "my ds"
+    result = CliRunner().invoke(
+        app,
+        [
+            "build",
+            str(links),
+            "-o",
+            str(spaced),
+            "--pipeline",
+            TINY,
+            "--follow-links",
+            "--workers",
+            "0",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    hint = f"mkdatareport'{spaced}'-oreport.html".replace(" ", "")
+    assert hint in "".join(result.output.split()), result.output
     manifest = json.loads((out / "dataset.json").read_text())
     assert manifest["problems"] == [] and manifest["last_build"]["follow_links"] is True
 
