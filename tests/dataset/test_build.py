@@ -208,40 +208,19 @@ def test_a_source_of_links_out_of_it_is_refused_by_name_unless_they_are_followed
     result = CliRunner().invoke(app, ["build", str(links), "-o", str(out), "--pipeline", TINY])
     assert result.exit_code == 2 and not out.exists()
     assert "hopper.png" in result.output and "--follow-links" in result.output
-    result = CliRunner().invoke(
-        app,
-        [
-            "build",
-            str(links),
-            "-o",
-            str(out),
-            "--pipeline",
-            TINY,
-            "--follow-links",
-            "--workers",
-            "0",
-        ],
-    )
-    assert result.exit_code == 0, result.output
+
+    def build_following(output):
+        args = ["build", str(links), "-o", str(output), "--pipeline", TINY, "--follow-links"]
+        result = CliRunner().invoke(app, [*args, "--workers", "0"])
+        assert result.exit_code == 0, result.output
+        return result
+
+    build_following(out)
     frame = read_catalog(out)
     assert list(frame["source_path"]) == ["hopper.png"] and list(frame["status"]) == ["ok"]
     # the closing hint, as a shell takes it: a path with a space is quoted (wrapping aside)
     spaced = tmp_path / "my ds"
-    result = CliRunner().invoke(
-        app,
-        [
-            "build",
-            str(links),
-            "-o",
-            str(spaced),
-            "--pipeline",
-            TINY,
-            "--follow-links",
-            "--workers",
-            "0",
-        ],
-    )
-    assert result.exit_code == 0, result.output
+    result = build_following(spaced)
     hint = f"mkdatareport'{spaced}'-oreport.html".replace(" ", "")
     assert hint in "".join(result.output.split()), result.output
     manifest = json.loads((out / "dataset.json").read_text())
