@@ -145,13 +145,11 @@ def _layers(
     if lerp is not None:
         if portrait.attributes.get("mkdata:uv_layout") != lerp.attributes.get("mkdata:uv_layout"):
             raise ConfigError("the two portraits are in different UV spaces")
-        other_m, other_a = lerp.layer("makeup"), lerp.layer("alpha")
-        if other_a.shape != alpha.shape:  # another preset's texture size: resampled, as transfer
-            from mkdata.model.makeup_model import resize_chw
+        from mkdata.apps.transfer import makeup_of
 
-            size = alpha.shape[-1]
-            other_m = torch.from_numpy(resize_chw(other_m.numpy(), size)).to(makeup)
-            other_a = torch.from_numpy(resize_chw(other_a.numpy(), size)).to(alpha)
+        # another preset's texture size: resampled, as transfer does
+        other = makeup_of(lerp).resized(alpha.shape[-1])
+        other_m, other_a = other.makeup, other.alpha
         cover = (1 - t) * (1 - alpha) + t * (1 - other_a)
         premult = (1 - t) * (1 - alpha) * makeup + t * (1 - other_a) * other_m
         makeup = torch.where(cover > 1e-4, premult / cover.clamp(min=1e-4), makeup)

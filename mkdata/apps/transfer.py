@@ -39,6 +39,18 @@ class MakeupLayers:
     def blend(self, bare: torch.Tensor) -> torch.Tensor:
         return self.alpha * bare + (1 - self.alpha) * self.makeup
 
+    def resized(self, size: int) -> MakeupLayers:
+        """The layers area-resampled to (size, size) texels (another preset's texture size);
+        itself at that size already."""
+        if self.alpha.shape[-1] == size:
+            return self
+        from mkdata.model.makeup_model import resize_chw
+
+        return MakeupLayers(
+            torch.from_numpy(resize_chw(self.makeup.numpy(), size)),
+            torch.from_numpy(resize_chw(self.alpha.numpy(), size)),
+        )
+
 
 def check_regions(regions: list[str] | None) -> None:
     """A one-line ``ConfigError`` for names that are not :data:`TRANSFER_REGIONS`."""
@@ -115,15 +127,7 @@ def transfer_makeup(
     check_number("--amount", amount, at_least=0)
     if source.attributes.get("mkdata:uv_layout") != reference.attributes.get("mkdata:uv_layout"):
         raise ConfigError("source and reference are in different UV spaces")
-    ref = makeup_of(reference, model)
-    size = source.layer("bare").shape[-1]
-    if ref.alpha.shape[-1] != size:
-        from mkdata.model.makeup_model import resize_chw
-
-        ref = MakeupLayers(
-            torch.from_numpy(resize_chw(ref.makeup.numpy(), size)),
-            torch.from_numpy(resize_chw(ref.alpha.numpy(), size)),
-        )
+    ref = makeup_of(reference, model).resized(source.layer("bare").shape[-1])
     weight = region_weight(source.raster, regions) * float(amount)
     alpha = (1 - (1 - ref.alpha) * weight).clamp(0, 1)
     albedo = (
