@@ -63,6 +63,7 @@ from mkdata.dataset.thumbnails import THUMBNAILS, final_texture, write_thumbnail
 from mkdata.dataset.worker import build_sample, reextract_sample, sample_row_base, worker_init
 from mkdata.errors import ConfigError, check_number
 from mkdata.face_setup import FaceSetup, resolve_face_setup
+from mkdata.io.files import holds
 from mkdata.makeup.revision import extraction_revision
 from mkdata.runtime import default_threads, share_cpus
 
@@ -250,16 +251,14 @@ def build_dataset(
     # the first pass of prior:dataset runs the plain prior: the subspaces need the decompositions
     first_pass = "prior" if extractor == DATASET_SPEC else extractor
     digest = build_hash(config, uv_layout)
-    if source is not None and not loc.remote:
+    if source is not None and not loc.remote and holds(loc.path, source):
         # a dataset inside its source is skipped by the scan; one that holds its source is not
-        out, src = loc.path.resolve(), source.resolve()
-        if out == src or out in src.parents:
-            raise ConfigError(
-                "the dataset would hold its own source (its thumbnails would be read as "
-                "portraits by the next build): give an -o that is not the source or a folder "
-                "above it",
-                loc.path,
-            )
+        raise ConfigError(
+            "the dataset would hold its own source (its thumbnails would be read as "
+            "portraits by the next build): give an -o that is not the source or a folder "
+            "above it",
+            loc.path,
+        )
     loc.check_writable()
     source_name = source_url or str(source.resolve())
 

@@ -140,13 +140,18 @@ def mark_cases_folder(work: Path, about: dict) -> None:
         write_json_atomic(marker, {"schema": CASES_SCHEMA, **about})
 
 
+def holds(outer: str | Path, inner: str | Path) -> bool:
+    """Whether the folder ``outer`` is ``inner`` or a folder above it (paths resolved)."""
+    out, inside = Path(outer).resolve(), Path(inner).resolve()
+    return out == inside or out in inside.parents
+
+
 def check_not_above(work: Path, folder: Path, what: str) -> None:
     """Refuse a ``work`` folder that is ``folder`` or holds it: its outputs would be read as
     ``folder``'s portraits."""
     from mkdata.errors import MkdataError
 
-    out, inside = Path(work).resolve(), Path(folder).resolve()
-    if out == inside or out in inside.parents:
+    if holds(work, folder):
         raise MkdataError(
             f"{what} would hold the folder of portraits {folder}: give one that is not that "
             "folder or a folder above it",
