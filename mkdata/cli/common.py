@@ -140,7 +140,7 @@ def plain(value) -> str:
     return escape(str(value))
 
 
-#: what was said when Ctrl-C ended the command (None: nothing yet; :func:`say_interrupted`)
+#: what was said when Ctrl-C ended the command (empty: nothing yet; :func:`say_interrupted`)
 INTERRUPTED: list[str] = []
 
 

@@ -158,7 +158,8 @@ def _stop_workers(pool, timeout_s: float = 10.0) -> None:
     none is still writing a sample after the build's last commit (a sample's files and its
     journal row are each written atomically: a worker stopped between them leaves a version that
     no row names, which the build's garbage collection removes). ``shutdown`` alone lets a
-    running sample finish."""
+    running sample finish. The processes are the pool's private ``_processes`` (Python 3.14
+    adds ``terminate_workers`` for this); a pool without them is left to ``shutdown``."""
     processes = list((getattr(pool, "_processes", None) or {}).values())
     for process in processes:
         if process.is_alive():
